@@ -1,0 +1,47 @@
+"""Exception hierarchy of the workbench.
+
+Every error a user can cause (bad input, a bad model file, an infeasible request, a solver that
+does not converge) is a subclass of :class:`WorkbenchError`, itself built on a built-in exception
+so that callers can catch either.  The CLI turns these into one-line messages and exit status 2;
+anything else is a bug and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "WorkbenchError",
+    "ParameterError",
+    "ModelFileError",
+    "InfeasibleOperatingPoint",
+    "SolverFailed",
+    "SimulationDiverged",
+    "ExternalToolMissing",
+]
+
+
+class WorkbenchError(Exception):
+    """Base class of every error the workbench raises on purpose."""
+
+
+class ParameterError(WorkbenchError, ValueError):
+    """A parameter value is out of its allowed range, of the wrong type, or not finite."""
+
+
+class ModelFileError(WorkbenchError, ValueError):
+    """A model, scenario or specification file is missing, malformed, or has unknown keys."""
+
+
+class InfeasibleOperatingPoint(WorkbenchError, ValueError):
+    """The requested operating point cannot be reached by the plant."""
+
+
+class SolverFailed(WorkbenchError, RuntimeError):
+    """A numerical solver (Newton, NLP, integrator) did not converge."""
+
+
+class SimulationDiverged(WorkbenchError, RuntimeError):
+    """A time simulation produced non-finite or runaway values."""
+
+
+class ExternalToolMissing(WorkbenchError, RuntimeError):
+    """An external program the workbench needs (for example ngspice) is not installed."""
