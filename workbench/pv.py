@@ -98,7 +98,7 @@ def _desoto(m: "PVModule", g, t_c) -> DiodeParams:
     alpha = m.alpha_sc * (1.0 - m.adjust / 100.0)
     i_l = g / m.g_ref * (m.i_l_ref + alpha * (t_k - t_ref))
     i_o = m.i_o_ref * (t_k / t_ref) ** 3 * ops.exp(m.eg_ref / (K_B_EV * t_ref) - e_g / (K_B_EV * t_k))
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", over="ignore"):
         r_sh = m.r_sh_ref * (m.g_ref / g) if ops is _CA else m.r_sh_ref * np.divide(m.g_ref, g)
     return DiodeParams(i_l, i_o, m.r_s + 0.0 * g, r_sh, m.a_ref * (t_k / t_ref))
 
@@ -485,9 +485,11 @@ def _fit_cached(i_sc, v_oc, v_mp, i_mp, n_s, beta_oc, alpha_sc, t_ref_C, eg_ref,
     fit = SingleDiodeFit(*(float(x) for x in unpack(best.x)))
     err = float(np.max(np.abs(best.fun)))
     if err > 1e-9:
+        hint = (" (R_s -> 0 or R_sh -> inf: the datasheet values need a negative resistance)"
+                if fit.r_s < 1e-6 * v_oc / i_sc or fit.r_sh_ref > 1e6 * v_oc / i_sc else "")
         raise SolverFailed(f"single-diode fit to (Isc={i_sc:g} A, Voc={v_oc:g} V, Vmp={v_mp:g} V, "
                            f"Imp={i_mp:g} A, beta_oc={beta_oc:g} V/K) did not converge: largest "
-                           f"scaled residual {err:.3g}; last parameters {fit}")
+                           f"scaled residual {err:.3g}{hint}; last parameters {fit}")
     n = fit.a_ref / a_th
     if not (0.5 <= n <= 3.0 and fit.r_sh_ref < 1e7 and fit.i_l_ref >= i_sc):
         raise SolverFailed(f"single-diode fit gave non-physical values {fit} (ideality n = {n:.3g}, "
