@@ -54,7 +54,7 @@ __all__ = [
 K_B_EV = constants.value("Boltzmann constant in eV/K")  # [eV/K], the value pvlib uses
 G_MAX = 1500.0  # [W/m2] upper end of the validated irradiance domain
 T_MIN_C, T_MAX_C = -40.0, 100.0  # [degC] validated cell-temperature domain
-_N_FSC = 3  # Fritsch iterations (each one quadruples the number of correct digits)
+_N_FSC = 2  # Fritsch iterations: two reach machine precision for every ln(x) in [-700, 1e8]
 
 _NP = SimpleNamespace(exp=np.exp, expm1=np.expm1, log=np.log, log1p=np.log1p,
                       fmax=np.maximum, fabs=np.abs)
