@@ -79,9 +79,11 @@ def averaged_model(plant: Plant) -> AveragedModel:
                          ["x", "d", "i_pv", "R"], ["xdot", "v_out", "v_pv"])
 
     # v_pv = a(x) + b * i_pv: the same in every mode (Cin sits on the PV terminal)
-    b = ca.jacobian(vpv_c, i_in)
-    a = ca.substitute(vpv_c, i_in, 0)
-    b_num = float(ca.evalf(ca.substitute(b, ca.vertcat(x, d, R), ca.DM.zeros(N_STATES + 2))))
+    same = ca.Function("dv", [x, i_in, R], [on.v_pv - off.v_pv])
+    if float(ca.norm_inf(same(ca.DM.ones(N_STATES) * 3.7, 1.9, 100.0))) > 1e-12:
+        raise ValueError("the PV terminal voltage must not depend on the switching mode")
+    b_num = float(ca.evalf(ca.jacobian(on.v_pv, i_in)))
+    a = ca.substitute(on.v_pv, i_in, 0)
     p = casadi_desoto(plant.pv, G, T)
     i_pv = casadi_current_function(b_num)(a, *p)
     pv_current = ca.Function("pv_current_of_state", [x, G, T], [i_pv], ["x", "G", "T_C"], ["i_pv"])

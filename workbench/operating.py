@@ -55,7 +55,8 @@ def _ss_solver(plant: Plant):
     scale = ca.DM([1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3])  # derivatives are O(1e3..1e4)
     res = ca.vertcat(xdot * scale, vpv - prm[1])
     g = ca.Function("ss_res", [z, prm], [res])
-    rf = ca.rootfinder("ss", "newton", g, {"abstol": 1e-10, "max_iter": 60, "error_on_fail": False})
+    rf = ca.rootfinder("ss", "newton", g, {"abstol": 1e-10, "max_iter": 60, "error_on_fail": False,
+                                               "show_eval_warnings": False})
     return rf, am
 
 
@@ -90,7 +91,7 @@ def steady_state_at_pv_voltage(plant: Plant, v_pv: float, irradiance: float,
     rf, am = _ss_solver(plant)
     z0 = _ideal_guess(plant, v_pv, i_pv, R)
     z = np.array(rf(z0, [i_pv, v_pv, R])).ravel()
-    if not rf.stats()["success"] or not np.all(np.isfinite(z)) or not (-0.5 < z[-1] < 1.0):
+    if not rf.stats()["success"] or not np.all(np.isfinite(z)) or not (-5.0 < z[-1] < 1.0):
         raise SolverFailed(f"averaged steady state did not converge at v_pv = {v_pv:g} V, "
                            f"G = {irradiance:g} W/m2, R = {R:g} ohm")
     x, d = z[:N_STATES], float(z[N_STATES])
@@ -132,6 +133,25 @@ def max_output(plant: Plant, irradiance: float, temperature_C: float, R_load: fl
                                    options={"xatol": 1e-6})
     x, d, v_out, _ = steady_state_at_pv_voltage(plant, res.x, irradiance, temperature_C, R_load)
     return MaxOutput(v_out, d, float(res.x))
+
+
+def _v_pv_at_duty(plant, duty, G, T, R, mx) -> float:
+    """PV voltage on the stable branch where the steady duty equals ``duty``."""
+    ss = lambda v: steady_state_at_pv_voltage(plant, v, G, T, R)[1]  # noqa: E731
+    if duty >= mx.duty:
+        return mx.v_pv_V
+    v_oc = characteristic(plant.pv, G, T).v_oc_V
+    span = v_oc - mx.v_pv_V
+    for k in range(12):  # back off from open circuit until the steady state exists below `duty`
+        hi = v_oc - span * 1e-6 * 4.0 ** k
+        try:
+            if ss(hi) < duty:
+                break
+        except SolverFailed:
+            continue
+    else:
+        raise SolverFailed(f"no stable-branch steady state with duty {duty:g} at G = {G:g} W/m2")
+    return optimize.brentq(lambda v: ss(v) - duty, mx.v_pv_V, hi, xtol=1e-10)
 
 
 @dataclass(frozen=True)
@@ -248,31 +268,27 @@ def operating_point(plant: Plant, irradiance: float, v_ref: float,
     T, R = _defaults(plant, temperature_C, R_load)
     G = float(irradiance)
     mx = max_output(plant, G, T, R)
-    d_max = plant.converter.d_max
+    d_min, d_max = plant.converter.d_min, plant.converter.d_max
+    ss = lambda v: steady_state_at_pv_voltage(plant, v, G, T, R)  # noqa: E731
     reason = None
     if mx.v_out_V < v_ref:
         reason = "power_limit"
-    if reason is None:
-        v_oc = characteristic(plant.pv, G, T).v_oc_V
-        hi = v_oc * (1 - 1e-9)
-        f = lambda v: steady_state_at_pv_voltage(plant, v, G, T, R)[2] - v_ref  # noqa: E731
-        v_pv = optimize.brentq(f, mx.v_pv_V, hi, xtol=1e-10, rtol=1e-12)
-        x, d, v_out, i_pv = steady_state_at_pv_voltage(plant, v_pv, G, T, R)
-        if d > d_max:
-            reason = "duty_limit"
-    if reason is not None:
-        # best reachable point: the maximum, or the point at d_max if the maximum lies beyond it
-        if mx.duty > d_max:
-            v_oc = characteristic(plant.pv, G, T).v_oc_V
-            g = lambda v: steady_state_at_pv_voltage(plant, v, G, T, R)[1] - d_max  # noqa: E731
-            v_pv = optimize.brentq(g, mx.v_pv_V, v_oc * (1 - 1e-9), xtol=1e-10)
-            reason = "duty_limit"
-        else:
-            v_pv = mx.v_pv_V
-        x, d, v_out, i_pv = steady_state_at_pv_voltage(plant, v_pv, G, T, R)
-        v_best, d_best, vpv_best = v_out, d, v_pv
+        v_pv = mx.v_pv_V
     else:
+        v_hi = _v_pv_at_duty(plant, d_min, G, T, R, mx)
+        if ss(v_hi)[2] > v_ref:
+            reason = "duty_limit"  # below what d_min gives
+            v_pv = v_hi
+        else:
+            v_pv = optimize.brentq(lambda v: ss(v)[2] - v_ref, mx.v_pv_V, v_hi, xtol=1e-10, rtol=1e-12)
+    if ss(v_pv)[1] > d_max or (reason == "power_limit" and mx.duty > d_max):
+        reason = "duty_limit"
+        v_pv = _v_pv_at_duty(plant, d_max, G, T, R, mx)
+    x, d, v_out, i_pv = ss(v_pv)
+    if reason is None:
         v_best, d_best, vpv_best = mx.v_out_V, mx.duty, mx.v_pv_V
+    else:
+        v_best, d_best, vpv_best = v_out, d, v_pv
     return OperatingPoint(
         irradiance_W_m2=G, temperature_C=T, R_load=R, v_ref_V=float(v_ref),
         feasible=reason is None, reason=reason, duty=float(d), x=np.asarray(x),
@@ -310,11 +326,6 @@ def steady_state_at_duty(plant: Plant, duty: float, irradiance: float,
         raise InfeasibleOperatingPoint(
             f"duty = {duty:g} is beyond the stable branch at G = {G:g} W/m2, R = {R:g} ohm: "
             f"allowed [0, {mx.duty:.4f}] (maximum output {mx.v_out_V:.1f} V)")
-    if duty <= 0.0:
-        v_oc = characteristic(plant.pv, G, T).v_oc_V
-        return steady_state_at_pv_voltage(plant, v_oc * (1 - 1e-6), G, T, R)[0], v_oc, 0.0
-    v_oc = characteristic(plant.pv, G, T).v_oc_V
-    g = lambda v: steady_state_at_pv_voltage(plant, v, G, T, R)[1] - duty  # noqa: E731
-    v_pv = optimize.brentq(g, mx.v_pv_V, v_oc * (1 - 1e-9), xtol=1e-10)
+    v_pv = _v_pv_at_duty(plant, duty, G, T, R, mx)
     x, _d, v_out, _ = steady_state_at_pv_voltage(plant, v_pv, G, T, R)
     return x, v_pv, v_out
