@@ -15,7 +15,7 @@ import numpy as np
 from .errors import WorkbenchError
 from .io import to_jsonable
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "plant_from_args", "emit"]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -24,14 +24,16 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def _emit(args, data: dict, text: str) -> None:
+def emit(args, data: dict, text: str) -> None:
+    """Print ``data`` as one JSON object with --json, else ``text``."""
     if getattr(args, "json", False):
         print(json.dumps(to_jsonable(data), allow_nan=False))
     else:
         print(text)
 
 
-def _plant(args):
+def plant_from_args(args):
+    """The plant named by the common --plant/--module/--converter options."""
     from .plant import load_plant
 
     plant = load_plant(args.plant, pv_module=args.module, converter=args.converter)
@@ -46,7 +48,7 @@ def cmd_pv(args) -> None:
     from .pv import characteristic
     from .validation import check_range
 
-    plant = _plant(args)
+    plant = plant_from_args(args)
     check_range("irradiance", args.irradiance, 0.0, 1500.0, "W/m2")
     ch = characteristic(plant.pv, args.irradiance, _temperature(args, plant))
     data = {"module": plant.pv.name, "irradiance_W_m2": args.irradiance,
@@ -55,13 +57,13 @@ def cmd_pv(args) -> None:
     text = (f"{plant.pv.name} at {args.irradiance:g} W/m2, {data['temperature_C']:g} degC:\n"
             f"  Isc = {ch.i_sc_A:.4f} A   Voc = {ch.v_oc_V:.4f} V\n"
             f"  Pmp = {ch.p_mp_W:.3f} W at Vmp = {ch.v_mp_V:.4f} V, Imp = {ch.i_mp_A:.4f} A")
-    _emit(args, data, text)
+    emit(args, data, text)
 
 
 def cmd_operating_point(args) -> None:
     from .operating import operating_point
 
-    plant = _plant(args)
+    plant = plant_from_args(args)
     op = operating_point(plant, args.irradiance, args.vref, args.temperature, args.load)
     d = op.to_dict()
     verdict = "feasible" if op.feasible else f"NOT feasible ({op.reason})"
@@ -71,13 +73,13 @@ def cmd_operating_point(args) -> None:
             f"i_pv = {op.i_pv_A:.4f} A   p_pv = {op.p_pv_W:.2f} W   efficiency = {op.efficiency:.4f}\n"
             f"  highest reachable v_out = {op.v_out_max_V:.2f} V at duty {op.duty_at_v_out_max:.4f}\n"
             + "  states: " + ", ".join(f"{k} = {v:.4g}" for k, v in op.states.items()))
-    _emit(args, d, text)
+    emit(args, d, text)
 
 
 def cmd_linearise(args) -> None:
     from .linear import bode_plot, linearise
 
-    plant = _plant(args)
+    plant = plant_from_args(args)
     lin = linearise(plant, args.irradiance, args.vref, args.temperature, args.load)
     d = lin.to_dict()
     if args.plot:
@@ -89,13 +91,13 @@ def cmd_linearise(args) -> None:
     text = (f"duty -> v_out at {args.irradiance:g} W/m2, {args.vref:g} V, duty {lin.op.duty:.4f}\n{note}"
             f"  poles [rad/s]: {fmt(lin.poles)}\n  zeros [rad/s]: {fmt(lin.zeros())}\n"
             f"  DC gain: {lin.dc_gain():.4g} V per unit duty")
-    _emit(args, d, text)
+    emit(args, d, text)
 
 
 def cmd_model(args) -> None:
     import dataclasses
 
-    plant = _plant(args)
+    plant = plant_from_args(args)
     c = plant.converter.to_dict()
     pv = plant.pv
     data = dict(c)
@@ -106,7 +108,7 @@ def cmd_model(args) -> None:
                  "t_ref_C": pv.t_ref_C, "envelope": dataclasses.asdict(plant.load)})
     lines = [f"plant {plant.name}: module {pv.name}, converter {c['name']}, load {plant.load.R_load:g} ohm"]
     lines += [f"  {k} = {v}" for k, v in data.items() if k != "envelope"]
-    _emit(args, data, "\n".join(lines))
+    emit(args, data, "\n".join(lines))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -139,7 +141,19 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("model", help="the resolved parameter set (SI units)")
     common(sp)
     sp.set_defaults(func=cmd_model)
+
+    import importlib
+
+    for mod in _EXTENSIONS:
+        importlib.import_module(mod).register(sub, common)
     return p
+
+
+# Feature modules that add sub-commands: each has ``register(subparsers, common)`` where
+# ``common(sp, op=False)`` adds the shared --plant/--module/--converter/--json (and, with
+# ``op=True``, --irradiance/--temperature) options; handlers are ``set_defaults(func=...)``
+# taking the parsed args and raising WorkbenchError for user errors.
+_EXTENSIONS: list[str] = []
 
 
 def main(argv=None) -> int:

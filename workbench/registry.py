@@ -1,0 +1,37 @@
+"""Controllers by name: the one table every CLI command and report looks controllers up in.
+
+Each entry maps a name to ``"module:factory"``; the factory takes the plant and returns a fresh
+controller implementing :class:`workbench.control_interface.Controller`.  Modules are imported
+lazily, so a controller's dependencies (torch for the ANN) load only when it is used.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from .errors import ParameterError
+
+__all__ = ["CONTROLLERS", "make_controller", "known_controllers"]
+
+# name -> ("module:factory", one-line description)
+CONTROLLERS: dict[str, tuple[str, str]] = {}
+
+
+def known_controllers() -> list[str]:
+    """Names of the registered controllers."""
+    return sorted(CONTROLLERS)
+
+
+def make_controller(name: str, plant, **options):
+    """A new controller ``name`` for ``plant``.
+
+    Raises
+    ------
+    ParameterError
+        If ``name`` is not registered (the message lists the known names).
+    """
+    if name not in CONTROLLERS:
+        raise ParameterError(f"unknown controller '{name}'; known: {', '.join(known_controllers()) or 'none'}")
+    target = CONTROLLERS[name][0]
+    mod, _, func = target.partition(":")
+    return getattr(importlib.import_module(mod), func)(plant, **options)
