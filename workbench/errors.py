@@ -16,6 +16,7 @@ __all__ = [
     "SolverFailed",
     "SimulationDiverged",
     "ExternalToolMissing",
+    "DatasetMismatch",
 ]
 
 
@@ -45,3 +46,7 @@ class SimulationDiverged(WorkbenchError, RuntimeError):
 
 class ExternalToolMissing(WorkbenchError, RuntimeError):
     """An external program the workbench needs (for example ngspice) is not installed."""
+
+
+class DatasetMismatch(WorkbenchError, ValueError):
+    """A dataset or weights file does not match its manifest (checksum, version, shapes)."""
