@@ -64,7 +64,7 @@ def _ideal_guess(plant: Plant, v_pv: float, i_pv: float, R: float) -> np.ndarray
     p = max(v_pv * i_pv, 1e-9)
     v_out = math.sqrt(p * R)
     d = _ideal_duty(v_out / max(v_pv, 1e-9))
-    d = min(d, 0.95)
+    d = min(max(d, 0.05), 0.95)
     i_loop = v_out / (R * (1 - d))
     return np.array([v_pv, i_pv, v_pv / (1 - d), i_loop, i_loop, v_out, d])
 
@@ -271,6 +271,10 @@ def operating_point(plant: Plant, irradiance: float, v_ref: float,
     d_min, d_max = plant.converter.d_min, plant.converter.d_max
     ss = lambda v: steady_state_at_pv_voltage(plant, v, G, T, R)  # noqa: E731
     reason = None
+    if mx.v_out_V <= 0.0:  # no light: nothing to convert
+        zero = np.zeros(N_STATES)
+        return OperatingPoint(G, T, R, float(v_ref), False, "power_limit", 0.0, zero, 0.0, 0.0, 0.0,
+                              0.0, 0.0, 0.0, 0.0, 0.0)
     if mx.v_out_V < v_ref:
         reason = "power_limit"
         v_pv = mx.v_pv_V
