@@ -78,7 +78,7 @@ def _pole_map(points, path):
             continue
         poles = np.array([q for p in pts for q in p["poles"]])
         col = np.repeat([p["irradiance_W_m2"] for p in pts], [len(p["poles"]) for p in pts])
-        sc = ax.scatter(poles[:, 0], poles[:, 1], c=col, marker=marker, cmap="viridis",
+        sc = ax.scatter(poles[:, 0], poles[:, 1], c=col, marker=marker, cmap="viridis", vmin=200, vmax=1000,
                         label="feasible" if feas else "power/duty-limited (best reachable point)")
     fig.colorbar(sc, ax=ax, label="irradiance [W/m2]")
     ax.set_xscale("symlog", linthresh=100)
