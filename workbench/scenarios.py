@@ -71,7 +71,10 @@ class Scenario:
             raise ParameterError(f"{where}: needs at least one segment")
         if self.segments[0].t_start_s != 0.0:
             raise ParameterError(f"{where}: the first segment must start at t_start_s = 0, got {self.segments[0].t_start_s}")
-        prev = None
+        for k in range(1, len(self.segments)):
+            if not self.segments[k].t_start_s > self.segments[k - 1].t_start_s:
+                raise ParameterError(f"{where}: segments[{k}].t_start_s = {self.segments[k].t_start_s} s is out "
+                                     f"of order (previous segment starts at {self.segments[k - 1].t_start_s} s)")
         for k, s in enumerate(self.segments):
             for name, v, lo, hi in (("v_ref_V", s.v_ref_V, 0.0, 1000.0),
                                     ("irradiance_W_m2", s.irradiance_W_m2, 0.0, 1500.0),
@@ -81,14 +84,10 @@ class Scenario:
                     raise ParameterError(f"{where}: segments[{k}].{name} = {v} is out of range: allowed {rng}")
             if s.load_ohm is not None and not (math.isfinite(s.load_ohm) and s.load_ohm > 0):
                 raise ParameterError(f"{where}: segments[{k}].load_ohm = {s.load_ohm} must be > 0 ohm")
-            if prev is not None and not s.t_start_s > prev.t_start_s:
-                raise ParameterError(f"{where}: segments[{k}].t_start_s = {s.t_start_s} s is out of order "
-                                     f"(previous segment starts at {prev.t_start_s} s)")
             end = self.segments[k + 1].t_start_s if k + 1 < len(self.segments) else self.t_end_s
             if s.t_start_s + s.ramp_s >= end:
                 raise ParameterError(f"{where}: segments[{k}] (t_start_s = {s.t_start_s}, ramp_s = {s.ramp_s}) "
                                      f"does not end before {end} s")
-            prev = s
 
     def breakpoints(self, key: str, default: float | None = None) -> tuple[list[float], list[float]]:
         """Breakpoints (times [s], values) of one signal: ``v_ref_V``, ``irradiance_W_m2`` or ``load_ohm``.
