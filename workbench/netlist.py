@@ -62,6 +62,7 @@ __all__ = [
     "R_OFF",
     "MUR840_MODEL",
     "IRFP264_MODEL",
+    "IRFP264_NOTES",
 ]
 
 DEVICE_LEVELS = ("ideal", "spice")
@@ -98,14 +99,18 @@ _PWL_I_RANGE = (0.05, 10.0)  # [A] current range the PWL diode construction is c
 #: MUR840 ultrafast rectifier, public SPICE model (DESIGN.md section 2).
 MUR840_MODEL = ".model MUR840 D(IS=664u RS=22m N=4.52 BV=400 IBV=10u CJO=330p VJ=0.75 M=0.333 TT=79.2n)"
 
-#: IRFP264 (250 V, 38 A, R_DS(on) 0.075 ohm max at Vgs = 10 V) as an ngspice VDMOS model.  No
-#: public model of this part was found; the parameters are fitted here to datasheet values
-#: (Vishay/IR datasheet, typical values): V_GS(th) 2-4 V -> Vto = 3.5 V; g_fs 20 S at 23 A ->
-#: Kp = g_fs^2 / (2 I_D) = 8.7 A/V^2; R_DS(on) 0.062 ohm typical at 10 V = channel
-#: 1/(Kp (10 - Vto)) = 17.7 mohm + Rd 39 mohm + Rs 5 mohm; Crss 170 pF and Coss 860 pF at
-#: V_DS = 25 V, Ciss 5200 pF -> Cgs = 5.0 nF, Cgd from Cgdmax 3 nF to Cgdmin 60 pF, body junction
-#: Cjo = 3.9 nF (Vj 0.8 V, M 0.5: 690 pF at 25 V, about 250 pF at 200 V); body diode V_SD about
-#: 1.2 V at 38 A (Is 40 pA, N 1.3, Rb 10 mohm), t_rr a few hundred ns (TT 100 ns); BV 250 V.
+#: How :data:`IRFP264_MODEL` was built (also written into the netlist).  No public model of this part
+#: was found, so the VDMOS parameters are fitted to typical datasheet values (Vishay/IR IRFP264:
+#: 250 V, 38 A, R_DS(on) 0.075 ohm max at V_GS = 10 V).  Measured on the model in ngspice 39:
+#: R_DS(on) 62.1 mohm at 10 A, Coss 850 pF and Crss 180 pF at 25 V, Coss 476 pF at 80 V and
+#: 315 pF at 200 V, body diode 1.30 V at 38 A.
+IRFP264_NOTES = (
+    "IRFP264 as a VDMOS model built from datasheet values (no public model found):",
+    "V_GS(th) 2-4 V -> Vto 3.5 V; g_fs 20 S at 23 A -> Kp = g_fs^2/(2 I_D) = 8.7 A/V^2;",
+    "R_DS(on) 62 mohm at V_GS 10 V = channel 1/(Kp (10 - Vto)) 17.7 mohm + Rd 39 + Rs 5 mohm;",
+    "Ciss 5.2 nF, Coss 860 pF, Crss 170 pF at V_DS 25 V -> Cgs 5 nF, Cgd 2.4 nF..60 pF,",
+    "body junction Cjo 3.8 nF (Vj 0.8 V, m 0.5); body diode V_SD 1.3 V at 38 A, TT 100 ns; BV 250 V.",
+)
 IRFP264_MODEL = (
     ".model IRFP264 VDMOS(nchan Vto=3.5 Kp=8.7 Lambda=0.003 Rd=39m Rs=5m Rg=1 Rds=1e8\n"
     "+ Cgdmax=2.4n Cgdmin=60p a=0.3 Cgs=5n Cjo=3.8n Vj=0.8 m=0.5\n"
@@ -391,7 +396,8 @@ def _switches_and_diodes(plant: Plant, duty: float, T: float, devices: str) -> l
             f"RG1 g1d g1 {_g(R_GATE)}",
             f"RG2 g2d g2 {_g(R_GATE)}",
             f"RG3 g3d g3 {_g(R_GATE)}",
-            "* MOSFETs: IRFP264 (VDMOS model built from datasheet values, body diode included)",
+            "* MOSFETs with body diodes:",
+            *(f"* {line}" for line in IRFP264_NOTES),
             IRFP264_MODEL,
             "M1 s g1 0 IRFP264",
             "M2 a g2 0 IRFP264",
