@@ -162,7 +162,7 @@ def test_small_switch_capacitance_matches_the_averaged_model_closely(plant, nomi
     res = run_transient(netlist(plant.with_converter(c_oss=10e-12), **NOMINAL, t_end=0.025, x0=x0))
     assert res.mean("v_out") == pytest.approx(v_out, rel=2e-3)
     assert res.mean("v_pv") == pytest.approx(v_pv, rel=2e-3)
-    assert res.mean("i_L1") == pytest.approx(x0[1], rel=5e-3)
+    assert res.mean("i_L1") == pytest.approx(x0[1], rel=0.01)  # a 220 Hz swing remains in 25 ms
     bias = nominal_run[0].mean("v_out") / res.mean("v_out") - 1.0
     assert 0.002 < bias < 0.008
 
