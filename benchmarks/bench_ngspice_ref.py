@@ -10,7 +10,13 @@ The netlist is the ``ideal`` device level of :func:`workbench.netlist.netlist` (
 PWL diodes and resistive switches) with the switch output capacitance lowered to
 :data:`C_OSS_REFERENCE` = 10 pF.  The plant file's 1 nF (needed by the MUR840/VDMOS level, not by
 this one) is not in the switched model and biases the comparison: at the nominal point it raises
-the average v_out by 0.47 % and i_L1 by 1.9 % and lowers the v_out ripple by 14 %.
+the average v_out by 0.45 % and i_L1 by 1.6 % (0.3 s, steady) and changes the v_out ripple.
+
+Ripple: ngspice's raw points include nanosecond current spikes when a diode turns on (the switch
+capacitance discharging into it while the time step catches up, within reltol 1e-3), which the Co
+ESR turns into v_out spikes of 0.02-0.04 V.  Measure peak-to-peak values on
+``result.resample(T_sw / 200)``: at the nominal point that gives 0.118 V for v_out, the value the
+circuit has without the spikes (0.117 V by hand), where the raw points give 0.15 V.
 """
 
 from __future__ import annotations
@@ -96,9 +102,10 @@ def main(argv: list[str] | None = None) -> int:
           f"c_oss = {C_OSS_REFERENCE:g} F")
     print(f"  wall time {wall:.2f} s ({wall / t_end:.1f} s per simulated second), "
           f"{res.t.size} time points, raw file read in {res.parse_s:.2f} s")
-    print("  last 20 %:  mean          p-p (window)  p-p (per period)")
+    grid = res.resample(t_sw / 200)  # leaves out the ns spikes of diode turn-on
+    print("  last 20 %:  mean          p-p (window)  p-p (per period, on a T_sw/200 grid)")
     for name in ("v_out", "v_pv", "i_L1", "i_L2", "v_C1", "v_Cin", "v_Co"):
-        print(f"  {name:6s} {res.mean(name):12.5f} {res.ripple(name):12.5f} {res.ripple(name, period=t_sw):12.5f}")
+        print(f"  {name:6s} {res.mean(name):12.5f} {grid.ripple(name):12.5f} {grid.ripple(name, period=t_sw):12.5f}")
     return 0
 
 

@@ -122,6 +122,15 @@ def test_result_averages_and_ripple_on_a_known_waveform():
     assert res.ripple("y", last=0.2, period=t_sw) == pytest.approx(1.0, abs=0.005)
     with pytest.raises(KeyError, match="v_Cin"):
         res.states
+    # a 2 ns spike is in the raw points' peak-to-peak, not on a T_sw / 200 grid
+    ts = np.sort(np.r_[t, 9.00001e-3, 9.00002e-3, 9.00003e-3])
+    ys = np.interp(ts, t, y) + np.where((ts > 9.00001e-3) & (ts < 9.00003e-3), 0.5, 0.0)
+    spiky = TransientResult(ts, {"y": ys}, {"y": "v(y)"}, wall_s=0.0)
+    assert spiky.ripple("y", period=t_sw) > res.ripple("y", period=t_sw)
+    grid = spiky.resample(t_sw / 200)
+    assert np.allclose(np.diff(grid.t), t_sw / 200) and grid.t[-1] == pytest.approx(0.01)
+    clean = res.resample(t_sw / 200).ripple("y", period=t_sw)
+    assert grid.ripple("y", period=t_sw) == pytest.approx(clean, abs=1e-9)
 
 
 # ---------------------------------------------------------------- ngspice runs

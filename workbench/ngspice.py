@@ -19,6 +19,7 @@ the workbench's piecewise-linear diode.
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import shutil
@@ -202,6 +203,23 @@ class TransientResult:
             raise KeyError(f"the run did not record the state vector(s) {', '.join(missing)}")
         return np.column_stack([self.signals[s] for s in STATE_NAMES])
 
+    def resample(self, dt: float) -> "TransientResult":
+        """The waveforms linearly interpolated onto the uniform grid ``k dt`` inside the run.
+
+        On a grid of ``T_sw / n`` the peak-to-peak values leave out the nanosecond current spikes
+        of the diode turn-on (the ``c_oss`` discharging into the diode while ngspice's step catches
+        up, within ``reltol``), which the Co ESR turns into v_out spikes of 0.02-0.04 V at the
+        nominal point: 15-30 % of the 0.12 V ripple the circuit has without them.
+        """
+        dt = check_positive("dt", dt, "s")
+        k0, k1 = math.ceil(self.t[0] / dt - 1e-9), math.floor(self.t[-1] / dt + 1e-9)
+        if k1 - k0 < 1:
+            raise ParameterError(f"dt = {dt:g} s leaves fewer than two points in the run")
+        t = np.arange(k0, k1 + 1) * dt
+        t = np.clip(t, self.t[0], self.t[-1])
+        signals = {n: np.interp(t, self.t, y) for n, y in self.signals.items()}
+        return TransientResult(t, signals, dict(self.expressions), self.wall_s, self.parse_s, self.log)
+
     def window(self, last: float = 0.2) -> np.ndarray:
         """Boolean mask of the points in the last fraction ``last`` of the run."""
         check_range("last", last, 0.0, 1.0, low_inclusive=False)
@@ -221,7 +239,8 @@ class TransientResult:
 
         With ``period`` [s] (the switching period) it is the mean of the peak-to-peak values of the
         whole periods in the window (counted from t = 0), which leaves out a slow drift or a
-        low-frequency oscillation that the plain peak-to-peak includes.
+        low-frequency oscillation that the plain peak-to-peak includes.  Take it on
+        :meth:`resample` ``(T_sw / 200)`` to leave out the nanosecond spikes of diode turn-on.
         """
         m = self.window(last)
         t, y = self.t[m], self[name][m]
