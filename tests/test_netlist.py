@@ -266,6 +266,8 @@ def test_timeout_and_rejected_netlist(plant):
         run_transient(text, timeout_s=0.3)
     with pytest.raises(ParameterError, match="rejected"):
         run_transient(text.replace("XD1 s c DPWL", "XD1 s c NOSUCHSUBCKT"), timeout_s=30)
+    with pytest.raises(ParameterError, match=r"\.save line"):
+        run_transient(netlist(plant, **NOMINAL, t_end=1e-4), vectors=("v(xl1)",))
     with pytest.raises(ParameterError, match=".control"):
         run_transient(text.replace(".end\n", ".control\nrun\n.endc\n.end\n"))
 

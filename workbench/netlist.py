@@ -269,6 +269,15 @@ def netlist(plant: Plant, *, duty: float, irradiance: float, temperature_C: floa
         Vectors for the ``.save`` line (node voltages ``v(node)`` and branch currents ``i(L1)``);
         an empty sequence saves everything.
 
+    Notes
+    -----
+    The plant's switch output capacitance (1 nF for the paper's converter) is not in the
+    workbench's switched model and delays every commutation by about 100 ns: at the nominal point
+    it raises the average v_out by 0.45 % and i_L1 by 1.6 %.  For comparisons with
+    :mod:`workbench.switched` use ``plant.with_converter(c_oss=10e-12)``, which converges here as
+    well (also 1 pF did, from discharged capacitors and in discontinuous conduction) and agrees
+    with the averaged steady state to 0.02 %.
+
     Returns
     -------
     str

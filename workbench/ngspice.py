@@ -349,6 +349,10 @@ def _check_log(log: str, raw: RawData | None):
     bad = _first_matching(log, _DIVERGED)
     if bad is not None:
         raise SimulationDiverged(f"ngspice did not converge: {_context(log, bad)}")
+    missing = _first_matching(log, ("is not available", "no such vector"))
+    if missing is not None:
+        raise ParameterError(f"ngspice has no such vector ({missing}); vectors must be saved by the "
+                             "netlist's .save line: pass them in netlist(..., save=...)")
     rejected = _first_matching(log, _REJECTED)
     if rejected is not None:
         raise ParameterError(f"ngspice rejected the netlist: {_context(log, rejected)}")
