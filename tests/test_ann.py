@@ -1,0 +1,317 @@
+"""The ANN controller: three consistent forms, weights file, training, controller, margins."""
+
+import json
+import math
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from workbench.ann import (AnnArchitecture, AnnController, AnnWeights, FastAnn, casadi_function, forward,
+                           load_weights, random_weights, save_weights)
+from workbench.control_interface import Measurement
+from workbench.errors import DatasetMismatch, ModelFileError, ParameterError
+
+MEAN = [220.0, 200.0, 34.0, 20.0]
+SCALE = [45.0, 70.0, 3.0, 60.0]
+
+
+@pytest.fixture(scope="module")
+def weights():
+    return random_weights(AnnArchitecture(hidden=(12, 9), d_min=0.05, d_max=0.8), seed=3,
+                          input_mean=MEAN, input_scale=SCALE, gain=4.0)
+
+
+def _inputs(n, seed=0):
+    rng = np.random.default_rng(seed)
+    s = rng.normal([220.0, 200.0, 34.0], [60.0, 90.0, 6.0], (n, 3))
+    return s, np.column_stack([s, s[:, 0] - s[:, 1]])
+
+
+def _measurement(t=0.0, v_ref=250.0, v_out=240.0, v_pv=36.0):
+    return Measurement(t_s=t, v_ref_V=v_ref, v_out_V=v_out, v_pv_V=v_pv, i_L1_A=5.0, i_L2_A=1.0, i_L3_A=1.0,
+                       v_C1_V=80.0, v_Cin_V=v_pv, v_Co_V=v_out, irradiance_W_m2=1000.0, duty_applied=0.5)
+
+
+# --- three forms ------------------------------------------------------------------------------
+
+def test_three_forms_agree(weights):
+    torch = pytest.importorskip("torch")
+    from workbench.ann_train import torch_module
+
+    sig, X = _inputs(2000)
+    d_np = forward(weights, X)
+    fast = FastAnn(weights)
+    d_fast = np.array([fast(*s) for s in sig])
+    d_ca = np.array(casadi_function(weights)(X.T)).ravel()
+    d_ca_sig = np.array(casadi_function(weights, signals=True)(sig.T)).ravel()
+    with torch.no_grad():
+        d_t = torch_module(weights)(torch.as_tensor(X, dtype=torch.float64)).numpy()
+    for other in (d_fast, d_ca, d_ca_sig, d_t):
+        np.testing.assert_allclose(other, d_np, rtol=0, atol=1e-9)
+    assert np.ptp(d_np) > 0.05  # the check is not on a constant
+
+
+def test_output_stays_in_duty_range(weights):
+    fast = FastAnn(weights)
+    rng = np.random.default_rng(1)
+    extreme = rng.choice([-1e6, -1e3, 0.0, 1e3, 1e6], (500, 3)) * rng.uniform(0.5, 2, (500, 3))
+    for s in extreme:
+        assert 0.05 <= fast(*s) <= 0.8
+    d = forward(weights, np.column_stack([extreme, extreme[:, 0] - extreme[:, 1]]))
+    assert np.all((d >= 0.05) & (d <= 0.8))
+
+
+def test_nan_input_raises(weights):
+    fast = FastAnn(weights)
+    with pytest.raises(ParameterError, match="finite"):
+        fast(250.0, math.nan, 36.0)
+    with pytest.raises(ParameterError, match="finite"):
+        fast(math.inf, 240.0, 36.0)
+    with pytest.raises(ParameterError, match="3 signals"):
+        fast(250.0, 240.0)
+
+
+def test_casadi_jacobian_matches_finite_differences(weights):
+    f = casadi_function(weights, signals=True)
+    y = ca.SX.sym("y", 3)
+    J = ca.Function("J", [y], [ca.jacobian(f(y), y)])
+    fast = FastAnn(weights)
+    sig, _ = _inputs(20, seed=5)
+    for s in sig:
+        Jc = np.array(J(s)).ravel()
+        h = np.full(3, 1e-3)  # [V]
+        fd = [(fast(*(s + h[i] * np.eye(3)[i])) - fast(*(s - h[i] * np.eye(3)[i]))) / (2 * h[i]) for i in range(3)]
+        np.testing.assert_allclose(Jc, fd, rtol=1e-6, atol=1e-11)
+
+
+def test_jacobian_hand_checked_single_neurons():
+    # one neuron per hidden layer: d = lo + span s(w3 s(w2 s(w1.u + b1) + b2) + b3), by the chain rule
+    arch = AnnArchitecture(hidden=(1, 1), d_min=0.0, d_max=0.8)
+    w1, b1, w2, b2, w3, b3 = np.array([[0.3, -0.7, 0.2, 0.5]]), 0.1, 1.5, -0.4, -2.0, 0.3
+    layers = ((w1, [b1]), ([[w2]], [b2]), ([[w3]], [b3]))
+    w = AnnWeights(arch, MEAN, SCALE, layers)
+    s = lambda a: 1 / (1 + math.exp(-a))  # noqa: E731
+    vr, vo, vp = 250.0, 230.0, 35.0
+    u = (np.array([vr, vo, vp, vr - vo]) - MEAN) / SCALE
+    a1 = float(w1[0] @ u) + b1
+    a2 = w2 * s(a1) + b2
+    a3 = w3 * s(a2) + b3
+    chain = 0.8 * s(a3) * (1 - s(a3)) * w3 * s(a2) * (1 - s(a2)) * w2 * s(a1) * (1 - s(a1))
+    du = w1[0] / SCALE                                            # d a1 / d (v_ref, v_out, v_pv, e)
+    expect = chain * np.array([du[0] + du[3], du[1] - du[3], du[2]])
+    from workbench.ann_analysis import ann_sensitivities
+
+    J = np.array(ann_sensitivities(w)([vr, vo, vp])).ravel()
+    np.testing.assert_allclose(J, expect, rtol=1e-12)
+    assert FastAnn(w)(vr, vo, vp) == pytest.approx(0.8 * s(a3), abs=1e-15)
+
+
+# --- weights file -----------------------------------------------------------------------------
+
+def test_weights_round_trip_without_pickle(weights, tmp_path):
+    w = AnnWeights(weights.architecture, weights.input_mean, weights.input_scale, weights.layers,
+                   {"note": "test", "mse": 1.25e-5})
+    p = save_weights(w, tmp_path / "w.json")
+    doc = json.loads(p.read_text())  # plain JSON
+    assert doc["format"] == "workbench-ann" and len(doc["sha256"]) == 64
+    back = load_weights(p, expect=w.architecture)
+    assert back.architecture == w.architecture and back.meta == w.meta
+    for (W, b), (W2, b2) in zip(w.layers, back.layers):
+        assert np.array_equal(W, W2) and np.array_equal(b, b2)
+    assert np.array_equal(back.input_mean, w.input_mean) and np.array_equal(back.input_scale, w.input_scale)
+    assert back.sha256() == w.sha256()
+
+
+def test_tampered_weights_fail_checksum(weights, tmp_path):
+    p = save_weights(weights, tmp_path / "w.json")
+    doc = json.loads(p.read_text())
+    doc["payload"]["layers"][0]["b"][0] += 1e-12
+    p.write_text(json.dumps(doc))
+    with pytest.raises(DatasetMismatch, match="SHA-256"):
+        load_weights(p)
+
+
+def test_bad_weights_files(weights, tmp_path):
+    with pytest.raises(ModelFileError, match="does not exist"):
+        load_weights(tmp_path / "missing.json")
+    (tmp_path / "junk.json").write_text("{not json")
+    with pytest.raises(ModelFileError, match="JSON"):
+        load_weights(tmp_path / "junk.json")
+    p = save_weights(weights, tmp_path / "w.json")
+    with pytest.raises(DatasetMismatch, match="architecture"):
+        load_weights(p, expect=AnnArchitecture(hidden=(16, 16), d_min=0.05, d_max=0.8))
+    # a consistent checksum over a payload whose shapes contradict its architecture
+    doc = json.loads(p.read_text())
+    doc["payload"]["architecture"]["hidden"] = [12, 10]
+    from workbench.ann import _digest
+
+    doc["sha256"] = _digest(doc["payload"])
+    p.write_text(json.dumps(doc))
+    with pytest.raises(DatasetMismatch, match="layer"):
+        load_weights(p)
+    doc["version"] = 99
+    p.write_text(json.dumps(doc))
+    with pytest.raises(DatasetMismatch, match="version"):
+        load_weights(p)
+
+
+def test_bad_architecture():
+    with pytest.raises(ParameterError, match="hidden"):
+        AnnArchitecture(hidden=())
+    with pytest.raises(ParameterError, match="inputs"):
+        AnnArchitecture(inputs=("v_ref", "bogus"))
+    with pytest.raises(ParameterError, match="duty range"):
+        AnnArchitecture(d_min=0.5, d_max=0.4)
+
+
+# --- training ---------------------------------------------------------------------------------
+
+def _tiny_data(seed=0):
+    from workbench.ann_train import TrainingData
+
+    rng = np.random.default_rng(seed)
+
+    def part(n):
+        vr = rng.uniform(150, 300, n)
+        vo = vr + rng.normal(0, 15, n)
+        vp = rng.uniform(30, 38, n)
+        y = np.clip(1 - 0.9 * np.sqrt(vp / vr) + 0.002 * (vr - vo), 0.0, 0.8)
+        return np.column_stack([vr, vo, vp, vr - vo]), y
+
+    return TrainingData(*part(1500), *part(400), *part(400))
+
+
+def test_training_repeatable_and_reduces_mse(tmp_path):
+    pytest.importorskip("torch")
+    from workbench.ann_train import TrainConfig, mse, train
+
+    data = _tiny_data()
+    cfg = TrainConfig(hidden=(6, 6), epochs=12, batch_size=64, lr=1e-2, seed=7)
+    a = train(data, cfg, progress=False)
+    b = train(data, cfg, progress=False)
+    for (W, bb), (W2, bb2) in zip(a.weights.layers, b.weights.layers):
+        assert np.array_equal(W, W2) and np.array_equal(bb, bb2)
+    assert a.val_mse == b.val_mse
+    assert a.val_mse[-1] < 0.3 * a.val_mse[0]
+    assert mse(a.weights, data.X_val, data.y_val) == pytest.approx(a.best_val_mse, rel=1e-6)
+    c = train(data, TrainConfig(hidden=(6, 6), epochs=12, batch_size=64, lr=1e-2, seed=8), progress=False)
+    assert not np.array_equal(a.weights.layers[0][0], c.weights.layers[0][0])
+
+
+def test_training_resumes_bit_identically(tmp_path):
+    pytest.importorskip("torch")
+    from workbench.ann_train import TrainConfig, train
+
+    data = _tiny_data(1)
+    cfg = TrainConfig(hidden=(5, 5), epochs=8, batch_size=128, seed=2)
+    full = train(data, cfg, progress=False)
+    ck = tmp_path / "ck.npz"
+    part = train(data, cfg, checkpoint=ck, progress=False, stop_after=3)
+    assert len(part.val_mse) == 3 and ck.exists()
+    rest = train(data, cfg, checkpoint=ck, progress=False)
+    assert rest.resumed_from == 3 and rest.val_mse == full.val_mse
+    for (W, b), (W2, b2) in zip(full.weights.layers, rest.weights.layers):
+        assert np.array_equal(W, W2) and np.array_equal(b, b2)
+
+
+def test_selection_reports_test_once():
+    pytest.importorskip("torch")
+    from workbench.ann_train import TrainConfig, select_architecture
+
+    data = _tiny_data(2)
+    sel = select_architecture(data, [(3, 3), (8, 8)], TrainConfig(epochs=6, batch_size=128), progress=False)
+    assert sel.chosen in ("3x3", "8x8") and set(sel.runs) == {"3x3", "8x8"}
+    assert sel.test_mse > 0 and sel.val_mse == pytest.approx(sel.result.best_val_mse, rel=1e-6)
+
+
+def test_dataset_mismatch_shapes():
+    from workbench.ann_train import TrainingData
+
+    X = np.zeros((10, 4))
+    with pytest.raises(DatasetMismatch, match="train"):
+        TrainingData(X[:, :3], np.zeros(10), X, np.zeros(10), X, np.zeros(10))
+    with pytest.raises(DatasetMismatch, match="non-finite"):
+        TrainingData(X, np.full(10, np.nan), X, np.zeros(10), X, np.zeros(10))
+
+
+# --- controller -------------------------------------------------------------------------------
+
+def test_controller_interface_and_integrator(weights):
+    from workbench.control_interface import Controller
+
+    c = AnnController(weights, d_min=0.05, d_max=0.8)
+    assert isinstance(c, Controller)
+    m = _measurement()
+    c.reset(m, 0.0)
+    assert c.step(m) == pytest.approx(FastAnn(weights)(250.0, 240.0, 36.0), abs=1e-15)
+    with pytest.raises(ParameterError, match="t = 0.1"):
+        c.step(_measurement(t=0.1, v_ref=math.nan))
+    ci = AnnController(weights, d_min=0.05, d_max=0.8, ki=2.0, z_max=0.01, e_band=20.0)
+    ci.reset(m, 0.0)
+    base = FastAnn(weights)(250.0, 240.0, 36.0)
+    for k in range(1, 4):
+        ci.step(_measurement(t=k * 1e-3))
+    assert ci.integrator == pytest.approx(0.01)  # 2 /(V s) * 10 V * 1 ms per step, clipped at z_max
+    assert ci.step(_measurement(t=4e-3)) == pytest.approx(min(base + 0.01, 0.8))
+    ci.reset(m, 0.0)
+    ci.step(_measurement(t=1e-3, v_out=200.0))  # |e| = 50 V > e_band: no integration
+    assert ci.integrator == 0.0
+
+
+def test_closed_loop_smoke(plant, weights):
+    switched = pytest.importorskip("workbench.switched")
+    c = AnnController(weights, d_min=plant.converter.d_min, d_max=plant.converter.d_max)
+    res = switched.simulate(plant, c, t_end=0.01, irradiance=1000.0, v_ref=250.0, record_raw=False)
+    p = res.period
+    assert np.all(np.isfinite(p.v_out)) and p.t_s.size >= 299
+    assert np.all((p.duty >= plant.converter.d_min) & (p.duty <= plant.converter.d_max))
+    assert np.ptp(p.duty[1:]) > 0  # the network reacts to the measurements
+
+
+def test_committed_weights_controller(plant):
+    from workbench.ann import DEFAULT_WEIGHTS, repo_root, trained_ann
+
+    if not (repo_root() / DEFAULT_WEIGHTS).exists():
+        pytest.skip("no committed weights yet")
+    c = trained_ann(plant)
+    c.reset(_measurement(), 0.0)
+    assert plant.converter.d_min <= c.step(_measurement()) <= plant.converter.d_max
+
+
+def test_registry_names():
+    from workbench.registry import CONTROLLERS
+
+    if "ann" not in CONTROLLERS:
+        pytest.skip("registry entry not added yet")
+    assert CONTROLLERS["ann"][0] == "workbench.ann:trained_ann"
+    assert CONTROLLERS["ann-improved"][0] == "workbench.ann:improved_ann"
+
+
+# --- margins ----------------------------------------------------------------------------------
+
+def test_ann_margins_match_static_gain_loop(plant, weights):
+    import control
+
+    from workbench.ann_analysis import ann_equilibrium, ann_margin_table, ann_sensitivities
+    from workbench.linear import linearise
+    from workbench.margins import loop_margins
+
+    c = AnnController(weights, d_min=plant.converter.d_min, d_max=plant.converter.d_max)
+    eq = ann_equilibrium(plant, c, 1000.0, 250.0)
+    if not eq.exists:
+        pytest.skip("random network has no equilibrium at the nominal point")
+    # the equilibrium: the network's duty at the steady state it produces is that duty
+    assert FastAnn(weights)(250.0, eq.v_out_V, eq.v_pv_V) == pytest.approx(eq.duty, abs=1e-9)
+    table, skipped = ann_margin_table(plant, c, [eq])
+    assert not skipped
+    J = np.array(ann_sensitivities(weights)([250.0, eq.v_out_V, eq.v_pv_V])).ravel()
+    dt = 1 / plant.converter.f_sw
+    m = loop_margins(linearise(plant, 1000.0, eq.v_out_V), control.tf([-J[1]], [1], dt),
+                     control.tf([J[2]], [1], dt), f_sw_hz=plant.converter.f_sw)
+    got = table.rows[0].margins
+    assert got.stable == m.stable
+    assert got.spectral_radius == pytest.approx(m.spectral_radius, rel=1e-9)
+    if math.isfinite(m.gm_db):
+        assert got.gm_db == pytest.approx(m.gm_db, rel=1e-9)

@@ -1,0 +1,240 @@
+"""Steady state and stability margins of the ANN controller over the operating envelope.
+
+A static network ``d = f(v_ref, v_out, v_pv)`` has no integrator, so its closed loop settles where
+the network's duty equals the plant's steady duty, not necessarily at ``v_out = v_ref``.  On the
+averaged model that equilibrium solves the scalar equation
+
+    g(d) = f(v_ref, v_out(d), v_pv(d)) - d = 0
+
+with ``v_out(d), v_pv(d)`` the steady state at duty ``d`` on the stable branch (PV voltage right
+of the maximum-power point, :func:`workbench.operating.steady_state_at_duty`).  A root where ``g``
+falls through zero is a statically stable equilibrium; its ``v_ref - v_out`` is the steady-state
+error the network leaves (:func:`ann_equilibrium`).  When ``g`` stays positive up to the maximum-
+power duty, the network asks for more than the module delivers and the loop has no equilibrium on
+the stable branch: the PV voltage collapses.
+
+For margins the network is linearised there by its CasADi Jacobian: ``delta d = f_vout delta
+v_out + f_vpv delta v_pv``, i.e. the controller channels of :mod:`workbench.margins`
+``C_e = -f_vout`` (from ``e = v_ref - v_out``) and ``C_pv = f_vpv`` (static gains; plus the residual
+integrator ``ki dt z/(z-1)`` of the improved variant), and the loop is closed with the averaged
+plant linearised at the same equilibrium, broken at the duty input with the exact sampling, ZOH and
+one-period delay (:func:`ann_margin_table`, the same table as the PID's).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import control
+import numpy as np
+from scipy import optimize
+
+from .ann import AnnController, AnnWeights, casadi_function
+from .errors import InfeasibleOperatingPoint, ParameterError
+from .linear import linearise
+from .margins import EnvelopePoint, MarginTable, margin_table
+from .operating import max_output, operating_point, steady_state_at_duty
+from .plant import Plant
+
+__all__ = ["AnnEquilibrium", "ann_equilibrium", "ann_sensitivities", "ann_loop_channels",
+           "ann_envelope", "ann_margin_table"]
+
+
+@dataclass(frozen=True)
+class AnnEquilibrium:
+    """Closed-loop steady state of the network on the averaged model at one operating point.
+
+    Attributes
+    ----------
+    irradiance_W_m2, v_ref_V, R_load_ohm : float
+        The operating point requested [W/m2, V, ohm].
+    exists : bool
+        Whether a statically stable equilibrium exists on the stable branch.
+    duty : float
+        Equilibrium duty [-] (NaN when none).
+    v_out_V, v_pv_V : float
+        Equilibrium output and PV voltages [V] (NaN when none).
+    error_V : float
+        Steady-state error ``v_ref - v_out`` [V] (NaN when none).
+    reference_feasible : bool
+        Whether the plant can reach ``v_ref`` at all (else the best the net can do is the maximum).
+    v_out_max_V : float
+        Highest output voltage the plant can hold here [V].
+    note : str
+        Why no equilibrium exists, if so.
+    """
+
+    irradiance_W_m2: float
+    v_ref_V: float
+    R_load_ohm: float
+    exists: bool
+    duty: float
+    v_out_V: float
+    v_pv_V: float
+    error_V: float
+    reference_feasible: bool
+    v_out_max_V: float
+    note: str = ""
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def ann_equilibrium(plant: Plant, controller, irradiance: float, v_ref: float, *,
+                    R_load: float | None = None, temperature_C: float | None = None,
+                    n_scan: int = 40) -> AnnEquilibrium:
+    """Where the network's closed loop settles on the averaged model (module docstring).
+
+    Parameters
+    ----------
+    plant : Plant
+    controller : AnnController or AnnWeights
+        The network (weights: the paper's controller without integrator).  With a residual
+        integrator (``ki > 0``) the loop settles on ``v_out = v_ref`` when the integrator's
+        authority ``z_max`` covers the network's duty error there; otherwise the integrator sits
+        at its limit ``+-z_max`` (power-limited references: ``+z_max``) and the equilibrium of
+        ``f + z - d = 0`` is solved as without integrator.
+    irradiance : float
+        [W/m2], > 0.
+    v_ref : float
+        Output reference [V].
+    R_load, temperature_C : float, optional
+        Load [ohm] and cell temperature [degC]; default the plant's.
+    n_scan : int
+        Duty values scanned for sign changes of ``g`` before Brent's method refines one.
+    """
+    from .ann import FastAnn
+
+    if not (irradiance > 0 and v_ref > 0):
+        raise ParameterError(f"need irradiance > 0 W/m2 and v_ref > 0 V, got {irradiance}, {v_ref}")
+    T = plant.load.temperature_C if temperature_C is None else float(temperature_C)
+    R = plant.load.R_load if R_load is None else float(R_load)
+    weights = controller.weights if isinstance(controller, AnnController) else controller
+    net = FastAnn(weights)
+    mx = max_output(plant, irradiance, T, R)
+    feasible_ref = mx.v_out_V >= v_ref
+    base = dict(irradiance_W_m2=float(irradiance), v_ref_V=float(v_ref), R_load_ohm=R,
+                reference_feasible=bool(feasible_ref), v_out_max_V=float(mx.v_out_V))
+    z = 0.0
+    if isinstance(controller, AnnController) and controller.ki > 0:
+        op = operating_point(plant, irradiance, v_ref, T, R)
+        if op.feasible:
+            z = op.duty - net(v_ref, op.v_out_V, op.v_pv_V)
+            if abs(z) <= controller.z_max:
+                return AnnEquilibrium(exists=True, duty=op.duty, v_out_V=op.v_out_V, v_pv_V=op.v_pv_V,
+                                      error_V=v_ref - op.v_out_V, note=f"integrator at {z:+.4f}", **base)
+        z = math.copysign(controller.z_max, z if op.feasible else 1.0)
+    d_lo = plant.converter.d_min
+    d_hi = min(mx.duty, plant.converter.d_max)
+
+    def state(d):
+        _, v_pv, v_out = steady_state_at_duty(plant, d, irradiance, T, R)
+        return v_out, v_pv
+
+    def g(d):
+        v_out, v_pv = state(d)
+        return min(max(net(v_ref, v_out, v_pv) + z, plant.converter.d_min), plant.converter.d_max) - d
+
+    ds = np.linspace(d_lo, d_hi * (1 - 1e-9), n_scan)
+    gs = np.array([g(d) for d in ds])
+    falls = np.flatnonzero((gs[:-1] > 0) & (gs[1:] <= 0))
+    note = "" if z == 0.0 else f"integrator at its limit {z:+.4f}"
+    if gs[0] <= 0:  # the net asks for less than d_min already: the modulator's limit holds it
+        v_out, v_pv = state(d_lo)
+        return AnnEquilibrium(exists=True, duty=d_lo, v_out_V=v_out, v_pv_V=v_pv, error_V=v_ref - v_out,
+                              note=(note + "; " if note else "") + "duty at d_min", **base)
+    if falls.size == 0:
+        nan = math.nan
+        return AnnEquilibrium(exists=False, duty=nan, v_out_V=nan, v_pv_V=nan, error_V=nan,
+                              note="the network asks for more than the maximum-power duty: PV-voltage collapse",
+                              **base)
+    i = int(falls[0])
+    d = optimize.brentq(g, ds[i], ds[i + 1], xtol=1e-13, rtol=1e-12)
+    v_out, v_pv = state(d)
+    return AnnEquilibrium(exists=True, duty=float(d), v_out_V=float(v_out), v_pv_V=float(v_pv),
+                          error_V=float(v_ref - v_out), note=note, **base)
+
+
+def ann_sensitivities(weights: AnnWeights) -> ca.Function:
+    """CasADi Function ``J(v_ref, v_out, v_pv) -> (d/dv_ref, d/dv_out, d/dv_pv)`` of the duty [1/V]."""
+    f = casadi_function(weights, signals=True)
+    y = ca.SX.sym("y", f.size1_in(0))
+    return ca.Function("ann_jac", [y], [ca.jacobian(f(y), y)], ["signals"], ["jacobian"])
+
+
+def ann_loop_channels(jac: ca.Function, v_ref: float, v_out: float, v_pv: float, dt: float, *,
+                      ki: float = 0.0):
+    """The linearised network as the two channels of :mod:`workbench.margins`.
+
+    Returns
+    -------
+    c_e, c_pv : control.TransferFunction
+        Discrete (``dt`` [s]): ``C_e = -df/dv_out (+ ki dt z/(z-1))`` [1/V] and ``C_pv = df/dv_pv`` [1/V].
+    """
+    J = np.array(jac([v_ref, v_out, v_pv])).ravel()
+    c_e = control.tf([-J[1]], [1.0], dt)
+    if ki > 0:
+        c_e = c_e + control.tf([ki * dt, 0.0], [1.0, -1.0], dt)
+    return c_e, control.tf([J[2]], [1.0], dt)
+
+
+def ann_envelope(plant: Plant, controller, irradiances=None, v_refs=None, load_factors=None,
+                 *, progress=None) -> list[AnnEquilibrium]:
+    """:func:`ann_equilibrium` over an irradiance x Vref x load grid (defaults as
+    :func:`workbench.margins.envelope_grid`)."""
+    env = plant.load
+    G = np.linspace(env.irradiance_min, env.irradiance_max, 5) if irradiances is None else irradiances
+    V = np.linspace(env.v_ref_min, env.v_ref_max, 4) if v_refs is None else v_refs
+    F = sorted({env.load_factor_min, 1.0, env.load_factor_max}) if load_factors is None else load_factors
+    out = []
+    for g in G:
+        for v in V:
+            for f in F:
+                out.append(ann_equilibrium(plant, controller, float(g), float(v), R_load=env.R_load * float(f)))
+                if progress:
+                    progress(len(out), len(G) * len(V) * len(F))
+    return out
+
+
+def ann_margin_table(plant: Plant, controller: AnnController, equilibria) -> tuple[MarginTable, list]:
+    """Margins of the linearised ANN loop at each equilibrium that exists.
+
+    Parameters
+    ----------
+    plant : Plant
+    controller : AnnController
+        Its network and integrator gain ``ki`` are linearised.
+    equilibria : sequence of AnnEquilibrium
+        From :func:`ann_envelope` for the same controller (points without equilibrium are skipped
+        and returned as the second element).
+
+    Returns
+    -------
+    table : MarginTable
+        Rows labelled by the requested (irradiance, v_ref, load); the plant and the network are
+        linearised at the network's equilibrium (``v_out = v_ref - error``).
+    skipped : list of AnnEquilibrium
+        Points without an equilibrium (no loop to analyse).
+    """
+    jac = ann_sensitivities(controller.weights)
+    f_sw = plant.converter.f_sw
+    dt = 1.0 / f_sw
+    points, chans, skipped = [], {}, []
+    for eq in equilibria:
+        if not eq.exists:
+            skipped.append(eq)
+            continue
+        try:
+            lin = linearise(plant, eq.irradiance_W_m2, eq.v_out_V, R_load=eq.R_load_ohm)
+        except InfeasibleOperatingPoint:
+            skipped.append(eq)
+            continue
+        pt = EnvelopePoint(eq.irradiance_W_m2, eq.v_ref_V, eq.R_load_ohm / plant.load.R_load, eq.R_load_ohm, lin)
+        points.append(pt)
+        chans[id(pt)] = ann_loop_channels(jac, eq.v_ref_V, eq.v_out_V, eq.v_pv_V, dt, ki=controller.ki)
+    if not points:
+        raise ParameterError("the ANN has no closed-loop equilibrium at any point of the grid")
+    table = margin_table(points, lambda pt: chans[id(pt)], f_sw_hz=f_sw)
+    return table, skipped
