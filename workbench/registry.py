@@ -14,7 +14,10 @@ from .errors import ParameterError
 __all__ = ["CONTROLLERS", "make_controller", "known_controllers"]
 
 # name -> ("module:factory", one-line description)
-CONTROLLERS: dict[str, tuple[str, str]] = {}
+CONTROLLERS: dict[str, tuple[str, str]] = {
+    "ann": ("workbench.ann:trained_ann", "the paper's ANN (v_ref, v_out, v_pv, e; two sigmoid layers), no integrator"),
+    "ann-improved": ("workbench.ann:improved_ann", "the ANN plus a bounded residual integrator (see reports/ann)"),
+}
 
 
 def known_controllers() -> list[str]:

@@ -1,0 +1,80 @@
+"""Train the paper's ANN duty controller on the optimal-control dataset.
+
+Reads the dataset of the ``default`` plan (``.cache/dataset/default``, regenerated through
+:mod:`workbench.dataset` when missing), trains one network per candidate hidden shape (two sigmoid
+layers, as in the paper; sizes not given there, so chosen here by validation MSE), evaluates the
+chosen one once on the test set and writes:
+
+* ``designs/ann_weights.json`` — the weights file the ``ann`` controller loads;
+* ``reports/ann/training.json``, ``training.md``, ``mse_per_epoch.png`` (the paper's Fig. 4) and
+  ``mse_per_set.png`` (Fig. 5).
+
+Each epoch is checkpointed in ``.cache/ann/`` (atomic ``.npz``): run the script again after an
+interruption and it resumes where it stopped, ending with the same weights.
+
+Run: ``python designs/train_ann.py [--dataset DIR] [--plan default] [--candidates 8x8 16x16 24x24]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from workbench.ann import DEFAULT_WEIGHTS, repo_root, save_weights
+from workbench.ann_train import TrainConfig, select_architecture
+from workbench.ann_workflow import dataset_for_training, finish_weights, write_training_report
+from workbench.cli_ann import parse_hidden
+from workbench.errors import WorkbenchError
+from workbench.plant import load_plant
+
+CANDIDATES = ("8x8", "16x16", "24x24")
+CONFIG = TrainConfig(epochs=200, batch_size=512, lr=3e-3, lr_decay=0.98, patience=25, seed=0, threads=1,
+                     dtype="float32")
+
+
+def run(dataset=None, plan: str = "default", candidates=CANDIDATES, weights_out=None, reports=None,
+        checkpoints=None, plant_name: str = "default", config: TrainConfig = CONFIG) -> dict:
+    root = repo_root()
+    weights_out = Path(weights_out) if weights_out else root / DEFAULT_WEIGHTS
+    reports = Path(reports) if reports else root / "reports" / "ann"
+    checkpoints = Path(checkpoints) if checkpoints else root / ".cache" / "ann"
+    plant = load_plant(plant_name)
+    t0 = time.perf_counter()
+    data = dataset_for_training(plant, dataset, plan=plan)
+    cfg = replace(config, d_min=plant.converter.d_min, d_max=plant.converter.d_max)
+    sel = select_architecture(data, [parse_hidden(c) for c in candidates], cfg, checkpoint_dir=checkpoints)
+    weights = finish_weights(sel, data, plant)
+    save_weights(weights, weights_out)
+    try:
+        shown = weights_out.relative_to(root)
+    except ValueError:
+        shown = weights_out
+    rep = write_training_report(sel, data, reports, weights_path=shown, elapsed_s=time.perf_counter() - t0)
+    sys.stderr.write(f"ann: chose {rep['architecture']}; MSE train {rep['train_mse']:.3e}, validation "
+                     f"{rep['val_mse']:.3e}, test {rep['test_mse']:.3e}; wrote {shown} and {reports}\n")
+    return rep
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dataset", default=None, help="dataset folder (default: the plan's, generated if missing)")
+    ap.add_argument("--plan", default="default", help="dataset plan to regenerate a missing dataset")
+    ap.add_argument("--candidates", nargs="+", default=list(CANDIDATES), help="hidden shapes, e.g. 8x8 16x16")
+    ap.add_argument("--out", default=None, help=f"weights file (default {DEFAULT_WEIGHTS})")
+    ap.add_argument("--reports", default=None, help="report folder (default reports/ann)")
+    ap.add_argument("--checkpoints", default=None, help="checkpoint folder (default .cache/ann)")
+    ap.add_argument("--plant", default="default")
+    args = ap.parse_args(argv)
+    try:
+        run(args.dataset, args.plan, args.candidates, args.out, args.reports, args.checkpoints, args.plant)
+    except WorkbenchError as err:
+        sys.stderr.write(f"train_ann: error: {err}\n")
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,185 @@
+"""Glue of the ANN design: where the dataset comes from, the weights' metadata, the training report.
+
+Used by ``designs/train_ann.py`` and ``workbench train-ann``.  Figures follow the paper: Fig. 4
+(MSE per epoch, training and validation) and Fig. 5 (MSE of the training, validation and test
+sets).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .ann import AnnWeights, repo_root
+from .errors import ModelFileError
+from .io import atomic_savefig, atomic_write_json, atomic_write_text
+
+__all__ = ["default_dataset_dir", "dataset_for_training", "finish_weights", "plot_training_curves",
+           "plot_split_mse", "write_training_report"]
+
+
+def default_dataset_dir(plan: str = "default") -> Path:
+    """Folder of a built-in plan's dataset: ``.cache/dataset/<plan>`` in the repository (ignored by
+    git; the dataset is regenerated bit for bit from its plan)."""
+    return repo_root() / ".cache" / "dataset" / plan
+
+
+def dataset_for_training(plant, path: str | os.PathLike | None = None, *, plan: str = "default",
+                         workers: int | None = None):
+    """The training data of a dataset folder; generated from ``plan`` when ``path`` has none.
+
+    Parameters
+    ----------
+    plant : Plant
+        Only used when the dataset must be generated (the plan names its own plant otherwise).
+    path : path-like, optional
+        Dataset folder; default :func:`default_dataset_dir` of ``plan``.
+    plan : str
+        Built-in plan name or plan file used to regenerate a missing dataset.
+    workers : int, optional
+        Worker processes for the regeneration.
+
+    Returns
+    -------
+    workbench.ann_train.TrainingData
+
+    Raises
+    ------
+    DatasetMismatch
+        The dataset's files do not match its manifest.
+    """
+    from . import dataset as ds
+    from .ann_train import load_training_data
+
+    folder = Path(path) if path is not None else default_dataset_dir(plan)
+    if not ds.dataset_exists(folder):
+        sys.stderr.write(f"ann: no dataset in {folder}; generating plan '{plan}' (workbench dataset)\n")
+        ds.build_dataset(plan, folder, workers=workers)
+    return load_training_data(folder)
+
+
+def finish_weights(selection, data, plant=None, extra: dict | None = None) -> AnnWeights:
+    """The chosen network with its training record in ``meta`` (what the weights file keeps)."""
+    w = selection.weights
+    meta = dict(w.meta)
+    meta.update({"selection": selection.to_dict(), "sizes": data.sizes, "dataset_sha256": data.sha256,
+                 "dataset": data.source,
+                 "mse": {"train": selection.train_mse, "val": selection.val_mse, "test": selection.test_mse}})
+    if plant is not None:
+        meta["plant"] = plant.name
+    if extra:
+        meta.update(extra)
+    return AnnWeights(w.architecture, w.input_mean, w.input_scale, w.layers, meta)
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_training_curves(selection, path) -> Path:
+    """Fig. 4: MSE per epoch (training and validation) of every candidate; the chosen one bold."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for k, (lab, r) in enumerate(selection.runs.items()):
+        chosen = lab == selection.chosen
+        c = colors[k % len(colors)]
+        ep = np.arange(1, len(r.val_mse) + 1)
+        lw, alpha = (2.0, 1.0) if chosen else (1.0, 0.45)
+        ax.semilogy(ep, r.train_mse, "-", color=c, lw=lw, alpha=alpha, label=f"{lab} train")
+        ax.semilogy(ep, r.val_mse, "--", color=c, lw=lw, alpha=alpha, label=f"{lab} validation")
+        if chosen:
+            ax.plot([r.best_epoch], [r.best_val_mse], "o", color=c, ms=7, label=f"best epoch {r.best_epoch}")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("MSE of the duty [-]")
+    ax.set_title(f"MSE per epoch (chosen network {selection.weights.architecture.label})")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    atomic_savefig(fig, path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_split_mse(selection, path) -> Path:
+    """Fig. 5: MSE of the chosen network on the training, validation and test sets."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5, 4))
+    vals = [selection.train_mse, selection.val_mse, selection.test_mse]
+    bars = ax.bar(["training", "validation", "test"], vals, color=["C0", "C1", "C2"])
+    for b, v in zip(bars, vals):
+        ax.text(b.get_x() + b.get_width() / 2, v, f"{v:.2e}\n(RMS {math.sqrt(v):.4f})", ha="center",
+                va="bottom", fontsize=8)
+    ax.set_ylabel("MSE of the duty [-]")
+    ax.set_ylim(0, max(vals) * 1.35)
+    ax.set_title(f"MSE per set, network {selection.weights.architecture.label}")
+    fig.tight_layout()
+    atomic_savefig(fig, path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def write_training_report(selection, data, out_dir, *, weights_path=None, elapsed_s=None) -> dict:
+    """``training.json``, ``training.md``, ``mse_per_epoch.png`` (Fig. 4) and ``mse_per_set.png``
+    (Fig. 5) in ``out_dir``; every number in the Markdown is read from the JSON data."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    d = selection.to_dict()
+    d.update({"dataset": data.source, "dataset_sha256": data.sha256, "sizes": data.sizes,
+              "weights_file": None if weights_path is None else str(weights_path),
+              "weights_sha256": selection.weights.sha256(), "elapsed_s": elapsed_s,
+              "architecture": selection.weights.architecture.label,
+              "n_parameters": selection.weights.architecture.n_parameters,
+              "curves": {lab: {"train_mse": list(r.train_mse), "val_mse": list(r.val_mse)}
+                         for lab, r in selection.runs.items()},
+              "train_config": selection.weights.meta.get("train_config")})
+    atomic_write_json(out / "training.json", d)
+    plot_training_curves(selection, out / "mse_per_epoch.png")
+    plot_split_mse(selection, out / "mse_per_set.png")
+    atomic_write_text(out / "training.md", _training_md(d))
+    return d
+
+
+def _training_md(d: dict) -> str:
+    rows = "\n".join(f"| {lab} | {c['n_parameters']} | {c['best_val_mse']:.3e} | {c['best_epoch']} | "
+                     f"{c['epochs_run']} | {c['stopped']} | {c['elapsed_s']:.1f} |"
+                     for lab, c in d["candidates"].items())
+    s = d["sizes"]
+    cfg = d.get("train_config") or {}
+    el = "" if d.get("elapsed_s") is None else f" Total training time {d['elapsed_s']:.0f} s."
+    return f"""# ANN training (the paper's network)
+
+Dataset `{d['dataset']}` (SHA-256 `{d['dataset_sha256'][:16]}...`): {s['train']} training,
+{s['val']} validation and {s['test']} test samples, split by trajectory.
+Inputs v_ref, v_out, v_pv, e = v_ref - v_out [V]; target the optimal duty; loss MSE (paper eq. 6).
+Adam, batch {cfg.get('batch_size')}, learning rate {cfg.get('lr')} x {cfg.get('lr_decay')}^epoch,
+early stopping after {cfg.get('patience')} epochs without validation improvement, seed {cfg.get('seed')}.{el}
+
+## Model selection (validation MSE)
+
+| hidden layers | parameters | best validation MSE | best epoch | epochs run | stopped | time [s] |
+|---|---:|---:|---:|---:|---|---:|
+{rows}
+
+Rule: {d['rule']}. Chosen: **{d['architecture']}** ({d['n_parameters']} parameters).
+
+## The chosen network (Fig. 5)
+
+| set | MSE | RMS duty error |
+|---|---:|---:|
+| training | {d['train_mse']:.3e} | {math.sqrt(d['train_mse']):.4f} |
+| validation | {d['val_mse']:.3e} | {math.sqrt(d['val_mse']):.4f} |
+| test (evaluated once) | {d['test_mse']:.3e} | {math.sqrt(d['test_mse']):.4f} |
+
+![MSE per epoch](mse_per_epoch.png)
+![MSE per set](mse_per_set.png)
+"""

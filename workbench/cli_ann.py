@@ -1,0 +1,69 @@
+"""CLI sub-command of the ANN controller: ``train-ann``.
+
+``workbench train-ann [--dataset DIR] --out FILE [--hidden 8x8 16x16 ...]`` trains the paper's
+network on a dataset of :mod:`workbench.dataset` (default: the ``default`` plan's folder,
+regenerated when missing), chooses the hidden shape by validation MSE when several are given,
+writes the weights file and prints the train / validation / test MSE.
+"""
+
+from __future__ import annotations
+
+from .cli import emit, plant_from_args
+from .errors import ParameterError
+
+__all__ = ["register", "parse_hidden"]
+
+
+def parse_hidden(text: str) -> tuple:
+    """``"16x16"`` -> ``(16, 16)``."""
+    try:
+        shape = tuple(int(t) for t in text.lower().replace(",", "x").split("x") if t)
+    except ValueError:
+        raise ParameterError(f"--hidden {text!r}: expected sizes such as 16x16") from None
+    if not shape or any(h < 1 for h in shape):
+        raise ParameterError(f"--hidden {text!r}: expected positive sizes such as 16x16")
+    return shape
+
+
+def cmd_train_ann(args) -> None:
+    from dataclasses import replace
+
+    from .ann import save_weights
+    from .ann_train import TrainConfig, select_architecture
+    from .ann_workflow import dataset_for_training, finish_weights
+
+    plant = plant_from_args(args)
+    shapes = [parse_hidden(h) for h in args.hidden]
+    data = dataset_for_training(plant, args.dataset, plan=args.plan)
+    cfg = replace(TrainConfig(), epochs=args.epochs, seed=args.seed, d_min=plant.converter.d_min,
+                  d_max=plant.converter.d_max)
+    sel = select_architecture(data, shapes, cfg, checkpoint_dir=args.checkpoints, progress=not args.quiet)
+    weights = finish_weights(sel, data, plant)
+    save_weights(weights, args.out)
+    d = sel.to_dict()
+    d.update({"out": str(args.out), "dataset": data.source, "dataset_sha256": data.sha256, "sizes": data.sizes})
+    text = (f"wrote {args.out}: network {weights.architecture.label} ({sel.rule})\n"
+            f"  MSE train {sel.train_mse:.3e}  validation {sel.val_mse:.3e}  test {sel.test_mse:.3e} "
+            f"(test RMS duty error {d['test_rms']:.4f})")
+    emit(args, d, text)
+
+
+def register(subparsers, common) -> None:
+    """Add ``train-ann`` to the ``workbench`` parser."""
+    sp = subparsers.add_parser("train-ann", help="train the ANN duty controller on a dataset")
+    common(sp)
+    sp.add_argument("--dataset", default=None, help="dataset folder (default: the default plan's, regenerated if missing)")
+    sp.add_argument("--plan", default="default", help="plan used when the dataset must be generated")
+    sp.add_argument("--out", required=True, help="weights file to write (JSON)")
+    sp.add_argument("--hidden", nargs="+", default=["16x16"], help="hidden shapes to choose from, e.g. 8x8 16x16")
+    sp.add_argument("--epochs", type=int, default=TrainDefaults.epochs, help="largest number of epochs")
+    sp.add_argument("--seed", type=int, default=0, help="seed of the initial weights and minibatch order")
+    sp.add_argument("--checkpoints", default=None, help="folder of per-epoch checkpoints (resume)")
+    sp.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    sp.set_defaults(func=cmd_train_ann)
+
+
+class TrainDefaults:
+    """Defaults shown in ``--help`` without importing torch."""
+
+    epochs = 200
