@@ -136,12 +136,27 @@ def test_ccm_periods_match_reference(plant):
     assert errs[20] < errs[5] / 8  # second order in the sub-step (PV current linear per sub-step)
 
 
-def test_startup_periods_match_reference(plant):
+def test_mismatched_inductors_match_reference(plant):
+    """L3 != L2: the ON -> OFF transition forces i_L2 = i_L3 (flux-conserving projection)."""
+    p = plant.with_converter(L3=2e-3, r_L3=0.08)
+    x0 = steady_state_at_duty(plant, 0.53, 1000.0)[0]  # (the CCM averaged model ignores the jump)
+    x0[4] *= 1.1  # unequal currents at the first edge
+    ref, _ = _reference(p, x0, 0.53, 1000.0, 2)
+    ours = _ours(p, x0, 0.53, 1000.0, 2)
+    assert _rel_err(ours, ref) < 1e-6
+    assert ours[1, 3] != ours[1, 4]  # ON redistributes the currents again
+
+
+@pytest.mark.parametrize("duty", [0.1, 0.53])
+def test_startup_periods_match_reference(plant, duty):
     # from discharged capacitors: D1 and Do start blocked and turn on/off inside the periods
     x0 = np.zeros(6)
-    ref, events = _reference(plant, x0, 0.53, 1000.0, 4)
-    assert events
-    assert _rel_err(_ours(plant, x0, 0.53, 1000.0, 4), ref) < 1e-6
+    ref, events = _reference(plant, x0, duty, 1000.0, 4)
+    kinds = {(name, i) for _t, name, i in events}
+    assert ("off", 1) in kinds  # Do turn-off
+    if duty == 0.1:  # D1 turns off, and on again when the PV voltage exceeds v_C1 + V_F
+        assert ("off_do_blocked", 0) in kinds and ("off_both_blocked", 0) in kinds
+    assert _rel_err(_ours(plant, x0, duty, 1000.0, 4), ref) < 1e-6
 
 
 def test_dcm_periods_match_reference(plant):

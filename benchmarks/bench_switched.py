@@ -1,0 +1,140 @@
+"""Wall time of the switched simulator (our side of the ngspice comparison).
+
+Cases:
+
+(i)  open loop, 0.3 s, 1000 W/m2, D = 0.53, raw output (20 samples per period), from the
+     averaged steady state (the start state of ``bench_ngspice_ref.py``);
+(ii) closed loop, 1.5 s, :class:`~workbench.control_interface.SimplePI` on v_out
+     (kp = 1e-4 1/V, ki = 0.05 1/(V s), clamping anti-windup), start-up from discharged capacitors,
+     v_ref 250 V then 200 V from 0.75 s, the controller called from Python every period.
+
+The JIT compile time is measured in a child process with an empty numba cache (``--no-compile``
+skips it); the cases run after a warm-up in this process and report the best and the median of
+``--repeat`` runs (wall and CPU time; the machine is shared, so the CPU time is the steadier).
+``--ngspice`` also runs the ngspice reference of case (i) (about 20 s) for the speed ratio.
+``--json PATH`` writes the figures.
+
+    python benchmarks/bench_switched.py [--repeat 5] [--ngspice] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from workbench.control_interface import ConstantDuty, SimplePI
+from workbench.io import atomic_write_json
+from workbench.operating import steady_state_at_duty
+from workbench.plant import load_plant
+from workbench.profiles import Profile
+from workbench.switched import simulate
+
+_COMPILE_SNIPPET = """
+import time
+t = time.perf_counter()
+from workbench.plant import load_plant
+from workbench.control_interface import ConstantDuty
+from workbench.switched import simulate, periodic_steady_state
+p = load_plant()
+t1 = time.perf_counter()
+simulate(p, ConstantDuty(0.53), t_end=1e-3, irradiance=1000.0)
+periodic_steady_state(p, 0.53, 1000.0)
+print(t1 - t, time.perf_counter() - t1)
+"""
+
+
+def compile_time() -> tuple[float, float]:
+    """(import + plant load, first simulate + shooting incl. JIT) in a fresh process [s]."""
+    with tempfile.TemporaryDirectory() as d:
+        env = dict(os.environ, NUMBA_CACHE_DIR=d)
+        out = subprocess.run([sys.executable, "-c", _COMPILE_SNIPPET], env=env, check=True,
+                             capture_output=True, text=True).stdout.split()
+    return float(out[0]), float(out[1])
+
+
+def _timed(fn, repeat):
+    wall, cpu, res = [], [], None
+    for _ in range(repeat):
+        t0, c0 = time.perf_counter(), time.process_time()
+        res = fn()
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return {"wall_min_s": min(wall), "wall_median_s": statistics.median(wall),
+            "cpu_min_s": min(cpu), "cpu_median_s": statistics.median(cpu)}, res
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--no-compile", action="store_true", help="skip the fresh-cache compile timing")
+    ap.add_argument("--ngspice", action="store_true", help="also time the ngspice reference of (i)")
+    ap.add_argument("--json", help="write the figures to this JSON file")
+    args = ap.parse_args(argv)
+
+    out: dict = {}
+    if not args.no_compile:
+        imp, first = compile_time()
+        out["compile"] = {"import_and_plant_s": imp, "first_call_with_jit_s": first}
+        print(f"JIT: first simulate + shooting with an empty numba cache {first:.1f} s "
+              f"(import and plant {imp:.1f} s)")
+
+    plant = load_plant()
+    conv = plant.converter
+    x0 = steady_state_at_duty(plant, 0.53, 1000.0)[0]
+    t0 = time.perf_counter()
+    simulate(plant, ConstantDuty(0.53), t_end=1e-3, irradiance=1000.0)
+    simulate(plant, SimplePI(1e-4, 0.05, d_min=conv.d_min, d_max=conv.d_max), t_end=1e-3,
+             irradiance=1000.0, v_ref=250.0)
+    out["warmup_s"] = time.perf_counter() - t0
+    print(f"warm-up in this process (numba cache load) {out['warmup_s']:.2f} s")
+
+    def case_i():
+        return simulate(plant, ConstantDuty(0.53), t_end=0.3, irradiance=1000.0, x0=x0)
+
+    t_i, res_i = _timed(case_i, args.repeat)
+    n_i = res_i.t.size
+    tail = res_i.period.t_s >= 0.24
+    out["open_loop_0p3s"] = dict(t_i, raw_points=int(n_i), v_out_mean_last20pct_V=float(res_i.period.v_out[tail].mean()),
+                                 periods=int(res_i.period.t_s.size))
+    print(f"(i)  open loop 0.3 s, D = 0.53, 1000 W/m2, {n_i} raw points: "
+          f"wall {t_i['wall_min_s'] * 1e3:.0f} ms (median {t_i['wall_median_s'] * 1e3:.0f} ms), "
+          f"cpu {t_i['cpu_min_s'] * 1e3:.0f} ms; v_out mean (last 20 %) {out['open_loop_0p3s']['v_out_mean_last20pct_V']:.4f} V")
+
+    v_ref = Profile.steps(250.0, [(0.75, 200.0)])
+
+    def case_ii():
+        pi = SimplePI(1e-4, 0.05, d_min=conv.d_min, d_max=conv.d_max)
+        return simulate(plant, pi, t_end=1.5, irradiance=1000.0, v_ref=v_ref)
+
+    t_ii, res_ii = _timed(case_ii, max(1, min(args.repeat, 3)))
+    p = res_ii.period
+    k1, k2 = np.searchsorted(p.t_s, 0.74), p.t_s.size - 1
+    out["closed_loop_1p5s"] = dict(t_ii, raw_points=int(res_ii.t.size), v_out_at_0p74s_V=float(p.v_out[k1]),
+                                   v_out_end_V=float(p.v_out[k2]), periods=int(p.t_s.size))
+    print(f"(ii) closed loop 1.5 s, SimplePI every period, {p.t_s.size} controller calls: "
+          f"wall {t_ii['wall_min_s']:.2f} s (median {t_ii['wall_median_s']:.2f} s), cpu {t_ii['cpu_min_s']:.2f} s; "
+          f"v_out {p.v_out[k1]:.2f} V at 0.74 s, {p.v_out[k2]:.2f} V at the end")
+
+    if args.ngspice:
+        sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+        from bench_ngspice_ref import time_ngspice_open_loop
+
+        wall, ref = time_ngspice_open_loop(0.3, 0.53, 1000.0, plant=plant, x0=x0)
+        out["ngspice_open_loop_0p3s_s"] = wall
+        out["speedup"] = wall / t_i["wall_min_s"]
+        print(f"ngspice, same case: {wall:.1f} s -> speed-up {out['speedup']:.0f}x; "
+              f"v_out mean (ngspice) {ref.mean('v_out'):.4f} V")
+    if args.json:
+        atomic_write_json(args.json, out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
