@@ -6,7 +6,6 @@ residual at every right-hand-side evaluation (brentq), the switching instant and
 handled by solve_ivp itself.  It shares no code with the simulator beyond the mode functions.
 """
 
-import dataclasses
 import math
 
 import numpy as np

@@ -40,6 +40,7 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 from numbers import Integral
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -49,7 +50,7 @@ from .control_interface import ConstantDuty, Controller, Measurement
 from .errors import InfeasibleOperatingPoint, ParameterError, SimulationDiverged, SolverFailed
 from .io import atomic_path
 from .plant import ConverterParams, Plant
-from .profiles import Profile, as_profile
+from .profiles import as_profile
 from .topology import I_L1, I_L2, I_L3, MODES, N_STATES, STATE_NAMES, mode_functions, off_entry_projection
 from .validation import check_duty, check_range
 
@@ -158,7 +159,7 @@ class _Sets:
             recs = K.prepare_sets(_affine_array(self.conv, missing), self.h)
             for v, rec in zip(missing, recs):
                 self.cache[float(v)] = rec
-            if len(self.cache) > 4096:
+            if len(self.cache) > 1024:
                 self.cache = {float(v): self.cache[float(v)] for v in uniq}
         sets = np.ascontiguousarray(np.stack([self.cache[float(v)] for v in uniq]))
         return sets, idx.astype(np.int64)
@@ -287,7 +288,7 @@ class SwitchedResult:
         data = np.column_stack([np.asarray(c, dtype=float) for c in cols])
         with atomic_path(path) as tmp:
             np.savetxt(tmp, data, delimiter=",", header=",".join(names), comments="", fmt="%.12g")
-        return path
+        return Path(path)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -297,12 +298,14 @@ class SwitchedResult:
 class _Run:
     """Buffers and kernel calls of one simulation."""
 
-    def __init__(self, plant, n_grid, t0, n_periods, duty, set_idx, sets, pvp, x0, full_from,
-                 record_raw):
+    MAX_SETS = 256  # mode-record sets (load values) held at once; more are made chunk by chunk
+
+    def __init__(self, plant, n_grid, t0, n_periods, duty, R, pvp, x0, full_from, record_raw):
         c = plant.converter
         self.T = c.t_sw
         self.n_grid, self.t0, self.n = n_grid, t0, n_periods
-        self.duty, self.set_idx, self.sets, self.pvp = duty, set_idx, sets, pvp
+        self.duty, self.R, self.pvp = duty, R, pvp
+        self.src = _sets(c, n_grid)
         self.proj = _projection(c)
         self.full_from, self.rec = int(full_from), bool(record_raw)
         n_full = max(0, n_periods - max(0, self.full_from))
@@ -314,18 +317,33 @@ class _Run:
         self.per = np.empty((n_periods, K.N_PER))
         self.status = np.zeros(K.N_STATUS)
         self.carry = np.zeros(K.N_CARRY)
-        K.initial_carry(sets[set_idx[0]], np.ascontiguousarray(x0, dtype=float), pvp[0], self.carry)
+        self._lo = self._hi = 0
+        if np.unique(R).size <= self.MAX_SETS:
+            self._sets, self._idx = self.src.records(R)
+            self._hi = n_periods
+        sets, idx, _hi = self._sets_at(0)
+        K.initial_carry(sets[idx[0]], np.ascontiguousarray(x0, dtype=float), pvp[0], self.carry)
         self.k = 0
+
+    def _sets_at(self, k: int):
+        """Mode records and per-period set indices of the chunk holding period ``k``."""
+        if not self._lo <= k < self._hi:
+            lo, hi = k, min(self.n, k + self.MAX_SETS)
+            self._sets, self._idx = self.src.records(self.R[lo:hi])
+            self._lo, self._hi = lo, hi
+        return self._sets, self._idx[k - self._lo:], self._hi
 
     def advance(self, n: int) -> None:
         """Simulate the next ``n`` periods."""
         stop = self.k + n
         while self.k < stop:
-            k, m = self.k, stop - self.k
-            done = K.run_periods(k, m, self.t0, self.T, self.n_grid, self.duty[k:stop],
-                                 self.set_idx[k:stop], self.sets, self.proj, self.pvp[k:stop],
+            k = self.k
+            sets, idx, hi = self._sets_at(k)
+            end = min(stop, hi)
+            done = K.run_periods(k, end - k, self.t0, self.T, self.n_grid, self.duty[k:end],
+                                 idx[:end - k], sets, self.proj, self.pvp[k:end],
                                  self.carry, self.full_from, self.rec, self.raw_f, self.raw_i,
-                                 self.cnt, self.per[k:stop], self.status)
+                                 self.cnt, self.per[k:end], self.status)
             self.k += done
             code = int(self.status[0])
             if code == K.ST_OK:
@@ -481,7 +499,6 @@ def simulate(plant: Plant, controller: Controller, *, t_end: float, irradiance, 
     R = np.asarray(r_prof.at(t_k), dtype=float).reshape(-1)
     VR = np.full(n_periods, np.nan) if vr_prof is None else np.asarray(vr_prof.at(t_k), dtype=float).reshape(-1)
     pvp = _pv_rows(plant, G, T_C)
-    sets, set_idx = _sets(conv, n_grid).records(R)
     x_init = _initial_state(x0, plant, duty0, float(G[0]), T_C, float(R[0]), n_grid)
     if thin_raw_before is None:
         full_from = 0
@@ -490,8 +507,8 @@ def simulate(plant: Plant, controller: Controller, *, t_end: float, irradiance, 
         full_from = max(0, int(math.ceil((thin - t0) / T - 1e-9)))
 
     duty = np.full(n_periods, duty0)
-    run = _Run(plant, n_grid, t0, n_periods, duty, set_idx, sets, pvp, x_init, full_from, record_raw)
-    if isinstance(controller, ConstantDuty):
+    run = _Run(plant, n_grid, t0, n_periods, duty, R, pvp, x_init, full_from, record_raw)
+    if type(controller) is ConstantDuty:  # open loop: entirely in compiled code
         duty[:] = min(max(controller.duty, conv.d_min), conv.d_max)
         run.advance(n_periods)
     else:
