@@ -11,6 +11,8 @@ import math
 import numpy as np
 import pytest
 import scipy.linalg
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
@@ -204,6 +206,21 @@ def test_taylor_propagator_matches_expm(plant):
             np.testing.assert_allclose(io, z[8:], rtol=1e-12, atol=1e-12 * np.max(np.abs(z[8:])))
 
 
+def test_kernel_pv_newton_matches_pv_module(plant):
+    """The kernel's Newton on the single-diode residual against workbench.pv.current (Lambert W)."""
+    from workbench.pv import current
+
+    r_x = plant.converter.esr_Cin
+    for G in (0.0, 50.0, 1000.0, 1500.0):
+        prm = plant.pv.at(G, 25.0)
+        g_sh = 0.0 if math.isinf(prm.r_sh) else 1.0 / prm.r_sh
+        for v in (-2.0, 0.0, 20.0, 35.0, 38.0, 42.0):
+            i_ref = current(v, prm, r_series_extra=r_x)
+            for guess in (0.0, prm.i_l, 50.0):
+                i = K.pv_solve(v, prm.r_s + r_x, prm.i_l, prm.i_o, g_sh, prm.n_ns_vth, guess)
+                assert abs(i - i_ref) <= 1e-11 * max(1.0, abs(i_ref))
+
+
 # ---------------------------------------------------------------------------------------------
 # (b) ideal converter against the averaged model and the ideal gain; (e) periodic steady state
 # ---------------------------------------------------------------------------------------------
@@ -346,6 +363,20 @@ def test_profile_semantics():
         Profile([-0.1, 0.2], [1.0, 2.0])
     with pytest.raises(ParameterError, match="values"):
         Profile([0.0, 0.2], [1.0, math.nan])
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.floats(0.0, 10.0), st.floats(-1e3, 1e3)), min_size=1, max_size=6),
+       st.lists(st.floats(-1.0, 12.0), min_size=1, max_size=20))
+def test_profile_interpolates_within_bounds(points, ts):
+    points = sorted(points, key=lambda p: p[0])
+    prof = Profile([p[0] for p in points], [p[1] for p in points])
+    v = prof.at(np.array(ts))
+    lo, hi = min(p[1] for p in points), max(p[1] for p in points)
+    assert np.all(v >= lo - 1e-9) and np.all(v <= hi + 1e-9)
+    for t_i, v_i in points:  # right-continuous: at a breakpoint time, the last value with that time
+        last = [p[1] for p in points if p[0] == t_i][-1]
+        assert prof.at(t_i) == pytest.approx(last, abs=1e-9)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -13,8 +13,12 @@ load resistance).  The compiled kernel (:mod:`workbench.switched_kernel`) then i
   vectors (truncation < 1e-16 relative, subdivided when ``||A|| s > 0.5``) otherwise.
 * **the PV module by predictor-corrector.**  ``v_pv = a.x + r_esr i_pv``, so the single-diode
   equation is solved by Newton with the series resistance ``r_s + r_esr`` at the voltage ``a.x``;
-  the sub-step is integrated with ``i_pv`` at its start, ``i_pv`` is re-evaluated at the end and
-  the sub-step repeated with ``i_pv`` linear between both ends (two corrector passes).
+  the sub-step is integrated with ``i_pv`` at its start (predictor), ``i_pv`` is re-evaluated at
+  the predicted end and the sub-step repeated with ``i_pv`` linear in time between both ends
+  (corrector), ``i_pv`` is evaluated once more at the corrected end and the ramp's end moved
+  there (a free update: the input response is linear).  The error is second order in the
+  sub-step: 1.4e-8 relative over three periods at 20 sub-steps per period against solve_ivp
+  (rtol 1e-10) on the full nonlinear model, 5.7e-10 at 100.
 * **discontinuous conduction.**  In OFF, D1 stops when ``i_L1`` reaches 0 and Do when the L2/L3
   loop current reaches 0; a blocked diode restarts when its ``drive`` (from the mode functions)
   becomes positive.  The events are roots of the exact solution (safeguarded Newton), and the
