@@ -492,7 +492,7 @@ def _advance(sd, mode, x, uv, a, b, use_cache, pvrow, acc, rec, raw_f, raw_i, cn
 
 
 @nb.njit(**_JIT)
-def _switch_off(sd, proj, x, xt):
+def _switch_off(proj, x, xt):
     """Gate edge ON -> OFF: L2 and L3 come in series (off_entry_projection)."""
     _matvec(proj, 0, x, xt)
     for i in range(N_X):
@@ -577,7 +577,7 @@ def run_periods(k0, n_per, t0, T, n_grid, duty, set_idx, sets, proj, pvp, carry,
         else:
             t_on = 0.0
             if mode == M_ON:
-                _switch_off(sd, proj, x, xt)
+                _switch_off(proj, x, xt)
             mode = select_off_mode(sd, x, uv[0])
         # PV current for this period's irradiance in the mode after the edge
         uv[0] = pv_at(sd[mode], x, pvrow, uv[0])
@@ -608,7 +608,7 @@ def run_periods(k0, n_per, t0, T, n_grid, duty, set_idx, sets, proj, pvp, carry,
                     break
             pos = end
             if sw:
-                _switch_off(sd, proj, x, xt)
+                _switch_off(proj, x, xt)
                 mode = select_off_mode(sd, x, uv[0])
                 uv[0] = pv_at(sd[mode], x, pvrow, uv[0])
                 if full and end < b:
