@@ -15,6 +15,7 @@ __all__ = ["CONTROLLERS", "make_controller", "known_controllers"]
 
 # name -> ("module:factory", one-line description)
 CONTROLLERS: dict[str, tuple[str, str]] = {
+    "pi": ("workbench.verify:simple_pi", "simple PI on v_out (kp 1e-4 /V, ki 0.05 /(V s)), clamping anti-windup"),
     "ann": ("workbench.ann:trained_ann", "the paper's ANN (v_ref, v_out, v_pv, e; two sigmoid layers), no integrator"),
     "ann-improved": ("workbench.ann:improved_ann", "the ANN plus a bounded residual integrator (see reports/ann)"),
 }

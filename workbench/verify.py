@@ -25,7 +25,7 @@ from .metrics import SegmentMetrics, segment_metrics
 from .operating import operating_point
 from .plant import Plant
 from .pv import characteristic
-from .registry import CONTROLLERS, make_controller
+from .registry import make_controller
 from .scenarios import Scenario, load_scenario
 from .switched import SwitchedResult, simulate
 
@@ -36,9 +36,6 @@ PV_COLLAPSE_FRACTION = 0.7
 
 WAVEFORM_COLUMNS = ("t_s", "v_ref_V", "v_out_V", "v_pv_V", "irradiance_W_m2", "duty", "load_ohm",
                     "i_L1_A", "i_L2_A", "i_L3_A", "v_C1_V", "i_pv_A")
-
-CONTROLLERS.setdefault("pi", ("workbench.verify:simple_pi",
-                              "simple PI on v_out (kp 1e-4 /V, ki 0.05 /(V s)), clamping anti-windup"))
 
 
 def simple_pi(plant: Plant, kp: float = 1e-4, ki: float = 0.05) -> SimplePI:
