@@ -1,0 +1,39 @@
+"""CLI sub-command ``report``: the whole study on the default plant."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .cli import emit
+
+__all__ = ["register"]
+
+
+def cmd_report(args) -> None:
+    from .registry import known_controllers
+    from .errors import ParameterError
+    from .report import CONTROLLERS, SCENARIOS, REPO, ReportConfig, run_report
+    from .scenarios import load_scenario
+
+    controllers = tuple(args.controllers.split(",")) if args.controllers else CONTROLLERS
+    unknown = [c for c in controllers if c not in known_controllers()]
+    if unknown:
+        raise ParameterError(f"unknown controller(s) {', '.join(unknown)}; known: {', '.join(known_controllers())}")
+    scenarios = tuple(args.scenarios.split(",")) if args.scenarios else SCENARIOS
+    for s in scenarios:
+        load_scenario(s)
+    cfg = ReportConfig(out=Path(args.out) if args.out else REPO / "reports", plant=args.plant,
+                       controllers=controllers, scenarios=scenarios, force=args.force)
+    path = run_report(cfg)
+    emit(args, {"report": str(path)}, f"wrote {path}")
+
+
+def register(sub, common) -> None:
+    """Add ``report`` to the ``workbench`` parser."""
+    sp = sub.add_parser("report", help="run the whole study (cached) and write reports/report.md")
+    common(sp)
+    sp.add_argument("--out", default=None, help="report folder (default: reports/ of the repository)")
+    sp.add_argument("--controllers", default=None, help="comma-separated registry names (default: all four)")
+    sp.add_argument("--scenarios", default=None, help="comma-separated scenario names (default: paper-a..d)")
+    sp.add_argument("--force", action="store_true", help="ignore cached steps")
+    sp.set_defaults(func=cmd_report)

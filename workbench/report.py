@@ -1,0 +1,155 @@
+"""The full study as one command: ``workbench report``.
+
+Runs the pipeline on the default plant, reusing every step whose inputs are unchanged
+(:mod:`workbench.cache`): the linearisation study, the PID design, the optimal-control dataset,
+the ANN training, the switched-model frequency-response check, the paper's four scenarios for
+every controller on the switched simulation, the figures, and ``reports/report.md`` with the
+paper's tables beside ours (every number read from the JSON the steps wrote).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .cache import StepCache, files_fingerprint, fingerprint, step_key
+from .errors import WorkbenchError
+from .io import atomic_write_json
+
+__all__ = ["ReportConfig", "run_report", "CONTROLLERS", "SCENARIOS", "REPO"]
+
+REPO = Path(__file__).resolve().parent.parent
+CONTROLLERS = ("pid", "baseline-pid", "ann", "ann-improved")
+SCENARIOS = ("paper-a", "paper-b", "paper-c", "paper-d")
+
+
+@dataclass(frozen=True)
+class ReportConfig:
+    """What the report runs.
+
+    Attributes
+    ----------
+    out : Path
+        Report folder (``reports/``).
+    plant : str
+        Plant name.
+    controllers, scenarios : tuple of str
+        Controllers (registry names) and scenarios (names) to verify.
+    force : bool
+        Ignore the cache.
+    """
+
+    out: Path = REPO / "reports"
+    plant: str = "default"
+    controllers: tuple = CONTROLLERS
+    scenarios: tuple = SCENARIOS
+    force: bool = False
+
+
+@dataclass(frozen=True)
+class _Script:
+    name: str
+    script: str
+    args: tuple = ()
+    inputs: tuple = ()  # extra input files (relative to the repo)
+    outputs: tuple = ()  # files that must exist afterwards
+
+
+def _scripts(cfg: ReportConfig) -> list[_Script]:
+    return [
+        _Script("linearisation", "designs/linearisation_study.py", ("--plant", cfg.plant),
+                outputs=("reports/linearisation/points.json",)),
+        _Script("pid", "designs/pid_design.py", (), ("designs/pid_spec.toml",),
+                ("designs/pid_gains.json",)),
+        _Script("dataset", "designs/make_dataset.py", (), ("designs/dataset_plan_default.toml",)),
+        _Script("ann", "designs/train_ann.py", ()),
+        _Script("ann-improved", "designs/ann_improved.py", ()),
+        _Script("frequency-response", "designs/frequency_response.py", ("--plant", cfg.plant),
+                outputs=("reports/frequency_response/sweep.json",)),
+    ]
+
+
+def _log(msg: str) -> None:
+    print(f"[report {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def _run_script(s: _Script, cache: StepCache, force: bool) -> dict:
+    path = REPO / s.script
+    if not path.exists():
+        raise WorkbenchError(f"report step '{s.name}' needs {s.script}, which does not exist")
+    inputs = [path] + [REPO / p for p in s.inputs if (REPO / p).exists()]
+    key = step_key(s.name, {"args": list(s.args), "files": files_fingerprint(inputs)})
+    done = cache.get(s.name, key)
+    if done is not None and not force and all((REPO / o).exists() for o in s.outputs):
+        _log(f"{s.name}: unchanged, reused ({done['elapsed_s']:.1f} s when made)")
+        return done
+    _log(f"{s.name}: running {s.script} ...")
+    t0 = time.perf_counter()
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.run([sys.executable, str(path), *s.args], cwd=REPO, env=env)
+    if proc.returncode != 0:
+        raise WorkbenchError(f"report step '{s.name}' failed ({s.script} exited {proc.returncode})")
+    rec = {"elapsed_s": time.perf_counter() - t0, "script": s.script}
+    cache.put(s.name, key, rec)
+    _log(f"{s.name}: done in {rec['elapsed_s']:.1f} s")
+    return rec
+
+
+def _controller_inputs(name: str) -> list[Path]:
+    """Files a controller's behaviour depends on (its gains or weights)."""
+    cands = {"pid": ["designs/pid_gains.json"], "baseline-pid": ["designs/pid_gains.json"],
+             "ann": ["designs/ann_weights.json"], "ann-improved": ["designs/ann_weights.json",
+                                                                    "designs/ann_improved.json"]}
+    return [REPO / p for p in cands.get(name, []) if (REPO / p).exists()]
+
+
+def _run_scenarios(cfg: ReportConfig, cache: StepCache) -> dict:
+    from .plant import load_plant
+    from .verify import verify
+
+    plant = load_plant(cfg.plant)
+    results = {}
+    n = len(cfg.scenarios) * len(cfg.controllers)
+    k = 0
+    for scn in cfg.scenarios:
+        for ctrl in cfg.controllers:
+            k += 1
+            out = cfg.out / "scenarios" / scn / ctrl
+            key = step_key(f"verify/{scn}/{ctrl}", {"plant": cfg.plant,
+                                                     "files": files_fingerprint(_controller_inputs(ctrl))})
+            done = cache.get(f"verify/{scn}/{ctrl}", key)
+            if done is not None and not cfg.force and (out / "metrics.json").exists():
+                _log(f"[{k}/{n}] {scn} / {ctrl}: unchanged, reused")
+            else:
+                t0 = time.perf_counter()
+                v = verify(plant, scn, ctrl)
+                v.write(out)
+                done = {"elapsed_s": time.perf_counter() - t0, "sim_wall_s": v.wall_s}
+                cache.put(f"verify/{scn}/{ctrl}", key, done)
+                _log(f"[{k}/{n}] {scn} / {ctrl}: simulated in {v.wall_s:.1f} s")
+            results[(scn, ctrl)] = done
+    return results
+
+
+def run_report(cfg: ReportConfig = ReportConfig()) -> Path:
+    """Run the whole study and write ``<out>/report.md``; returns its path."""
+    from .report_md import write_report
+
+    t0 = time.perf_counter()
+    cache = StepCache(REPO / ".cache" / "report")
+    _log(f"code/model fingerprint {fingerprint()[:12]}")
+    steps = {}
+    for s in _scripts(cfg):
+        steps[s.name] = _run_script(s, cache, cfg.force)
+    _run_scenarios(cfg, cache)
+    _log("figures and report.md ...")
+    path = write_report(cfg)
+    elapsed = time.perf_counter() - t0
+    atomic_write_json(cfg.out / "report_run.json", {"elapsed_s": elapsed,
+                                                    "steps": {k: v["elapsed_s"] for k, v in steps.items()}})
+    _log(f"wrote {path} in {elapsed:.1f} s")
+    return path
