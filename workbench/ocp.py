@@ -1,0 +1,588 @@
+"""Optimal duty trajectories: an optimal-control problem on the averaged model (CasADi + IPOPT).
+
+Given an initial state ``x0`` and piecewise-constant profiles of reference ``v_ref``, irradiance
+``G`` and load ``R`` over ``N`` control intervals of ``dt = control_periods / f_sw`` (duty held per
+interval), :func:`solve_ocp` finds the duty sequence ``d_0 .. d_{N-1}`` that solves::
+
+    min   1/(N+1) sum_k ((v_out,k - v_ref,k) / V_s)^2                       tracking
+        + w_rate/N sum_k ((d_k - d_{k-1}) / dd_s)^2                          duty rate
+        + w_term |S^-1 (x_N - x_ss)|^2                                        end near steady state
+    s.t.  x_{k+1} = Phi(x_k, d_k; G_k, T, R_k)        (RK4, ``substeps`` steps of ``f``)
+          d_min <= d_k <= d_max
+          0 <= i_L1 <= i_L1_max,  0 <= i_L2, i_L3 <= i_L23_max   at every RK4 substep (diodes)
+          v_pv >= v_pv_min,  v_out <= v_out_max                    at every node
+
+``f`` is :attr:`workbench.averaged.AveragedModel.f`, the one named CasADi function of the averaged
+dynamics (PV current inside, explicit Lambert-W form).  Why the diode bounds matter: the averaged
+CCM model conducts both ways, and without them a 250 -> 200 V down-step "takes" 4 ms by pumping
+energy back into the module; with them the output can only fall as fast as Co discharges into the
+load (``R Co`` = 116 ms, 26 ms from 250 to 200 V).
+
+Start-up: fully discharged capacitors are not a valid initial state of this model.  At ``x = 0``
+the averaged diode forward drops pull ``i_L1`` and ``i_L2`` negative for every duty, so the diode
+bounds are infeasible at ``t = 0`` (the real circuit sits in discontinuous conduction there).  Within
+a few milliseconds of connecting the module, Cin, C1 and Co charge through L1-D1-L2-Do-L3 to the
+idle steady state at ``d = d_min`` (about 37 V at 1000 W/m2), which :func:`precharged_state`
+returns; start-ups begin there.  :func:`solve_ocp` rejects an ``x0`` from which no duty keeps the
+diode currents from reversing.
+
+Transcription: direct multiple shooting in scaled variables ``z_k = (x_k / S, d_k)``, ``k = 0..N``
+(``x_0`` fixed by its bounds, ``d_N = d_{N-1}`` for the terminal term).  Each interval contributes
+an identical block, so the constraint Jacobian and the Lagrangian Hessian are assembled from
+per-interval SX derivatives (block diagonal plus known linear couplings): building a solver takes
+a fraction of a second instead of the seconds an expanded whole-horizon graph needs.  Solvers are
+cached per ``(plant, N, config)``.
+
+Every solution is checked: the IPOPT status must be a success, and the optimal duty, applied
+piecewise constant to ``f`` integrated independently by :func:`scipy.integrate.solve_ivp`
+(DOP853, tight tolerances, one continuous run from ``x0``), must reproduce the OCP's states
+(:attr:`OCPResult.residual_v_out_V`).  Otherwise :class:`~workbench.errors.SolverFailed` is raised.
+
+Examples
+--------
+>>> from workbench.plant import load_plant
+>>> from workbench.operating import operating_point
+>>> plant = load_plant()
+>>> op = operating_point(plant, 1000.0, 250.0)
+>>> res = solve_ocp(plant, op.x, [200.0] * 80, [1000.0] * 80, d_prev=op.duty)  # doctest: +SKIP
+>>> round(res.v_out[-1])                                                        # doctest: +SKIP
+200
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sps
+from scipy.integrate import solve_ivp
+
+from .averaged import averaged_model
+from .errors import ParameterError, SolverFailed, WorkbenchError
+from .operating import operating_point
+from .plant import Plant
+from .topology import N_STATES, STATE_NAMES
+from .validation import check_array_finite, check_range
+
+__all__ = ["OCPConfig", "OCPResult", "solve_ocp", "integrate_duty", "interval_function", "precharged_state",
+           "STATE_SCALE", "OCP_FORMULATION_VERSION"]
+
+#: Bumped whenever the transcription or the objective changes (part of the dataset cache key).
+OCP_FORMULATION_VERSION = 1
+#: Scales of the states (v_Cin, i_L1, v_C1, i_L2, i_L3, v_Co) [V, A, V, A, A, V].
+STATE_SCALE = np.array([40.0, 10.0, 100.0, 2.0, 2.0, 300.0])
+_I_L1, _I_L2, _I_L3, _V_CO = 1, 3, 4, 5
+_V_PV_SCALE, _V_OUT_SCALE = 40.0, 300.0
+_NZ = N_STATES + 1
+_OK_STATUS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+@dataclass(frozen=True)
+class OCPConfig:
+    """Settings of the optimal-control problem.
+
+    Parameters
+    ----------
+    control_periods : int
+        Switching periods per control interval (duty held) [-]; 15 at 30 kHz is 0.5 ms.
+    substeps : int
+        RK4 steps per control interval [-] (the fastest averaged pole is near -8000 rad/s).
+    v_scale_V : float
+        Tracking-error scale ``V_s`` [V].
+    duty_rate_scale : float
+        Duty-change scale ``dd_s`` per interval [-].
+    w_duty_rate : float
+        Weight of the duty-rate term [-].
+    w_terminal : float
+        Weight of the terminal term, the scaled distance of ``x_N`` to the steady state ``x_ss`` of
+        the final conditions (the best reachable one when power-limited) [-].  Without it the
+        optimum "spends" the energy stored in Cin and C1 at the end of the horizon.
+    i_L1_max_A, i_L23_max_A : float
+        Inductor current limits [A] (L1 a 10 A part, L2/L3 3 A parts, with saturation margin).
+    v_pv_min_V : float
+        Lowest admissible PV terminal voltage [V].
+    tol : float
+        IPOPT tolerance [-].
+    max_iter : int
+        IPOPT iteration limit [-].
+    residual_tol_V : float
+        Largest admissible |v_out(OCP) - v_out(solve_ivp)| at the nodes [V].
+    """
+
+    control_periods: int = 15
+    substeps: int = 4
+    v_scale_V: float = 10.0
+    duty_rate_scale: float = 0.01
+    w_duty_rate: float = 0.01
+    w_terminal: float = 10.0
+    i_L1_max_A: float = 15.0
+    i_L23_max_A: float = 5.0
+    v_pv_min_V: float = 0.0
+    tol: float = 1e-8
+    max_iter: int = 400
+    residual_tol_V: float = 0.5
+
+    def __post_init__(self):
+        for name, lo, hi in (("control_periods", 1, 1000), ("substeps", 1, 50), ("max_iter", 1, 100000)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+                raise ParameterError(f"{name} must be an integer, got {v!r}")
+            check_range(name, v, lo, hi)
+            object.__setattr__(self, name, int(v))
+        for name in ("v_scale_V", "duty_rate_scale", "i_L1_max_A", "i_L23_max_A", "tol", "residual_tol_V"):
+            object.__setattr__(self, name, check_range(name, getattr(self, name), 0.0, None,
+                                                       low_inclusive=False))
+        for name in ("w_duty_rate", "w_terminal", "v_pv_min_V"):
+            object.__setattr__(self, name, check_range(name, getattr(self, name), 0.0, None))
+
+    def interval_s(self, plant: Plant) -> float:
+        """Control interval [s]."""
+        return self.control_periods / plant.converter.f_sw
+
+    def to_dict(self) -> dict:
+        """Plain dict of the settings."""
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class OCPResult:
+    """An optimal duty trajectory and its checks.
+
+    Attributes
+    ----------
+    t : ndarray (N+1,)
+        Node times [s] (interval ``k`` spans ``t[k] .. t[k+1]``).
+    x : ndarray (N+1, 6)
+        States at the nodes (:data:`~workbench.topology.STATE_NAMES`) [V, A, V, A, A, V].
+    duty : ndarray (N,)
+        Optimal duty per interval [-].
+    v_out, v_pv, i_pv : ndarray (N+1,)
+        Outputs at the nodes with the duty of the interval they start (the last with ``duty[-1]``)
+        [V, V, A].
+    v_ref, irradiance, R_load : ndarray (N,)
+        The profiles per interval [V, W/m2, ohm].
+    temperature_C : float
+        Cell temperature [degC].
+    status : str
+        IPOPT return status.
+    iterations : int
+        IPOPT iterations.
+    solve_time_s : float
+        Wall time of the NLP solve [s].
+    objective : float
+        Optimal cost [-].
+    x_check : ndarray (N+1, 6)
+        States from the independent integration of the optimal duty.
+    residual_v_out_V : float
+        max |v_out - v_out(x_check)| over the nodes [V].
+    residual_state : float
+        max over nodes and states of |x - x_check| / STATE_SCALE [-].
+    """
+
+    t: np.ndarray = field(repr=False)
+    x: np.ndarray = field(repr=False)
+    duty: np.ndarray = field(repr=False)
+    v_out: np.ndarray = field(repr=False)
+    v_pv: np.ndarray = field(repr=False)
+    i_pv: np.ndarray = field(repr=False)
+    v_ref: np.ndarray = field(repr=False)
+    irradiance: np.ndarray = field(repr=False)
+    R_load: np.ndarray = field(repr=False)
+    temperature_C: float
+    status: str
+    iterations: int
+    solve_time_s: float
+    objective: float
+    x_check: np.ndarray = field(repr=False)
+    residual_v_out_V: float
+    residual_state: float
+
+    @property
+    def n_intervals(self) -> int:
+        """Number of control intervals ``N``."""
+        return int(self.duty.size)
+
+    @property
+    def states(self) -> dict[str, np.ndarray]:
+        """Node states by name [V or A]."""
+        return {n: self.x[:, k] for k, n in enumerate(STATE_NAMES)}
+
+
+@functools.lru_cache(maxsize=16)
+def interval_function(plant: Plant, config: OCPConfig = OCPConfig()) -> ca.Function:
+    """One control interval of the averaged model by RK4.
+
+    Returns
+    -------
+    casadi.Function
+        ``hgbc_interval(x, d, G, T_C, R) -> (x_next, x_sub)``: state after ``dt`` and the states
+        after each RK4 substep (6 x substeps, the last equal to ``x_next``).
+    """
+    f = averaged_model(plant).f
+    x = ca.SX.sym("x", N_STATES)
+    d, G, T, R = (ca.SX.sym(n) for n in ("d", "G", "T_C", "R"))
+    h = config.interval_s(plant) / config.substeps
+    xs, subs = x, []
+    for _ in range(config.substeps):
+        k1 = f(xs, d, G, T, R)
+        k2 = f(xs + h / 2 * k1, d, G, T, R)
+        k3 = f(xs + h / 2 * k2, d, G, T, R)
+        k4 = f(xs + h * k3, d, G, T, R)
+        xs = xs + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        subs.append(xs)
+    return ca.Function("hgbc_interval", [x, d, G, T, R], [xs, ca.horzcat(*subs)],
+                       ["x", "d", "G", "T_C", "R"], ["x_next", "x_sub"])
+
+
+class _Transcription:
+    """The NLP for ``n`` intervals: solver, bound templates and the parameter layout."""
+
+    def __init__(self, plant: Plant, n: int, cfg: OCPConfig):
+        self.n, self.cfg = n, cfg
+        am = averaged_model(plant)
+        phi = interval_function(plant, cfg)
+        S = ca.DM(STATE_SCALE)
+        m = cfg.substeps
+        cur = [_I_L1, _I_L2, _I_L3]
+        cur_scale = ca.DM(STATE_SCALE[cur])
+
+        z = ca.SX.sym("z", _NZ)
+        q = ca.SX.sym("q", 4)  # G, T, R, v_ref
+        x, d = z[:N_STATES] * S, z[N_STATES]
+        G, T, R, vr = q[0], q[1], q[2], q[3]
+        x_next, x_sub = phi(x, d, G, T, R)
+        y = am.h(x, d, G, T, R)
+        sub = ca.vertcat(*[x_sub[cur, j] / cur_scale for j in range(m - 1)])
+        nodal = ca.vertcat(y[1] / _V_PV_SCALE, y[0] / _V_OUT_SCALE)
+        g_k = ca.vertcat(x_next / S, sub, nodal)
+        j_k = ((y[0] - vr) / cfg.v_scale_V) ** 2 / (n + 1)
+        g_t = nodal
+        xs = ca.SX.sym("x_ss", N_STATES)  # scaled steady state of the final conditions
+        j_t = j_k + cfg.w_terminal * ca.sumsqr(z[:N_STATES] - xs)
+        self.ng = ng = int(g_k.shape[0])
+        self.n_sub = int(sub.shape[0])
+
+        sig = ca.SX.sym("sigma")
+        lam_k, lam_t = ca.SX.sym("lam", ng), ca.SX.sym("lam_t", 2)
+        blk_f = ca.Function("blk_f", [z, q], [j_k])
+        blk_g = ca.Function("blk_g", [z, q], [g_k])
+        blk_jg = ca.Function("blk_jg", [z, q], [g_k, ca.jacobian(g_k, z)])
+        blk_jf = ca.Function("blk_jf", [z, q], [j_k, ca.gradient(j_k, z)])
+        blk_h = ca.Function("blk_h", [z, q, sig, lam_k], [ca.hessian(sig * j_k + ca.dot(lam_k, g_k), z)[0]])
+        trm_f = ca.Function("trm_f", [z, q, xs], [j_t])
+        trm_g = ca.Function("trm_g", [z, q], [g_t])
+        trm_jg = ca.Function("trm_jg", [z, q], [g_t, ca.jacobian(g_t, z)])
+        trm_jf = ca.Function("trm_jf", [z, q, xs], [j_t, ca.gradient(j_t, z)])
+        trm_h = ca.Function("trm_h", [z, q, xs, sig, lam_t],
+                            [ca.hessian(sig * j_t + ca.dot(lam_t, g_t), z)[0]])
+        self.outputs = am.h
+
+        nw = _NZ * (n + 1)
+        W = ca.MX.sym("w", nw)
+        P = ca.MX.sym("p", 9 + 3 * n)  # d_prev, has_d_prev, T, x_ss/S (6), v_ref(n), G(n), R(n)
+        Zm = ca.reshape(W, _NZ, n + 1)
+        d_prev, has_d, Tc, Xss = P[0], P[1], P[2], P[3:9]
+        vref, Gp, Rp = P[9:9 + n].T, P[9 + n:9 + 2 * n].T, P[9 + 2 * n:9 + 3 * n].T
+        Q = ca.vertcat(Gp, ca.repmat(Tc, 1, n), Rp, vref)
+        q_t = Q[:, n - 1]
+        Zi, Zt = Zm[:, :n], Zm[:, n]
+
+        # linear parts: -x_{k+1} in the shooting rows, and the row d_N - d_{N-1}
+        rows, cols, vals = [], [], []
+        for k in range(n):
+            for i in range(N_STATES):
+                rows.append(ng * k + i), cols.append(_NZ * (k + 1) + i), vals.append(-1.0)
+        last = ng * n + 2
+        rows += [last, last]
+        cols += [_NZ * n + N_STATES, _NZ * (n - 1) + N_STATES]
+        vals += [1.0, -1.0]
+        lin = sps.csc_matrix((vals, (rows, cols)), shape=(last + 1, nw))
+        lin_dm = ca.DM(lin)
+
+        def constraints(gb, gt):
+            return ca.vertcat(ca.vec(gb), gt, 0) + ca.mtimes(lin_dm, W)
+
+        g_all = constraints(blk_g.map(n)(Zi, Q), trm_g(Zt, q_t))
+        gb, jb = blk_jg.map(n)(Zi, Q)
+        gt, jt = trm_jg(Zt, q_t)
+        jac_int = ca.sparsity_cast(jb, ca.diagcat(*[blk_jg.sparsity_out(1)] * n))
+        jac = ca.vertcat(ca.diagcat(jac_int, jt), ca.MX(1, nw)) + lin_dm
+
+        # duty-rate term (linear-quadratic in the duties at indices 6 + 7k)
+        D = Zm[N_STATES, :n]
+        c_rate = cfg.w_duty_rate / n / cfg.duty_rate_scale ** 2
+        first = has_d * (D[0] - d_prev)
+        steps = D[1:] - D[:-1]
+        j_rate = c_rate * (first ** 2 + ca.sumsqr(steps))
+        diff = sps.diags([np.ones(n - 1), -np.ones(n - 1)], [1, 0], shape=(n - 1, n))
+        sel = sps.csc_matrix((np.ones(n), (np.arange(n) * _NZ + N_STATES, np.arange(n))), shape=(nw, n))
+        e0 = sps.csc_matrix(([1.0], ([N_STATES], [0])), shape=(nw, 1))
+        lap = ca.DM(sps.csc_matrix(sel @ (diff.T @ diff) @ sel.T))
+        e00 = ca.DM(sps.csc_matrix(e0 @ e0.T))
+        grad_rate = 2 * c_rate * (ca.mtimes(lap, W) + has_d * first * ca.DM(e0))
+
+        J = ca.sum2(blk_f.map(n)(Zi, Q)) + trm_f(Zt, q_t, Xss) + j_rate
+        fb, gfb = blk_jf.map(n)(Zi, Q)
+        ft, gft = trm_jf(Zt, q_t, Xss)
+        J_again = ca.sum2(fb) + ft + j_rate
+        grad = ca.vertcat(ca.vec(gfb), gft) + grad_rate
+
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", last + 1)
+        hb = blk_h.map(n)(Zi, Q, ca.repmat(lam_f, 1, n), ca.reshape(lam_g[:ng * n], ng, n))
+        ht = trm_h(Zt, q_t, Xss, lam_f, lam_g[ng * n:ng * n + 2])
+        sp_h = blk_h.sparsity_out(0)
+        hess = ca.diagcat(ca.sparsity_cast(hb, ca.diagcat(*[sp_h] * n)), ht)
+        hess = hess + lam_f * 2 * c_rate * (lap + has_d ** 2 * e00)
+
+        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                "ipopt.tol": cfg.tol, "ipopt.max_iter": cfg.max_iter,
+                "grad_f": ca.Function("grad_f", [W, P], [J_again, grad], ["x", "p"], ["f", "grad_f_x"]),
+                "jac_g": ca.Function("jac_g", [W, P], [g_all, jac], ["x", "p"], ["g", "jac_g_x"]),
+                "hess_lag": ca.Function("hess_lag", [W, P, lam_f, lam_g], [ca.triu(hess)],
+                                        ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])}
+        self.solver = ca.nlpsol("hgbc_ocp", "ipopt", {"x": W, "p": P, "f": J, "g": g_all}, opts)
+
+        c = plant.converter
+        lbz = np.r_[np.full(N_STATES, -np.inf), c.d_min]
+        ubz = np.r_[np.full(N_STATES, np.inf), c.d_max]
+        lbz[cur] = 0.0
+        ubz[cur] = np.array([cfg.i_L1_max_A, cfg.i_L23_max_A, cfg.i_L23_max_A]) / STATE_SCALE[cur]
+        self.lbx, self.ubx = np.tile(lbz, n + 1), np.tile(ubz, n + 1)
+        ub_sub = np.tile(ubz[cur], m - 1)
+        lb_nodal = [cfg.v_pv_min_V / _V_PV_SCALE, -np.inf]
+        ub_nodal = [np.inf, c.v_out_max / _V_OUT_SCALE]
+        lgk = np.r_[np.zeros(N_STATES), np.zeros(self.n_sub), lb_nodal]
+        ugk = np.r_[np.zeros(N_STATES), ub_sub, ub_nodal]
+        self.lbg = np.r_[np.tile(lgk, n), lb_nodal, 0.0]
+        self.ubg = np.r_[np.tile(ugk, n), ub_nodal, 0.0]
+
+
+@functools.lru_cache(maxsize=8)
+def _transcription(plant: Plant, n: int, cfg: OCPConfig) -> _Transcription:
+    return _Transcription(plant, n, cfg)
+
+
+def _profile(name, values, n, lo, hi, unit) -> np.ndarray:
+    arr = check_array_finite(name, values).ravel()
+    if arr.size == 1:
+        arr = np.full(n, float(arr[0]))
+    if arr.size != n:
+        raise ParameterError(f"{name} must have one value per control interval ({n}), got {arr.size}")
+    for k, v in enumerate(arr):
+        check_range(f"{name}[{k}]", float(v), lo, hi, unit)
+    return arr
+
+
+def _reversed_diodes(plant: Plant, x0: np.ndarray, G: float, T: float, R: float) -> list[str]:
+    """States among i_L1, i_L2, i_L3 at zero that every duty pulls negative at t = 0."""
+    f = averaged_model(plant).f
+    c = plant.converter
+    bad = []
+    for k in (_I_L1, _I_L2, _I_L3):
+        if x0[k] > 1e-9:
+            continue
+        drive = [float(f(x0, dd, G, T, R)[k]) for dd in (c.d_min, c.d_max)]  # affine in d
+        if max(drive) < 0.0:
+            bad.append(STATE_NAMES[k])
+    return bad
+
+
+def precharged_state(plant: Plant, irradiance: float, temperature_C: float | None = None,
+                     R_load: float | None = None) -> np.ndarray:
+    """Start-up state: the module connected, the converter idle at ``d_min`` (steady).
+
+    Parameters
+    ----------
+    plant : Plant
+    irradiance : float
+        Irradiance [W/m2].
+    temperature_C : float, optional
+        Cell temperature [degC]; default the plant's.
+    R_load : float, optional
+        Load [ohm]; default the plant's.
+
+    Returns
+    -------
+    ndarray (6,)
+        States [V, A, V, A, A, V]; ``v_out`` is about ``V_oc`` minus the diode drops.
+    """
+    from .operating import steady_state_at_duty
+
+    return np.asarray(steady_state_at_duty(plant, plant.converter.d_min, irradiance, temperature_C,
+                                           R_load)[0], dtype=float)
+
+
+def integrate_duty(plant: Plant, x0, duty, irradiance, R_load, temperature_C: float, dt: float,
+                   *, rtol: float = 1e-9, atol: float = 1e-9) -> np.ndarray:
+    """States at the interval boundaries under a piecewise-constant duty, by ``solve_ivp``.
+
+    One continuous DOP853 integration of :attr:`AveragedModel.f` from ``x0`` (restarted at each
+    interval boundary only because the duty jumps there).
+
+    Parameters
+    ----------
+    plant : Plant
+    x0 : array (6,)
+        Initial state [V, A, V, A, A, V].
+    duty, irradiance, R_load : array (N,)
+        Per-interval duty [-], irradiance [W/m2] and load [ohm].
+    temperature_C : float
+        Cell temperature [degC].
+    dt : float
+        Control interval [s].
+
+    Returns
+    -------
+    ndarray (N+1, 6)
+    """
+    f = averaged_model(plant).f
+    x = np.asarray(x0, dtype=float).copy()
+    out = [x.copy()]
+    atol_v = atol * STATE_SCALE
+    for k, (d, g, r) in enumerate(zip(duty, irradiance, R_load)):
+        rhs = lambda _t, xx, d=d, g=g, r=r: np.asarray(f(xx, d, g, temperature_C, r)).ravel()  # noqa: E731
+        sol = solve_ivp(rhs, (k * dt, (k + 1) * dt), x, method="DOP853", rtol=rtol, atol=atol_v)
+        if not sol.success or not np.all(np.isfinite(sol.y[:, -1])):
+            raise SolverFailed(f"solve_ivp failed in interval {k}: {sol.message}")
+        x = sol.y[:, -1]
+        out.append(x.copy())
+    return np.array(out)
+
+
+def _guess(plant, v_ref, G, R, T, x0, d_prev):
+    """Initial guess: per interval the steady state of its own conditions (rounded, cached)."""
+    xs, ds = [], []
+    for vr, g, r in zip(v_ref, G, R):
+        key = (round(float(vr)), round(float(g) / 25.0) * 25.0, round(float(r)))
+        try:
+            xk, dk = _steady_guess(plant, key, T)
+        except WorkbenchError:
+            xk, dk = np.asarray(x0, float), (0.5 if d_prev is None else d_prev)
+        xs.append(xk), ds.append(dk)
+    return np.array(xs), np.array(ds)
+
+
+def _terminal_state(plant, v_ref, G, R, T) -> np.ndarray:
+    """Steady state of the final conditions (the best reachable one when power-limited)."""
+    try:
+        return np.asarray(operating_point(plant, float(G), float(v_ref), float(T), float(R)).x, dtype=float)
+    except WorkbenchError as err:
+        raise SolverFailed(f"no steady state for the terminal cost at G = {G:g} W/m2, v_ref = {v_ref:g} V, "
+                           f"R = {R:g} ohm: {err}") from err
+
+
+@functools.lru_cache(maxsize=4096)
+def _steady_guess(plant, key, T):
+    vr, g, r = key
+    op = operating_point(plant, max(g, 1.0), max(vr, 1.0), T, float(r))
+    return op.x, op.duty
+
+
+def solve_ocp(plant: Plant, x0, v_ref, irradiance, R_load=None, *, d_prev: float | None = None,
+              temperature_C: float | None = None, config: OCPConfig | None = None,
+              n_intervals: int | None = None, check: bool = True) -> OCPResult:
+    """Optimal duty trajectory from ``x0`` for the given profiles (see the module docstring).
+
+    Parameters
+    ----------
+    plant : Plant
+    x0 : array (6,)
+        Initial state [V, A, V, A, A, V]: a steady state, or :func:`precharged_state` for a start-up.
+    v_ref : array (N,) or float
+        Output reference per control interval [V].
+    irradiance : array (N,) or float
+        Irradiance per interval [W/m2], 1-1500.
+    R_load : array (N,) or float, optional
+        Load per interval [ohm]; default the plant's.
+    d_prev : float, optional
+        Duty applied before ``t = 0`` (the rate term then includes ``d_0 - d_prev``); ``None`` for a
+        start from rest.
+    temperature_C : float, optional
+        Cell temperature [degC]; default the plant's.
+    config : OCPConfig, optional
+    n_intervals : int, optional
+        Horizon ``N`` when every profile is a scalar.
+    check : bool
+        Run the independent integration and enforce ``config.residual_tol_V``.
+
+    Returns
+    -------
+    OCPResult
+
+    Raises
+    ------
+    ParameterError
+        Bad profiles or initial state.
+    SolverFailed
+        IPOPT did not succeed, or the solution's dynamics residual exceeds the tolerance.
+    """
+    cfg = config or OCPConfig()
+    T = plant.load.temperature_C if temperature_C is None else check_range("temperature", temperature_C, -40, 100, "degC")
+    lens = [np.size(v) for v in (v_ref, irradiance, R_load) if v is not None and np.size(v) > 1]
+    n = int(n_intervals) if n_intervals is not None else (lens[0] if lens else 0)
+    if n < 2:
+        raise ParameterError(f"the horizon needs at least 2 control intervals, got {n}")
+    vr = _profile("v_ref", v_ref, n, 0.0, plant.converter.v_out_max, "V")
+    G = _profile("irradiance", irradiance, n, 1.0, 1500.0, "W/m2")
+    R = _profile("R_load", plant.load.R_load if R_load is None else R_load, n, 1.0, 1e6, "ohm")
+    x0 = check_array_finite("x0", x0).ravel()
+    if x0.size != N_STATES:
+        raise ParameterError(f"x0 must have {N_STATES} states {STATE_NAMES}, got {x0.size}")
+    if d_prev is not None:
+        d_prev = check_range("d_prev", d_prev, 0.0, 1.0, high_inclusive=False)
+
+    tr = _transcription(plant, n, cfg)
+    lbx, ubx = tr.lbx.copy(), tr.ubx.copy()
+    lbx[:N_STATES] = ubx[:N_STATES] = x0 / STATE_SCALE
+    if np.any(x0[[_I_L1, _I_L2, _I_L3]] < -1e-9) or x0[_I_L1] / STATE_SCALE[_I_L1] > tr.ubx[_I_L1] + 1e-9:
+        raise ParameterError(f"x0 violates the inductor-current bounds: {dict(zip(STATE_NAMES, x0))}")
+    reversed_ = _reversed_diodes(plant, x0, G[0], T, R[0])
+    if reversed_:
+        raise ParameterError(f"x0 is not a valid initial state: every duty drives {', '.join(reversed_)} "
+                             "negative at t = 0 (discharged capacitors?); start from precharged_state()")
+    xg, dg = _guess(plant, vr, G, R, T, x0, d_prev)
+    x_ss = _terminal_state(plant, vr[-1], G[-1], R[-1], T)
+    p = np.r_[0.0 if d_prev is None else d_prev, 0.0 if d_prev is None else 1.0, T, x_ss / STATE_SCALE,
+              vr, G, R]
+    w0 = np.c_[np.vstack([xg, xg[-1]]) / STATE_SCALE, np.r_[dg, dg[-1]]]
+    w0[0, :N_STATES] = x0 / STATE_SCALE
+    w0 = np.clip(w0.ravel(), lbx, ubx)
+
+    t0 = time.perf_counter()
+    sol = tr.solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=tr.lbg, ubg=tr.ubg)
+    elapsed = time.perf_counter() - t0
+    st = tr.solver.stats()
+    status = str(st.get("return_status", "unknown"))
+    if status not in _OK_STATUS:
+        raise SolverFailed(f"OCP solve failed: IPOPT status {status} after {st.get('iter_count')} iterations "
+                           f"(N = {n}, v_ref {vr[0]:g}..{vr[-1]:g} V, G {G[0]:g}..{G[-1]:g} W/m2)")
+    wz = np.array(sol["x"]).reshape(n + 1, _NZ)
+    X = wz[:, :N_STATES] * STATE_SCALE
+    X[0] = x0
+    duty = wz[:n, N_STATES].copy()
+    d_nodes = np.r_[duty, duty[-1]]
+    q_idx = np.r_[np.arange(n), n - 1]
+    Y = np.array([np.asarray(tr.outputs(X[k], d_nodes[k], G[q_idx[k]], T, R[q_idx[k]])).ravel()
+                  for k in range(n + 1)])
+    dt = cfg.interval_s(plant)
+    if check:
+        x_chk = integrate_duty(plant, x0, duty, G, R, T, dt)
+        y_chk = np.array([float(tr.outputs(x_chk[k], d_nodes[k], G[q_idx[k]], T, R[q_idx[k]])[0])
+                          for k in range(n + 1)])
+        res_v = float(np.max(np.abs(y_chk - Y[:, 0])))
+        res_x = float(np.max(np.abs(x_chk - X) / STATE_SCALE))
+        if not math.isfinite(res_v) or res_v > cfg.residual_tol_V:
+            raise SolverFailed(f"OCP solution rejected: v_out differs from the independent integration by "
+                               f"{res_v:.3g} V (tolerance {cfg.residual_tol_V:g} V)")
+    else:
+        x_chk, res_v, res_x = np.full_like(X, np.nan), float("nan"), float("nan")
+    return OCPResult(t=np.arange(n + 1) * dt, x=X, duty=duty, v_out=Y[:, 0], v_pv=Y[:, 1], i_pv=Y[:, 2],
+                     v_ref=vr, irradiance=G, R_load=R, temperature_C=float(T), status=status,
+                     iterations=int(st.get("iter_count", -1)), solve_time_s=elapsed,
+                     objective=float(sol["f"]), x_check=x_chk, residual_v_out_V=res_v,
+                     residual_state=res_x)
