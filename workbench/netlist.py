@@ -53,6 +53,7 @@ __all__ = [
     "SPICE_BOLTZMANN",
     "SPICE_CHARGE",
     "DEVICE_LEVELS",
+    "GATE_KINDS",
     "STANDARD_VECTORS",
     "SAVE_DEFAULT",
     "SHARP_DIODE_N",
@@ -66,6 +67,7 @@ __all__ = [
 ]
 
 DEVICE_LEVELS = ("ideal", "spice")
+GATE_KINDS = ("pulse", "external")  #: gate sources :func:`netlist` writes
 
 #: Standard result vectors: name -> ngspice expression.  ``v_Cin``, ``v_C1``, ``v_Co`` are the
 #: capacitor voltages behind the ESR (the states of :data:`workbench.topology.STATE_NAMES`);
@@ -239,7 +241,8 @@ def _gate_source(name: str, plus: str, minus: str, duty: float, t_sw: float) -> 
 
 def netlist(plant: Plant, *, duty: float, irradiance: float, temperature_C: float | None = None,
             R_load: float | None = None, t_end: float, x0=None, t_step_max: float | None = None,
-            devices: str = "ideal", save=SAVE_DEFAULT) -> str:
+            devices: str = "ideal", save=SAVE_DEFAULT, gate: str = "pulse", irradiance_pwl=None,
+            load_pwl=None) -> str:
     """Open-loop transient netlist of the PV-fed converter at a fixed duty.
 
     Parameters
@@ -268,6 +271,19 @@ def netlist(plant: Plant, *, duty: float, irradiance: float, temperature_C: floa
     save : sequence of str
         Vectors for the ``.save`` line (node voltages ``v(node)`` and branch currents ``i(L1)``);
         an empty sequence saves everything.
+    gate : {"pulse", "external"}
+        ``"pulse"``: the fixed-duty PWM source(s) above.  ``"external"``: one source
+        ``VGATE gate 0 external`` whose value the caller of ngspice's shared library supplies at
+        every time point (:mod:`workbench.cosim`); the ``spice`` level drives its three isolated
+        gate drivers from node ``gate`` through unity-gain VCVS.  ``duty`` is then only validated.
+    irradiance_pwl : (times, values), optional
+        Irradiance breakpoints [s, W/m2] (times strictly increasing, linear in between, the last
+        value held).  The module's photocurrent and shunt conductance become PWL sources following
+        them (both are linear in the irradiance, so the module is exact at every instant);
+        ``irradiance`` is then only the condition named in the header.
+    load_pwl : (times, values), optional
+        Load resistance breakpoints [s, ohm]: the load becomes a behavioural current source
+        ``v(o,r) * g(t)`` with the conductance ``g`` a PWL source through the inverse values.
 
     Notes
     -----
@@ -291,6 +307,8 @@ def netlist(plant: Plant, *, duty: float, irradiance: float, temperature_C: floa
     """
     if devices not in DEVICE_LEVELS:
         raise ParameterError(f"devices = {devices!r} is unknown; allowed: {', '.join(DEVICE_LEVELS)}")
+    if gate not in GATE_KINDS:
+        raise ParameterError(f"gate = {gate!r} is unknown; allowed: {', '.join(GATE_KINDS)}")
     c = plant.converter
     cond = _condition(plant, irradiance, temperature_C, R_load)
     duty = check_duty("duty", duty)
@@ -313,7 +331,8 @@ def netlist(plant: Plant, *, duty: float, irradiance: float, temperature_C: floa
     T = cond.temperature_C
 
     out = [
-        f"* HGBC open loop: plant '{plant.name}' (module '{getattr(plant.pv, 'name', '?')}', "
+        f"* HGBC {'open loop' if gate == 'pulse' else 'with an external gate'}: plant '{plant.name}' "
+        f"(module '{getattr(plant.pv, 'name', '?')}', "
         f"converter '{c.name}')",
         "*",
         "* Written by workbench.netlist; the same circuit and element values as workbench/topology.py.",
@@ -331,7 +350,7 @@ def netlist(plant: Plant, *, duty: float, irradiance: float, temperature_C: floa
         ".options method=gear reltol=1e-3",
         "",
         "* ---- PV module (single-diode model at this irradiance and temperature)",
-        pv_subcircuit(pvp, T),
+        pv_subcircuit(pvp, T) if irradiance_pwl is None else _pv_subcircuit_pwl(plant, irradiance_pwl, T),
         "XPV p 0 PVMOD",
         "",
         "* ---- input capacitor Cin p-0 with ESR",
@@ -353,13 +372,13 @@ def netlist(plant: Plant, *, duty: float, irradiance: float, temperature_C: floa
         "* ---- output: Do a->o, Co o-r (with ESR), load R o-r",
         f"RCO o xco {_g(_r(c.esr_Co))}",
         f"CO xco r {_g(c.Co)} IC={_g(v_co)}",
-        f"RLOAD o r {_g(cond.R_load)}",
+        *(_load_lines(cond.R_load) if load_pwl is None else _load_lines_pwl(load_pwl)),
         "",
         f"* ---- DC paths to ground for nodes that float when the switches are off ({R_FLOAT:g} ohm)",
     ]
     out += [f"RF{n.upper()} {n} 0 {_g(R_FLOAT)}" for n in ("s", "c", "a", "r", "o")]
     out.append("")
-    out += _switches_and_diodes(plant, duty, T, devices)
+    out += _switches_and_diodes(plant, duty, T, devices, gate)
     out += [
         "",
         f"* ---- transient: print step = max step = {t_max:g} s (T_sw / {t_sw / t_max:.4g}), UIC",
@@ -371,14 +390,74 @@ def netlist(plant: Plant, *, duty: float, irradiance: float, temperature_C: floa
     return "\n".join(out) + "\n"
 
 
-def _switches_and_diodes(plant: Plant, duty: float, T: float, devices: str) -> list[str]:
+def _pwl_points(name: str, times, values) -> tuple[np.ndarray, np.ndarray]:
+    t = check_array_finite(f"{name} times", times).ravel()
+    v = check_array_finite(f"{name} values", values).ravel()
+    if t.size == 0 or t.size != v.size:
+        raise ParameterError(f"{name} needs as many times as values (at least one), got {t.size} and {v.size}")
+    if t[0] < 0.0 or np.any(np.diff(t) <= 0.0):
+        raise ParameterError(f"{name} times must be >= 0 and strictly increasing")
+    return t, v
+
+
+def _pwl_source(name: str, plus: str, minus: str, times, values) -> str:
+    pairs = [f"{_g(a)} {_g(b)}" for a, b in zip(times, values)]
+    rows = [" ".join(pairs[k:k + 6]) for k in range(0, len(pairs), 6)]
+    return f"{name} {plus} {minus} PWL(" + "\n+ ".join(rows) + ")"
+
+
+def _pv_subcircuit_pwl(plant: Plant, irradiance_pwl, temperature_C: float, name: str = "PVMOD") -> str:
+    """PV subcircuit whose photocurrent and shunt conductance follow irradiance breakpoints."""
+    times, g = _pwl_points("irradiance_pwl", *irradiance_pwl)
+    if np.any(g < 0.0) or np.any(g > 1500.0):
+        raise ParameterError("irradiance_pwl values must lie in [0, 1500] W/m2")
+    p = plant.pv.at(g, temperature_C)
+    i_l = np.broadcast_to(np.asarray(p.i_l, dtype=float), g.shape)
+    r_sh = np.broadcast_to(np.asarray(p.r_sh, dtype=float), g.shape)
+    with np.errstate(divide="ignore"):
+        g_sh = np.where(np.isfinite(r_sh), 1.0 / r_sh, 0.0)
+    i_o, r_s, a = (float(np.ravel(x)[0]) for x in (p.i_o, p.r_s, p.n_ns_vth))
+    n = a / spice_vt(temperature_C)
+    return "\n".join([
+        f"* PV module, single-diode model following {g.size} irradiance breakpoints "
+        f"({g.min():g}-{g.max():g} W/m2): I_o = {i_o:.6g} A, R_s = {r_s:.6g} ohm,",
+        f"* nNsVth = {a:.6g} V; photocurrent IL and shunt conductance (node gsh, 1 V = 1 S) are PWL.",
+        f".subckt {name} pos neg",
+        _pwl_source("IL", "neg", "j", times, i_l),
+        "DJ j neg DPV",
+        _pwl_source("VGSH", "gsh", "0", times, g_sh),
+        "BSH j neg I = v(j,neg) * v(gsh)",
+        f"RS j pos {_g(_r(r_s))}",
+        f".model DPV D(IS={_g(i_o)} N={_g(n)})",
+        f".ends {name}",
+    ])
+
+
+def _load_lines(R: float) -> list[str]:
+    return [f"RLOAD o r {_g(R)}"]
+
+
+def _load_lines_pwl(load_pwl) -> list[str]:
+    times, r = _pwl_points("load_pwl", *load_pwl)
+    if np.any(r <= 0.0):
+        raise ParameterError("load_pwl values must be > 0 ohm")
+    return [f"* load: conductance following {r.size} breakpoints ({r.min():g}-{r.max():g} ohm), node gload (1 V = 1 S)",
+            _pwl_source("VGLOAD", "gload", "0", times, 1.0 / r),
+            "BLOAD o r I = v(o,r) * v(gload)"]
+
+
+def _switches_and_diodes(plant: Plant, duty: float, T: float, devices: str, gate: str = "pulse") -> list[str]:
     c = plant.converter
     t_sw = c.t_sw
-    out = [f"* ---- gate: {GATE_HIGH_V:g} V PWM, D = {duty:.6g}, period {t_sw:g} s, edges "
-           f"{GATE_EDGE_S * 1e9:g} ns; switches on in [k T, (k + D) T) (mid-edge crossings)"]
+    if gate == "external":
+        out = [f"* ---- gate: external source (value set by the caller at every time point), "
+               f"0-{GATE_HIGH_V:g} V, period {t_sw:g} s"]
+    else:
+        out = [f"* ---- gate: {GATE_HIGH_V:g} V PWM, D = {duty:.6g}, period {t_sw:g} s, edges "
+               f"{GATE_EDGE_S * 1e9:g} ns; switches on in [k T, (k + D) T) (mid-edge crossings)"]
     if devices == "ideal":
         out += [
-            _gate_source("VGATE", "gate", "0", duty, t_sw),
+            "VGATE gate 0 external" if gate == "external" else _gate_source("VGATE", "gate", "0", duty, t_sw),
             f"* switches: ideal, RON = r_ds_on = {c.r_ds_on:g} ohm, ROFF = {R_OFF:g} ohm, "
             f"c_oss = {c.c_oss:g} F across each",
             f".model SWIDEAL SW(VT={_g(GATE_HIGH_V / 2)} VH=0 RON={_g(_r(c.r_ds_on))} ROFF={_g(R_OFF)})",
@@ -399,9 +478,10 @@ def _switches_and_diodes(plant: Plant, duty: float, T: float, devices: str) -> l
     else:
         out += [
             f"* isolated gate drivers (one per switch, referenced to its source) through {R_GATE:g} ohm",
-            _gate_source("VG1", "g1d", "0", duty, t_sw),
-            _gate_source("VG2", "g2d", "0", duty, t_sw),
-            _gate_source("VG3", "g3d", "r", duty, t_sw),
+            *(["VGATE gate 0 external", "EG1 g1d 0 gate 0 1", "EG2 g2d 0 gate 0 1", "EG3 g3d r gate 0 1"]
+              if gate == "external" else
+              [_gate_source("VG1", "g1d", "0", duty, t_sw), _gate_source("VG2", "g2d", "0", duty, t_sw),
+               _gate_source("VG3", "g3d", "r", duty, t_sw)]),
             f"RG1 g1d g1 {_g(R_GATE)}",
             f"RG2 g2d g2 {_g(R_GATE)}",
             f"RG3 g3d g3 {_g(R_GATE)}",
