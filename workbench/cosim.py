@@ -332,17 +332,19 @@ def cosimulate(plant: Plant, controller: Controller, *, t_end: float, irradiance
     r_cin = max(conv.esr_Cin, R_MIN)
     drv = _Driver(ng, controller, T, n, duty0, conv.d_min, conv.d_max, G, VR, r_cin)
     drv.breakpoints(0)
-    t0 = time.perf_counter()
-    ng.run(drv)
-    wall = time.perf_counter() - t0
-
-    t = ng.vector("time")
-    if t.size < 2 or t[-1] < n * T * (1.0 - 1e-9):
-        raise SimulationDiverged(f"ngspice stopped at t = {t[-1] if t.size else 0.0:.6g} s before the end "
-                                 f"time {n * T:.6g} s: " + " | ".join(ng.log[-4:]))
-    if drv.k < n:
-        raise SimulationDiverged(f"the co-simulation sampled {drv.k} of {n} periods (ngspice ended early)")
-    vec = {nm: ng.vector(nm) for nm in _PLOT_NAMES}
+    try:
+        t0 = time.perf_counter()
+        ng.run(drv)
+        wall = time.perf_counter() - t0
+        t = ng.vector("time")
+        if t.size < 2 or t[-1] < n * T * (1.0 - 1e-9):
+            raise SimulationDiverged(f"ngspice stopped at t = {t[-1] if t.size else 0.0:.6g} s before the end "
+                                     f"time {n * T:.6g} s: " + " | ".join(ng.log[-4:]))
+        if drv.k < n:
+            raise SimulationDiverged(f"the co-simulation sampled {drv.k} of {n} periods (ngspice ended early)")
+        vec = {nm: ng.vector(nm) for nm in _PLOT_NAMES}
+    finally:
+        ng.clear()
     p, o, r = vec["p"], vec["o"], vec["r"]
     y = np.column_stack([vec["xcin"], vec["l1#branch"], vec["xc1"], vec["l2#branch"], vec["l3#branch"],
                          vec["xco"] - r, o - r, p, vec["l1#branch"] + (p - vec["xcin"]) / r_cin])

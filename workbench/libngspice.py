@@ -301,8 +301,8 @@ class NgSpiceShared:
             If ngspice rejects the netlist.
         """
         self._check_alive()
-        self.command("destroy all")
-        self.command("remcirc")
+        self.clear()
+        del self._log[:-200]
         n = len(self._log)
         lines = [ln for ln in netlist_text.splitlines()]
         arr = (C.c_char_p * (len(lines) + 1))(*[ln.encode() for ln in lines], None)
@@ -311,6 +311,11 @@ class NgSpiceShared:
         bad = _first(out, _REJECTED)
         if rc != 0 or bad is not None or self._exited:
             raise ParameterError(f"ngspice rejected the netlist: {bad or ' | '.join(out[-4:])}")
+
+    def clear(self) -> None:
+        """Remove the loaded circuit and every plot (frees the stored vectors)."""
+        self.command("destroy all")
+        self.command("remcirc")
 
     def set_breakpoint(self, t: float) -> bool:
         """Add a breakpoint at ``t`` [s] (before or during a transient); False if ngspice refused it."""
@@ -345,6 +350,8 @@ class NgSpiceShared:
             err, self._error = self._error, None
         if err is not None:
             raise err
+        if _first(out, ("interrupted",)) is not None:
+            raise KeyboardInterrupt("ngspice run interrupted")
         if self._exited:
             raise SolverFailed("ngspice stopped with an unrecoverable error: " + " | ".join(out[-6:]))
         bad = _first(out, _DIVERGED)

@@ -1,0 +1,60 @@
+"""CLI sub-command ``cosim``: a closed-loop scenario co-simulated on ngspice, with metrics."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .cli import emit, plant_from_args
+
+__all__ = ["register"]
+
+
+def cmd_cosim(args) -> None:
+    from .cosim import cosim_scenario
+    from .io import atomic_write_json, atomic_write_text
+    from .validation import check_positive
+
+    plant = plant_from_args(args)
+    if args.c_oss is not None:
+        plant = plant.with_converter(c_oss=check_positive("c_oss", args.c_oss, "F"))
+    v = cosim_scenario(plant, args.scenario, args.controller, t_end=args.t_end, devices=args.devices)
+    res = v.result
+    wf, mj = v.write(args.out)
+    out = Path(args.out)
+    atomic_write_text(out / "netlist.cir", res.netlist)
+    info = {"simulator": "ngspice co-simulation", "devices": res.devices, "t_end_s": res.t_end_s,
+            "c_oss_F": plant.converter.c_oss, "ngspice_wall_s": res.wall_s,
+            "simulated_s_per_wall_s": res.speed, "accepted_points": res.n_points,
+            "late_samples": res.late_samples}
+    atomic_write_json(out / "cosim.json", info)
+    lines = [f"{v.scenario.name} with {v.controller} on ngspice ({res.devices} devices): {len(v.segments)} segments, "
+             f"{res.t_end_s:g} s simulated in {res.wall_s:.1f} s ({res.speed:.4g} simulated s per s)",
+             f"  wrote {wf}, {mj}, {out / 'cosim.json'} and {out / 'netlist.cir'}"]
+    for s in v.segments:
+        m = s.metrics
+        fmt = lambda x, f="{:.4f}": "-" if x is None else f.format(x)  # noqa: E731
+        verdict = "settled" if m.settled else f"not settled ({m.reason})"
+        lim = "" if m.feasible else f" [power-limited: reachable {s.v_reachable_V:.1f} V]"
+        lines.append(f"  t = {m.t_start_s:.3f}-{m.t_end_s:.3f} s, {m.v_ref_V:g} V, {m.irradiance_W_m2:g} W/m2{lim}: "
+                     f"rise {fmt(m.rise_time_s)} s, overshoot {m.overshoot_pct:.2f} % ({m.overshoot_V:.2f} V), "
+                     f"settling {fmt(m.settling_time_s)} s, sse {m.steady_state_error_V:.3f} V, {verdict}"
+                     + (", PV voltage collapsed" if s.pv_collapsed else ""))
+    data = v.to_dict()
+    data.update(info)
+    emit(args, data, "\n".join(lines))
+
+
+def register(sub, common) -> None:
+    """Add ``cosim`` to the ``workbench`` parser."""
+    sp = sub.add_parser("cosim", help="closed-loop scenario co-simulated on ngspice (libngspice), with metrics")
+    common(sp)
+    sp.add_argument("--scenario", required=True, help="scenario name (models/scenarios) or file")
+    sp.add_argument("--controller", required=True, help="controller name (see the registry)")
+    sp.add_argument("--out", type=Path, required=True, help="output folder")
+    sp.add_argument("--devices", choices=("ideal", "spice"), default="ideal",
+                    help="netlist device level: the workbench's element models or MUR840/IRFP264 models")
+    sp.add_argument("--t-end", type=float, default=None, help="stop early [s] (the scenario is cut there)")
+    sp.add_argument("--c-oss", type=float, default=None,
+                    help="switch output capacitance [F] (default the plant's; 1e-11 for comparisons with the "
+                         "switched simulation at the ideal level)")
+    sp.set_defaults(func=cmd_cosim)
