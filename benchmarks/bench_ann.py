@@ -23,7 +23,8 @@ import timeit
 
 import numpy as np
 
-from workbench.ann import (DEFAULT_WEIGHTS, AnnArchitecture, AnnController, FastAnn, casadi_function, forward,
+from workbench.ann_controller import AnnController
+from workbench.ann import (DEFAULT_WEIGHTS, AnnArchitecture, FastAnn, casadi_function, forward,
                            load_weights, random_weights, repo_root)
 from workbench.control_interface import Measurement
 from workbench.io import atomic_write_json

@@ -8,7 +8,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from workbench.ann import (AnnArchitecture, AnnController, AnnWeights, FastAnn, casadi_function, forward,
+from workbench.ann_controller import AnnController
+from workbench.ann import (AnnArchitecture, AnnWeights, FastAnn, casadi_function, forward,
                            load_weights, random_weights, save_weights)
 from workbench.control_interface import Measurement
 from workbench.errors import DatasetMismatch, ModelFileError, ParameterError

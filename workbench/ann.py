@@ -1,4 +1,4 @@
-"""The paper's ANN duty controller: network, weights file, numpy and CasADi forms, controller.
+"""The paper's ANN duty controller: network, weights file, numpy and CasADi forms, factories.
 
 The network of the paper (section II-B) maps the four signals ``v_ref``, ``v_out``, ``v_pv`` and
 ``e = v_ref - v_out`` [V] through two hidden layers with the logistic sigmoid
@@ -18,7 +18,9 @@ Three forms of the same function, agreeing to rounding (float64, tested to 1e-9)
 * CasADi: :func:`casadi_function`, for Jacobians (linearisation, margins) and C code generation.
 
 The weights file is JSON (no pickle): architecture, normalisation, layers and training metadata,
-with the SHA-256 of the canonical payload checked on load.
+with the SHA-256 of the canonical payload checked on load.  The controller built on the network is
+:class:`workbench.ann_controller.AnnController`; :func:`trained_ann` and :func:`improved_ann` are
+the registry's factories.
 
 Examples
 --------
@@ -45,7 +47,7 @@ from .io import atomic_write_text
 __all__ = [
     "INPUT_SIGNALS", "PAPER_INPUTS", "WEIGHTS_FORMAT", "WEIGHTS_VERSION", "AnnArchitecture",
     "AnnWeights", "random_weights", "forward", "FastAnn", "casadi_function", "save_weights",
-    "load_weights", "AnnController", "trained_ann", "improved_ann", "DEFAULT_WEIGHTS",
+    "load_weights", "trained_ann", "improved_ann", "DEFAULT_WEIGHTS",
     "IMPROVED_WEIGHTS", "repo_root",
 ]
 
@@ -446,93 +448,16 @@ def load_weights(path: str | os.PathLike, *, expect: AnnArchitecture | None = No
 
 
 # ---------------------------------------------------------------------------------------------
-# the controller
+# controller factories (registry entries "ann" and "ann-improved"; the class is in ann_controller)
 # ---------------------------------------------------------------------------------------------
-
-class AnnController:
-    """The network as a sampled duty controller, optionally with a residual integrator.
-
-    ``d = ann(v_ref, v_out, v_pv) + z``, saturated to ``[d_min, d_max]``.  Without integrator
-    (``ki = 0``, the paper's controller) ``z = 0``.  With ``ki > 0`` (the improved variant),
-    ``z`` integrates the error, ``z <- z + ki e dt`` with ``dt`` the time between measurements,
-    limited to ``|z| <= z_max`` (the network supplies the large-signal duty; the integrator only
-    removes the small steady offset left by the regression and the model mismatch), and held when
-    the output is saturated in the direction of the error (clamping anti-windup).  The integrator
-    runs only while ``|e| <= e_band`` (conditional integration: no windup during large steps).
-
-    Parameters
-    ----------
-    weights : AnnWeights
-    d_min, d_max : float
-        Output limits [-] (the converter's).
-    ki : float
-        Integral gain [1/(V s)], >= 0.
-    z_max : float
-        Authority of the integrator [-].
-    e_band : float
-        Error band in which the integrator runs [V].
-    """
-
-    def __init__(self, weights: AnnWeights, *, d_min: float, d_max: float, ki: float = 0.0,
-                 z_max: float = 0.05, e_band: float = 10.0):
-        from .validation import check_range
-
-        self.weights = weights
-        self.net = FastAnn(weights)
-        if self.net.signals != ("v_ref", "v_out", "v_pv"):
-            raise ParameterError(f"AnnController needs a network on v_ref, v_out, v_pv (and e); "
-                                 f"this one uses {', '.join(self.net.signals)}")
-        self.d_min = check_range("d_min", d_min, 0.0, 1.0, high_inclusive=False)
-        self.d_max = check_range("d_max", d_max, self.d_min, 1.0, high_inclusive=False)
-        self.ki = check_range("ki", ki, 0.0, None, "1/(V s)")
-        self.z_max = check_range("z_max", z_max, 0.0, 1.0)
-        self.e_band = check_range("e_band", e_band, 0.0, None, "V")
-        self._z = 0.0
-        self._t = None
-
-    @property
-    def initial_duty(self) -> float:
-        """Duty before the first output [-]: the modulator's minimum."""
-        return self.d_min
-
-    @property
-    def integrator(self) -> float:
-        """Present integrator state [-]."""
-        return self._z
-
-    def reset(self, measurement, duty0: float) -> None:
-        self._z = 0.0
-        self._t = measurement.t_s
-
-    def step(self, measurement) -> float:
-        v_ref, v_out = measurement.v_ref_V, measurement.v_out_V
-        try:
-            u = self.net(v_ref, v_out, measurement.v_pv_V)
-        except ParameterError as err:
-            raise ParameterError(f"ANN controller at t = {measurement.t_s:g} s: {err}") from None
-        if self.ki > 0.0:
-            e = v_ref - v_out
-            dt = 0.0 if self._t is None else measurement.t_s - self._t
-            if abs(e) <= self.e_band:
-                z = min(max(self._z + self.ki * e * dt, -self.z_max), self.z_max)
-                d = u + z
-                if not ((d > self.d_max and e > 0.0) or (d < self.d_min and e < 0.0)):
-                    self._z = z
-            u += self._z
-        self._t = measurement.t_s
-        return min(max(u, self.d_min), self.d_max)
-
-    def __repr__(self) -> str:
-        return f"AnnController({self.weights.architecture.label}, ki={self.ki:g})"
-
 
 def _resolve(path) -> Path:
     p = Path(path)
     return p if p.is_absolute() or p.exists() else repo_root() / p
 
 
-def trained_ann(plant, *, weights: str | os.PathLike = DEFAULT_WEIGHTS, **options) -> AnnController:
-    """The paper's ANN controller (no integrator) from the committed weights file.
+def trained_ann(plant, *, weights: str | os.PathLike = DEFAULT_WEIGHTS, **options):
+    """The paper's ANN controller (the network alone) from the committed weights file.
 
     Parameters
     ----------
@@ -541,15 +466,21 @@ def trained_ann(plant, *, weights: str | os.PathLike = DEFAULT_WEIGHTS, **option
     weights : path-like
         Weights file; default ``designs/ann_weights.json``.
     **options
-        Passed to :class:`AnnController` (for example ``ki`` to add an integrator).
+        Passed to :class:`~workbench.ann_controller.AnnController` (``ki``, ``guard``, ...).
+
+    Returns
+    -------
+    workbench.ann_controller.AnnController
     """
+    from .ann_controller import AnnController
+
     w = load_weights(_resolve(weights))
     return AnnController(w, d_min=plant.converter.d_min, d_max=plant.converter.d_max, **options)
 
 
-def improved_ann(plant, *, weights: str | os.PathLike | None = None, **options) -> AnnController:
-    """The improved ANN controller: the network of ``designs/ann_improved.json`` with the residual
-    integrator whose settings are stored in that file's metadata (``meta["controller"]``).
+def improved_ann(plant, *, weights: str | os.PathLike | None = None, **options):
+    """The improved ANN controller of ``designs/ann_improved.json``: its network with the integrator
+    and PV guard whose settings that file stores in ``meta["controller"]``.
 
     Parameters
     ----------
@@ -557,9 +488,14 @@ def improved_ann(plant, *, weights: str | os.PathLike | None = None, **options) 
     weights : path-like, optional
         Weights file; default ``designs/ann_improved.json``.
     **options
-        Override the stored controller settings (``ki``, ``z_max``, ``e_band``).
+        Override the stored settings (``ki``, ``z_max``, ``e_band``, ``guard``).
     """
-    w = load_weights(_resolve(IMPROVED_WEIGHTS if weights is None else weights))
+    from .ann_controller import AnnController
+
+    path = _resolve(IMPROVED_WEIGHTS if weights is None else weights)
+    w = load_weights(path)
     settings = dict(w.meta.get("controller", {}))
+    if not settings:
+        raise DatasetMismatch(f"{path} has no controller settings (meta.controller): not an improved-ANN file")
     settings.update(options)
     return AnnController(w, d_min=plant.converter.d_min, d_max=plant.converter.d_max, **settings)

@@ -31,7 +31,8 @@ import control
 import numpy as np
 from scipy import optimize
 
-from .ann import AnnController, AnnWeights, casadi_function
+from .ann import AnnWeights, casadi_function
+from .ann_controller import AnnController
 from .errors import InfeasibleOperatingPoint, ParameterError
 from .linear import linearise
 from .margins import EnvelopePoint, MarginTable, margin_table

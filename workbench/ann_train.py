@@ -95,23 +95,56 @@ class TrainingData:
         return {p: int(getattr(self, f"y_{p}").size) for p in ("train", "val", "test")}
 
 
-def load_training_data(path: str | os.PathLike) -> TrainingData:
+TRIM_UNSETTLED_S = 0.010  #: horizon tail dropped from trajectories that end unsettled [s]
+SETTLED_BAND = 0.02       #: relative band of "settled at the end of the horizon" [-]
+
+
+def load_training_data(path: str | os.PathLike, *, trim_unsettled_s: float = TRIM_UNSETTLED_S) -> TrainingData:
     """The ANN inputs and targets of a dataset written by :mod:`workbench.dataset`.
 
     The dataset's own loader checks its manifest (SHA-256, version) and raises
     :class:`~workbench.errors.DatasetMismatch` on any mismatch.
+
+    Parameters
+    ----------
+    path : path-like
+        Dataset folder.
+    trim_unsettled_s : float
+        A finite-horizon optimum whose output has not reached its target (within
+        :data:`SETTLED_BAND`) by the end of the horizon spends the stored energy in its last
+        milliseconds (the PV voltage is pulled left of the maximum-power point, the duty rises): the
+        horizon's artefact, not what a controller should learn.  The last ``trim_unsettled_s``
+        seconds of such trajectories are dropped (0 keeps everything).
     """
     from . import dataset as ds  # noqa: PLC0415  (the dataset module is optional at import time)
 
     data = ds.load_dataset(path)
-    return _from_dataset(data, str(path))
+    return _from_dataset(data, str(path), trim_unsettled_s)
 
 
-def _from_dataset(data, source: str) -> TrainingData:
+def _keep_mask(data, trim_s: float) -> np.ndarray:
+    a = data.arrays
+    keep = np.ones(a["duty"].size, dtype=bool)
+    if trim_s <= 0:
+        return keep
+    dt = float(data.manifest["control_interval_s"])
+    n_trim = int(round(trim_s / dt))
+    for off, n, v_fin in zip(a["traj_offset"], a["traj_length"], a["traj_v_out_final"]):
+        last = off + n - 1
+        target = min(a["v_ref"][last], a["v_out_max"][last])
+        if abs(v_fin - target) > SETTLED_BAND * target:
+            keep[max(off, last + 1 - n_trim):last + 1] = False
+    return keep
+
+
+def _from_dataset(data, source: str, trim_s: float = TRIM_UNSETTLED_S) -> TrainingData:
     X, y, split = data.ann_inputs(), data.target_duty(), data.split()
-    parts = {p: np.flatnonzero(split == p) for p in ("train", "val", "test")}
+    keep = _keep_mask(data, trim_s)
+    parts = {p: np.flatnonzero((split == p) & keep) for p in ("train", "val", "test")}
+    h = hashlib.sha256(data.sha256.encode() + f"|trim_unsettled_s={trim_s!r}".encode()).hexdigest()
     return TrainingData(X[parts["train"]], y[parts["train"]], X[parts["val"]], y[parts["val"]],
-                        X[parts["test"]], y[parts["test"]], sha256=data.sha256, source=source)
+                        X[parts["test"]], y[parts["test"]], sha256=h if trim_s > 0 else data.sha256,
+                        source=source)
 
 
 @dataclass(frozen=True)

@@ -56,9 +56,9 @@ def dataset_for_training(plant, path: str | os.PathLike | None = None, *, plan: 
     from .ann_train import load_training_data
 
     folder = Path(path) if path is not None else default_dataset_dir(plan)
-    if not ds.dataset_exists(folder):
+    if not ((folder / ds.MANIFEST_FILE).exists() and (folder / ds.DATA_FILE).exists()):
         sys.stderr.write(f"ann: no dataset in {folder}; generating plan '{plan}' (workbench dataset)\n")
-        ds.build_dataset(plan, folder, workers=workers)
+        ds.generate_dataset(plan, folder, workers=workers)
     return load_training_data(folder)
 
 

@@ -1,0 +1,130 @@
+"""The ANN as a sampled duty controller (the simulator's controller interface).
+
+``ann`` (the paper's controller) applies the network's duty as it is.  ``ann-improved`` adds two
+classical parts around the same kind of network, each switchable and documented with its reason:
+
+* a **bounded residual integrator** ``z``: ``d = f(v_ref, v_out, v_pv) + z``,
+  ``z <- clip(z + ki e dt, -z_max, z_max)``, running only for ``|e| <= e_band`` and held when the
+  duty saturates in the direction of the error (clamping anti-windup).  A static network settles
+  where its duty equals the plant's steady duty; the integrator removes that steady-state error
+  while the network keeps the large-signal response;
+* a **PV-voltage guard** (the override loop of :class:`workbench.pid.PVGuard`): a PI on
+  ``v_pv - v_pv_min`` whose output caps the duty, with back-calculation tracking of the applied
+  duty.  It keeps the operating point right of the maximum-power point when the network (or the
+  integrator) asks for more power than the module has: power-limited references and the start from
+  discharged capacitors, where the PV voltage starts at 0 and the network sees inputs far outside
+  its training set.
+
+Without both (``ki = 0``, ``guard = None``) the controller is the network alone.
+"""
+
+from __future__ import annotations
+
+import math
+
+from .ann import AnnWeights, FastAnn
+from .errors import ParameterError
+from .validation import check_range
+
+__all__ = ["AnnController"]
+
+
+class AnnController:
+    """The network as a duty controller, optionally with a residual integrator and a PV guard.
+
+    Parameters
+    ----------
+    weights : AnnWeights
+        A network on the paper's inputs (``v_ref, v_out, v_pv, e``).
+    d_min, d_max : float
+        Output limits [-] (the converter's).
+    ki : float
+        Integral gain of the residual integrator [1/(V s)], >= 0 (0: none).
+    z_max : float
+        Authority of the integrator [-].
+    e_band : float
+        Error band in which the integrator runs [V].
+    guard : workbench.pid.PVGuard or None
+        PV-voltage override loop; None disables it.
+    """
+
+    def __init__(self, weights: AnnWeights, *, d_min: float, d_max: float, ki: float = 0.0,
+                 z_max: float = 0.05, e_band: float = 10.0, guard=None):
+        self.weights = weights
+        self.net = FastAnn(weights)
+        if self.net.signals != ("v_ref", "v_out", "v_pv"):
+            raise ParameterError(f"AnnController needs a network on v_ref, v_out, v_pv (and e); "
+                                 f"this one uses {', '.join(self.net.signals)}")
+        self.d_min = check_range("d_min", d_min, 0.0, 1.0, high_inclusive=False)
+        self.d_max = check_range("d_max", d_max, self.d_min, 1.0, high_inclusive=False)
+        self.ki = check_range("ki", ki, 0.0, None, "1/(V s)")
+        self.z_max = check_range("z_max", z_max, 0.0, 1.0)
+        self.e_band = check_range("e_band", e_band, 0.0, None, "V")
+        if guard is not None:
+            from .pid import PVGuard
+
+            if isinstance(guard, dict):
+                guard = PVGuard(**guard)
+            if not isinstance(guard, PVGuard):
+                raise ParameterError(f"guard must be a PVGuard, a dict of its fields or None, got {type(guard).__name__}")
+        self.guard = guard
+        self._z = 0.0
+        self._t = None
+        self._ig = 0.0
+        self._ug = self.d_max
+        self._u = self.d_min
+
+    @property
+    def initial_duty(self) -> float:
+        """Duty before the first output [-]: the modulator's minimum."""
+        return self.d_min
+
+    @property
+    def integrator(self) -> float:
+        """Present integrator state [-]."""
+        return self._z
+
+    def settings(self) -> dict:
+        """JSON-ready controller settings (what ``meta["controller"]`` of a weights file holds)."""
+        return {"ki": self.ki, "z_max": self.z_max, "e_band": self.e_band,
+                "guard": None if self.guard is None else self.guard.to_dict()}
+
+    def reset(self, measurement, duty0: float) -> None:
+        """Start a run: integrator at 0, the guard's integrator set so that its cap equals ``duty0``."""
+        self._z = 0.0
+        self._t = measurement.t_s
+        self._u = min(max(float(duty0), self.d_min), self.d_max)
+        if self.guard is not None:
+            self._ig = self._u - self.guard.kp * (measurement.v_pv_V - self.guard.v_pv_min_V)
+            self._ug = self._u
+
+    def step(self, measurement) -> float:
+        """Duty for the next period [-]; raises :class:`ParameterError` on non-finite inputs."""
+        v_ref, v_out, v_pv = measurement.v_ref_V, measurement.v_out_V, measurement.v_pv_V
+        try:
+            u = self.net(v_ref, v_out, v_pv)
+        except ParameterError as err:
+            raise ParameterError(f"ANN controller at t = {measurement.t_s:g} s: {err}") from None
+        dt = 0.0 if self._t is None else measurement.t_s - self._t
+        self._t = measurement.t_s
+        cap = self.d_max
+        if self.guard is not None:
+            g = self.guard
+            eg = v_pv - g.v_pv_min_V
+            self._ig += g.ki * dt * eg + (dt / max(g.tt_s, dt) if dt > 0 else 0.0) * (self._u - self._ug)
+            self._ug = g.kp * eg + self._ig
+            cap = min(cap, self._ug)
+        if self.ki > 0.0:
+            e = v_ref - v_out
+            if abs(e) <= self.e_band:
+                z = min(max(self._z + self.ki * e * dt, -self.z_max), self.z_max)
+                d = u + z
+                if not ((d > cap and e > 0.0) or (d < self.d_min and e < 0.0)):
+                    self._z = z
+            u += self._z
+        self._u = min(max(min(u, cap), self.d_min), self.d_max)
+        return self._u
+
+    def __repr__(self) -> str:
+        return (f"AnnController({self.weights.architecture.label}, ki={self.ki:g}, "
+                f"guard={'on' if self.guard else 'off'})")
