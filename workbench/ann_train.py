@@ -113,8 +113,10 @@ def load_training_data(path: str | os.PathLike, *, trim_unsettled_s: float = TRI
         A finite-horizon optimum whose output has not reached its target (within
         :data:`SETTLED_BAND`) by the end of the horizon spends the stored energy in its last
         milliseconds (the PV voltage is pulled left of the maximum-power point, the duty rises): the
-        horizon's artefact, not what a controller should learn.  The last ``trim_unsettled_s``
-        seconds of such trajectories are dropped (0 keeps everything).
+        horizon's artefact, not what a controller should learn.  The dataset already solves each
+        OCP ``tail_ms`` beyond its kept samples (plan setting, 15 ms by default) and drops that
+        tail; of such trajectories only the part of ``trim_unsettled_s`` the plan's tail does not
+        cover is dropped here (0 keeps everything).
     """
     from . import dataset as ds  # noqa: PLC0415  (the dataset module is optional at import time)
 
@@ -128,7 +130,10 @@ def _keep_mask(data, trim_s: float) -> np.ndarray:
     if trim_s <= 0:
         return keep
     dt = float(data.manifest["control_interval_s"])
-    n_trim = int(round(trim_s / dt))
+    plan_tail_s = float(data.manifest.get("plan", {}).get("content", {}).get("plan", {}).get("tail_ms", 15.0)) / 1000
+    n_trim = int(round(max(0.0, trim_s - plan_tail_s) / dt))
+    if n_trim == 0:
+        return keep
     for off, n, v_fin in zip(a["traj_offset"], a["traj_length"], a["traj_v_out_final"]):
         last = off + n - 1
         target = min(a["v_ref"][last], a["v_out_max"][last])
