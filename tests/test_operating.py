@@ -98,3 +98,9 @@ def test_bad_input(plant, kw, match):
 def test_bad_duty(plant):
     with pytest.raises(ParameterError, match=r"duty = 1 is out of range: allowed \[0, 1\)"):
         steady_state_at_duty(plant, 1.0, 1000.0)
+
+
+def test_voltage_limit(plant):
+    op = operating_point(plant, 1500.0, 420.0, temperature_C=-20.0, R_load=890.0)
+    assert not op.feasible and op.reason == "voltage_limit"
+    assert op.v_out_V == pytest.approx(420.0) and op.v_out_max_V > 420.0

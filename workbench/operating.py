@@ -165,8 +165,10 @@ class OperatingPoint:
     feasible : bool
         Whether ``v_ref`` is reachable in steady state on the stable branch within the duty limits.
     reason : str or None
-        Why not: ``"power_limit"`` (the module cannot supply the load at ``v_ref``) or
-        ``"duty_limit"`` (the duty needed exceeds ``d_max``).
+        Why not: ``"power_limit"`` (the module cannot supply the load at ``v_ref``),
+        ``"duty_limit"`` (the duty needed lies outside ``[d_min, d_max]``) or ``"voltage_limit"``
+        (reachable, but above the converter's ``v_out_max`` rating; the states are then those
+        at ``v_ref``).
     duty : float
         Steady duty [-] (the one reaching ``v_out_max_V`` when power-limited).
     x : ndarray (6,)
@@ -289,7 +291,9 @@ def operating_point(plant: Plant, irradiance: float, v_ref: float,
         reason = "duty_limit"
         v_pv = _v_pv_at_duty(plant, d_max, G, T, R, mx)
     x, d, v_out, i_pv = ss(v_pv)
-    if reason is None:
+    if reason is None and v_ref > plant.converter.v_out_max:
+        reason = "voltage_limit"  # reachable, but beyond the rating of the output stage
+    if reason in (None, "voltage_limit"):
         v_best, d_best, vpv_best = mx.v_out_V, mx.duty, mx.v_pv_V
     else:
         v_best, d_best, vpv_best = v_out, d, v_pv
