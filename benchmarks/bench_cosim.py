@@ -4,6 +4,7 @@ Runs the same window of the converter at the nominal point (periodic steady stat
 start duty, 1000 W/m2, 250 V) four ways and prints the wall times and their ratios::
 
     python benchmarks/bench_cosim.py [t_end] [devices] [repeats]
+    python benchmarks/bench_cosim.py scenario NAME [controller] [devices] [t_end] [out.json]
 
 * ``batch``: ``ngspice -b`` on the open-loop netlist (PULSE gate at the fixed duty), the reference
   of :mod:`benchmarks.bench_ngspice_ref` (process start and raw-file writing included);
@@ -11,6 +12,10 @@ start duty, 1000 W/m2, 250 V) four ways and prints the wall times and their rati
 * ``cosim-const``: :func:`workbench.cosim.cosimulate` with a constant duty (the co-simulation
   mechanism alone: external gate, breakpoints, a sample per period);
 * ``cosim-pi``: the same with the harness PI (:func:`workbench.verify.simple_pi`).
+
+The ``scenario`` form co-simulates a whole scenario and runs the same scenario on the switched
+simulation (:func:`workbench.verify.verify`), then prints the co-simulation's speed and the
+agreement of the two: per-period v_out, v_pv and duty, and every segment metric.
 
 The machine's load changes wall times between runs; the four are interleaved and the minimum
 of ``repeats`` runs is printed.  The ``ideal`` device level uses c_oss = 10 pF (the switched
@@ -22,6 +27,8 @@ from __future__ import annotations
 import sys
 import time
 
+import numpy as np
+
 from workbench.control_interface import ConstantDuty, SimplePI
 from workbench.cosim import SAVE_VECTORS, cosimulate
 from workbench.libngspice import Client, shared
@@ -31,7 +38,7 @@ from workbench.operating import operating_point
 from workbench.plant import load_plant
 from workbench.switched import periodic_steady_state
 
-__all__ = ["bench"]
+__all__ = ["bench", "compare_scenario"]
 
 
 def bench(t_end: float = 0.03, devices: str = "ideal", repeats: int = 2) -> dict:
@@ -67,8 +74,59 @@ def bench(t_end: float = 0.03, devices: str = "ideal", repeats: int = 2) -> dict
             "ratio_to_batch": {k: v / best["batch"] for k, v in best.items()}}
 
 
+def compare_scenario(name: str = "paper-b", controller: str = "pi", devices: str = "ideal",
+                     t_end: float | None = None) -> dict:
+    """Co-simulation against the switched simulation on one scenario: speed and differences."""
+    from workbench.cosim import cosim_scenario, truncate_scenario
+    from workbench.scenarios import load_scenario
+    from workbench.verify import verify
+
+    plant = load_plant()
+    if devices == "ideal":
+        plant = plant.with_converter(c_oss=10e-12)
+    scn = load_scenario(name)
+    if t_end is not None:
+        scn = truncate_scenario(scn, t_end)
+    sw = verify(plant, scn, controller)
+    co = cosim_scenario(plant, scn, controller, devices=devices)
+    a, b = sw.result.period, co.result.period
+    diff = {}
+    for q in ("v_out", "v_pv", "duty", "i_pv"):
+        x, y = getattr(a, q), getattr(b, q)
+        big = np.abs(x) > 0.1 * np.max(np.abs(x))  # relative errors where the quantity is not near 0
+        diff[q] = {"max_abs": float(np.max(np.abs(y - x))),
+                   "max_rel_where_above_10pct_of_max": float(np.max(np.abs(y - x)[big] / np.abs(x[big]))),
+                   "mean_abs": float(np.mean(np.abs(y - x)))}
+    segs = []
+    for s1, s2 in zip(sw.segments, co.segments):
+        m1, m2 = s1.metrics.to_dict(), s2.metrics.to_dict()
+        segs.append({k: {"switched": m1[k], "cosim": m2[k],
+                         "difference": (m2[k] - m1[k]) if isinstance(m1[k], float) and isinstance(m2[k], float) else None}
+                     for k in m1 if isinstance(m1[k], (float, bool)) or m1[k] is None})
+    r = co.result
+    return {"scenario": scn.name, "controller": controller, "devices": devices, "t_end_s": r.t_end_s,
+            "c_oss_F": plant.converter.c_oss, "cosim_wall_s": r.wall_s, "switched_wall_s": sw.wall_s,
+            "cosim_s_per_simulated_s": r.wall_s / r.t_end_s, "accepted_points": r.n_points,
+            "late_samples": r.late_samples, "period_differences": diff, "segments": segs}
+
+
 def main(argv=None) -> None:
     argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "scenario":
+        import json
+
+        name = argv[1] if len(argv) > 1 else "paper-b"
+        ctrl = argv[2] if len(argv) > 2 else "pi"
+        dev = argv[3] if len(argv) > 3 else "ideal"
+        t_end = float(argv[4]) if len(argv) > 4 and argv[4] != "-" else None
+        res = compare_scenario(name, ctrl, dev, t_end)
+        text = json.dumps(res, indent=1, default=float)
+        if len(argv) > 5:
+            from workbench.io import atomic_write_text
+
+            atomic_write_text(argv[5], text + "\n")
+        print(text)
+        return
     t_end = float(argv[0]) if argv else 0.03
     devices = argv[1] if len(argv) > 1 else "ideal"
     repeats = int(argv[2]) if len(argv) > 2 else 2

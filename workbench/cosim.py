@@ -239,6 +239,39 @@ def _period_integrals(t: np.ndarray, y: np.ndarray, edges: np.ndarray) -> np.nda
     return np.diff(at, axis=0)
 
 
+_QUANTITIES = STATE_NAMES + ("v_out", "v_pv", "i_pv")
+
+
+def _averages(ng, t, n, T, r_cin, keep, wall):
+    """Period averages (n, 9) of the states, v_out, v_pv, i_pv, their final values, the raw waveforms."""
+    edges = np.arange(n + 1) * T
+    vec = {}
+    avg = np.empty((n, len(_QUANTITIES)))
+    ends = np.empty(len(_QUANTITIES))
+    waves = {}
+
+    def get(name):
+        if name not in vec:
+            vec[name] = ng.vector(name)
+        return vec[name]
+
+    recipes = {"v_Cin": lambda: get("xcin"), "i_L1": lambda: get("l1#branch"), "v_C1": lambda: get("xc1"),
+               "i_L2": lambda: get("l2#branch"), "i_L3": lambda: get("l3#branch"),
+               "v_Co": lambda: get("xco") - get("r"), "v_out": lambda: get("o") - get("r"),
+               "v_pv": lambda: get("p"), "i_pv": lambda: get("l1#branch") + (get("p") - get("xcin")) / r_cin}
+    for j, q in enumerate(_QUANTITIES):
+        y = recipes[q]()
+        bad = np.flatnonzero(~np.isfinite(y))
+        if bad.size:
+            raise SimulationDiverged(f"ngspice returned a non-finite {q} at t = {t[bad[0]]:.6g} s")
+        avg[:, j] = _period_integrals(t, y[:, None], edges)[:, 0] / T
+        ends[j] = y[-1]
+        if keep:
+            waves[q] = np.array(y, copy=True)
+    res = TransientResult(t, waves, {q: "cosim" for q in waves}, wall) if keep else None
+    return avg, ends, res
+
+
 def cosimulate(plant: Plant, controller: Controller, *, t_end: float, irradiance, v_ref=None, load=None,
                temperature_C: float | None = None, x0=None, duty0: float | None = None,
                devices: str = "ideal", t_step_max: float | None = None, keep_waveforms: bool = False,
@@ -267,8 +300,9 @@ def cosimulate(plant: Plant, controller: Controller, *, t_end: float, irradiance
         Initial state (capacitor voltages behind the ESR, inductor currents); None: discharged;
         ``'pss'``: the switched simulator's periodic steady state of ``duty0``.
     duty0 : float, optional
-        Duty of the first period (and the second: the controller's first output applies from
-        period 1... see Notes); default the controller's ``initial_duty``, else ``d_min``.
+        Duty of period 0 (see Notes); default the controller's ``initial_duty``, else ``d_min``.
+        Duties are saturated to ``[d_min, d_max]``; an on-time shorter than the two 10 ns gate
+        edges keeps the gate off for the period.
     devices : {"ideal", "spice"}
         Netlist device level (:func:`workbench.netlist.netlist`).
     t_step_max : float, optional
@@ -342,28 +376,16 @@ def cosimulate(plant: Plant, controller: Controller, *, t_end: float, irradiance
                                      f"time {n * T:.6g} s: " + " | ".join(ng.log[-4:]))
         if drv.k < n:
             raise SimulationDiverged(f"the co-simulation sampled {drv.k} of {n} periods (ngspice ended early)")
-        vec = {nm: ng.vector(nm) for nm in _PLOT_NAMES}
+        avg, ends, waves = _averages(ng, t, n, T, r_cin, keep_waveforms, wall)
     finally:
         ng.clear()
-    p, o, r = vec["p"], vec["o"], vec["r"]
-    y = np.column_stack([vec["xcin"], vec["l1#branch"], vec["xc1"], vec["l2#branch"], vec["l3#branch"],
-                         vec["xco"] - r, o - r, p, vec["l1#branch"] + (p - vec["xcin"]) / r_cin])
-    if not np.all(np.isfinite(y)):
-        k = int(np.flatnonzero(~np.all(np.isfinite(y), axis=1))[0])
-        raise SimulationDiverged(f"ngspice returned non-finite values at t = {t[k]:.6g} s")
-    avg = _period_integrals(t, y, np.arange(n + 1) * T) / T
     s = drv.samples
     period = PeriodAverages(
         t_s=t_k, x=avg[:, :6], v_out=avg[:, 6], v_pv=avg[:, 7], i_pv=avg[:, 8],
         duty=np.asarray(drv.duty, dtype=float), v_ref=VR, irradiance=G, load_ohm=R,
         x_start=s[:, :6], v_out_start=s[:, 6], v_pv_start=s[:, 7], i_pv_start=s[:, 8])
-    waves = None
-    if keep_waveforms:
-        names = STATE_NAMES + ("v_out", "v_pv", "i_pv")
-        waves = TransientResult(t, {nm: y[:, j].copy() for j, nm in enumerate(names)},
-                                {nm: "cosim" for nm in names}, wall)
     return CosimResult(period=period, t_sw=T, t_end_s=n * T, devices=devices, wall_s=wall,
-                       n_points=int(t.size), late_samples=drv.late, netlist=text, x_end=y[-1, :6].copy(),
+                       n_points=int(t.size), late_samples=drv.late, netlist=text, x_end=ends[:6],
                        waveforms=waves)
 
 
