@@ -7,6 +7,7 @@ device level runs with c_oss = 10 pF (the switched model has no switch capacitan
 import csv
 import json
 import math
+import shutil
 
 import numpy as np
 import pytest
@@ -17,9 +18,10 @@ from workbench.control_interface import ConstantDuty, SimplePI
 from workbench.cosim import cosim_scenario, cosimulate, truncate_scenario
 from workbench.errors import ExternalToolMissing, ParameterError, SimulationDiverged
 from workbench.netlist import netlist
+from workbench.ngspice import run_transient
 from workbench.operating import operating_point
 from workbench.scenarios import load_scenario
-from workbench.switched import simulate
+from workbench.switched import periodic_steady_state, simulate
 from workbench.verify import WAVEFORM_COLUMNS, verify
 
 
@@ -98,6 +100,20 @@ def test_truncate_scenario_keeps_the_segments_before_the_cut():
 
 
 # ---------------------------------------------------------------- the mechanism
+
+@pytest.mark.skipif(shutil.which("ngspice") is None, reason="ngspice is not installed")
+@needs_lib
+def test_external_gate_reproduces_the_pulse_gate(plant10p):
+    """Constant duty through the external source and breakpoints = ngspice batch with the PULSE gate."""
+    x0 = periodic_steady_state(plant10p, 0.5, 1000.0)
+    t_end = 100 * plant10p.converter.t_sw
+    ref = run_transient(netlist(plant10p, duty=0.5, irradiance=1000.0, t_end=t_end, x0=x0),
+                        vectors=("v_out", "v_pv", "i_L1"))
+    res = cosimulate(plant10p, ConstantDuty(0.5), t_end=t_end, irradiance=1000.0, x0=x0, duty0=0.5)
+    assert res.n_points == pytest.approx(ref.t.size, rel=0.01)
+    for name, avg in (("v_out", res.period.v_out), ("v_pv", res.period.v_pv), ("i_L1", res.period.state("i_L1"))):
+        assert avg.mean() == pytest.approx(ref.mean(name, last=1.0), rel=1e-6), name
+
 
 @needs_lib
 def test_the_duty_changes_between_periods(plant10p):
