@@ -239,48 +239,62 @@ def interval_function(plant: Plant, config: OCPConfig = OCPConfig()) -> ca.Funct
                        ["x", "d", "G", "T_C", "R"], ["x_next", "x_sub"])
 
 
+@functools.lru_cache(maxsize=8)
+def _blocks(plant: Plant, cfg: OCPConfig) -> dict:
+    """Per-interval SX functions of the NLP and their exact derivatives (independent of ``N``).
+
+    ``z = (x / S, d)`` (7), ``q = (G, T_C, R, v_ref)``.  Interval block: constraints ``g`` (next
+    state, substep currents, v_pv, v_out; all scaled) and tracking cost ``j``; terminal block:
+    ``g_t`` (v_pv, v_out) and ``j_t = w_k j + w_terminal |z_x - x_ss|^2`` with ``w_k`` the tracking
+    weight of one node.
+    """
+    am = averaged_model(plant)
+    phi = interval_function(plant, cfg)
+    S = ca.DM(STATE_SCALE)
+    cur = [_I_L1, _I_L2, _I_L3]
+    z = ca.SX.sym("z", _NZ)
+    q = ca.SX.sym("q", 4)
+    x, d = z[:N_STATES] * S, z[N_STATES]
+    G, T, R, vr = q[0], q[1], q[2], q[3]
+    x_next, x_sub = phi(x, d, G, T, R)
+    y = am.h(x, d, G, T, R)
+    sub = ca.vertcat(*[x_sub[cur, j] / ca.DM(STATE_SCALE[cur]) for j in range(cfg.substeps - 1)])
+    nodal = ca.vertcat(y[1] / _V_PV_SCALE, y[0] / _V_OUT_SCALE)
+    g = ca.vertcat(x_next / S, sub, nodal)
+    j = ((y[0] - vr) / cfg.v_scale_V) ** 2
+    xs = ca.SX.sym("x_ss", N_STATES)  # scaled steady state of the final conditions
+    wk = ca.SX.sym("w_k")
+    j_t = wk * j + cfg.w_terminal * ca.sumsqr(z[:N_STATES] - xs)
+    sig = ca.SX.sym("sigma")
+    lam, lam_t = ca.SX.sym("lam", g.shape[0]), ca.SX.sym("lam_t", 2)
+    return {
+        "ng": int(g.shape[0]), "n_sub": int(sub.shape[0]),
+        "f": ca.Function("blk_f", [z, q], [j]),
+        "g": ca.Function("blk_g", [z, q], [g]),
+        "jg": ca.Function("blk_jg", [z, q], [g, ca.jacobian(g, z)]),
+        "jf": ca.Function("blk_jf", [z, q], [j, ca.gradient(j, z)]),
+        "h": ca.Function("blk_h", [z, q, sig, lam], [ca.hessian(sig * j + ca.dot(lam, g), z)[0]]),
+        "tf": ca.Function("trm_f", [z, q, xs, wk], [j_t]),
+        "tg": ca.Function("trm_g", [z, q], [nodal]),
+        "tjg": ca.Function("trm_jg", [z, q], [nodal, ca.jacobian(nodal, z)]),
+        "tjf": ca.Function("trm_jf", [z, q, xs, wk], [j_t, ca.gradient(j_t, z)]),
+        "th": ca.Function("trm_h", [z, q, xs, wk, sig, lam_t],
+                          [ca.hessian(sig * j_t + ca.dot(lam_t, nodal), z)[0]]),
+    }
+
+
 class _Transcription:
     """The NLP for ``n`` intervals: solver, bound templates and the parameter layout."""
 
     def __init__(self, plant: Plant, n: int, cfg: OCPConfig):
         self.n, self.cfg = n, cfg
-        am = averaged_model(plant)
-        phi = interval_function(plant, cfg)
-        S = ca.DM(STATE_SCALE)
+        b = _blocks(plant, cfg)
         m = cfg.substeps
         cur = [_I_L1, _I_L2, _I_L3]
-        cur_scale = ca.DM(STATE_SCALE[cur])
-
-        z = ca.SX.sym("z", _NZ)
-        q = ca.SX.sym("q", 4)  # G, T, R, v_ref
-        x, d = z[:N_STATES] * S, z[N_STATES]
-        G, T, R, vr = q[0], q[1], q[2], q[3]
-        x_next, x_sub = phi(x, d, G, T, R)
-        y = am.h(x, d, G, T, R)
-        sub = ca.vertcat(*[x_sub[cur, j] / cur_scale for j in range(m - 1)])
-        nodal = ca.vertcat(y[1] / _V_PV_SCALE, y[0] / _V_OUT_SCALE)
-        g_k = ca.vertcat(x_next / S, sub, nodal)
-        j_k = ((y[0] - vr) / cfg.v_scale_V) ** 2 / (n + 1)
-        g_t = nodal
-        xs = ca.SX.sym("x_ss", N_STATES)  # scaled steady state of the final conditions
-        j_t = j_k + cfg.w_terminal * ca.sumsqr(z[:N_STATES] - xs)
-        self.ng = ng = int(g_k.shape[0])
-        self.n_sub = int(sub.shape[0])
-
-        sig = ca.SX.sym("sigma")
-        lam_k, lam_t = ca.SX.sym("lam", ng), ca.SX.sym("lam_t", 2)
-        blk_f = ca.Function("blk_f", [z, q], [j_k])
-        blk_g = ca.Function("blk_g", [z, q], [g_k])
-        blk_jg = ca.Function("blk_jg", [z, q], [g_k, ca.jacobian(g_k, z)])
-        blk_jf = ca.Function("blk_jf", [z, q], [j_k, ca.gradient(j_k, z)])
-        blk_h = ca.Function("blk_h", [z, q, sig, lam_k], [ca.hessian(sig * j_k + ca.dot(lam_k, g_k), z)[0]])
-        trm_f = ca.Function("trm_f", [z, q, xs], [j_t])
-        trm_g = ca.Function("trm_g", [z, q], [g_t])
-        trm_jg = ca.Function("trm_jg", [z, q], [g_t, ca.jacobian(g_t, z)])
-        trm_jf = ca.Function("trm_jf", [z, q, xs], [j_t, ca.gradient(j_t, z)])
-        trm_h = ca.Function("trm_h", [z, q, xs, sig, lam_t],
-                            [ca.hessian(sig * j_t + ca.dot(lam_t, g_t), z)[0]])
-        self.outputs = am.h
+        self.ng = ng = b["ng"]
+        self.n_sub = b["n_sub"]
+        self.outputs = averaged_model(plant).h
+        wk = 1.0 / (n + 1)  # tracking weight of one node
 
         nw = _NZ * (n + 1)
         W = ca.MX.sym("w", nw)
@@ -307,10 +321,10 @@ class _Transcription:
         def constraints(gb, gt):
             return ca.vertcat(ca.vec(gb), gt, 0) + ca.mtimes(lin_dm, W)
 
-        g_all = constraints(blk_g.map(n)(Zi, Q), trm_g(Zt, q_t))
-        gb, jb = blk_jg.map(n)(Zi, Q)
-        gt, jt = trm_jg(Zt, q_t)
-        jac_int = ca.sparsity_cast(jb, ca.diagcat(*[blk_jg.sparsity_out(1)] * n))
+        g_all = constraints(b["g"].map(n)(Zi, Q), b["tg"](Zt, q_t))
+        gb, jb = b["jg"].map(n)(Zi, Q)
+        gt, jt = b["tjg"](Zt, q_t)
+        jac_int = ca.sparsity_cast(jb, ca.diagcat(*[b["jg"].sparsity_out(1)] * n))
         jac = ca.vertcat(ca.diagcat(jac_int, jt), ca.MX(1, nw)) + lin_dm
 
         # duty-rate term (linear-quadratic in the duties at indices 6 + 7k)
@@ -326,21 +340,21 @@ class _Transcription:
         e00 = ca.DM(sps.csc_matrix(e0 @ e0.T))
         grad_rate = 2 * c_rate * (ca.mtimes(lap, W) + has_d * first * ca.DM(e0))
 
-        J = ca.sum2(blk_f.map(n)(Zi, Q)) + trm_f(Zt, q_t, Xss) + j_rate
-        fb, gfb = blk_jf.map(n)(Zi, Q)
-        ft, gft = trm_jf(Zt, q_t, Xss)
-        J_again = ca.sum2(fb) + ft + j_rate
-        grad = ca.vertcat(ca.vec(gfb), gft) + grad_rate
+        J = wk * ca.sum2(b["f"].map(n)(Zi, Q)) + b["tf"](Zt, q_t, Xss, wk) + j_rate
+        fb, gfb = b["jf"].map(n)(Zi, Q)
+        ft, gft = b["tjf"](Zt, q_t, Xss, wk)
+        J_again = wk * ca.sum2(fb) + ft + j_rate
+        grad = ca.vertcat(wk * ca.vec(gfb), gft) + grad_rate
 
         lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", last + 1)
-        hb = blk_h.map(n)(Zi, Q, ca.repmat(lam_f, 1, n), ca.reshape(lam_g[:ng * n], ng, n))
-        ht = trm_h(Zt, q_t, Xss, lam_f, lam_g[ng * n:ng * n + 2])
-        sp_h = blk_h.sparsity_out(0)
+        hb = b["h"].map(n)(Zi, Q, ca.repmat(wk * lam_f, 1, n), ca.reshape(lam_g[:ng * n], ng, n))
+        ht = b["th"](Zt, q_t, Xss, wk, lam_f, lam_g[ng * n:ng * n + 2])
+        sp_h = b["h"].sparsity_out(0)
         hess = ca.diagcat(ca.sparsity_cast(hb, ca.diagcat(*[sp_h] * n)), ht)
         hess = hess + lam_f * 2 * c_rate * (lap + has_d ** 2 * e00)
 
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                "ipopt.tol": cfg.tol, "ipopt.max_iter": cfg.max_iter,
+                "ipopt.tol": cfg.tol, "ipopt.max_iter": cfg.max_iter, "ipopt.mu_strategy": "adaptive",
                 "grad_f": ca.Function("grad_f", [W, P], [J_again, grad], ["x", "p"], ["f", "grad_f_x"]),
                 "jac_g": ca.Function("jac_g", [W, P], [g_all, jac], ["x", "p"], ["g", "jac_g_x"]),
                 "hess_lag": ca.Function("hess_lag", [W, P, lam_f, lam_g], [ca.triu(hess)],

@@ -1,0 +1,122 @@
+"""Optimal-control problem on the averaged model: reaches references, respects the diode and
+duty bounds, matches an independent integration, labels power-limited targets, fails loudly."""
+
+import numpy as np
+import pytest
+
+from workbench.errors import ParameterError, SolverFailed
+from workbench.ocp import (STATE_SCALE, OCPConfig, integrate_duty, precharged_state, solve_ocp)
+from workbench.operating import operating_point
+
+I_L1, I_L2, I_L3, V_CO = 1, 3, 4, 5
+
+
+@pytest.fixture(scope="module")
+def down_step(plant):
+    """1000 W/m2, 250 V steady state -> 200 V, 45 ms."""
+    op = operating_point(plant, 1000.0, 250.0)
+    return op, solve_ocp(plant, op.x, 200.0, 1000.0, n_intervals=90, d_prev=op.duty)
+
+
+def test_down_step_reaches_reference(down_step):
+    _, res = down_step
+    assert res.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    k40 = int(round(0.040 / (res.t[1] - res.t[0])))
+    assert abs(res.v_out[k40] - 200.0) < 1.0
+    assert abs(res.v_out[-1] - 200.0) < 1.0
+
+
+def test_down_step_limited_by_co_discharging_into_load(plant, down_step):
+    """With i_L1, i_L2 >= 0 the output cannot fall faster than Co discharging into R (no 4 ms step)."""
+    _, res = down_step
+    c = plant.converter
+    k_out = plant.load.R_load / (plant.load.R_load + c.esr_Co)
+    tau = plant.load.R_load * c.Co / k_out
+    bound = res.x[0, V_CO] * np.exp(-res.t / tau)
+    assert np.all(res.x[:, V_CO] >= bound - 0.05)
+    t_reach = res.t[np.argmax(res.v_out <= 201.0)]
+    assert t_reach >= tau * np.log(250.0 / 201.0) - 1e-3  # about 25 ms, not 4 ms
+    # the diode bounds are what holds it: both currents sit at zero during the discharge
+    during = (res.t > 0.005) & (res.t < 0.02)
+    assert np.max(res.x[during, I_L1]) < 0.05 and np.max(res.x[during, I_L2]) < 0.2
+
+
+def test_bounds_respected(plant, down_step):
+    _, res = down_step
+    c, cfg = plant.converter, OCPConfig()
+    tol = 1e-6
+    assert np.all(res.duty >= c.d_min - tol) and np.all(res.duty <= c.d_max + tol)
+    assert np.all(res.x[:, [I_L1, I_L2, I_L3]] >= -tol)
+    assert np.all(res.x[:, I_L1] <= cfg.i_L1_max_A + tol)
+    assert np.all(res.x[:, [I_L2, I_L3]] <= cfg.i_L23_max_A + tol)
+    assert np.all(res.v_pv >= cfg.v_pv_min_V - tol) and np.all(res.v_out <= c.v_out_max + tol)
+
+
+def test_dynamics_residual_against_solve_ivp(plant, down_step):
+    _, res = down_step
+    assert res.residual_v_out_V < 0.01
+    assert res.residual_state < 1e-3
+    # and once more, by hand, with a looser integration
+    dt = res.t[1] - res.t[0]
+    x = integrate_duty(plant, res.x[0], res.duty, res.irradiance, res.R_load, res.temperature_C, dt,
+                       rtol=1e-7, atol=1e-7)
+    assert np.max(np.abs(x - res.x) / STATE_SCALE) < 1e-3
+
+
+def test_startup_from_precharged_state_with_active_current_limit(plant):
+    x0 = precharged_state(plant, 1000.0)
+    assert 30.0 < x0[V_CO] < 40.0 and np.all(x0[[I_L1, I_L2]] > 0)
+    cfg = OCPConfig(i_L23_max_A=3.0)
+    res = solve_ocp(plant, x0, 200.0, 1000.0, n_intervals=80, config=cfg)
+    assert np.max(res.x[:, I_L2]) <= 3.0 + 1e-6
+    assert np.max(res.x[:, I_L2]) > 2.95  # the limit is active during the charge
+    assert abs(res.v_out[60] - 200.0) < 2.0  # 30 ms
+    assert res.residual_v_out_V < 0.05
+
+
+def test_power_limited_target_gives_best_reachable_voltage(plant):
+    R = 0.5 * plant.load.R_load
+    op0 = operating_point(plant, 1000.0, 235.0, R_load=R)
+    target = operating_point(plant, 1000.0, 280.0, R_load=R)
+    assert op0.feasible and not target.feasible and target.reason == "power_limit"
+    res = solve_ocp(plant, op0.x, 280.0, 1000.0, R, n_intervals=100, d_prev=op0.duty)
+    k_keep = 70  # 35 ms; the last 15 ms are the horizon's tail
+    assert abs(res.v_out[k_keep] / target.v_out_max_V - 1.0) < 0.01
+    assert np.all(res.v_out[:k_keep] < target.v_out_max_V * 1.005)
+
+
+def test_discharged_start_is_rejected_with_a_hint(plant):
+    with pytest.raises(ParameterError, match="precharged_state"):
+        solve_ocp(plant, np.zeros(6), 200.0, 1000.0, n_intervals=10)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"v_ref": [200.0] * 5, "irradiance": [1000.0] * 6}, "one value per control interval"),
+    ({"v_ref": 200.0, "irradiance": 2000.0, "n_intervals": 6}, "irradiance"),
+    ({"v_ref": 200.0, "irradiance": 1000.0, "n_intervals": 1}, "at least 2"),
+    ({"v_ref": np.nan, "irradiance": 1000.0, "n_intervals": 6}, "finite"),
+])
+def test_bad_profiles(plant, kwargs, match):
+    op = operating_point(plant, 1000.0, 250.0)
+    with pytest.raises(ParameterError, match=match):
+        solve_ocp(plant, op.x, **kwargs)
+
+
+@pytest.mark.parametrize("field, value", [("substeps", 0), ("control_periods", 1.5), ("w_duty_rate", -1.0),
+                                          ("tol", 0.0)])
+def test_bad_config(field, value):
+    with pytest.raises(ParameterError, match=field):
+        OCPConfig(**{field: value})
+
+
+def test_solver_failure_is_an_error(plant):
+    op = operating_point(plant, 1000.0, 250.0)
+    with pytest.raises(SolverFailed, match="IPOPT status"):
+        solve_ocp(plant, op.x, 200.0, 1000.0, n_intervals=12, d_prev=op.duty, config=OCPConfig(max_iter=1))
+
+
+def test_residual_check_rejects(plant):
+    op = operating_point(plant, 1000.0, 250.0)
+    with pytest.raises(SolverFailed, match="independent integration"):
+        solve_ocp(plant, op.x, 230.0, 1000.0, n_intervals=12, d_prev=op.duty,
+                  config=OCPConfig(residual_tol_V=1e-12))
