@@ -153,7 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
 # ``common(sp, op=False)`` adds the shared --plant/--module/--converter/--json (and, with
 # ``op=True``, --irradiance/--temperature) options; handlers are ``set_defaults(func=...)``
 # taking the parsed args and raising WorkbenchError for user errors.
-_EXTENSIONS: list[str] = ["workbench.cli_sim", "workbench.cli_ann", "workbench.cli_report", "workbench.cli_dataset", "workbench.cli_cosim"]
+_EXTENSIONS: list[str] = ["workbench.cli_sim", "workbench.cli_ann", "workbench.cli_report", "workbench.cli_dataset", "workbench.cli_cosim", "workbench.cli_pid"]
 
 
 def main(argv=None) -> int:

@@ -84,6 +84,10 @@ class PIDSpec:
         Control sampling and computation delay [switching periods].
     setpoint_weight : float
         ``b`` of the proportional term [-] (shapes the reference response only).
+    slew_V_per_s : float or None
+        Reference rate limit of the controller [V/s] (reference response only).
+    anti_windup : str
+        ``"clamping"`` or ``"back-calculation"``.
     min_crossover_hz : float
         Slowest acceptable gain crossover over the grid [Hz]; below it the spec is infeasible.
     max_hf_gain_per_V : float or None
@@ -97,6 +101,9 @@ class PIDSpec:
     guard_v_pv_fraction : float
         PV-voltage floor of the guard over the module's maximum-power voltage at the lowest
         envelope irradiance [-].
+    guard_headroom, guard_band_V, guard_tt_s : float
+        The guard's cap above the applied duty while out of control [-], the PV-voltage band over
+        which it closes [V] and its tracking time [s] (:class:`workbench.pid.PVGuard`).
     """
 
     margins: MarginSpec = field(default_factory=MarginSpec)
@@ -112,12 +119,17 @@ class PIDSpec:
     periods_per_sample: int = 1
     delay_periods: int = 1
     setpoint_weight: float = 1.0
+    slew_V_per_s: float | None = None
+    anti_windup: str = "clamping"
     min_crossover_hz: float = 1.0
     max_hf_gain_per_V: float | None = None
     n_frequencies: int = 500
     w_min_rad_s: float = 1.0
     max_iterations: int = 60
-    guard_v_pv_fraction: float = 0.97
+    guard_v_pv_fraction: float = 0.99
+    guard_headroom: float = 0.1
+    guard_band_V: float = 10.0
+    guard_tt_s: float = 1e-3
 
     def __post_init__(self):
         if self.structure not in ("pid", "pi"):
@@ -136,6 +148,9 @@ class PIDSpec:
             raise ParameterError(f"min_crossover_hz must be >= 0 Hz, got {self.min_crossover_hz}")
         if self.max_hf_gain_per_V is not None and not (self.max_hf_gain_per_V > 0):
             raise ParameterError(f"max_hf_gain_per_V must be > 0 (1/V), got {self.max_hf_gain_per_V}")
+        PIDGains(kp=0.0, ki=0.0, b=self.setpoint_weight, slew_V_per_s=self.slew_V_per_s,
+                 anti_windup=self.anti_windup)  # validates the reference-path options
+        PVGuard(1.0, 0.0, 1.0, self.guard_headroom, self.guard_band_V, self.guard_tt_s)
         if not (0.5 < self.guard_v_pv_fraction <= 1.0):
             raise ParameterError(f"guard_v_pv_fraction = {self.guard_v_pv_fraction} is out of range: allowed (0.5, 1]")
 
@@ -151,10 +166,10 @@ _SPEC_KEYS = {
     "envelope": {"irradiance_W_m2", "v_ref_V", "load_factor"},
     "validation": {"irradiance_W_m2", "v_ref_V", "load_factor", "max_refinements"},
     "controller": {"structure", "derivative_filter_samples", "periods_per_sample", "delay_periods",
-                   "setpoint_weight", "max_hf_gain_per_V"},
+                   "setpoint_weight", "slew_V_per_s", "anti_windup", "max_hf_gain_per_V"},
     "requirement": {"min_crossover_hz"},
     "solver": {"n_frequencies", "w_min_rad_s", "max_iterations"},
-    "guard": {"v_pv_fraction"},
+    "guard": {"v_pv_fraction", "headroom", "band_V", "tracking_time_s"},
 }
 
 
@@ -205,12 +220,17 @@ def load_spec(path) -> PIDSpec:
             periods_per_sample=c.get("periods_per_sample", d.periods_per_sample),
             delay_periods=c.get("delay_periods", d.delay_periods),
             setpoint_weight=float(c.get("setpoint_weight", d.setpoint_weight)),
+            slew_V_per_s=c.get("slew_V_per_s", d.slew_V_per_s),
+            anti_windup=c.get("anti_windup", d.anti_windup),
             max_hf_gain_per_V=c.get("max_hf_gain_per_V", d.max_hf_gain_per_V),
             min_crossover_hz=float(r.get("min_crossover_hz", d.min_crossover_hz)),
             n_frequencies=s.get("n_frequencies", d.n_frequencies),
             w_min_rad_s=float(s.get("w_min_rad_s", d.w_min_rad_s)),
             max_iterations=s.get("max_iterations", d.max_iterations),
             guard_v_pv_fraction=float(g.get("v_pv_fraction", d.guard_v_pv_fraction)),
+            guard_headroom=float(g.get("headroom", d.guard_headroom)),
+            guard_band_V=float(g.get("band_V", d.guard_band_V)),
+            guard_tt_s=float(g.get("tracking_time_s", d.guard_tt_s)),
         )
     except (TypeError, ValueError) as err:
         if isinstance(err, ParameterError):
@@ -582,6 +602,7 @@ def design_pid(plant: Plant, spec: PIDSpec | None = None, *, grid=None, progress
         best, cands = _design_grid(grid, plant, replace(spec, margins=tight), omega, dt, progress)
         kp, ki, kd = (float(v) for v in best.gains)
         gains = PIDGains(kp=kp, ki=ki, kd=kd, tf_s=best.tf_s, b=spec.setpoint_weight,
+                         slew_V_per_s=spec.slew_V_per_s, anti_windup=spec.anti_windup,
                          periods_per_sample=spec.periods_per_sample)
         kw = dict(f_sw_hz=f_sw, periods_per_sample=spec.periods_per_sample, delay_periods=spec.delay_periods)
         ctl = pid_feedback_tf(gains, dt)
@@ -655,7 +676,11 @@ def design_guard(plant: Plant, spec: PIDSpec | None = None) -> tuple[PVGuard, Ma
     res = convex_concave(P, omega, dt, spec.margins, tf_s=dt, structure="pi",
                          labels=[lab for lab, _ in lins], max_iterations=spec.max_iterations)
     kp, ki = float(res.gains[0]), float(res.gains[1])
-    guard = PVGuard(v_pv_min_V=v_min, kp=kp, ki=ki, tt_s=max(kp / ki, dt) if ki > 0 else 1e-3)
+    if not ki > 0:
+        raise SpecInfeasible("the PV-voltage guard has no integral gain meeting the margin spec: "
+                             + "; ".join(str(b) for b in res.binding), res.binding)
+    guard = PVGuard(v_pv_min_V=v_min, kp=kp, ki=ki, headroom=spec.guard_headroom, band_V=spec.guard_band_V,
+                    tt_s=spec.guard_tt_s)
     from .margins import loop_margins
 
     z = control.tf([1.0, 0.0], [1.0], dt)
@@ -711,11 +736,12 @@ def linear_step_response(lin, gains: PIDGains, f_sw_hz: float, *, step_V: float 
     sp = sampled_plant(lin, f_sw_hz, periods_per_sample=N, delay_periods=delay_periods)
     dt = sp.dt
     z = control.tf([1.0, 0.0], [1.0], dt)
-    c_r = gains.b * gains.kp + gains.ki * dt * z / (z - 1)
-    c_y = pid_feedback_tf(gains, dt)
+    c_r = control.ss(gains.b * gains.kp + gains.ki * dt * z / (z - 1))
+    c_y = control.ss(pid_feedback_tf(gains, dt))
     P = sp.ss[0, 0]
+    one = control.ss([], [], [], [[1.0]], dt)
     y_r = control.series(c_r, control.feedback(P, c_y))
-    u_r = control.series(c_r, control.feedback(1, control.series(P, c_y)))
+    u_r = control.series(c_r, control.feedback(one, control.series(P, c_y)))
     n = int(round(t_end / dt)) + 1
     t = np.arange(n) * dt
     y = np.asarray(control.forced_response(y_r, t, np.full(n, step_V)).outputs).ravel()
