@@ -101,6 +101,19 @@ def test_arrays_match_the_documented_layout(tiny, plant):
     assert man["code"]["package_version"] is not None and "git_describe" in man["code"]
 
 
+def test_no_label_anticipates_a_change(tiny):
+    """Until the reference steps, the plant rests in its initial steady state (causal labels)."""
+    _, _, data = tiny
+    a = data.arrays
+    for tid in a["traj_id"][a["traj_group"] == data.manifest["groups"].index("up")]:
+        t = data.trajectory(int(tid))
+        k = int(np.argmax(t["v_ref"] != t["v_ref"][0]))
+        assert k > 0
+        np.testing.assert_array_equal(t["duty"][:k], t["duty"][0])
+        np.testing.assert_allclose(t["x"][:k], t["x"][:1].repeat(k, 0))
+        assert abs(t["duty"][k] - t["duty"][0]) > 1e-3  # and it reacts at the step
+
+
 def test_power_limited_samples_are_labelled(tiny, plant):
     _, _, data = tiny
     a = data.arrays
@@ -224,6 +237,7 @@ def test_incompatible_manifest_version(tiny, tmp_path):
     ({"v_ref_from = [190, 210]": "v_ref_from = [210, 190]"}, "low > high"),
     ({"control_periods = 15": "control_periods = 0"}, r"\[ocp\]"),
     ({"tail_ms = 2": "tail_ms = 500"}, "tail_ms"),
+    ({"tail_ms = 2": "tail_ms = 2\nreplan_ms = 0"}, "replan_ms"),
 ])
 def test_bad_plans(tmp_path, replace, match):
     with pytest.raises(ModelFileError, match=match):

@@ -1,7 +1,9 @@
 """The ANN training set: optimal duty trajectories of sampled scenarios, regenerable bit for bit.
 
 Each scenario of a plan (:mod:`workbench.dataset_plan`) is solved by :func:`workbench.ocp.solve_ocp`
-on the averaged model; every control interval of every accepted trajectory becomes one sample.
+on the averaged model, re-planned at every change of the conditions so that no label anticipates
+a change (:func:`solve_scenario`); every control interval of every accepted trajectory becomes
+one sample.
 A folder holds two files:
 
 ``dataset.npz``
@@ -44,7 +46,7 @@ split              (n,)      1      0 train, 1 val, 2 test (whole trajectories; 
 Per-trajectory arrays (``m`` accepted trajectories, in scenario-id order): ``traj_id``,
 ``traj_kind``, ``traj_group`` (index into manifest ``groups``), ``traj_split``, ``traj_offset``
 and ``traj_length`` (its rows), ``traj_power_limited`` (any sample), ``traj_x_final`` (m, 6),
-``traj_v_out_final`` [V] (both at the end of the kept samples), ``traj_iterations``, ``traj_objective``, ``traj_residual_v_out_V`` [V]
+``traj_v_out_final`` [V] (both at the end of the trajectory), ``traj_iterations`` (summed over chunks), ``traj_objective``, ``traj_residual_v_out_V`` [V]
 (against the independent ``solve_ivp`` integration) and ``traj_residual_state`` [-].
 
 Solved trajectories are cached in ``<out>/.cache/ocp/<sha256 of their inputs>.npz`` (plant, OCP
@@ -113,10 +115,10 @@ ARRAYS = {
     "traj_offset": ("int64", "1", "first row of the trajectory"),
     "traj_length": ("int32", "1", "rows of the trajectory"),
     "traj_power_limited": ("bool", "1", "any sample power-limited"),
-    "traj_x_final": ("float64", "V, A", "state at the end of the kept samples (tail dropped)"),
-    "traj_v_out_final": ("float64", "V", "output voltage at the end of the kept samples"),
-    "traj_iterations": ("int32", "1", "IPOPT iterations"),
-    "traj_objective": ("float64", "1", "optimal cost"),
+    "traj_x_final": ("float64", "V, A", "state at the end of the trajectory"),
+    "traj_v_out_final": ("float64", "V", "output voltage at the end of the trajectory"),
+    "traj_iterations": ("int32", "1", "IPOPT iterations, summed over the chunks"),
+    "traj_objective": ("float64", "1", "optimal costs, summed over the chunks"),
     "traj_residual_v_out_V": ("float64", "V", "max |v_out(OCP) - v_out(solve_ivp)|"),
     "traj_residual_state": ("float64", "1", "max scaled state difference to solve_ivp"),
 }
@@ -156,12 +158,16 @@ def scenario_key(plant: Plant, cfg: OCPConfig, sc: Scenario) -> str:
 
 
 def solve_scenario(plant: Plant, cfg: OCPConfig, sc: Scenario) -> dict:
-    """Solve one scenario and derive its dataset rows (arrays of :data:`_CACHE_KEYS`).
+    """Solve one scenario chunk by chunk and derive its dataset rows (the arrays of ``_CACHE_KEYS``).
+
+    Before ``sc.chunks[0]`` the plant rests in its initial steady state.  The OCP of chunk ``c``
+    starts where chunk ``c - 1`` ended (state and duty), sees the profiles of its own intervals
+    and then the last of them held for ``sc.tail`` more intervals; only its own intervals are kept.
 
     Raises
     ------
     SolverFailed
-        The OCP failed or its solution did not pass the residual check.
+        An OCP failed or its solution did not pass the residual check.
     """
     T, c = sc.temperature_C, plant.converter
     if sc.start == "precharged":
@@ -170,12 +176,27 @@ def solve_scenario(plant: Plant, cfg: OCPConfig, sc: Scenario) -> dict:
         op = operating_point(plant, sc.G0, sc.v_ref0, T, sc.R0)
         x0, d_prev = op.x, op.duty
     G, vr, R = (np.asarray(v, dtype=float) for v in (sc.irradiance, sc.v_ref, sc.R_load))
-    res = solve_ocp(plant, x0, vr, G, R, d_prev=d_prev, temperature_C=T, config=cfg)
-    n = sc.n_keep  # the tail is dropped
-    G, vr, R = G[:n], vr[:n], R[:n]
-    duty_prev = np.r_[c.d_min if d_prev is None else d_prev, res.duty[:n - 1]]
-    h = averaged_model(plant).h.map(n)
-    y = np.asarray(h(res.x[:n].T, duty_prev[None, :], G[None, :], T, R[None, :]))
+    n = sc.n_intervals
+    first = sc.chunks[0] if sc.chunks else n
+    d_rest = c.d_min if d_prev is None else d_prev
+    xs, ds = [np.tile(x0, (first, 1))], [np.full(first, d_rest)]
+    x, dp = np.asarray(x0, dtype=float), d_prev
+    iters, obj, res_v, res_x = 0, 0.0, 0.0, 0.0
+    bounds = list(sc.chunks) + [n]
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        prof = [np.r_[p[a:b], np.full(sc.tail, p[b - 1])] for p in (vr, G, R)]
+        res = solve_ocp(plant, x, *prof, d_prev=dp, temperature_C=T, config=cfg)
+        xs.append(res.x[:b - a])
+        ds.append(res.duty[:b - a])
+        x, dp = res.x[b - a], float(res.duty[b - a - 1])
+        iters += res.iterations
+        obj += res.objective
+        res_v, res_x = max(res_v, res.residual_v_out_V), max(res_x, res.residual_state)
+    X, duty = np.vstack(xs), np.concatenate(ds)
+    duty_prev = np.r_[d_rest, duty[:-1]]
+    am = averaged_model(plant)
+    h = am.h.map(n)
+    y = np.asarray(h(X.T, duty_prev[None, :], G[None, :], T, R[None, :]))
     v_max = np.empty(n)
     for cond in sorted(set(zip(G, R))):
         mx = max_output(plant, float(cond[0]), float(T), float(cond[1]))
@@ -183,12 +204,12 @@ def solve_scenario(plant: Plant, cfg: OCPConfig, sc: Scenario) -> dict:
         if mx.duty > c.d_max:  # duty-limited before power-limited
             best = operating_point(plant, float(cond[0]), mx.v_out_V, T, float(cond[1])).v_out_max_V
         v_max[(G == cond[0]) & (R == cond[1])] = best
-    return {"x": res.x[:n], "duty": res.duty[:n], "duty_prev": duty_prev, "v_out": y[0], "v_pv": y[1],
+    v_end = float(np.asarray(am.h(x, duty[-1], G[-1], T, R[-1]))[0, 0])
+    return {"x": X, "duty": duty, "duty_prev": duty_prev, "v_out": y[0], "v_pv": y[1],
             "i_pv": y[2], "v_out_max": v_max, "power_limited": vr > v_max + 1e-9,
-            "x_final": res.x[n], "v_out_final": np.float64(res.v_out[n]),
-            "iterations": np.int32(res.iterations), "objective": np.float64(res.objective),
-            "residual_v_out_V": np.float64(res.residual_v_out_V),
-            "residual_state": np.float64(res.residual_state)}
+            "x_final": x, "v_out_final": np.float64(v_end), "iterations": np.int32(iters),
+            "objective": np.float64(obj), "residual_v_out_V": np.float64(res_v),
+            "residual_state": np.float64(res_x)}
 
 
 _WORKER_PLANTS: dict = {}
@@ -324,11 +345,11 @@ def _assemble(plan: Plan, scenarios, results, dt: float):
         if status:
             rejected.append({"scenario_id": sc.scenario_id, "group": sc.group, "reason": status})
             continue
-        n = sc.n_keep
-        per = {"v_ref": np.asarray(sc.v_ref[:n]), "v_out": rec["v_out"], "v_pv": rec["v_pv"],
-               "e": np.asarray(sc.v_ref[:n]) - rec["v_out"], "duty": rec["duty"], "duty_prev": rec["duty_prev"],
+        n = sc.n_intervals
+        per = {"v_ref": np.asarray(sc.v_ref), "v_out": rec["v_out"], "v_pv": rec["v_pv"],
+               "e": np.asarray(sc.v_ref) - rec["v_out"], "duty": rec["duty"], "duty_prev": rec["duty_prev"],
                "i_pv": rec["i_pv"], "x": rec["x"], "t": np.arange(n) * dt, "step": np.arange(n),
-               "irradiance": np.asarray(sc.irradiance[:n]), "R_load": np.asarray(sc.R_load[:n]),
+               "irradiance": np.asarray(sc.irradiance), "R_load": np.asarray(sc.R_load),
                "temperature_C": np.full(n, sc.temperature_C), "v_out_max": rec["v_out_max"],
                "power_limited": rec["power_limited"], "traj": np.full(n, sc.scenario_id),
                "kind": np.full(n, KINDS.index(sc.kind)), "split": np.full(n, SPLITS.index(sc.split))}
@@ -396,7 +417,7 @@ def _manifest(plan, plant, scenarios, arrays, rejected, dt, data_path) -> dict:
                        "description": ARRAYS[k][2]} for k in ARRAYS},
         "rejected": rejected,
         "scenarios": [{"scenario_id": s.scenario_id, "group": s.group, "kind": s.kind, "split": s.split,
-                       "start": s.start, "n_intervals": s.n_intervals, "n_keep": s.n_keep,
+                       "start": s.start, "n_intervals": s.n_intervals, "chunks": list(s.chunks),
                        "sampled": dict(s.sampled),
                        "accepted": s.scenario_id not in status} for s in scenarios],
     }

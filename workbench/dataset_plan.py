@@ -12,7 +12,8 @@ A plan names the plant, a seed, the train/validation/test fractions, optional
     seed = 7
     plant = "default"                        # models/plants name or path
     split = { train = 0.6, val = 0.2, test = 0.2 }
-    tail_ms = 15                             # solved beyond the kept samples, then dropped
+    tail_ms = 15                             # each OCP runs this far beyond what is kept
+    replan_ms = 2.5                          # re-planning period during irradiance ramps
 
     [ocp]                                    # optional OCPConfig fields
     control_periods = 15
@@ -40,10 +41,17 @@ combined       ``irradiance_from, irradiance_to, v_ref_from, v_ref_delta, step_m
 load_step      ``irradiance, v_ref, load_factor_from, load_factor_to, step_ms``
 ============== ==============================================================================
 
-Each OCP runs ``tail_ms`` beyond the group's ``duration_ms`` with the final conditions held, and
-the tail is dropped from the dataset: a finite-horizon optimum spends the energy stored in Cin and
-C1 near its end (up to about 15 ms at low irradiance), which a controller running forever should
-not imitate.  Every scenario except ``startup`` starts in the steady state of its initial conditions (the best
+The labels must be what a causal controller could do, so no OCP sees a change before it happens:
+a trajectory is solved in *chunks* that start at every change of the conditions (reference,
+irradiance, load); the OCP of a chunk starts from where the previous one ended, knows the
+conditions of its chunk and assumes that the last of them persist.  Before the first change the
+plant rests in its initial steady state (those samples need no OCP).  During an irradiance ramp
+the conditions change every interval; there the chunks are ``replan_ms`` long (the ramp is known
+only that far ahead).  Each chunk's OCP runs ``tail_ms`` beyond the chunk and the tail is
+dropped: a finite-horizon optimum spends the energy stored in Cin and C1 near its end (up to about
+15 ms at low irradiance), which a controller running forever should not imitate.
+
+Every scenario except ``startup`` starts in the steady state of its initial conditions (the best
 reachable one when the initial reference is power-limited).  Values are drawn per group from
 ``numpy.random.default_rng(SeedSequence([seed, group index]))`` in a fixed key order, rounded
 (0.1 V, 1 W/m2, 0.001 load factor) and changes are snapped to the control-interval grid, so a plan
@@ -138,7 +146,9 @@ class Plan:
     split : tuple of float
         Train, validation and test fractions (sum 1).
     tail_ms : float
-        Horizon beyond the kept samples [ms].
+        Horizon of each chunk's OCP beyond the chunk [ms].
+    replan_ms : float
+        Chunk length during irradiance ramps [ms].
     ocp : OCPConfig
     groups : tuple of Group
     raw : dict
@@ -152,6 +162,7 @@ class Plan:
     plant_name: str
     split: tuple
     tail_ms: float
+    replan_ms: float
     ocp: OCPConfig
     groups: tuple
     raw: dict = field(repr=False, compare=False)
@@ -177,9 +188,11 @@ class Scenario:
     G0, v_ref0, R0 : float
         Initial conditions [W/m2, V, ohm].
     v_ref, irradiance, R_load : tuple of float (N,)
-        Profiles per control interval of the whole horizon, tail included [V, W/m2, ohm].
-    n_keep : int
-        Intervals kept in the dataset (the rest is the tail).
+        Profiles per control interval [V, W/m2, ohm].
+    chunks : tuple of int
+        First interval of every OCP chunk (the intervals before the first are steady).
+    tail : int
+        Intervals each chunk's OCP runs beyond its chunk.
     temperature_C : float
     sampled : tuple
         The drawn values ``((key, value), ...)`` (for reports).
@@ -196,7 +209,8 @@ class Scenario:
     v_ref: tuple
     irradiance: tuple
     R_load: tuple
-    n_keep: int
+    chunks: tuple
+    tail: int
     temperature_C: float
     sampled: tuple
 
@@ -208,12 +222,13 @@ class Scenario:
         """Everything the OCP's answer depends on (not the id, group or split)."""
         return {"start": self.start, "G0": self.G0, "v_ref0": self.v_ref0, "R0": self.R0,
                 "v_ref": list(self.v_ref), "irradiance": list(self.irradiance),
-                "R_load": list(self.R_load), "n_keep": self.n_keep, "temperature_C": self.temperature_C}
+                "R_load": list(self.R_load), "chunks": list(self.chunks), "tail": self.tail,
+                "temperature_C": self.temperature_C}
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d.update({"v_ref": list(self.v_ref), "irradiance": list(self.irradiance),
-                  "R_load": list(self.R_load), "sampled": dict(self.sampled)})
+                  "R_load": list(self.R_load), "chunks": list(self.chunks), "sampled": dict(self.sampled)})
         return d
 
 
@@ -317,7 +332,7 @@ def load_plan(name_or_path: str) -> Plan:
     plan = data.get("plan")
     if not isinstance(plan, dict):
         raise _bad(path, "", "missing [plan] table")
-    extra = sorted(set(plan) - {"format_version", "seed", "plant", "split", "tail_ms"})
+    extra = sorted(set(plan) - {"format_version", "seed", "plant", "split", "tail_ms", "replan_ms"})
     if extra:
         raise _bad(path, "[plan]", f"unknown key(s) {', '.join(extra)}")
     version = plan.get("format_version")
@@ -338,8 +353,9 @@ def load_plan(name_or_path: str) -> Plan:
     if any(isinstance(f, tuple) for f in fr) or abs(sum(fr) - 1.0) > 1e-9 or fr[0] <= 0:
         raise _bad(path, "[plan] split", f"fractions must be numbers summing to 1 with train > 0, got {split}")
     tail = _value(path, "[plan]", "tail_ms", plan.get("tail_ms", 15.0), 0.0, 100.0, "ms")
-    if isinstance(tail, tuple):
-        raise _bad(path, "[plan]", "'tail_ms' must be a number")
+    replan = _value(path, "[plan]", "replan_ms", plan.get("replan_ms", 2.5), 0.1, 100.0, "ms")
+    if isinstance(tail, tuple) or isinstance(replan, tuple):
+        raise _bad(path, "[plan]", "'tail_ms' and 'replan_ms' must be numbers")
     try:
         ocp = OCPConfig(**data.get("ocp", {}))
     except TypeError as err:
@@ -356,7 +372,7 @@ def load_plan(name_or_path: str) -> Plan:
     meta = data.get("meta", {})
     name = meta.get("name", path.stem) if isinstance(meta, dict) else path.stem
     return Plan(name=str(name), path=str(path), sha256=hashlib.sha256(path.read_bytes()).hexdigest(),
-                seed=seed, plant_name=str(plant_name), split=fr, tail_ms=tail, ocp=ocp, groups=parsed,
+                seed=seed, plant_name=str(plant_name), split=fr, tail_ms=tail, replan_ms=replan, ocp=ocp, groups=parsed,
                 raw=json.loads(json.dumps(data)))
 
 
@@ -375,9 +391,8 @@ def _scenario(plan, plant, gi, group, j, sid, split, dt_ms) -> Scenario:
     rng = np.random.default_rng(np.random.SeedSequence([plan.seed, gi, j]))
     s = {k: _draw(rng, v, _DIGITS[_limit_key(k)]) for k, v in group.params}
     env = plant.load
-    n_keep = max(2, int(round(group.duration_ms / dt_ms)))
-    n = n_keep + int(round(plan.tail_ms / dt_ms))
-    t = np.minimum(np.arange(n), n_keep - 1) * dt_ms  # interval start times [ms], tail held
+    n = max(2, int(round(group.duration_ms / dt_ms)))
+    t = np.arange(n) * dt_ms  # interval start times [ms]
     R_nom = env.R_load
 
     def step(k_ms, a, b):
@@ -408,10 +423,17 @@ def _scenario(plan, plant, gi, group, j, sid, split, dt_ms) -> Scenario:
         G, vr = np.full(n, s["irradiance"]), np.full(n, s["v_ref"])
         R = step(s["step_ms"], R_nom * s["load_factor_from"], R_nom * s["load_factor_to"])
     R = np.round(R, 3)
+    changed = np.flatnonzero((np.diff(G) != 0) | (np.diff(vr) != 0) | (np.diff(R) != 0)) + 1
+    chunks = [0] if kind == "startup" else []
+    gap = max(1, int(round(plan.replan_ms / dt_ms))) if kind == "irradiance_ramp" else 1
+    for k in changed:
+        if not chunks or k - chunks[-1] >= gap:
+            chunks.append(int(k))
     return Scenario(scenario_id=sid, group=group.name, kind=kind, split=split, start=start,
                     G0=float(G[0]), v_ref0=float(vr[0]), R0=float(R[0]),
                     v_ref=tuple(float(v) for v in vr), irradiance=tuple(float(v) for v in G),
-                    R_load=tuple(float(v) for v in R), n_keep=n_keep, temperature_C=float(env.temperature_C),
+                    R_load=tuple(float(v) for v in R), chunks=tuple(chunks),
+                    tail=max(2, int(round(plan.tail_ms / dt_ms))), temperature_C=float(env.temperature_C),
                     sampled=tuple(s.items()))
 
 

@@ -376,7 +376,7 @@ class _Transcription:
         self.ubg = np.r_[np.tile(ugk, n), ub_nodal, 0.0]
 
 
-@functools.lru_cache(maxsize=8)
+@functools.lru_cache(maxsize=64)
 def _transcription(plant: Plant, n: int, cfg: OCPConfig) -> _Transcription:
     return _Transcription(plant, n, cfg)
 
