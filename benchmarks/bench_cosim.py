@@ -17,13 +17,15 @@ The ``scenario`` form co-simulates a whole scenario and runs the same scenario o
 simulation (:func:`workbench.verify.verify`), then prints the co-simulation's speed and the
 agreement of the two: per-period v_out, v_pv and duty, and every segment metric.
 
-The machine's load changes wall times between runs; the four are interleaved and the minimum
-of ``repeats`` runs is printed.  The ``ideal`` device level uses c_oss = 10 pF (the switched
+The machine's load changes wall times between runs: the four are interleaved, the minimum of
+``repeats`` runs is printed, and the ratios are taken on CPU time (of the ngspice process for
+``batch``, of this process otherwise), which a shared machine disturbs less.  The ``ideal`` device level uses c_oss = 10 pF (the switched
 model's comparison setting), the ``spice`` level the plant file's values.
 """
 
 from __future__ import annotations
 
+import resource
 import sys
 import time
 
@@ -52,26 +54,36 @@ def bench(t_end: float = 0.03, devices: str = "ideal", repeats: int = 2) -> dict
     x0 = periodic_steady_state(plant, d, 1000.0)
     text = netlist(plant, duty=d, irradiance=1000.0, t_end=t_end, x0=x0, devices=devices, save=SAVE_VECTORS)
     ng = shared()
-    walls: dict[str, list[float]] = {"batch": [], "library": [], "cosim-const": [], "cosim-pi": []}
+    keys = ("batch", "library", "cosim-const", "cosim-pi")
+    walls: dict[str, list[float]] = {k: [] for k in keys}
+    cpus: dict[str, list[float]] = {k: [] for k in keys}
     points = {}
     for _ in range(repeats):
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         walls["batch"].append(run_transient(text, vectors=("v_out",), timeout_s=3600.0).wall_s)
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpus["batch"].append(r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime)
         ng.load(text)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         ng.run(Client())
         walls["library"].append(time.perf_counter() - t0)
+        cpus["library"].append(time.process_time() - c0)
         points["library"] = ng.vector("time").size
         r = cosimulate(plant, ConstantDuty(d), t_end=t_end, irradiance=1000.0, x0=x0, duty0=d, devices=devices)
         walls["cosim-const"].append(r.wall_s)
+        cpus["cosim-const"].append(r.cpu_s)
         points["cosim-const"] = r.n_points
         pi = SimplePI(1e-4, 0.05, d_min=c.d_min, d_max=c.d_max, duty0=d)
         r = cosimulate(plant, pi, t_end=t_end, irradiance=1000.0, v_ref=250.0, x0=x0, duty0=d, devices=devices)
         walls["cosim-pi"].append(r.wall_s)
+        cpus["cosim-pi"].append(r.cpu_s)
         points["cosim-pi"] = r.n_points
-    best = {k: min(v) for k, v in walls.items()}
-    return {"t_end_s": t_end, "devices": devices, "wall_s": best, "points": points,
-            "s_per_simulated_s": {k: v / t_end for k, v in best.items()},
-            "ratio_to_batch": {k: v / best["batch"] for k, v in best.items()}}
+    wall = {k: min(v) for k, v in walls.items()}
+    cpu = {k: min(v) for k, v in cpus.items()}
+    return {"t_end_s": t_end, "devices": devices, "wall_s": wall, "cpu_s": cpu, "points": points,
+            "cpu_s_per_simulated_s": {k: v / t_end for k, v in cpu.items()},
+            "cpu_ratio_to_batch": {k: v / cpu["batch"] for k, v in cpu.items()},
+            "wall_ratio_to_batch": {k: v / wall["batch"] for k, v in wall.items()}}
 
 
 def compare_scenario(name: str = "paper-b", controller: str = "pi", devices: str = "ideal",
@@ -106,7 +118,8 @@ def compare_scenario(name: str = "paper-b", controller: str = "pi", devices: str
     r = co.result
     return {"scenario": scn.name, "controller": controller, "devices": devices, "t_end_s": r.t_end_s,
             "c_oss_F": plant.converter.c_oss, "cosim_wall_s": r.wall_s, "switched_wall_s": sw.wall_s,
-            "cosim_s_per_simulated_s": r.wall_s / r.t_end_s, "accepted_points": r.n_points,
+            "cosim_s_per_simulated_s": r.wall_s / r.t_end_s, "cosim_cpu_s": r.cpu_s,
+            "cosim_cpu_s_per_simulated_s": r.cpu_s / r.t_end_s, "accepted_points": r.n_points,
             "late_samples": r.late_samples, "period_differences": diff, "segments": segs}
 
 
@@ -131,12 +144,13 @@ def main(argv=None) -> None:
     devices = argv[1] if len(argv) > 1 else "ideal"
     repeats = int(argv[2]) if len(argv) > 2 else 2
     b = bench(t_end, devices, repeats)
-    print(f"{t_end:g} s of the converter, devices '{devices}', minimum of {repeats} interleaved runs")
+    print(f"{t_end:g} s of the converter, devices '{devices}', minimum of {repeats} interleaved runs "
+          "(CPU time: ngspice process for batch, this process otherwise)")
     for k, w in b["wall_s"].items():
         pts = b["points"].get(k)
-        print(f"  {k:12s} {w:7.2f} s wall  {b['s_per_simulated_s'][k]:7.1f} s per simulated s  "
-              f"{b['ratio_to_batch'][k]:5.2f} x batch" + (f"  ({pts} points)" if pts else ""))
-
+        print(f"  {k:12s} {b['cpu_s'][k]:7.2f} s CPU {b['cpu_s_per_simulated_s'][k]:7.1f} s per simulated s  "
+              f"{b['cpu_ratio_to_batch'][k]:5.2f} x batch   (wall {w:6.2f} s, {b['wall_ratio_to_batch'][k]:5.2f} x)"
+              + (f"  {pts} points" if pts else ""))
 
 if __name__ == "__main__":
     main()

@@ -23,7 +23,7 @@ def cmd_cosim(args) -> None:
     out = Path(args.out)
     atomic_write_text(out / "netlist.cir", res.netlist)
     info = {"simulator": "ngspice co-simulation", "devices": res.devices, "t_end_s": res.t_end_s,
-            "c_oss_F": plant.converter.c_oss, "ngspice_wall_s": res.wall_s,
+            "c_oss_F": plant.converter.c_oss, "ngspice_wall_s": res.wall_s, "ngspice_cpu_s": res.cpu_s,
             "simulated_s_per_wall_s": res.speed, "accepted_points": res.n_points,
             "late_samples": res.late_samples}
     atomic_write_json(out / "cosim.json", info)

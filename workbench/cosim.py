@@ -78,6 +78,9 @@ class CosimResult:
         Device level of the netlist (``"ideal"`` or ``"spice"``).
     wall_s : float
         Wall time of the ngspice run, callbacks included [s].
+    cpu_s : float
+        CPU time of this process during the run [s] (less sensitive than ``wall_s`` to a loaded
+        machine).
     n_points : int
         Accepted time points of the transient.
     late_samples : int
@@ -96,6 +99,7 @@ class CosimResult:
     t_end_s: float
     devices: str
     wall_s: float
+    cpu_s: float
     n_points: int
     late_samples: int
     netlist: str = field(repr=False)
@@ -123,6 +127,7 @@ class _Driver(Client):
         self.samples = np.full((n, 9), np.nan)
         self.k = 0                        # next period whose start we wait for
         self.t_next = -math.inf           # period 0: the first accepted point (ngspice sends none at t = 0)
+        self.t_gate = -math.inf           # on_point works from this time on: t_next - tolerance
         self.late = 0
         self.idx = None
 
@@ -168,7 +173,7 @@ class _Driver(Client):
         return 0.0
 
     def on_point(self, t):
-        if t < self.t_next - _SAMPLE_TOL or self.k >= self.n:
+        if t < self.t_gate:
             return
         k = self.k
         if k > 0 and t > self.t_next + _SAMPLE_TOL:
@@ -193,6 +198,7 @@ class _Driver(Client):
                                      f"v_out = {m.v_out_V:.6g} V, v_pv = {m.v_pv_V:.6g} V")
         self.k = k + 1
         self.t_next = (k + 1) * self.T - self.h
+        self.t_gate = self.t_next - _SAMPLE_TOL if k + 1 < self.n else math.inf
         if k + 1 < self.n:
             d = min(max(d, self.d_lo), self.d_hi)
             self.duty[k + 1] = d
@@ -367,9 +373,9 @@ def cosimulate(plant: Plant, controller: Controller, *, t_end: float, irradiance
     drv = _Driver(ng, controller, T, n, duty0, conv.d_min, conv.d_max, G, VR, r_cin)
     drv.breakpoints(0)
     try:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         ng.run(drv)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         t = ng.vector("time")
         if t.size < 2 or t[-1] < n * T * (1.0 - 1e-9):
             raise SimulationDiverged(f"ngspice stopped at t = {t[-1] if t.size else 0.0:.6g} s before the end "
@@ -384,7 +390,7 @@ def cosimulate(plant: Plant, controller: Controller, *, t_end: float, irradiance
         t_s=t_k, x=avg[:, :6], v_out=avg[:, 6], v_pv=avg[:, 7], i_pv=avg[:, 8],
         duty=np.asarray(drv.duty, dtype=float), v_ref=VR, irradiance=G, load_ohm=R,
         x_start=s[:, :6], v_out_start=s[:, 6], v_pv_start=s[:, 7], i_pv_start=s[:, 8])
-    return CosimResult(period=period, t_sw=T, t_end_s=n * T, devices=devices, wall_s=wall,
+    return CosimResult(period=period, t_sw=T, t_end_s=n * T, devices=devices, wall_s=wall, cpu_s=cpu,
                        n_points=int(t.size), late_samples=drv.late, netlist=text, x_end=ends[:6],
                        waveforms=waves)
 

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import ctypes as C
 import ctypes.util
+import math
 import os
 import re
 import threading
@@ -89,10 +90,12 @@ class _VectorInfo(C.Structure):
 _SendChar = C.CFUNCTYPE(C.c_int, C.c_char_p, C.c_int, C.c_void_p)
 _SendStat = C.CFUNCTYPE(C.c_int, C.c_char_p, C.c_int, C.c_void_p)
 _ControlledExit = C.CFUNCTYPE(C.c_int, C.c_int, C.c_bool, C.c_bool, C.c_int, C.c_void_p)
-_SendData = C.CFUNCTYPE(C.c_int, C.POINTER(_VecValuesAll), C.c_int, C.c_int, C.c_void_p)
+# SendData and the source callbacks run at every time point / Newton iteration: their pointers are
+# plain addresses (c_void_p converts to an int, cheaper than a ctypes pointer object)
+_SendData = C.CFUNCTYPE(C.c_int, C.c_void_p, C.c_int, C.c_int, C.c_void_p)
 _SendInitData = C.CFUNCTYPE(C.c_int, C.POINTER(_VecInfoAll), C.c_int, C.c_void_p)
 _BGThreadRunning = C.CFUNCTYPE(C.c_int, C.c_bool, C.c_int, C.c_void_p)
-_GetSRCData = C.CFUNCTYPE(C.c_int, C.POINTER(C.c_double), C.c_double, C.c_char_p, C.c_int, C.c_void_p)
+_GetSRCData = C.CFUNCTYPE(C.c_int, C.c_void_p, C.c_double, C.c_void_p, C.c_int, C.c_void_p)
 _GetSyncData = C.CFUNCTYPE(C.c_int, C.c_double, C.POINTER(C.c_double), C.c_double, C.c_int, C.c_int,
                            C.c_int, C.c_void_p)
 
@@ -187,7 +190,11 @@ class NgSpiceShared:
         self._exited = False
         self._names: tuple = ()
         self._slots: list = []
-        self._vsrc_names: dict[bytes, str] = {}
+        self._tslot = None
+        self._src_names: dict[int, str] = {}
+        self._out_slots: dict[int, C.c_double] = {}
+        self._on_point = self._vsrc = self._isrc = None
+        self._idle()
         # the callback objects live as long as this instance (the library keeps their addresses)
         self._cb = (_SendChar(self._send_char), _SendStat(self._send_stat),
                     _ControlledExit(self._controlled_exit), _SendData(self._send_data),
@@ -220,7 +227,7 @@ class NgSpiceShared:
         try:
             v = info.contents
             self._names = tuple(v.vecs[i].contents.vecname.decode().lower() for i in range(v.veccount))
-            self._slots = []
+            self._slots, self._tslot = [], None
             if self._client is not None and self._error is None:
                 self._client.on_init(self._names)
         except BaseException as err:  # noqa: BLE001 - stored and re-raised by run()
@@ -228,51 +235,58 @@ class NgSpiceShared:
         return 0
 
     def _send_data(self, data, count, ident, user):
-        if self._error is not None:
-            return 0
         try:
-            if not self._slots:
-                vecsa = data.contents.vecsa
-                self._slots = [C.c_double.from_address(C.addressof(vecsa[i].contents) + _VecValues.creal.offset)
-                               for i in range(data.contents.veccount)]
-                self._time_slot = self._slots[self._names.index("time")]
-            if self._client is not None:
-                self._client.on_point(self._time_slot.value)
+            if self._tslot is None:
+                self._take_slots(data)
+            self._on_point(self._tslot.value)
         except BaseException as err:  # noqa: BLE001
             self._fail(err)
         return 0
 
+    def _take_slots(self, data: int) -> None:
+        # ngspice fills the same vecvalues structs at every point: take their addresses once
+        vall = _VecValuesAll.from_address(data)
+        self._slots = [C.c_double.from_address(C.addressof(vall.vecsa[i].contents) + _VecValues.creal.offset)
+                       for i in range(vall.veccount)]
+        self._tslot = self._slots[self._names.index("time")]
+
     def _get_vsrc(self, out, t, name, ident, user):
-        if self._error is not None:
-            out[0] = float("nan")
-            return 0
         try:
-            out[0] = self._client.vsrc(self._source_name(name), t)
+            v = self._vsrc(self._src_names.get(name) or self._source_name(name), t)
         except BaseException as err:  # noqa: BLE001
             self._fail(err)
-            out[0] = float("nan")
+            v = math.nan
+        slot = self._out_slots.get(out)
+        if slot is None:
+            slot = self._out_slots[out] = C.c_double.from_address(out)
+        slot.value = v
         return 0
 
     def _get_isrc(self, out, t, name, ident, user):
-        if self._error is not None:
-            out[0] = float("nan")
-            return 0
         try:
-            out[0] = self._client.isrc(self._source_name(name), t)
+            v = self._isrc(self._src_names.get(name) or self._source_name(name), t)
         except BaseException as err:  # noqa: BLE001
             self._fail(err)
-            out[0] = float("nan")
+            v = math.nan
+        C.c_double.from_address(out).value = v
         return 0
 
-    def _source_name(self, raw: bytes) -> str:
-        name = self._vsrc_names.get(raw)
-        if name is None:
-            name = self._vsrc_names[raw] = raw.decode().lower()
+    def _source_name(self, address: int) -> str:
+        name = self._src_names[address] = C.string_at(address).decode().lower()
         return name
 
     def _fail(self, err: BaseException) -> None:
         if self._error is None:
             self._error = err
+        self._idle()
+
+    def _idle(self) -> None:
+        """No client (or a failed one): ignore points, sources return NaN (ends a transient)."""
+        self._on_point = _ignore
+        self._vsrc = self._isrc = _nan_source
+
+    def _attach(self, client: Client) -> None:
+        self._on_point, self._vsrc, self._isrc = client.on_point, client.vsrc, client.isrc
 
     # ---------------------------------------------------------------- API
     def value(self, index: int) -> float:
@@ -340,12 +354,15 @@ class NgSpiceShared:
         """
         self._check_alive()
         with self._lock:
-            self._client, self._error, self._slots, self._names = client, None, [], ()
+            self._client, self._error, self._slots, self._tslot, self._names = client, None, [], None, ()
+            self._out_slots.clear()
+            self._attach(client if client is not None else Client())
             n = len(self._log)
             try:
                 self._lib.ngSpice_Command(b"run")
             finally:
                 self._client = None
+                self._idle()
             out = self._log[n:]
             err, self._error = self._error, None
         if err is not None:
@@ -397,6 +414,14 @@ def _context(lines, line: str, n: int = 4) -> str:
         return line
     return " | ".join(s.replace("stderr ", "").replace("stdout ", "").strip()
                       for s in lines[k:k + n] if s.strip() not in ("", "stderr", "stdout"))
+
+
+def _ignore(t: float) -> None:
+    return None
+
+
+def _nan_source(name: str, t: float) -> float:
+    return math.nan
 
 
 _SHARED: NgSpiceShared | None = None
