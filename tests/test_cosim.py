@@ -20,6 +20,7 @@ from workbench.errors import ExternalToolMissing, ParameterError, SimulationDive
 from workbench.netlist import netlist
 from workbench.ngspice import run_transient
 from workbench.operating import operating_point
+from workbench.profiles import Profile
 from workbench.scenarios import load_scenario
 from workbench.switched import periodic_steady_state, simulate
 from workbench.verify import WAVEFORM_COLUMNS, verify
@@ -132,6 +133,20 @@ def test_the_duty_changes_between_periods(plant10p):
     sw = simulate(plant10p, StepDuty(0.53, 0.45, 30 * T), t_end=n * T, irradiance=1000.0, x0="pss")
     assert res.period.state("i_L1") == pytest.approx(sw.period.state("i_L1"), rel=5e-3)
     assert res.period.v_out == pytest.approx(sw.period.v_out, rel=1e-3)
+
+
+@needs_lib
+def test_irradiance_and_load_steps_follow_the_switched_simulation(plant10p):
+    T = plant10p.converter.t_sw
+    kw = dict(t_end=240 * T, irradiance=Profile.steps(1000.0, [(60 * T, 600.0)]),
+              load=Profile.steps(445.0, [(150 * T, 300.0)]), x0="pss", duty0=0.5)
+    res = cosimulate(plant10p, ConstantDuty(0.5), **kw)
+    sw = simulate(plant10p, ConstantDuty(0.5), **kw)
+    assert res.period.irradiance[59:61] == pytest.approx([1000.0, 600.0])
+    assert res.period.load_ohm[149:151] == pytest.approx([445.0, 300.0])
+    for name in ("v_out", "v_pv", "i_pv"):
+        assert getattr(res.period, name) == pytest.approx(getattr(sw.period, name), rel=2e-3), name
+    assert res.period.v_pv[100] < res.period.v_pv[50] - 0.3  # the step did reach the module
 
 
 SCENARIO = """

@@ -416,6 +416,11 @@ def _pv_subcircuit_pwl(plant: Plant, irradiance_pwl, temperature_C: float, name:
     r_sh = np.broadcast_to(np.asarray(p.r_sh, dtype=float), g.shape)
     with np.errstate(divide="ignore"):
         g_sh = np.where(np.isfinite(r_sh), 1.0 / r_sh, 0.0)
+    for label, x in (("i_o", p.i_o), ("r_s", p.r_s), ("n_ns_vth", p.n_ns_vth)):
+        x = np.ravel(np.asarray(x, dtype=float))
+        if np.ptp(x) > 1e-12 * np.max(np.abs(x)):
+            raise ParameterError(f"the PV model's {label} depends on the irradiance: irradiance_pwl only "
+                                 "handles modules whose photocurrent and shunt conductance alone do")
     i_o, r_s, a = (float(np.ravel(x)[0]) for x in (p.i_o, p.r_s, p.n_ns_vth))
     n = a / spice_vt(temperature_C)
     return "\n".join([
