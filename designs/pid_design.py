@@ -104,7 +104,7 @@ def step_study(plant, rows, gains: PIDGains, baseline: PIDGains, path_png: Path)
             t, y, _u = linear_step_response(lin, g, c.f_sw, step_V=STEP_V, t_end=t_end)
             pid = DiscretePID(g, f_sw_hz=c.f_sw, d_min=c.d_min, d_max=c.d_max)
             t0 = 0.002
-            run = simulate_averaged(plant.with_load(r.point.R_load_ohm), pid, t_end=t0 + t_end,
+            run = simulate_averaged(plant.with_load(r.point.R_load_ohm), pid, t_end=t0 + t_end + 3 * c.t_sw,
                                     irradiance=r.point.irradiance_W_m2,
                                     v_ref=Profile.steps(r.point.v_ref_V, [(t0, r.point.v_ref_V + STEP_V)]),
                                     x0=lin.op.x, duty0=lin.op.duty)
@@ -130,30 +130,37 @@ def step_study(plant, rows, gains: PIDGains, baseline: PIDGains, path_png: Path)
 
 
 def tradeoff_study(plant, spec: PIDSpec, grid, out: Path, quick: bool) -> dict:
+    m0 = spec.margins
     pms = [35.0, 45.0, 55.0, 65.0] if quick else [30.0, 35.0, 40.0, 45.0, 50.0, 55.0, 60.0, 65.0, 70.0]
     mss = [1.4, 1.7, 2.0] if quick else [1.3, 1.4, 1.5, 1.6, 1.7, 1.8, 2.0]
-    m0 = spec.margins
+    mts = [1.1, 1.3, None] if quick else [1.05, 1.1, 1.2, 1.3, 1.4, 1.5, None]
     s1 = replace(spec, derivative_filter_samples=(1.0,))
-    res = {"pid_vs_pm": tradeoff(plant, s1, [MarginSpec(p, m0.gm_min_db, m0.ms_max) for p in pms], grid=grid, progress=log),
-           "pid_vs_ms": tradeoff(plant, s1, [MarginSpec(m0.pm_min_deg, m0.gm_min_db, m) for m in mss], grid=grid, progress=log),
-           "pi_vs_ms": tradeoff(plant, replace(spec, structure="pi"),
-                                [MarginSpec(m0.pm_min_deg, m0.gm_min_db, m) for m in mss], grid=grid, progress=log)}
+    fam = {"pid_vs_pm": (s1, [MarginSpec(p, m0.gm_min_db, m0.ms_max, m0.mt_max) for p in pms], "pm_min_deg"),
+           "pid_vs_ms": (s1, [MarginSpec(m0.pm_min_deg, m0.gm_min_db, m, m0.mt_max) for m in mss], "ms_max"),
+           "pid_vs_mt": (s1, [MarginSpec(m0.pm_min_deg, m0.gm_min_db, m0.ms_max, m) for m in mts], "mt_max"),
+           "pi_vs_ms": (replace(spec, structure="pi"),
+                        [MarginSpec(m0.pm_min_deg, m0.gm_min_db, m, m0.mt_max) for m in mss], "ms_max")}
+    res = {k: tradeoff(plant, s, specs, grid=grid, progress=log) for k, (s, specs, _) in fam.items()}
     atomic_write_json(out / "tradeoff.json", res)
     plt = _plt()
-    fig, axs = plt.subplots(1, 2, figsize=(12, 4.5))
-    for ax, keys, xkey, xlabel in ((axs[0], ("pid_vs_pm",), "pm_min_deg", "phase-margin spec [deg] (GM >= 6 dB, Ms <= 1.7)"),
-                                   (axs[1], ("pid_vs_ms", "pi_vs_ms"), "ms_max", "Ms spec (PM >= 45 deg, GM >= 6 dB)")):
+    fig, axs = plt.subplots(1, 3, figsize=(15, 4.5))
+    panels = ((axs[0], ("pid_vs_pm",), "phase-margin spec [deg]"), (axs[1], ("pid_vs_ms", "pi_vs_ms"), "Ms spec"),
+              (axs[2], ("pid_vs_mt",), "Mt spec (rightmost: none)"))
+    for ax, keys, xlabel in panels:
         for key in keys:
+            xkey = fam[key][2]
             rows = [r for r in res[key] if not r["infeasible"] and r["settling_time_nominal_s"] is not None]
-            x = [r["spec"][xkey] for r in rows]
-            ax.semilogy(x, [1e3 * r["settling_time_nominal_s"] for r in rows], "o-", label=f"{key.split('_')[0].upper()}: 2 % settling, nominal")
-            ax.semilogy(x, [1e3 * 4.0 / r["slowest_crossover_rad_s"] for r in rows], "s--", label=f"{key.split('_')[0].upper()}: 4 / slowest crossover")
+            x = [r["spec"][xkey] if r["spec"][xkey] is not None else 1.7 for r in rows]
+            name = key.split("_")[0].upper()
+            ax.semilogy(x, [1e3 * r["settling_time_nominal_s"] for r in rows], "o-", label=f"{name}: 2 % settling, 1 V step")
+            ax.semilogy(x, [1e3 * 4.0 / r["slowest_crossover_rad_s"] for r in rows], "s--", label=f"{name}: 4 / slowest crossover")
         ax.axhline(50.0, color="r", lw=1, label="50 ms target")
         ax.set_xlabel(xlabel)
         ax.set_ylabel("time [ms]")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
-    fig.suptitle("Achievable speed vs margin spec (linear sampled loop, small reference step at 1000 W/m2, 250 V)")
+    fig.suptitle("Achievable speed vs margin spec (other margins at the spec values; linear sampled loop, "
+                 "1000 W/m2, 250 V)")
     fig.tight_layout()
     atomic_savefig(fig, out / "tradeoff.png", dpi=110)
     plt.close(fig)

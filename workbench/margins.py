@@ -66,20 +66,27 @@ class MarginSpec:
         (``|gm_db| >= gm_min_db``, see :attr:`Margins.gm_db`).
     ms_max : float
         Largest admissible peak sensitivity ``max |1/(1+L)|`` [-], > 1.
+    mt_max : float or None
+        Largest admissible peak complementary sensitivity ``max |L/(1+L)|`` [-], > 1 (limits the
+        resonance peak of the reference response); None: no requirement.
     """
 
     pm_min_deg: float = 45.0
     gm_min_db: float = 6.0
     ms_max: float = 1.7
+    mt_max: float | None = None
 
     def __post_init__(self):
         check_range("pm_min_deg", self.pm_min_deg, 0.0, 90.0, "deg", high_inclusive=False)
         check_range("gm_min_db", self.gm_min_db, 0.0, None, "dB")
         check_range("ms_max", self.ms_max, 1.0, None, low_inclusive=False)
+        if self.mt_max is not None:
+            check_range("mt_max", self.mt_max, 1.0, None, low_inclusive=False)
 
     def to_dict(self) -> dict:
         """JSON-ready dict."""
-        return {"pm_min_deg": self.pm_min_deg, "gm_min_db": self.gm_min_db, "ms_max": self.ms_max}
+        return {"pm_min_deg": self.pm_min_deg, "gm_min_db": self.gm_min_db, "ms_max": self.ms_max,
+                "mt_max": self.mt_max}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -352,6 +359,10 @@ class Margins:
         Peak sensitivity ``max |1/(1+L)|`` over ``(0, pi/dt]`` [-]; ``1/ms`` is the modulus margin.
     w_ms_rad_s : float
         Where the peak is [rad/s].
+    mt : float
+        Peak complementary sensitivity ``max |L/(1+L)|`` over the sweep [-].
+    w_mt_rad_s : float
+        Where it is [rad/s].
     delay_margin_s : float
         Smallest extra loop delay that brings a gain crossover onto -1: ``min lag/w_gc`` over the
         gain crossovers, ``lag = (arg L + 180) mod 360`` the phase lag that takes ``L`` to -1 [s]
@@ -376,6 +387,8 @@ class Margins:
     w_gc_rad_s: float
     ms: float
     w_ms_rad_s: float
+    mt: float
+    w_mt_rad_s: float
     delay_margin_s: float
     delay_margin_periods: float
     stable: bool
@@ -384,6 +397,11 @@ class Margins:
     gain_crossovers_rad_s: tuple = ()
     phase_crossovers_rad_s: tuple = ()
     dt_s: float = float("nan")
+
+    @property
+    def w_gc_low_rad_s(self) -> float:
+        """Lowest gain-crossover frequency [rad/s] (NaN without one): the loop's bandwidth."""
+        return min(self.gain_crossovers_rad_s) if self.gain_crossovers_rad_s else math.nan
 
     @property
     def modulus_margin(self) -> float:
@@ -403,14 +421,18 @@ class Margins:
                        f"{self.w_pc_rad_s:.4g} rad/s")
         if self.ms > spec.ms_max + tol:
             out.append(f"peak sensitivity {self.ms:.3f} > {spec.ms_max:g} at {self.w_ms_rad_s:.4g} rad/s")
+        if spec.mt_max is not None and self.mt > spec.mt_max + tol:
+            out.append(f"peak complementary sensitivity {self.mt:.3f} > {spec.mt_max:g} at "
+                       f"{self.w_mt_rad_s:.4g} rad/s")
         return out
 
     def to_dict(self) -> dict:
         """JSON-ready dict (infinities become null through :func:`workbench.io.to_jsonable`)."""
         return {
             "gm_db": self.gm_db, "w_pc_rad_s": self.w_pc_rad_s, "pm_deg": self.pm_deg,
-            "w_gc_rad_s": self.w_gc_rad_s, "ms": self.ms, "modulus_margin": self.modulus_margin,
-            "w_ms_rad_s": self.w_ms_rad_s, "delay_margin_s": self.delay_margin_s,
+            "w_gc_rad_s": self.w_gc_rad_s, "w_gc_low_rad_s": self.w_gc_low_rad_s, "ms": self.ms, "modulus_margin": self.modulus_margin,
+            "w_ms_rad_s": self.w_ms_rad_s, "mt": self.mt, "w_mt_rad_s": self.w_mt_rad_s,
+            "delay_margin_s": self.delay_margin_s,
             "delay_margin_periods": self.delay_margin_periods, "stable": bool(self.stable),
             "spectral_radius": self.spectral_radius,
             "gain_crossovers_rad_s": list(self.gain_crossovers_rad_s),
@@ -490,12 +512,19 @@ def margins(loop: LoopModel, omega=None) -> Margins:
     else:
         smin, w_ms = float(s[i]), float(w[i])
 
+    tt = np.abs(L / (1.0 + L))
+    j = int(np.argmax(tt))
+    lo, hi = w[max(j - 1, 0)], w[min(j + 1, w.size - 1)]
+    res = optimize.minimize_scalar(lambda x: -abs(Lf(x) / (1.0 + Lf(x))), bounds=(lo, hi), method="bounded",
+                                   options={"xatol": 1e-10 * hi})
+    mt, w_mt = (float(-res.fun), float(res.x)) if -res.fun > tt[j] else (float(tt[j]), float(w[j]))
+
     poles = loop.closed_loop_poles()
     rho = float(np.max(np.abs(poles))) if poles.size else 0.0
     f_sw = loop.plant.f_sw_hz
     return Margins(
         gm_db=float(gm), w_pc_rad_s=float(w_pc), pm_deg=float(pm), w_gc_rad_s=float(w_gc),
-        ms=1.0 / smin if smin > 0 else math.inf, w_ms_rad_s=w_ms, delay_margin_s=float(dm),
+        ms=1.0 / smin if smin > 0 else math.inf, w_ms_rad_s=w_ms, mt=mt, w_mt_rad_s=w_mt, delay_margin_s=float(dm),
         delay_margin_periods=float(dm * f_sw), stable=bool(rho < 1.0), spectral_radius=rho,
         closed_loop_poles=poles, gain_crossovers_rad_s=tuple(float(x) for x in wgc),
         phase_crossovers_rad_s=tuple(float(x) for x in wpc), dt_s=dt,
@@ -643,13 +672,15 @@ class MarginTable:
         gm = min(self.rows, key=lambda r: abs(r.margins.gm_db))
         ms = max(self.rows, key=lambda r: r.margins.ms)
         dm = min(self.rows, key=lambda r: r.margins.delay_margin_s)
+        mt = max(self.rows, key=lambda r: r.margins.mt)
         return {
             "worst_phase_margin_deg": pm.margins.pm_deg, "worst_phase_margin_at": pm.point.label,
             "worst_gain_margin_db": gm.margins.gm_db, "worst_gain_margin_at": gm.point.label,
             "worst_ms": ms.margins.ms, "worst_ms_at": ms.point.label,
+            "worst_mt": mt.margins.mt, "worst_mt_at": mt.point.label,
             "worst_delay_margin_s": dm.margins.delay_margin_s, "worst_delay_margin_at": dm.point.label,
             "all_stable": all(r.margins.stable for r in self.rows),
-            "slowest_crossover_rad_s": min(r.margins.w_gc_rad_s for r in self.rows),
+            "slowest_crossover_rad_s": min(r.margins.w_gc_low_rad_s for r in self.rows),
             "n_points": len(self.rows),
         }
 
@@ -664,14 +695,14 @@ class MarginTable:
     def to_markdown(self, spec: MarginSpec | None = None) -> str:
         """The table as Markdown (one line per grid point)."""
         head = ("| G [W/m2] | Vref [V] | load [x] | DC gain [V/duty] | PM [deg] | f_gc [Hz] | "
-                "GM [dB] | f_pc [Hz] | Ms | delay margin [periods] | stable |" + (" spec |" if spec else ""))
-        lines = [head, "|" + "|".join(["---:"] * (11 + (1 if spec else 0))) + "|"]
+                "GM [dB] | f_pc [Hz] | Ms | Mt | delay margin [periods] | stable |" + (" spec |" if spec else ""))
+        lines = [head, "|" + "|".join(["---:"] * (12 + (1 if spec else 0))) + "|"]
         f = lambda x, p=2: "inf" if math.isinf(x) else ("-" if math.isnan(x) else f"{x:.{p}f}")  # noqa: E731
         for r in self.rows:
             m, pt = r.margins, r.point
             cells = [f"{pt.irradiance_W_m2:g}", f"{pt.v_ref_V:g}", f"{pt.load_factor:g}",
                      f"{pt.lin.dc_gain():.0f}", f(m.pm_deg, 1), f(m.w_gc_rad_s / (2 * math.pi), 1),
-                     f(m.gm_db, 1), f(m.w_pc_rad_s / (2 * math.pi), 0), f(m.ms, 3),
+                     f(m.gm_db, 1), f(m.w_pc_rad_s / (2 * math.pi), 0), f(m.ms, 3), f(m.mt, 3),
                      f(m.delay_margin_periods, 1), "yes" if m.stable else "**no**"]
             if spec:
                 cells.append("ok" if not m.violations(spec) else "**fails**")

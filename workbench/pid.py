@@ -265,8 +265,12 @@ class DiscretePID:
         self._y = y
         p = g.kp * (g.b * r - y)
         u = p + i_new + self._d
-        if g.anti_windup == "clamping" and ((u > self._cap() and e > 0.0) or (u < self.d_min and e < 0.0)):
-            i_new = self._i
+        if g.anti_windup == "clamping":  # integrate only up to the limit, never further into it
+            cap = self._cap()
+            if u > cap and e > 0.0:
+                i_new = max(self._i, cap - p - self._d)
+            elif u < self.d_min and e < 0.0:
+                i_new = min(self._i, self.d_min - p - self._d)
             u = p + i_new + self._d
         self._i = i_new
         self._u = u

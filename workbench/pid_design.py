@@ -8,7 +8,8 @@ Each margin requirement keeps ``L`` out of a convex region of the complex plane:
 * ``Ms``: the disk of radius ``1/Ms`` around -1;
 * phase margin: the circular segment ``{|L| <= 1, Re L <= -cos PM}`` (every unit-circle crossing
   closer than ``PM`` to -1 lies in it);
-* gain margin ``g``: the disks with diameters ``[-1, -1/g]`` and ``[-g, -1]``.
+* gain margin ``g``: the disks with diameters ``[-1, -1/g]`` and ``[-g, -1]``;
+* ``Mt`` (optional): the disk ``|L| > Mt |1 + L|``, centre ``-Mt^2/(Mt^2-1)``, radius ``Mt/(Mt^2-1)``.
 
 "Stay out of a convex set" is concave; linearising it at the current iterate (the half-plane
 through the nearest point of the set, normal towards the iterate) gives a linear inner
@@ -44,7 +45,7 @@ from .plant import Plant
 from .pv import characteristic
 
 __all__ = ["PIDSpec", "load_spec", "SpecInfeasible", "Binding", "LPResult", "convex_concave",
-           "PIDDesign", "design_pid", "design_guard", "amigo_baseline", "linear_step_response",
+           "PIDDesign", "design_pid", "choose_setpoint_weight", "design_guard", "amigo_baseline", "linear_step_response",
            "tradeoff"]
 
 
@@ -82,8 +83,10 @@ class PIDSpec:
         Candidates for ``Tf`` in control samples.
     periods_per_sample, delay_periods : int
         Control sampling and computation delay [switching periods].
-    setpoint_weight : float
-        ``b`` of the proportional term [-] (shapes the reference response only).
+    setpoint_weight : float or None
+        ``b`` of the proportional term [-] (shapes the reference response only); None (``"auto"``
+        in the file): the ``b`` in 0, 0.1, ..., 1 with the shortest 2 % settling of a small
+        reference step at 1000 W/m2, 250 V on the linear loop, among those overshooting < 5 %.
     slew_V_per_s : float or None
         Reference rate limit of the controller [V/s] (reference response only).
     anti_windup : str
@@ -118,7 +121,7 @@ class PIDSpec:
     derivative_filter_samples: tuple = (1.0, 2.0, 4.0, 8.0)
     periods_per_sample: int = 1
     delay_periods: int = 1
-    setpoint_weight: float = 1.0
+    setpoint_weight: float | None = None
     slew_V_per_s: float | None = None
     anti_windup: str = "clamping"
     min_crossover_hz: float = 1.0
@@ -142,13 +145,13 @@ class PIDSpec:
                 raise ParameterError(f"{name} must be an integer >= 1, got {v!r}")
         if self.n_frequencies < 20:
             raise ParameterError(f"n_frequencies must be >= 20, got {self.n_frequencies}")
-        if not (0.0 <= self.setpoint_weight <= 1.0):
+        if self.setpoint_weight is not None and not (0.0 <= self.setpoint_weight <= 1.0):
             raise ParameterError(f"setpoint_weight = {self.setpoint_weight} is out of range: allowed [0, 1]")
         if not (self.min_crossover_hz >= 0.0):
             raise ParameterError(f"min_crossover_hz must be >= 0 Hz, got {self.min_crossover_hz}")
         if self.max_hf_gain_per_V is not None and not (self.max_hf_gain_per_V > 0):
             raise ParameterError(f"max_hf_gain_per_V must be > 0 (1/V), got {self.max_hf_gain_per_V}")
-        PIDGains(kp=0.0, ki=0.0, b=self.setpoint_weight, slew_V_per_s=self.slew_V_per_s,
+        PIDGains(kp=0.0, ki=0.0, b=1.0 if self.setpoint_weight is None else self.setpoint_weight, slew_V_per_s=self.slew_V_per_s,
                  anti_windup=self.anti_windup)  # validates the reference-path options
         PVGuard(1.0, 0.0, 1.0, self.guard_headroom, self.guard_band_V, self.guard_tt_s)
         if not (0.5 < self.guard_v_pv_fraction <= 1.0):
@@ -162,7 +165,7 @@ class PIDSpec:
 
 
 _SPEC_KEYS = {
-    "margins": {"phase_margin_min_deg", "gain_margin_min_db", "ms_max"},
+    "margins": {"phase_margin_min_deg", "gain_margin_min_db", "ms_max", "mt_max"},
     "envelope": {"irradiance_W_m2", "v_ref_V", "load_factor"},
     "validation": {"irradiance_W_m2", "v_ref_V", "load_factor", "max_refinements"},
     "controller": {"structure", "derivative_filter_samples", "periods_per_sample", "delay_periods",
@@ -171,6 +174,14 @@ _SPEC_KEYS = {
     "solver": {"n_frequencies", "w_min_rad_s", "max_iterations"},
     "guard": {"v_pv_fraction", "headroom", "band_V", "tracking_time_s"},
 }
+
+
+def _weight(value):
+    if value == "auto":
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParameterError(f"setpoint_weight must be a number in [0, 1] or \"auto\", got {value!r}")
+    return float(value)
 
 
 def load_spec(path) -> PIDSpec:
@@ -205,7 +216,7 @@ def load_spec(path) -> PIDSpec:
     try:
         margins = MarginSpec(m.get("phase_margin_min_deg", d.margins.pm_min_deg),
                              m.get("gain_margin_min_db", d.margins.gm_min_db),
-                             m.get("ms_max", d.margins.ms_max))
+                             m.get("ms_max", d.margins.ms_max), m.get("mt_max", d.margins.mt_max))
         return PIDSpec(
             margins=margins,
             irradiances=tup(e.get("irradiance_W_m2", d.irradiances)),
@@ -219,7 +230,7 @@ def load_spec(path) -> PIDSpec:
             derivative_filter_samples=tup(c.get("derivative_filter_samples", d.derivative_filter_samples)),
             periods_per_sample=c.get("periods_per_sample", d.periods_per_sample),
             delay_periods=c.get("delay_periods", d.delay_periods),
-            setpoint_weight=float(c.get("setpoint_weight", d.setpoint_weight)),
+            setpoint_weight=_weight(c.get("setpoint_weight", "auto")),
             slew_V_per_s=c.get("slew_V_per_s", d.slew_V_per_s),
             anti_windup=c.get("anti_windup", d.anti_windup),
             max_hf_gain_per_V=c.get("max_hf_gain_per_V", d.max_hf_gain_per_V),
@@ -287,6 +298,9 @@ def _regions(spec: MarginSpec):
     if spec.pm_min_deg > 0:
         c = math.cos(math.radians(spec.pm_min_deg))
         regs.append(("PM", lambda L: _support_segment(L, c)))
+    if spec.mt_max is not None:
+        m2 = spec.mt_max ** 2
+        regs.append(("Mt", lambda L: _support_disk(L, -m2 / (m2 - 1.0), spec.mt_max / (m2 - 1.0))))
     if spec.gm_min_db > 0:
         g = 10.0 ** (spec.gm_min_db / 20.0)
         regs.append(("GM", lambda L: _support_disk(L, -(1 + 1 / g) / 2, (1 - 1 / g) / 2)))
@@ -596,12 +610,13 @@ def design_pid(plant: Plant, spec: PIDSpec | None = None, *, grid=None, progress
     vgrid = _validation_grid(plant, spec)
     m0 = spec.margins  # the LP works with a small back-off that the sampled sweep may eat
     tight = MarginSpec(min(m0.pm_min_deg + _BACKOFF[0], 89.0), m0.gm_min_db + _BACKOFF[1],
-                       1.0 + (m0.ms_max - 1.0) * _BACKOFF[2])
+                       1.0 + (m0.ms_max - 1.0) * _BACKOFF[2],
+                       None if m0.mt_max is None else 1.0 + (m0.mt_max - 1.0) * _BACKOFF[2])
     refinements = 0
     while True:
         best, cands = _design_grid(grid, plant, replace(spec, margins=tight), omega, dt, progress)
         kp, ki, kd = (float(v) for v in best.gains)
-        gains = PIDGains(kp=kp, ki=ki, kd=kd, tf_s=best.tf_s, b=spec.setpoint_weight,
+        gains = PIDGains(kp=kp, ki=ki, kd=kd, tf_s=best.tf_s, b=1.0,
                          slew_V_per_s=spec.slew_V_per_s, anti_windup=spec.anti_windup,
                          periods_per_sample=spec.periods_per_sample)
         kw = dict(f_sw_hz=f_sw, periods_per_sample=spec.periods_per_sample, delay_periods=spec.delay_periods)
@@ -624,11 +639,14 @@ def design_pid(plant: Plant, spec: PIDSpec | None = None, *, grid=None, progress
         new = [r.point for r in bad if (r.point.irradiance_W_m2, r.point.v_ref_V, r.point.load_factor) not in known]
         if not new:  # the sweep between design frequencies missed a dip: tighten slightly
             m = tight
-            tight = MarginSpec(min(m.pm_min_deg + 0.5, 89.0), m.gm_min_db + 0.2, 1.0 + (m.ms_max - 1.0) * 0.98)
+            tight = MarginSpec(min(m.pm_min_deg + 0.5, 89.0), m.gm_min_db + 0.2, 1.0 + (m.ms_max - 1.0) * 0.98,
+                               None if m.mt_max is None else 1.0 + (m.mt_max - 1.0) * 0.98)
         grid = grid + tuple(new)
         if progress:
             progress(f"refinement {refinements}: {len(new)} validation point(s) added, "
                      f"{len(bad)} failing")
+    b = spec.setpoint_weight if spec.setpoint_weight is not None else choose_setpoint_weight(plant, gains, grid)
+    gains = replace(gains, b=b)
     slowest = table.worst()["slowest_crossover_rad_s"]
     if not (slowest >= 2 * math.pi * spec.min_crossover_hz):
         raise SpecInfeasible(
@@ -639,6 +657,28 @@ def design_pid(plant: Plant, spec: PIDSpec | None = None, *, grid=None, progress
     cand = tuple({"tf_s": c.tf_s, "kp": float(c.gains[0]), "ki": float(c.gains[1]), "kd": float(c.gains[2]),
                   "iterations": c.iterations} for c in cands)
     return PIDDesign(gains, spec, table, vtable, cand, best.binding, refinements, time.perf_counter() - t0)
+
+
+def choose_setpoint_weight(plant: Plant, gains: PIDGains, grid=(), *, overshoot_max_pct: float = 5.0) -> float:
+    """Set-point weight with the fastest small reference step (2 % band) and < 5 % overshoot.
+
+    Judged on the linear sampled loop at 1000 W/m2, 250 V and the nominal load (or the first grid
+    point if that is not feasible); ``b`` in 0, 0.1, ..., 1.
+    """
+    from .metrics import segment_metrics
+
+    lin = linearise(plant, 1000.0, 250.0)
+    if not lin.op.feasible and grid:
+        lin = grid[0].lin
+    best = (math.inf, 0.0)
+    for b in np.linspace(0.0, 1.0, 11):
+        t, y, _ = linear_step_response(lin, replace(gains, b=float(b)), plant.converter.f_sw, t_end=0.1)
+        v = lin.op.v_out_V
+        m = segment_metrics(t, v + y, t_start=0.0, t_end=float(t[-1]), v_ref=v + 1.0, band=0.02 / (v + 1.0),
+                            min_dwell_s=0.01)
+        if m.settled and 100.0 * m.overshoot_V <= overshoot_max_pct and m.settling_time_s < best[0]:
+            best = (m.settling_time_s, round(float(b), 1))
+    return best[1]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -691,7 +731,7 @@ def design_guard(plant: Plant, spec: PIDSpec | None = None) -> tuple[PVGuard, Ma
     worst = {"worst_phase_margin_deg": min(m.pm_deg for _, m in ms),
              "worst_gain_margin_db": min((m.gm_db for _, m in ms), key=abs),
              "worst_ms": max(m.ms for _, m in ms), "all_stable": all(m.stable for _, m in ms),
-             "slowest_crossover_rad_s": min(m.w_gc_rad_s for _, m in ms),
+             "slowest_crossover_rad_s": min(m.w_gc_low_rad_s for _, m in ms),
              "points": [{"point": lab, **{k: v for k, v in m.to_dict().items() if k != "closed_loop_poles"}}
                         for lab, m in ms]}
     return guard, worst
@@ -713,7 +753,7 @@ def amigo_baseline(plant: Plant, *, irradiance: float = 1000.0, v_ref: float = 2
     if not lin.op.feasible:
         raise ParameterError(f"the baseline point {irradiance:g} W/m2, {v_ref:g} V is not feasible ({lin.op.reason})")
     K = lin.dc_gain()
-    t = np.linspace(0.0, 0.5, 200001)
+    t = np.linspace(0.0, 0.25, 25001)
     y = np.asarray(control.step_response(lin.duty_to_vout, t).outputs, float).ravel()
     t_ar = float(np.trapezoid(K - y, t)) / K
     m = t <= t_ar

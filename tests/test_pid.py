@@ -1,0 +1,241 @@
+"""Discrete PID, its design by optimisation, the averaged-model check, anti-windup on the switched simulation."""
+
+import json
+import math
+
+import control
+import numpy as np
+import pytest
+
+from workbench.averaged_loop import simulate_averaged
+from workbench.cli import main as cli_main
+from workbench.control_interface import Measurement
+from workbench.errors import ModelFileError, ParameterError
+from workbench.linear import linearise
+from workbench.margins import MarginSpec, envelope_grid, loop_model, margins
+from workbench.metrics import segment_metrics
+from workbench.operating import operating_point
+from workbench.pid import DiscretePID, PIDGains, PVGuard, baseline_pid, designed_pid, pid_feedback_tf
+from workbench.pid_design import (PIDSpec, SpecInfeasible, amigo_baseline, design_pid, linear_step_response,
+                                  load_spec)
+from workbench.profiles import Profile
+from workbench.pv import characteristic
+from workbench.registry import make_controller
+
+F_SW = 30e3
+T = 1.0 / F_SW
+
+
+def meas(t=0.0, v_ref=250.0, v_out=250.0, v_pv=37.0):
+    return Measurement(t_s=t, v_ref_V=v_ref, v_out_V=v_out, v_pv_V=v_pv, i_L1_A=0.0, i_L2_A=0.0, i_L3_A=0.0,
+                       v_C1_V=0.0, v_Cin_V=v_pv, v_Co_V=v_out, irradiance_W_m2=1000.0, duty_applied=0.5)
+
+
+GAINS = PIDGains(kp=0.02, ki=6.5, kd=3.7e-5, tf_s=T)
+
+
+@pytest.fixture(scope="module")
+def small_design(plant):
+    """A quick design on a small grid (cached for the module)."""
+    spec = PIDSpec(irradiances=(600.0, 1000.0), v_refs=(200.0, 300.0), load_factors=(1.0,),
+                   derivative_filter_samples=(1.0,), n_frequencies=300, min_crossover_hz=5.0)
+    return design_pid(plant, spec)
+
+
+# -- the controller ------------------------------------------------------------------------------
+
+def test_linear_range_matches_transfer_function():
+    pid = DiscretePID(GAINS, f_sw_hz=F_SW, d_min=-10.0 + 10.0, d_max=0.99)
+    pid.reset(meas(), 0.5)
+    y = 250.0 + 0.01 * np.sin(np.arange(200) * 0.3) * np.exp(-np.arange(200) / 80)
+    u = np.array([pid.step(meas(t=k * T, v_out=yk)) for k, yk in enumerate(y)])
+    c = pid_feedback_tf(GAINS, T)
+    expected = 0.5 - np.asarray(control.forced_response(c, np.arange(200) * T, y - 250.0).outputs).ravel()
+    assert u == pytest.approx(expected, abs=1e-12)
+
+
+def test_bumpless_start_and_hold_between_samples():
+    g = PIDGains(kp=0.02, ki=6.5, kd=3.7e-5, tf_s=T, periods_per_sample=3)
+    pid = DiscretePID(g, f_sw_hz=F_SW, d_min=0.0, d_max=0.8)
+    pid.reset(meas(v_out=240.0), 0.42)
+    assert pid.step(meas(v_out=240.0)) == pytest.approx(0.42 + 6.5 * 3 * T * 10.0)
+    held = pid.step(meas(t=T, v_out=230.0))
+    assert held == pid.step(meas(t=2 * T, v_out=220.0))
+    assert pid.step(meas(t=3 * T, v_out=240.0)) != held
+    assert pid.dt == pytest.approx(3 * T)
+
+
+@pytest.mark.parametrize("aw", ["clamping", "back-calculation"])
+def test_output_limits_and_no_windup(aw):
+    pid = DiscretePID(PIDGains(kp=0.002, ki=5.0, anti_windup=aw), f_sw_hz=F_SW, d_min=0.0, d_max=0.8)
+    pid.reset(meas(), 0.5)
+    for k in range(3000):  # 100 ms of a large positive error
+        u = pid.step(meas(t=k * T, v_out=150.0))
+        assert 0.0 <= u <= 0.8
+    assert u == 0.8
+    for k in range(3000, 3010):  # the error reverses: the duty leaves the limit within a few samples
+        u = pid.step(meas(t=k * T, v_out=300.0))
+    assert u < 0.8
+
+
+def test_reference_slew_limit_starts_from_the_output():
+    pid = DiscretePID(PIDGains(kp=0.0, ki=1.0, slew_V_per_s=1500.0), f_sw_hz=F_SW, d_min=0.0, d_max=0.8)
+    pid.reset(meas(v_ref=250.0, v_out=0.0), 0.0)
+    u = [pid.step(meas(t=k * T, v_ref=250.0, v_out=0.0)) for k in range(30)]
+    # the integrator sees the ramp 1500 V/s * t, not the 250 V step
+    assert u[-1] == pytest.approx(sum(1.0 * T * 1500.0 * T * (k + 1) for k in range(30)), rel=1e-9)
+
+
+def test_gains_validation():
+    with pytest.raises(ParameterError, match="kp"):
+        PIDGains(kp=-1.0, ki=0.0)
+    with pytest.raises(ParameterError, match="anti_windup"):
+        PIDGains(kp=0.0, ki=0.0, anti_windup="none")
+    with pytest.raises(ParameterError, match="periods_per_sample"):
+        PIDGains(kp=0.0, ki=0.0, periods_per_sample=0)
+    with pytest.raises(ParameterError, match="guard ki"):
+        PVGuard(30.0, 0.0, 0.0)
+    pid = DiscretePID(GAINS, f_sw_hz=F_SW)
+    pid.reset(meas(), 0.5)
+    with pytest.raises(ParameterError, match="finite reference"):
+        pid.step(meas(v_ref=math.nan))
+
+
+def test_factories_and_registry(plant, tmp_path):
+    pid = make_controller("pid", plant)
+    assert isinstance(pid, DiscretePID) and pid.guard is not None
+    base = make_controller("baseline-pid", plant)
+    assert base.guard is None and base.gains.kd == 0.0
+    assert designed_pid(plant, guard=False).guard is None
+    with pytest.raises(ModelFileError, match="not found"):
+        designed_pid(plant, path=tmp_path / "missing.json")
+    (tmp_path / "g.json").write_text(json.dumps({"pid": {}}))
+    with pytest.raises(ModelFileError, match="no 'baseline-pid' gains"):
+        baseline_pid(plant, path=tmp_path / "g.json")
+
+
+# -- the design ----------------------------------------------------------------------------------
+
+def test_design_meets_spec_checked_by_python_control(plant, small_design):
+    d = small_design
+    assert d.gains.kd > 0 and d.gains.ki > 1.0  # the derivative lets the loop cross above the resonance
+    c = pid_feedback_tf(d.gains, T)
+    for row in d.table.rows:
+        loop = loop_model(row.point.lin, c, f_sw_hz=F_SW)
+        w = np.logspace(-1, math.log10(math.pi / T) - 1e-9, 4000)
+        gm, pm, sm, *_ = control.stability_margins(control.frd(loop.return_ratio_ss, w), returnall=True, method="frd")
+        assert min(np.abs(pm)) >= 45.0 - 0.02
+        assert min(abs(20 * np.log10(gm))) >= 6.0
+        assert 1.0 / min(sm) <= 1.7 * 1.001
+        assert max(abs(p) for p in row.margins.closed_loop_poles) < 1.0
+    s = d.summary()
+    assert {"kp", "ki", "kd", "worst_phase_margin_deg", "worst_gain_margin_db", "worst_ms"} <= set(s)
+    assert any(b.startswith(("PM", "Ms")) for b in s["binding"])
+
+
+def test_pi_is_much_slower_than_pid(plant, small_design):
+    spec = PIDSpec(irradiances=(600.0, 1000.0), v_refs=(200.0, 300.0), load_factors=(1.0,), structure="pi",
+                   n_frequencies=300, min_crossover_hz=0.5)
+    pi = design_pid(plant, spec, grid=[r.point for r in small_design.table.rows])
+    assert pi.gains.kd == 0.0
+    assert pi.gains.ki < 0.1 * small_design.gains.ki
+
+
+def test_infeasible_spec_names_the_binding_constraint(plant, small_design):
+    grid = [r.point for r in small_design.table.rows]
+    spec = PIDSpec(margins=MarginSpec(pm_min_deg=88.0), derivative_filter_samples=(1.0,), n_frequencies=200,
+                   min_crossover_hz=20.0, max_iterations=30)
+    with pytest.raises(SpecInfeasible, match=r"PM binds at .* W/m2, .* V") as err:
+        design_pid(plant, spec, grid=grid)
+    assert err.value.binding and "crossover" in str(err.value)
+
+
+def test_empty_grid_is_an_error(plant):
+    spec = PIDSpec(irradiances=(200.0,), v_refs=(300.0,), load_factors=(1.0,))
+    with pytest.raises(ParameterError, match="no feasible operating point"):
+        design_pid(plant, spec)
+    with pytest.raises(ParameterError, match="empty"):
+        design_pid(plant, spec, grid=[])
+
+
+def test_spec_file(tmp_path):
+    spec = load_spec("designs/pid_spec.toml")
+    assert spec.margins == MarginSpec(45.0, 6.0, 1.7, 1.3) and spec.slew_V_per_s == 1500.0
+    assert spec.setpoint_weight is None  # "auto"
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[margins]\nphase_margin = 45\n")
+    with pytest.raises(ModelFileError, match="unknown key"):
+        load_spec(bad)
+    bad.write_text("[margins]\nms_max = 0.5\n")
+    with pytest.raises(ParameterError, match="ms_max"):
+        load_spec(bad)
+
+
+def test_cli_tune_pid_json(tmp_path, capsys):
+    spec = tmp_path / "spec.toml"
+    spec.write_text("[envelope]\nirradiance_W_m2 = [1000.0]\nv_ref_V = [250.0]\nload_factor = [1.0]\n"
+                    "[controller]\nderivative_filter_samples = [1.0]\n[solver]\nn_frequencies = 200\n")
+    assert cli_main(["tune-pid", "--spec", str(spec), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["worst_phase_margin_deg"] >= 45.0 and data["worst_ms"] <= 1.7 + 1e-6 and data["ki"] > 0
+    spec.write_text("[margins]\nms_max = 1.01\n[requirement]\nmin_crossover_hz = 5.0\n[envelope]\nirradiance_W_m2 = [1000.0]\nv_ref_V = [250.0]\n"
+                    "load_factor = [1.0]\n[controller]\nderivative_filter_samples = [1.0]\n[solver]\nn_frequencies = 200\n")
+    assert cli_main(["tune-pid", "--spec", str(spec), "--json"]) == 2
+    assert "Ms binds at 1000 W/m2, 250 V, 1x load" in capsys.readouterr().err
+
+
+def test_amigo_baseline_is_robust_but_slow(plant, small_design):
+    g, fit = amigo_baseline(plant)
+    assert fit["T_s"] > 0 and fit["L_s"] > 0
+    m = margins(loop_model(linearise(plant, 1000.0, 250.0), pid_feedback_tf(g, T), f_sw_hz=F_SW))
+    assert m.stable and m.pm_deg > 45 and m.w_gc_rad_s < 0.2 * small_design.table.worst()["slowest_crossover_rad_s"]
+
+
+# -- against the plant ---------------------------------------------------------------------------
+
+def test_discrete_pid_reproduces_linear_step_on_averaged_model(plant, small_design):
+    g = small_design.gains
+    for G, v in ((1000.0, 250.0), (600.0, 200.0)):
+        lin = linearise(plant, G, v)
+        t, y, u = linear_step_response(lin, g, F_SW, step_V=0.5, t_end=0.015)
+        pid = DiscretePID(g, f_sw_hz=F_SW, d_min=0.0, d_max=0.8)
+        run = simulate_averaged(plant, pid, t_end=0.0172, irradiance=G, v_ref=Profile.steps(v, [(0.002, v + 0.5)]),
+                                x0=lin.op.x, duty0=lin.op.duty)
+        k0 = 60
+        dv = run.v_out_V[k0:k0 + t.size] - lin.op.v_out_V
+        du = run.duty[k0 + 1:k0 + t.size] - lin.op.duty  # applied one period after it is computed
+        assert np.max(np.abs(dv - y)) < 0.01 * 0.5  # 1 % of the step: the plant's curvature
+        assert np.max(np.abs(du - u[:-1])) < 0.02 * np.max(np.abs(u))
+
+
+def _switched(plant, controller, G, v_ref, t_end):
+    from workbench.switched import simulate
+
+    op = operating_point(plant, 1000.0, 250.0)
+    return simulate(plant, controller, t_end=t_end, irradiance=G, v_ref=v_ref, x0="pss", duty0=op.duty,
+                    record_raw=False).period
+
+
+def test_anti_windup_keeps_pv_voltage_when_power_limited(plant):
+    """500 W/m2, 250 V is power-limited: the guard keeps v_pv near V_mp; without it the PV collapses."""
+    G = Profile.steps(1000.0, [(0.01, 500.0)])
+    v_mp = characteristic(plant.pv, 500.0, plant.load.temperature_C).v_mp_V
+    reach = operating_point(plant, 500.0, 250.0)
+    assert not reach.feasible
+    p = _switched(plant, designed_pid(plant), G, 250.0, 0.16)
+    after = p.t_s > 0.01
+    assert np.min(p.v_pv[after]) > 0.8 * v_mp
+    assert np.max(p.duty) < reach.duty + 0.05
+    tail = p.t_s > 0.14
+    assert np.mean(p.v_out[tail]) == pytest.approx(reach.v_out_max_V, rel=0.02)
+    q = _switched(plant, designed_pid(plant, guard=False), G, 250.0, 0.16)
+    assert np.mean(q.v_pv[q.t_s > 0.14]) < 0.5 * v_mp and np.max(q.duty) == plant.converter.d_max
+
+
+def test_reference_steps_on_switched_simulation_meet_targets(plant):
+    """Scenario B's steps (250 -> 200 -> 220 V at 1000 W/m2), shortened: the issue's targets."""
+    p = _switched(plant, designed_pid(plant), 1000.0, Profile.steps(250.0, [(0.01, 200.0), (0.09, 220.0)]), 0.17)
+    for t0, t1, v in ((0.01, 0.09, 200.0), (0.09, 0.1699, 220.0)):
+        m = segment_metrics(p.t_s, p.v_out, t_start=t0, t_end=t1, v_ref=v, min_dwell_s=0.02)
+        assert m.settled and m.settling_time_s < 0.05
+        assert m.overshoot_pct < 5.0 and m.steady_state_error_V < 0.5
