@@ -25,6 +25,15 @@ What did not work (ngspice 39, Debian): ``V... dc 0 external`` crashes libngspic
 callback (the cause of the crash noted in DESIGN.md section 2; ``V... external`` works); callbacks
 from the background thread (``bg_run``) cost about 20 us each against 1 us in the calling thread.
 
+Measured here (``benchmarks/bench_cosim.py``, CPU time on a shared 2-core machine): a constant
+duty through the external gate reproduces the batch run with the PULSE gate to 3e-10; the
+co-simulation costs 1.5-1.6x the CPU time of ``ngspice -b`` on the same window (1.2x of that is
+libngspice in-process with a Python callback per point), about 100 s per simulated second at the
+ideal level and 150 s at the device level.  Against :func:`workbench.switched.simulate` with the
+harness PI on the whole of scenario paper-b (1.8 s, start-up from discharged capacitors, ideal
+level with c_oss = 10 pF): per-period v_out within 0.025 V (1.2e-4 relative), duty within 2.4e-5,
+rise and settling times within 20 us.
+
 Examples
 --------
 >>> plant = load_plant().with_converter(c_oss=10e-12)                      # doctest: +SKIP
