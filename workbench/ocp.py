@@ -73,7 +73,7 @@ __all__ = ["OCPConfig", "OCPResult", "solve_ocp", "integrate_duty", "interval_fu
            "STATE_SCALE", "OCP_FORMULATION_VERSION"]
 
 #: Bumped whenever the transcription or the objective changes (part of the dataset cache key).
-OCP_FORMULATION_VERSION = 1
+OCP_FORMULATION_VERSION = 2
 #: Scales of the states (v_Cin, i_L1, v_C1, i_L2, i_L3, v_Co) [V, A, V, A, A, V].
 STATE_SCALE = np.array([40.0, 10.0, 100.0, 2.0, 2.0, 300.0])
 _I_L1, _I_L2, _I_L3, _V_CO = 1, 3, 4, 5
@@ -91,7 +91,8 @@ class OCPConfig:
     control_periods : int
         Switching periods per control interval (duty held) [-]; 15 at 30 kHz is 0.5 ms.
     substeps : int
-        RK4 steps per control interval [-] (the fastest averaged pole is near -8000 rad/s).
+        RK4 steps per control interval [-]; 3 keep h |lambda| near 1.3 for the fastest averaged pole
+        (about -8000 rad/s, PV near open circuit at 1000 W/m2; RK4 is stable up to 2.8).
     v_scale_V : float
         Tracking-error scale ``V_s`` [V].
     duty_rate_scale : float
@@ -115,7 +116,7 @@ class OCPConfig:
     """
 
     control_periods: int = 15
-    substeps: int = 4
+    substeps: int = 3
     v_scale_V: float = 10.0
     duty_rate_scale: float = 0.01
     w_duty_rate: float = 0.01
@@ -125,7 +126,7 @@ class OCPConfig:
     v_pv_min_V: float = 0.0
     tol: float = 1e-8
     max_iter: int = 400
-    residual_tol_V: float = 0.5
+    residual_tol_V: float = 0.1
 
     def __post_init__(self):
         for name, lo, hi in (("control_periods", 1, 1000), ("substeps", 1, 50), ("max_iter", 1, 100000)):
