@@ -26,7 +26,8 @@ import numpy as np
 from workbench.averaged_loop import simulate_averaged
 from workbench.errors import WorkbenchError
 from workbench.io import atomic_savefig, atomic_write_json, atomic_write_text
-from workbench.margins import MarginSpec, loop_model, margin_table
+from workbench.margin_table import margin_table
+from workbench.margins import MarginSpec, loop_model
 from workbench.metrics import segment_metrics
 from workbench.pid import DiscretePID, PIDGains, designed_pid, gains_file, pid_feedback_tf
 from workbench.pid_design import (PIDSpec, amigo_baseline, design_guard, design_pid, linear_step_response,

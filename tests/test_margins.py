@@ -8,8 +8,8 @@ import pytest
 
 from workbench.errors import ParameterError
 from workbench.linear import Linearisation, linearise
-from workbench.margins import (MarginSpec, envelope_grid, frequency_grid, loop_margins, loop_model,
-                               margin_table, margins, sampled_plant)
+from workbench.margin_table import envelope_grid, margin_table
+from workbench.margins import MarginSpec, frequency_grid, loop_margins, loop_model, margins, sampled_plant
 from workbench.pid import PIDGains, designed_pid, pid_feedback_tf
 
 F_SW = 30e3

@@ -12,7 +12,7 @@ from workbench.cli import main as cli_main
 from workbench.control_interface import Measurement
 from workbench.errors import ModelFileError, ParameterError
 from workbench.linear import linearise
-from workbench.margins import MarginSpec, envelope_grid, loop_model, margins
+from workbench.margins import MarginSpec, loop_model, margins
 from workbench.metrics import segment_metrics
 from workbench.operating import operating_point
 from workbench.pid import DiscretePID, PIDGains, PVGuard, baseline_pid, designed_pid, pid_feedback_tf

@@ -1,27 +1,14 @@
-"""PID tuning by convex-concave optimisation over the operating envelope, and its baseline.
+"""PID tuning over the operating envelope by convex-concave optimisation, and a classical baseline.
 
-The loop at grid point ``j`` and frequency ``w_i`` is affine in the gains ``k = (kp, ki, kd)``
-for a fixed derivative filter: ``L_ij(k) = P_ij (kp + ki I_i + kd D_i)`` with ``P`` the exact
-sampled plant (:mod:`workbench.margins`), ``I = dt z/(z-1)`` and ``D = (z-1)/((Tf+dt) z - Tf)``.
-Each margin requirement keeps ``L`` out of a convex region of the complex plane:
-
-* ``Ms``: the disk of radius ``1/Ms`` around -1;
-* phase margin: the circular segment ``{|L| <= 1, Re L <= -cos PM}`` (every unit-circle crossing
-  closer than ``PM`` to -1 lies in it);
-* gain margin ``g``: the disks with diameters ``[-1, -1/g]`` and ``[-g, -1]``;
-* ``Mt`` (optional): the disk ``|L| > Mt |1 + L|``, centre ``-Mt^2/(Mt^2-1)``, radius ``Mt/(Mt^2-1)``.
-
-"Stay out of a convex set" is concave; linearising it at the current iterate (the half-plane
-through the nearest point of the set, normal towards the iterate) gives a linear inner
-approximation, so every iterate satisfies the requirements at the grid frequencies and the
-objective (maximise ``ki``, i.e. minimise the IAE of a load disturbance) increases monotonically
-(Hast, Astrom, Bernhardsson & Boyd, "PID design by convex-concave optimization", ECC 2013,
-doi:10.23919/ECC.2013.6669312).  Each step is a linear program in three variables (cvxpy, HiGHS).
-
-The filter ``Tf`` is chosen by an outer search over candidates.  The result is checked by an
-independent margin computation (:func:`workbench.margins.margin_table`, dense sweep plus root
-finding and exact closed-loop poles) on the design grid and on a denser validation grid; failing
-validation points join the design grid and the design is repeated.
+For a fixed derivative filter ``Tf`` the sampled loop at every grid point is affine in the gains
+``k = (kp, ki, kd)``: ``L = P (kp + ki dt z/(z-1) + kd (z-1)/((Tf+dt) z - Tf))`` with ``P`` the exact
+sampled plant (:mod:`workbench.margins`).  :func:`workbench.convex_concave.convex_concave`
+maximises ``ki`` with the margin requirements of the spec at every point and frequency; ``Tf`` is
+chosen by an outer search over candidates.  The result is checked by an independent margin
+computation (:func:`workbench.margin_table.margin_table`: dense sweep, root finding, exact
+closed-loop poles) on the design grid and on a denser validation grid; failing validation points
+join the design grid and the design is repeated.  The reference path (set-point weight, slew
+limit) does not change the margins and is chosen on the closed-loop step response.
 """
 
 from __future__ import annotations
@@ -33,20 +20,20 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import control
-import cvxpy as cp
 import numpy as np
 
-from .errors import ModelFileError, ParameterError, SolverFailed
+from .convex_concave import convex_concave
+from .errors import ModelFileError, ParameterError
 from .linear import linearise, linearise_at
-from .margins import MarginSpec, MarginTable, envelope_grid, margin_table, sampled_plant
+from .margin_table import MarginTable, envelope_grid, margin_table
+from .margins import MarginSpec, loop_margins, sampled_plant
 from .operating import operating_point, steady_state_at_pv_voltage
 from .pid import PIDGains, PVGuard, pid_feedback_tf
 from .plant import Plant
 from .pv import characteristic
 
-__all__ = ["PIDSpec", "load_spec", "SpecInfeasible", "Binding", "LPResult", "convex_concave",
-           "PIDDesign", "design_pid", "choose_setpoint_weight", "design_guard", "amigo_baseline", "linear_step_response",
-           "tradeoff"]
+__all__ = ["PIDSpec", "load_spec", "SpecInfeasible", "PIDDesign", "design_pid", "choose_setpoint_weight",
+           "guard_linearisations", "design_guard", "amigo_baseline", "linear_step_response", "tradeoff"]
 
 
 class SpecInfeasible(ParameterError):
@@ -247,247 +234,6 @@ def load_spec(path) -> PIDSpec:
         if isinstance(err, ParameterError):
             raise ParameterError(f"{path}: {err}") from err
         raise ModelFileError(f"{path}: bad value ({err})") from err
-
-
-# ---------------------------------------------------------------------------------------------
-# forbidden regions and their linearisation
-
-
-def _unit(v):
-    a = np.abs(v)
-    return v / np.where(a > 0, a, 1.0)
-
-
-def _support_disk(L, c, r):
-    """Supporting half-planes of the disk ``|L - c| <= r`` facing ``L``: ``(q, n, distance)``.
-
-    ``q`` is the nearest boundary point, ``n`` the outward unit normal there; the region lies in
-    ``Re(conj(n) (y - q)) <= 0``.  The distance is negative inside.
-    """
-    n = _unit(L - c)
-    n = np.where(np.abs(L - c) > 0, n, 1.0)
-    return c + r * n, n, np.abs(L - c) - r
-
-
-def _support_segment(L, cos_pm):
-    """Supporting half-planes of ``{|L| <= 1, Re L <= -cos_pm}`` facing ``L`` (see above)."""
-    c = cos_pm
-    s = math.sqrt(max(1.0 - c * c, 0.0))
-    sgn = np.where(L.imag >= 0, 1.0, -1.0)
-    corner = -c + 1j * sgn * s
-    r = np.abs(L)
-    # outside: the projection is on the arc, on the chord or at a corner
-    on_arc = (r > 0) & ((L / np.where(r > 0, r, 1.0)).real <= -c)
-    on_chord = np.abs(L.imag) <= s
-    q_out = np.where(on_arc & (r > 1.0), _unit(L), np.where(on_chord & (L.real > -c), -c + 1j * L.imag, corner))
-    n_out = _unit(L - q_out)
-    d_out = np.abs(L - q_out)
-    # inside (or on the boundary): the nearer face
-    d_chord, d_arc = L.real + c, r - 1.0  # both <= 0 inside
-    use_chord = d_chord >= d_arc
-    q_in = np.where(use_chord, -c + 1j * L.imag, _unit(L))
-    n_in = np.where(use_chord, 1.0 + 0j, _unit(L))
-    inside = (r <= 1.0) & (L.real <= -c)
-    return (np.where(inside, q_in, q_out), np.where(inside, n_in, n_out),
-            np.where(inside, np.maximum(d_chord, d_arc), d_out))
-
-
-def _regions(spec: MarginSpec):
-    """``[(name, support function)]`` of the forbidden convex regions."""
-    regs = [("Ms", lambda L: _support_disk(L, -1.0, 1.0 / spec.ms_max))]
-    if spec.pm_min_deg > 0:
-        c = math.cos(math.radians(spec.pm_min_deg))
-        regs.append(("PM", lambda L: _support_segment(L, c)))
-    if spec.mt_max is not None:
-        m2 = spec.mt_max ** 2
-        regs.append(("Mt", lambda L: _support_disk(L, -m2 / (m2 - 1.0), spec.mt_max / (m2 - 1.0))))
-    if spec.gm_min_db > 0:
-        g = 10.0 ** (spec.gm_min_db / 20.0)
-        regs.append(("GM", lambda L: _support_disk(L, -(1 + 1 / g) / 2, (1 - 1 / g) / 2)))
-        regs.append(("GM", lambda L: _support_disk(L, -(1 + g) / 2, (g - 1) / 2)))
-    return regs
-
-
-@dataclass(frozen=True)
-class Binding:
-    """A constraint that (nearly) binds: the Nyquist curve touches a forbidden region.
-
-    Attributes
-    ----------
-    constraint : str
-        ``"Ms"``, ``"PM"`` or ``"GM"``.
-    point : str
-        The grid point.
-    w_rad_s : float
-        Frequency [rad/s].
-    slack : float
-        Distance of ``L`` from the region [-].
-    """
-
-    constraint: str
-    point: str
-    w_rad_s: float
-    slack: float
-
-    def __str__(self) -> str:
-        return (f"{self.constraint} binds at {self.point} near {self.w_rad_s / (2 * math.pi):.4g} Hz "
-                f"(slack {self.slack:.2g})")
-
-
-@dataclass(frozen=True)
-class LPResult:
-    """Outcome of one convex-concave run.
-
-    Attributes
-    ----------
-    gains : ndarray (3,)
-        ``(kp [1/V], ki [1/(V s)], kd [s/V])``.
-    iterations : int
-    history : tuple of float
-        ``ki`` after each iteration [1/(V s)].
-    binding : tuple of Binding
-        The most active constraint of each kind at the end.
-    tf_s : float
-        Derivative filter time constant used [s].
-    """
-
-    gains: np.ndarray
-    iterations: int
-    history: tuple
-    binding: tuple
-    tf_s: float
-
-
-def _solve_lp(M, b, x, cons_fixed, x_start, it, tf_s, *, batch: int = 300, max_rounds: int = 50):
-    """``max x[1]`` s.t. ``M x >= b`` by constraint generation (three variables, ~1e5 rows).
-
-    Only the rows nearest to binding enter each cvxpy/HiGHS solve; violated rows are added until
-    none is left, which gives the solution of the full problem.
-    """
-    slack = M @ x_start - b
-    active = np.zeros(b.size, bool)
-    active[np.argsort(slack)[:batch]] = True
-    box = [x <= 1e6]  # keeps a partial problem bounded; far above any useful gain
-    for _ in range(max_rounds):
-        prob = cp.Problem(cp.Maximize(x[1]), [M[active] @ x >= b[active]] + cons_fixed + box)
-        try:
-            prob.solve(solver=cp.CLARABEL)
-        except cp.error.SolverError as err:
-            raise SolverFailed(f"PID linear program failed at iteration {it}: {err}") from err
-        if prob.status != cp.OPTIMAL or x.value is None:
-            raise SolverFailed(f"PID linear program ended '{prob.status}' at iteration {it} "
-                               f"(Tf = {tf_s:.3g} s)")
-        xv = np.asarray(x.value, float)
-        viol = b - M @ xv
-        viol[active] = -np.inf
-        if viol.max() <= 1e-7:
-            return np.maximum(xv, 0.0)
-        new = np.argsort(-viol)[:batch]
-        active[new[viol[new] > 1e-7]] = True
-    raise SolverFailed(f"PID linear program: constraint generation did not settle at iteration {it} "
-                       f"(Tf = {tf_s:.3g} s)")
-
-
-def convex_concave(response, omega: np.ndarray, dt: float, spec: MarginSpec, *, tf_s: float,
-                   structure: str = "pid", labels=None, max_iterations: int = 60,
-                   max_hf_gain_per_V: float | None = None, tol: float = 1e-5,
-                   refine_distance: float = 0.15, refine_points: int = 8) -> LPResult:
-    """Maximise ``ki`` subject to the margin regions at every point and frequency.
-
-    Parameters
-    ----------
-    response : callable
-        ``response(omega) -> ndarray (n_points, n_freq)``, complex: the sampled plant responses
-        (duty -> measured signal, signed so that ``L = C P``) at frequencies [rad/s].
-    omega : ndarray (n_freq,)
-        Base frequencies [rad/s], at most ``pi/dt``.
-    dt : float
-        Control sample time [s].
-    spec : MarginSpec
-    tf_s : float
-        Derivative filter time constant [s].
-    structure : {'pid', 'pi'}
-    labels : sequence of str, optional
-        Names of the points (for :class:`Binding`).
-    max_iterations : int
-    max_hf_gain_per_V : float, optional
-        Bound on ``|C(-1)| = kp + ki dt/2 + 2 kd/(2 Tf + dt)`` [1/V].
-    tol : float
-        Relative change of ``ki`` that ends the iteration.
-    refine_distance, refine_points : float, int
-        Where the Nyquist curve of an iterate passes closer than ``refine_distance`` to a region,
-        ``refine_points`` frequencies are added inside that base interval (the regions have thin
-        corners that a sampled curve could otherwise cut).
-
-    Raises
-    ------
-    ParameterError
-        If there is no operating point.
-    SolverFailed
-        If a linear program is not solved to optimality.
-    """
-    omega = np.asarray(omega, float)
-    P = np.atleast_2d(np.asarray(response(omega), complex))
-    if P.size == 0:
-        raise ParameterError("no operating point to design for (empty grid)")
-
-    def basis(w):
-        z = np.exp(1j * w * dt)
-        return np.stack([np.ones_like(z), dt * z / (z - 1), (z - 1) / ((tf_s + dt) * z - tf_s)])
-
-    K = float(np.median(np.abs(P[:, 0])))
-    w0 = 1000.0
-    S = np.array([1.0 / K, w0 / K, 1.0 / (K * w0)])  # k = S * x keeps x of order 1
-    A = P[:, None, :] * basis(omega)[None] * S[:, None]  # L = x @ A  (n_points, 3, n_freq)
-    w_all = omega
-    x_val = np.array([0.0, 1e-4, 0.0])
-    regs = _regions(spec)
-    x = cp.Variable(3)
-    hf = np.array([1.0, dt / 2, 2.0 / (2 * tf_s + dt)]) * S
-    cons_fixed = [x >= 0]
-    if structure == "pi":
-        cons_fixed.append(x[2] == 0)
-    if max_hf_gain_per_V is not None:
-        cons_fixed.append(hf @ x <= max_hf_gain_per_V)
-    history = []
-    for it in range(1, max_iterations + 1):
-        L = np.einsum("i,pin->pn", x_val, A)
-        # refine the frequency grid where the curve comes close to a region
-        near = np.zeros(w_all.size, bool)
-        for _name, support in regs:
-            near |= np.any(support(L)[2] < refine_distance, axis=0)
-        order = np.argsort(w_all)
-        ws, nr = w_all[order], near[order]
-        idx = np.flatnonzero((nr[:-1] | nr[1:]) & (ws[1:] / ws[:-1] > 1.0 + 2e-3))
-        added = 0
-        if idx.size:
-            f = np.linspace(0.0, 1.0, refine_points + 2)[1:-1]
-            w_new = np.exp(np.log(ws[idx, None]) + f[None] * np.log(ws[idx + 1, None] / ws[idx, None])).ravel()
-            A = np.concatenate([A, np.asarray(response(w_new), complex)[:, None, :] * basis(w_new)[None] * S[:, None]], axis=2)
-            w_all = np.concatenate([w_all, w_new])
-            L = np.einsum("i,pin->pn", x_val, A)
-            added = w_new.size
-        rows, rhs = [], []
-        for _name, support in regs:
-            q, nvec, _dist = support(L)
-            rows.append(np.real(np.conj(nvec)[:, None, :] * A).transpose(0, 2, 1).reshape(-1, 3))
-            rhs.append(np.real(np.conj(nvec) * q).ravel())
-        M, b = np.vstack(rows), np.concatenate(rhs)
-        x_new = _solve_lp(M, b, x, cons_fixed, x_val, it, tf_s)
-        history.append(float(x_new[1] * S[1]))
-        done = added == 0 and abs(x_new[1] - x_val[1]) <= tol * max(abs(x_new[1]), 1e-12)
-        x_val = x_new
-        if done:
-            break
-    L = np.einsum("i,pin->pn", x_val, A)
-    labels = list(labels) if labels is not None else [f"point {j}" for j in range(P.shape[0])]
-    binding = []
-    for name, support in regs:
-        dist = support(L)[2]
-        j, i = np.unravel_index(int(np.argmin(dist)), dist.shape)
-        binding.append(Binding(name, labels[j], float(w_all[i]), float(dist[j, i])))
-    binding.sort(key=lambda bnd: bnd.slack)
-    return LPResult(x_val * S, it, tuple(history), tuple(binding), tf_s)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -721,8 +467,6 @@ def design_guard(plant: Plant, spec: PIDSpec | None = None) -> tuple[PVGuard, Ma
                              + "; ".join(str(b) for b in res.binding), res.binding)
     guard = PVGuard(v_pv_min_V=v_min, kp=kp, ki=ki, headroom=spec.guard_headroom, band_V=spec.guard_band_V,
                     tt_s=spec.guard_tt_s)
-    from .margins import loop_margins
-
     z = control.tf([1.0, 0.0], [1.0], dt)
     c_pv = kp + ki * dt * z / (z - 1)
     zero = control.tf([0.0], [1.0], dt)
