@@ -316,3 +316,32 @@ def test_ann_margins_match_static_gain_loop(plant, weights):
     assert got.spectral_radius == pytest.approx(m.spectral_radius, rel=1e-9)
     if math.isfinite(m.gm_db):
         assert got.gm_db == pytest.approx(m.gm_db, rel=1e-9)
+
+
+def test_precharge_interlock_and_guard(weights):
+    from workbench.pid import PVGuard
+
+    c = AnnController(weights, d_min=0.05, d_max=0.8, precharge_v=30.0,
+                      guard=PVGuard(v_pv_min_V=30.0, kp=0.01, ki=0.5, tt_s=0.1))
+    c.reset(_measurement(v_out=0.0, v_pv=0.0), 0.05)
+    assert c.step(_measurement(t=1e-4, v_out=0.0, v_pv=20.0)) == 0.05       # module still charging Cin
+    assert c.step(_measurement(t=2e-4, v_out=20.0, v_pv=36.0)) == 0.05      # output not yet precharged
+    free = FastAnn(weights)(250.0, 240.0, 36.0)
+    d = c.step(_measurement(t=3e-4, v_out=240.0, v_pv=36.0))                # armed: network (capped)
+    assert 0.05 <= d <= free + 1e-12
+    for k in range(4, 60):                                                  # PV voltage below the floor
+        d_low = c.step(_measurement(t=k * 1e-4, v_out=240.0, v_pv=20.0))
+    assert d_low < d - 0.01                                                 # the guard pulls the duty down
+    assert c.settings()["guard"]["v_pv_min_V"] == 30.0 and c.settings()["precharge_v"] == 30.0
+
+
+def test_guard_equilibrium_at_power_limit(plant, weights):
+    from workbench.ann_analysis import ann_equilibrium
+    from workbench.pid import PVGuard
+
+    c = AnnController(weights, d_min=plant.converter.d_min, d_max=plant.converter.d_max,
+                      guard=PVGuard(v_pv_min_V=29.6, kp=0.01, ki=0.5))
+    eq = ann_equilibrium(plant, c, 500.0, 250.0)   # power-limited: the network alone would collapse or settle low
+    assert eq.exists and not eq.reference_feasible
+    if eq.note.startswith("held by the PV guard"):
+        assert eq.v_pv_V == 29.6 and eq.v_out_V < eq.v_out_max_V

@@ -35,12 +35,12 @@ from .ann import AnnWeights, casadi_function
 from .ann_controller import AnnController
 from .errors import InfeasibleOperatingPoint, ParameterError
 from .linear import linearise
-from .margins import EnvelopePoint, MarginTable, margin_table
+from .margin_table import EnvelopePoint, MarginTable, margin_table
 from .operating import max_output, operating_point, steady_state_at_duty
 from .plant import Plant
 
 __all__ = ["AnnEquilibrium", "ann_equilibrium", "ann_sensitivities", "ann_loop_channels",
-           "ann_envelope", "ann_margin_table"]
+           "ann_envelope", "ann_margin_table", "guard_margin_table"]
 
 
 @dataclass(frozen=True)
@@ -146,7 +146,10 @@ def ann_equilibrium(plant: Plant, controller, irradiance: float, v_ref: float, *
         v_out, v_pv = state(d_lo)
         return AnnEquilibrium(exists=True, duty=d_lo, v_out_V=v_out, v_pv_V=v_pv, error_V=v_ref - v_out,
                               note=(note + "; " if note else "") + "duty at d_min", **base)
+    guard = getattr(controller, "guard", None)
     if falls.size == 0:
+        if guard is not None:
+            return _guard_equilibrium(plant, guard, irradiance, v_ref, T, R, base)
         nan = math.nan
         return AnnEquilibrium(exists=False, duty=nan, v_out_V=nan, v_pv_V=nan, error_V=nan,
                               note="the network asks for more than the maximum-power duty: PV-voltage collapse",
@@ -154,8 +157,19 @@ def ann_equilibrium(plant: Plant, controller, irradiance: float, v_ref: float, *
     i = int(falls[0])
     d = optimize.brentq(g, ds[i], ds[i + 1], xtol=1e-13, rtol=1e-12)
     v_out, v_pv = state(d)
+    if guard is not None and v_pv < guard.v_pv_min_V:
+        return _guard_equilibrium(plant, guard, irradiance, v_ref, T, R, base)
     return AnnEquilibrium(exists=True, duty=float(d), v_out_V=float(v_out), v_pv_V=float(v_pv),
                           error_V=float(v_ref - v_out), note=note, **base)
+
+
+def _guard_equilibrium(plant, guard, irradiance, v_ref, T, R, base) -> AnnEquilibrium:
+    """The PV guard holds ``v_pv = v_pv_min`` (its integrator settles there)."""
+    from .operating import steady_state_at_pv_voltage
+
+    _, d, v_out, _ = steady_state_at_pv_voltage(plant, guard.v_pv_min_V, irradiance, T, R)
+    return AnnEquilibrium(exists=True, duty=float(d), v_out_V=float(v_out), v_pv_V=guard.v_pv_min_V,
+                          error_V=float(v_ref - v_out), note="held by the PV guard at v_pv_min", **base)
 
 
 def ann_sensitivities(weights: AnnWeights) -> ca.Function:
@@ -217,14 +231,15 @@ def ann_margin_table(plant: Plant, controller: AnnController, equilibria) -> tup
         Rows labelled by the requested (irradiance, v_ref, load); the plant and the network are
         linearised at the network's equilibrium (``v_out = v_ref - error``).
     skipped : list of AnnEquilibrium
-        Points without an equilibrium (no loop to analyse).
+        Points without an equilibrium, or held by the PV guard (its loop is analysed by
+        :func:`guard_margin_table`).
     """
     jac = ann_sensitivities(controller.weights)
     f_sw = plant.converter.f_sw
     dt = 1.0 / f_sw
     points, chans, skipped = [], {}, []
     for eq in equilibria:
-        if not eq.exists:
+        if not eq.exists or eq.note.startswith("held by the PV guard"):
             skipped.append(eq)
             continue
         try:
@@ -239,3 +254,27 @@ def ann_margin_table(plant: Plant, controller: AnnController, equilibria) -> tup
         raise ParameterError("the ANN has no closed-loop equilibrium at any point of the grid")
     table = margin_table(points, lambda pt: chans[id(pt)], f_sw_hz=f_sw)
     return table, skipped
+
+
+def guard_margin_table(plant, guard, irradiances=None, load_factors=None) -> MarginTable:
+    """Margins of the PV-guard loop where it takes over: at the maximum-power point of each
+    irradiance and load (the power limit), ``C_e = 0``, ``C_pv = kp + ki dt z/(z-1)``.
+
+    The plant is linearised just right of the maximum-power point (``v_ref`` = 99.5 % of the
+    highest reachable output), where the guard settles when the reference is out of reach.
+    """
+    env = plant.load
+    G = np.linspace(env.irradiance_min, env.irradiance_max, 5) if irradiances is None else irradiances
+    F = sorted({env.load_factor_min, 1.0, env.load_factor_max}) if load_factors is None else load_factors
+    f_sw = plant.converter.f_sw
+    dt = 1.0 / f_sw
+    z = control.tf([1.0, 0.0], [1.0], dt)
+    c_pv = guard.kp + guard.ki * dt * z / (z - 1)
+    pts = []
+    for g in G:
+        for f in F:
+            R = env.R_load * float(f)
+            mx = max_output(plant, float(g), env.temperature_C, R)
+            v = 0.995 * mx.v_out_V
+            pts.append(EnvelopePoint(float(g), v, float(f), R, linearise(plant, float(g), v, R_load=R)))
+    return margin_table(pts, (control.tf([0.0], [1.0], dt), c_pv), f_sw_hz=f_sw)

@@ -46,10 +46,15 @@ class AnnController:
         Error band in which the integrator runs [V].
     guard : workbench.pid.PVGuard or None
         PV-voltage override loop; None disables it.
+    precharge_v : float or None
+        Start-up interlock [V]: after :meth:`reset` the duty stays at ``d_min`` until
+        ``v_pv >= precharge_v`` and ``v_out >= 0.9 v_pv`` (the converter idle at ``d_min`` passes
+        the module voltage to the output), i.e. until the state is the one the training start-ups
+        begin in; None disables it.
     """
 
     def __init__(self, weights: AnnWeights, *, d_min: float, d_max: float, ki: float = 0.0,
-                 z_max: float = 0.05, e_band: float = 10.0, guard=None):
+                 z_max: float = 0.05, e_band: float = 10.0, guard=None, precharge_v: float | None = None):
         self.weights = weights
         self.net = FastAnn(weights)
         if self.net.signals != ("v_ref", "v_out", "v_pv"):
@@ -68,6 +73,8 @@ class AnnController:
             if not isinstance(guard, PVGuard):
                 raise ParameterError(f"guard must be a PVGuard, a dict of its fields or None, got {type(guard).__name__}")
         self.guard = guard
+        self.precharge_v = None if precharge_v is None else check_range("precharge_v", precharge_v, 0.0, None, "V")
+        self._armed = True
         self._z = 0.0
         self._t = None
         self._ig = 0.0
@@ -87,13 +94,14 @@ class AnnController:
     def settings(self) -> dict:
         """JSON-ready controller settings (what ``meta["controller"]`` of a weights file holds)."""
         return {"ki": self.ki, "z_max": self.z_max, "e_band": self.e_band,
-                "guard": None if self.guard is None else self.guard.to_dict()}
+                "guard": None if self.guard is None else self.guard.to_dict(), "precharge_v": self.precharge_v}
 
     def reset(self, measurement, duty0: float) -> None:
         """Start a run: integrator at 0, the guard's integrator set so that its cap equals ``duty0``."""
         self._z = 0.0
         self._t = measurement.t_s
         self._u = min(max(float(duty0), self.d_min), self.d_max)
+        self._armed = self.precharge_v is None
         if self.guard is not None:
             self._ig = self._u - self.guard.kp * (measurement.v_pv_V - self.guard.v_pv_min_V)
             self._ug = self._u
@@ -107,6 +115,12 @@ class AnnController:
             raise ParameterError(f"ANN controller at t = {measurement.t_s:g} s: {err}") from None
         dt = 0.0 if self._t is None else measurement.t_s - self._t
         self._t = measurement.t_s
+        if not self._armed:
+            if v_pv >= self.precharge_v and v_out >= 0.9 * v_pv:
+                self._armed = True
+            else:
+                self._u = self.d_min
+                return self._u
         cap = self.d_max
         if self.guard is not None:
             g = self.guard

@@ -38,7 +38,7 @@ from .errors import DatasetMismatch, ParameterError
 from .io import atomic_path
 
 __all__ = ["TrainingData", "TrainConfig", "TrainResult", "Selection", "load_training_data", "train",
-           "select_architecture", "torch_module", "mse"]
+           "select_architecture", "torch_module", "mse", "steady_state_anchors"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -93,6 +93,15 @@ class TrainingData:
     def sizes(self) -> dict:
         """Samples per split."""
         return {p: int(getattr(self, f"y_{p}").size) for p in ("train", "val", "test")}
+
+    def with_train_samples(self, X, y, label: str) -> "TrainingData":
+        """A copy with extra samples in the training split only (validation and test unchanged)."""
+        X = np.asarray(X, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64).ravel()
+        h = hashlib.sha256(self.sha256.encode() + X.tobytes() + y.tobytes()).hexdigest()
+        return TrainingData(np.vstack([self.X_train, X]), np.concatenate([self.y_train, y]), self.X_val,
+                            self.y_val, self.X_test, self.y_test, sha256=h,
+                            source=f"{self.source} + {label}", inputs=self.inputs)
 
 
 TRIM_UNSETTLED_S = 0.010  #: horizon tail dropped from trajectories that end unsettled [s]
@@ -152,6 +161,45 @@ def _from_dataset(data, source: str, trim_s: float = TRIM_UNSETTLED_S) -> Traini
                         source=source)
 
 
+def steady_state_anchors(plant, irradiances=None, v_refs=None, load_factors=(0.5, 0.7, 1.0, 1.4, 2.0)):
+    """Steady operating points as training samples: where every optimal trajectory ends.
+
+    At a reachable reference the optimal trajectory settles at the operating point
+    (``v_out = v_ref``, ``e = 0``, its steady duty); at a power-limited one at the highest
+    reachable output (``v_out = v_out_max``, ``e > 0``, the duty of the maximum).  The grid covers the
+    plant's envelope.
+
+    Parameters
+    ----------
+    plant : Plant
+    irradiances, v_refs : array_like, optional
+        Grid [W/m2], [V]; default 17 x 16 values over the envelope.
+    load_factors : sequence of float
+        Load resistance over nominal [-].
+
+    Returns
+    -------
+    X : ndarray (n, 4)
+        ``v_ref, v_out, v_pv, e`` [V].
+    y : ndarray (n,)
+        Steady duty [-].
+    """
+    from .operating import operating_point
+
+    env = plant.load
+    G = np.linspace(env.irradiance_min, env.irradiance_max, 17) if irradiances is None else irradiances
+    V = np.linspace(env.v_ref_min, env.v_ref_max, 16) if v_refs is None else v_refs
+    rows = []
+    for g in G:
+        for v in V:
+            for f in load_factors:
+                op = operating_point(plant, float(g), float(v), R_load=env.R_load * float(f))
+                if op.feasible or op.reason == "power_limit":
+                    rows.append((float(v), op.v_out_V, op.v_pv_V, float(v) - op.v_out_V, op.duty))
+    arr = np.array(rows)
+    return arr[:, :4], arr[:, 4]
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Hyper-parameters of one training run.
@@ -182,6 +230,8 @@ class TrainConfig:
         ``"float64"`` or ``"float32"`` for training (the weights file is always float64).
     d_min, d_max : float
         Output range [-] (the converter's duty limits).
+    inputs : tuple of str
+        Network inputs, a subset of the data's (the paper's four by default).
     """
 
     hidden: tuple = (16, 16)
@@ -197,10 +247,12 @@ class TrainConfig:
     dtype: str = "float32"
     d_min: float = 0.0
     d_max: float = 0.8
+    inputs: tuple = PAPER_INPUTS
 
     def __post_init__(self):
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
-        AnnArchitecture(hidden=self.hidden, d_min=self.d_min, d_max=self.d_max)  # validates
+        object.__setattr__(self, "inputs", tuple(self.inputs))
+        self.architecture  # noqa: B018  (validates)
         for name, lo in (("epochs", 1), ("batch_size", 1), ("patience", 1), ("threads", 1)):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < lo:
@@ -212,11 +264,12 @@ class TrainConfig:
 
     @property
     def architecture(self) -> AnnArchitecture:
-        return AnnArchitecture(hidden=self.hidden, d_min=self.d_min, d_max=self.d_max)
+        return AnnArchitecture(hidden=self.hidden, inputs=self.inputs, d_min=self.d_min, d_max=self.d_max)
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["hidden"] = list(self.hidden)
+        d["inputs"] = list(self.inputs)
         return d
 
 
@@ -260,12 +313,16 @@ class TrainResult:
                 "val_mse": list(self.val_mse)}
 
 
-def mse(weights: AnnWeights, X, y) -> float:
-    """Mean squared duty error of a network on a set [-^2] (float64 numpy forward)."""
+def mse(weights: AnnWeights, X, y, inputs=PAPER_INPUTS) -> float:
+    """Mean squared duty error of a network on a set [-^2] (float64 numpy forward).
+
+    ``X`` has the columns ``inputs`` (the paper's four by default); the network's are picked.
+    """
     y = np.asarray(y, dtype=np.float64)
     if y.size == 0:
         return math.nan
-    return float(np.mean((forward(weights, X) - y) ** 2))
+    cols = [list(inputs).index(i) for i in weights.architecture.inputs]
+    return float(np.mean((forward(weights, np.asarray(X)[:, cols]) - y) ** 2))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -390,13 +447,18 @@ def train(data: TrainingData, config: TrainConfig = TrainConfig(), *, checkpoint
     torch.use_deterministic_algorithms(True)
     torch.manual_seed(cfg.seed)
     arch = cfg.architecture
-    mean = data.X_train.mean(axis=0)
-    scale = data.X_train.std(axis=0)
+    missing = [i for i in cfg.inputs if i not in data.inputs]
+    if missing:
+        raise ParameterError(f"inputs {missing} are not in the data (it has {', '.join(data.inputs)})")
+    cols = [data.inputs.index(i) for i in cfg.inputs]
+    X_train, X_val = data.X_train[:, cols], data.X_val[:, cols]
+    mean = X_train.mean(axis=0)
+    scale = X_train.std(axis=0)
     scale = np.where(scale > 1e-12, scale, 1.0)
     net = _Net(arch, mean, scale, dtype)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    Xtr, ytr = torch.as_tensor(data.X_train, dtype=dtype), torch.as_tensor(data.y_train, dtype=dtype)
-    Xva, yva = torch.as_tensor(data.X_val, dtype=dtype), torch.as_tensor(data.y_val, dtype=dtype)
+    Xtr, ytr = torch.as_tensor(X_train, dtype=dtype), torch.as_tensor(data.y_train, dtype=dtype)
+    Xva, yva = torch.as_tensor(X_val, dtype=dtype), torch.as_tensor(data.y_val, dtype=dtype)
     key = _run_key(data, cfg)
     ck = None if checkpoint is None else Path(checkpoint)
     start, best_state, best_val, bad, hist_tr, hist_va = 0, None, math.inf, 0, [], []
@@ -539,5 +601,5 @@ def select_architecture(data: TrainingData, candidates, config: TrainConfig = Tr
     w = runs[chosen].weights
     rule = (f"fewest parameters among the candidates whose best validation MSE is within "
             f"{100 * tolerance:g} % of the lowest ({best:.3e})")
-    return Selection(runs, chosen, rule, mse(w, data.X_train, data.y_train), mse(w, data.X_val, data.y_val),
-                     mse(w, data.X_test, data.y_test))
+    return Selection(runs, chosen, rule, mse(w, data.X_train, data.y_train, data.inputs),
+                     mse(w, data.X_val, data.y_val, data.inputs), mse(w, data.X_test, data.y_test, data.inputs))

@@ -1,0 +1,224 @@
+"""Closed-loop verification, steady-state error and stability margins of the ANN controllers.
+
+For the paper's network (``ann``, weights ``designs/ann_weights.json``) and the improved variant
+(``ann-improved``, ``designs/ann_improved.json``), kept apart in every table:
+
+1. the paper's four scenarios on the switched simulation (:func:`workbench.verify.verify`):
+   per segment rise time, overshoot, settling time (2 % band), steady-state error, against the
+   targets of issue 7 (settled < 100 ms, overshoot < 5 % for every feasible step);
+2. the steady-state error over the envelope (irradiance 200-1000 W/m2, Vref 150-300 V, load
+   0.5-2x) where the loop settles on the averaged model (:func:`workbench.ann_analysis.ann_envelope`);
+3. gain margin, phase margin, Ms, delay margin and closed-loop poles of the network linearised at
+   each of those equilibria (loop broken at the duty input, exact ZOH and one-period delay), in the
+   table format of the PID (:class:`workbench.margins.MarginTable`).
+
+Writes ``reports/ann/study.json``, ``study.md``, ``margins_<variant>.md``,
+``closed_loop_<scenario>.png`` and ``summary.md`` (``training.md`` + ``improved.md`` + ``study.md``).
+Every number in the Markdown is read from the JSON data.
+
+Run: ``python designs/ann_study.py [--variants ann ann-improved] [--out reports/ann]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from workbench.ann import repo_root
+from workbench.ann_analysis import ann_envelope, ann_margin_table
+from workbench.errors import WorkbenchError
+from workbench.io import atomic_savefig, atomic_write_json, atomic_write_text
+from workbench.margins import MarginSpec
+from workbench.plant import load_plant
+from workbench.registry import make_controller
+from workbench.verify import verify
+
+SCENARIOS = ("paper-a", "paper-b", "paper-c", "paper-d")
+VARIANTS = ("ann", "ann-improved")
+SETTLE_TARGET_S = 0.1
+OVERSHOOT_TARGET_PCT = 5.0
+
+
+def _progress(label):
+    def f(k, n):
+        sys.stderr.write(f"\r{label} {k}/{n}")
+        if k == n:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+    return f
+
+
+def closed_loop(plant, name: str, scenarios=SCENARIOS) -> tuple[dict, dict]:
+    """Verify one controller on the scenarios: (JSON-ready verdicts, period data for plots)."""
+    out, waves = {}, {}
+    for scn in scenarios:
+        ctrl = make_controller(name, plant)
+        v = verify(plant, scn, ctrl, controller_name=name)
+        segs = []
+        for s in v.segments:
+            d = s.to_dict()
+            m = s.metrics
+            step = m.feasible and abs(m.v_target_V - m.v_start_V) > 0.02 * m.v_target_V
+            d["meets_targets"] = (None if not m.feasible else
+                                  bool(m.settled and m.settling_time_s is not None
+                                       and m.settling_time_s < SETTLE_TARGET_S
+                                       and m.overshoot_pct < OVERSHOOT_TARGET_PCT))
+            d["reference_step"] = bool(step)
+            segs.append(d)
+        out[scn] = {"wall_s": v.wall_s, "segments": segs}
+        p = v.result.period
+        waves[scn] = (p.t_s.copy(), p.v_out.copy(), p.v_ref.copy(), p.duty.copy(), p.v_pv.copy())
+        sys.stderr.write(f"{name} {scn}: {v.wall_s:.1f} s\n")
+    return out, waves
+
+
+def _plot_scenario(scn, waves_by_variant, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2, a3) = plt.subplots(3, 1, sharex=True, figsize=(8, 7.5),
+                                     gridspec_kw={"height_ratios": [3, 1.2, 1.2]})
+    first = True
+    for name, (t, v, vr, d, vpv) in waves_by_variant.items():
+        if first:
+            a1.plot(t, vr, "k--", lw=1, label="v_ref")
+            first = False
+        a1.plot(t, v, lw=1.2, label=f"v_out, {name}")
+        a2.plot(t, d, lw=0.8, label=name)
+        a3.plot(t, vpv, lw=0.8, label=name)
+    a1.set_ylabel("v_out [V]")
+    a2.set_ylabel("duty [-]")
+    a3.set_ylabel("v_pv [V]")
+    a3.set_xlabel("time [s]")
+    a1.set_title(f"{scn} on the switched simulation")
+    for a in (a1, a2, a3):
+        a.grid(True, alpha=0.3)
+    a1.legend(fontsize=8)
+    fig.tight_layout()
+    atomic_savefig(fig, path, dpi=110)
+    plt.close(fig)
+
+
+def envelope_and_margins(plant, name: str) -> tuple[dict, str]:
+    """Steady-state error and margins over the envelope for one controller."""
+    ctrl = make_controller(name, plant)
+    eqs = ann_envelope(plant, ctrl, progress=_progress(f"{name} equilibria"))
+    table, skipped = ann_margin_table(plant, ctrl, eqs)
+    spec = MarginSpec()
+    worst = table.worst()
+    feas = [e for e in eqs if e.exists and e.reference_feasible]
+    d = {"equilibria": [e.to_dict() for e in eqs],
+         "no_equilibrium": [f"{e.irradiance_W_m2:g} W/m2, {e.v_ref_V:g} V, {e.R_load_ohm:g} ohm"
+                           + (" (guard)" if e.exists else "") for e in skipped],
+         "max_abs_error_feasible_V": max((abs(e.error_V) for e in feas), default=math.nan),
+         "mean_abs_error_feasible_V": float(np.mean([abs(e.error_V) for e in feas])) if feas else math.nan,
+         "n_points": len(eqs), "n_feasible": len([e for e in eqs if e.reference_feasible]),
+         "margins": table.to_dict(), "worst": worst, "spec": spec.to_dict(),
+         "violations": table.violations(spec),
+         "integrator": ctrl.settings()}
+    return d, table.to_markdown(spec)
+
+
+def run(variants=VARIANTS, out=None, plant_name: str = "default") -> dict:
+    out = Path(out) if out else repo_root() / "reports" / "ann"
+    out.mkdir(parents=True, exist_ok=True)
+    plant = load_plant(plant_name)
+    t0 = time.perf_counter()
+    result = {"plant": plant.name, "variants": {}, "targets": {"settling_s": SETTLE_TARGET_S,
+                                                               "overshoot_pct": OVERSHOOT_TARGET_PCT}}
+    waves = {}
+    for name in variants:
+        cl, w = closed_loop(plant, name)
+        env, md = envelope_and_margins(plant, name)
+        result["variants"][name] = {"closed_loop": cl, "envelope": env}
+        atomic_write_text(out / f"margins_{name}.md", md)
+        for scn, wv in w.items():
+            waves.setdefault(scn, {})[name] = wv
+    for scn, wv in waves.items():
+        _plot_scenario(scn, wv, out / f"closed_loop_{scn}.png")
+    result["elapsed_s"] = time.perf_counter() - t0
+    atomic_write_json(out / "study.json", result)
+    study_md = _markdown(result)
+    atomic_write_text(out / "study.md", study_md)
+    parts = [(out / n).read_text() for n in ("training.md", "improved.md") if (out / n).exists()]
+    atomic_write_text(out / "summary.md", "\n".join(parts + [study_md]))
+    return result
+
+
+def _f(x, fmt="{:.3g}"):
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "-"
+    return fmt.format(x)
+
+
+def _markdown(r: dict) -> str:
+    lines = ["# ANN controllers: closed loop, steady-state error, margins", "",
+             f"Plant `{r['plant']}`. Targets (issue 7): every feasible step settled within 2 % in under "
+             f"{1000 * r['targets']['settling_s']:.0f} ms with overshoot under {r['targets']['overshoot_pct']:g} %. "
+             f"Study time {r['elapsed_s']:.0f} s.", ""]
+    for name, v in r["variants"].items():
+        env = v["envelope"]
+        integ = env["integrator"]
+        parts = []
+        if integ["ki"] > 0:
+            parts.append(f"residual integrator ki = {integ['ki']:.4g} 1/(V s), |z| <= {integ['z_max']:g}")
+        if integ.get("guard"):
+            parts.append(f"PV guard at {integ['guard']['v_pv_min_V']:g} V")
+        if integ.get("precharge_v") is not None:
+            parts.append(f"start-up interlock at {integ['precharge_v']:g} V")
+        lines += [f"## `{name}`", "", "the network alone (the paper's controller)" if not parts else
+                  "the network with " + ", ".join(parts), "",
+                  "### Paper scenarios on the switched simulation", "",
+                  "| scenario | segment | v_ref [V] | G [W/m2] | feasible | rise [ms] | overshoot [%] | "
+                  "settling [ms] | steady-state error [V] | meets targets |",
+                  "|---|---:|---:|---:|---|---:|---:|---:|---:|---|"]
+        for scn, c in v["closed_loop"].items():
+            for k, s in enumerate(c["segments"]):
+                rise = None if s["rise_time_s"] is None else 1000 * s["rise_time_s"]
+                st = None if s["settling_time_s"] is None else 1000 * s["settling_time_s"]
+                feas = "yes" if s["feasible"] else f"no ({s['reason_infeasible']}, max {s['v_reachable_V']:.1f} V)"
+                ok = {None: "n/a", True: "yes", False: "**no**"}[s["meets_targets"]]
+                note = "" if s["settled"] else f" (not settled: {s['reason']})"
+                lines.append(f"| {scn} | {k + 1} | {s['v_ref_V']:g} | {s['irradiance_W_m2']:g} | {feas} | "
+                             f"{_f(rise, '{:.1f}')} | {_f(s['overshoot_pct'], '{:.2f}')} | {_f(st, '{:.1f}')}{note} | "
+                             f"{_f(s['steady_state_error_V'], '{:.2f}')} | {ok} |")
+        w = env["worst"]
+        lines += ["", "### Envelope (averaged model)", "",
+                  f"{env['n_points']} grid points, {env['n_feasible']} with a reachable reference. Steady-state "
+                  f"error |v_ref - v_out| at the network's equilibrium over the reachable points: mean "
+                  f"{_f(env['mean_abs_error_feasible_V'], '{:.2f}')} V, max {_f(env['max_abs_error_feasible_V'], '{:.2f}')} V. "
+                  f"No equilibrium of the network loop (PV collapse, or held by the PV guard) at: "
+                  f"{', '.join(env['no_equilibrium']) or 'none'}.", "",
+                  f"Worst margins over the {w['n_points']} equilibria: PM {w['worst_phase_margin_deg']:.1f} deg "
+                  f"({w['worst_phase_margin_at']}), GM {w['worst_gain_margin_db']:.1f} dB ({w['worst_gain_margin_at']}), "
+                  f"Ms {w['worst_ms']:.3f} ({w['worst_ms_at']}); all stable: {w['all_stable']}. "
+                  f"Spec PM >= {env['spec']['pm_min_deg']:g} deg, GM >= {env['spec']['gm_min_db']:g} dB, "
+                  f"Ms <= {env['spec']['ms_max']:g}: {len(env['violations'])} violations. "
+                  f"Full table: [margins_{name}.md](margins_{name}.md).", ""]
+    lines += ["## Waveforms", ""] + [f"![{s}](closed_loop_{s}.png)" for s in SCENARIOS]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--variants", nargs="+", default=list(VARIANTS))
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--plant", default="default")
+    args = ap.parse_args(argv)
+    try:
+        run(args.variants, args.out, args.plant)
+    except WorkbenchError as err:
+        sys.stderr.write(f"ann_study: error: {err}\n")
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
