@@ -163,6 +163,7 @@ def solve_scenario(plant: Plant, cfg: OCPConfig, sc: Scenario) -> dict:
     Before ``sc.chunks[0]`` the plant rests in its initial steady state.  The OCP of chunk ``c``
     starts where chunk ``c - 1`` ended (state and duty), sees the profiles of its own intervals
     and then the last of them held for ``sc.tail`` more intervals; only its own intervals are kept.
+    The rest of chunk ``c - 1``'s plan is the initial guess of chunk ``c``.
 
     Raises
     ------
@@ -180,15 +181,16 @@ def solve_scenario(plant: Plant, cfg: OCPConfig, sc: Scenario) -> dict:
     first = sc.chunks[0] if sc.chunks else n
     d_rest = c.d_min if d_prev is None else d_prev
     xs, ds = [np.tile(x0, (first, 1))], [np.full(first, d_rest)]
-    x, dp = np.asarray(x0, dtype=float), d_prev
+    x, dp, guess = np.asarray(x0, dtype=float), d_prev, None
     iters, obj, res_v, res_x = 0, 0.0, 0.0, 0.0
     bounds = list(sc.chunks) + [n]
     for a, b in zip(bounds[:-1], bounds[1:]):
         prof = [np.r_[p[a:b], np.full(sc.tail, p[b - 1])] for p in (vr, G, R)]
-        res = solve_ocp(plant, x, *prof, d_prev=dp, temperature_C=T, config=cfg)
+        res = solve_ocp(plant, x, *prof, d_prev=dp, temperature_C=T, config=cfg, guess=guess)
         xs.append(res.x[:b - a])
         ds.append(res.duty[:b - a])
         x, dp = res.x[b - a], float(res.duty[b - a - 1])
+        guess = (res.x[b - a:-1], res.duty[b - a:])  # the rest of this plan warm-starts the next
         iters += res.iterations
         obj += res.objective
         res_v, res_x = max(res_v, res.residual_v_out_V), max(res_x, res.residual_state)

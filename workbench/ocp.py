@@ -482,6 +482,13 @@ def _guess(plant, v_ref, G, R, T, x0, d_prev):
     return np.array(xs), np.array(ds)
 
 
+def _pad(a: np.ndarray, n: int) -> np.ndarray:
+    """First ``n`` entries of ``a`` along axis 0, the last one repeated if ``a`` is shorter."""
+    if a.shape[0] == 0:
+        raise ParameterError("the initial guess is empty")
+    return np.concatenate([a[:n], np.repeat(a[-1:], max(0, n - a.shape[0]), axis=0)])
+
+
 def _terminal_state(plant, v_ref, G, R, T) -> np.ndarray:
     """Steady state of the final conditions (the best reachable one when power-limited)."""
     try:
@@ -500,7 +507,7 @@ def _steady_guess(plant, key, T):
 
 def solve_ocp(plant: Plant, x0, v_ref, irradiance, R_load=None, *, d_prev: float | None = None,
               temperature_C: float | None = None, config: OCPConfig | None = None,
-              n_intervals: int | None = None, check: bool = True) -> OCPResult:
+              n_intervals: int | None = None, guess: tuple | None = None, check: bool = True) -> OCPResult:
     """Optimal duty trajectory from ``x0`` for the given profiles (see the module docstring).
 
     Parameters
@@ -522,6 +529,10 @@ def solve_ocp(plant: Plant, x0, v_ref, irradiance, R_load=None, *, d_prev: float
     config : OCPConfig, optional
     n_intervals : int, optional
         Horizon ``N`` when every profile is a scalar.
+    guess : (ndarray (M, 6), ndarray (M,)), optional
+        Initial guess of states and duties (for example the rest of a previous solution);
+        truncated or padded with its last entry to the horizon.  Default: per interval the steady
+        state of its own conditions.
     check : bool
         Run the independent integration and enforce ``config.residual_tol_V``.
 
@@ -560,7 +571,12 @@ def solve_ocp(plant: Plant, x0, v_ref, irradiance, R_load=None, *, d_prev: float
     if reversed_:
         raise ParameterError(f"x0 is not a valid initial state: every duty drives {', '.join(reversed_)} "
                              "negative at t = 0 (discharged capacitors?); start from precharged_state()")
-    xg, dg = _guess(plant, vr, G, R, T, x0, d_prev)
+    if guess is None:
+        xg, dg = _guess(plant, vr, G, R, T, x0, d_prev)
+    else:
+        xg, dg = (_pad(check_array_finite(name, v), n) for name, v in zip(("guess states", "guess duties"), guess))
+        if xg.shape != (n, N_STATES) or dg.shape != (n,):
+            raise ParameterError(f"guess must be states (M, {N_STATES}) and duties (M,), got {xg.shape}, {dg.shape}")
     x_ss = _terminal_state(plant, vr[-1], G[-1], R[-1], T)
     p = np.r_[0.0 if d_prev is None else d_prev, 0.0 if d_prev is None else 1.0, T, x_ss / STATE_SCALE,
               vr, G, R]
