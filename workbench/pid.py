@@ -66,9 +66,14 @@ class PIDGains:
     anti_windup : str
         ``"back-calculation"`` or ``"clamping"``.
     slew_V_per_s : float or None
-        Rate limit of the reference the loop follows [V/s] (a 2-DOF element like ``b``: it shapes
-        the reference response only); None: steps pass unchanged.  The limited reference starts
-        at the measured output, so a start from a discharged converter ramps up.
+        Rate limit of a falling reference [V/s] (a 2-DOF element like ``b``: it shapes the
+        reference response only); None: steps pass unchanged.  The output can only fall as fast as
+        the load discharges ``Co`` (``v / (R Co)``, about 1.7 kV/s at 200 V and 445 ohm); a
+        reference falling faster drives the duty to zero, the inductor currents to zero, and the
+        output undershoots when they have to be rebuilt.  The limited reference starts at the
+        measured output.
+    slew_up_V_per_s : float or None
+        Rate limit of a rising reference [V/s]; None: the same as ``slew_V_per_s``.
     periods_per_sample : int
         Switching periods per control sample ``N`` (>= 1).
     """
@@ -81,6 +86,7 @@ class PIDGains:
     tt_s: float | None = None
     anti_windup: str = "back-calculation"
     slew_V_per_s: float | None = None
+    slew_up_V_per_s: float | None = None
     periods_per_sample: int = 1
 
     def __post_init__(self):
@@ -93,6 +99,8 @@ class PIDGains:
             check_positive("tt_s", self.tt_s, "s")
         if self.slew_V_per_s is not None:
             check_positive("slew_V_per_s", self.slew_V_per_s, "V/s")
+        if self.slew_up_V_per_s is not None:
+            check_positive("slew_up_V_per_s", self.slew_up_V_per_s, "V/s")
         if self.anti_windup not in ANTI_WINDUP:
             raise ParameterError(f"anti_windup = {self.anti_windup!r} is unknown; allowed: {', '.join(ANTI_WINDUP)}")
         n = self.periods_per_sample
@@ -228,7 +236,7 @@ class DiscretePID:
         d0 = min(max(check_real("duty0", duty0), self.d_min), self.d_max)
         y, r = self._read(measurement)
         g = self.gains
-        self._r = y if g.slew_V_per_s is not None else r
+        self._r = y if (g.slew_V_per_s is not None or g.slew_up_V_per_s is not None) else r
         r = self._r
         self._i = d0 - g.kp * (g.b * r - y)
         self._d = 0.0
@@ -250,9 +258,9 @@ class DiscretePID:
         self._t_next = measurement.t_s + self.dt
         g, dt = self.gains, self.dt
         y, r = self._read(measurement)
-        if g.slew_V_per_s is not None:
-            step = g.slew_V_per_s * dt
-            r = self._r + min(max(r - self._r, -step), step)
+        down = math.inf if g.slew_V_per_s is None else g.slew_V_per_s * dt
+        up = down if g.slew_up_V_per_s is None else g.slew_up_V_per_s * dt
+        r = self._r + min(max(r - self._r, -down), up)
         self._r = r
         e = r - y
         prev_sat = self._u_applied

@@ -74,8 +74,8 @@ class PIDSpec:
         ``b`` of the proportional term [-] (shapes the reference response only); None (``"auto"``
         in the file): the ``b`` in 0, 0.1, ..., 1 with the shortest 2 % settling of a small
         reference step at 1000 W/m2, 250 V on the linear loop, among those overshooting < 5 %.
-    slew_V_per_s : float or None
-        Reference rate limit of the controller [V/s] (reference response only).
+    slew_V_per_s, slew_up_V_per_s : float or None
+        Rate limits of a falling and a rising reference [V/s] (reference response only).
     anti_windup : str
         ``"clamping"`` or ``"back-calculation"``.
     min_crossover_hz : float
@@ -110,6 +110,7 @@ class PIDSpec:
     delay_periods: int = 1
     setpoint_weight: float | None = None
     slew_V_per_s: float | None = None
+    slew_up_V_per_s: float | None = None
     anti_windup: str = "clamping"
     min_crossover_hz: float = 1.0
     max_hf_gain_per_V: float | None = None
@@ -139,7 +140,7 @@ class PIDSpec:
         if self.max_hf_gain_per_V is not None and not (self.max_hf_gain_per_V > 0):
             raise ParameterError(f"max_hf_gain_per_V must be > 0 (1/V), got {self.max_hf_gain_per_V}")
         PIDGains(kp=0.0, ki=0.0, b=1.0 if self.setpoint_weight is None else self.setpoint_weight, slew_V_per_s=self.slew_V_per_s,
-                 anti_windup=self.anti_windup)  # validates the reference-path options
+                 slew_up_V_per_s=self.slew_up_V_per_s, anti_windup=self.anti_windup)  # validates the reference-path options
         PVGuard(1.0, 0.0, 1.0, self.guard_headroom, self.guard_band_V, self.guard_tt_s)
         if not (0.5 < self.guard_v_pv_fraction <= 1.0):
             raise ParameterError(f"guard_v_pv_fraction = {self.guard_v_pv_fraction} is out of range: allowed (0.5, 1]")
@@ -156,7 +157,7 @@ _SPEC_KEYS = {
     "envelope": {"irradiance_W_m2", "v_ref_V", "load_factor"},
     "validation": {"irradiance_W_m2", "v_ref_V", "load_factor", "max_refinements"},
     "controller": {"structure", "derivative_filter_samples", "periods_per_sample", "delay_periods",
-                   "setpoint_weight", "slew_V_per_s", "anti_windup", "max_hf_gain_per_V"},
+                   "setpoint_weight", "slew_V_per_s", "slew_up_V_per_s", "anti_windup", "max_hf_gain_per_V"},
     "requirement": {"min_crossover_hz"},
     "solver": {"n_frequencies", "w_min_rad_s", "max_iterations"},
     "guard": {"v_pv_fraction", "headroom", "band_V", "tracking_time_s"},
@@ -219,6 +220,7 @@ def load_spec(path) -> PIDSpec:
             delay_periods=c.get("delay_periods", d.delay_periods),
             setpoint_weight=_weight(c.get("setpoint_weight", "auto")),
             slew_V_per_s=c.get("slew_V_per_s", d.slew_V_per_s),
+            slew_up_V_per_s=c.get("slew_up_V_per_s", d.slew_up_V_per_s),
             anti_windup=c.get("anti_windup", d.anti_windup),
             max_hf_gain_per_V=c.get("max_hf_gain_per_V", d.max_hf_gain_per_V),
             min_crossover_hz=float(r.get("min_crossover_hz", d.min_crossover_hz)),
@@ -363,7 +365,8 @@ def design_pid(plant: Plant, spec: PIDSpec | None = None, *, grid=None, progress
         best, cands = _design_grid(grid, plant, replace(spec, margins=tight), omega, dt, progress)
         kp, ki, kd = (float(v) for v in best.gains)
         gains = PIDGains(kp=kp, ki=ki, kd=kd, tf_s=best.tf_s, b=1.0,
-                         slew_V_per_s=spec.slew_V_per_s, anti_windup=spec.anti_windup,
+                         slew_V_per_s=spec.slew_V_per_s, slew_up_V_per_s=spec.slew_up_V_per_s,
+                         anti_windup=spec.anti_windup,
                          periods_per_sample=spec.periods_per_sample)
         kw = dict(f_sw_hz=f_sw, periods_per_sample=spec.periods_per_sample, delay_periods=spec.delay_periods)
         ctl = pid_feedback_tf(gains, dt)
@@ -546,7 +549,7 @@ def tradeoff(plant: Plant, spec: PIDSpec, specs, *, grid=None, progress=None) ->
     nominal = linearise(plant, 1000.0, 250.0)
     out = []
     for ms in specs:
-        s = replace(spec, margins=ms, validation_irradiances=(), max_refinements=2)
+        s = replace(spec, margins=ms, validation_irradiances=(), max_refinements=2, min_crossover_hz=0.0)
         row = {"spec": ms.to_dict()}
         try:
             d = design_pid(plant, s, grid=grid)
@@ -554,7 +557,7 @@ def tradeoff(plant: Plant, spec: PIDSpec, specs, *, grid=None, progress=None) ->
             row.update({"infeasible": True, "reason": str(err)})
             out.append(row)
             continue
-        t, y, _ = linear_step_response(nominal, d.gains, plant.converter.f_sw, t_end=0.2)
+        t, y, _ = linear_step_response(nominal, d.gains, plant.converter.f_sw, t_end=0.6)
         m = segment_metrics(t, 250.0 + y, t_start=0.0, t_end=float(t[-1]), v_ref=251.0, band=0.02 / 251.0,
                             min_dwell_s=0.02)
         w = d.table.worst()
