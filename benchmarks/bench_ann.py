@@ -9,8 +9,8 @@ network):
   batch of 10 000;
 * the CasADi Function on one sample (numeric call).
 
-Each figure is the best of ``--repeat`` timing runs of ``--number`` calls (the machine is shared;
-the best is the steadiest).  The target is under 10 us per call: at 30 kHz a period lasts 33 us.
+Each figure is the best CPU (process) time of ``--repeat`` timing runs of ``--number`` calls (the
+machine is shared: wall time depends on the other load, CPU time much less).  The target is under 10 us per call: at 30 kHz a period lasts 33 us.
 
     python benchmarks/bench_ann.py [--repeat 7] [--number 20000] [--json out.json]
 """
@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 import timeit
 
 import numpy as np
@@ -39,7 +40,9 @@ def _weights():
 
 
 def _best_us(fn, number: int, repeat: int) -> float:
-    return min(timeit.repeat(fn, number=number, repeat=repeat)) / number * 1e6
+    """Best CPU time per call [us] (process time: the machine is shared, wall time is not steady)."""
+    t = timeit.Timer(fn, timer=time.process_time)
+    return min(t.repeat(number=number, repeat=repeat)) / number * 1e6
 
 
 def run(repeat: int = 7, number: int = 20000) -> dict:
@@ -72,7 +75,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None, help="write the figures to this JSON file")
     args = ap.parse_args(argv)
     r = run(args.repeat, args.number)
-    print(f"ANN {r['architecture']} ({r['weights']}), best of {args.repeat} runs:")
+    print(f"ANN {r['architecture']} ({r['weights']}), CPU time per call, best of {args.repeat} runs:")
     for key, label in (("fast_ann_us", "FastAnn call (numpy, used per period)"),
                        ("controller_step_us", "AnnController.step"),
                        ("forward_single_us", "forward(), one sample"),

@@ -30,8 +30,11 @@ from workbench.cli_ann import parse_hidden
 from workbench.errors import WorkbenchError
 from workbench.plant import load_plant
 
-CANDIDATES = ("8x8", "16x16", "24x24")
-CONFIG = TrainConfig(epochs=200, batch_size=512, lr=3e-3, lr_decay=0.98, patience=25, seed=0, threads=1,
+CANDIDATES = ("8x8", "16x16", "32x32")
+# Adam at 1e-2 decaying 1 % per epoch, minibatches of 128 (76 steps per epoch on the default
+# dataset): the validation MSE flattens near epoch 200-300 (batches of 512 at 3e-3 stopped at
+# twice the RMS error).  One thread: faster than two for networks this small, and repeatable.
+CONFIG = TrainConfig(epochs=300, batch_size=128, lr=1e-2, lr_decay=0.99, patience=40, seed=0, threads=1,
                      dtype="float32")
 
 

@@ -279,6 +279,12 @@ def test_committed_weights_controller(plant):
     c = trained_ann(plant)
     c.reset(_measurement(), 0.0)
     assert plant.converter.d_min <= c.step(_measurement()) <= plant.converter.d_max
+    from workbench.ann import IMPROVED_WEIGHTS, improved_ann
+
+    if (repo_root() / IMPROVED_WEIGHTS).exists():
+        ci = improved_ann(plant)
+        assert ci.guard is not None and ci.precharge_v is not None
+        assert ci.weights.layers[0][0].shape == c.weights.layers[0][0].shape
 
 
 def test_registry_names():
@@ -345,3 +351,24 @@ def test_guard_equilibrium_at_power_limit(plant, weights):
     assert eq.exists and not eq.reference_feasible
     if eq.note.startswith("held by the PV guard"):
         assert eq.v_pv_V == 29.6 and eq.v_out_V < eq.v_out_max_V
+
+
+def test_cli_train_ann_parser():
+    from workbench.cli import build_parser
+    from workbench.cli_ann import parse_hidden
+
+    assert parse_hidden("16x16") == (16, 16) and parse_hidden("8,4") == (8, 4)
+    with pytest.raises(ParameterError, match="16x16"):
+        parse_hidden("big")
+    args = build_parser().parse_args(["train-ann", "--out", "w.json", "--hidden", "8x8", "16x16"])
+    assert args.hidden == ["8x8", "16x16"] and args.epochs == 300
+
+
+def test_factories_bad_files(plant, tmp_path, weights):
+    from workbench.ann import improved_ann, trained_ann
+
+    with pytest.raises(ModelFileError, match="does not exist"):
+        trained_ann(plant, weights=tmp_path / "none.json")
+    p = save_weights(weights, tmp_path / "plain.json")
+    with pytest.raises(DatasetMismatch, match="controller settings"):
+        improved_ann(plant, weights=p)

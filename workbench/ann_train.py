@@ -155,10 +155,11 @@ def _from_dataset(data, source: str, trim_s: float = TRIM_UNSETTLED_S) -> Traini
     X, y, split = data.ann_inputs(), data.target_duty(), data.split()
     keep = _keep_mask(data, trim_s)
     parts = {p: np.flatnonzero((split == p) & keep) for p in ("train", "val", "test")}
-    h = hashlib.sha256(data.sha256.encode() + f"|trim_unsettled_s={trim_s!r}".encode()).hexdigest()
+    # the dataset's own checksum when nothing was dropped, else one that names the trimming too
+    sha = data.sha256 if keep.all() else hashlib.sha256(
+        data.sha256.encode() + f"|trim_unsettled_s={trim_s!r}".encode()).hexdigest()
     return TrainingData(X[parts["train"]], y[parts["train"]], X[parts["val"]], y[parts["val"]],
-                        X[parts["test"]], y[parts["test"]], sha256=h if trim_s > 0 else data.sha256,
-                        source=source)
+                        X[parts["test"]], y[parts["test"]], sha256=sha, source=source)
 
 
 def steady_state_anchors(plant, irradiances=None, v_refs=None, load_factors=(0.5, 0.7, 1.0, 1.4, 2.0)):

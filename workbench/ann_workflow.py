@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -23,9 +24,19 @@ __all__ = ["default_dataset_dir", "dataset_for_training", "finish_weights", "plo
 
 
 def default_dataset_dir(plan: str = "default") -> Path:
-    """Folder of a built-in plan's dataset: ``.cache/dataset/<plan>`` in the repository (ignored by
-    git; the dataset is regenerated bit for bit from its plan)."""
+    """Folder of a built-in plan's dataset: ``designs/dataset`` for the ``default`` plan (where
+    ``designs/make_dataset.py`` writes it), else ``.cache/dataset/<plan>`` (ignored by git; a
+    dataset is regenerated bit for bit from its plan)."""
+    if plan == "default":
+        return repo_root() / "designs" / "dataset"
     return repo_root() / ".cache" / "dataset" / plan
+
+
+def _shown(path: Path) -> str:
+    try:
+        return str(path.resolve().relative_to(repo_root()))
+    except ValueError:
+        return str(path)
 
 
 def dataset_for_training(plant, path: str | os.PathLike | None = None, *, plan: str = "default",
@@ -59,7 +70,8 @@ def dataset_for_training(plant, path: str | os.PathLike | None = None, *, plan: 
     if not ((folder / ds.MANIFEST_FILE).exists() and (folder / ds.DATA_FILE).exists()):
         sys.stderr.write(f"ann: no dataset in {folder}; generating plan '{plan}' (workbench dataset)\n")
         ds.generate_dataset(plan, folder, workers=workers)
-    return load_training_data(folder)
+    data = load_training_data(folder)
+    return replace(data, source=_shown(folder))
 
 
 def finish_weights(selection, data, plant=None, extra: dict | None = None) -> AnnWeights:
