@@ -3,8 +3,10 @@
 (i)  OCPs per minute on one core: the first ``--per-group`` scenarios of every group of the
      ``default`` plan solved in this process, after one warm-up solve that builds the solvers
      (reported separately); wall and CPU time (the machine is shared, the CPU time is the steadier).
+     A scenario is one OCP per chunk (:mod:`workbench.dataset_plan`: re-planned at every change).
 (ii) the ``default`` plan regenerated from scratch (empty cache, ``--workers`` processes) into a
-     temporary folder: wall time, OCPs per minute, and the dataset's sizes.
+     temporary folder: wall time, scenarios per minute, the CPU time of all processes (divided
+     by the worker count: the wall time on otherwise idle cores), and the dataset's sizes.
 
     python benchmarks/bench_ocp.py [--per-group 2] [--workers 2] [--no-plan] [--json out.json]
 """
@@ -12,6 +14,7 @@
 from __future__ import annotations
 
 import argparse
+import resource
 import tempfile
 import time
 
@@ -40,9 +43,10 @@ def bench_ocps(per_group: int) -> dict:
         cpu.append(time.process_time() - c)
         iters.append(int(rec["iterations"]))
         n_int.append(sc.n_intervals)
-    return {"ocps": len(picked), "first_solve_s": warm, "wall_s": float(np.sum(wall)), "cpu_s": float(np.sum(cpu)),
-            "ocps_per_min_wall": 60.0 * len(picked) / float(np.sum(wall)),
-            "ocps_per_min_cpu": 60.0 * len(picked) / float(np.sum(cpu)),
+    solves = sum(len(s.chunks) for s in picked)
+    return {"scenarios": len(picked), "ocps": solves, "first_solve_s": warm, "wall_s": float(np.sum(wall)), "cpu_s": float(np.sum(cpu)),
+            "ocps_per_min_wall": 60.0 * solves / float(np.sum(wall)),
+            "ocps_per_min_cpu": 60.0 * solves / float(np.sum(cpu)),
             "median_iterations": float(np.median(iters)), "median_intervals": float(np.median(n_int)),
             "slowest_s": float(np.max(wall))}
 
@@ -50,11 +54,19 @@ def bench_ocps(per_group: int) -> dict:
 def bench_plan(workers: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
+        c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        s0 = resource.getrusage(resource.RUSAGE_SELF)
         data, stats = generate_dataset("default", tmp, workers=workers, progress=True)
+        solves = sum(len(s["chunks"]) for s in data.manifest["scenarios"])
         wall = time.perf_counter() - t0
-        return {"workers": stats.workers, "wall_s": wall, "scenarios": stats.scenarios,
+        c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        s1 = resource.getrusage(resource.RUSAGE_SELF)
+        cpu = sum(getattr(b, f) - getattr(a, f) for a, b in ((c0, c1), (s0, s1)) for f in ("ru_utime", "ru_stime"))
+        return {"workers": stats.workers, "wall_s": wall, "cpu_s": cpu, "scenarios": stats.scenarios, "ocps": solves,
+                "ocps_per_min_cpu": 60.0 * solves / cpu,
                 "solved": stats.solved, "rejected": stats.rejected,
                 "ocps_per_min": 60.0 * stats.scenarios / wall, "samples": data.n_samples,
+                "wall_on_free_cores_s": cpu / stats.workers,
                 "dataset_bytes": (data.path / "dataset.npz").stat().st_size}
 
 
@@ -67,14 +79,16 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     out = {"ocp": bench_ocps(args.per_group)}
     o = out["ocp"]
-    print(f"OCP: {o['ocps']} scenarios of the default plan (median {o['median_intervals']:.0f} intervals, "
+    print(f"OCP: {o['scenarios']} scenarios of the default plan = {o['ocps']} OCPs (median {o['median_intervals']:.0f} intervals, "
           f"{o['median_iterations']:.0f} IPOPT iterations): {o['ocps_per_min_wall']:.1f} OCPs/min wall, "
           f"{o['ocps_per_min_cpu']:.1f} OCPs/min CPU on one core (first solve incl. build {o['first_solve_s']:.2f} s, "
           f"slowest {o['slowest_s']:.2f} s)")
     if not args.no_plan:
         out["plan"] = p = bench_plan(args.workers)
-        print(f"default plan: {p['scenarios']} OCPs ({p['rejected']} rejected) in {p['wall_s']:.1f} s on "
-              f"{p['workers']} workers = {p['ocps_per_min']:.1f} OCPs/min; {p['samples']} samples, "
+        print(f"default plan: {p['scenarios']} scenarios ({p['rejected']} rejected) in {p['wall_s']:.1f} s wall on "
+              f"{p['workers']} workers = {p['ocps_per_min']:.1f} scenarios/min; {p['ocps']} OCPs in {p['cpu_s']:.0f} CPU-s "
+              f"({p['ocps_per_min_cpu']:.0f} OCPs per CPU-minute, = {p['wall_on_free_cores_s']:.0f} s on "
+              f"{p['workers']} otherwise idle cores); {p['samples']} samples, "
               f"{p['dataset_bytes'] / 1e6:.2f} MB")
     if args.json:
         atomic_write_json(args.json, out)

@@ -12,6 +12,9 @@ interval), :func:`solve_ocp` finds the duty sequence ``d_0 .. d_{N-1}`` that sol
           0 <= i_L1 <= i_L1_max,  0 <= i_L2, i_L3 <= i_L23_max   at every RK4 substep (diodes)
           v_pv >= v_pv_min,  v_out <= v_out_max                    at every node
 
+with ``v_ref,N = v_ref,N-1``, ``S`` = :data:`STATE_SCALE` and ``x_ss`` the steady state of the final
+conditions (the best reachable one when the final reference is power-limited: there the optimum
+is the highest reachable output voltage).
 ``f`` is :attr:`workbench.averaged.AveragedModel.f`, the one named CasADi function of the averaged
 dynamics (PV current inside, explicit Lambert-W form).  Why the diode bounds matter: the averaged
 CCM model conducts both ways, and without them a 250 -> 200 V down-step "takes" 4 ms by pumping
@@ -19,8 +22,9 @@ energy back into the module; with them the output can only fall as fast as Co di
 load (``R Co`` = 116 ms, 26 ms from 250 to 200 V).
 
 Start-up: fully discharged capacitors are not a valid initial state of this model.  At ``x = 0``
-the averaged diode forward drops pull ``i_L1`` and ``i_L2`` negative for every duty, so the diode
-bounds are infeasible at ``t = 0`` (the real circuit sits in discontinuous conduction there).  Within
+the averaged diode forward drop pulls ``i_L2`` negative for every duty (and ``i_L1`` at low duty),
+so the diode bounds are infeasible at ``t = 0`` (the real circuit sits in discontinuous conduction
+there).  Within
 a few milliseconds of connecting the module, Cin, C1 and Co charge through L1-D1-L2-Do-L3 to the
 idle steady state at ``d = d_min`` (about 37 V at 1000 W/m2), which :func:`precharged_state`
 returns; start-ups begin there.  :func:`solve_ocp` rejects an ``x0`` from which no duty keeps the
@@ -31,7 +35,8 @@ Transcription: direct multiple shooting in scaled variables ``z_k = (x_k / S, d_
 an identical block, so the constraint Jacobian and the Lagrangian Hessian are assembled from
 per-interval SX derivatives (block diagonal plus known linear couplings): building a solver takes
 a fraction of a second instead of the seconds an expanded whole-horizon graph needs.  Solvers are
-cached per ``(plant, N, config)``.
+cached per ``(plant, N, config)``.  IPOPT runs with its adaptive barrier update (the monotone
+default needed hundreds of iterations on start-ups whose inductor-current limit is active).
 
 Every solution is checked: the IPOPT status must be a success, and the optimal duty, applied
 piecewise constant to ``f`` integrated independently by :func:`scipy.integrate.solve_ivp`
