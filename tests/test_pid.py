@@ -2,6 +2,7 @@
 
 import json
 import math
+from dataclasses import replace
 
 import control
 import numpy as np
@@ -16,8 +17,8 @@ from workbench.margins import MarginSpec, loop_model, margins
 from workbench.metrics import segment_metrics
 from workbench.operating import operating_point
 from workbench.pid import DiscretePID, PIDGains, PVGuard, baseline_pid, designed_pid, pid_feedback_tf
-from workbench.pid_design import (PIDSpec, SpecInfeasible, amigo_baseline, design_pid, linear_step_response,
-                                  load_spec)
+from workbench.pid_design import (PIDSpec, SpecInfeasible, amigo_baseline, design_guard, design_pid,
+                                  linear_step_response, load_spec)
 from workbench.profiles import Profile
 from workbench.pv import characteristic
 from workbench.registry import make_controller
@@ -37,8 +38,8 @@ GAINS = PIDGains(kp=0.02, ki=6.5, kd=3.7e-5, tf_s=T)
 @pytest.fixture(scope="module")
 def small_design(plant):
     """A quick design on a small grid (cached for the module)."""
-    spec = PIDSpec(irradiances=(600.0, 1000.0), v_refs=(200.0, 300.0), load_factors=(1.0,),
-                   derivative_filter_samples=(1.0,), n_frequencies=300, min_crossover_hz=5.0)
+    spec = PIDSpec(margins=MarginSpec(45.0, 6.0, 1.7, 1.3), irradiances=(600.0, 1000.0), v_refs=(200.0, 300.0),
+                   load_factors=(1.0,), derivative_filter_samples=(1.0,), n_frequencies=300, min_crossover_hz=5.0)
     return design_pid(plant, spec)
 
 
@@ -127,16 +128,35 @@ def test_design_meets_spec_checked_by_python_control(plant, small_design):
         assert min(np.abs(pm)) >= 45.0 - 0.02
         assert min(abs(20 * np.log10(gm))) >= 6.0
         assert 1.0 / min(sm) <= 1.7 * 1.001
+        L = loop.return_ratio(w)
+        assert np.max(np.abs(L / (1 + L))) <= 1.3 * 1.001  # Mt, brute force on the same sweep
         assert max(abs(p) for p in row.margins.closed_loop_poles) < 1.0
     s = d.summary()
     assert {"kp", "ki", "kd", "worst_phase_margin_deg", "worst_gain_margin_db", "worst_ms"} <= set(s)
     assert any(b.startswith(("PM", "Ms")) for b in s["binding"])
 
 
+def test_automatic_setpoint_weight_limits_overshoot(plant, small_design):
+    g = small_design.gains
+    assert 0.0 <= g.b <= 1.0
+    t, y, _ = linear_step_response(linearise(plant, 1000.0, 250.0), g, F_SW, t_end=0.1)
+    assert np.max(y) <= 1.05 and abs(y[-1] - 1.0) < 0.02
+
+
+def test_guard_loop_meets_the_margins(plant):
+    spec = PIDSpec(irradiances=(200.0, 1000.0), load_factors=(1.0,), n_frequencies=300)
+    guard, worst = design_guard(plant, spec)
+    v_mp = characteristic(plant.pv, 200.0, plant.load.temperature_C).v_mp_V
+    assert guard.v_pv_min_V == pytest.approx(0.99 * v_mp)
+    assert worst["all_stable"] and worst["worst_ms"] <= 1.7 * 1.001 and worst["worst_phase_margin_deg"] >= 45.0
+    assert len(worst["points"]) == 2
+
+
 def test_pi_is_much_slower_than_pid(plant, small_design):
     spec = PIDSpec(irradiances=(600.0, 1000.0), v_refs=(200.0, 300.0), load_factors=(1.0,), structure="pi",
                    n_frequencies=300, min_crossover_hz=0.5)
-    pi = design_pid(plant, spec, grid=[r.point for r in small_design.table.rows])
+    pi = design_pid(plant, replace(spec, margins=MarginSpec(45.0, 6.0, 1.7, 1.3)),
+                    grid=[r.point for r in small_design.table.rows])
     assert pi.gains.kd == 0.0
     assert pi.gains.ki < 0.1 * small_design.gains.ki
 

@@ -71,7 +71,7 @@ class PIDGains:
         the load discharges ``Co`` (``v / (R Co)``, about 1.7 kV/s at 200 V and 445 ohm); a
         reference falling faster drives the duty to zero, the inductor currents to zero, and the
         output undershoots when they have to be rebuilt.  The limited reference starts at the
-        measured output.
+        measured output and catches up with the output whenever the output is ahead of it.
     slew_up_V_per_s : float or None
         Rate limit of a rising reference [V/s]; None: the same as ``slew_V_per_s``.
     periods_per_sample : int
@@ -260,6 +260,8 @@ class DiscretePID:
         y, r = self._read(measurement)
         down = math.inf if g.slew_V_per_s is None else g.slew_V_per_s * dt
         up = down if g.slew_up_V_per_s is None else g.slew_up_V_per_s * dt
+        if (r - self._r) * (y - self._r) > 0.0:  # the output is ahead of the ramp: catch up with it
+            self._r = min(max(y, min(self._r, r)), max(self._r, r))
         r = self._r + min(max(r - self._r, -down), up)
         self._r = r
         e = r - y

@@ -412,22 +412,23 @@ def choose_setpoint_weight(plant: Plant, gains: PIDGains, grid=(), *, overshoot_
     """Set-point weight with the fastest small reference step (2 % band) and < 5 % overshoot.
 
     Judged on the linear sampled loop at 1000 W/m2, 250 V and the nominal load (or the first grid
-    point if that is not feasible); ``b`` in 0, 0.1, ..., 1.
+    point if that is not feasible); ``b`` in 0, 0.1, ..., 1.  If no ``b`` keeps the overshoot below
+    the limit (a loop with a high resonance peak ``Mt``), the one with the least overshoot.
     """
     from .metrics import segment_metrics
 
     lin = linearise(plant, 1000.0, 250.0)
     if not lin.op.feasible and grid:
         lin = grid[0].lin
-    best = (math.inf, 0.0)
+    scores = []
     for b in np.linspace(0.0, 1.0, 11):
         t, y, _ = linear_step_response(lin, replace(gains, b=float(b)), plant.converter.f_sw, t_end=0.1)
         v = lin.op.v_out_V
         m = segment_metrics(t, v + y, t_start=0.0, t_end=float(t[-1]), v_ref=v + 1.0, band=0.02 / (v + 1.0),
                             min_dwell_s=0.01)
-        if m.settled and 100.0 * m.overshoot_V <= overshoot_max_pct and m.settling_time_s < best[0]:
-            best = (m.settling_time_s, round(float(b), 1))
-    return best[1]
+        ok = m.settled and 100.0 * m.overshoot_V <= overshoot_max_pct
+        scores.append((not ok, m.settling_time_s if ok else m.overshoot_V, round(float(b), 1)))
+    return min(scores)[2]
 
 
 # ---------------------------------------------------------------------------------------------
