@@ -120,3 +120,13 @@ def test_residual_check_rejects(plant):
     with pytest.raises(SolverFailed, match="independent integration"):
         solve_ocp(plant, op.x, 230.0, 1000.0, n_intervals=12, d_prev=op.duty,
                   config=OCPConfig(residual_tol_V=1e-12))
+
+
+def test_down_step_at_half_irradiance_discharges_monotonically(plant):
+    """Regression: a guess at the target's steady state led IPOPT to a poor local optimum that
+    first pumped the output up and short-circuited the module; holding the initial state does not."""
+    op = operating_point(plant, 545.0, 187.3)
+    res = solve_ocp(plant, op.x, 150.0, 545.0, n_intervals=105, d_prev=op.duty)
+    assert np.max(res.v_out) < 187.3 + 0.5
+    assert np.min(res.v_pv[:75]) > 30.0
+    assert abs(res.v_out[75] - 150.0) < 1.5  # 37.5 ms: the natural discharge takes about 26 ms

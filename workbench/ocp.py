@@ -4,7 +4,8 @@ Given an initial state ``x0`` and piecewise-constant profiles of reference ``v_r
 ``G`` and load ``R`` over ``N`` control intervals of ``dt = control_periods / f_sw`` (duty held per
 interval), :func:`solve_ocp` finds the duty sequence ``d_0 .. d_{N-1}`` that solves::
 
-    min   1/(N+1) sum_k ((v_out,k - v_ref,k) / V_s)^2                       tracking
+    min   1/(N+1) sum_k [((v_out,k - v_ref,k) / V_s)^2                      tracking
+                         + w_state |S^-1 (x_k - x_ss)|^2]                     regularisation
         + w_rate/N sum_k ((d_k - d_{k-1}) / dd_s)^2                          duty rate
         + w_term |S^-1 (x_N - x_ss)|^2                                        end near steady state
     s.t.  x_{k+1} = Phi(x_k, d_k; G_k, T, R_k)        (RK4, ``substeps`` steps of ``f``)
@@ -78,7 +79,7 @@ __all__ = ["OCPConfig", "OCPResult", "solve_ocp", "integrate_duty", "interval_fu
            "STATE_SCALE", "OCP_FORMULATION_VERSION"]
 
 #: Bumped whenever the transcription or the objective changes (part of the dataset cache key).
-OCP_FORMULATION_VERSION = 2
+OCP_FORMULATION_VERSION = 3
 #: Scales of the states (v_Cin, i_L1, v_C1, i_L2, i_L3, v_Co) [V, A, V, A, A, V].
 STATE_SCALE = np.array([40.0, 10.0, 100.0, 2.0, 2.0, 300.0])
 _I_L1, _I_L2, _I_L3, _V_CO = 1, 3, 4, 5
@@ -104,6 +105,11 @@ class OCPConfig:
         Duty-change scale ``dd_s`` per interval [-].
     w_duty_rate : float
         Weight of the duty-rate term [-].
+    w_state : float
+        Weight of the stage regularisation, the scaled distance of every node to ``x_ss`` [-].
+        Small; it makes the optimum unique where the tracking cost is indifferent (while Co
+        discharges with the diodes blocked any duty that keeps them blocked costs the same, and the
+        optimum would otherwise park the PV anywhere between open and short circuit).
     w_terminal : float
         Weight of the terminal term, the scaled distance of ``x_N`` to the steady state ``x_ss`` of
         the final conditions (the best reachable one when power-limited) [-].  Without it the
@@ -125,6 +131,7 @@ class OCPConfig:
     v_scale_V: float = 10.0
     duty_rate_scale: float = 0.01
     w_duty_rate: float = 0.01
+    w_state: float = 0.02
     w_terminal: float = 10.0
     i_L1_max_A: float = 15.0
     i_L23_max_A: float = 5.0
@@ -143,7 +150,7 @@ class OCPConfig:
         for name in ("v_scale_V", "duty_rate_scale", "i_L1_max_A", "i_L23_max_A", "tol", "residual_tol_V"):
             object.__setattr__(self, name, check_range(name, getattr(self, name), 0.0, None,
                                                        low_inclusive=False))
-        for name in ("w_duty_rate", "w_terminal", "v_pv_min_V"):
+        for name in ("w_duty_rate", "w_state", "w_terminal", "v_pv_min_V"):
             object.__setattr__(self, name, check_range(name, getattr(self, name), 0.0, None))
 
     def interval_s(self, plant: Plant) -> float:
@@ -259,7 +266,7 @@ def _blocks(plant: Plant, cfg: OCPConfig) -> dict:
     S = ca.DM(STATE_SCALE)
     cur = [_I_L1, _I_L2, _I_L3]
     z = ca.SX.sym("z", _NZ)
-    q = ca.SX.sym("q", 4)
+    q = ca.SX.sym("q", 4 + N_STATES)
     x, d = z[:N_STATES] * S, z[N_STATES]
     G, T, R, vr = q[0], q[1], q[2], q[3]
     x_next, x_sub = phi(x, d, G, T, R)
@@ -267,10 +274,11 @@ def _blocks(plant: Plant, cfg: OCPConfig) -> dict:
     sub = ca.vertcat(*[x_sub[cur, j] / ca.DM(STATE_SCALE[cur]) for j in range(cfg.substeps - 1)])
     nodal = ca.vertcat(y[1] / _V_PV_SCALE, y[0] / _V_OUT_SCALE)
     g = ca.vertcat(x_next / S, sub, nodal)
-    j = ((y[0] - vr) / cfg.v_scale_V) ** 2
-    xs = ca.SX.sym("x_ss", N_STATES)  # scaled steady state of the final conditions
+    xs = q[4:]  # scaled steady state of the final conditions
+    dev = ca.sumsqr(z[:N_STATES] - xs)
+    j = ((y[0] - vr) / cfg.v_scale_V) ** 2 + cfg.w_state * dev
     wk = ca.SX.sym("w_k")
-    j_t = wk * j + cfg.w_terminal * ca.sumsqr(z[:N_STATES] - xs)
+    j_t = wk * j + cfg.w_terminal * dev
     sig = ca.SX.sym("sigma")
     lam, lam_t = ca.SX.sym("lam", g.shape[0]), ca.SX.sym("lam_t", 2)
     return {
@@ -280,11 +288,11 @@ def _blocks(plant: Plant, cfg: OCPConfig) -> dict:
         "jg": ca.Function("blk_jg", [z, q], [g, ca.jacobian(g, z)]),
         "jf": ca.Function("blk_jf", [z, q], [j, ca.gradient(j, z)]),
         "h": ca.Function("blk_h", [z, q, sig, lam], [ca.hessian(sig * j + ca.dot(lam, g), z)[0]]),
-        "tf": ca.Function("trm_f", [z, q, xs, wk], [j_t]),
+        "tf": ca.Function("trm_f", [z, q, wk], [j_t]),
         "tg": ca.Function("trm_g", [z, q], [nodal]),
         "tjg": ca.Function("trm_jg", [z, q], [nodal, ca.jacobian(nodal, z)]),
-        "tjf": ca.Function("trm_jf", [z, q, xs, wk], [j_t, ca.gradient(j_t, z)]),
-        "th": ca.Function("trm_h", [z, q, xs, wk, sig, lam_t],
+        "tjf": ca.Function("trm_jf", [z, q, wk], [j_t, ca.gradient(j_t, z)]),
+        "th": ca.Function("trm_h", [z, q, wk, sig, lam_t],
                           [ca.hessian(sig * j_t + ca.dot(lam_t, nodal), z)[0]]),
     }
 
@@ -308,7 +316,7 @@ class _Transcription:
         Zm = ca.reshape(W, _NZ, n + 1)
         d_prev, has_d, Tc, Xss = P[0], P[1], P[2], P[3:9]
         vref, Gp, Rp = P[9:9 + n].T, P[9 + n:9 + 2 * n].T, P[9 + 2 * n:9 + 3 * n].T
-        Q = ca.vertcat(Gp, ca.repmat(Tc, 1, n), Rp, vref)
+        Q = ca.vertcat(Gp, ca.repmat(Tc, 1, n), Rp, vref, ca.repmat(Xss, 1, n))
         q_t = Q[:, n - 1]
         Zi, Zt = Zm[:, :n], Zm[:, n]
 
@@ -346,15 +354,15 @@ class _Transcription:
         e00 = ca.DM(sps.csc_matrix(e0 @ e0.T))
         grad_rate = 2 * c_rate * (ca.mtimes(lap, W) + has_d * first * ca.DM(e0))
 
-        J = wk * ca.sum2(b["f"].map(n)(Zi, Q)) + b["tf"](Zt, q_t, Xss, wk) + j_rate
+        J = wk * ca.sum2(b["f"].map(n)(Zi, Q)) + b["tf"](Zt, q_t, wk) + j_rate
         fb, gfb = b["jf"].map(n)(Zi, Q)
-        ft, gft = b["tjf"](Zt, q_t, Xss, wk)
+        ft, gft = b["tjf"](Zt, q_t, wk)
         J_again = wk * ca.sum2(fb) + ft + j_rate
         grad = ca.vertcat(wk * ca.vec(gfb), gft) + grad_rate
 
         lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", last + 1)
         hb = b["h"].map(n)(Zi, Q, ca.repmat(wk * lam_f, 1, n), ca.reshape(lam_g[:ng * n], ng, n))
-        ht = b["th"](Zt, q_t, Xss, wk, lam_f, lam_g[ng * n:ng * n + 2])
+        ht = b["th"](Zt, q_t, wk, lam_f, lam_g[ng * n:ng * n + 2])
         sp_h = b["h"].sparsity_out(0)
         hess = ca.diagcat(ca.sparsity_cast(hb, ca.diagcat(*[sp_h] * n)), ht)
         hess = hess + lam_f * 2 * c_rate * (lap + has_d ** 2 * e00)
@@ -536,8 +544,11 @@ def solve_ocp(plant: Plant, x0, v_ref, irradiance, R_load=None, *, d_prev: float
         Horizon ``N`` when every profile is a scalar.
     guess : (ndarray (M, 6), ndarray (M,)), optional
         Initial guess of states and duties (for example the rest of a previous solution);
-        truncated or padded with its last entry to the horizon.  Default: per interval the steady
-        state of its own conditions.
+        truncated or padded with its last entry to the horizon.  Default: ``x0`` and ``d_prev``
+        held (from a steady state), else per interval the steady state of its own conditions.
+        Holding the initial steady state is never worse on the default plan's scenarios and avoids
+        the poor local optima (output first pumped up, PV short-circuited) that a guess at the
+        target's steady state leads some down-steps into.
     check : bool
         Run the independent integration and enforce ``config.residual_tol_V``.
 
@@ -576,7 +587,9 @@ def solve_ocp(plant: Plant, x0, v_ref, irradiance, R_load=None, *, d_prev: float
     if reversed_:
         raise ParameterError(f"x0 is not a valid initial state: every duty drives {', '.join(reversed_)} "
                              "negative at t = 0 (discharged capacitors?); start from precharged_state()")
-    if guess is None:
+    if guess is None and d_prev is not None:
+        xg, dg = np.tile(x0, (n, 1)), np.full(n, d_prev)
+    elif guess is None:
         xg, dg = _guess(plant, vr, G, R, T, x0, d_prev)
     else:
         xg, dg = (_pad(check_array_finite(name, v), n) for name, v in zip(("guess states", "guess duties"), guess))
