@@ -79,7 +79,7 @@ __all__ = ["OCPConfig", "OCPResult", "solve_ocp", "integrate_duty", "interval_fu
            "STATE_SCALE", "OCP_FORMULATION_VERSION"]
 
 #: Bumped whenever the transcription or the objective changes (part of the dataset cache key).
-OCP_FORMULATION_VERSION = 3
+OCP_FORMULATION_VERSION = 4
 #: Scales of the states (v_Cin, i_L1, v_C1, i_L2, i_L3, v_Co) [V, A, V, A, A, V].
 STATE_SCALE = np.array([40.0, 10.0, 100.0, 2.0, 2.0, 300.0])
 _I_L1, _I_L2, _I_L3, _V_CO = 1, 3, 4, 5
@@ -613,7 +613,7 @@ def solve_ocp(plant: Plant, x0, v_ref, irradiance, R_load=None, *, d_prev: float
     wz = np.array(sol["x"]).reshape(n + 1, _NZ)
     X = wz[:, :N_STATES] * STATE_SCALE
     X[0] = x0
-    duty = wz[:n, N_STATES].copy()
+    duty = np.clip(wz[:n, N_STATES], plant.converter.d_min, plant.converter.d_max)  # IPOPT relaxes bounds by ~1e-8
     d_nodes = np.r_[duty, duty[-1]]
     q_idx = np.r_[np.arange(n), n - 1]
     Y = np.array([np.asarray(tr.outputs(X[k], d_nodes[k], G[q_idx[k]], T, R[q_idx[k]])).ravel()
