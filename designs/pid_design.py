@@ -98,8 +98,8 @@ def step_study(plant, rows, gains: PIDGains, baseline: PIDGains, path_png: Path)
     c = plant.converter
     out = []
     fig, axs = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True)
-    for ax, (g, name, t_end) in zip(axs, ((gains, "optimised PID", 0.02), (baseline, "AMIGO PI baseline", 0.4))):
-        g = replace(g, slew_V_per_s=None)  # the linear design is judged without the reference limiter
+    for ax, (g, name, t_end) in zip(axs, ((gains, "optimised PID", 0.04), (baseline, "AMIGO PI baseline", 0.4))):
+        g = replace(g, slew_V_per_s=None, slew_up_V_per_s=None)  # the linear design, without the reference limiter
         for r in rows:
             lin = r.point.lin
             t, y, _u = linear_step_response(lin, g, c.f_sw, step_V=STEP_V, t_end=t_end)

@@ -10,17 +10,20 @@ periods (its sample time ``dt = N / f_sw``) it computes, in parallel form with t
     u[k] = P[k] + I[k] + D[k]
 
 so that its feedback part is ``C(z) = kp + ki dt z/(z-1) + kd (z-1)/((Tf+dt) z - Tf)`` (what
-:mod:`workbench.margins` analyses; ``b`` only shapes the reference response).  Anti-windup is
-back-calculation (tracking time ``Tt``, Astrom & Hagglund, *Advanced PID Control*, 2006, sec. 3.5)
-or clamping (conditional integration).
+:mod:`workbench.margins` analyses; the set-point weight ``b`` and the reference slew limits only
+shape the reference response).  Anti-windup is clamping (the integrator runs up to the output
+limit and no further) or back-calculation (the tracking term above, tracking time ``Tt``; Astrom &
+Hagglund, *Advanced PID Control*, 2006, sec. 3.5).
 
 A duty limit alone does not stop windup when the reference is *power-limited*: the integrator then
-drives the duty past the module's maximum-power duty, the PV voltage collapses and the output
-falls further.  The optional PV-voltage guard is an override loop (a PI on ``v_pv - v_pv_min``)
-whose output caps the duty, ``u_applied = clip(min(u, u_guard), d_min, d_max)``; both integrators
-track ``u_applied``, so the inactive loop never winds up and the hand-over is bumpless.  Duty->v_pv
-is monotone on both sides of the maximum power point, so the guard is stable where the voltage
-loop is not.
+drives the duty past the module's maximum-power duty, the PV voltage collapses towards zero and
+the output with it, and the loop stays latched there even when the irradiance returns.  The
+optional PV-voltage guard (:class:`PVGuard`) is an override loop whose output caps the duty,
+``u_applied = clip(min(u, cap), d_min, d_max)``: in control it is a PI on ``v_pv - v_pv_min``
+(duty -> v_pv is monotone on both sides of the maximum power point, so this loop is stable where
+the voltage loop is not), out of control it tracks the applied duty plus a headroom that closes as
+``v_pv`` approaches the floor.  The voltage loop's clamping uses the cap as its limit, so neither
+loop winds up and the hand-over is bumpless.
 
 The start is bumpless: :meth:`DiscretePID.reset` sets the integrators so that the first output
 equals the ``duty0`` the simulator applied before.
