@@ -6,7 +6,8 @@
      A scenario is one OCP per chunk (:mod:`workbench.dataset_plan`: re-planned at every change).
 (ii) the ``default`` plan regenerated from scratch (empty cache, ``--workers`` processes) into a
      temporary folder: wall time, scenarios per minute, the CPU time of all processes (divided
-     by the worker count: the wall time on otherwise idle cores), and the dataset's sizes.
+     by the worker count: the wall time on otherwise idle cores), the dataset's sizes, and whether
+     its SHA-256 equals the committed ``designs/dataset`` one (same plan, seed and code).
 
     python benchmarks/bench_ocp.py [--per-group 2] [--workers 2] [--no-plan] [--json out.json]
 """
@@ -14,9 +15,11 @@
 from __future__ import annotations
 
 import argparse
+import json
 import resource
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -51,6 +54,12 @@ def bench_ocps(per_group: int) -> dict:
             "slowest_s": float(np.max(wall))}
 
 
+def _committed_sha():
+    """SHA-256 of the committed default dataset (``designs/dataset``), if there is one."""
+    path = Path(__file__).resolve().parent.parent / "designs" / "dataset" / "manifest.json"
+    return json.loads(path.read_text()).get("sha256") if path.exists() else None
+
+
 def bench_plan(workers: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
@@ -66,7 +75,8 @@ def bench_plan(workers: int) -> dict:
                 "ocps_per_min_cpu": 60.0 * solves / cpu,
                 "solved": stats.solved, "rejected": stats.rejected,
                 "ocps_per_min": 60.0 * stats.scenarios / wall, "samples": data.n_samples,
-                "wall_on_free_cores_s": cpu / stats.workers,
+                "wall_on_free_cores_s": cpu / stats.workers, "sha256": data.sha256,
+                "same_as_committed": _committed_sha() == data.sha256,
                 "dataset_bytes": (data.path / "dataset.npz").stat().st_size}
 
 
@@ -89,7 +99,7 @@ def main(argv=None) -> None:
               f"{p['workers']} workers = {p['ocps_per_min']:.1f} scenarios/min; {p['ocps']} OCPs in {p['cpu_s']:.0f} CPU-s "
               f"({p['ocps_per_min_cpu']:.0f} OCPs per CPU-minute, = {p['wall_on_free_cores_s']:.0f} s on "
               f"{p['workers']} otherwise idle cores); {p['samples']} samples, "
-              f"{p['dataset_bytes'] / 1e6:.2f} MB")
+              f"{p['dataset_bytes'] / 1e6:.2f} MB; byte-identical to designs/dataset: {p['same_as_committed']}")
     if args.json:
         atomic_write_json(args.json, out)
 
