@@ -79,7 +79,7 @@ __all__ = ["OCPConfig", "OCPResult", "solve_ocp", "integrate_duty", "interval_fu
            "STATE_SCALE", "OCP_FORMULATION_VERSION"]
 
 #: Bumped whenever the transcription or the objective changes (part of the dataset cache key).
-OCP_FORMULATION_VERSION = 4
+OCP_FORMULATION_VERSION = 5
 #: Scales of the states (v_Cin, i_L1, v_C1, i_L2, i_L3, v_Co) [V, A, V, A, A, V].
 STATE_SCALE = np.array([40.0, 10.0, 100.0, 2.0, 2.0, 300.0])
 _I_L1, _I_L2, _I_L3, _V_CO = 1, 3, 4, 5
@@ -482,19 +482,6 @@ def integrate_duty(plant: Plant, x0, duty, irradiance, R_load, temperature_C: fl
     return np.array(out)
 
 
-def _guess(plant, v_ref, G, R, T, x0, d_prev):
-    """Initial guess: per interval the steady state of its own conditions (rounded, cached)."""
-    xs, ds = [], []
-    for vr, g, r in zip(v_ref, G, R):
-        key = (round(float(vr)), round(float(g) / 25.0) * 25.0, round(float(r)))
-        try:
-            xk, dk = _steady_guess(plant, key, T)
-        except WorkbenchError:
-            xk, dk = np.asarray(x0, float), (0.5 if d_prev is None else d_prev)
-        xs.append(xk), ds.append(dk)
-    return np.array(xs), np.array(ds)
-
-
 def _pad(a: np.ndarray, n: int) -> np.ndarray:
     """First ``n`` entries of ``a`` along axis 0, the last one repeated if ``a`` is shorter."""
     if a.shape[0] == 0:
@@ -502,20 +489,14 @@ def _pad(a: np.ndarray, n: int) -> np.ndarray:
     return np.concatenate([a[:n], np.repeat(a[-1:], max(0, n - a.shape[0]), axis=0)])
 
 
-def _terminal_state(plant, v_ref, G, R, T) -> np.ndarray:
-    """Steady state of the final conditions (the best reachable one when power-limited)."""
+def _terminal_state(plant, v_ref, G, R, T) -> tuple[np.ndarray, float]:
+    """Steady state and duty of the final conditions (the best reachable ones when power-limited)."""
     try:
-        return np.asarray(operating_point(plant, float(G), float(v_ref), float(T), float(R)).x, dtype=float)
+        op = operating_point(plant, float(G), float(v_ref), float(T), float(R))
+        return np.asarray(op.x, dtype=float), float(op.duty)
     except WorkbenchError as err:
         raise SolverFailed(f"no steady state for the terminal cost at G = {G:g} W/m2, v_ref = {v_ref:g} V, "
                            f"R = {R:g} ohm: {err}") from err
-
-
-@functools.lru_cache(maxsize=4096)
-def _steady_guess(plant, key, T):
-    vr, g, r = key
-    op = operating_point(plant, max(g, 1.0), max(vr, 1.0), T, float(r))
-    return op.x, op.duty
 
 
 def solve_ocp(plant: Plant, x0, v_ref, irradiance, R_load=None, *, d_prev: float | None = None,
@@ -545,7 +526,7 @@ def solve_ocp(plant: Plant, x0, v_ref, irradiance, R_load=None, *, d_prev: float
     guess : (ndarray (M, 6), ndarray (M,)), optional
         Initial guess of states and duties (for example the rest of a previous solution);
         truncated or padded with its last entry to the horizon.  Default: ``x0`` and ``d_prev``
-        held (from a steady state), else per interval the steady state of its own conditions.
+        held (from a steady state), else the steady state of the final conditions.
         Holding the initial steady state is never worse on the default plan's scenarios and avoids
         the poor local optima (output first pumped up, PV short-circuited) that a guess at the
         target's steady state leads some down-steps into.
@@ -587,15 +568,15 @@ def solve_ocp(plant: Plant, x0, v_ref, irradiance, R_load=None, *, d_prev: float
     if reversed_:
         raise ParameterError(f"x0 is not a valid initial state: every duty drives {', '.join(reversed_)} "
                              "negative at t = 0 (discharged capacitors?); start from precharged_state()")
+    x_ss, d_ss = _terminal_state(plant, vr[-1], G[-1], R[-1], T)
     if guess is None and d_prev is not None:
         xg, dg = np.tile(x0, (n, 1)), np.full(n, d_prev)
     elif guess is None:
-        xg, dg = _guess(plant, vr, G, R, T, x0, d_prev)
+        xg, dg = np.tile(x_ss, (n, 1)), np.full(n, d_ss)
     else:
         xg, dg = (_pad(check_array_finite(name, v), n) for name, v in zip(("guess states", "guess duties"), guess))
         if xg.shape != (n, N_STATES) or dg.shape != (n,):
             raise ParameterError(f"guess must be states (M, {N_STATES}) and duties (M,), got {xg.shape}, {dg.shape}")
-    x_ss = _terminal_state(plant, vr[-1], G[-1], R[-1], T)
     p = np.r_[0.0 if d_prev is None else d_prev, 0.0 if d_prev is None else 1.0, T, x_ss / STATE_SCALE,
               vr, G, R]
     w0 = np.c_[np.vstack([xg, xg[-1]]) / STATE_SCALE, np.r_[dg, dg[-1]]]
