@@ -48,7 +48,8 @@ def dataset_for_training(plant, path: str | os.PathLike | None = None, *, plan: 
     plant : Plant
         Only used when the dataset must be generated (the plan names its own plant otherwise).
     path : path-like, optional
-        Dataset folder; default :func:`default_dataset_dir` of ``plan``.
+        Dataset folder; default :func:`default_dataset_dir` of ``plan``.  A given folder must
+        exist; when it holds no dataset, ``plan`` is generated into it.
     plan : str
         Built-in plan name or plan file used to regenerate a missing dataset.
     workers : int, optional
@@ -60,15 +61,23 @@ def dataset_for_training(plant, path: str | os.PathLike | None = None, *, plan: 
 
     Raises
     ------
+    ModelFileError
+        A given ``path`` does not exist, or ``plan`` is unknown or invalid.
     DatasetMismatch
         The dataset's files do not match its manifest.
     """
     from . import dataset as ds
     from .ann_train import load_training_data
 
+    from .dataset_plan import load_plan
+
     folder = Path(path) if path is not None else default_dataset_dir(plan)
+    if path is not None and not folder.is_dir():
+        raise ModelFileError(f"dataset folder not found: {folder} (make it with `workbench dataset --out {folder}`, "
+                             "or give an existing, possibly empty, folder to generate into)")
     if not ((folder / ds.MANIFEST_FILE).exists() and (folder / ds.DATA_FILE).exists()):
-        sys.stderr.write(f"ann: no dataset in {folder}; generating plan '{plan}' (workbench dataset)\n")
+        plan = load_plan(plan)
+        sys.stderr.write(f"ann: no dataset in {folder}; generating plan '{plan.name}' (workbench dataset)\n")
         ds.generate_dataset(plan, folder, workers=workers)
     data = load_training_data(folder)
     return replace(data, source=_shown(folder))

@@ -26,7 +26,7 @@ from .errors import ParameterError, SimulationDiverged
 from .operating import steady_state_at_duty
 from .plant import Plant
 from .profiles import as_profile
-from .topology import N_STATES
+from .topology import N_STATES, STATE_NAMES
 from .validation import check_duty, check_range
 
 __all__ = ["AveragedRun", "simulate_averaged"]
@@ -121,10 +121,9 @@ def simulate_averaged(plant: Plant, controller, *, t_end: float, irradiance, v_r
     n = max(1, int(math.ceil(t_end / T_sw - 1e-9)))
     t = np.arange(n) * T_sw
     G = np.asarray(as_profile(irradiance, "irradiance").check_range(0.0, 1500.0, "W/m2").at(t), float).reshape(-1)
-    VR = np.asarray(as_profile(v_ref, "v_ref").at(t), float).reshape(-1)
-    R = np.asarray(as_profile(plant.load.R_load if load is None else load, "load").at(t), float).reshape(-1)
-    if np.any(R <= 0) or np.any(VR <= 0):
-        raise ParameterError("load and v_ref must be > 0 everywhere")
+    VR = np.asarray(as_profile(v_ref, "v_ref").check_positive("V").at(t), float).reshape(-1)
+    R = np.asarray(as_profile(plant.load.R_load if load is None else load, "load").check_positive("ohm").at(t),
+                   float).reshape(-1)
     d0 = getattr(controller, "initial_duty", conv.d_min) if duty0 is None else duty0
     d0 = min(max(check_duty("duty0", d0), conv.d_min), conv.d_max)
     if x0 is None:
@@ -154,7 +153,8 @@ def simulate_averaged(plant: Plant, controller, *, t_end: float, irradiance, v_r
                 controller.reset(m, d0)
             u = float(controller.step(m))
             if not math.isfinite(u):
-                raise SimulationDiverged(f"controller returned duty = {u} at t = {t[k]:.9g} s")
+                raise SimulationDiverged(f"controller returned duty = {u} at t = {t[k]:.9g} s; state {_state_text(x)}; "
+                                         f"{_point_text(G[k], VR[k], R[k])}")
             pending.append((k + delay_periods, min(max(u, conv.d_min), conv.d_max)))
             if delay_periods == 0 and pending[0][0] <= k:
                 current = pending.popleft()[1]
@@ -162,7 +162,19 @@ def simulate_averaged(plant: Plant, controller, *, t_end: float, irradiance, v_r
                 y = np.asarray(y, float).ravel()
         X[k], Y[k], D[k] = x, y, current
         prev = current
-        x = np.asarray(x_next, float).ravel()
-        if not np.all(np.isfinite(x)):
-            raise SimulationDiverged(f"averaged states became non-finite at t = {t[k]:.9g} s")
+        x_new = np.asarray(x_next, float).ravel()
+        if not np.all(np.isfinite(x_new)):
+            bad = STATE_NAMES[int(np.flatnonzero(~np.isfinite(x_new))[0])]
+            raise SimulationDiverged(f"averaged simulation diverged at t = {t[k]:.9g} s: {bad} became "
+                                     f"non-finite from state {_state_text(x)}; duty {current:g}, "
+                                     f"{_point_text(G[k], VR[k], R[k])}")
+        x = x_new
     return AveragedRun(t, X, Y[:, 0], Y[:, 1], D, VR, G, R)
+
+
+def _state_text(x) -> str:
+    return ", ".join(f"{name} = {v:.6g}" for name, v in zip(STATE_NAMES, x))
+
+
+def _point_text(g, v_ref, r_load) -> str:
+    return f"operating point {g:g} W/m2, v_ref {v_ref:g} V, load {r_load:g} ohm"

@@ -34,9 +34,9 @@ def cmd_train_ann(args) -> None:
 
     plant = plant_from_args(args)
     shapes = [parse_hidden(h) for h in args.hidden]
-    data = dataset_for_training(plant, args.dataset, plan=args.plan)
     cfg = replace(TrainConfig(batch_size=128, lr=1e-2, lr_decay=0.99, patience=40), epochs=args.epochs, seed=args.seed, d_min=plant.converter.d_min,
                   d_max=plant.converter.d_max)
+    data = dataset_for_training(plant, args.dataset, plan=args.plan)
     sel = select_architecture(data, shapes, cfg, checkpoint_dir=args.checkpoints, progress=not args.quiet)
     weights = finish_weights(sel, data, plant)
     save_weights(weights, args.out)

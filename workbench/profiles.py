@@ -110,14 +110,30 @@ class Profile:
         out = np.where(tt < ts[0], vs[0], out)
         return float(out) if out.ndim == 0 else out
 
+    def _where(self, k: int, v: float, unit: str) -> str:
+        """``"load = 0 ohm"`` for a constant profile, else with the breakpoint index and time."""
+        shown = f"{v:g} {unit}".rstrip()
+        if self.values.size == 1 or self.is_constant:
+            return f"{self.name} = {shown}"
+        return f"{self.name} values[{k}] = {shown} (at t = {self.times[k]:g} s)"
+
     def check_range(self, low: float | None, high: float | None, unit: str = "") -> "Profile":
         """Raise :class:`ParameterError` unless every value lies in ``[low, high]`` (None: open)."""
         for k, v in enumerate(self.values):
             if (low is not None and v < low) or (high is not None and v > high):
                 lo = "-inf" if low is None else f"{low:g}"
                 hi = "inf" if high is None else f"{high:g}"
-                raise ParameterError(f"{self.name} values[{k}] = {v:g} {unit} is out of range: "
+                raise ParameterError(f"{self._where(k, v, unit)} is out of range: "
                                      f"allowed [{lo}, {hi}] {unit}".rstrip())
+        return self
+
+    def check_positive(self, unit: str = "") -> "Profile":
+        """Raise :class:`ParameterError` unless every value is > 0."""
+        bad = np.flatnonzero(self.values <= 0.0)
+        if bad.size:
+            k = int(bad[0])
+            raise ParameterError(f"{self._where(k, self.values[k], unit)} is out of range: "
+                                 f"must be > 0 {unit}".rstrip())
         return self
 
 

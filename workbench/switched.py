@@ -487,11 +487,10 @@ def simulate(plant: Plant, controller: Controller, *, t_end: float, irradiance, 
     T_C = check_range("temperature_C", T_C, -40.0, 100.0, "degC")
     g_prof = as_profile(irradiance, "irradiance").check_range(0.0, 1500.0, "W/m2")
     r_prof = as_profile(plant.load.R_load if load is None else load, "load")
-    if np.any(r_prof.values <= 0.0):
-        r_prof.check_range(1e-300, None, "ohm")
+    r_prof.check_positive("ohm")
     vr_prof = None if v_ref is None else as_profile(v_ref, "v_ref")
-    if vr_prof is not None and np.any(vr_prof.values <= 0.0):
-        vr_prof.check_range(1e-300, None, "V")
+    if vr_prof is not None:
+        vr_prof.check_positive("V")
     if duty0 is None:
         duty0 = getattr(controller, "initial_duty", conv.d_min)
     duty0 = check_duty("duty0", duty0)
