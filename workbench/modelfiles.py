@@ -65,14 +65,17 @@ def find_model_file(kind: str, name: str) -> Path:
     ``name`` may also be a path to a TOML file of the user's own.
     """
     p = Path(name)
+    what = kind[:-1] if kind.endswith('s') else kind
     if p.suffix == ".toml" and p.exists():
         return p
+    if p.suffix == ".toml" or len(p.parts) > 1:
+        raise ModelFileError(f"{what} file not found: {name}")
     folder = models_dir() / kind
     cand = folder / f"{name}.toml"
     if cand.exists():
         return cand
     known = sorted(f.stem for f in folder.glob("*.toml")) if folder.is_dir() else []
-    raise ModelFileError(f"unknown {kind[:-1] if kind.endswith('s') else kind} '{name}'; known: {', '.join(known) or 'none'}")
+    raise ModelFileError(f"unknown {what} '{name}'; known: {', '.join(known) or 'none'}")
 
 
 def read_toml(path: Path) -> dict[str, Any]:

@@ -136,6 +136,8 @@ def load_scenario(name: str) -> Scenario:
     try:
         path = find_model_file("scenarios", name)
     except ModelFileError as err:
+        if "file not found" in str(err):
+            raise
         raise ModelFileError(f"unknown scenario '{name}'; known: {', '.join(known_scenarios())}") from err
     data = read_toml(Path(path))
     unknown = sorted(set(data) - {"meta", "scenario", "segments"})
