@@ -135,6 +135,20 @@ def _run_scenarios(cfg: ReportConfig, cache: StepCache) -> dict:
     return results
 
 
+def _update_readme(headline: Path) -> None:
+    """Copy the generated headline table into README.md between its markers."""
+    readme = REPO / "README.md"
+    text = readme.read_text()
+    start, end = "<!-- headline:start -->", "<!-- headline:end -->"
+    if start not in text or end not in text:
+        return
+    a, rest = text.split(start, 1)
+    _, b = rest.split(end, 1)
+    from .io import atomic_write_text
+
+    atomic_write_text(readme, a + start + "\n" + headline.read_text() + end + b)
+
+
 def run_report(cfg: ReportConfig = ReportConfig()) -> Path:
     """Run the whole study and write ``<out>/report.md``; returns its path."""
     from .report_md import write_report
@@ -148,6 +162,8 @@ def run_report(cfg: ReportConfig = ReportConfig()) -> Path:
     _run_scenarios(cfg, cache)
     _log("figures and report.md ...")
     path = write_report(cfg)
+    if cfg.out.resolve() == (REPO / "reports").resolve():
+        _update_readme(cfg.out / "headline.md")
     elapsed = time.perf_counter() - t0
     atomic_write_json(cfg.out / "report_run.json", {"elapsed_s": elapsed,
                                                     "steps": {k: v["elapsed_s"] for k, v in steps.items()}})

@@ -16,7 +16,7 @@ import numpy as np
 
 from .io import atomic_savefig, atomic_write_text
 
-__all__ = ["write_report", "load_metrics", "paper_segments", "scenario_table", "discussion"]
+__all__ = ["write_report", "load_metrics", "paper_segments", "scenario_table", "discussion", "headline_table"]
 
 REPO = Path(__file__).resolve().parent.parent
 PAPER = REPO / "models" / "paper" / "tables.json"
@@ -150,6 +150,35 @@ def discussion(out: Path, scenarios, controllers) -> str:
     return "\n".join(lines)
 
 
+def headline_table(out: Path, scenarios, controllers) -> str:
+    """One line per segment: settling time and overshoot of the paper's ANN and PID and of ours."""
+    head = "| scenario, segment | paper ANN | paper PID | " + " | ".join(LABELS.get(c, c) for c in controllers) + " |"
+    lines = [head, "|---|" + "---|" * (2 + len(controllers))]
+
+    def cell(m, ours):
+        if ours and not m["feasible"]:
+            tag = f"power-limited ({m['v_reachable_V']:.1f} V reachable): "
+        else:
+            tag = ""
+        if ours and m.get("pv_collapsed"):
+            return tag + "PV collapse"
+        if not m.get("settled"):
+            return tag + "not settled"
+        ov = m.get("overshoot_pct")
+        return tag + f"{m['settling_time_s'] * 1e3:.0f} ms" + ("" if ov is None else f", {ov:.1f} %")
+
+    for scn in scenarios:
+        ours = {c: load_metrics(out, scn, c) for c in controllers}
+        paper = paper_segments(scn)
+        for k, seg in enumerate(next(iter(ours.values()))):
+            p = paper[k] if k < len(paper) else None
+            row = [f"{scn} #{k + 1}: {seg['v_ref_V']:g} V, {seg['irradiance_W_m2']:g} W/m2",
+                   cell(p["ann"], False) if p else "–", cell(p["pid"], False) if p else "–"]
+            row += [cell(ours[c][k], True) for c in controllers]
+            lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
 def _section(out: Path, rel_path: str, title: str) -> list[str]:
     """Embed a step's own summary (its links re-rooted at the report folder)."""
     path = out / rel_path
@@ -179,6 +208,9 @@ def write_report(cfg) -> Path:
              "the highest reachable voltage. The paper gives no step times; ours are 0.6 s per segment from a "
              "discharged start.",
              ""]
+    headline = headline_table(out, cfg.scenarios, cfg.controllers)
+    atomic_write_text(out / "headline.md", headline + "\n")
+    parts += ["## Headline: settling time (2 % band) and overshoot per segment", "", headline, ""]
     for scn in cfg.scenarios:
         fig = _plot_scenario(out, scn, cfg.controllers)
         parts += [f"## Scenario {scn} (paper {PAPER_TABLE[scn].replace('table_', 'Table ')})", "",
