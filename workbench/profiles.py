@@ -103,7 +103,7 @@ class Profile:
         i = np.clip(i, 0, ts.size - 1)
         j = np.minimum(i + 1, ts.size - 1)
         dt = ts[j] - ts[i]
-        with np.errstate(invalid="ignore", divide="ignore"):
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             w = np.where(dt > 0.0, (tt - ts[i]) / np.where(dt > 0.0, dt, 1.0), 0.0)
         w = np.clip(w, 0.0, 1.0)
         out = vs[i] + w * (vs[j] - vs[i])
