@@ -195,3 +195,15 @@ def test_table_is_large_enough():
     commands = {c[0][0] for c in CASES}
     assert {"pv", "operating-point", "linearise", "model", "simulate", "netlist", "verify", "tune-pid",
             "train-ann", "dataset", "cosim", "report"} <= commands
+
+
+def test_a_bug_keeps_its_traceback(monkeypatch):
+    """Only WorkbenchError becomes a one-line message; anything else propagates (exit 1)."""
+    import workbench.cli as cli
+
+    def boom(args):
+        raise RuntimeError("a bug")
+
+    monkeypatch.setattr(cli, "cmd_model", boom)
+    with pytest.raises(RuntimeError, match="a bug"):
+        cli.main(["model"])
