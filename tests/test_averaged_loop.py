@@ -55,3 +55,8 @@ def test_bad_input(plant, kw, match):
     args.update(kw)
     with pytest.raises(ParameterError, match=match):
         simulate_averaged(plant, ConstantDuty(0.5), **args)
+
+
+def test_too_long_a_run_is_refused_before_allocating(plant):
+    with pytest.raises(ParameterError, match=r"t_end = 1e\+06 s is out of range: at most 100 s"):
+        simulate_averaged(plant, ConstantDuty(0.5), t_end=1e6, irradiance=1000.0, v_ref=250.0)

@@ -85,6 +85,9 @@ CASES = [
     (["simulate", *SIM, "--temperature", "300", "--out", "@out/s.csv"], r"temperature_C = 300 degC"),
     (["simulate", "--irradiance", "nan", *SIM[2:], "--out", "@out/s.csv"], r"irradiance must be finite"),
     (["simulate", *SIM, "--samples-per-period", "0", "--out", "@out/s.csv"], r"samples_per_period = 0"),
+    (["simulate", *SIM[:4], "--t-end", "1e6", "--out", "@out/s.csv"], r"t_end = 1e\+06 s is out of range: at most 100 s"),
+    (["simulate", *SIM[:4], "--t-end", "50", "--out", "@out/s.csv"], r"needs 3e\+07 raw samples.*--thin-before"),
+    (["simulate", *SIM, "--thin-before", "-1", "--out", "@out/s.csv"], r"thin_raw_before = -1 s"),
     # netlist
     (["netlist", *SIM[:2], "--duty", "1.2", "--t-end", "0.001", "--out", "@out/n.cir"], r"duty = 1\.2"),
     (["netlist", *SIM[:4], "--t-end", "-1", "--out", "@out/n.cir"], r"t_end = -1 s"),
@@ -127,8 +130,15 @@ CASES = [
     (["simulat"], r"invalid choice: 'simulat'"),
 ]
 
-# Cases also run as a separate process (the real exit path: interpreter exit status, stderr).
-SUBPROCESS = {0, 4, 24, 35, 43, 49}
+# Cases also run as a separate process (the real exit path: interpreter exit status, stderr),
+# named by their first argument and the regular expression.
+_SUBPROCESS = [("pv", r"irradiance must be finite .*nan"), ("pv", r"pv_module file not found"),
+               ("simulate", r"load = 0 ohm is out of range: must be > 0 ohm"),
+               ("verify", r"scn\.toml \[scenario\]: unknown key"),
+               ("train-ann", r"dataset folder not found"), ("dataset", r"malformed TOML")]
+SUBPROCESS = {k for k, (argv, match) in enumerate(CASES)
+              if any(argv[0] == cmd and part in match for cmd, part in _SUBPROCESS)}
+assert len(SUBPROCESS) == len(_SUBPROCESS)
 
 
 def _materialise(argv, tmp_path):

@@ -55,6 +55,10 @@ class AveragedRun:
     load_ohm: np.ndarray = field(repr=False)
 
 
+# Largest run (memory and time: one CasADi call a period).
+MAX_PERIODS = 3_000_000
+
+
 @functools.lru_cache(maxsize=16)
 def _period_map(plant: Plant, substeps: int) -> ca.Function:
     am = averaged_model(plant)
@@ -119,6 +123,9 @@ def simulate_averaged(plant: Plant, controller, *, t_end: float, irradiance, v_r
                              f"got {type(controller).__name__}")
     T_C = plant.load.temperature_C if temperature_C is None else check_range("temperature_C", temperature_C, -40.0, 100.0, "degC")
     n = max(1, int(math.ceil(t_end / T_sw - 1e-9)))
+    if n > MAX_PERIODS:
+        raise ParameterError(f"t_end = {t_end:g} s is out of range: at most {MAX_PERIODS * T_sw:g} s "
+                             f"({MAX_PERIODS:g} switching periods of {T_sw:g} s) in one run")
     t = np.arange(n) * T_sw
     G = np.asarray(as_profile(irradiance, "irradiance").check_range(0.0, 1500.0, "W/m2").at(t), float).reshape(-1)
     VR = np.asarray(as_profile(v_ref, "v_ref").check_positive("V").at(t), float).reshape(-1)

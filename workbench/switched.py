@@ -68,6 +68,10 @@ if (MODE_NAMES != ("on", "off", "off_d1_blocked", "off_do_blocked", "off_both_bl
         or (I_L1, I_L2, I_L3) != (K.X_IL1, K.X_IL2, K.X_IL3) or N_STATES != K.N_X):
     raise ImportError("workbench.topology no longer matches the switched kernel's mode/state layout")
 
+# Largest run (memory): per-period arrays take about 0.3 kB a period, raw samples about 0.1 kB each.
+MAX_PERIODS = 3_000_000
+MAX_RAW_SAMPLES = 10_000_000
+
 _RAW_COLUMNS = ("t_s", "v_out_V", "v_pv_V", "i_L1_A", "i_L2_A", "i_L3_A", "v_C1_V", "duty",
                 "v_Cin_V", "v_Co_V", "i_pv_A", "v_ref_V", "irradiance_W_m2")
 
@@ -497,17 +501,25 @@ def simulate(plant: Plant, controller: Controller, *, t_end: float, irradiance, 
     duty0 = min(max(duty0, conv.d_min), conv.d_max)
 
     n_periods = max(1, int(math.ceil((t_end - t0) / T - 1e-9)))
+    if n_periods > MAX_PERIODS:
+        raise ParameterError(f"t_end = {t_end:g} s is out of range: at most {t0 + MAX_PERIODS * T:g} s "
+                             f"({MAX_PERIODS:g} switching periods of {T:g} s) in one run")
+    if thin_raw_before is None:
+        full_from = 0
+    else:
+        thin = check_range("thin_raw_before", thin_raw_before, 0.0, None, "s")
+        full_from = max(0, int(math.ceil((thin - t0) / T - 1e-9)))
+    n_raw = (max(0, n_periods - full_from) * n_grid + min(full_from, n_periods)) if record_raw else 0
+    if n_raw > MAX_RAW_SAMPLES:
+        raise ParameterError(f"t_end = {t_end:g} s needs {n_raw:.3g} raw samples, more than {MAX_RAW_SAMPLES:g}: "
+                             "record fewer (thin_raw_before / --thin-before, fewer samples_per_period, "
+                             "or record_raw=False)")
     t_k = t0 + np.arange(n_periods) * T
     G = np.asarray(g_prof.at(t_k), dtype=float).reshape(-1)
     R = np.asarray(r_prof.at(t_k), dtype=float).reshape(-1)
     VR = np.full(n_periods, np.nan) if vr_prof is None else np.asarray(vr_prof.at(t_k), dtype=float).reshape(-1)
     pvp = _pv_rows(plant, G, T_C)
     x_init = _initial_state(x0, plant, duty0, float(G[0]), T_C, float(R[0]), n_grid)
-    if thin_raw_before is None:
-        full_from = 0
-    else:
-        thin = check_range("thin_raw_before", thin_raw_before, 0.0, None, "s")
-        full_from = max(0, int(math.ceil((thin - t0) / T - 1e-9)))
 
     duty = np.full(n_periods, duty0)
     run = _Run(plant, n_grid, t0, n_periods, duty, R, pvp, x_init, full_from, record_raw)
