@@ -179,6 +179,45 @@ def headline_table(out: Path, scenarios, controllers) -> str:
     return "\n".join(lines)
 
 
+def cosim_section(out: Path) -> list[str]:
+    """Switched simulation beside the ngspice co-simulation (``reports/cosim/*.json``)."""
+    folder = out / "cosim"
+    runs = sorted(p for p in folder.glob("*.json") if p.name != "efficiency.json") if folder.exists() else []
+    lines = ["## Switched simulation beside the ngspice co-simulation", "",
+             "The same controller objects in closed loop on ngspice (`workbench cosim`); `ideal` is the "
+             "netlist with the workbench's element models (10 pF switch capacitance), `spice` the device "
+             "level (MUR840 model, IRFP264 VDMOS model, 1 nF). Produced by "
+             "`python benchmarks/bench_cosim.py scenario <scenario> <controller> <devices> - <json>`.", ""]
+    if not runs:
+        return lines + ["(no co-simulation results in `reports/cosim/`)", ""]
+    lines += ["| run | segment | settling switched / co-sim [ms] | overshoot switched / co-sim [%] | "
+              "steady-state error switched / co-sim [V] | max per-period v_out difference [V] | co-sim CPU s per simulated s |",
+              "|---|---|---:|---:|---:|---:|---:|"]
+    for p in runs:
+        d = json.loads(p.read_text())
+        run = f"{d['scenario']} / {d['controller']} / {d['devices']}"
+        dv = d["period_differences"]["v_out"]["max_abs"]
+        for k, seg in enumerate(d["segments"]):
+            st = seg["settling_time_s"]
+            ov = seg["overshoot_pct"]
+            ss = seg["steady_state_error_V"]
+            lines.append(f"| {run} | {k + 1}: {seg['v_ref_V']['switched']:g} V | {_f(st['switched'], 1e3)} / "
+                         f"{_f(st['cosim'], 1e3)} | {_f(ov['switched'], 1, '{:.2f}')} / {_f(ov['cosim'], 1, '{:.2f}')} | "
+                         f"{_f(ss['switched'], 1, '{:.3f}')} / {_f(ss['cosim'], 1, '{:.3f}')} | "
+                         + (f"{dv:.3f} | {d['cosim_cpu_s_per_simulated_s']:.0f} |" if k == 0 else " | |"))
+    eff = folder / "efficiency.json"
+    if eff.exists():
+        e = json.loads(eff.read_text())
+        lines += ["", f"Efficiency at {e['irradiance_W_m2']:g} W/m2, {e['v_ref_V']:g} V (D = {e['duty']:.4f}, "
+                  f"open loop, `designs/device_efficiency.py`): averaged model {e['averaged']['efficiency'] * 100:.2f} % "
+                  "(conduction losses of the model file only); "
+                  + "; ".join(f"ngspice `{r['devices']}` {r['efficiency'] * 100:.2f} % (v_out {r['v_out_V']:.2f} V)"
+                              for r in e["circuit"])
+                  + ". The difference between the device level and the others is what the averaged and switched "
+                    "models leave out: switching and capacitive losses of the real devices."]
+    return lines + [""]
+
+
 def _section(out: Path, rel_path: str, title: str) -> list[str]:
     """Embed a step's own summary (its links re-rooted at the report folder)."""
     path = out / rel_path
@@ -220,6 +259,7 @@ def write_report(cfg) -> Path:
     parts += _section(out, "ann/summary.md", "ANN training and margins")
     parts += _section(out, "dataset/summary.md", "Optimal-control dataset")
     parts += _section(out, "linearisation/summary.md", "Linearisation over the envelope")
+    parts += cosim_section(out)
     fr = out / "frequency_response" / "sweep.json"
     if fr.exists():
         d = json.loads(fr.read_text())
