@@ -73,6 +73,7 @@ CASES = [
     # linearise
     (["linearise", "--irradiance", "-1", "--vref", "250", "--plot", "@out/b.png"], r"irradiance = -1 W/m2"),
     (["linearise", *OP, "--load", "0", "--plot", "@out/b.png"], r"load = 0 ohm"),
+    (["linearise", *OP, "--plot", "@out/b.xyz"], r"figure file .*b\.xyz: format 'xyz' is not supported; allowed: .*png"),
     # model
     (["model", "--plant", "@plant_key"], r"plant\.toml \[plant\]: unknown key.*converterr"),
     (["model", "--plant", "@missing"], r"plant file not found: .*missing\.toml"),
@@ -88,6 +89,7 @@ CASES = [
     (["simulate", *SIM[:4], "--t-end", "1e6", "--out", "@out/s.csv"], r"t_end = 1e\+06 s is out of range: at most 100 s"),
     (["simulate", *SIM[:4], "--t-end", "50", "--out", "@out/s.csv"], r"needs 3e\+07 raw samples.*--thin-before"),
     (["simulate", *SIM, "--thin-before", "-1", "--out", "@out/s.csv"], r"thin_raw_before = -1 s"),
+    (["simulate", *SIM, "--out", "@malformed/s.csv"], r"cannot write .*malformed\.toml/s\.csv: .*malformed\.toml is a file, not a folder"),
     # netlist
     (["netlist", *SIM[:2], "--duty", "1.2", "--t-end", "0.001", "--out", "@out/n.cir"], r"duty = 1\.2"),
     (["netlist", *SIM[:4], "--t-end", "-1", "--out", "@out/n.cir"], r"t_end = -1 s"),
@@ -146,6 +148,9 @@ def _materialise(argv, tmp_path):
     for a in argv:
         if a.startswith("@out/"):
             out.append(str(tmp_path / "out" / a[5:]))
+        elif a.split("/")[0] in FILES and a.split("/")[0] != a:  # a path under an input file
+            head, rest = a.split("/", 1)
+            out.append(_materialise([head], tmp_path)[0] + "/" + rest)
         elif a in FILES:
             name, text = FILES[a]
             p = tmp_path / name
@@ -217,3 +222,14 @@ def test_a_bug_keeps_its_traceback(monkeypatch):
     monkeypatch.setattr(cli, "cmd_model", boom)
     with pytest.raises(RuntimeError, match="a bug"):
         cli.main(["model"])
+
+
+def test_ctrl_c_is_one_line_exit_130(monkeypatch, capsys):
+    import workbench.cli as cli
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "cmd_model", interrupted)
+    assert cli.main(["model"]) == 130
+    assert capsys.readouterr().err == "workbench: interrupted\n"

@@ -31,3 +31,32 @@ def test_mode_follows_umask(tmp_path):
     os.umask(old)
     p = atomic_write_json(tmp_path / "x.json", {"a": 1})
     assert stat.S_IMODE(p.stat().st_mode) == 0o666 & ~old
+
+
+def test_unwritable_target_is_an_output_error(tmp_path):
+    from workbench.errors import OutputError
+
+    blocker = atomic_write_text(tmp_path / "file", "x")
+    with pytest.raises(OutputError, match=r"cannot write .*file/a\.txt: .*file is a file, not a folder"):
+        atomic_write_text(blocker / "a.txt", "y")
+    (tmp_path / "folder").mkdir()
+    with pytest.raises(OutputError, match=r"cannot write .*folder"):
+        atomic_write_text(tmp_path / "folder", "y")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file", "folder"]
+
+
+def test_unknown_figure_format_named(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from workbench.errors import ParameterError
+    from workbench.io import atomic_savefig
+
+    fig = plt.figure()
+    with pytest.raises(ParameterError, match=r"b\.xyz: format 'xyz' is not supported; allowed: .*png"):
+        atomic_savefig(fig, tmp_path / "b.xyz")
+    assert atomic_savefig(fig, tmp_path / "b.PNG").exists()
+    plt.close(fig)
+    assert [p.name for p in tmp_path.iterdir()] == ["b.PNG"]

@@ -1,7 +1,8 @@
 """Command-line interface: a thin layer over the library functions.
 
 Every sub-command prints a human-readable summary, or one JSON object with ``--json``.  Errors the
-user can fix (``WorkbenchError``) print one line and exit with status 2; bugs keep their traceback.
+user can fix (``WorkbenchError``) print one line and exit with status 2; Ctrl-C prints one line and
+exits with 130; bugs keep their traceback.
 """
 
 from __future__ import annotations
@@ -165,6 +166,9 @@ def main(argv=None) -> int:
         msg = str(err).splitlines()[0] if str(err) else type(err).__name__
         sys.stderr.write(f"workbench: error: {msg}\n")
         return 2
+    except KeyboardInterrupt:  # outputs are atomic: nothing half-written is left behind
+        sys.stderr.write("workbench: interrupted\n")
+        return 130
     return 0
 
 

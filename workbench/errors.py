@@ -17,6 +17,7 @@ __all__ = [
     "SimulationDiverged",
     "ExternalToolMissing",
     "DatasetMismatch",
+    "OutputError",
 ]
 
 
@@ -50,3 +51,7 @@ class ExternalToolMissing(WorkbenchError, RuntimeError):
 
 class DatasetMismatch(WorkbenchError, ValueError):
     """A dataset or weights file does not match its manifest (checksum, version, shapes)."""
+
+
+class OutputError(WorkbenchError, OSError):
+    """An output file or folder cannot be created or written (missing parent, no permission)."""

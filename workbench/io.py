@@ -16,6 +16,8 @@ from typing import Iterator
 
 import numpy as np
 
+from .errors import OutputError, ParameterError
+
 __all__ = ["atomic_path", "atomic_write_text", "atomic_write_json", "atomic_savefig", "to_jsonable"]
 
 
@@ -33,14 +35,22 @@ _FILE_MODE = _file_mode()
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path next to ``path``; rename it to ``path`` if the block succeeds."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
+    except FileExistsError as err:  # mkdir found a file where a folder must be
+        raise OutputError(f"cannot write {path}: {err.filename} is a file, not a folder") from err
+    except OSError as err:
+        raise OutputError(f"cannot write {path}: {err.strerror or err}") from err
     os.close(fd)
     tmp_path = Path(tmp)
     try:
         os.chmod(tmp_path, _FILE_MODE)
         yield tmp_path
-        os.replace(tmp_path, path)
+        try:
+            os.replace(tmp_path, path)
+        except OSError as err:
+            raise OutputError(f"cannot write {path}: {err.strerror or err}") from err
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
@@ -80,8 +90,18 @@ def atomic_write_json(path: str | os.PathLike, data) -> Path:
 
 
 def atomic_savefig(fig, path: str | os.PathLike, **kw) -> Path:
-    """Save a matplotlib figure atomically."""
+    """Save a matplotlib figure atomically; the format is the file's suffix (default png).
+
+    Raises
+    ------
+    ParameterError
+        The suffix names a format matplotlib cannot write.
+    """
     path = Path(path)
+    fmt = path.suffix.lstrip(".").lower() or "png"
+    known = fig.canvas.get_supported_filetypes()
+    if fmt not in known:
+        raise ParameterError(f"figure file {path}: format '{fmt}' is not supported; allowed: {', '.join(sorted(known))}")
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format=path.suffix.lstrip(".") or "png", **kw)
+        fig.savefig(tmp, format=fmt, **kw)
     return path
