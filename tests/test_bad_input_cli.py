@@ -126,8 +126,8 @@ CASES = [
     (["cosim", "--scenario", "paper-a", "--controller", "pid", "--c-oss", "-1", "--out", "@out/c"], r"c_oss = -1 F"),
     (["cosim", "--scenario", "@scn_key", "--controller", "pid", "--out", "@out/c"], r"scn\.toml.*unknown key.*t_stop_s"),
     # report (rejected before any step runs)
-    (["report", "--scenarios", "nope", "--out", "@out/r"], r"unknown scenario 'nope'"),
-    (["report", "--controllers", "nope", "--out", "@out/r"], r"unknown controller\(s\) nope; known: "),
+    (["report", "--scenarios", "nope"], r"unknown scenario 'nope'"),
+    (["report", "--controllers", "nope"], r"unknown controller\(s\) nope; known: "),
     # no such sub-command
     (["simulat"], r"invalid choice: 'simulat'"),
 ]

@@ -51,3 +51,17 @@ def test_step_cache_key_mismatch(tmp_path):
     assert c.get("x", k1) == {"v": 3} and c.get("x", k2) is None
     (tmp_path / "x.json").write_text("{truncated")
     assert c.get("x", k1) is None
+
+
+def test_committed_report_is_what_the_code_makes_of_the_committed_json():
+    """Every table of reports/report.md (and the README's headline) regenerates from reports/**.json."""
+    from workbench.report import CONTROLLERS, REPO, SCENARIOS
+    from workbench.report_md import scenario_table
+
+    out = REPO / "reports"
+    text = (out / "report.md").read_text()
+    for scn in SCENARIOS:
+        assert scenario_table(out, scn, CONTROLLERS) in text, scn
+    head = headline_table(out, SCENARIOS, CONTROLLERS)
+    assert head in text
+    assert head in (REPO / "README.md").read_text()

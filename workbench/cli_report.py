@@ -2,18 +2,22 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from .cli import emit
 
 __all__ = ["register"]
 
 
 def cmd_report(args) -> None:
-    from .registry import known_controllers
     from .errors import ParameterError
-    from .report import CONTROLLERS, SCENARIOS, REPO, ReportConfig, run_report
+    from .plant import load_plant
+    from .registry import known_controllers
+    from .report import CONTROLLERS, SCENARIOS, ReportConfig, run_report
     from .scenarios import load_scenario
+
+    if args.module or args.converter:
+        raise ParameterError("report runs the design scripts on a plant file: name it with --plant "
+                             "(--module/--converter are not passed to them)")
+    load_plant(args.plant)
 
     controllers = tuple(args.controllers.split(",")) if args.controllers else CONTROLLERS
     unknown = [c for c in controllers if c not in known_controllers()]
@@ -22,8 +26,7 @@ def cmd_report(args) -> None:
     scenarios = tuple(args.scenarios.split(",")) if args.scenarios else SCENARIOS
     for s in scenarios:
         load_scenario(s)
-    cfg = ReportConfig(out=Path(args.out) if args.out else REPO / "reports", plant=args.plant,
-                       controllers=controllers, scenarios=scenarios, force=args.force)
+    cfg = ReportConfig(plant=args.plant, controllers=controllers, scenarios=scenarios, force=args.force)
     path = run_report(cfg)
     emit(args, {"report": str(path)}, f"wrote {path}")
 
@@ -32,7 +35,6 @@ def register(sub, common) -> None:
     """Add ``report`` to the ``workbench`` parser."""
     sp = sub.add_parser("report", help="run the whole study (cached) and write reports/report.md")
     common(sp)
-    sp.add_argument("--out", default=None, help="report folder (default: reports/ of the repository)")
     sp.add_argument("--controllers", default=None, help="comma-separated registry names (default: all four)")
     sp.add_argument("--scenarios", default=None, help="comma-separated scenario names (default: paper-a..d)")
     sp.add_argument("--force", action="store_true", help="ignore cached steps")

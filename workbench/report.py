@@ -25,6 +25,9 @@ __all__ = ["ReportConfig", "run_report", "CONTROLLERS", "SCENARIOS", "REPO"]
 REPO = Path(__file__).resolve().parent.parent
 CONTROLLERS = ("pid", "baseline-pid", "ann", "ann-improved")
 SCENARIOS = ("paper-a", "paper-b", "paper-c", "paper-d")
+#: The report keeps every 10th period of the waveforms (3 kHz, enough for its figures; the
+#: metrics are computed on every period before thinning).
+WAVEFORM_EVERY = 10
 
 
 @dataclass(frozen=True)
@@ -127,7 +130,7 @@ def _run_scenarios(cfg: ReportConfig, cache: StepCache) -> dict:
             else:
                 t0 = time.perf_counter()
                 v = verify(plant, scn, ctrl)
-                v.write(out)
+                v.write(out, every=WAVEFORM_EVERY)
                 done = {"elapsed_s": time.perf_counter() - t0, "sim_wall_s": v.wall_s}
                 cache.put(f"verify/{scn}/{ctrl}", key, done)
                 _log(f"[{k}/{n}] {scn} / {ctrl}: simulated in {v.wall_s:.1f} s")

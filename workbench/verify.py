@@ -98,8 +98,11 @@ class Verification:
         return {"scenario": self.scenario.name, "controller": self.controller,
                 "wall_s": self.wall_s, "segments": [s.to_dict() for s in self.segments]}
 
-    def write(self, out_dir) -> tuple[Path, Path]:
-        """Write ``waveform.csv`` (per-period averages) and ``metrics.json`` atomically."""
+    def write(self, out_dir, every: int = 1) -> tuple[Path, Path]:
+        """Write ``waveform.csv`` (per-period averages, every ``every``-th period) and ``metrics.json``.
+
+        Both atomically; the metrics are computed on every period whatever ``every`` is.
+        """
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         p = self.result.period
@@ -109,7 +112,7 @@ class Verification:
         with atomic_path(wf) as tmp, open(tmp, "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(WAVEFORM_COLUMNS)
-            for row in zip(*cols):
+            for row in zip(*(c[::every] for c in cols)):
                 w.writerow([f"{v:.9g}" for v in row])
         metrics = atomic_write_json(out / "metrics.json", [s.to_dict() for s in self.segments])
         atomic_write_json(out / "run.json", {k: v for k, v in self.to_dict().items() if k != "segments"})
