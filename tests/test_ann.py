@@ -274,8 +274,7 @@ def test_closed_loop_smoke(plant, weights):
 def test_committed_weights_controller(plant):
     from workbench.ann import DEFAULT_WEIGHTS, repo_root, trained_ann
 
-    if not (repo_root() / DEFAULT_WEIGHTS).exists():
-        pytest.skip("no committed weights yet")
+    assert (repo_root() / DEFAULT_WEIGHTS).exists()
     c = trained_ann(plant)
     c.reset(_measurement(), 0.0)
     assert plant.converter.d_min <= c.step(_measurement()) <= plant.converter.d_max
@@ -290,8 +289,6 @@ def test_committed_weights_controller(plant):
 def test_registry_names():
     from workbench.registry import CONTROLLERS
 
-    if "ann" not in CONTROLLERS:
-        pytest.skip("registry entry not added yet")
     assert CONTROLLERS["ann"][0] == "workbench.ann:trained_ann"
     assert CONTROLLERS["ann-improved"][0] == "workbench.ann:improved_ann"
 
@@ -307,8 +304,7 @@ def test_ann_margins_match_static_gain_loop(plant, weights):
 
     c = AnnController(weights, d_min=plant.converter.d_min, d_max=plant.converter.d_max)
     eq = ann_equilibrium(plant, c, 1000.0, 250.0)
-    if not eq.exists:
-        pytest.skip("random network has no equilibrium at the nominal point")
+    assert eq.exists  # the seeded test network has one at the nominal point
     # the equilibrium: the network's duty at the steady state it produces is that duty
     assert FastAnn(weights)(250.0, eq.v_out_V, eq.v_pv_V) == pytest.approx(eq.duty, abs=1e-9)
     table, skipped = ann_margin_table(plant, c, [eq])
