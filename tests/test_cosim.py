@@ -7,7 +7,6 @@ device level runs with c_oss = 10 pF (the switched model has no switch capacitan
 import csv
 import json
 import math
-import shutil
 
 import numpy as np
 import pytest
@@ -26,18 +25,9 @@ from workbench.switched import periodic_steady_state, simulate
 from workbench.verify import WAVEFORM_COLUMNS, verify
 
 
-def _have_libngspice() -> bool:
-    try:
-        libngspice.shared()
-        return True
-    except ExternalToolMissing:
-        return False
-
-
 def needs_lib(test):
-    """Mark a test as an ngspice run and skip it when libngspice is missing."""
-    test = pytest.mark.ngspice(test)
-    return pytest.mark.skipif(not _have_libngspice(), reason="libngspice is not installed")(test)
+    """Mark a test as an ngspice run (CI installs libngspice0: a missing library fails loudly)."""
+    return pytest.mark.ngspice(test)
 
 
 @pytest.fixture(scope="module")
@@ -102,7 +92,7 @@ def test_truncate_scenario_keeps_the_segments_before_the_cut():
 
 # ---------------------------------------------------------------- the mechanism
 
-@pytest.mark.skipif(shutil.which("ngspice") is None, reason="ngspice is not installed")
+@pytest.mark.ngspice
 @needs_lib
 def test_external_gate_reproduces_the_pulse_gate(plant10p):
     """Constant duty through the external source and breakpoints = ngspice batch with the PULSE gate."""

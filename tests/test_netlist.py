@@ -7,7 +7,6 @@ point against the averaged steady state.
 """
 
 import re
-import shutil
 
 import numpy as np
 import pytest
@@ -23,9 +22,8 @@ from workbench.topology import STATE_NAMES
 
 
 def needs_ngspice(test):
-    """Mark a test as an ngspice run and skip it when the binary is missing."""
-    test = pytest.mark.ngspice(test)
-    return pytest.mark.skipif(shutil.which("ngspice") is None, reason="ngspice is not installed")(test)
+    """Mark a test as an ngspice run (CI installs ngspice: a missing binary fails loudly)."""
+    return pytest.mark.ngspice(test)
 
 
 NOMINAL = dict(duty=0.53, irradiance=1000.0)
