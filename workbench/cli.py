@@ -11,7 +11,6 @@ import argparse
 import json
 import sys
 
-import numpy as np
 
 from .errors import WorkbenchError
 from .io import to_jsonable

@@ -16,7 +16,7 @@ import numpy as np
 
 from .errors import ParameterError
 from .linear import Linearisation, linearise
-from .margins import MarginSpec, loop_margins
+from .margins import Margins, MarginSpec, loop_margins
 from .plant import Plant
 
 __all__ = ["EnvelopePoint", "envelope_grid", "MarginRow", "MarginTable", "margin_table"]

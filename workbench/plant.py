@@ -7,7 +7,7 @@ dataclasses here are frozen and validated on construction, all values in SI unit
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import ModelFileError, ParameterError

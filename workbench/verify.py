@@ -12,7 +12,6 @@ maximum power point, where the module turns into a current source and the output
 from __future__ import annotations
 
 import csv
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
