@@ -65,3 +65,25 @@ def test_committed_report_is_what_the_code_makes_of_the_committed_json():
     head = headline_table(out, SCENARIOS, CONTROLLERS)
     assert head in text
     assert head in (REPO / "README.md").read_text()
+
+
+@pytest.mark.slow
+def test_fast_pipeline_end_to_end(tmp_path):
+    """The whole pipeline at toy size (toy PID grid, smoke dataset, one 8x8 network, paper-a),
+    every output under tmp_path: design steps, scenarios for all four controllers, report.md."""
+    from pathlib import Path
+
+    from workbench.report import REPO, ReportConfig, run_report
+
+    cfg = ReportConfig(out=tmp_path / "rep", fast=True, scenarios=("paper-a",),
+                       pid_spec=Path(__file__).parent / "data" / "pid_spec_fast.toml")
+    path = run_report(cfg)
+    text = path.read_text()
+    for c in ("pid", "baseline-pid", "ann", "ann-improved"):
+        m = json.loads((cfg.out / "scenarios" / "paper-a" / c / "metrics.json").read_text())
+        assert len(m) == 1 and m[0]["v_ref_V"] == 250.0
+    assert "| paper: ANN | 109.6 | 1.53 | 3.83 | 390.0 |" in text
+    for f in ("pid_gains.json", "ann_weights.json", "ann_improved.json", "dataset/dataset.npz"):
+        assert (cfg.out / f).exists(), f
+    assert json.loads((cfg.out / "report_run.json").read_text())["elapsed_s"] > 0
+    assert not (REPO / "reports" / "rep").exists()

@@ -41,9 +41,15 @@ class ReportConfig:
     plant : str
         Plant name.
     controllers, scenarios : tuple of str
-        Controllers (registry names) and scenarios (names) to verify.
+        Controllers (registry names) and scenarios (names or paths) to verify.
     force : bool
         Ignore the cache.
+    fast : bool
+        The pipeline end to end at toy size, every output under ``out`` (which must then not be
+        the repository's ``reports/``): the PID on the grid of ``pid_spec``, the ``smoke``
+        dataset, one 8x8 network, no ANN study.  For tests of the pipeline itself.
+    pid_spec : Path, optional
+        PID specification file (default ``designs/pid_spec.toml``).
     """
 
     out: Path = REPO / "reports"
@@ -51,6 +57,8 @@ class ReportConfig:
     controllers: tuple = CONTROLLERS
     scenarios: tuple = SCENARIOS
     force: bool = False
+    fast: bool = False
+    pid_spec: Path | None = None
 
 
 @dataclass(frozen=True)
@@ -63,17 +71,41 @@ class _Script:
 
 
 def _scripts(cfg: ReportConfig) -> list[_Script]:
+    spec = str(cfg.pid_spec or REPO / "designs" / "pid_spec.toml")
+    if cfg.fast:
+        w = Path(cfg.out)
+        return [
+            _Script("linearisation", "designs/linearisation_study.py", ("--plant", cfg.plant, "--out", str(w / "linearisation"))),
+            _Script("pid", "designs/pid_design.py", ("--spec", spec, "--quick", "--out", str(w / "pid"),
+                                                     "--gains", str(w / "pid_gains.json")), (spec,)),
+            _Script("dataset", "designs/make_dataset.py", ("--plan", "smoke", "--out", str(w / "dataset"),
+                                                           "--report", str(w / "dataset_report"), "--workers", "1")),
+            _Script("ann", "designs/train_ann.py", ("--dataset", str(w / "dataset"), "--candidates", "8x8",
+                                                    "--out", str(w / "ann_weights.json"), "--reports", str(w / "ann"),
+                                                    "--checkpoints", str(w / "ann_checkpoints"))),
+            _Script("ann-improved", "designs/ann_improved.py", ("--weights", str(w / "ann_weights.json"),
+                                                                "--out", str(w / "ann_improved.json"),
+                                                                "--reports", str(w / "ann"), "--no-study")),
+        ]
     return [
         _Script("linearisation", "designs/linearisation_study.py", ("--plant", cfg.plant),
                 outputs=("reports/linearisation/points.json",)),
-        _Script("pid", "designs/pid_design.py", (), ("designs/pid_spec.toml",),
-                ("designs/pid_gains.json",)),
+        _Script("pid", "designs/pid_design.py", ("--spec", spec), (spec,), ("designs/pid_gains.json",)),
         _Script("dataset", "designs/make_dataset.py", (), ("designs/dataset_plan_default.toml",)),
         _Script("ann", "designs/train_ann.py", ()),
         _Script("ann-improved", "designs/ann_improved.py", ()),
         _Script("frequency-response", "designs/frequency_response.py", ("--plant", cfg.plant),
                 outputs=("reports/frequency_response/sweep.json",)),
     ]
+
+
+def _controller_options(cfg: ReportConfig) -> dict[str, dict]:
+    """Where each controller's gains or weights come from (the fast pipeline's own files)."""
+    if not cfg.fast:
+        return {}
+    w = Path(cfg.out)
+    return {"pid": {"path": w / "pid_gains.json"}, "baseline-pid": {"path": w / "pid_gains.json"},
+            "ann": {"weights": w / "ann_weights.json"}, "ann-improved": {"weights": w / "ann_improved.json"}}
 
 
 def _log(msg: str) -> None:
@@ -102,8 +134,11 @@ def _run_script(s: _Script, cache: StepCache, force: bool) -> dict:
     return rec
 
 
-def _controller_inputs(name: str) -> list[Path]:
+def _controller_inputs(name: str, options: dict) -> list[Path]:
     """Files a controller's behaviour depends on (its gains or weights)."""
+    given = [Path(p) for p in options.values() if isinstance(p, Path) and Path(p).exists()]
+    if given:
+        return given
     cands = {"pid": ["designs/pid_gains.json"], "baseline-pid": ["designs/pid_gains.json"],
              "ann": ["designs/ann_weights.json"], "ann-improved": ["designs/ann_weights.json",
                                                                     "designs/ann_improved.json"]}
@@ -115,21 +150,22 @@ def _run_scenarios(cfg: ReportConfig, cache: StepCache) -> dict:
     from .verify import verify
 
     plant = load_plant(cfg.plant)
+    opts = _controller_options(cfg)
     results = {}
     n = len(cfg.scenarios) * len(cfg.controllers)
     k = 0
     for scn in cfg.scenarios:
         for ctrl in cfg.controllers:
             k += 1
-            out = cfg.out / "scenarios" / scn / ctrl
-            key = step_key(f"verify/{scn}/{ctrl}", {"plant": cfg.plant,
-                                                     "files": files_fingerprint(_controller_inputs(ctrl))})
+            out = cfg.out / "scenarios" / Path(scn).stem / ctrl
+            key = step_key(f"verify/{scn}/{ctrl}", {"plant": cfg.plant, "scenario": str(scn),
+                                                     "files": files_fingerprint(_controller_inputs(ctrl, opts.get(ctrl, {})))})
             done = cache.get(f"verify/{scn}/{ctrl}", key)
             if done is not None and not cfg.force and (out / "metrics.json").exists():
                 _log(f"[{k}/{n}] {scn} / {ctrl}: unchanged, reused")
             else:
                 t0 = time.perf_counter()
-                v = verify(plant, scn, ctrl)
+                v = verify(plant, scn, ctrl, controller_options=opts.get(ctrl, {}))
                 v.write(out, every=WAVEFORM_EVERY)
                 done = {"elapsed_s": time.perf_counter() - t0, "sim_wall_s": v.wall_s}
                 cache.put(f"verify/{scn}/{ctrl}", key, done)
@@ -157,7 +193,9 @@ def run_report(cfg: ReportConfig = ReportConfig()) -> Path:
     from .report_md import write_report
 
     t0 = time.perf_counter()
-    cache = StepCache(REPO / ".cache" / "report")
+    if cfg.fast and Path(cfg.out).resolve() == (REPO / "reports").resolve():
+        raise WorkbenchError("the fast pipeline must not write into the repository's reports/: give another out")
+    cache = StepCache((Path(cfg.out) / ".cache") if cfg.fast else REPO / ".cache" / "report")
     _log(f"code/model fingerprint {fingerprint()[:12]}")
     steps = {}
     for s in _scripts(cfg):

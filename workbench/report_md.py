@@ -27,18 +27,23 @@ PAPER_TABLE = {"paper-a": "table_II", "paper-b": "table_III", "paper-c": "table_
 
 def load_metrics(out: Path, scenario: str, controller: str) -> list[dict]:
     """Segments of ``reports/scenarios/<scenario>/<controller>/metrics.json``."""
-    return json.loads((out / "scenarios" / scenario / controller / "metrics.json").read_text())
+    return json.loads((out / "scenarios" / Path(scenario).stem / controller / "metrics.json").read_text())
 
 
 def _waveform(out: Path, scenario: str, controller: str) -> dict[str, np.ndarray]:
-    with open(out / "scenarios" / scenario / controller / "waveform.csv") as fh:
+    with open(out / "scenarios" / Path(scenario).stem / controller / "waveform.csv") as fh:
         rows = list(csv.reader(fh))
     head, data = rows[0], np.array(rows[1:], dtype=float)
     return {h: data[:, i] for i, h in enumerate(head)}
 
 
 def paper_segments(scenario: str) -> list[dict]:
-    """The paper's per-segment figures for a scenario: ``[{"ann": {...}, "pid": {...}}, ...]``."""
+    """The paper's per-segment figures for a scenario: ``[{"ann": {...}, "pid": {...}}, ...]``.
+
+    Empty for a scenario the paper does not have.
+    """
+    if scenario not in PAPER_TABLE:
+        return []
     t = json.loads(PAPER.read_text())[PAPER_TABLE[scenario]]
     if scenario == "paper-a":
         return [{"ann": t["ann"], "pid": t["pid"]}]
@@ -110,7 +115,7 @@ def _plot_scenario(out: Path, scenario: str, controllers) -> Path:
     for a in (a1, a2, a3):
         a.grid(True, alpha=0.3)
     fig.tight_layout()
-    path = out / "figures" / f"{scenario}.png"
+    path = out / "figures" / f"{Path(scenario).stem}.png"
     atomic_savefig(fig, path, dpi=110)
     plt.close(fig)
     return path
@@ -252,7 +257,8 @@ def write_report(cfg) -> Path:
     parts += ["## Headline: settling time (2 % band) and overshoot per segment", "", headline, ""]
     for scn in cfg.scenarios:
         fig = _plot_scenario(out, scn, cfg.controllers)
-        parts += [f"## Scenario {scn} (paper {PAPER_TABLE[scn].replace('table_', 'Table ')})", "",
+        paper_ref = f" (paper {PAPER_TABLE[scn].replace('table_', 'Table ')})" if scn in PAPER_TABLE else " (not in the paper)"
+        parts += [f"## Scenario {Path(scn).stem}{paper_ref}", "",
                   scenario_table(out, scn, cfg.controllers), "", f"![{scn}]({fig.relative_to(out)})", ""]
     parts += ["## What the numbers say", "", discussion(out, cfg.scenarios, cfg.controllers), ""]
     parts += _section(out, "pid/summary.md", "PID design and margins over the envelope")

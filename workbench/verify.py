@@ -140,7 +140,7 @@ def judge_segments(plant: Plant, scenario: Scenario, result: SwitchedResult) -> 
 
 
 def verify(plant: Plant, scenario, controller, *, controller_name: str | None = None,
-           **sim_options) -> Verification:
+           controller_options: dict | None = None, **sim_options) -> Verification:
     """Run ``controller`` on ``scenario`` on the switched simulation and judge every segment.
 
     Parameters
@@ -152,12 +152,15 @@ def verify(plant: Plant, scenario, controller, *, controller_name: str | None = 
         A registered controller name (see :mod:`workbench.registry`) or a controller object.
     controller_name : str, optional
         Name recorded for a controller object.
+    controller_options : dict, optional
+        Passed to the registry's factory with a controller name (for example ``path=`` of a
+        gains file).
     **sim_options
         Passed to :func:`workbench.switched.simulate` (for example ``control_every``).
     """
     scn = load_scenario(scenario) if isinstance(scenario, str) else scenario
     if isinstance(controller, str):
-        name, ctrl = controller, make_controller(controller, plant)
+        name, ctrl = controller, make_controller(controller, plant, **(controller_options or {}))
     else:
         name, ctrl = controller_name or type(controller).__name__, controller
     prof = scn.profiles(plant)
