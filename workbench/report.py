@@ -1,6 +1,7 @@
 """The full study as one command: ``workbench report``.
 
-Runs the pipeline on the default plant, reusing every step whose inputs are unchanged
+Runs the pipeline on the default plant (the PID design and the dataset -> ANN chain side by side
+on the two cores), reusing every step whose inputs are unchanged
 (:mod:`workbench.cache`): the linearisation study, the PID design, the optimal-control dataset,
 the ANN training, the switched-model frequency-response check, the paper's four scenarios for
 every controller on the switched simulation, the figures, and ``reports/report.md`` with the
@@ -13,6 +14,7 @@ import os
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -198,8 +200,17 @@ def run_report(cfg: ReportConfig = ReportConfig()) -> Path:
     cache = StepCache((Path(cfg.out) / ".cache") if cfg.fast else REPO / ".cache" / "report")
     _log(f"code/model fingerprint {fingerprint()[:12]}")
     steps = {}
-    for s in _scripts(cfg):
-        steps[s.name] = _run_script(s, cache, cfg.force)
+    scripts = {s.name: s for s in _scripts(cfg)}
+    # two independent chains on the two cores: the PID design, and dataset -> ANN -> improved ANN
+    chains = [[n for n in ("linearisation", "pid", "frequency-response") if n in scripts],
+              [n for n in ("dataset", "ann", "ann-improved") if n in scripts]]
+
+    def run_chain(names):
+        return {n: _run_script(scripts[n], cache, cfg.force) for n in names}
+
+    with ThreadPoolExecutor(max_workers=len(chains)) as pool:
+        for done in pool.map(run_chain, chains):
+            steps.update(done)
     _run_scenarios(cfg, cache)
     _log("figures and report.md ...")
     path = write_report(cfg)
