@@ -30,15 +30,7 @@ def cmd_cosim(args) -> None:
     lines = [f"{v.scenario.name} with {v.controller} on ngspice ({res.devices} devices): {len(v.segments)} segments, "
              f"{res.t_end_s:g} s simulated in {res.wall_s:.1f} s ({res.speed:.4g} simulated s per s)",
              f"  wrote {wf}, {mj}, {out / 'cosim.json'} and {out / 'netlist.cir'}"]
-    for s in v.segments:
-        m = s.metrics
-        fmt = lambda x, f="{:.4f}": "-" if x is None else f.format(x)  # noqa: E731
-        verdict = "settled" if m.settled else f"not settled ({m.reason})"
-        lim = "" if m.feasible else f" [power-limited: reachable {s.v_reachable_V:.1f} V]"
-        lines.append(f"  t = {m.t_start_s:.3f}-{m.t_end_s:.3f} s, {m.v_ref_V:g} V, {m.irradiance_W_m2:g} W/m2{lim}: "
-                     f"rise {fmt(m.rise_time_s)} s, overshoot {m.overshoot_pct:.2f} % ({m.overshoot_V:.2f} V), "
-                     f"settling {fmt(m.settling_time_s)} s, sse {m.steady_state_error_V:.3f} V, {verdict}"
-                     + (", PV voltage collapsed" if s.pv_collapsed else ""))
+    lines += [s.summary_line(3) for s in v.segments]
     data = v.to_dict()
     data.update(info)
     emit(args, data, "\n".join(lines))

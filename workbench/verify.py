@@ -76,6 +76,17 @@ class SegmentVerdict:
     v_mp_V: float
     pv_collapsed: bool
 
+    def summary_line(self, time_digits: int = 2) -> str:
+        """One human-readable line: the segment, its metrics and its verdict."""
+        m = self.metrics
+        fmt = lambda x: "-" if x is None else f"{x:.4f}"  # noqa: E731
+        verdict = "settled" if m.settled else f"not settled ({m.reason})"
+        lim = "" if m.feasible else f" [power-limited: reachable {self.v_reachable_V:.1f} V]"
+        return (f"  t = {m.t_start_s:.{time_digits}f}-{m.t_end_s:.{time_digits}f} s, {m.v_ref_V:g} V, "
+                f"{m.irradiance_W_m2:g} W/m2{lim}: rise {fmt(m.rise_time_s)} s, overshoot {m.overshoot_pct:.2f} % "
+                f"({m.overshoot_V:.2f} V), settling {fmt(m.settling_time_s)} s, "
+                f"sse {m.steady_state_error_V:.3f} V, {verdict}" + (", PV voltage collapsed" if self.pv_collapsed else ""))
+
     def to_dict(self) -> dict:
         d = self.metrics.to_dict()
         d.update({"reason_infeasible": self.reason_infeasible, "v_reachable_V": self.v_reachable_V,
