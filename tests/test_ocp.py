@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from workbench.errors import ParameterError, SolverFailed
-from workbench.ocp import (STATE_SCALE, OCPConfig, integrate_duty, precharged_state, solve_ocp)
+from workbench.ocp import (STATE_SCALE, OCPConfig, integrate_duty, precharged_state, reference_model,
+                           solve_ocp)
 from workbench.operating import operating_point
 
 I_L1, I_L2, I_L3, V_CO = 1, 3, 4, 5
@@ -103,7 +104,7 @@ def test_bad_profiles(plant, kwargs, match):
 
 
 @pytest.mark.parametrize("field, value", [("substeps", 0), ("control_periods", 1.5), ("w_duty_rate", -1.0),
-                                          ("tol", 0.0)])
+                                          ("tol", 0.0), ("reference_tau_ms", -1.0), ("reference_tau_ms", 2000.0)])
 def test_bad_config(field, value):
     with pytest.raises(ParameterError, match=field):
         OCPConfig(**{field: value})
@@ -130,3 +131,30 @@ def test_down_step_at_half_irradiance_discharges_monotonically(plant):
     assert np.max(res.v_out) < 187.3 + 0.5
     assert np.min(res.v_pv[:75]) > 30.0
     assert abs(res.v_out[75] - 150.0) < 1.5  # 37.5 ms: the natural discharge takes about 26 ms
+
+
+def test_reference_model_is_the_exact_first_order_response():
+    dt, tau = 5e-4, 8e-3
+    vr = np.r_[np.full(10, 220.0), np.full(10, 180.0)]
+    v = reference_model(vr, 200.0, dt, tau)
+    k = np.arange(10)
+    np.testing.assert_allclose(v[:10], 220.0 - 20.0 * np.exp(-k * dt / tau), rtol=0, atol=1e-12)
+    v10 = 220.0 - 20.0 * np.exp(-10 * dt / tau)
+    np.testing.assert_allclose(v[10:], 180.0 + (v10 - 180.0) * np.exp(-k * dt / tau), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(reference_model(vr, 200.0, dt, 0.0), vr)
+
+
+def test_reference_model_tracking_follows_the_model(plant):
+    """With reference_tau_ms the optimum follows the first-order model from the initial output,
+    not the step: closer to the model, and slower, than the step-tracking optimum."""
+    op = operating_point(plant, 1000.0, 200.0)
+    cfg = OCPConfig(reference_tau_ms=8.0)
+    r = solve_ocp(plant, op.x, 220.0, 1000.0, n_intervals=90, d_prev=op.duty, config=cfg)
+    step = solve_ocp(plant, op.x, 220.0, 1000.0, n_intervals=90, d_prev=op.duty)
+    expect = reference_model(np.full(90, 220.0), float(r.v_out[0]), cfg.interval_s(plant), 8e-3)
+    np.testing.assert_allclose(r.v_track, expect, atol=0.01)  # v_out[0] is taken with d_0, the model starts with d_prev
+    np.testing.assert_array_equal(step.v_track, step.v_ref)
+    dev = np.max(np.abs(r.v_out[:90] - r.v_track))
+    assert dev < 2.0
+    assert dev < 0.5 * np.max(np.abs(step.v_out[:90] - r.v_track))
+    assert abs(r.v_out[-1] - 220.0) < 0.5 and r.residual_v_out_V < 0.01

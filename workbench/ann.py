@@ -45,23 +45,31 @@ from .errors import DatasetMismatch, ModelFileError, ParameterError
 from .io import atomic_write_text
 
 __all__ = [
-    "INPUT_SIGNALS", "PAPER_INPUTS", "WEIGHTS_FORMAT", "WEIGHTS_VERSION", "AnnArchitecture",
+    "INPUT_SIGNALS", "PAPER_INPUTS", "MEMORY_INPUTS", "MEMORY_SIGNALS", "WEIGHTS_FORMAT", "WEIGHTS_VERSION", "AnnArchitecture",
     "AnnWeights", "random_weights", "forward", "FastAnn", "casadi_function", "save_weights",
     "load_weights", "trained_ann", "improved_ann", "DEFAULT_WEIGHTS",
-    "IMPROVED_WEIGHTS", "repo_root",
+    "IMPROVED_WEIGHTS", "MEMORY_WEIGHTS", "memory_ann", "repo_root",
 ]
 
 WEIGHTS_FORMAT = "workbench-ann"
 WEIGHTS_VERSION = 1
 
-# measured signals a network input may use, in the order of the fast form's input vector:
-# name -> Measurement attribute
+# signals a network input may use, in the order of the fast form's input vector:
+# name -> Measurement attribute (None: the controller's memory of its previous update)
 _BASE = {"v_ref": "v_ref_V", "v_out": "v_out_V", "v_pv": "v_pv_V", "i_L1": "i_L1_A",
-         "i_L2": "i_L2_A", "v_C1": "v_C1_V", "i_pv": "i_pv_A"}
-# network inputs as linear combinations of the measured signals
+         "i_L2": "i_L2_A", "v_C1": "v_C1_V", "i_pv": "i_pv_A",
+         "d_prev": None, "v_out_prev": None, "v_pv_prev": None}
+#: Memory signals: the duty of the previous control update and the voltages measured then.
+MEMORY_SIGNALS = ("d_prev", "v_out_prev", "v_pv_prev")
+# network inputs as linear combinations of the signals
 INPUT_SIGNALS: dict[str, dict[str, float]] = {name: {name: 1.0} for name in _BASE}
 INPUT_SIGNALS["e"] = {"v_ref": 1.0, "v_out": -1.0}
+INPUT_SIGNALS["dv_out"] = {"v_out": 1.0, "v_out_prev": -1.0}
+INPUT_SIGNALS["dv_pv"] = {"v_pv": 1.0, "v_pv_prev": -1.0}
 PAPER_INPUTS = ("v_ref", "v_out", "v_pv", "e")
+#: The improved network's inputs: the paper's four and one control interval of memory (the duty
+#: applied in the previous interval, the change of v_out and of v_pv over it).
+MEMORY_INPUTS = PAPER_INPUTS + ("d_prev", "dv_out", "dv_pv")
 
 
 def repo_root() -> Path:
@@ -71,6 +79,7 @@ def repo_root() -> Path:
 
 DEFAULT_WEIGHTS = "designs/ann_weights.json"
 IMPROVED_WEIGHTS = "designs/ann_improved.json"
+MEMORY_WEIGHTS = "designs/ann_memory.json"
 
 
 @dataclass(frozen=True)
@@ -323,9 +332,18 @@ class FastAnn:
             x = buf
         return self._lo + self._half_span * (1.0 + _mtanh(_dot(self._w_out, x)))
 
-    def from_measurement(self, m) -> float:
-        """Duty [-] for a :class:`~workbench.control_interface.Measurement`."""
-        return self(*[getattr(m, _BASE[s]) for s in self.signals])
+    @property
+    def memory(self) -> tuple:
+        """The memory signals among :attr:`signals` (empty for the paper's network)."""
+        return tuple(s for s in self.signals if s in MEMORY_SIGNALS)
+
+    def from_measurement(self, m, **memory: float) -> float:
+        """Duty [-] for a :class:`~workbench.control_interface.Measurement` (and the memory
+        signals of :attr:`memory` as keyword arguments)."""
+        missing = [s for s in self.memory if s not in memory]
+        if missing:
+            raise ParameterError(f"this network needs the memory signals {', '.join(missing)}")
+        return self(*[memory[s] if _BASE[s] is None else getattr(m, _BASE[s]) for s in self.signals])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -342,8 +360,9 @@ def casadi_function(weights: AnnWeights, *, name: str = "ann", signals: bool = F
         Function name (also the C symbol of generated code).
     signals : bool
         If False (default) the input is the network's input vector ``x`` (order of
-        ``architecture.inputs``); if True it is the measured-signal vector of :class:`FastAnn`
-        (``v_ref, v_out, v_pv`` for the paper's network), with ``e`` formed inside.
+        ``architecture.inputs``); if True it is the signal vector of :class:`FastAnn`
+        (``v_ref, v_out, v_pv`` for the paper's network, then any memory signals), with ``e``
+        (and ``dv_out, dv_pv``) formed inside.
 
     Returns
     -------
@@ -499,3 +518,9 @@ def improved_ann(plant, *, weights: str | os.PathLike | None = None, **options):
         raise DatasetMismatch(f"{path} has no controller settings (meta.controller): not an improved-ANN file")
     settings.update(options)
     return AnnController(w, d_min=plant.converter.d_min, d_max=plant.converter.d_max, **settings)
+
+
+def memory_ann(plant, *, weights: str | os.PathLike | None = None, **options):
+    """The network with one control interval of memory (``designs/ann_memory.json``, tried and not
+    adopted: see ``reports/ann/improved.md``) with its stored controller settings."""
+    return improved_ann(plant, weights=MEMORY_WEIGHTS if weights is None else weights, **options)

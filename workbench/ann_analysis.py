@@ -19,6 +19,13 @@ v_out + f_vpv delta v_pv``, i.e. the controller channels of :mod:`workbench.marg
 integrator ``ki dt z/(z-1)`` of the improved variant), and the loop is closed with the averaged
 plant linearised at the same equilibrium, broken at the duty input with the exact sampling, ZOH and
 one-period delay (:func:`ann_margin_table`, the same table as the PID's).
+
+A network with memory inputs (the duty of the previous update ``d_prev`` and the voltages then)
+is a dynamic controller: at its equilibrium the memory holds the equilibrium itself
+(``d_prev = d``, ``dv_out = dv_pv = 0``), and its linearisation
+``delta d_k = J_vo delta v_k + J_vo' delta v_{k-1} + J_pv delta p_k + J_pv' delta p_{k-1} + J_d delta d_{k-1}``
+gives ``C_e(z) = -(J_vo z + J_vo') / (z - J_d)``, ``C_pv(z) = (J_pv z + J_pv') / (z - J_d)`` at the
+controller's update interval (``update_every`` switching periods, the plant sampled accordingly).
 """
 
 from __future__ import annotations
@@ -31,7 +38,7 @@ import control
 import numpy as np
 from scipy import optimize
 
-from .ann import AnnWeights, casadi_function
+from .ann import MEMORY_SIGNALS, AnnWeights, FastAnn, casadi_function
 from .ann_controller import AnnController
 from .errors import InfeasibleOperatingPoint, ParameterError
 from .linear import linearise
@@ -39,7 +46,7 @@ from .margin_table import EnvelopePoint, MarginTable, margin_table
 from .operating import max_output, operating_point, steady_state_at_duty
 from .plant import Plant
 
-__all__ = ["AnnEquilibrium", "ann_equilibrium", "ann_sensitivities", "ann_loop_channels",
+__all__ = ["AnnEquilibrium", "ann_equilibrium", "ann_sensitivities", "ann_loop_channels", "steady_signals",
            "ann_envelope", "ann_margin_table", "guard_margin_table"]
 
 
@@ -83,6 +90,14 @@ class AnnEquilibrium:
         return dict(self.__dict__)
 
 
+def steady_signals(net: FastAnn, v_ref: float, v_out: float, v_pv: float, duty: float) -> list[float]:
+    """The network's signal vector (order :attr:`FastAnn.signals`) at a steady state: the measured
+    voltages and, for a network with memory, ``d_prev = duty`` and the previous voltages equal to
+    the present ones."""
+    vals = {"v_ref": v_ref, "v_out": v_out, "v_pv": v_pv, "d_prev": duty, "v_out_prev": v_out, "v_pv_prev": v_pv}
+    return [vals[s] for s in net.signals]
+
+
 def ann_equilibrium(plant: Plant, controller, irradiance: float, v_ref: float, *,
                     R_load: float | None = None, temperature_C: float | None = None,
                     n_scan: int = 40) -> AnnEquilibrium:
@@ -106,8 +121,6 @@ def ann_equilibrium(plant: Plant, controller, irradiance: float, v_ref: float, *
     n_scan : int
         Duty values scanned for sign changes of ``g`` before Brent's method refines one.
     """
-    from .ann import FastAnn
-
     if not (irradiance > 0 and v_ref > 0):
         raise ParameterError(f"need irradiance > 0 W/m2 and v_ref > 0 V, got {irradiance}, {v_ref}")
     T = plant.load.temperature_C if temperature_C is None else float(temperature_C)
@@ -122,7 +135,7 @@ def ann_equilibrium(plant: Plant, controller, irradiance: float, v_ref: float, *
     if isinstance(controller, AnnController) and controller.ki > 0:
         op = operating_point(plant, irradiance, v_ref, T, R)
         if op.feasible:
-            z = op.duty - net(v_ref, op.v_out_V, op.v_pv_V)
+            z = op.duty - net(*steady_signals(net, v_ref, op.v_out_V, op.v_pv_V, op.duty))
             if abs(z) <= controller.z_max:
                 return AnnEquilibrium(exists=True, duty=op.duty, v_out_V=op.v_out_V, v_pv_V=op.v_pv_V,
                                       error_V=v_ref - op.v_out_V, note=f"integrator at {z:+.4f}", **base)
@@ -136,7 +149,8 @@ def ann_equilibrium(plant: Plant, controller, irradiance: float, v_ref: float, *
 
     def g(d):
         v_out, v_pv = state(d)
-        return min(max(net(v_ref, v_out, v_pv) + z, plant.converter.d_min), plant.converter.d_max) - d
+        return min(max(net(*steady_signals(net, v_ref, v_out, v_pv, d)) + z, plant.converter.d_min),
+                   plant.converter.d_max) - d
 
     ds = np.linspace(d_lo, d_hi * (1 - 1e-9), n_scan)
     gs = np.array([g(d) for d in ds])
@@ -173,26 +187,57 @@ def _guard_equilibrium(plant, guard, irradiance, v_ref, T, R, base) -> AnnEquili
 
 
 def ann_sensitivities(weights: AnnWeights) -> ca.Function:
-    """CasADi Function ``J(v_ref, v_out, v_pv) -> (d/dv_ref, d/dv_out, d/dv_pv)`` of the duty [1/V]."""
+    """CasADi Function ``J(signals) -> dd/dsignals``: the duty's gradient with respect to the signal
+    vector of :class:`~workbench.ann.FastAnn` (``v_ref, v_out, v_pv`` [1/V], then any memory
+    signals ``d_prev`` [-], ``v_out_prev, v_pv_prev`` [1/V])."""
     f = casadi_function(weights, signals=True)
     y = ca.SX.sym("y", f.size1_in(0))
     return ca.Function("ann_jac", [y], [ca.jacobian(f(y), y)], ["signals"], ["jacobian"])
 
 
 def ann_loop_channels(jac: ca.Function, v_ref: float, v_out: float, v_pv: float, dt: float, *,
-                      ki: float = 0.0):
+                      ki: float = 0.0, signals=("v_ref", "v_out", "v_pv"), duty: float = math.nan):
     """The linearised network as the two channels of :mod:`workbench.margins`.
+
+    Parameters
+    ----------
+    jac : casadi.Function
+        From :func:`ann_sensitivities`.
+    v_ref, v_out, v_pv : float
+        Equilibrium [V].
+    dt : float
+        Control update interval [s].
+    ki : float
+        Residual-integrator gain [1/(V s)].
+    signals : tuple of str
+        The network's signal names (:attr:`FastAnn.signals`).
+    duty : float
+        Equilibrium duty [-] (the memory ``d_prev``; needed by networks with memory).
 
     Returns
     -------
     c_e, c_pv : control.TransferFunction
-        Discrete (``dt`` [s]): ``C_e = -df/dv_out (+ ki dt z/(z-1))`` [1/V] and ``C_pv = df/dv_pv`` [1/V].
+        Discrete (``dt`` [s]).  Static network: ``C_e = -J_vo (+ ki dt z/(z-1))``, ``C_pv = J_pv``
+        [1/V]; with memory: ``C_e = (-(J_vo z + J_vo') + ki dt z^2/(z-1)) / (z - J_d)``,
+        ``C_pv = (J_pv z + J_pv') / (z - J_d)``.
     """
-    J = np.array(jac([v_ref, v_out, v_pv])).ravel()
-    c_e = control.tf([-J[1]], [1.0], dt)
-    if ki > 0:
-        c_e = c_e + control.tf([ki * dt, 0.0], [1.0, -1.0], dt)
-    return c_e, control.tf([J[2]], [1.0], dt)
+    vals = {"v_ref": v_ref, "v_out": v_out, "v_pv": v_pv, "d_prev": duty, "v_out_prev": v_out, "v_pv_prev": v_pv}
+    x = [vals[s] for s in signals]
+    if not all(math.isfinite(v) for v in x):
+        raise ParameterError(f"ann_loop_channels: non-finite signal values {dict(zip(signals, x))} (duty needed?)")
+    J = dict(zip(signals, np.array(jac(x)).ravel()))
+    integ = control.tf([ki * dt, 0.0], [1.0, -1.0], dt) if ki > 0 else None
+    if not any(s in MEMORY_SIGNALS for s in signals):
+        c_e = control.tf([-J["v_out"]], [1.0], dt)
+        return (c_e if integ is None else c_e + integ), control.tf([J["v_pv"]], [1.0], dt)
+    jd, jvo_p, jpv_p = (float(J.get(s, 0.0)) for s in MEMORY_SIGNALS)
+    memory = control.tf([1.0, 0.0], [1.0, -jd], dt)    # 1 / (1 - J_d z^-1)
+    c_e = control.tf([-J["v_out"], -jvo_p], [1.0, 0.0], dt)
+    if integ is not None:
+        c_e = c_e + integ
+    c_e = c_e * memory
+    c_pv = control.tf([J["v_pv"], jpv_p], [1.0, -jd], dt)
+    return c_e, c_pv
 
 
 def ann_envelope(plant: Plant, controller, irradiances=None, v_refs=None, load_factors=None,
@@ -235,8 +280,10 @@ def ann_margin_table(plant: Plant, controller: AnnController, equilibria) -> tup
         :func:`guard_margin_table`).
     """
     jac = ann_sensitivities(controller.weights)
+    signals = controller.net.signals
     f_sw = plant.converter.f_sw
-    dt = 1.0 / f_sw
+    every = int(getattr(controller, "update_every", 1))
+    dt = every / f_sw
     points, chans, skipped = [], {}, []
     for eq in equilibria:
         if not eq.exists or eq.note.startswith("held by the PV guard"):
@@ -249,10 +296,11 @@ def ann_margin_table(plant: Plant, controller: AnnController, equilibria) -> tup
             continue
         pt = EnvelopePoint(eq.irradiance_W_m2, eq.v_ref_V, eq.R_load_ohm / plant.load.R_load, eq.R_load_ohm, lin)
         points.append(pt)
-        chans[id(pt)] = ann_loop_channels(jac, eq.v_ref_V, eq.v_out_V, eq.v_pv_V, dt, ki=controller.ki)
+        chans[id(pt)] = ann_loop_channels(jac, eq.v_ref_V, eq.v_out_V, eq.v_pv_V, dt, ki=controller.ki,
+                                          signals=signals, duty=eq.duty)
     if not points:
         raise ParameterError("the ANN has no closed-loop equilibrium at any point of the grid")
-    table = margin_table(points, lambda pt: chans[id(pt)], f_sw_hz=f_sw)
+    table = margin_table(points, lambda pt: chans[id(pt)], f_sw_hz=f_sw, periods_per_sample=every)
     return table, skipped
 
 

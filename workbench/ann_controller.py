@@ -16,13 +16,21 @@ classical parts around the same kind of network, each switchable and documented 
   its training set.
 
 Without both (``ki = 0``, ``guard = None``) the controller is the network alone.
+
+A network with memory inputs (:data:`workbench.ann.MEMORY_INPUTS`: the duty of the previous
+control update and the change of ``v_out`` and ``v_pv`` since then) is trained on the dataset's
+control interval, so it must run at that interval: ``update_every`` switching periods per update,
+the duty held in between (the dataset's 0.5 ms is 15 periods at 30 kHz).  The memory holds the
+duty this controller returned at the previous update and the voltages measured then; after
+:meth:`AnnController.reset` (and while the start-up interlock holds ``d_min``) it is the present
+measurement and the present duty, the "resting" memory the dataset's first samples have.
 """
 
 from __future__ import annotations
 
 import math
 
-from .ann import AnnWeights, FastAnn
+from .ann import MEMORY_SIGNALS, AnnWeights, FastAnn
 from .errors import ParameterError
 from .validation import check_range
 
@@ -54,12 +62,19 @@ class AnnController:
     """
 
     def __init__(self, weights: AnnWeights, *, d_min: float, d_max: float, ki: float = 0.0,
-                 z_max: float = 0.05, e_band: float = 10.0, guard=None, precharge_v: float | None = None):
+                 z_max: float = 0.05, e_band: float = 10.0, guard=None, precharge_v: float | None = None,
+                 update_every: int = 1):
         self.weights = weights
         self.net = FastAnn(weights)
-        if self.net.signals != ("v_ref", "v_out", "v_pv"):
-            raise ParameterError(f"AnnController needs a network on v_ref, v_out, v_pv (and e); "
-                                 f"this one uses {', '.join(self.net.signals)}")
+        measured = tuple(s for s in self.net.signals if s not in MEMORY_SIGNALS)
+        if measured != ("v_ref", "v_out", "v_pv"):
+            raise ParameterError(f"AnnController needs a network on v_ref, v_out, v_pv (and e, and optionally "
+                                 f"the memory signals {', '.join(MEMORY_SIGNALS)}); this one uses "
+                                 f"{', '.join(self.net.signals)}")
+        self._mem_names = self.net.memory
+        if isinstance(update_every, bool) or not isinstance(update_every, int):
+            raise ParameterError(f"update_every must be an integer, got {update_every!r}")
+        self.update_every = int(check_range("update_every", update_every, 1, 1000))
         self.d_min = check_range("d_min", d_min, 0.0, 1.0, high_inclusive=False)
         self.d_max = check_range("d_max", d_max, self.d_min, 1.0, high_inclusive=False)
         self.ki = check_range("ki", ki, 0.0, None, "1/(V s)")
@@ -80,6 +95,8 @@ class AnnController:
         self._ig = 0.0
         self._ug = self.d_max
         self._u = self.d_min
+        self._calls = 0
+        self._mem = {"d_prev": self.d_min, "v_out_prev": 0.0, "v_pv_prev": 0.0}
 
     @property
     def initial_duty(self) -> float:
@@ -94,7 +111,8 @@ class AnnController:
     def settings(self) -> dict:
         """JSON-ready controller settings (what ``meta["controller"]`` of a weights file holds)."""
         return {"ki": self.ki, "z_max": self.z_max, "e_band": self.e_band,
-                "guard": None if self.guard is None else self.guard.to_dict(), "precharge_v": self.precharge_v}
+                "guard": None if self.guard is None else self.guard.to_dict(), "precharge_v": self.precharge_v,
+                "update_every": self.update_every}
 
     def reset(self, measurement, duty0: float) -> None:
         """Start a run: integrator at 0, the guard's integrator set so that its cap equals ``duty0``."""
@@ -102,15 +120,30 @@ class AnnController:
         self._t = measurement.t_s
         self._u = min(max(float(duty0), self.d_min), self.d_max)
         self._armed = self.precharge_v is None
+        self._calls = 0
+        self._remember(measurement, self._u)
         if self.guard is not None:
             self._ig = self._u - self.guard.kp * (measurement.v_pv_V - self.guard.v_pv_min_V)
             self._ug = self._u
 
+    def _remember(self, m, duty: float) -> None:
+        self._mem["d_prev"], self._mem["v_out_prev"], self._mem["v_pv_prev"] = duty, m.v_out_V, m.v_pv_V
+
     def step(self, measurement) -> float:
-        """Duty for the next period [-]; raises :class:`ParameterError` on non-finite inputs."""
+        """Duty for the next period [-]; raises :class:`ParameterError` on non-finite inputs.
+
+        Every ``update_every``-th call (the first after :meth:`reset` included) computes a new
+        duty; the calls in between return the held one.
+        """
+        k, self._calls = self._calls, self._calls + 1
+        if k % self.update_every:
+            return self._u
         v_ref, v_out, v_pv = measurement.v_ref_V, measurement.v_out_V, measurement.v_pv_V
         try:
-            u = self.net(v_ref, v_out, v_pv)
+            if self._mem_names:
+                u = self.net.from_measurement(measurement, **self._mem)
+            else:
+                u = self.net(v_ref, v_out, v_pv)
         except ParameterError as err:
             raise ParameterError(f"ANN controller at t = {measurement.t_s:g} s: {err}") from None
         dt = 0.0 if self._t is None else measurement.t_s - self._t
@@ -120,6 +153,7 @@ class AnnController:
                 self._armed = True
             else:
                 self._u = self.d_min
+                self._remember(measurement, self._u)
                 return self._u
         cap = self.d_max
         if self.guard is not None:
@@ -137,8 +171,9 @@ class AnnController:
                     self._z = z
             u += self._z
         self._u = min(max(min(u, cap), self.d_min), self.d_max)
+        self._remember(measurement, self._u)
         return self._u
 
     def __repr__(self) -> str:
         return (f"AnnController({self.weights.architecture.label}, ki={self.ki:g}, "
-                f"guard={'on' if self.guard else 'off'})")
+                f"guard={'on' if self.guard else 'off'}, update_every={self.update_every})")

@@ -33,12 +33,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .ann import PAPER_INPUTS, AnnArchitecture, AnnWeights, forward
+from .ann import MEMORY_INPUTS, PAPER_INPUTS, AnnArchitecture, AnnWeights, forward
 from .errors import DatasetMismatch, ParameterError
 from .io import atomic_path
 
 __all__ = ["TrainingData", "TrainConfig", "TrainResult", "Selection", "load_training_data", "train",
-           "select_architecture", "torch_module", "mse", "steady_state_anchors"]
+           "select_architecture", "torch_module", "mse", "steady_state_anchors", "memory_columns"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -47,8 +47,10 @@ class TrainingData:
 
     Attributes
     ----------
-    X_train, X_val, X_test : ndarray (n, 4)
-        Inputs ``v_ref, v_out, v_pv, e`` [V] (order :data:`~workbench.ann.PAPER_INPUTS`).
+    X_train, X_val, X_test : ndarray (n, len(inputs))
+        Inputs in the order of ``inputs`` [V or -]: the paper's ``v_ref, v_out, v_pv, e``
+        (:data:`~workbench.ann.PAPER_INPUTS`), from a dataset also ``d_prev, dv_out, dv_pv``
+        (:data:`~workbench.ann.MEMORY_INPUTS`).
     y_train, y_val, y_test : ndarray (n,)
         Target duty [-].
     sha256 : str
@@ -151,15 +153,34 @@ def _keep_mask(data, trim_s: float) -> np.ndarray:
     return keep
 
 
+def memory_columns(arrays: dict) -> np.ndarray:
+    """The memory inputs ``d_prev, dv_out, dv_pv`` of every dataset sample (n, 3) [-, V, V].
+
+    ``d_prev`` is the duty of the previous control interval (the dataset's ``duty_prev``),
+    ``dv_out, dv_pv`` the change of ``v_out, v_pv`` since the previous sample of the same
+    trajectory; 0 at a trajectory's first sample, where the plant rests in its initial steady state.
+    """
+    traj = np.asarray(arrays["traj"])
+    first = np.r_[True, traj[1:] != traj[:-1]]
+    cols = [np.asarray(arrays["duty_prev"], dtype=np.float64)]
+    for name in ("v_out", "v_pv"):
+        v = np.asarray(arrays[name], dtype=np.float64)
+        dv = np.r_[0.0, np.diff(v)]
+        dv[first] = 0.0
+        cols.append(dv)
+    return np.column_stack(cols)
+
+
 def _from_dataset(data, source: str, trim_s: float = TRIM_UNSETTLED_S) -> TrainingData:
     X, y, split = data.ann_inputs(), data.target_duty(), data.split()
+    X = np.column_stack([X, memory_columns(data.arrays)])
     keep = _keep_mask(data, trim_s)
     parts = {p: np.flatnonzero((split == p) & keep) for p in ("train", "val", "test")}
     # the dataset's own checksum when nothing was dropped, else one that names the trimming too
     sha = data.sha256 if keep.all() else hashlib.sha256(
         data.sha256.encode() + f"|trim_unsettled_s={trim_s!r}".encode()).hexdigest()
     return TrainingData(X[parts["train"]], y[parts["train"]], X[parts["val"]], y[parts["val"]],
-                        X[parts["test"]], y[parts["test"]], sha256=sha, source=source)
+                        X[parts["test"]], y[parts["test"]], sha256=sha, source=source, inputs=MEMORY_INPUTS)
 
 
 def steady_state_anchors(plant, irradiances=None, v_refs=None, load_factors=(0.5, 0.7, 1.0, 1.4, 2.0)):

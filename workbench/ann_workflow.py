@@ -149,7 +149,8 @@ def plot_split_mse(selection, path) -> Path:
     return Path(path)
 
 
-def write_training_report(selection, data, out_dir, *, weights_path=None, elapsed_s=None) -> dict:
+def write_training_report(selection, data, out_dir, *, weights_path=None, elapsed_s=None,
+                          title: str = "the paper's network") -> dict:
     """``training.json``, ``training.md``, ``mse_per_epoch.png`` (Fig. 4) and ``mse_per_set.png``
     (Fig. 5) in ``out_dir``; every number in the Markdown is read from the JSON data."""
     out = Path(out_dir)
@@ -162,12 +163,18 @@ def write_training_report(selection, data, out_dir, *, weights_path=None, elapse
               "n_parameters": selection.weights.architecture.n_parameters,
               "curves": {lab: {"train_mse": list(r.train_mse), "val_mse": list(r.val_mse)}
                          for lab, r in selection.runs.items()},
-              "train_config": selection.weights.meta.get("train_config")})
+              "train_config": selection.weights.meta.get("train_config"), "title": title,
+              "inputs": list(selection.weights.architecture.inputs)})
     atomic_write_json(out / "training.json", d)
     plot_training_curves(selection, out / "mse_per_epoch.png")
     plot_split_mse(selection, out / "mse_per_set.png")
     atomic_write_text(out / "training.md", _training_md(d))
     return d
+
+
+_INPUT_WORDS = {"v_ref": "v_ref [V]", "v_out": "v_out [V]", "v_pv": "v_pv [V]", "e": "e = v_ref - v_out [V]",
+                "d_prev": "d_prev (duty of the previous control interval) [-]",
+                "dv_out": "dv_out (change of v_out over it) [V]", "dv_pv": "dv_pv (change of v_pv over it) [V]"}
 
 
 def _training_md(d: dict) -> str:
@@ -177,11 +184,14 @@ def _training_md(d: dict) -> str:
     s = d["sizes"]
     cfg = d.get("train_config") or {}
     el = "" if d.get("elapsed_s") is None else f" Total training time {d['elapsed_s']:.0f} s."
-    return f"""# ANN training (the paper's network)
+    names = d.get("inputs") or ["v_ref", "v_out", "v_pv", "e"]
+    inputs = ("v_ref, v_out, v_pv, e = v_ref - v_out [V]" if names == ["v_ref", "v_out", "v_pv", "e"] else
+              ", ".join(_INPUT_WORDS.get(n, n) for n in names))
+    return f"""# ANN training ({d.get('title', "the paper's network")})
 
 Dataset `{d['dataset']}` (SHA-256 `{d['dataset_sha256'][:16]}...`): {s['train']} training,
 {s['val']} validation and {s['test']} test samples, split by trajectory.
-Inputs v_ref, v_out, v_pv, e = v_ref - v_out [V]; target the optimal duty; loss MSE (paper eq. 6).
+Inputs {inputs}; target the optimal duty; loss MSE (paper eq. 6).
 Adam, batch {cfg.get('batch_size')}, learning rate {cfg.get('lr')} x {cfg.get('lr_decay')}^epoch,
 early stopping after {cfg.get('patience')} epochs without validation improvement, seed {cfg.get('seed')}.{el}
 

@@ -1,4 +1,4 @@
-"""CLI sub-command of the ANN controller: ``train-ann``.
+"""CLI sub-command of the ANN controller: ``train-ann`` (alias ``train``).
 
 ``workbench train-ann [--dataset DIR] --out FILE [--hidden 8x8 16x16 ...]`` trains the paper's
 network on a dataset of :mod:`workbench.dataset` (default: the ``default`` plan's folder,
@@ -50,7 +50,7 @@ def cmd_train_ann(args) -> None:
 
 def register(subparsers, common) -> None:
     """Add ``train-ann`` to the ``workbench`` parser."""
-    sp = subparsers.add_parser("train-ann", help="train the ANN duty controller on a dataset")
+    sp = subparsers.add_parser("train-ann", aliases=["train"], help="train the ANN duty controller on a dataset")
     common(sp)
     sp.add_argument("--dataset", default=None, help="dataset folder (default: the default plan's, regenerated if missing)")
     sp.add_argument("--plan", default="default", help="plan used when the dataset must be generated")

@@ -4,7 +4,7 @@ Given an initial state ``x0`` and piecewise-constant profiles of reference ``v_r
 ``G`` and load ``R`` over ``N`` control intervals of ``dt = control_periods / f_sw`` (duty held per
 interval), :func:`solve_ocp` finds the duty sequence ``d_0 .. d_{N-1}`` that solves::
 
-    min   1/(N+1) sum_k [((v_out,k - v_ref,k) / V_s)^2                      tracking
+    min   1/(N+1) sum_k [((v_out,k - v_m,k) / V_s)^2                        tracking
                          + w_state |S^-1 (x_k - x_ss)|^2]                     regularisation
         + w_rate/N sum_k ((d_k - d_{k-1}) / dd_s)^2                          duty rate
         + w_term |S^-1 (x_N - x_ss)|^2                                        end near steady state
@@ -16,6 +16,15 @@ interval), :func:`solve_ocp` finds the duty sequence ``d_0 .. d_{N-1}`` that sol
 with ``v_ref,N = v_ref,N-1``, ``S`` = :data:`STATE_SCALE` and ``x_ss`` the steady state of the final
 conditions (the best reachable one when the final reference is power-limited: there the optimum
 is the highest reachable output voltage).
+The tracked trajectory ``v_m`` is the reference itself (``reference_tau_ms = 0``) or the output of a
+first-order reference model ``tau dv_m/dt = v_ref - v_m`` started at the initial output voltage
+(exact discretisation per interval).  Why a reference model: a network that sees only
+``(v_ref, v_out, v_pv, e)`` can learn an optimal duty only if that duty is a function of what it
+sees.  Tracking a step reference, the optimum drives the inductor currents hard for the first few
+milliseconds after every change, and those duties depend on states and on the time since the
+change that the network cannot see.  Following a first-order model, the optimal output moves with
+``dv_out/dt ~ e / tau``: the currents, and the duty, become (nearly) functions of
+``v_out, v_pv`` and ``e`` (see ``reports/ann``).
 ``f`` is :attr:`workbench.averaged.AveragedModel.f`, the one named CasADi function of the averaged
 dynamics (PV current inside, explicit Lambert-W form).  Why the diode bounds matter: the averaged
 CCM model conducts both ways, and without them a 250 -> 200 V down-step "takes" 4 ms by pumping
@@ -76,7 +85,7 @@ from .topology import N_STATES, STATE_NAMES
 from .validation import check_array_finite, check_range
 
 __all__ = ["OCPConfig", "OCPResult", "solve_ocp", "integrate_duty", "interval_function", "precharged_state",
-           "STATE_SCALE", "OCP_FORMULATION_VERSION"]
+           "STATE_SCALE", "OCP_FORMULATION_VERSION", "reference_model"]
 
 #: Bumped whenever the transcription or the objective changes (part of the dataset cache key).
 OCP_FORMULATION_VERSION = 5
@@ -118,6 +127,9 @@ class OCPConfig:
         Inductor current limits [A] (L1 a 10 A part, L2/L3 3 A parts, with saturation margin).
     v_pv_min_V : float
         Lowest admissible PV terminal voltage [V].
+    reference_tau_ms : float
+        Time constant of the first-order reference model the output tracks [ms], 0-1000; 0 tracks
+        the reference itself.
     tol : float
         IPOPT tolerance [-].
     max_iter : int
@@ -136,6 +148,7 @@ class OCPConfig:
     i_L1_max_A: float = 15.0
     i_L23_max_A: float = 5.0
     v_pv_min_V: float = 0.0
+    reference_tau_ms: float = 0.0
     tol: float = 1e-8
     max_iter: int = 400
     residual_tol_V: float = 0.1
@@ -152,6 +165,8 @@ class OCPConfig:
                                                        low_inclusive=False))
         for name in ("w_duty_rate", "w_state", "w_terminal", "v_pv_min_V"):
             object.__setattr__(self, name, check_range(name, getattr(self, name), 0.0, None))
+        object.__setattr__(self, "reference_tau_ms",
+                           check_range("reference_tau_ms", self.reference_tau_ms, 0.0, 1000.0, "ms"))
 
     def interval_s(self, plant: Plant) -> float:
         """Control interval [s]."""
@@ -179,6 +194,9 @@ class OCPResult:
         [V, V, A].
     v_ref, irradiance, R_load : ndarray (N,)
         The profiles per interval [V, W/m2, ohm].
+    v_track : ndarray (N,)
+        The output voltage tracked at the nodes ``0 .. N-1`` (``v_ref``, or the reference model's
+        output when ``reference_tau_ms > 0``) [V].
     temperature_C : float
         Cell temperature [degC].
     status : str
@@ -206,6 +224,7 @@ class OCPResult:
     v_ref: np.ndarray = field(repr=False)
     irradiance: np.ndarray = field(repr=False)
     R_load: np.ndarray = field(repr=False)
+    v_track: np.ndarray = field(repr=False)
     temperature_C: float
     status: str
     iterations: int
@@ -489,6 +508,36 @@ def _pad(a: np.ndarray, n: int) -> np.ndarray:
     return np.concatenate([a[:n], np.repeat(a[-1:], max(0, n - a.shape[0]), axis=0)])
 
 
+def reference_model(v_ref: np.ndarray, v0: float, dt: float, tau_s: float) -> np.ndarray:
+    """First-order reference model ``tau dv_m/dt = v_ref - v_m`` sampled at the nodes ``0 .. N-1``.
+
+    Parameters
+    ----------
+    v_ref : array (N,)
+        Reference per interval (held) [V].
+    v0 : float
+        ``v_m`` at node 0 [V].
+    dt : float
+        Control interval [s].
+    tau_s : float
+        Time constant [s]; 0 returns ``v_ref``.
+
+    Returns
+    -------
+    ndarray (N,)
+    """
+    v_ref = np.asarray(v_ref, dtype=float)
+    if tau_s <= 0.0:
+        return v_ref.copy()
+    a = math.exp(-dt / tau_s)
+    out = np.empty_like(v_ref)
+    v = float(v0)
+    for k, r in enumerate(v_ref):
+        out[k] = v
+        v = r + (v - r) * a
+    return out
+
+
 def _terminal_state(plant, v_ref, G, R, T) -> tuple[np.ndarray, float]:
     """Steady state and duty of the final conditions (the best reachable ones when power-limited)."""
     try:
@@ -577,8 +626,15 @@ def solve_ocp(plant: Plant, x0, v_ref, irradiance, R_load=None, *, d_prev: float
         xg, dg = (_pad(check_array_finite(name, v), n) for name, v in zip(("guess states", "guess duties"), guess))
         if xg.shape != (n, N_STATES) or dg.shape != (n,):
             raise ParameterError(f"guess must be states (M, {N_STATES}) and duties (M,), got {xg.shape}, {dg.shape}")
+    dt = cfg.interval_s(plant)
+    if cfg.reference_tau_ms > 0.0:
+        d0 = plant.converter.d_min if d_prev is None else d_prev
+        y0 = float(np.asarray(tr.outputs(x0, d0, G[0], T, R[0]))[0, 0])
+        v_track = reference_model(vr, y0, dt, cfg.reference_tau_ms * 1e-3)
+    else:
+        v_track = vr.copy()
     p = np.r_[0.0 if d_prev is None else d_prev, 0.0 if d_prev is None else 1.0, T, x_ss / STATE_SCALE,
-              vr, G, R]
+              v_track, G, R]
     w0 = np.c_[np.vstack([xg, xg[-1]]) / STATE_SCALE, np.r_[dg, dg[-1]]]
     w0[0, :N_STATES] = x0 / STATE_SCALE
     w0 = np.clip(w0.ravel(), lbx, ubx)
@@ -599,7 +655,6 @@ def solve_ocp(plant: Plant, x0, v_ref, irradiance, R_load=None, *, d_prev: float
     q_idx = np.r_[np.arange(n), n - 1]
     Y = np.array([np.asarray(tr.outputs(X[k], d_nodes[k], G[q_idx[k]], T, R[q_idx[k]])).ravel()
                   for k in range(n + 1)])
-    dt = cfg.interval_s(plant)
     if check:
         x_chk = integrate_duty(plant, x0, duty, G, R, T, dt)
         y_chk = np.array([float(tr.outputs(x_chk[k], d_nodes[k], G[q_idx[k]], T, R[q_idx[k]])[0])
@@ -612,7 +667,7 @@ def solve_ocp(plant: Plant, x0, v_ref, irradiance, R_load=None, *, d_prev: float
     else:
         x_chk, res_v, res_x = np.full_like(X, np.nan), float("nan"), float("nan")
     return OCPResult(t=np.arange(n + 1) * dt, x=X, duty=duty, v_out=Y[:, 0], v_pv=Y[:, 1], i_pv=Y[:, 2],
-                     v_ref=vr, irradiance=G, R_load=R, temperature_C=float(T), status=status,
+                     v_ref=vr, irradiance=G, R_load=R, v_track=v_track, temperature_C=float(T), status=status,
                      iterations=int(st.get("iter_count", -1)), solve_time_s=elapsed,
                      objective=float(sol["f"]), x_check=x_chk, residual_v_out_V=res_v,
                      residual_state=res_x)

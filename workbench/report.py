@@ -87,7 +87,12 @@ def _scripts(cfg: ReportConfig) -> list[_Script]:
                                                     "--checkpoints", str(w / "ann_checkpoints"))),
             _Script("ann-improved", "designs/ann_improved.py", ("--weights", str(w / "ann_weights.json"),
                                                                 "--out", str(w / "ann_improved.json"),
-                                                                "--reports", str(w / "ann"), "--no-study")),
+                                                                "--reports", str(w / "ann"), "--no-study",
+                                                                "--dataset", str(w / "dataset"),
+                                                                "--memory-candidates", "8x8",
+                                                                "--memory-out", str(w / "ann_memory.json"),
+                                                                "--memory-checkpoints",
+                                                                str(w / "ann_memory_checkpoints"))),
         ]
     return [
         _Script("linearisation", "designs/linearisation_study.py", ("--plant", cfg.plant),
@@ -95,7 +100,8 @@ def _scripts(cfg: ReportConfig) -> list[_Script]:
         _Script("pid", "designs/pid_design.py", ("--spec", spec), (spec,), ("designs/pid_gains.json",)),
         _Script("dataset", "designs/make_dataset.py", (), ("designs/dataset_plan_default.toml",)),
         _Script("ann", "designs/train_ann.py", ()),
-        _Script("ann-improved", "designs/ann_improved.py", ()),
+        _Script("ann-improved", "designs/ann_improved.py", (), outputs=("designs/ann_improved.json",
+                                                                        "designs/ann_memory.json")),
         _Script("frequency-response", "designs/frequency_response.py", ("--plant", cfg.plant),
                 outputs=("reports/frequency_response/sweep.json",)),
     ]
