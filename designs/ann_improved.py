@@ -132,6 +132,9 @@ def _limit_cycle(plant, ctrl, irradiance=1000.0, v_ref=250.0, t_end=0.3, tail=0.
     from workbench.ann_analysis import ann_equilibrium
 
     eq = ann_equilibrium(plant, ctrl, irradiance, v_ref)
+    if not eq.exists or not math.isfinite(eq.v_out_V) or eq.note:
+        return {"irradiance_W_m2": irradiance, "v_ref_V": v_ref, "equilibrium_v_out_V": None,
+                "peak_to_peak_V": None, "t_end_s": t_end, "tail_s": tail, "note": eq.note or "no equilibrium"}
     op = operating_point(plant, irradiance, eq.v_out_V)
     r = simulate_averaged(plant, ctrl, t_end=t_end, irradiance=irradiance, v_ref=v_ref, x0=op.x,
                           duty0=eq.duty + 1e-3)
@@ -271,10 +274,12 @@ def _memory_markdown(m: dict) -> list[str]:
            f"{m['no_equilibrium']} points without one): {m['n_unstable']} unstable, worst GM "
            f"{w['worst_gain_margin_db']:.1f} dB, PM {w['worst_phase_margin_deg']:.1f} deg, Ms {w['worst_ms']:.2f}; "
            f"{m['n_violations']} spec violations ([memory/margins.md](memory/margins.md));",
-           f"* averaged closed loop at {lc['irradiance_W_m2']:g} W/m2, {lc['v_ref_V']:g} V started at the network's "
-           f"equilibrium ({lc['equilibrium_v_out_V']:.2f} V) with a 0.001 duty nudge: output peak-to-peak "
-           f"{lc['peak_to_peak_V']:.2f} V over the last {lc['tail_s'] * 1e3:g} ms of {lc['t_end_s'] * 1e3:g} ms "
-           "(a stable loop returns to the equilibrium);",
+           (f"* averaged closed loop at {lc['irradiance_W_m2']:g} W/m2, {lc['v_ref_V']:g} V started at the network's "
+            f"equilibrium ({lc['equilibrium_v_out_V']:.2f} V) with a 0.001 duty nudge: output peak-to-peak "
+            f"{lc['peak_to_peak_V']:.2f} V over the last {lc['tail_s'] * 1e3:g} ms of {lc['t_end_s'] * 1e3:g} ms "
+            "(a stable loop returns to the equilibrium);") if lc["peak_to_peak_V"] is not None else
+           (f"* no interior equilibrium of the network loop at {lc['irradiance_W_m2']:g} W/m2, {lc['v_ref_V']:g} V "
+            f"({lc['note']});"),
            f"* paper scenarios on the switched simulation: {len(ok)} of {len(feas)} feasible segments settled in "
            "under 100 ms with overshoot under 5 % (a limit cycle inside the 2 % band counts as settled):", "",
            "| scenario | segment | v_target [V] | feasible | settling [ms] | overshoot [%] | steady-state error [V] |",
