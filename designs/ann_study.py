@@ -126,6 +126,32 @@ def envelope_and_margins(plant, name: str) -> tuple[dict, str]:
     return d, table.to_markdown(spec)
 
 
+def startup_bounds(plant, scenarios=SCENARIOS, band: float = 0.02) -> list[dict]:
+    """Fastest start-up of each scenario's first segment: the optimal-control problem from the
+    precharged state (the module connected, the converter idle; the switched runs start earlier,
+    from discharged capacitors, and take a few milliseconds more to get there) to the first
+    segment's reference at its irradiance, timed to the last exit from the ``band``."""
+    from workbench.ocp import OCPConfig, precharged_state, solve_ocp
+    from workbench.scenarios import load_scenario
+
+    out, seen = [], {}
+    for name in scenarios:
+        seg = load_scenario(name).segments[0]
+        R = plant.load.R_load if seg.load_ohm is None else float(seg.load_ohm)
+        key = (float(seg.irradiance_W_m2), float(seg.v_ref_V), R)
+        if key not in seen:
+            G, v_ref, R = key
+            cfg = OCPConfig()
+            n = int(round(0.15 / cfg.interval_s(plant)))
+            r = solve_ocp(plant, precharged_state(plant, G, R_load=R), v_ref, G, R, n_intervals=n, config=cfg)
+            outside = np.flatnonzero(np.abs(r.v_out - v_ref) > band * v_ref)
+            t = float(r.t[outside[-1] + 1]) if outside.size and outside[-1] + 1 < r.t.size else math.nan
+            seen[key] = {"irradiance_W_m2": G, "v_ref_V": v_ref, "R_load_ohm": R, "settling_time_s": t,
+                         "horizon_s": float(r.t[-1])}
+        out.append(dict(seen[key], scenario=name))
+    return out
+
+
 def run(variants=VARIANTS, out=None, plant_name: str = "default") -> dict:
     out = Path(out) if out else repo_root() / "reports" / "ann"
     out.mkdir(parents=True, exist_ok=True)
@@ -143,6 +169,7 @@ def run(variants=VARIANTS, out=None, plant_name: str = "default") -> dict:
             waves.setdefault(scn, {})[name] = wv
     for scn, wv in waves.items():
         _plot_scenario(scn, wv, out / f"closed_loop_{scn}.png")
+    result["startup_bounds"] = startup_bounds(plant)
     result["elapsed_s"] = time.perf_counter() - t0
     atomic_write_json(out / "study.json", result)
     study_md = _markdown(result)
@@ -202,6 +229,17 @@ def _markdown(r: dict) -> str:
                   f"Spec PM >= {env['spec']['pm_min_deg']:g} deg, GM >= {env['spec']['gm_min_db']:g} dB, "
                   f"Ms <= {env['spec']['ms_max']:g}: {len(env['violations'])} violations. "
                   f"Full table: [margins_{name}.md](margins_{name}.md).", ""]
+    if r.get("startup_bounds"):
+        lines += ["## How fast can a start-up be?", "",
+                  "Each scenario's first segment is a start-up. The optimal-control problem from the precharged state "
+                  "(module connected, converter idle at d_min; the switched runs begin earlier, from discharged "
+                  "capacitors) gives the fastest entry into the 2 % band the averaged plant allows:", "",
+                  "| scenario | G [W/m2] | v_ref [V] | optimal settling from precharged [ms] |", "|---|---:|---:|---:|"]
+        for b in r["startup_bounds"]:
+            lines.append(f"| {b['scenario']} | {b['irradiance_W_m2']:g} | {b['v_ref_V']:g} | "
+                         f"{_f(None if b['settling_time_s'] is None else 1000 * b['settling_time_s'], '{:.1f}')} |")
+        lines += ["", "A start-up is power-limited: charging Co to the reference takes the module's power, so a "
+                  "controller meets the 100 ms target there only within a few tens of percent of this optimum.", ""]
     lines += ["## Waveforms", ""] + [f"![{s}](closed_loop_{s}.png)" for s in SCENARIOS]
     return "\n".join(lines) + "\n"
 

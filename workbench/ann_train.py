@@ -27,7 +27,7 @@ import math
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -391,16 +391,20 @@ def torch_module(weights: AnnWeights, dtype=torch.float64) -> torch.nn.Module:
 # one training run
 # ---------------------------------------------------------------------------------------------
 
-def _run_key(data: TrainingData, cfg: TrainConfig) -> str:
-    blob = json.dumps({"data": data.sha256, "config": cfg.to_dict()}, sort_keys=True).encode()
+def _run_key(data: TrainingData, cfg: TrainConfig, anchors=None) -> str:
+    d = {"data": data.sha256, "config": cfg.to_dict()}
+    if anchors is not None:
+        d["anchors"] = anchors.sha256()
+    blob = json.dumps(d, sort_keys=True).encode()
     return hashlib.sha256(blob).hexdigest()
 
 
 def _save_checkpoint(path: Path, key: str, epoch: int, net, opt, best_state, best_val, bad,
-                     hist_tr, hist_va) -> None:
+                     hist_tr, hist_va, hist_obj) -> None:
     arrays = {"key": np.frombuffer(key.encode(), dtype=np.uint8), "epoch": np.array(epoch),
               "best_val": np.array(best_val), "bad": np.array(bad),
-              "hist_train": np.array(hist_tr, dtype=np.float64), "hist_val": np.array(hist_va, dtype=np.float64)}
+              "hist_train": np.array(hist_tr, dtype=np.float64), "hist_val": np.array(hist_va, dtype=np.float64),
+              "hist_obj": np.array(hist_obj, dtype=np.float64)}
     for k, v in net.state_dict().items():
         arrays[f"net/{k}"] = v.numpy()
     for k, v in best_state.items():
@@ -425,8 +429,10 @@ def _load_checkpoint(path: Path, key: str, net, opt):
             for i in range(len(st["param_groups"][0]["params"])):
                 st["state"][i] = {n: torch.from_numpy(z[f"opt/{i}/{n}"].copy()) for n in ("step", "exp_avg", "exp_avg_sq")}
             opt.load_state_dict(st)
+            hist_val = list(z["hist_val"])
+            hist_obj = list(z["hist_obj"]) if "hist_obj" in z.files else list(hist_val)
             return (int(z["epoch"]), best, float(z["best_val"]), int(z["bad"]),
-                    list(z["hist_train"]), list(z["hist_val"]))
+                    list(z["hist_train"]), hist_val, hist_obj)
     except (OSError, KeyError, ValueError) as err:
         sys.stderr.write(f"ann: ignoring unreadable checkpoint {path} ({err})\n")
         return None
@@ -442,13 +448,17 @@ def _eval_mse(net, X, y, chunk: int = 65536) -> float:
 
 
 def train(data: TrainingData, config: TrainConfig = TrainConfig(), *, checkpoint: str | os.PathLike | None = None,
-          progress: bool = True, stop_after: int | None = None, label: str = "") -> TrainResult:
+          progress: bool = True, stop_after: int | None = None, label: str = "", anchors=None) -> TrainResult:
     """Train one network.
 
     Parameters
     ----------
     data : TrainingData
     config : TrainConfig
+    anchors : workbench.ann_anchors.Anchors, optional
+        Steady-state anchors: their value and slope terms are added to every minibatch's loss and
+        to the validation objective that picks the kept epoch (the reported validation MSE stays
+        the data's).
     checkpoint : path-like, optional
         Checkpoint file (``.npz``), written atomically after every epoch and resumed from when it
         belongs to the same data and configuration (otherwise ignored and overwritten).
@@ -481,13 +491,19 @@ def train(data: TrainingData, config: TrainConfig = TrainConfig(), *, checkpoint
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     Xtr, ytr = torch.as_tensor(X_train, dtype=dtype), torch.as_tensor(data.y_train, dtype=dtype)
     Xva, yva = torch.as_tensor(X_val, dtype=dtype), torch.as_tensor(data.y_val, dtype=dtype)
-    key = _run_key(data, cfg)
+    key = _run_key(data, cfg, anchors)
     ck = None if checkpoint is None else Path(checkpoint)
-    start, best_state, best_val, bad, hist_tr, hist_va = 0, None, math.inf, 0, [], []
+    start, best_state, best_val, bad, hist_tr, hist_va, hist_obj = 0, None, math.inf, 0, [], [], []
     if ck is not None and ck.exists():
         got = _load_checkpoint(ck, key, net, opt)
         if got is not None:
-            start, best_state, best_val, bad, hist_tr, hist_va = got
+            start, best_state, best_val, bad, hist_tr, hist_va, hist_obj = got
+
+    agen = torch.Generator()
+
+    def anchor_loss(batch: bool = False):
+        v, sl = anchors.torch_terms(net, cfg.inputs, dtype, generator=agen if batch else None)
+        return anchors.w_value * v + anchors.w_slope * sl
     resumed = start
     if best_state is None:
         best_state = {k: v.clone() for k, v in net.state_dict().items()}
@@ -502,40 +518,51 @@ def train(data: TrainingData, config: TrainConfig = TrainConfig(), *, checkpoint
         for g in opt.param_groups:
             g["lr"] = cfg.lr * cfg.lr_decay ** epoch
         gen.manual_seed(cfg.seed * 1_000_003 + epoch)
+        agen.manual_seed(cfg.seed * 1_000_033 + epoch)
         perm = torch.randperm(n, generator=gen)
         net.train()
         for i in range(0, n, cfg.batch_size):
             idx = perm[i:i + cfg.batch_size]
             opt.zero_grad(set_to_none=True)
             loss = torch.mean((net(Xtr[idx]) - ytr[idx]) ** 2)
+            if anchors is not None:
+                loss = loss + anchor_loss(batch=True)
             loss.backward()
             opt.step()
         net.eval()
         tr, va = _eval_mse(net, Xtr, ytr), _eval_mse(net, Xva, yva)
+        obj = va if anchors is None else va + float(anchor_loss().detach())
         hist_tr.append(tr)
         hist_va.append(va)
+        hist_obj.append(obj)
         epoch += 1
-        if va < best_val * (1.0 - cfg.min_delta):
-            best_val, bad = va, 0
+        if obj < best_val * (1.0 - cfg.min_delta):
+            best_val, bad = obj, 0
             best_state = {k: v.clone() for k, v in net.state_dict().items()}
         else:
             bad += 1
         if ck is not None:
-            _save_checkpoint(ck, key, epoch, net, opt, best_state, best_val, bad, hist_tr, hist_va)
+            _save_checkpoint(ck, key, epoch, net, opt, best_state, best_val, bad, hist_tr, hist_va, hist_obj)
         if progress:
+            best_name = "best" if anchors is None else "best val + anchors"
             sys.stderr.write(f"\r{label}epoch {epoch}/{cfg.epochs}  train MSE {tr:.3e}  val MSE {va:.3e}  "
-                             f"best {best_val:.3e}  ({time.perf_counter() - t0:.0f} s)   ")
+                             f"{best_name} {best_val:.3e}  ({time.perf_counter() - t0:.0f} s)   ")
             sys.stderr.flush()
     if bad >= cfg.patience:
         stopped = "early_stopping"
     if progress:
         sys.stderr.write("\n")
     net.load_state_dict(best_state)
-    best_epoch = int(np.argmin(hist_va)) + 1 if hist_va else 0
+    best_epoch = int(np.argmin(hist_obj)) + 1 if hist_obj else 0
     # the kept state is the first epoch reaching best_val (improvements below min_delta do not count)
-    best_epoch = next((k + 1 for k, v in enumerate(hist_va) if v == best_val), best_epoch)
+    best_epoch = next((k + 1 for k, v in enumerate(hist_obj) if v == best_val), best_epoch)
     meta = {"dataset_sha256": data.sha256, "dataset": data.source, "train_config": cfg.to_dict(),
             "best_epoch": best_epoch, "torch_version": torch.__version__}
+    if anchors is not None:
+        with torch.enable_grad():
+            v, sl = anchors.torch_terms(net, cfg.inputs, dtype)
+        meta["anchors"] = dict(anchors.to_dict(), value_rms=math.sqrt(float(v.detach())),
+                               slope_rms=math.sqrt(float(sl.detach())) * anchors.slope_scale)
     weights = net.export(arch, meta)
     return TrainResult(weights, tuple(hist_tr), tuple(hist_va), best_epoch, stopped,
                        time.perf_counter() - t0, resumed)
@@ -590,7 +617,7 @@ def _shape_label(hidden) -> str:
 
 def select_architecture(data: TrainingData, candidates, config: TrainConfig = TrainConfig(), *,
                         tolerance: float = 0.05, checkpoint_dir: str | os.PathLike | None = None,
-                        progress: bool = True) -> Selection:
+                        progress: bool = True, anchors=None) -> Selection:
     """Train every candidate shape, choose by validation MSE, report the test MSE once.
 
     Parameters
@@ -607,6 +634,8 @@ def select_architecture(data: TrainingData, candidates, config: TrainConfig = Tr
         Folder of per-candidate checkpoints (resume after an interruption).
     progress : bool
         Progress on stderr.
+    anchors : workbench.ann_anchors.Anchors, optional
+        Passed to every run (:func:`train`).
     """
     candidates = [tuple(int(h) for h in c) for c in candidates]
     if not candidates:
@@ -615,7 +644,7 @@ def select_architecture(data: TrainingData, candidates, config: TrainConfig = Tr
     for k, hidden in enumerate(candidates):
         lab = _shape_label(hidden)
         ck = None if checkpoint_dir is None else Path(checkpoint_dir) / f"ann_{lab}.ckpt.npz"
-        runs[lab] = train(data, replace(config, hidden=hidden), checkpoint=ck, progress=progress,
+        runs[lab] = train(data, replace(config, hidden=hidden), checkpoint=ck, progress=progress, anchors=anchors,
                           label=f"[{k + 1}/{len(candidates)} {lab}] ")
     best = min(r.best_val_mse for r in runs.values())
     ok = [lab for lab, r in runs.items() if r.best_val_mse <= best * (1.0 + tolerance)]

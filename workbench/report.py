@@ -85,7 +85,8 @@ def _scripts(cfg: ReportConfig) -> list[_Script]:
             _Script("ann", "designs/train_ann.py", ("--dataset", str(w / "dataset"), "--candidates", "8x8",
                                                     "--out", str(w / "ann_weights.json"), "--reports", str(w / "ann"),
                                                     "--checkpoints", str(w / "ann_checkpoints"))),
-            _Script("ann-improved", "designs/ann_improved.py", ("--weights", str(w / "ann_weights.json"),
+            _Script("ann-improved", "designs/ann_improved.py", ("--candidates", "8x8",
+                                                                "--checkpoints", str(w / "ann_improved_checkpoints"),
                                                                 "--out", str(w / "ann_improved.json"),
                                                                 "--reports", str(w / "ann"), "--no-study",
                                                                 "--dataset", str(w / "dataset"),
@@ -148,8 +149,7 @@ def _controller_inputs(name: str, options: dict) -> list[Path]:
     if given:
         return given
     cands = {"pid": ["designs/pid_gains.json"], "baseline-pid": ["designs/pid_gains.json"],
-             "ann": ["designs/ann_weights.json"], "ann-improved": ["designs/ann_weights.json",
-                                                                    "designs/ann_improved.json"]}
+             "ann": ["designs/ann_weights.json"], "ann-improved": ["designs/ann_improved.json"]}
     return [REPO / p for p in cands.get(name, []) if (REPO / p).exists()]
 
 

@@ -1,0 +1,167 @@
+"""A network with one control interval of memory (``ann-memory``): trained, stored and judged.
+
+A network on ``v_ref, v_out, v_pv, e`` is a static output feedback: the optimal duty right after
+a change depends on the inductor currents it cannot see, and nothing in its inputs can damp the
+220 Hz resonance.  Here the network gets one control interval of memory
+(:data:`workbench.ann.MEMORY_INPUTS`: the paper's four inputs plus the duty applied in the
+previous interval and the change of ``v_out`` and ``v_pv`` over it; a NARX controller run at the
+dataset's control interval, the duty held in between), trained on the same dataset with the same
+loss, optimiser and selection rule as the paper's network, with the improved controller's start-up
+interlock and PV guard, and judged like the others: RMS duty error, the linearised loop over the
+envelope (:func:`workbench.ann_analysis.ann_margin_table`, memory included), an averaged run from
+the nominal equilibrium (does it return, or sit in a limit cycle?) and the paper's scenarios on
+the switched simulation.
+
+Used by ``designs/ann_improved.py`` (which reports it as tried and not adopted when its loop is
+unstable); writes ``designs/ann_memory.json`` (registry ``ann-memory``) and
+``reports/ann/memory/`` (training report, margin table).  Checkpoints in ``.cache/ann_memory/``.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from workbench.ann import MEMORY_INPUTS, MEMORY_WEIGHTS, AnnWeights, repo_root, save_weights
+from workbench.ann_analysis import ann_envelope, ann_margin_table
+from workbench.ann_controller import AnnController
+from workbench.ann_train import select_architecture
+from workbench.ann_workflow import dataset_for_training, finish_weights, write_training_report
+from workbench.averaged_loop import simulate_averaged
+from workbench.cli_ann import parse_hidden
+from workbench.io import atomic_write_text
+from workbench.margins import MarginSpec
+from workbench.operating import operating_point
+
+
+def _load(filename: str, name: str):
+    path = Path(__file__).with_name(filename)
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _segments(plant, ctrl, name) -> list[dict]:
+    from workbench.verify import verify
+
+    rows = []
+    for scn in ("paper-a", "paper-b", "paper-c", "paper-d"):
+        v = verify(plant, scn, ctrl, controller_name=name)
+        for k, seg in enumerate(v.segments):
+            m = seg.metrics
+            rows.append({"scenario": scn, "segment": k + 1, "feasible": bool(m.feasible), "v_target_V": m.v_target_V,
+                         "settled": bool(m.settled), "settling_time_s": m.settling_time_s,
+                         "overshoot_pct": m.overshoot_pct, "steady_state_error_V": m.steady_state_error_V})
+    return rows
+
+
+def _limit_cycle(plant, ctrl, irradiance=1000.0, v_ref=250.0, t_end=0.3, tail=0.05) -> dict:
+    """Averaged closed loop started at the network's equilibrium nudged by the duty: the peak-to-peak
+    output over the last ``tail`` seconds (a stable loop returns to the equilibrium)."""
+    from workbench.ann_analysis import ann_equilibrium
+
+    eq = ann_equilibrium(plant, ctrl, irradiance, v_ref)
+    if not eq.exists or not math.isfinite(eq.v_out_V) or eq.note:
+        return {"irradiance_W_m2": irradiance, "v_ref_V": v_ref, "equilibrium_v_out_V": None,
+                "peak_to_peak_V": None, "t_end_s": t_end, "tail_s": tail, "note": eq.note or "no equilibrium"}
+    op = operating_point(plant, irradiance, eq.v_out_V)
+    r = simulate_averaged(plant, ctrl, t_end=t_end, irradiance=irradiance, v_ref=v_ref, x0=op.x,
+                          duty0=eq.duty + 1e-3)
+    n = int(round(tail * plant.converter.f_sw))
+    v = r.v_out_V[-n:]
+    return {"irradiance_W_m2": irradiance, "v_ref_V": v_ref, "equilibrium_v_out_V": eq.v_out_V,
+            "peak_to_peak_V": float(v.max() - v.min()), "t_end_s": t_end, "tail_s": tail}
+
+
+def memory_study(plant, dataset=None, out=None, reports=None, candidates=None, checkpoints=None,
+                 guard=None, precharge_v=None, spec: MarginSpec | None = None) -> dict:
+    """Train, store and judge the network with one control interval of memory (module docstring)."""
+    root = repo_root()
+    out = Path(out) if out else root / MEMORY_WEIGHTS
+    reports = Path(reports) if reports else root / "reports" / "ann" / "memory"
+    checkpoints = Path(checkpoints) if checkpoints else root / ".cache" / "ann_memory"
+    train_script = _load("train_ann.py", "train_ann")
+    candidates = tuple(candidates or train_script.CANDIDATES)
+    spec = spec or MarginSpec()
+    t0 = time.perf_counter()
+    data = dataset_for_training(plant, dataset)
+    cfg = replace(train_script.CONFIG, d_min=plant.converter.d_min, d_max=plant.converter.d_max, inputs=MEMORY_INPUTS)
+    sel = select_architecture(data, [parse_hidden(c) for c in candidates], cfg, checkpoint_dir=checkpoints)
+    w = finish_weights(sel, data, plant)
+    train_s = time.perf_counter() - t0
+    interval = float(json.loads((Path(data.source) / "manifest.json").read_text())["control_interval_s"])
+    every = max(1, int(round(interval * plant.converter.f_sw)))
+    ctrl = AnnController(w, d_min=plant.converter.d_min, d_max=plant.converter.d_max, guard=guard,
+                         precharge_v=precharge_v, update_every=every)
+    meta = dict(w.meta)
+    meta.update({"controller": ctrl.settings(), "variant": "ann-memory",
+                 "design": {"inputs": list(MEMORY_INPUTS), "control_interval_s": interval}})
+    save_weights(AnnWeights(w.architecture, w.input_mean, w.input_scale, w.layers, meta), out)
+    try:
+        shown = out.relative_to(root)
+    except ValueError:
+        shown = out
+    rep = write_training_report(sel, data, reports, weights_path=shown, elapsed_s=train_s,
+                                title="the network with one control interval of memory")
+    bare = AnnController(w, d_min=plant.converter.d_min, d_max=plant.converter.d_max, update_every=every)
+    eqs = ann_envelope(plant, bare)
+    table, skipped = ann_margin_table(plant, bare, eqs)
+    atomic_write_text(reports / "margins.md", table.to_markdown(spec))
+    worst = table.worst()
+    result = {"weights_file": str(shown), "architecture": rep["architecture"], "inputs": list(MEMORY_INPUTS),
+              "mse": {"train": sel.train_mse, "val": sel.val_mse, "test": sel.test_mse}, "training_s": train_s,
+              "control_interval_s": interval, "update_every": every, "settings": ctrl.settings(),
+              "margins_worst": worst, "n_equilibria": len(table.rows), "no_equilibrium": len(skipped),
+              "n_unstable": sum(not r.margins.stable for r in table.rows),
+              "n_violations": len(table.violations(spec)),
+              "limit_cycle": _limit_cycle(plant, bare), "segments": _segments(plant, ctrl, "ann-memory")}
+    sys.stderr.write(f"ann-memory: {rep['architecture']}, test RMS {math.sqrt(sel.test_mse):.4f}, "
+                     f"{result['n_unstable']} of {result['n_equilibria']} equilibria unstable\n")
+    return result
+
+
+def _fmt_ms(v) -> str:
+    return "-" if v is None else f"{v * 1e3:.1f}"
+
+
+def memory_markdown(m: dict) -> list[str]:
+    e = m["mse"]
+    w = m["margins_worst"]
+    lc = m["limit_cycle"]
+    feas = [s for s in m["segments"] if s["feasible"]]
+    ok = [s for s in feas if s["settled"] and s["settling_time_s"] is not None and s["settling_time_s"] < 0.1
+          and s["overshoot_pct"] < 5.0]
+    out = ["## Tried and not adopted: a network with one control interval of memory (`ann-memory`)", "",
+           f"Network {m['architecture']} on {', '.join(m['inputs'])} (the paper's four, the duty of the previous control "
+           f"interval and the change of v_out and v_pv over it), run every {m['update_every']} switching periods "
+           f"({m['control_interval_s'] * 1e3:g} ms, the dataset's interval) with the same interlock and PV guard; "
+           f"same dataset, loss, optimiser and selection rule as the paper's network "
+           f"([memory/training.md](memory/training.md), weights `{m['weights_file']}`).", "",
+           f"* RMS duty error: training {math.sqrt(e['train']):.4f}, validation {math.sqrt(e['val']):.4f}, "
+           f"test {math.sqrt(e['test']):.4f} (training {m['training_s']:.0f} s);",
+           f"* linearised loop over the envelope (network alone, {m['n_equilibria']} equilibria, "
+           f"{m['no_equilibrium']} points without one): {m['n_unstable']} unstable, worst GM "
+           f"{w['worst_gain_margin_db']:.1f} dB, PM {w['worst_phase_margin_deg']:.1f} deg, Ms {w['worst_ms']:.2f}; "
+           f"{m['n_violations']} spec violations ([memory/margins.md](memory/margins.md));",
+           (f"* averaged closed loop at {lc['irradiance_W_m2']:g} W/m2, {lc['v_ref_V']:g} V started at the network's "
+            f"equilibrium ({lc['equilibrium_v_out_V']:.2f} V) with a 0.001 duty nudge: output peak-to-peak "
+            f"{lc['peak_to_peak_V']:.2f} V over the last {lc['tail_s'] * 1e3:g} ms of {lc['t_end_s'] * 1e3:g} ms "
+            "(a stable loop returns to the equilibrium);") if lc["peak_to_peak_V"] is not None else
+           (f"* no interior equilibrium of the network loop at {lc['irradiance_W_m2']:g} W/m2, {lc['v_ref_V']:g} V "
+            f"({lc['note']});"),
+           f"* paper scenarios on the switched simulation: {len(ok)} of {len(feas)} feasible segments settled in "
+           "under 100 ms with overshoot under 5 % (a limit cycle inside the 2 % band counts as settled):", "",
+           "| scenario | segment | v_target [V] | feasible | settling [ms] | overshoot [%] | steady-state error [V] |",
+           "|---|---:|---:|---|---:|---:|---:|"]
+    for s in m["segments"]:
+        out.append(f"| {s['scenario']} | {s['segment']} | {s['v_target_V']:.1f} | {'yes' if s['feasible'] else 'no'} | "
+                   f"{_fmt_ms(s['settling_time_s'])} | {s['overshoot_pct']:.2f} | {s['steady_state_error_V']:.2f} |")
+    out += ["", "Memory lets the network fit the optimal duty better, but imitation does not shape its loop: "
+            "where the linearised loop is unstable the output sits in a limit cycle. Not adopted as `ann-improved`.", ""]
+    return out

@@ -1,0 +1,102 @@
+"""Steady-state anchors: the value and slope terms, their effect on training, bad input."""
+
+import numpy as np
+import pytest
+
+from workbench.ann import AnnArchitecture, FastAnn, random_weights
+from workbench.ann_anchors import Anchors, input_matrix, steady_anchors
+from workbench.errors import ParameterError
+
+torch = pytest.importorskip("torch")
+
+SIGNALS = ("v_ref", "v_out", "v_pv")
+
+
+def _anchors(n=40, seed=0, **kw):
+    rng = np.random.default_rng(seed)
+    vr = rng.uniform(150, 300, n)
+    S = np.column_stack([vr, vr + rng.normal(0, 0.5, n), rng.uniform(30, 38, n)])
+    d = np.clip(1 - 0.9 * np.sqrt(S[:, 2] / vr), 0.05, 0.8)
+    return Anchors(SIGNALS, S, d, {"v_out": -0.002, "v_pv": 0.0}, **kw)
+
+
+def test_input_matrix_forms_the_error():
+    M = input_matrix(("v_ref", "v_out", "v_pv", "e"), SIGNALS)
+    np.testing.assert_array_equal(M, [[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, -1, 0]])
+
+
+def test_terms_against_numpy_and_casadi():
+    """The value term is the MSE of the numpy forward pass; the slopes are CasADi's Jacobian."""
+    from workbench.ann_analysis import ann_sensitivities
+    from workbench.ann_train import torch_module
+
+    w = random_weights(AnnArchitecture(hidden=(6, 5), d_min=0.05, d_max=0.8), seed=4,
+                       input_mean=[220.0, 220.0, 34.0, 0.0], input_scale=[45.0, 45.0, 3.0, 5.0], gain=3.0)
+    a = _anchors(w_slope=1.0, slope_scale=1e-3)
+    net = torch_module(w)
+    value, slope = a.torch_terms(net, w.architecture.inputs, torch.float64)
+    fast = FastAnn(w)
+    pred = np.array([fast(*s) for s in a.S])
+    value, slope = value.detach(), slope.detach()
+    assert float(value) == pytest.approx(np.mean((pred - a.duty) ** 2), rel=1e-12)
+    jac = ann_sensitivities(w)
+    J = np.array([np.array(jac(s)).ravel() for s in a.S])
+    expect = np.mean(((J[:, [1, 2]] - np.array([-0.002, 0.0])) / 1e-3) ** 2)
+    assert float(slope) == pytest.approx(expect, rel=1e-10)
+
+
+def _slope_errors(weights, a):
+    from workbench.ann_analysis import ann_sensitivities
+
+    jac = ann_sensitivities(weights)
+    J = np.array([np.array(jac(s)).ravel() for s in a.S])
+    return J[:, 1:] - np.array([a.slopes["v_out"], a.slopes["v_pv"]])
+
+
+def test_anchors_pull_the_trained_slopes_to_the_law():
+    from workbench.ann_train import TrainConfig, _run_key, train
+
+    from test_ann import _tiny_data  # the same synthetic data as the training tests
+
+    data = _tiny_data()
+    a = _anchors(n=60, w_value=1.0, w_slope=0.1, slope_scale=1e-3)
+    cfg = TrainConfig(hidden=(6, 6), epochs=15, batch_size=64, lr=1e-2, seed=3)
+    plain = train(data, cfg, progress=False)
+    anchored = train(data, cfg, progress=False, anchors=a)
+    rms = lambda w: float(np.sqrt(np.mean(_slope_errors(w, a) ** 2)))  # noqa: E731
+    assert rms(anchored.weights) < 0.5 * rms(plain.weights)
+    meta = anchored.weights.meta["anchors"]
+    assert meta["n"] == 60 and meta["sha256"] == a.sha256()
+    assert meta["slope_rms"] == pytest.approx(rms(anchored.weights), rel=1e-6)
+    # the anchors are part of a run's identity (a plain run's checkpoint is not resumed)
+    assert _run_key(data, cfg, a) != _run_key(data, cfg)
+
+
+def test_steady_anchors_are_operating_points(plant):
+    from workbench.operating import operating_point
+
+    a = steady_anchors(plant, kp=0.0015, v_pv_slope=0.0, irradiances=[600.0, 1000.0], v_refs=[200.0, 250.0],
+                       load_factors=(1.0,))
+    assert a.n == 4 and a.slopes == {"v_out": -0.0015, "v_pv": 0.0}
+    op = operating_point(plant, 1000.0, 250.0)
+    k = int(np.flatnonzero((a.S[:, 0] == 250.0) & np.isclose(a.S[:, 2], op.v_pv_V))[0])
+    assert a.S[k, 1] == pytest.approx(op.v_out_V) and a.duty[k] == pytest.approx(op.duty)
+    free = steady_anchors(plant, kp=0.001, irradiances=[1000.0], v_refs=[250.0], load_factors=(1.0,))
+    assert free.slopes == {"v_out": -0.001}
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"slopes": {"i_L1": 0.0}}, "not among the signals"),
+    ({"S": np.zeros((3, 2))}, "do not match"),
+    ({"duty": np.array([0.5, np.nan, 0.5])}, "finite"),
+    ({"slope_scale": 0.0}, "slope_scale"),
+    ({"per_batch": 0}, "per_batch"),
+    ({"w_slope": -1.0}, "w_slope"),
+])
+def test_bad_anchors(kwargs, match):
+    base = {"signals": SIGNALS, "S": np.full((3, 3), 200.0), "duty": np.full(3, 0.5), "slopes": {"v_out": -0.001}}
+    base.update(kwargs)
+    with pytest.raises(ParameterError, match=match):
+        Anchors(**base)
+    with pytest.raises(ParameterError, match="kp"):
+        steady_anchors(None, kp=-1.0)
