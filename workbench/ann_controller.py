@@ -28,7 +28,6 @@ measurement and the present duty, the "resting" memory the dataset's first sampl
 
 from __future__ import annotations
 
-
 from .ann import MEMORY_SIGNALS, AnnWeights, FastAnn
 from .errors import ParameterError
 from .validation import check_range
