@@ -258,6 +258,11 @@ def run(out=None, reports=None, plant_name: str = "default", study: bool = True,
     return result
 
 
+def _n(x, fmt: str = "{:.1f}") -> str:
+    """A number of the JSON data; '-' for a missing (non-finite) one (no crossover)."""
+    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else fmt.format(x)
+
+
 def _markdown(r: dict) -> str:
     s, g = r["settings"], r["settings"]["guard"]
     gw = r["guard_margins"]["worst"]
@@ -285,16 +290,29 @@ def _markdown(r: dict) -> str:
              "| k_p [1/V] | worst GM [dB] | worst PM [deg] | worst Ms | spec violations |", "|---:|---:|---:|---:|---:|"]
     for row in r["kp_scan"]:
         w = row["worst"]
-        lines.append(f"| {row['kp']:g} | {w['worst_gain_margin_db']:.1f} | {w['worst_phase_margin_deg']:.1f} | "
-                     f"{w['worst_ms']:.2f} | {row['n_violations']} |")
+        lines.append(f"| {row['kp']:g} | {_n(w['worst_gain_margin_db'])} | {_n(w['worst_phase_margin_deg'])} | "
+                     f"{_n(w['worst_ms'], '{:.2f}')} | {row['n_violations']} |")
     lines += ["", "## Residual-integrator sweep (network + integrator linearised over the envelope, averaged model)", "",
               f"Rule: {r['ki_rule']}.", "",
               "| ki [1/(V s)] | worst GM [dB] | worst PM [deg] | worst Ms | unstable points | spec violations |",
               "|---:|---:|---:|---:|---:|---:|"]
     for row in r["integrator_sweep"]:
         w = row["worst"]
-        lines.append(f"| {row['ki']:g} | {w['worst_gain_margin_db']:.1f} | {w['worst_phase_margin_deg']:.1f} | "
-                     f"{w['worst_ms']:.2f} | {row['n_unstable']} of {w['n_points']} | {row['n_violations']} |")
+        lines.append(f"| {row['ki']:g} | {_n(w['worst_gain_margin_db'])} | {_n(w['worst_phase_margin_deg'])} | "
+                     f"{_n(w['worst_ms'], '{:.2f}')} | {row['n_unstable']} of {w['n_points']} | {row['n_violations']} |")
+    checked = [row for row in r["integrator_sweep"] if row.get("power_limit_check")]
+    if checked:
+        lines += ["", "Power-limit check of the gains that pass the linear part of the rule (averaged plant, "
+                  "mean output over the last 50 ms):", "",
+                  "| ki [1/(V s)] | G after the step [W/m2] | reachable [V] | v_ref [V] | mean v_out [V] | "
+                  "peak-to-peak [V] | holds 97 % |", "|---:|---:|---:|---:|---:|---:|---|"]
+        for row in checked:
+            for c in row["power_limit_check"]:
+                lines.append(f"| {row['ki']:g} | {c['irradiance_W_m2']:g} | {c['v_reachable_V']:.1f} | "
+                             f"{c['v_ref_V']:.1f} | {c['v_out_mean_V']:.1f} | {c['v_out_pp_V']:.1f} | "
+                             f"{'yes' if c['ok'] else 'no'} |")
+        lines += ["", "A gain that fails here winds the integrator up against the power limit and pushes the PV "
+                  "voltage past the maximum-power point."]
     lines += ["", "## PV-guard loop at the power limit (guard in control, C_e = 0)", "",
               f"Worst over {gw['n_points']} points: GM {gw['worst_gain_margin_db']:.1f} dB, PM "
               f"{gw['worst_phase_margin_deg']:.1f} deg, Ms {gw['worst_ms']:.2f}, all stable: {gw['all_stable']} "
