@@ -7,7 +7,9 @@ network):
 * ``AnnController.step(measurement)`` — the same plus the controller's bookkeeping;
 * ``forward(weights, x)`` — the reference numpy forward pass on one sample and per sample of a
   batch of 10 000;
-* the CasADi Function on one sample (numeric call).
+* the CasADi Function on one sample (numeric call);
+* the registered ``ann-improved`` controller's step (network, interlock, PV guard) and the
+  ``ann-memory`` controller's step averaged over its update interval (when their files exist).
 
 Each figure is the best CPU (process) time of ``--repeat`` timing runs of ``--number`` calls (the
 machine is shared: wall time depends on the other load, CPU time much less).  The target is under 10 us per call: at 30 kHz a period lasts 33 us.
@@ -65,6 +67,17 @@ def run(repeat: int = 7, number: int = 20000) -> dict:
         "forward_batch_per_sample_us": _best_us(lambda: forward(w, X), 20, repeat) / X.shape[0],
         "casadi_single_us": _best_us(lambda: f_ca(x), number // 4, repeat),
     }
+    from workbench.errors import WorkbenchError
+    from workbench.plant import load_plant
+    from workbench.registry import make_controller
+
+    for name in ("ann-improved", "ann-memory"):
+        try:
+            c = make_controller(name, load_plant())
+        except WorkbenchError:
+            continue
+        c.reset(m, 0.5)
+        out[f"{name}_step_us"] = _best_us(lambda c=c: c.step(m), number, repeat)
     return out
 
 
@@ -80,8 +93,11 @@ def main(argv=None) -> int:
                        ("controller_step_us", "AnnController.step"),
                        ("forward_single_us", "forward(), one sample"),
                        ("forward_batch_per_sample_us", "forward(), per sample of a 10 000 batch"),
-                       ("casadi_single_us", "CasADi Function, one sample")):
-        print(f"  {label:42s} {r[key]:8.2f} us")
+                       ("casadi_single_us", "CasADi Function, one sample"),
+                       ("ann-improved_step_us", "ann-improved controller step"),
+                       ("ann-memory_step_us", "ann-memory step (mean over its updates)")):
+        if key in r:
+            print(f"  {label:42s} {r[key]:8.2f} us")
     verdict = "meets" if r["fast_ann_us"] < 10.0 else "MISSES"
     print(f"  per-period call {verdict} the 10 us target (a 30 kHz period is 33 us)")
     if args.json:
