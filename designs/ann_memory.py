@@ -162,6 +162,10 @@ def memory_markdown(m: dict) -> list[str]:
     for s in m["segments"]:
         out.append(f"| {s['scenario']} | {s['segment']} | {s['v_target_V']:.1f} | {'yes' if s['feasible'] else 'no'} | "
                    f"{_fmt_ms(s['settling_time_s'])} | {s['overshoot_pct']:.2f} | {s['steady_state_error_V']:.2f} |")
-    out += ["", "Memory lets the network fit the optimal duty better, but imitation does not shape its loop: "
-            "where the linearised loop is unstable the output sits in a limit cycle. Not adopted as `ann-improved`.", ""]
+    if m["n_unstable"]:
+        out += ["", f"Memory lets the network fit the optimal duty better (test RMS {math.sqrt(e['test']):.4f}), but "
+                "imitation does not shape its loop: where the linearised loop is unstable the output sits in a limit "
+                "cycle. Not adopted as `ann-improved`.", ""]
+    else:
+        out += ["", "Its linearised loop is stable at every equilibrium of the envelope.", ""]
     return out
