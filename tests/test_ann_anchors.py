@@ -100,3 +100,29 @@ def test_bad_anchors(kwargs, match):
         Anchors(**base)
     with pytest.raises(ParameterError, match="kp"):
         steady_anchors(None, kp=-1.0)
+
+
+def _design_script():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "designs" / "ann_improved.py"
+    spec = importlib.util.spec_from_file_location("ann_improved_design", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_integrator_rule_needs_margins_and_the_power_limit_check(monkeypatch):
+    d = _design_script()
+
+    def row(ki, unstable=0, violations=0, no_eq=0):
+        return {"ki": ki, "n_unstable": unstable, "n_violations": violations, "no_equilibrium_reachable": no_eq,
+                "worst": {}}
+
+    sweep = [row(0.0, violations=2), row(0.05), row(0.1, violations=3), row(0.2, unstable=1), row(0.5, no_eq=1)]
+    assert d.choose_ki(sweep) == 0.05            # 0.1 adds violations, 0.2 is unstable, 0.5 loses an equilibrium
+    monkeypatch.setattr(d, "power_limit_check", lambda plant, ctrl: [{"ok": ctrl != 0.05}])
+    assert d.choose_ki(sweep, plant=None, make=lambda ki: ki) == 0.0   # vetoed by the power-limit check
+    assert sweep[1]["power_limit_check"] == [{"ok": False}]
+    assert d.choose_ki([row(0.0)]) == 0.0
