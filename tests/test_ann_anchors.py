@@ -126,3 +126,25 @@ def test_integrator_rule_needs_margins_and_the_power_limit_check(monkeypatch):
     assert d.choose_ki(sweep, plant=None, make=lambda ki: ki) == 0.0   # vetoed by the power-limit check
     assert sweep[1]["power_limit_check"] == [{"ok": False}]
     assert d.choose_ki([row(0.0)]) == 0.0
+
+
+def test_anchored_training_resumes_bit_identically(tmp_path):
+    """Anchors drawn per minibatch from a per-epoch seed: an interrupted run ends identically."""
+    from workbench.ann_train import TrainConfig, train
+
+    from test_ann import _tiny_data
+
+    data = _tiny_data(1)
+    a = _anchors(n=50, w_value=1.0, w_slope=0.1, per_batch=16)
+    cfg = TrainConfig(hidden=(5, 5), epochs=6, batch_size=128, seed=2)
+    full = train(data, cfg, progress=False, anchors=a)
+    ck = tmp_path / "ck.npz"
+    part = train(data, cfg, checkpoint=ck, progress=False, stop_after=2, anchors=a)
+    assert len(part.val_mse) == 2
+    plain = train(data, cfg, checkpoint=ck, progress=False, stop_after=1)   # other key: starts afresh
+    assert plain.resumed_from == 0
+    part = train(data, cfg, checkpoint=ck, progress=False, stop_after=2, anchors=a)
+    rest = train(data, cfg, checkpoint=ck, progress=False, anchors=a)
+    assert rest.resumed_from == 2 and rest.val_mse == full.val_mse and rest.best_epoch == full.best_epoch
+    for (W, b), (W2, b2) in zip(full.weights.layers, rest.weights.layers):
+        assert np.array_equal(W, W2) and np.array_equal(b, b2)
