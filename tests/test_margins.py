@@ -177,3 +177,28 @@ def test_controller_bad_input(nominal):
     with pytest.raises(ParameterError, match="ms_max"):
         MarginSpec(ms_max=0.9)
     assert frequency_grid(T, 100)[-1] == pytest.approx(math.pi / T)
+
+
+def test_pole_summary_of_known_poles():
+    """Continuous equivalents of hand-placed z-plane poles: a real pole of 20 ms (the slowest), a 0.05-damped
+    pair at 220 Hz, a delay at the origin (left out)."""
+    import math
+
+    import numpy as np
+
+    from workbench.margins import Margins
+
+    dt = 1 / 30e3
+    wn = 2 * math.pi * 220.0
+    s_pair = -0.05 * wn + 1j * wn * math.sqrt(1 - 0.05 ** 2)
+    poles = np.exp(np.array([-50.0, s_pair, np.conj(s_pair), -5000.0]) * dt)  # the pair decays at 69 1/s
+    poles = np.r_[poles, 0.0]
+    nan = math.nan
+    m = Margins(nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, True, float(np.max(np.abs(poles))), poles, dt_s=dt)
+    p = m.pole_summary()
+    assert p["slowest_tau_s"] == pytest.approx(0.02, rel=1e-9)
+    assert p["least_damping"] == pytest.approx(0.05, rel=1e-9)
+    assert p["least_damping_hz"] == pytest.approx(220.0, rel=1e-9)
+    unstable = Margins(nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, False, 1.01, np.array([1.01]), dt_s=dt)
+    assert unstable.pole_summary()["slowest_tau_s"] == math.inf
+    assert math.isnan(unstable.pole_summary()["least_damping"])

@@ -163,15 +163,20 @@ class MarginTable:
     def to_markdown(self, spec: MarginSpec | None = None) -> str:
         """The table as Markdown (one line per grid point)."""
         head = ("| G [W/m2] | Vref [V] | load [x] | DC gain [V/duty] | PM [deg] | f_gc [Hz] | "
-                "GM [dB] | f_pc [Hz] | Ms | Mt | delay margin [periods] | stable |" + (" spec |" if spec else ""))
-        lines = [head, "|" + "|".join(["---:"] * (12 + (1 if spec else 0))) + "|"]
+                "GM [dB] | f_pc [Hz] | Ms | Mt | delay margin [periods] | slowest CL pole tau [ms] | "
+                "least-damped CL pole zeta @ f [Hz] | stable |" + (" spec |" if spec else ""))
+        lines = [head, "|" + "|".join(["---:"] * (14 + (1 if spec else 0))) + "|"]
         f = lambda x, p=2: "inf" if math.isinf(x) else ("-" if math.isnan(x) else f"{x:.{p}f}")  # noqa: E731
         for r in self.rows:
             m, pt = r.margins, r.point
+            poles = m.pole_summary()
+            damp = ("-" if math.isnan(poles["least_damping"]) else
+                    f"{poles['least_damping']:.3f} @ {poles['least_damping_hz']:.0f}")
             cells = [f"{pt.irradiance_W_m2:g}", f"{pt.v_ref_V:g}", f"{pt.load_factor:g}",
                      f"{pt.lin.dc_gain():.0f}", f(m.pm_deg, 1), f(m.w_gc_rad_s / (2 * math.pi), 1),
                      f(m.gm_db, 1), f(m.w_pc_rad_s / (2 * math.pi), 0), f(m.ms, 3), f(m.mt, 3),
-                     f(m.delay_margin_periods, 1), "yes" if m.stable else "**no**"]
+                     f(m.delay_margin_periods, 1), f(poles["slowest_tau_s"] * 1e3, 2), damp,
+                     "yes" if m.stable else "**no**"]
             if spec:
                 cells.append("ok" if not m.violations(spec) else "**fails**")
             lines.append("| " + " | ".join(cells) + " |")

@@ -402,6 +402,34 @@ class Margins:
         """Shortest distance of the Nyquist curve to -1, ``1/ms`` [-]."""
         return 1.0 / self.ms
 
+    def pole_summary(self) -> dict:
+        """The closed-loop poles as continuous equivalents ``s = ln(z) / dt_s``.
+
+        Returns
+        -------
+        dict
+            ``slowest_tau_s``: time constant ``-1/Re(s)`` of the largest-modulus pole [s] (``inf``
+            if it is on or outside the unit circle); ``least_damping``: the smallest damping ratio
+            ``-Re(s)/|s|`` among the oscillatory poles [-], and ``least_damping_hz`` its natural
+            frequency ``|s|/(2 pi)`` [Hz] (NaN without oscillatory poles).  Poles at the origin
+            (pure delays) have no continuous equivalent and are left out.
+        """
+        nan = math.nan
+        z = np.asarray(self.closed_loop_poles, dtype=complex).ravel()
+        z = z[np.abs(z) > 1e-9]
+        if z.size == 0 or not (math.isfinite(self.dt_s) and self.dt_s > 0):
+            return {"slowest_tau_s": nan, "least_damping": nan, "least_damping_hz": nan}
+        s = np.log(z) / self.dt_s
+        slow = s[int(np.argmax(np.abs(z)))]
+        tau = -1.0 / float(slow.real) if slow.real < 0 else math.inf
+        osc = s[np.abs(s.imag) > 1e-9 * np.abs(s)]
+        if osc.size == 0:
+            return {"slowest_tau_s": tau, "least_damping": nan, "least_damping_hz": nan}
+        zeta = -osc.real / np.abs(osc)
+        k = int(np.argmin(zeta))
+        return {"slowest_tau_s": tau, "least_damping": float(zeta[k]),
+                "least_damping_hz": float(np.abs(osc[k]) / (2 * math.pi))}
+
     def violations(self, spec: MarginSpec, *, tol: float = 1e-6) -> list[str]:
         """Which requirements of ``spec`` fail, as readable phrases (empty list: all met)."""
         out = []
@@ -432,6 +460,7 @@ class Margins:
             "gain_crossovers_rad_s": list(self.gain_crossovers_rad_s),
             "phase_crossovers_rad_s": list(self.phase_crossovers_rad_s),
             "closed_loop_poles": [[float(p.real), float(p.imag)] for p in self.closed_loop_poles],
+            **self.pole_summary(),
         }
 
 
