@@ -45,6 +45,7 @@ Run: ``python designs/ann_improved.py [--dataset DIR] [--candidates 8x8 16x16 32
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib.util
 import math
 import sys
@@ -187,6 +188,7 @@ def local_law(plant, spec: MarginSpec) -> tuple[float, list[dict]]:
     return max(ok), rows
 
 
+@functools.lru_cache(maxsize=None)
 def _load(filename: str, name: str):
     path = Path(__file__).with_name(filename)
     spec = importlib.util.spec_from_file_location(name, path)
@@ -240,7 +242,8 @@ def run(out=None, reports=None, plant_name: str = "default", study: bool = True,
     rep = write_training_report(sel, data, reports / "improved", weights_path=shown, elapsed_s=train_s,
                                 title="the improved network: the paper's, trained with steady-state anchors")
     memory = _load("ann_memory.py", "ann_memory").memory_study(
-        plant, dataset, memory_out, reports / "memory", memory_candidates, memory_checkpoints,
+        plant, train_script.CONFIG, tuple(memory_candidates or train_script.CANDIDATES),
+        _load("ann_study.py", "ann_study").closed_loop, dataset, memory_out, reports / "memory", memory_checkpoints,
         guard=guard, precharge_v=v_min, spec=spec)
     result = {"settings": settings, "spec": spec.to_dict(), "kp": kp, "kp_scan": kp_scan,
               "anchors": w.meta.get("anchors"), "architecture": rep["architecture"],

@@ -19,7 +19,6 @@ unstable); writes ``designs/ann_memory.json`` (registry ``ann-memory``) and
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import sys
@@ -37,28 +36,6 @@ from workbench.cli_ann import parse_hidden
 from workbench.io import atomic_write_text
 from workbench.margins import MarginSpec
 from workbench.operating import operating_point
-
-
-def _load(filename: str, name: str):
-    path = Path(__file__).with_name(filename)
-    spec = importlib.util.spec_from_file_location(name, path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def _segments(plant, ctrl, name) -> list[dict]:
-    from workbench.verify import verify
-
-    rows = []
-    for scn in ("paper-a", "paper-b", "paper-c", "paper-d"):
-        v = verify(plant, scn, ctrl, controller_name=name)
-        for k, seg in enumerate(v.segments):
-            m = seg.metrics
-            rows.append({"scenario": scn, "segment": k + 1, "feasible": bool(m.feasible), "v_target_V": m.v_target_V,
-                         "settled": bool(m.settled), "settling_time_s": m.settling_time_s,
-                         "overshoot_pct": m.overshoot_pct, "steady_state_error_V": m.steady_state_error_V})
-    return rows
 
 
 def _limit_cycle(plant, ctrl, irradiance=1000.0, v_ref=250.0, t_end=0.3, tail=0.05) -> dict:
@@ -79,19 +56,22 @@ def _limit_cycle(plant, ctrl, irradiance=1000.0, v_ref=250.0, t_end=0.3, tail=0.
             "peak_to_peak_V": float(v.max() - v.min()), "t_end_s": t_end, "tail_s": tail}
 
 
-def memory_study(plant, dataset=None, out=None, reports=None, candidates=None, checkpoints=None,
+def memory_study(plant, config, candidates, closed_loop, dataset=None, out=None, reports=None, checkpoints=None,
                  guard=None, precharge_v=None, spec: MarginSpec | None = None) -> dict:
-    """Train, store and judge the network with one control interval of memory (module docstring)."""
+    """Train, store and judge the network with one control interval of memory (module docstring).
+
+    ``config`` and ``candidates`` are the paper network's training settings and hidden shapes
+    (``designs/train_ann.py``); ``closed_loop(plant, name, **options)`` is
+    ``designs/ann_study.py``'s verification of a registered controller on the paper scenarios.
+    """
     root = repo_root()
     out = Path(out) if out else root / MEMORY_WEIGHTS
     reports = Path(reports) if reports else root / "reports" / "ann" / "memory"
     checkpoints = Path(checkpoints) if checkpoints else root / ".cache" / "ann_memory"
-    train_script = _load("train_ann.py", "train_ann")
-    candidates = tuple(candidates or train_script.CANDIDATES)
     spec = spec or MarginSpec()
     t0 = time.perf_counter()
     data = dataset_for_training(plant, dataset)
-    cfg = replace(train_script.CONFIG, d_min=plant.converter.d_min, d_max=plant.converter.d_max, inputs=MEMORY_INPUTS)
+    cfg = replace(config, d_min=plant.converter.d_min, d_max=plant.converter.d_max, inputs=MEMORY_INPUTS)
     sel = select_architecture(data, [parse_hidden(c) for c in candidates], cfg, checkpoint_dir=checkpoints)
     w = finish_weights(sel, data, plant)
     train_s = time.perf_counter() - t0
@@ -120,7 +100,10 @@ def memory_study(plant, dataset=None, out=None, reports=None, candidates=None, c
               "margins_worst": worst, "n_equilibria": len(table.rows), "no_equilibrium": len(skipped),
               "n_unstable": sum(not r.margins.stable for r in table.rows),
               "n_violations": len(table.violations(spec)),
-              "limit_cycle": _limit_cycle(plant, bare), "segments": _segments(plant, ctrl, "ann-memory")}
+              "limit_cycle": _limit_cycle(plant, bare),
+              "segments": [dict(seg, scenario=scn, segment=k + 1)
+                           for scn, c in closed_loop(plant, "ann-memory", weights=out)[0].items()
+                           for k, seg in enumerate(c["segments"])]}
     sys.stderr.write(f"ann-memory: {rep['architecture']}, test RMS {math.sqrt(sel.test_mse):.4f}, "
                      f"{result['n_unstable']} of {result['n_equilibria']} equilibria unstable\n")
     return result
@@ -135,8 +118,7 @@ def memory_markdown(m: dict) -> list[str]:
     w = m["margins_worst"]
     lc = m["limit_cycle"]
     feas = [s for s in m["segments"] if s["feasible"]]
-    ok = [s for s in feas if s["settled"] and s["settling_time_s"] is not None and s["settling_time_s"] < 0.1
-          and s["overshoot_pct"] < 5.0]
+    ok = [s for s in feas if s["meets_targets"]]
     out = ["## Tried and not adopted: a network with one control interval of memory (`ann-memory`)", "",
            f"Network {m['architecture']} on {', '.join(m['inputs'])} (the paper's four, the duty of the previous control "
            f"interval and the change of v_out and v_pv over it), run every {m['update_every']} switching periods "

@@ -53,11 +53,12 @@ def _progress(label):
     return f
 
 
-def closed_loop(plant, name: str, scenarios=SCENARIOS) -> tuple[dict, dict]:
-    """Verify one controller on the scenarios: (JSON-ready verdicts, period data for plots)."""
+def closed_loop(plant, name: str, scenarios=SCENARIOS, **options) -> tuple[dict, dict]:
+    """Verify one registered controller (``options`` to its factory, e.g. ``weights=``) on the
+    scenarios: (JSON-ready verdicts with ``meets_targets``, period data for plots)."""
     out, waves = {}, {}
     for scn in scenarios:
-        ctrl = make_controller(name, plant)
+        ctrl = make_controller(name, plant, **options)
         v = verify(plant, scn, ctrl, controller_name=name)
         segs = []
         for s in v.segments:

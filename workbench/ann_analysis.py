@@ -90,12 +90,13 @@ class AnnEquilibrium:
         return dict(self.__dict__)
 
 
-def steady_signals(net: FastAnn, v_ref: float, v_out: float, v_pv: float, duty: float) -> list[float]:
-    """The network's signal vector (order :attr:`FastAnn.signals`) at a steady state: the measured
-    voltages and, for a network with memory, ``d_prev = duty`` and the previous voltages equal to
-    the present ones."""
+def steady_signals(net_or_signals, v_ref: float, v_out: float, v_pv: float, duty: float) -> list[float]:
+    """The signal vector (order :attr:`FastAnn.signals`, or the names given) at a steady state:
+    the measured voltages and, for a network with memory, ``d_prev = duty`` and the previous
+    voltages equal to the present ones."""
+    names = getattr(net_or_signals, "signals", net_or_signals)
     vals = {"v_ref": v_ref, "v_out": v_out, "v_pv": v_pv, "d_prev": duty, "v_out_prev": v_out, "v_pv_prev": v_pv}
-    return [vals[s] for s in net.signals]
+    return [vals[s] for s in names]
 
 
 def ann_equilibrium(plant: Plant, controller, irradiance: float, v_ref: float, *,
@@ -221,8 +222,7 @@ def ann_loop_channels(jac: ca.Function, v_ref: float, v_out: float, v_pv: float,
         [1/V]; with memory: ``C_e = (-(J_vo z + J_vo') + ki dt z^2/(z-1)) / (z - J_d)``,
         ``C_pv = (J_pv z + J_pv') / (z - J_d)``.
     """
-    vals = {"v_ref": v_ref, "v_out": v_out, "v_pv": v_pv, "d_prev": duty, "v_out_prev": v_out, "v_pv_prev": v_pv}
-    x = [vals[s] for s in signals]
+    x = steady_signals(signals, v_ref, v_out, v_pv, duty)
     if not all(math.isfinite(v) for v in x):
         raise ParameterError(f"ann_loop_channels: non-finite signal values {dict(zip(signals, x))} (duty needed?)")
     J = dict(zip(signals, np.array(jac(x)).ravel()))

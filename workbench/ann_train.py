@@ -38,7 +38,7 @@ from .errors import DatasetMismatch, ParameterError
 from .io import atomic_path
 
 __all__ = ["TrainingData", "TrainConfig", "TrainResult", "Selection", "load_training_data", "train",
-           "select_architecture", "torch_module", "mse", "steady_state_anchors", "memory_columns"]
+           "select_architecture", "torch_module", "mse", "memory_columns"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -181,45 +181,6 @@ def _from_dataset(data, source: str, trim_s: float = TRIM_UNSETTLED_S) -> Traini
         data.sha256.encode() + f"|trim_unsettled_s={trim_s!r}".encode()).hexdigest()
     return TrainingData(X[parts["train"]], y[parts["train"]], X[parts["val"]], y[parts["val"]],
                         X[parts["test"]], y[parts["test"]], sha256=sha, source=source, inputs=MEMORY_INPUTS)
-
-
-def steady_state_anchors(plant, irradiances=None, v_refs=None, load_factors=(0.5, 0.7, 1.0, 1.4, 2.0)):
-    """Steady operating points as training samples: where every optimal trajectory ends.
-
-    At a reachable reference the optimal trajectory settles at the operating point
-    (``v_out = v_ref``, ``e = 0``, its steady duty); at a power-limited one at the highest
-    reachable output (``v_out = v_out_max``, ``e > 0``, the duty of the maximum).  The grid covers the
-    plant's envelope.
-
-    Parameters
-    ----------
-    plant : Plant
-    irradiances, v_refs : array_like, optional
-        Grid [W/m2], [V]; default 17 x 16 values over the envelope.
-    load_factors : sequence of float
-        Load resistance over nominal [-].
-
-    Returns
-    -------
-    X : ndarray (n, 4)
-        ``v_ref, v_out, v_pv, e`` [V].
-    y : ndarray (n,)
-        Steady duty [-].
-    """
-    from .operating import operating_point
-
-    env = plant.load
-    G = np.linspace(env.irradiance_min, env.irradiance_max, 17) if irradiances is None else irradiances
-    V = np.linspace(env.v_ref_min, env.v_ref_max, 16) if v_refs is None else v_refs
-    rows = []
-    for g in G:
-        for v in V:
-            for f in load_factors:
-                op = operating_point(plant, float(g), float(v), R_load=env.R_load * float(f))
-                if op.feasible or op.reason == "power_limit":
-                    rows.append((float(v), op.v_out_V, op.v_pv_V, float(v) - op.v_out_V, op.duty))
-    arr = np.array(rows)
-    return arr[:, :4], arr[:, 4]
 
 
 @dataclass(frozen=True)
