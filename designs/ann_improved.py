@@ -18,6 +18,13 @@ What the paper's network does wrong on the switched simulation, and the remedy o
   every capacitor at 0 V, inputs no network was trained on.  Remedy: a start-up interlock holds
   ``d_min`` until ``v_pv >= precharge_v`` and ``v_out >= 0.9 v_pv``, the state the training
   start-ups begin in.
+* **Slow start-up.**  A start-up is power-limited, and the static network charges the output at
+  what its imitation of the optimal start-ups gives: the PV voltage drifts to 34-36 V (a third of
+  the module's power lost at 700 W/m2) and the 220 Hz input resonance rings.  Remedy: after the
+  interlock, the start-up charge mode (:mod:`workbench.startup`) holds the PV voltage at a set
+  point near the maximum-power voltage (conversion-ratio feedforward and an integral trim whose
+  gain is the largest of :data:`CHARGE_KI_SCAN` whose loop meets the PID's margin spec at the
+  mode's equilibria) and hands over to the network :data:`CHARGE_HANDOVER_V` below the reference.
 * **PV-voltage collapse.**  The training set has no sample left of the maximum-power point, so
   nothing tells the network to back off when the reference asks for more power than the module
   has.  Remedy: the PV-voltage guard of the PID (:class:`workbench.pid.PVGuard`), a PI on
@@ -72,6 +79,7 @@ from workbench.margins import MarginSpec
 from workbench.pid import PVGuard
 from workbench.plant import load_plant
 from workbench.pv import characteristic
+from workbench.startup import StartupCharge, charge_margin_table
 
 KI_SWEEP = (0.0, 0.05, 0.1, 0.2, 0.5, 1.0)  # residual-integrator gains tried [1/(V s)]
 POWER_LIMIT_CHECK_W_M2 = (400.0, 700.0)  # irradiances of the large-signal check at the power limit
@@ -101,6 +109,13 @@ V_PV_MIN_FRACTION = 0.95
 # (0, 5, 0.01), which oscillates there.  The chosen one leaves a limit cycle at the power limit
 # (its linear loop there is unstable, see the guard table): the price of a start-up under 0.1 s.
 GUARD_GAINS = {"kp": 0.01, "ki": 0.5, "tt_s": 0.1}
+# Start-up charge mode: integral trims tried [1/(V s)] (no proportional term: it excites the input
+# resonance, see workbench.startup) and the hand-over distance below the reference [V] (3-20 V give
+# the same start-ups within 2 ms on paper-a and paper-d).
+CHARGE_KI_SCAN = (0.25, 0.5, 1.0, 2.0)
+CHARGE_HANDOVER_V = 10.0
+CHARGE_RULE = ("the largest trim gain whose loop meets the PID's margin spec at every equilibrium of the mode "
+               "(the power-limited start: PV voltage at the set point, envelope irradiances x loads)")
 
 
 def guard_floor(plant) -> float:
@@ -109,6 +124,30 @@ def guard_floor(plant) -> float:
     vmp = [characteristic(plant.pv, float(g), env.temperature_C).v_mp_V
            for g in np.linspace(env.irradiance_min, env.irradiance_max, 9)]
     return round(V_PV_MIN_FRACTION * min(vmp), 2)
+
+
+def charge_set_point(plant) -> float:
+    """The mean maximum-power voltage over the envelope's irradiances [V] (the start-up set point)."""
+    env = plant.load
+    vmp = [characteristic(plant.pv, float(g), env.temperature_C).v_mp_V
+           for g in np.linspace(env.irradiance_min, env.irradiance_max, 9)]
+    return round(float(np.mean(vmp)), 2)
+
+
+def choose_charge(plant, spec: MarginSpec):
+    """The start-up charge mode chosen by :data:`CHARGE_RULE`: (settings, scan rows, its margin table)."""
+    v_set = charge_set_point(plant)
+    rows, best = [], None
+    for ki in CHARGE_KI_SCAN:
+        st = StartupCharge(v_pv_set_V=v_set, ki=ki, handover_V=CHARGE_HANDOVER_V)
+        table, skipped = charge_margin_table(plant, st)
+        w = table.worst()
+        rows.append({"ki": ki, "worst": w, "n_violations": len(table.violations(spec)), "skipped": skipped})
+        if w["all_stable"] and not rows[-1]["n_violations"]:
+            best = (st, table)
+    if best is None:
+        raise WorkbenchError(f"no start-up trim gain of {CHARGE_KI_SCAN} meets the margin spec {spec}")
+    return best[0], rows, best[1]
 
 
 def integrator_sweep(plant, weights, spec: MarginSpec) -> list[dict]:
@@ -219,21 +258,22 @@ def run(out=None, reports=None, plant_name: str = "default", study: bool = True,
     v_min = guard_floor(plant)
     guard = PVGuard(v_pv_min_V=v_min, **GUARD_GAINS)
     sweep = integrator_sweep(plant, w, spec)
+    charge, charge_scan, ctable = choose_charge(plant, spec)
 
     def make(ki_):
         return AnnController(w, d_min=plant.converter.d_min, d_max=plant.converter.d_max, guard=guard,
-                             precharge_v=v_min, ki=ki_, z_max=INTEGRATOR_AUTHORITY, e_band=INTEGRATOR_BAND_V)
+                             precharge_v=v_min, ki=ki_, z_max=INTEGRATOR_AUTHORITY, e_band=INTEGRATOR_BAND_V,
+                             startup=charge)
 
     ki = choose_ki(sweep, plant, make)
-    ctrl = AnnController(w, d_min=plant.converter.d_min, d_max=plant.converter.d_max, guard=guard, precharge_v=v_min,
-                         ki=ki, z_max=INTEGRATOR_AUTHORITY, e_band=INTEGRATOR_BAND_V)
+    ctrl = make(ki)
     gtable = guard_margin_table(plant, guard)
     settings = ctrl.settings()
     meta = dict(w.meta)
     meta.update({"controller": settings, "variant": "ann-improved",
                  "design": {"local_law": {"kp": kp, "v_pv_slope": 0.0}, "anchors": anchors.to_dict(),
                             "v_pv_min_rule": f"{V_PV_MIN_FRACTION} x the lowest maximum-power voltage over the "
-                            "envelope's irradiances", "ki_rule": KI_RULE}})
+                            "envelope's irradiances", "ki_rule": KI_RULE, "startup_rule": CHARGE_RULE}})
     save_weights(AnnWeights(w.architecture, w.input_mean, w.input_scale, w.layers, meta), out)
     try:
         shown = out.relative_to(root)
@@ -249,10 +289,12 @@ def run(out=None, reports=None, plant_name: str = "default", study: bool = True,
               "anchors": w.meta.get("anchors"), "architecture": rep["architecture"],
               "mse": {"train": sel.train_mse, "val": sel.val_mse, "test": sel.test_mse}, "training_s": train_s,
               "integrator_sweep": sweep, "chosen_ki": ki, "ki_rule": KI_RULE, "memory": memory,
-              "guard_margins": gtable.to_dict(), "elapsed_s": time.perf_counter() - t0}
+              "guard_margins": gtable.to_dict(), "charge_scan": charge_scan, "charge_rule": CHARGE_RULE,
+              "charge_margins": ctable.to_dict(), "elapsed_s": time.perf_counter() - t0}
     reports.mkdir(parents=True, exist_ok=True)
     atomic_write_json(reports / "improved.json", result)
     atomic_write_text(reports / "guard_margins.md", gtable.to_markdown(spec))
+    atomic_write_text(reports / "charge_margins.md", ctable.to_markdown(spec))
     atomic_write_text(reports / "improved.md", _markdown(result))
     sys.stderr.write(f"ann-improved: {rep['architecture']} with anchors (kp = {kp:g} /V), test RMS "
                      f"{math.sqrt(sel.test_mse):.4f}, ki = {ki:g}; wrote {shown}\n")
@@ -282,6 +324,10 @@ def _markdown(r: dict) -> str:
              f"{math.sqrt(m['val']):.4f}, test {math.sqrt(m['test']):.4f} (training {r['training_s']:.0f} s; "
              "[improved/training.md](improved/training.md));",
              f"* start-up interlock: duty held at d_min until v_pv >= {s['precharge_v']:g} V and v_out >= 0.9 v_pv;",
+             f"* start-up charge mode: PV voltage held at {s['startup']['v_pv_set_V']:g} V (the mean maximum-power "
+             f"voltage over the envelope's irradiances) by the conversion-ratio feedforward and an integral trim "
+             f"ki = {s['startup']['ki']:g} 1/(V s); the network takes over {s['startup']['handover_V']:g} V below "
+             "the reference;",
              f"* PV guard: v_pv_min = {g['v_pv_min_V']:g} V, kp = {g['kp']:g} 1/V, ki = {g['ki']:g} 1/(V s), "
              f"tracking {g['tt_s']:g} s;",
              f"* residual integrator: ki = {s['ki']:g} 1/(V s)" + (" (none passed the rule, see the sweep)." if s["ki"] == 0
@@ -321,6 +367,19 @@ def _markdown(r: dict) -> str:
               f"{gw['worst_phase_margin_deg']:.1f} deg, Ms {gw['worst_ms']:.2f}, all stable: {gw['all_stable']} "
               "(an unstable linear guard loop shows as a limit cycle of the PV voltage when the reference is "
               "power-limited). Table: [guard_margins.md](guard_margins.md).", ""]
+    cw = r["charge_margins"]["worst"]
+    lines += ["## Start-up charge mode (its loop at its equilibria: PV voltage at the set point, reference out of "
+              "reach)", "", f"Rule: {r['charge_rule']}.", "",
+              "| trim ki [1/(V s)] | worst GM [dB] | worst PM [deg] | worst Ms | worst Mt | stable | spec violations | "
+              "no equilibrium within the ratings |", "|---:|---:|---:|---:|---:|---|---:|---|"]
+    for row in r["charge_scan"]:
+        w = row["worst"]
+        lines.append(f"| {row['ki']:g} | {_n(w['worst_gain_margin_db'])} | {_n(w['worst_phase_margin_deg'])} | "
+                     f"{_n(w['worst_ms'], '{:.2f}')} | {_n(w['worst_mt'], '{:.2f}')} | "
+                     f"{'yes' if w['all_stable'] else 'no'} | {row['n_violations']} | {'; '.join(row['skipped']) or '-'} |")
+    lines += ["", f"Chosen: ki = {s['startup']['ki']:g} 1/(V s); worst over {cw['n_points']} points GM "
+              f"{cw['worst_gain_margin_db']:.1f} dB, PM {cw['worst_phase_margin_deg']:.1f} deg, Ms {cw['worst_ms']:.2f}. "
+              "Table: [charge_margins.md](charge_margins.md).", ""]
     lines += _load("ann_memory.py", "ann_memory").memory_markdown(r["memory"])
     return "\n".join(lines) + "\n"
 

@@ -127,12 +127,24 @@ def envelope_and_margins(plant, name: str) -> tuple[dict, str]:
     return d, table.to_markdown(spec)
 
 
-def startup_bounds(plant, scenarios=SCENARIOS, band: float = 0.02) -> list[dict]:
-    """Fastest start-up of each scenario's first segment: the optimal-control problem from the
-    precharged state (the module connected, the converter idle; the switched runs start earlier,
-    from discharged capacitors, and take a few milliseconds more to get there) to the first
-    segment's reference at its irradiance, timed to the last exit from the ``band``."""
+def optimal_startup(plant, G: float, v_ref: float, R: float, band: float = 0.02, horizon_s: float = 0.15) -> dict:
+    """Fastest start-up to ``v_ref`` at ``G``: the optimal-control problem from the precharged state
+    (the module connected, the converter idle; the switched runs start earlier, from discharged
+    capacitors, and take a few milliseconds more to get there), timed to the last exit from the
+    ``band``."""
     from workbench.ocp import OCPConfig, precharged_state, solve_ocp
+
+    cfg = OCPConfig()
+    n = int(round(horizon_s / cfg.interval_s(plant)))
+    r = solve_ocp(plant, precharged_state(plant, G, R_load=R), v_ref, G, R, n_intervals=n, config=cfg)
+    outside = np.flatnonzero(np.abs(r.v_out - v_ref) > band * v_ref)
+    t = float(r.t[outside[-1] + 1]) if outside.size and outside[-1] + 1 < r.t.size else math.nan
+    return {"irradiance_W_m2": float(G), "v_ref_V": float(v_ref), "R_load_ohm": float(R), "settling_time_s": t,
+            "horizon_s": float(r.t[-1])}
+
+
+def startup_bounds(plant, scenarios=SCENARIOS, band: float = 0.02) -> list[dict]:
+    """:func:`optimal_startup` for each scenario's first segment."""
     from workbench.scenarios import load_scenario
 
     out, seen = [], {}
@@ -141,16 +153,48 @@ def startup_bounds(plant, scenarios=SCENARIOS, band: float = 0.02) -> list[dict]
         R = plant.load.R_load if seg.load_ohm is None else float(seg.load_ohm)
         key = (float(seg.irradiance_W_m2), float(seg.v_ref_V), R)
         if key not in seen:
-            G, v_ref, R = key
-            cfg = OCPConfig()
-            n = int(round(0.15 / cfg.interval_s(plant)))
-            r = solve_ocp(plant, precharged_state(plant, G, R_load=R), v_ref, G, R, n_intervals=n, config=cfg)
-            outside = np.flatnonzero(np.abs(r.v_out - v_ref) > band * v_ref)
-            t = float(r.t[outside[-1] + 1]) if outside.size and outside[-1] + 1 < r.t.size else math.nan
-            seen[key] = {"irradiance_W_m2": G, "v_ref_V": v_ref, "R_load_ohm": R, "settling_time_s": t,
-                         "horizon_s": float(r.t[-1])}
+            seen[key] = optimal_startup(plant, *key, band=band)
         out.append(dict(seen[key], scenario=name))
     return out
+
+
+STARTUP_GRID_W_M2 = (300.0, 500.0, 700.0, 1000.0)
+STARTUP_GRID_V = (150.0, 200.0, 250.0, 300.0)
+STARTUP_CONTROLLERS = ("ann", "ann-improved", "pid")
+
+
+def startup_sweep(plant, names=STARTUP_CONTROLLERS, irradiances=STARTUP_GRID_W_M2, v_refs=STARTUP_GRID_V,
+                  t_end_s: float = 0.3) -> list[dict]:
+    """Start-ups from discharged capacitors over an irradiance x reference grid (nominal load) on
+    the switched simulation, for each controller, beside the optimal start-up of the reachable
+    points (:func:`optimal_startup`)."""
+    from workbench.scenarios import Scenario, Segment
+
+    rows = []
+    for G in irradiances:
+        for v in v_refs:
+            scn = Scenario(f"startup-{G:g}-{v:g}", f"start-up to {v:g} V at {G:g} W/m2", t_end_s,
+                           (Segment(0.0, float(v), float(G)),))
+            row = {"irradiance_W_m2": float(G), "v_ref_V": float(v), "controllers": {}}
+            for name in names:
+                ver = verify(plant, scn, make_controller(name, plant), controller_name=name)
+                sv, p = ver.segments[0], ver.result.period
+                m = sv.metrics
+                row["feasible"] = bool(m.feasible)
+                row["v_reachable_V"] = float(sv.v_reachable_V)
+                row["controllers"][name] = {
+                    "settling_time_s": m.settling_time_s, "overshoot_pct": float(m.overshoot_pct),
+                    "settled": bool(m.settled), "pv_collapsed": bool(sv.pv_collapsed),
+                    "v_final_V": float(np.mean(p.v_out[p.t_s >= t_end_s - 0.02])),
+                    "meets_targets": (None if not m.feasible else
+                                      bool(m.settled and m.settling_time_s is not None
+                                           and m.settling_time_s < SETTLE_TARGET_S
+                                           and m.overshoot_pct < OVERSHOOT_TARGET_PCT))}
+            row["optimal"] = optimal_startup(plant, float(G), float(v), plant.load.R_load) if row["feasible"] else None
+            rows.append(row)
+            sys.stderr.write(f"\rstart-up sweep {len(rows)}/{len(irradiances) * len(v_refs)}")
+    sys.stderr.write("\n")
+    return rows
 
 
 def run(variants=VARIANTS, out=None, plant_name: str = "default") -> dict:
@@ -171,6 +215,7 @@ def run(variants=VARIANTS, out=None, plant_name: str = "default") -> dict:
     for scn, wv in waves.items():
         _plot_scenario(scn, wv, out / f"closed_loop_{scn}.png")
     result["startup_bounds"] = startup_bounds(plant)
+    result["startup_sweep"] = startup_sweep(plant)
     result["elapsed_s"] = time.perf_counter() - t0
     atomic_write_json(out / "study.json", result)
     study_md = _markdown(result)
@@ -241,6 +286,39 @@ def _markdown(r: dict) -> str:
                          f"{_f(None if b['settling_time_s'] is None else 1000 * b['settling_time_s'], '{:.1f}')} |")
         lines += ["", "A start-up is power-limited: charging Co to the reference takes the module's power, so a "
                   "controller meets the 100 ms target there only within a few tens of percent of this optimum.", ""]
+    if r.get("startup_sweep"):
+        rows = r["startup_sweep"]
+        names = list(rows[0]["controllers"])
+        lines += ["## Start-ups over the envelope", "",
+                  "From discharged capacitors to each reference at each irradiance (nominal load) on the switched "
+                  "simulation: settling time into the 2 % band [ms] / overshoot [%], beside the optimal start-up "
+                  "from the precharged state. A power-limited point (reference above the reachable voltage) is "
+                  "judged by the voltage it holds at the end (0.3 s), not by settling.", "",
+                  "| G [W/m2] | v_ref [V] | reachable | optimal [ms] | " + " | ".join(f"`{n}`" for n in names) + " |",
+                  "|---:|---:|---|---:|" + "---:|" * len(names)]
+        for row in rows:
+            opt = row["optimal"]
+            cells = []
+            for n in names:
+                c = row["controllers"][n]
+                if not row["feasible"]:
+                    cells.append(f"holds {c['v_final_V']:.1f} V" + (" (PV collapsed)" if c["pv_collapsed"] else ""))
+                    continue
+                st = "not settled" if c["settling_time_s"] is None else f"{1000 * c['settling_time_s']:.1f}"
+                mark = "" if c["meets_targets"] else " **x**"
+                cells.append(f"{st} / {c['overshoot_pct']:.1f}{mark}")
+            lines.append(f"| {row['irradiance_W_m2']:g} | {row['v_ref_V']:g} | "
+                         + ("yes" if row["feasible"] else f"no (max {row['v_reachable_V']:.1f} V)") + " | "
+                         + (_f(None if opt is None or opt["settling_time_s"] is None else 1000 * opt["settling_time_s"],
+                               "{:.1f}") if opt else "-") + " | " + " | ".join(cells) + " |")
+        feas = [row for row in rows if row["feasible"]]
+        summary = []
+        for n in names:
+            ok = sum(bool(row["controllers"][n]["meets_targets"]) for row in feas)
+            summary.append(f"`{n}` {ok} of {len(feas)}")
+        lines += ["", "Reachable start-ups settled under "
+                  f"{1000 * r['targets']['settling_s']:.0f} ms with overshoot under {r['targets']['overshoot_pct']:g} % "
+                  "(**x** marks a miss): " + ", ".join(summary) + ".", ""]
     lines += ["## Waveforms", ""] + [f"![{s}](closed_loop_{s}.png)" for s in SCENARIOS]
     return "\n".join(lines) + "\n"
 

@@ -15,7 +15,14 @@ classical parts around the same kind of network, each switchable and documented 
   discharged capacitors, where the PV voltage starts at 0 and the network sees inputs far outside
   its training set.
 
-Without both (``ki = 0``, ``guard = None``) the controller is the network alone.
+* a **start-up charge mode** (:class:`workbench.startup.ChargeLoop`): after the interlock, while
+  the output is far below the reference, the duty is the conversion-ratio feedforward that holds
+  the PV voltage at its maximum-power value, with a slow integral trim; the network takes over
+  ``handover_V`` below the reference.  A static network charges the output at what its
+  imitation of the optimal trajectories gives (the module drifts to 34-36 V, a third of its power
+  lost at 700 W/m2); the mode charges at the module's maximum power, as the optimal start-ups do.
+
+Without them (``ki = 0``, ``guard = None``, ``startup = None``) the controller is the network alone.
 
 A network with memory inputs (:data:`workbench.ann.MEMORY_INPUTS`: the duty of the previous
 control update and the change of ``v_out`` and ``v_pv`` since then) is trained on the dataset's
@@ -30,6 +37,7 @@ from __future__ import annotations
 
 from .ann import MEMORY_SIGNALS, AnnWeights, FastAnn
 from .errors import ParameterError
+from .startup import ChargeLoop, StartupCharge
 from .validation import check_range
 
 __all__ = ["AnnController"]
@@ -61,7 +69,7 @@ class AnnController:
 
     def __init__(self, weights: AnnWeights, *, d_min: float, d_max: float, ki: float = 0.0,
                  z_max: float = 0.05, e_band: float = 10.0, guard=None, precharge_v: float | None = None,
-                 update_every: int = 1):
+                 update_every: int = 1, startup=None):
         self.weights = weights
         self.net = FastAnn(weights)
         measured = tuple(s for s in self.net.signals if s not in MEMORY_SIGNALS)
@@ -87,6 +95,8 @@ class AnnController:
                 raise ParameterError(f"guard must be a PVGuard, a dict of its fields or None, got {type(guard).__name__}")
         self.guard = guard
         self.precharge_v = None if precharge_v is None else check_range("precharge_v", precharge_v, 0.0, None, "V")
+        self.startup = StartupCharge.coerce(startup)
+        self._charge = None if self.startup is None else ChargeLoop(self.startup, self.d_min, self.d_max)
         self._armed = True
         self._z = 0.0
         self._t = None
@@ -102,6 +112,11 @@ class AnnController:
         return self.d_min
 
     @property
+    def charging(self) -> bool:
+        """Whether the start-up charge mode is in control."""
+        return self._charge is not None and self._charge.active and self._armed
+
+    @property
     def integrator(self) -> float:
         """Present integrator state [-]."""
         return self._z
@@ -110,7 +125,8 @@ class AnnController:
         """JSON-ready controller settings (what ``meta["controller"]`` of a weights file holds)."""
         return {"ki": self.ki, "z_max": self.z_max, "e_band": self.e_band,
                 "guard": None if self.guard is None else self.guard.to_dict(), "precharge_v": self.precharge_v,
-                "update_every": self.update_every}
+                "update_every": self.update_every,
+                "startup": None if self.startup is None else self.startup.to_dict()}
 
     def reset(self, measurement, duty0: float) -> None:
         """Start a run: integrator at 0, the guard's integrator set so that its cap equals ``duty0``."""
@@ -119,6 +135,8 @@ class AnnController:
         self._u = min(max(float(duty0), self.d_min), self.d_max)
         self._armed = self.precharge_v is None
         self._calls = 0
+        if self._charge is not None:
+            self._charge.reset(measurement.t_s)
         self._remember(measurement, self._u)
         if self.guard is not None:
             self._ig = self._u - self.guard.kp * (measurement.v_pv_V - self.guard.v_pv_min_V)
@@ -151,6 +169,17 @@ class AnnController:
                 self._armed = True
             else:
                 self._u = self.d_min
+                if self._charge is not None:
+                    self._charge.hold(measurement.t_s)
+                self._remember(measurement, self._u)
+                return self._u
+        if self._charge is not None and self._charge.active:
+            d = self._charge.step(measurement.t_s, v_ref, v_out, v_pv)
+            if d is not None:
+                self._u = d
+                if self.guard is not None:  # the guard's cap meets the applied duty at the hand-over
+                    self._ig = d - self.guard.kp * (v_pv - self.guard.v_pv_min_V)
+                    self._ug = d
                 self._remember(measurement, self._u)
                 return self._u
         cap = self.d_max
@@ -174,4 +203,5 @@ class AnnController:
 
     def __repr__(self) -> str:
         return (f"AnnController({self.weights.architecture.label}, ki={self.ki:g}, "
-                f"guard={'on' if self.guard else 'off'}, update_every={self.update_every})")
+                f"guard={'on' if self.guard else 'off'}, startup={'on' if self.startup else 'off'}, "
+                f"update_every={self.update_every})")

@@ -30,7 +30,7 @@ from .topology import N_STATES, STATE_NAMES
 from .validation import check_duty, check_positive, check_range
 
 __all__ = ["OperatingPoint", "operating_point", "steady_state_at_pv_voltage", "steady_state_at_duty",
-           "max_output", "MaxOutput", "ideal_gain"]
+           "max_output", "MaxOutput", "ideal_gain", "ideal_duty"]
 
 
 def ideal_gain(d):
@@ -38,7 +38,8 @@ def ideal_gain(d):
     return (1.0 + d) / (1.0 - d) ** 2
 
 
-def _ideal_duty(gain: float) -> float:
+def ideal_duty(gain: float) -> float:
+    """Duty of the ideal gain ``gain`` (the inverse of :func:`ideal_gain`; 0 for ``gain <= 1``) [-]."""
     # (1+d) = g (1-d)^2  ->  g d^2 - (2g+1) d + (g-1) = 0, smaller root
     if gain <= 1.0:
         return 0.0
@@ -63,7 +64,7 @@ def _ss_solver(plant: Plant):
 def _ideal_guess(plant: Plant, v_pv: float, i_pv: float, R: float) -> np.ndarray:
     p = max(v_pv * i_pv, 1e-9)
     v_out = math.sqrt(p * R)
-    d = _ideal_duty(v_out / max(v_pv, 1e-9))
+    d = ideal_duty(v_out / max(v_pv, 1e-9))
     d = min(max(d, 0.05), 0.95)
     i_loop = v_out / (R * (1 - d))
     return np.array([v_pv, i_pv, v_pv / (1 - d), i_loop, i_loop, v_out, d])
