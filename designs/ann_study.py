@@ -127,20 +127,32 @@ def envelope_and_margins(plant, name: str) -> tuple[dict, str]:
     return d, table.to_markdown(spec)
 
 
-def optimal_startup(plant, G: float, v_ref: float, R: float, band: float = 0.02, horizon_s: float = 0.15) -> dict:
+def optimal_startup(plant, G: float, v_ref: float, R: float, band: float = 0.02,
+                    horizons_s=(0.06, 0.1, 0.15)) -> dict:
     """Fastest start-up to ``v_ref`` at ``G``: the optimal-control problem from the precharged state
     (the module connected, the converter idle; the switched runs start earlier, from discharged
     capacitors, and take a few milliseconds more to get there), timed to the last exit from the
-    ``band``."""
+    ``band``.  The shortest horizon of ``horizons_s`` whose optimum settles 10 ms before its end is
+    used (IPOPT fails on long horizons at some points); ``settling_time_s`` is None if none does."""
+    from workbench.errors import SolverFailed
     from workbench.ocp import OCPConfig, precharged_state, solve_ocp
 
-    cfg = OCPConfig()
-    n = int(round(horizon_s / cfg.interval_s(plant)))
-    r = solve_ocp(plant, precharged_state(plant, G, R_load=R), v_ref, G, R, n_intervals=n, config=cfg)
-    outside = np.flatnonzero(np.abs(r.v_out - v_ref) > band * v_ref)
-    t = float(r.t[outside[-1] + 1]) if outside.size and outside[-1] + 1 < r.t.size else math.nan
-    return {"irradiance_W_m2": float(G), "v_ref_V": float(v_ref), "R_load_ohm": float(R), "settling_time_s": t,
-            "horizon_s": float(r.t[-1])}
+    cfg = OCPConfig(max_iter=1000)
+    failures = []
+    for h in horizons_s:
+        n = int(round(h / cfg.interval_s(plant)))
+        try:
+            r = solve_ocp(plant, precharged_state(plant, G, R_load=R), v_ref, G, R, n_intervals=n, config=cfg)
+        except SolverFailed as err:
+            failures.append(f"{h:g} s: {err}")
+            continue
+        outside = np.flatnonzero(np.abs(r.v_out - v_ref) > band * v_ref)
+        t = float(r.t[outside[-1] + 1]) if outside.size and outside[-1] + 1 < r.t.size else math.nan
+        if math.isfinite(t) and t <= float(r.t[-1]) - 0.01:
+            return {"irradiance_W_m2": float(G), "v_ref_V": float(v_ref), "R_load_ohm": float(R),
+                    "settling_time_s": t, "horizon_s": float(r.t[-1])}
+    return {"irradiance_W_m2": float(G), "v_ref_V": float(v_ref), "R_load_ohm": float(R), "settling_time_s": None,
+            "horizon_s": float(horizons_s[-1]), "failures": failures}
 
 
 def startup_bounds(plant, scenarios=SCENARIOS, band: float = 0.02) -> list[dict]:
