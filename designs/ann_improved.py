@@ -25,16 +25,21 @@ What the paper's network does wrong on the switched simulation, and the remedy o
   point near the maximum-power voltage (conversion-ratio feedforward and an integral trim whose
   gain is the largest of :data:`CHARGE_KI_SCAN` whose loop meets the PID's margin spec at the
   mode's equilibria) and hands over to the network :data:`CHARGE_HANDOVER_V` below the reference.
-* **PV-voltage collapse.**  The training set has no sample left of the maximum-power point, so
-  nothing tells the network to back off when the reference asks for more power than the module
-  has.  Remedy: the PV-voltage guard of the PID (:class:`workbench.pid.PVGuard`), a PI on
-  ``v_pv - v_pv_min`` whose output caps the duty; ``v_pv_min`` = 95 % of the lowest
-  maximum-power voltage over the envelope's irradiances.
+* **PV-voltage collapse.**  Nothing tells the network to back off when the reference asks for
+  more power than the module has.  Remedy: after the hand-over the charge mode's law stays on as
+  a cap of the duty (the maximum-power cap, :meth:`workbench.startup.ChargeLoop.cap`): the duty
+  that holds the PV voltage at the set point, so the module is never pulled left of its
+  maximum-power point.  Its loop at the power limit is the one the trim gain was chosen on
+  (:func:`workbench.startup.charge_margin_table`).  It replaces the PID's PV guard
+  (:class:`workbench.pid.PVGuard`, a PI on ``v_pv - v_pv_min``) that this controller used before:
+  with the gains that kept its start-ups fast, that guard's own loop at the power limit was
+  linearly unstable (a limit cycle), and it did not stop a residual integrator from collapsing
+  the output at the power limit.
 * **Steady-state error** (a static network settles where its duty equals the steady duty): a
   bounded residual integrator, running within :data:`INTEGRATOR_BAND_V` of the reference, is
   swept (network + integrator linearised over the envelope) and kept if it passes :data:`KI_RULE`.
   On the paper's network every gain destabilised the loop; on the anchored one small gains keep
-  the margins.
+  the margins, and with the maximum-power cap they also hold the power limit.
 * **No memory** (tried, not adopted unless its loop is stable): ``designs/ann_memory.py`` trains a
   network with one control interval of memory (NARX) and judges it the same way.
 
@@ -71,12 +76,11 @@ from workbench.ann_workflow import dataset_for_training, finish_weights, write_t
 from workbench.cli_ann import parse_hidden
 from workbench.margin_table import envelope_grid, margin_table
 from workbench.pid_design import load_spec
-from workbench.ann_analysis import ann_envelope, ann_margin_table, guard_margin_table
+from workbench.ann_analysis import ann_envelope, ann_margin_table
 from workbench.ann_controller import AnnController
 from workbench.errors import WorkbenchError
 from workbench.io import atomic_write_json, atomic_write_text
 from workbench.margins import MarginSpec
-from workbench.pid import PVGuard
 from workbench.plant import load_plant
 from workbench.pv import characteristic
 from workbench.startup import StartupCharge, charge_margin_table
@@ -87,7 +91,7 @@ POWER_LIMIT_KEEP = 0.97  # fraction of the reachable output it must hold there
 KI_RULE = ("the largest swept gain whose linearised loop is stable at every equilibrium, with no more "
            "margin-spec violations and no more reachable references without equilibrium than the network alone "
            "(ki = 0), and which holds 97 % of the reachable output when the irradiance steps from 1000 W/m2 down "
-           "to 400 or 700 W/m2 under a reference 3 % above it (averaged plant, PV guard in the loop)")
+           "to 400 or 700 W/m2 under a reference 3 % above it (averaged plant, the maximum-power cap in the loop)")
 # The integrator runs only within INTEGRATOR_BAND of the reference (no wind-up during start-ups and
 # large steps, which the network handles) with the authority INTEGRATOR_AUTHORITY (the duty error
 # the anchors leave is below 0.01).
@@ -102,13 +106,7 @@ KP_SCAN = (0.0005, 0.001, 0.0015, 0.002, 0.0025, 0.003)  # local proportional la
 # the envelope unstable).  Held at 0 it conflicts with the values (the steady duty is met to about
 # 0.007, volts of steady-state error), which the residual integrator then removes.
 ANCHOR_SETTINGS = {"v_pv_slope": 0.0, "w_value": 30.0, "w_slope": 1e-3, "slope_scale": 1e-3, "per_batch": 128}
-V_PV_MIN_FRACTION = 0.95
-# Guard gains: kp 0.01 /V, ki 0.5 /(V s), tracking 0.1 s.  Tried on the start-up and the
-# power-limited segment (paper-a, paper-c) against (0, 0.5, 0.1), which is linearly stable at the
-# power limit but doubles the start-up time (the guard's cap rises at ki (v_pv - v_pv_min)), and
-# (0, 5, 0.01), which oscillates there.  The chosen one leaves a limit cycle at the power limit
-# (its linear loop there is unstable, see the guard table): the price of a start-up under 0.1 s.
-GUARD_GAINS = {"kp": 0.01, "ki": 0.5, "tt_s": 0.1}
+INTERLOCK_FRACTION = 0.95
 # Start-up charge mode: integral trims tried [1/(V s)] (no proportional term: it excites the input
 # resonance, see workbench.startup) and the hand-over distance below the reference [V] (3-20 V give
 # the same start-ups within 2 ms on paper-a and paper-d).
@@ -118,12 +116,12 @@ CHARGE_RULE = ("the largest trim gain whose loop meets the PID's margin spec at 
                "(the power-limited start: PV voltage at the set point, envelope irradiances x loads)")
 
 
-def guard_floor(plant) -> float:
-    """``V_PV_MIN_FRACTION`` times the lowest maximum-power voltage over the envelope [V]."""
+def interlock_threshold(plant) -> float:
+    """``INTERLOCK_FRACTION`` times the lowest maximum-power voltage over the envelope [V]."""
     env = plant.load
     vmp = [characteristic(plant.pv, float(g), env.temperature_C).v_mp_V
            for g in np.linspace(env.irradiance_min, env.irradiance_max, 9)]
-    return round(V_PV_MIN_FRACTION * min(vmp), 2)
+    return round(INTERLOCK_FRACTION * min(vmp), 2)
 
 
 def charge_set_point(plant) -> float:
@@ -139,7 +137,7 @@ def choose_charge(plant, spec: MarginSpec):
     v_set = charge_set_point(plant)
     rows, best = [], None
     for ki in CHARGE_KI_SCAN:
-        st = StartupCharge(v_pv_set_V=v_set, ki=ki, handover_V=CHARGE_HANDOVER_V)
+        st = StartupCharge(v_pv_set_V=v_set, ki=ki, handover_V=CHARGE_HANDOVER_V, cap=True)
         table, skipped = charge_margin_table(plant, st)
         w = table.worst()
         rows.append({"ki": ki, "worst": w, "n_violations": len(table.violations(spec)), "skipped": skipped})
@@ -255,24 +253,22 @@ def run(out=None, reports=None, plant_name: str = "default", study: bool = True,
                               anchors=anchors)
     w = finish_weights(sel, data, plant)
     train_s = time.perf_counter() - t0
-    v_min = guard_floor(plant)
-    guard = PVGuard(v_pv_min_V=v_min, **GUARD_GAINS)
+    v_min = interlock_threshold(plant)
     sweep = integrator_sweep(plant, w, spec)
     charge, charge_scan, ctable = choose_charge(plant, spec)
 
     def make(ki_):
-        return AnnController(w, d_min=plant.converter.d_min, d_max=plant.converter.d_max, guard=guard,
+        return AnnController(w, d_min=plant.converter.d_min, d_max=plant.converter.d_max,
                              precharge_v=v_min, ki=ki_, z_max=INTEGRATOR_AUTHORITY, e_band=INTEGRATOR_BAND_V,
                              startup=charge)
 
     ki = choose_ki(sweep, plant, make)
     ctrl = make(ki)
-    gtable = guard_margin_table(plant, guard)
     settings = ctrl.settings()
     meta = dict(w.meta)
     meta.update({"controller": settings, "variant": "ann-improved",
                  "design": {"local_law": {"kp": kp, "v_pv_slope": 0.0}, "anchors": anchors.to_dict(),
-                            "v_pv_min_rule": f"{V_PV_MIN_FRACTION} x the lowest maximum-power voltage over the "
+                            "interlock_rule": f"{INTERLOCK_FRACTION} x the lowest maximum-power voltage over the "
                             "envelope's irradiances", "ki_rule": KI_RULE, "startup_rule": CHARGE_RULE}})
     save_weights(AnnWeights(w.architecture, w.input_mean, w.input_scale, w.layers, meta), out)
     try:
@@ -284,16 +280,15 @@ def run(out=None, reports=None, plant_name: str = "default", study: bool = True,
     memory = _load("ann_memory.py", "ann_memory").memory_study(
         plant, train_script.CONFIG, tuple(memory_candidates or train_script.CANDIDATES),
         _load("ann_study.py", "ann_study").closed_loop, dataset, memory_out, reports / "memory", memory_checkpoints,
-        guard=guard, precharge_v=v_min, spec=spec)
+        precharge_v=v_min, spec=spec, startup=charge)
     result = {"settings": settings, "spec": spec.to_dict(), "kp": kp, "kp_scan": kp_scan,
               "anchors": w.meta.get("anchors"), "architecture": rep["architecture"],
               "mse": {"train": sel.train_mse, "val": sel.val_mse, "test": sel.test_mse}, "training_s": train_s,
               "integrator_sweep": sweep, "chosen_ki": ki, "ki_rule": KI_RULE, "memory": memory,
-              "guard_margins": gtable.to_dict(), "charge_scan": charge_scan, "charge_rule": CHARGE_RULE,
+              "charge_scan": charge_scan, "charge_rule": CHARGE_RULE,
               "charge_margins": ctable.to_dict(), "elapsed_s": time.perf_counter() - t0}
     reports.mkdir(parents=True, exist_ok=True)
     atomic_write_json(reports / "improved.json", result)
-    atomic_write_text(reports / "guard_margins.md", gtable.to_markdown(spec))
     atomic_write_text(reports / "charge_margins.md", ctable.to_markdown(spec))
     atomic_write_text(reports / "improved.md", _markdown(result))
     sys.stderr.write(f"ann-improved: {rep['architecture']} with anchors (kp = {kp:g} /V), test RMS "
@@ -309,11 +304,10 @@ def _n(x, fmt: str = "{:.1f}") -> str:
 
 
 def _markdown(r: dict) -> str:
-    s, g = r["settings"], r["settings"]["guard"]
-    gw = r["guard_margins"]["worst"]
+    s = r["settings"]
     m, a = r["mse"], r["anchors"] or {}
     lines = ["# Improved ANN (`ann-improved`): the paper's network trained with steady-state anchors, a start-up "
-             "interlock and a PV guard", "",
+             "interlock, a start-up charge mode and a maximum-power cap", "",
              f"* network {r['architecture']} on the paper's inputs (v_ref, v_out, v_pv, e), the paper network's data, "
              "loss, optimiser and selection rule, plus steady-state anchors: at "
              f"{a.get('n', 0)} reachable operating points of the envelope the steady duty (weight {a.get('w_value', 0):g}) "
@@ -328,8 +322,8 @@ def _markdown(r: dict) -> str:
              f"voltage over the envelope's irradiances) by the conversion-ratio feedforward and an integral trim "
              f"ki = {s['startup']['ki']:g} 1/(V s); the network takes over {s['startup']['handover_V']:g} V below "
              "the reference;",
-             f"* PV guard: v_pv_min = {g['v_pv_min_V']:g} V, kp = {g['kp']:g} 1/V, ki = {g['ki']:g} 1/(V s), "
-             f"tracking {g['tt_s']:g} s;",
+             "* maximum-power cap: after the hand-over the same law caps the network's duty (the trim runs only "
+             "while the cap binds);",
              f"* residual integrator: ki = {s['ki']:g} 1/(V s)" + (" (none passed the rule, see the sweep)." if s["ki"] == 0
                                                                      else " (chosen by the sweep)."), "",
              "## The local law (proportional output feedback, plant sampled per period, over the envelope grid)", "",
@@ -362,11 +356,6 @@ def _markdown(r: dict) -> str:
                              f"{'yes' if c['ok'] else 'no'} |")
         lines += ["", "A gain that fails here winds the integrator up against the power limit and pushes the PV "
                   "voltage past the maximum-power point."]
-    lines += ["", "## PV-guard loop at the power limit (guard in control, C_e = 0)", "",
-              f"Worst over {gw['n_points']} points: GM {gw['worst_gain_margin_db']:.1f} dB, PM "
-              f"{gw['worst_phase_margin_deg']:.1f} deg, Ms {gw['worst_ms']:.2f}, all stable: {gw['all_stable']} "
-              "(an unstable linear guard loop shows as a limit cycle of the PV voltage when the reference is "
-              "power-limited). Table: [guard_margins.md](guard_margins.md).", ""]
     cw = r["charge_margins"]["worst"]
     lines += ["## Start-up charge mode (its loop at its equilibria: PV voltage at the set point, reference out of "
               "reach)", "", f"Rule: {r['charge_rule']}.", "",

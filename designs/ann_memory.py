@@ -6,9 +6,9 @@ a change depends on the inductor currents it cannot see, and nothing in its inpu
 (:data:`workbench.ann.MEMORY_INPUTS`: the paper's four inputs plus the duty applied in the
 previous interval and the change of ``v_out`` and ``v_pv`` over it; a NARX controller run at the
 dataset's control interval, the duty held in between), trained on the same dataset with the same
-loss, optimiser and selection rule as the paper's network, with the improved controller's start-up
-interlock and PV guard, and judged like the others: RMS duty error, the linearised loop over the
-envelope (:func:`workbench.ann_analysis.ann_margin_table`, memory included), an averaged run from
+loss, optimiser and selection rule as the paper's network, with the start-up interlock and the
+PV-voltage limits of ``ann-improved``, and judged like the others: RMS duty error, the linearised
+loop over the envelope (:func:`workbench.ann_analysis.ann_margin_table`, memory included), an averaged run from
 the nominal equilibrium (does it return, or sit in a limit cycle?) and the paper's scenarios on
 the switched simulation.
 
@@ -57,7 +57,7 @@ def _limit_cycle(plant, ctrl, irradiance=1000.0, v_ref=250.0, t_end=0.3, tail=0.
 
 
 def memory_study(plant, config, candidates, closed_loop, dataset=None, out=None, reports=None, checkpoints=None,
-                 guard=None, precharge_v=None, spec: MarginSpec | None = None) -> dict:
+                 guard=None, precharge_v=None, spec: MarginSpec | None = None, startup=None) -> dict:
     """Train, store and judge the network with one control interval of memory (module docstring).
 
     ``config`` and ``candidates`` are the paper network's training settings and hidden shapes
@@ -78,7 +78,7 @@ def memory_study(plant, config, candidates, closed_loop, dataset=None, out=None,
     interval = float(json.loads((Path(data.source) / "manifest.json").read_text())["control_interval_s"])
     every = max(1, int(round(interval * plant.converter.f_sw)))
     ctrl = AnnController(w, d_min=plant.converter.d_min, d_max=plant.converter.d_max, guard=guard,
-                         precharge_v=precharge_v, update_every=every)
+                         precharge_v=precharge_v, update_every=every, startup=startup)
     meta = dict(w.meta)
     meta.update({"controller": ctrl.settings(), "variant": "ann-memory",
                  "design": {"inputs": list(MEMORY_INPUTS), "control_interval_s": interval}})
@@ -122,7 +122,7 @@ def memory_markdown(m: dict) -> list[str]:
     out = ["## Tried and not adopted: a network with one control interval of memory (`ann-memory`)", "",
            f"Network {m['architecture']} on {', '.join(m['inputs'])} (the paper's four, the duty of the previous control "
            f"interval and the change of v_out and v_pv over it), run every {m['update_every']} switching periods "
-           f"({m['control_interval_s'] * 1e3:g} ms, the dataset's interval) with the same interlock and PV guard; "
+           f"({m['control_interval_s'] * 1e3:g} ms, the dataset's interval) with the same interlock and PV-voltage limits as `ann-improved`; "
            f"same dataset, loss, optimiser and selection rule as the paper's network "
            f"([memory/training.md](memory/training.md), weights `{m['weights_file']}`).", "",
            f"* RMS duty error: training {math.sqrt(e['train']):.4f}, validation {math.sqrt(e['val']):.4f}, "

@@ -117,7 +117,7 @@ def envelope_and_margins(plant, name: str) -> tuple[dict, str]:
     feas = [e for e in eqs if e.exists and e.reference_feasible]
     d = {"equilibria": [e.to_dict() for e in eqs],
          "no_equilibrium": [f"{e.irradiance_W_m2:g} W/m2, {e.v_ref_V:g} V, {e.R_load_ohm:g} ohm"
-                           + (" (guard)" if e.exists else "") for e in skipped],
+                           + (" (held)" if e.exists else "") for e in skipped],
          "max_abs_error_feasible_V": max((abs(e.error_V) for e in feas), default=math.nan),
          "mean_abs_error_feasible_V": float(np.mean([abs(e.error_V) for e in feas])) if feas else math.nan,
          "n_points": len(eqs), "n_feasible": len([e for e in eqs if e.reference_feasible]),
@@ -258,6 +258,9 @@ def _markdown(r: dict) -> str:
             parts.append(f"PV guard at {integ['guard']['v_pv_min_V']:g} V")
         if integ.get("precharge_v") is not None:
             parts.append(f"start-up interlock at {integ['precharge_v']:g} V")
+        if integ.get("startup"):
+            su = integ["startup"]
+            parts.append(f"start-up charge at {su['v_pv_set_V']:g} V" + (", maximum-power cap" if su.get("cap") else ""))
         lines += [f"## `{name}`", "", "the network alone (the paper's controller)" if not parts else
                   "the network with " + ", ".join(parts), "",
                   "### Paper scenarios on the switched simulation", "",
@@ -279,7 +282,8 @@ def _markdown(r: dict) -> str:
                   f"{env['n_points']} grid points, {env['n_feasible']} with a reachable reference. Steady-state "
                   f"error |v_ref - v_out| at the network's equilibrium over the reachable points: mean "
                   f"{_f(env['mean_abs_error_feasible_V'], '{:.2f}')} V, max {_f(env['max_abs_error_feasible_V'], '{:.2f}')} V. "
-                  f"No equilibrium of the network loop (PV collapse, or held by the PV guard) at: "
+                  f"No equilibrium of the network loop (PV collapse), or (held) by a PV-voltage limit (its loop is "
+                  f"analysed apart), at: "
                   f"{', '.join(env['no_equilibrium']) or 'none'}.", "",
                   f"Worst margins over the {w['n_points']} equilibria: PM {w['worst_phase_margin_deg']:.1f} deg "
                   f"({w['worst_phase_margin_at']}), GM {w['worst_gain_margin_db']:.1f} dB ({w['worst_gain_margin_at']}), "

@@ -282,7 +282,7 @@ def test_committed_weights_controller(plant):
 
     if (repo_root() / IMPROVED_WEIGHTS).exists():
         ci = improved_ann(plant)
-        assert ci.guard is not None and ci.precharge_v is not None
+        assert ci.startup is not None and ci.startup.cap and ci.precharge_v is not None
         assert ci.weights.layers[0][0].shape == c.weights.layers[0][0].shape
 
 

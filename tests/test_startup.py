@@ -156,3 +156,38 @@ def test_ann_controller_charges_faster_with_the_mode(plant):
             assert c.settings()["startup"]["v_pv_set_V"] == V_SET
             assert not c.charging
     assert times["on"] < times["off"] - 0.01
+
+
+def test_cap_trim_runs_only_while_binding():
+    st = StartupCharge(V_SET, ki=2.0, cap=True)
+    loop = ChargeLoop(st, 0.0, 0.8)
+    loop.reset(0.0)
+    assert loop.step(1e-4, 250.0, 245.0, 35.0) is None  # handed over
+    c0 = loop.cap(2e-4, 245.0, 35.0, binding=False)
+    assert c0 == pytest.approx(st.feedforward(245.0)) and loop.trim == 0.0
+    c1 = loop.cap(3e-4, 245.0, V_SET - 1.0, binding=True)  # PV 1 V below the set point: the cap comes down
+    assert loop.trim == pytest.approx(-2.0 * 1.0 * 1e-4) and c1 < c0
+    with pytest.raises(ParameterError, match="cap"):
+        StartupCharge(V_SET, 0.5, cap=1)
+
+
+def test_cap_holds_the_power_limit_with_the_residual_integrator(plant):
+    """The improved controller with its residual integrator, irradiance 1000 -> 400 W/m2 under a
+    reference above the reachable voltage (averaged plant): the cap keeps the PV voltage near the
+    set point and the output at the reachable voltage; without the cap the integrator winds the
+    PV voltage past the maximum-power point."""
+    from workbench.operating import max_output, operating_point
+    from workbench.profiles import Profile
+
+    mx = max_output(plant, 400.0, plant.load.temperature_C, plant.load.R_load)
+    v_ref = 1.03 * mx.v_out_V
+    op = operating_point(plant, 1000.0, v_ref)
+    tails = {}
+    for cap in (True, False):
+        c = improved_ann(plant, ki=0.1, startup=dict(improved_ann(plant).startup.to_dict(), cap=cap))
+        r = simulate_averaged(plant, c, t_end=0.4, v_ref=v_ref, x0=op.x, duty0=op.duty,
+                              irradiance=Profile.steps(1000.0, [(0.1, 400.0)]))
+        tail = r.t_s >= 0.35
+        tails[cap] = (r.v_out_V[tail].mean(), r.v_pv_V[tail].mean())
+    assert tails[True][0] > 0.99 * mx.v_out_V and abs(tails[True][1] - V_SET) < 0.5
+    assert tails[False][0] < 0.9 * mx.v_out_V

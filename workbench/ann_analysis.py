@@ -135,6 +135,9 @@ def ann_equilibrium(plant: Plant, controller, irradiance: float, v_ref: float, *
     z = 0.0
     if isinstance(controller, AnnController) and controller.ki > 0:
         op = operating_point(plant, irradiance, v_ref, T, R)
+        floor = _pv_floor(controller)
+        if op.feasible and floor is not None and op.v_pv_V < floor[0]:
+            return _held_equilibrium(plant, floor, irradiance, v_ref, T, R, base)
         if op.feasible:
             z = op.duty - net(*steady_signals(net, v_ref, op.v_out_V, op.v_pv_V, op.duty))
             if abs(z) <= controller.z_max:
@@ -161,10 +164,10 @@ def ann_equilibrium(plant: Plant, controller, irradiance: float, v_ref: float, *
         v_out, v_pv = state(d_lo)
         return AnnEquilibrium(exists=True, duty=d_lo, v_out_V=v_out, v_pv_V=v_pv, error_V=v_ref - v_out,
                               note=(note + "; " if note else "") + "duty at d_min", **base)
-    guard = getattr(controller, "guard", None)
+    floor = _pv_floor(controller)
     if falls.size == 0:
-        if guard is not None:
-            return _guard_equilibrium(plant, guard, irradiance, v_ref, T, R, base)
+        if floor is not None:
+            return _held_equilibrium(plant, floor, irradiance, v_ref, T, R, base)
         nan = math.nan
         return AnnEquilibrium(exists=False, duty=nan, v_out_V=nan, v_pv_V=nan, error_V=nan,
                               note="the network asks for more than the maximum-power duty: PV-voltage collapse",
@@ -172,19 +175,36 @@ def ann_equilibrium(plant: Plant, controller, irradiance: float, v_ref: float, *
     i = int(falls[0])
     d = optimize.brentq(g, ds[i], ds[i + 1], xtol=1e-13, rtol=1e-12)
     v_out, v_pv = state(d)
-    if guard is not None and v_pv < guard.v_pv_min_V:
-        return _guard_equilibrium(plant, guard, irradiance, v_ref, T, R, base)
+    if floor is not None and v_pv < floor[0]:
+        return _held_equilibrium(plant, floor, irradiance, v_ref, T, R, base)
     return AnnEquilibrium(exists=True, duty=float(d), v_out_V=float(v_out), v_pv_V=float(v_pv),
                           error_V=float(v_ref - v_out), note=note, **base)
 
 
-def _guard_equilibrium(plant, guard, irradiance, v_ref, T, R, base) -> AnnEquilibrium:
-    """The PV guard holds ``v_pv = v_pv_min`` (its integrator settles there)."""
+HELD = "held by"  # the note of an equilibrium a PV-voltage limit holds (its loop is analysed apart)
+
+
+def _pv_floor(controller) -> tuple[float, str] | None:
+    """The PV-voltage floor a controller's limits hold, and their name: the PV guard's
+    ``v_pv_min`` or the maximum-power cap's set point (the higher when both are on)."""
+    floors = []
+    guard = getattr(controller, "guard", None)
+    if guard is not None:
+        floors.append((guard.v_pv_min_V, "the PV guard at v_pv_min"))
+    st = getattr(controller, "startup", None)
+    if st is not None and st.cap:
+        floors.append((st.v_pv_set_V, "the maximum-power cap at its set point"))
+    return max(floors) if floors else None
+
+
+def _held_equilibrium(plant, floor, irradiance, v_ref, T, R, base) -> AnnEquilibrium:
+    """The limit holds ``v_pv`` at its floor (its integrator settles there)."""
     from .operating import steady_state_at_pv_voltage
 
-    _, d, v_out, _ = steady_state_at_pv_voltage(plant, guard.v_pv_min_V, irradiance, T, R)
-    return AnnEquilibrium(exists=True, duty=float(d), v_out_V=float(v_out), v_pv_V=guard.v_pv_min_V,
-                          error_V=float(v_ref - v_out), note="held by the PV guard at v_pv_min", **base)
+    v, who = floor
+    _, d, v_out, _ = steady_state_at_pv_voltage(plant, v, irradiance, T, R)
+    return AnnEquilibrium(exists=True, duty=float(d), v_out_V=float(v_out), v_pv_V=float(v),
+                          error_V=float(v_ref - v_out), note=f"{HELD} {who}", **base)
 
 
 def ann_sensitivities(weights: AnnWeights) -> ca.Function:
@@ -276,8 +296,9 @@ def ann_margin_table(plant: Plant, controller: AnnController, equilibria) -> tup
         Rows labelled by the requested (irradiance, v_ref, load); the plant and the network are
         linearised at the network's equilibrium (``v_out = v_ref - error``).
     skipped : list of AnnEquilibrium
-        Points without an equilibrium, or held by the PV guard (its loop is analysed by
-        :func:`guard_margin_table`).
+        Points without an equilibrium, or held by the PV guard or the maximum-power cap (their
+        loops are analysed by :func:`guard_margin_table` and
+        :func:`workbench.startup.charge_margin_table`).
     """
     jac = ann_sensitivities(controller.weights)
     signals = controller.net.signals
@@ -286,7 +307,7 @@ def ann_margin_table(plant: Plant, controller: AnnController, equilibria) -> tup
     dt = every / f_sw
     points, chans, skipped = [], {}, []
     for eq in equilibria:
-        if not eq.exists or eq.note.startswith("held by the PV guard"):
+        if not eq.exists or eq.note.startswith(HELD):
             skipped.append(eq)
             continue
         try:

@@ -98,6 +98,7 @@ class AnnController:
         self.startup = StartupCharge.coerce(startup)
         self._charge = None if self.startup is None else ChargeLoop(self.startup, self.d_min, self.d_max)
         self._armed = True
+        self._capped = False
         self._z = 0.0
         self._t = None
         self._ig = 0.0
@@ -135,6 +136,7 @@ class AnnController:
         self._u = min(max(float(duty0), self.d_min), self.d_max)
         self._armed = self.precharge_v is None
         self._calls = 0
+        self._capped = False
         if self._charge is not None:
             self._charge.reset(measurement.t_s)
         self._remember(measurement, self._u)
@@ -183,6 +185,8 @@ class AnnController:
                 self._remember(measurement, self._u)
                 return self._u
         cap = self.d_max
+        if self._charge is not None and self.startup.cap:
+            cap = min(cap, self._charge.cap(measurement.t_s, v_out, v_pv, self._capped))
         if self.guard is not None:
             g = self.guard
             eg = v_pv - g.v_pv_min_V
@@ -197,6 +201,7 @@ class AnnController:
                 if not ((d > cap and e > 0.0) or (d < self.d_min and e < 0.0)):
                     self._z = z
             u += self._z
+        self._capped = u >= cap
         self._u = min(max(min(u, cap), self.d_min), self.d_max)
         self._remember(measurement, self._u)
         return self._u

@@ -17,7 +17,7 @@ __all__ = ["CONTROLLERS", "make_controller", "known_controllers"]
 CONTROLLERS: dict[str, tuple[str, str]] = {
     "pi": ("workbench.verify:simple_pi", "simple PI on v_out (kp 1e-4 /V, ki 0.05 /(V s)), clamping anti-windup"),
     "ann": ("workbench.ann:trained_ann", "the paper's ANN (v_ref, v_out, v_pv, e; two sigmoid layers), no integrator"),
-    "ann-improved": ("workbench.ann:improved_ann", "the paper's network with a start-up interlock and a PV-voltage guard (see reports/ann)"),
+    "ann-improved": ("workbench.ann:improved_ann", "the paper's network trained with steady-state anchors, with a start-up interlock, start-up charge at the maximum-power voltage, maximum-power cap and residual integrator (see reports/ann)"),
     "ann-memory": ("workbench.ann:memory_ann", "a network with one control interval of memory (tried, not adopted; "
                    "reports/ann/improved.md)"),
     "pid": ("workbench.pid:designed_pid", "PID optimised over the envelope (designs/pid_gains.json), PV-voltage guard"),

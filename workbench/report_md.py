@@ -21,7 +21,7 @@ __all__ = ["write_report", "load_metrics", "paper_segments", "scenario_table", "
 REPO = Path(__file__).resolve().parent.parent
 PAPER = REPO / "models" / "paper" / "tables.json"
 LABELS = {"pid": "PID (optimised, ours)", "baseline-pid": "PID (classical baseline, ours)",
-          "ann": "ANN (paper's network, ours)", "ann-improved": "ANN with steady-state anchors, interlock, PV guard (ours)", "pi": "PI (harness)"}
+          "ann": "ANN (paper's network, ours)", "ann-improved": "ANN with steady-state anchors, start-up charge, maximum-power cap (ours)", "pi": "PI (harness)"}
 PAPER_TABLE = {"paper-a": "table_II", "paper-b": "table_III", "paper-c": "table_IV", "paper-d": "table_V"}
 
 

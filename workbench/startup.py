@@ -59,18 +59,24 @@ class StartupCharge:
         The mode ends when ``v_ref - v_out`` falls to this [V], >= 0.
     z_max : float
         Authority of the trim [-], in [0, 1].
+    cap : bool
+        After the hand-over, keep the law as a cap on the voltage controller's duty (the
+        maximum-power cap, see :meth:`ChargeLoop.cap`).
     """
 
     v_pv_set_V: float
     ki: float
     handover_V: float = 10.0
     z_max: float = 0.2
+    cap: bool = False
 
     def __post_init__(self):
         check_positive("startup v_pv_set_V", self.v_pv_set_V, "V")
         check_range("startup ki", self.ki, 0.0, None, "1/(V s)")
         check_range("startup handover_V", self.handover_V, 0.0, None, "V")
         check_range("startup z_max", self.z_max, 0.0, 1.0)
+        if not isinstance(self.cap, bool):
+            raise ParameterError(f"startup cap must be true or false, got {self.cap!r}")
 
     def to_dict(self) -> dict:
         """JSON-ready dict (SI units)."""
@@ -163,6 +169,20 @@ class ChargeLoop:
         if not ((d > self.d_max and e > 0.0) or (d < self.d_min and e < 0.0)):
             self._z = z
         return min(max(ff + self._z, self.d_min), self.d_max)
+
+    def cap(self, t_s: float, v_out: float, v_pv: float, binding: bool) -> float:
+        """The maximum-power cap after the hand-over [-]: the same law, ``d_ff(v_out) + z``, as an
+        upper limit of the voltage controller's duty.  The trim integrates only while the cap was
+        the binding limit of the previous output (``binding``), so it does not wind up while the
+        PV voltage is right of the set point; frozen, it leaves the cap at the duty that puts the
+        PV voltage at or right of the set point (the real gain is below the ideal one).
+        """
+        s = self.spec
+        dt = 0.0 if self._t is None else max(t_s - self._t, 0.0)
+        self._t = float(t_s)
+        if binding:
+            self._z = min(max(self._z + s.ki * (v_pv - s.v_pv_set_V) * dt, -s.z_max), s.z_max)
+        return s.feedforward(v_out) + self._z
 
 
 def charge_equilibrium(plant: Plant, spec: StartupCharge, irradiance: float, R_load: float,
