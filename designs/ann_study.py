@@ -295,7 +295,8 @@ def _markdown(r: dict) -> str:
         lines += ["## How fast can a start-up be?", "",
                   "Each scenario's first segment is a start-up. The optimal-control problem from the precharged state "
                   "(module connected, converter idle at d_min; the switched runs begin earlier, from discharged "
-                  "capacitors) gives the fastest entry into the 2 % band the averaged plant allows:", "",
+                  "capacitors), with the near-time-optimal default weights of `OCPConfig` (not the dataset's "
+                  "smoother criterion), gives the fastest entry into the 2 % band the averaged plant allows:", "",
                   "| scenario | G [W/m2] | v_ref [V] | optimal settling from precharged [ms] |", "|---|---:|---:|---:|"]
         for b in r["startup_bounds"]:
             lines.append(f"| {b['scenario']} | {b['irradiance_W_m2']:g} | {b['v_ref_V']:g} | "

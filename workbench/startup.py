@@ -1,4 +1,4 @@
-"""Start-up charge: fill the output capacitor at the module's maximum power, then hand over.
+"""Start-up charge at the module's maximum power, then hand-over; the same law as a maximum-power cap.
 
 A start from discharged capacitors is power-limited: charging ``Co`` to the reference takes the
 energy ``Co v_ref^2 / 2`` plus what the load draws meanwhile, and the module can give no more than
@@ -22,7 +22,14 @@ itself: the static networks let the module drift to 34-36 V (a third of its powe
   reset) and the voltage controller takes over.  A reference that stays out of reach (a
   power-limited start) keeps the mode in control, which is then a maximum-power operating point.
 
-``duty = clip(d_ff + z, d_min, d_max)``.  The mode knows neither the irradiance nor the load: the
+``duty = clip(d_ff + z, d_min, d_max)``.  With ``cap`` set, the same law stays on after the
+hand-over as an upper limit of the voltage controller's duty (:meth:`ChargeLoop.cap`, the
+*maximum-power cap*): the duty that puts the module at the set point is the most the controller
+may ask for, so a reference out of reach (or an integrator winding up against it) cannot pull the
+PV voltage past the maximum-power point and collapse it.  The trim then integrates only while
+the cap binds.  Its loop where it binds is the one :func:`charge_margin_table` analyses.
+
+The mode knows neither the irradiance nor the load: the
 set point is a fixed voltage near the maximum-power voltage (which moves little with irradiance,
 31.1-32.0 V over 200-1000 W/m2 for the default module at 25 degC; it falls about 0.4 %/K with
 temperature, which a deployed converter would track with an MPPT).
