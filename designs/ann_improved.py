@@ -40,7 +40,7 @@ What the paper's network does wrong on the switched simulation, and the remedy o
   swept (network + integrator linearised over the envelope) and kept if it passes :data:`KI_RULE`.
   On the paper's network every gain destabilised the loop; on the anchored one small gains keep
   the margins, and with the maximum-power cap they also hold the power limit.
-* **No memory** (tried, not adopted unless its loop is stable): ``designs/ann_memory.py`` trains a
+* **No memory** (tried, not adopted unless its loop meets the margin spec): ``designs/ann_memory.py`` trains a
   network with one control interval of memory (NARX) and judges it the same way.
 
 Writes ``designs/ann_improved.json`` (weights with the controller settings in ``meta.controller``),

@@ -13,7 +13,7 @@ the nominal equilibrium (does it return, or sit in a limit cycle?) and the paper
 the switched simulation.
 
 Used by ``designs/ann_improved.py`` (which reports it as tried and not adopted when its loop is
-unstable); writes ``designs/ann_memory.json`` (registry ``ann-memory``) and
+unstable or misses the margin spec); writes ``designs/ann_memory.json`` (registry ``ann-memory``) and
 ``reports/ann/memory/`` (training report, margin table).  Checkpoints in ``.cache/ann_memory/``.
 """
 
@@ -148,6 +148,12 @@ def memory_markdown(m: dict) -> list[str]:
         out += ["", f"Memory lets the network fit the optimal duty better (test RMS {math.sqrt(e['test']):.4f}), but "
                 "imitation does not shape its loop: where the linearised loop is unstable the output sits in a limit "
                 "cycle. Not adopted as `ann-improved`.", ""]
+    elif m["n_violations"]:
+        out += ["", f"Its linearised loop is stable at every equilibrium of the envelope, but far from the margin spec "
+                f"the anchored network meets ({m['n_violations']} violations; worst GM {w['worst_gain_margin_db']:.1f} dB, "
+                f"PM {w['worst_phase_margin_deg']:.1f} deg): memory lets the network fit the optimal duty better "
+                f"(test RMS {math.sqrt(e['test']):.4f}), imitation does not give it margins. Not adopted as "
+                "`ann-improved`.", ""]
     else:
-        out += ["", "Its linearised loop is stable at every equilibrium of the envelope.", ""]
+        out += ["", "Its linearised loop is stable and meets the margin spec at every equilibrium of the envelope.", ""]
     return out

@@ -283,7 +283,9 @@ def test_committed_weights_controller(plant):
     if (repo_root() / IMPROVED_WEIGHTS).exists():
         ci = improved_ann(plant)
         assert ci.startup is not None and ci.startup.cap and ci.precharge_v is not None
-        assert ci.weights.layers[0][0].shape == c.weights.layers[0][0].shape
+        # the same kind of network (the paper's inputs, two hidden layers), sizes chosen by the same rule
+        assert ci.weights.architecture.inputs == c.weights.architecture.inputs
+        assert len(ci.weights.architecture.hidden) == len(c.weights.architecture.hidden) == 2
 
 
 def test_registry_names():

@@ -140,22 +140,35 @@ def test_margin_table_predicts_the_limit_cycle(plant):
         assert (pp < 0.1) if stable else (pp > 1.0)
 
 
-def test_ann_controller_charges_faster_with_the_mode(plant):
-    """From the precharged state at 700 W/m2 to 250 V on the averaged plant: the mode holds the PV
-    voltage near the set point while charging and reaches the 2 % band sooner than the network."""
-    x0 = precharged_state(plant, 700.0)
-    times = {}
-    for name, opts in (("off", {"startup": None}), ("on", {})):
-        c = improved_ann(plant, **opts)
-        r = simulate_averaged(plant, c, t_end=0.2, irradiance=700.0, v_ref=250.0, x0=x0, duty0=0.0)
-        outside = np.flatnonzero(np.abs(r.v_out_V - 250.0) > 5.0)
-        times[name] = r.t_s[outside[-1] + 1]
-        if name == "on":
-            charging = (r.t_s > 0.02) & (r.v_out_V < 230.0)
-            assert np.all(np.abs(r.v_pv_V[charging] - V_SET) < 1.5)
-            assert c.settings()["startup"]["v_pv_set_V"] == V_SET
-            assert not c.charging
-    assert times["on"] < times["off"] - 0.01
+def test_ann_controller_charges_at_maximum_power(plant):
+    """From the precharged state at 700 W/m2 to 250 V on the averaged plant: while the mode is in
+    control the module gives at least 97 % of its maximum power, and the output enters the 2 %
+    band within 100 ms (the optimal start-up of the near-time-optimal OCP takes 79.5 ms)."""
+    from workbench.pv import characteristic, current
+
+    p_mp = characteristic(plant.pv, 700.0, plant.load.temperature_C).p_mp_W
+    c = improved_ann(plant)
+    charging = []
+    orig = c.step
+
+    def step(m):
+        u = orig(m)
+        charging.append(c.charging)
+        return u
+
+    c.step = step
+    r = simulate_averaged(plant, c, t_end=0.2, irradiance=700.0, v_ref=250.0, x0=precharged_state(plant, 700.0),
+                          duty0=0.0)
+    n = min(len(charging), r.t_s.size)
+    on = np.zeros(r.t_s.size, bool)
+    on[:n] = charging[:n]
+    on &= r.t_s > 0.005  # after the first milliseconds (the inductor current builds up)
+    assert on.sum() > 1000  # tens of milliseconds of charging
+    p_pv = r.v_pv_V * np.asarray(current(r.v_pv_V, plant.pv.at(700.0, plant.load.temperature_C)))
+    assert p_pv[on].mean() > 0.97 * p_mp
+    outside = np.flatnonzero(np.abs(r.v_out_V - 250.0) > 5.0)
+    assert r.t_s[outside[-1] + 1] < 0.1
+    assert not c.charging and c.settings()["startup"]["v_pv_set_V"] == V_SET
 
 
 def test_cap_trim_runs_only_while_binding():

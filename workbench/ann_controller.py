@@ -1,26 +1,28 @@
 """The ANN as a sampled duty controller (the simulator's controller interface).
 
-``ann`` (the paper's controller) applies the network's duty as it is.  ``ann-improved`` adds two
-classical parts around the same kind of network, each switchable and documented with its reason:
+``ann`` (the paper's controller) applies the network's duty as it is.  ``ann-improved`` adds
+classical parts around the same kind of network, each switchable and documented with its reason
+(which ones it uses: ``designs/ann_improved.py``):
 
-* a **bounded residual integrator** ``z``: ``d = f(v_ref, v_out, v_pv) + z``,
-  ``z <- clip(z + ki e dt, -z_max, z_max)``, running only for ``|e| <= e_band`` and held when the
-  duty saturates in the direction of the error (clamping anti-windup).  A static network settles
-  where its duty equals the plant's steady duty; the integrator removes that steady-state error
-  while the network keeps the large-signal response;
-* a **PV-voltage guard** (the override loop of :class:`workbench.pid.PVGuard`): a PI on
-  ``v_pv - v_pv_min`` whose output caps the duty, with back-calculation tracking of the applied
-  duty.  It keeps the operating point right of the maximum-power point when the network (or the
-  integrator) asks for more power than the module has: power-limited references and the start from
-  discharged capacitors, where the PV voltage starts at 0 and the network sees inputs far outside
-  its training set.
-
+* a **start-up interlock** (``precharge_v``): ``d_min`` until the module has charged the
+  capacitors through the diodes, the state the dataset's start-ups begin in;
 * a **start-up charge mode** (:class:`workbench.startup.ChargeLoop`): after the interlock, while
   the output is far below the reference, the duty is the conversion-ratio feedforward that holds
   the PV voltage at its maximum-power value, with a slow integral trim; the network takes over
   ``handover_V`` below the reference.  A static network charges the output at what its
-  imitation of the optimal trajectories gives (the module drifts to 34-36 V, a third of its power
-  lost at 700 W/m2); the mode charges at the module's maximum power, as the optimal start-ups do.
+  imitation of the optimal trajectories gives; the mode charges at the module's maximum power,
+  as the optimal start-ups do;
+* the **maximum-power cap** (``startup.cap``): after the hand-over the same law caps the duty,
+  so neither the network nor the integrator can pull the module left of its maximum-power point
+  when the reference asks for more power than it has;
+* a **bounded residual integrator** ``z``: ``d = f(v_ref, v_out, v_pv) + z``,
+  ``z <- clip(z + ki e dt, -z_max, z_max)``, running only for ``|e| <= e_band`` and held when the
+  duty saturates in the direction of the error (clamping anti-windup, against the caps).  A
+  static network settles where its duty equals the plant's steady duty; the integrator removes
+  that steady-state error while the network keeps the large-signal response;
+* a **PV-voltage guard** (the override loop of :class:`workbench.pid.PVGuard`, optional): a PI on
+  ``v_pv - v_pv_min`` whose output caps the duty, with back-calculation tracking of the applied
+  duty.
 
 Without them (``ki = 0``, ``guard = None``, ``startup = None``) the controller is the network alone.
 
