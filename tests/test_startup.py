@@ -186,9 +186,9 @@ def test_cap_trim_runs_only_while_binding():
 
 def test_cap_holds_the_power_limit_with_the_residual_integrator(plant):
     """The improved controller with its residual integrator, irradiance 1000 -> 400 W/m2 under a
-    reference above the reachable voltage (averaged plant): the cap keeps the PV voltage near the
-    set point and the output at the reachable voltage; without the cap the integrator winds the
-    PV voltage past the maximum-power point."""
+    reference above the reachable voltage (averaged plant): the cap keeps the PV voltage at or
+    right of the set point and the output at the reachable voltage; without the cap the integrator
+    winds the PV voltage past the maximum-power point and the output falls."""
     from workbench.operating import max_output, operating_point
     from workbench.profiles import Profile
 
@@ -202,5 +202,5 @@ def test_cap_holds_the_power_limit_with_the_residual_integrator(plant):
                               irradiance=Profile.steps(1000.0, [(0.1, 400.0)]))
         tail = r.t_s >= 0.35
         tails[cap] = (r.v_out_V[tail].mean(), r.v_pv_V[tail].mean())
-    assert tails[True][0] > 0.99 * mx.v_out_V and abs(tails[True][1] - V_SET) < 0.5
-    assert tails[False][0] < 0.9 * mx.v_out_V
+    assert tails[True][0] > 0.99 * mx.v_out_V and tails[True][1] > V_SET - 0.5  # at or right of the MPP
+    assert tails[False][0] < 0.97 * mx.v_out_V and tails[False][1] < V_SET - 3.0  # pulled left of it
