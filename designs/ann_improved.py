@@ -116,20 +116,21 @@ CHARGE_RULE = ("the largest trim gain whose loop meets the PID's margin spec at 
                "(the power-limited start: PV voltage at the set point, envelope irradiances x loads)")
 
 
+def _mpp_voltages(plant) -> list[float]:
+    """The module's maximum-power voltage at 9 irradiances across the envelope [V]."""
+    env = plant.load
+    return [characteristic(plant.pv, float(g), env.temperature_C).v_mp_V
+            for g in np.linspace(env.irradiance_min, env.irradiance_max, 9)]
+
+
 def interlock_threshold(plant) -> float:
     """``INTERLOCK_FRACTION`` times the lowest maximum-power voltage over the envelope [V]."""
-    env = plant.load
-    vmp = [characteristic(plant.pv, float(g), env.temperature_C).v_mp_V
-           for g in np.linspace(env.irradiance_min, env.irradiance_max, 9)]
-    return round(INTERLOCK_FRACTION * min(vmp), 2)
+    return round(INTERLOCK_FRACTION * min(_mpp_voltages(plant)), 2)
 
 
 def charge_set_point(plant) -> float:
     """The mean maximum-power voltage over the envelope's irradiances [V] (the start-up set point)."""
-    env = plant.load
-    vmp = [characteristic(plant.pv, float(g), env.temperature_C).v_mp_V
-           for g in np.linspace(env.irradiance_min, env.irradiance_max, 9)]
-    return round(float(np.mean(vmp)), 2)
+    return round(float(np.mean(_mpp_voltages(plant))), 2)
 
 
 def choose_charge(plant, spec: MarginSpec):

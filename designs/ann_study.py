@@ -53,6 +53,15 @@ def _progress(label):
     return f
 
 
+def meets_targets(m) -> bool | None:
+    """Issue 7's verdict on a segment's metrics: settled within 2 % in under SETTLE_TARGET_S with
+    overshoot under OVERSHOOT_TARGET_PCT; None for an infeasible (power-limited) segment."""
+    if not m.feasible:
+        return None
+    return bool(m.settled and m.settling_time_s is not None and m.settling_time_s < SETTLE_TARGET_S
+                and m.overshoot_pct < OVERSHOOT_TARGET_PCT)
+
+
 def closed_loop(plant, name: str, scenarios=SCENARIOS, **options) -> tuple[dict, dict]:
     """Verify one registered controller (``options`` to its factory, e.g. ``weights=``) on the
     scenarios: (JSON-ready verdicts with ``meets_targets``, period data for plots)."""
@@ -65,10 +74,7 @@ def closed_loop(plant, name: str, scenarios=SCENARIOS, **options) -> tuple[dict,
             d = s.to_dict()
             m = s.metrics
             step = m.feasible and abs(m.v_target_V - m.v_start_V) > 0.02 * m.v_target_V
-            d["meets_targets"] = (None if not m.feasible else
-                                  bool(m.settled and m.settling_time_s is not None
-                                       and m.settling_time_s < SETTLE_TARGET_S
-                                       and m.overshoot_pct < OVERSHOOT_TARGET_PCT))
+            d["meets_targets"] = meets_targets(m)
             d["reference_step"] = bool(step)
             segs.append(d)
         out[scn] = {"wall_s": v.wall_s, "segments": segs}
@@ -198,10 +204,7 @@ def startup_sweep(plant, names=STARTUP_CONTROLLERS, irradiances=STARTUP_GRID_W_M
                     "settling_time_s": m.settling_time_s, "overshoot_pct": float(m.overshoot_pct),
                     "settled": bool(m.settled), "pv_collapsed": bool(sv.pv_collapsed),
                     "v_final_V": float(np.mean(p.v_out[p.t_s >= t_end_s - 0.02])),
-                    "meets_targets": (None if not m.feasible else
-                                      bool(m.settled and m.settling_time_s is not None
-                                           and m.settling_time_s < SETTLE_TARGET_S
-                                           and m.overshoot_pct < OVERSHOOT_TARGET_PCT))}
+                    "meets_targets": meets_targets(m)}
             row["optimal"] = optimal_startup(plant, float(G), float(v), plant.load.R_load) if row["feasible"] else None
             rows.append(row)
             sys.stderr.write(f"\rstart-up sweep {len(rows)}/{len(irradiances) * len(v_refs)}")

@@ -39,11 +39,11 @@ from pathlib import Path
 
 import numpy as np
 
-from workbench.ann import repo_root, save_weights
+from workbench.ann import forward, repo_root, save_weights
 from workbench.ann_train import select_architecture
 from workbench.ann_workflow import dataset_for_training, finish_weights
 from workbench.cli_ann import parse_hidden
-from workbench.dataset import generate_dataset, load_dataset
+from workbench.dataset import generate_dataset
 from workbench.dataset_plan import load_plan
 from workbench.errors import WorkbenchError
 from workbench.io import atomic_write_json, atomic_write_text
@@ -99,23 +99,15 @@ def run_variant(label: str, w_rate: float, v_pv_min: float, plant, workers: int 
     plan = load_plan("default")
     plan = replace(plan, ocp=replace(plan.ocp, w_duty_rate=w_rate, v_pv_min_V=v_pv_min))
     t0 = time.perf_counter()
-    if (folder / "manifest.json").exists():
-        ds = load_dataset(folder)
-        if ds.manifest["ocp"]["w_duty_rate"] != w_rate or ds.manifest["ocp"]["v_pv_min_V"] != v_pv_min:
-            ds, _ = generate_dataset(plan, folder, workers=workers, progress=True)
-    else:
-        ds, _ = generate_dataset(plan, folder, workers=workers, progress=True)
+    ds, _ = generate_dataset(plan, folder, workers=workers, progress=True)  # from its cache once solved
     gen_s = time.perf_counter() - t0
     train = _load("train_ann.py", "train_ann")
     data = dataset_for_training(plant, folder)
     cfg = replace(train.CONFIG, d_min=plant.converter.d_min, d_max=plant.converter.d_max)
     sel = select_architecture(data, [parse_hidden(c) for c in train.CANDIDATES], cfg, checkpoint_dir=folder / "ann")
     w = finish_weights(sel, data, plant)
-    from workbench.ann import FastAnn
-
-    net = FastAnn(w)
     a = ds.arrays
-    pred = np.array([net(r, v, p) for r, v, p in zip(a["v_ref"], a["v_out"], a["v_pv"])])
+    pred = forward(w, ds.ann_inputs())
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "weights.json"
         save_weights(w, path)

@@ -142,9 +142,13 @@ class AnnController:
         if self._charge is not None:
             self._charge.reset(measurement.t_s)
         self._remember(measurement, self._u)
+        self._track_guard(self._u, measurement.v_pv_V)
+
+    def _track_guard(self, duty: float, v_pv: float) -> None:
+        """Set the guard's integrator so that its cap equals ``duty`` at ``v_pv`` (bumpless)."""
         if self.guard is not None:
-            self._ig = self._u - self.guard.kp * (measurement.v_pv_V - self.guard.v_pv_min_V)
-            self._ug = self._u
+            self._ig = duty - self.guard.kp * (v_pv - self.guard.v_pv_min_V)
+            self._ug = duty
 
     def _remember(self, m, duty: float) -> None:
         self._mem["d_prev"], self._mem["v_out_prev"], self._mem["v_pv_prev"] = duty, m.v_out_V, m.v_pv_V
@@ -181,9 +185,7 @@ class AnnController:
             d = self._charge.step(measurement.t_s, v_ref, v_out, v_pv)
             if d is not None:
                 self._u = d
-                if self.guard is not None:  # the guard's cap meets the applied duty at the hand-over
-                    self._ig = d - self.guard.kp * (v_pv - self.guard.v_pv_min_V)
-                    self._ug = d
+                self._track_guard(d, v_pv)  # the guard's cap meets the applied duty at the hand-over
                 self._remember(measurement, self._u)
                 return self._u
         cap = self.d_max

@@ -154,6 +154,17 @@ class ChargeLoop:
         """Note a step in which another part (an interlock) set the duty [s]."""
         self._t = float(t_s)
 
+    def _tick(self, t_s: float) -> float:
+        """Time since the previous call [s] (0 on the first), and note this one."""
+        dt = 0.0 if self._t is None else max(t_s - self._t, 0.0)
+        self._t = float(t_s)
+        return dt
+
+    def _trimmed(self, e: float, dt: float) -> float:
+        """The trim after ``dt`` [s] of PV-voltage error ``e`` [V], within its authority."""
+        s = self.spec
+        return min(max(self._z + s.ki * e * dt, -s.z_max), s.z_max)
+
     @property
     def trim(self) -> float:
         """Present trim ``z`` [-]."""
@@ -167,11 +178,10 @@ class ChargeLoop:
         if v_ref - v_out <= s.handover_V:
             self.active = False
             return None
-        dt = 0.0 if self._t is None else max(t_s - self._t, 0.0)
-        self._t = float(t_s)
+        dt = self._tick(t_s)
         e = v_pv - s.v_pv_set_V
         ff = s.feedforward(v_out)
-        z = min(max(self._z + s.ki * e * dt, -s.z_max), s.z_max)
+        z = self._trimmed(e, dt)
         d = ff + z
         if not ((d > self.d_max and e > 0.0) or (d < self.d_min and e < 0.0)):
             self._z = z
@@ -184,12 +194,10 @@ class ChargeLoop:
         PV voltage is right of the set point; frozen, it leaves the cap at the duty that puts the
         PV voltage at or right of the set point (the real gain is below the ideal one).
         """
-        s = self.spec
-        dt = 0.0 if self._t is None else max(t_s - self._t, 0.0)
-        self._t = float(t_s)
+        dt = self._tick(t_s)
         if binding:
-            self._z = min(max(self._z + s.ki * (v_pv - s.v_pv_set_V) * dt, -s.z_max), s.z_max)
-        return s.feedforward(v_out) + self._z
+            self._z = self._trimmed(v_pv - self.spec.v_pv_set_V, dt)
+        return self.spec.feedforward(v_out) + self._z
 
 
 def charge_equilibrium(plant: Plant, spec: StartupCharge, irradiance: float, R_load: float,
