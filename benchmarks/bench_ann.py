@@ -1,6 +1,6 @@
 """Cost per call of the ANN's forms, for the once-per-switching-period controller call.
 
-Cases (the committed weights ``designs/ann_weights.json`` when present, else a random 4-16-16-1
+Cases (the committed weights ``workbench/data/designs/ann_weights.json`` when present, else a random 4-16-16-1
 network):
 
 * ``FastAnn(v_ref, v_out, v_pv)`` — the numpy form the switched simulation calls;
@@ -26,17 +26,24 @@ import timeit
 
 import numpy as np
 
-from workbench.ann_controller import AnnController
-from workbench.ann import (DEFAULT_WEIGHTS, AnnArchitecture, FastAnn, casadi_function, forward,
-                           load_weights, random_weights, repo_root)
-from workbench.control_interface import Measurement
-from workbench.io import atomic_write_json
+from workbench.ann.controller import AnnController
+from workbench.ann.network import (
+    DEFAULT_WEIGHTS,
+    AnnArchitecture,
+    FastAnn,
+    casadi_function,
+    forward,
+    load_weights,
+    random_weights,
+)
+from workbench.core.io import atomic_write_json
+from workbench.sim.interface import Measurement
 
 
 def _weights():
-    path = repo_root() / DEFAULT_WEIGHTS
+    path = DEFAULT_WEIGHTS
     if path.exists():
-        return load_weights(path), str(path.relative_to(repo_root()))
+        return load_weights(path), path.name
     return random_weights(AnnArchitecture(hidden=(16, 16)), seed=0, input_mean=[220, 200, 34, 20],
                           input_scale=[45, 70, 3, 60]), "random 4-16-16-1"
 
@@ -67,9 +74,9 @@ def run(repeat: int = 7, number: int = 20000) -> dict:
         "forward_batch_per_sample_us": _best_us(lambda: forward(w, X), 20, repeat) / X.shape[0],
         "casadi_single_us": _best_us(lambda: f_ca(x), number // 4, repeat),
     }
-    from workbench.errors import WorkbenchError
-    from workbench.plant import load_plant
-    from workbench.registry import make_controller
+    from workbench.core.errors import WorkbenchError
+    from workbench.model.plant import load_plant
+    from workbench.study.registry import make_controller
 
     for name in ("ann-improved", "ann-memory"):
         try:

@@ -9,12 +9,12 @@ start duty, 1000 W/m2, 250 V) four ways and prints the wall times and their rati
 * ``batch``: ``ngspice -b`` on the open-loop netlist (PULSE gate at the fixed duty), the reference
   of :mod:`benchmarks.bench_ngspice_ref` (process start and raw-file writing included);
 * ``library``: the same netlist in libngspice in this process (no external source);
-* ``cosim-const``: :func:`workbench.cosim.cosimulate` with a constant duty (the co-simulation
+* ``cosim-const``: :func:`workbench.study.cosim.cosimulate` with a constant duty (the co-simulation
   mechanism alone: external gate, breakpoints, a sample per period);
-* ``cosim-pi``: the same with the harness PI (:func:`workbench.verify.simple_pi`).
+* ``cosim-pi``: the same with the harness PI (:func:`workbench.controllers.pi.simple_pi`).
 
 The ``scenario`` form co-simulates a whole scenario and runs the same scenario on the switched
-simulation (:func:`workbench.verify.verify`), then prints the co-simulation's speed and the
+simulation (:func:`workbench.study.verify.verify`), then prints the co-simulation's speed and the
 agreement of the two: per-period v_out, v_pv and duty, and every segment metric.
 
 The machine's load changes wall times between runs: the four are interleaved, the minimum of
@@ -31,14 +31,15 @@ import time
 
 import numpy as np
 
-from workbench.control_interface import ConstantDuty, SimplePI
-from workbench.cosim import SAVE_VECTORS, cosimulate
-from workbench.libngspice import Client, shared
-from workbench.netlist import netlist
-from workbench.ngspice import run_transient
-from workbench.operating import operating_point
-from workbench.plant import load_plant
-from workbench.switched import periodic_steady_state
+from workbench.controllers.pi import SimplePI
+from workbench.model.operating import operating_point
+from workbench.model.plant import load_plant
+from workbench.sim.interface import ConstantDuty
+from workbench.sim.switched import periodic_steady_state
+from workbench.spice.libngspice import Client, shared
+from workbench.spice.netlist import netlist
+from workbench.spice.ngspice import run_transient
+from workbench.study.cosim import SAVE_VECTORS, cosimulate
 
 __all__ = ["bench", "compare_scenario"]
 
@@ -89,9 +90,9 @@ def bench(t_end: float = 0.03, devices: str = "ideal", repeats: int = 2) -> dict
 def compare_scenario(name: str = "paper-b", controller: str = "pi", devices: str = "ideal",
                      t_end: float | None = None) -> dict:
     """Co-simulation against the switched simulation on one scenario: speed and differences."""
-    from workbench.cosim import cosim_scenario, truncate_scenario
-    from workbench.scenarios import load_scenario
-    from workbench.verify import verify
+    from workbench.study.cosim import cosim_scenario, truncate_scenario
+    from workbench.study.scenarios import load_scenario
+    from workbench.study.verify import verify
 
     plant = load_plant()
     if devices == "ideal":
@@ -135,7 +136,7 @@ def main(argv=None) -> None:
         res = compare_scenario(name, ctrl, dev, t_end)
         text = json.dumps(res, indent=1, default=float)
         if len(argv) > 5:
-            from workbench.io import atomic_write_text
+            from workbench.core.io import atomic_write_text
 
             atomic_write_text(argv[5], text + "\n")
         print(text)

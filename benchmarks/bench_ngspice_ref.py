@@ -6,7 +6,7 @@ print the figures::
 
     python benchmarks/bench_ngspice_ref.py [t_end] [duty] [irradiance]
 
-The netlist is the ``ideal`` device level of :func:`workbench.netlist.netlist` (the workbench's
+The netlist is the ``ideal`` device level of :func:`workbench.spice.netlist.netlist` (the workbench's
 PWL diodes and resistive switches) with the switch output capacitance lowered to
 :data:`C_OSS_REFERENCE` = 10 pF.  The plant file's 1 nF (needed by the MUR840/VDMOS level, not by
 this one) is not in the switched model and biases the comparison: at the nominal point it raises
@@ -25,11 +25,11 @@ import sys
 
 import numpy as np
 
-from workbench.errors import InfeasibleOperatingPoint
-from workbench.netlist import netlist
-from workbench.ngspice import TransientResult, run_transient
-from workbench.operating import steady_state_at_duty
-from workbench.plant import Plant, load_plant
+from workbench.core.errors import InfeasibleOperatingPoint
+from workbench.model.operating import steady_state_at_duty
+from workbench.model.plant import Plant, load_plant
+from workbench.spice.netlist import netlist
+from workbench.spice.ngspice import TransientResult, run_transient
 
 __all__ = ["time_ngspice_open_loop", "initial_state", "C_OSS_REFERENCE"]
 
@@ -62,7 +62,7 @@ def time_ngspice_open_loop(t_end: float = 0.3, duty: float = 0.53, irradiance: f
     duty, irradiance : float
         Duty ratio [-] and irradiance [W/m2].
     plant : Plant, optional
-        Default :func:`workbench.plant.load_plant`.
+        Default :func:`workbench.model.plant.load_plant`.
     R_load, temperature_C : float, optional
         Load [ohm] and cell temperature [degC]; default the plant's.
     x0 : array_like (6,), optional
@@ -78,7 +78,7 @@ def time_ngspice_open_loop(t_end: float = 0.3, duty: float = 0.53, irradiance: f
     -------
     wall_s : float
         Wall time of the ngspice process (start, analysis, writing the raw file) [s].
-    result : workbench.ngspice.TransientResult
+    result : workbench.spice.ngspice.TransientResult
         Waveforms ``v_out, v_pv, i_L1, i_L2, i_L3, v_c, v_Cin, v_C1, v_Co``.
     """
     plant = load_plant() if plant is None else plant

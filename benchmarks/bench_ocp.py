@@ -3,11 +3,11 @@
 (i)  OCPs per minute on one core: the first ``--per-group`` scenarios of every group of the
      ``default`` plan solved in this process, after one warm-up solve that builds the solvers
      (reported separately); wall and CPU time (the machine is shared, the CPU time is the steadier).
-     A scenario is one OCP per chunk (:mod:`workbench.dataset_plan`: re-planned at every change).
+     A scenario is one OCP per chunk (:mod:`workbench.dataset.plan`: re-planned at every change).
 (ii) the ``default`` plan regenerated from scratch (empty cache, ``--workers`` processes) into a
      temporary folder: wall time, scenarios per minute, the CPU time of all processes (divided
      by the worker count: the wall time on otherwise idle cores), the dataset's sizes, and whether
-     its SHA-256 equals the committed ``designs/dataset`` one (same plan, seed and code).
+     its SHA-256 equals the committed ``workbench/data/designs/dataset`` one (same plan, seed and code).
 
     python benchmarks/bench_ocp.py [--per-group 2] [--workers 2] [--no-plan] [--json out.json]
 """
@@ -19,13 +19,13 @@ import json
 import resource
 import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
-from workbench.dataset import generate_dataset, solve_scenario
-from workbench.dataset_plan import load_plan, sample_scenarios
-from workbench.io import atomic_write_json
+from workbench.core.io import atomic_write_json
+from workbench.core.paths import designs_dir
+from workbench.dataset.generate import generate_dataset, solve_scenario
+from workbench.dataset.plan import load_plan, sample_scenarios
 
 
 def bench_ocps(per_group: int) -> dict:
@@ -55,8 +55,8 @@ def bench_ocps(per_group: int) -> dict:
 
 
 def _committed_sha():
-    """SHA-256 of the committed default dataset (``designs/dataset``), if there is one."""
-    path = Path(__file__).resolve().parent.parent / "designs" / "dataset" / "manifest.json"
+    """SHA-256 of the committed default dataset (``workbench/data/designs/dataset``), if there is one."""
+    path = designs_dir() / "dataset" / "manifest.json"
     return json.loads(path.read_text()).get("sha256") if path.exists() else None
 
 
@@ -99,7 +99,7 @@ def main(argv=None) -> None:
               f"{p['workers']} workers = {p['ocps_per_min']:.1f} scenarios/min; {p['ocps']} OCPs in {p['cpu_s']:.0f} CPU-s "
               f"({p['ocps_per_min_cpu']:.0f} OCPs per CPU-minute, = {p['wall_on_free_cores_s']:.0f} s on "
               f"{p['workers']} otherwise idle cores); {p['samples']} samples, "
-              f"{p['dataset_bytes'] / 1e6:.2f} MB; byte-identical to designs/dataset: {p['same_as_committed']}")
+              f"{p['dataset_bytes'] / 1e6:.2f} MB; byte-identical to workbench/data/designs/dataset: {p['same_as_committed']}")
     if args.json:
         atomic_write_json(args.json, out)
 

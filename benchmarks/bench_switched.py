@@ -4,7 +4,7 @@ Cases:
 
 (i)  open loop, 0.3 s, 1000 W/m2, D = 0.53, raw output (20 samples per period), from the
      averaged steady state (the start state of ``bench_ngspice_ref.py``);
-(ii) closed loop, 1.5 s, :class:`~workbench.control_interface.SimplePI` on v_out
+(ii) closed loop, 1.5 s, :class:`~workbench.controllers.pi.SimplePI` on v_out
      (kp = 1e-4 1/V, ki = 0.05 1/(V s), clamping anti-windup), start-up from discharged capacitors,
      v_ref 250 V then 200 V from 0.75 s, the controller called from Python every period.
 
@@ -29,19 +29,20 @@ import time
 
 import numpy as np
 
-from workbench.control_interface import ConstantDuty, SimplePI
-from workbench.io import atomic_write_json
-from workbench.operating import steady_state_at_duty
-from workbench.plant import load_plant
-from workbench.profiles import Profile
-from workbench.switched import simulate
+from workbench.controllers.pi import SimplePI
+from workbench.core.io import atomic_write_json
+from workbench.model.operating import steady_state_at_duty
+from workbench.model.plant import load_plant
+from workbench.sim.interface import ConstantDuty
+from workbench.sim.profiles import Profile
+from workbench.sim.switched import simulate
 
 _COMPILE_SNIPPET = """
 import time
 t = time.perf_counter()
-from workbench.plant import load_plant
-from workbench.control_interface import ConstantDuty
-from workbench.switched import simulate, periodic_steady_state
+from workbench.model.plant import load_plant
+from workbench.sim.interface import ConstantDuty
+from workbench.sim.switched import simulate, periodic_steady_state
 p = load_plant()
 t1 = time.perf_counter()
 simulate(p, ConstantDuty(0.53), t_end=1e-3, irradiance=1000.0)

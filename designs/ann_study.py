@@ -1,16 +1,16 @@
 """Closed-loop verification, steady-state error and stability margins of the ANN controllers.
 
-For the paper's network (``ann``, weights ``designs/ann_weights.json``) and the improved variant
-(``ann-improved``, ``designs/ann_improved.json``), kept apart in every table:
+For the paper's network (``ann``, weights ``workbench/data/designs/ann_weights.json``) and the improved variant
+(``ann-improved``, ``workbench/data/designs/ann_improved.json``), kept apart in every table:
 
-1. the paper's four scenarios on the switched simulation (:func:`workbench.verify.verify`):
+1. the paper's four scenarios on the switched simulation (:func:`workbench.study.verify.verify`):
    per segment rise time, overshoot, settling time (2 % band), steady-state error, against the
-   targets of issue 7 (settled < 100 ms, overshoot < 5 % for every feasible step);
+   ANN design targets (settled < 100 ms, overshoot < 5 % for every feasible step);
 2. the steady-state error over the envelope (irradiance 200-1000 W/m2, Vref 150-300 V, load
-   0.5-2x) where the loop settles on the averaged model (:func:`workbench.ann_analysis.ann_envelope`);
+   0.5-2x) where the loop settles on the averaged model (:func:`workbench.ann.analysis.ann_envelope`);
 3. gain margin, phase margin, Ms, delay margin and closed-loop poles of the network linearised at
    each of those equilibria (loop broken at the duty input, exact ZOH and one-period delay), in the
-   table format of the PID (:class:`workbench.margins.MarginTable`).
+   table format of the PID (:class:`workbench.tuning.margins.MarginTable`).
 
 Writes ``reports/ann/study.json``, ``study.md``, ``margins_<variant>.md``,
 ``closed_loop_<scenario>.png`` and ``summary.md`` (``training.md`` + ``improved.md`` + ``study.md``).
@@ -29,19 +29,17 @@ from pathlib import Path
 
 import numpy as np
 
-from workbench.ann import repo_root
-from workbench.ann_analysis import ann_envelope, ann_margin_table
-from workbench.errors import WorkbenchError
-from workbench.io import atomic_savefig, atomic_write_json, atomic_write_text
-from workbench.margins import MarginSpec
-from workbench.plant import load_plant
-from workbench.registry import make_controller
-from workbench.verify import verify
+from workbench.ann.analysis import ann_envelope, ann_margin_table
+from workbench.core.errors import WorkbenchError
+from workbench.core.io import atomic_savefig, atomic_write_json, atomic_write_text
+from workbench.model.plant import load_plant
+from workbench.study.acceptance import OVERSHOOT_TARGET_PCT, SETTLE_TARGET_S, closed_loop, meets_targets
+from workbench.study.registry import make_controller
+from workbench.study.verify import verify
+from workbench.tuning.margins import MarginSpec
 
 SCENARIOS = ("paper-a", "paper-b", "paper-c", "paper-d")
 VARIANTS = ("ann", "ann-improved")
-SETTLE_TARGET_S = 0.1
-OVERSHOOT_TARGET_PCT = 5.0
 
 
 def _progress(label):
@@ -51,37 +49,6 @@ def _progress(label):
             sys.stderr.write("\n")
         sys.stderr.flush()
     return f
-
-
-def meets_targets(m) -> bool | None:
-    """Issue 7's verdict on a segment's metrics: settled within 2 % in under SETTLE_TARGET_S with
-    overshoot under OVERSHOOT_TARGET_PCT; None for an infeasible (power-limited) segment."""
-    if not m.feasible:
-        return None
-    return bool(m.settled and m.settling_time_s is not None and m.settling_time_s < SETTLE_TARGET_S
-                and m.overshoot_pct < OVERSHOOT_TARGET_PCT)
-
-
-def closed_loop(plant, name: str, scenarios=SCENARIOS, **options) -> tuple[dict, dict]:
-    """Verify one registered controller (``options`` to its factory, e.g. ``weights=``) on the
-    scenarios: (JSON-ready verdicts with ``meets_targets``, period data for plots)."""
-    out, waves = {}, {}
-    for scn in scenarios:
-        ctrl = make_controller(name, plant, **options)
-        v = verify(plant, scn, ctrl, controller_name=name)
-        segs = []
-        for s in v.segments:
-            d = s.to_dict()
-            m = s.metrics
-            step = m.feasible and abs(m.v_target_V - m.v_start_V) > 0.02 * m.v_target_V
-            d["meets_targets"] = meets_targets(m)
-            d["reference_step"] = bool(step)
-            segs.append(d)
-        out[scn] = {"wall_s": v.wall_s, "segments": segs}
-        p = v.result.period
-        waves[scn] = (p.t_s.copy(), p.v_out.copy(), p.v_ref.copy(), p.duty.copy(), p.v_pv.copy())
-        sys.stderr.write(f"{name} {scn}: {v.wall_s:.1f} s\n")
-    return out, waves
 
 
 def _plot_scenario(scn, waves_by_variant, path):
@@ -140,8 +107,8 @@ def optimal_startup(plant, G: float, v_ref: float, R: float, band: float = 0.02,
     capacitors, and take a few milliseconds more to get there), timed to the last exit from the
     ``band``.  The shortest horizon of ``horizons_s`` whose optimum settles 10 ms before its end is
     used (IPOPT fails on long horizons at some points); ``settling_time_s`` is None if none does."""
-    from workbench.errors import SolverFailed
-    from workbench.ocp import OCPConfig, precharged_state, solve_ocp
+    from workbench.core.errors import SolverFailed
+    from workbench.dataset.ocp import OCPConfig, precharged_state, solve_ocp
 
     cfg = OCPConfig(max_iter=1000)
     failures = []
@@ -163,7 +130,7 @@ def optimal_startup(plant, G: float, v_ref: float, R: float, band: float = 0.02,
 
 def startup_bounds(plant, scenarios=SCENARIOS, band: float = 0.02) -> list[dict]:
     """:func:`optimal_startup` for each scenario's first segment."""
-    from workbench.scenarios import load_scenario
+    from workbench.study.scenarios import load_scenario
 
     out, seen = [], {}
     for name in scenarios:
@@ -186,7 +153,7 @@ def startup_sweep(plant, names=STARTUP_CONTROLLERS, irradiances=STARTUP_GRID_W_M
     """Start-ups from discharged capacitors over an irradiance x reference grid (nominal load) on
     the switched simulation, for each controller, beside the optimal start-up of the reachable
     points (:func:`optimal_startup`)."""
-    from workbench.scenarios import Scenario, Segment
+    from workbench.study.scenarios import Scenario, Segment
 
     rows = []
     for G in irradiances:
@@ -213,7 +180,7 @@ def startup_sweep(plant, names=STARTUP_CONTROLLERS, irradiances=STARTUP_GRID_W_M
 
 
 def run(variants=VARIANTS, out=None, plant_name: str = "default") -> dict:
-    out = Path(out) if out else repo_root() / "reports" / "ann"
+    out = Path(out) if out else Path(__file__).resolve().parent.parent / "reports" / "ann"
     out.mkdir(parents=True, exist_ok=True)
     plant = load_plant(plant_name)
     t0 = time.perf_counter()
@@ -248,7 +215,7 @@ def _f(x, fmt="{:.3g}"):
 
 def _markdown(r: dict) -> str:
     lines = ["# ANN controllers: closed loop, steady-state error, margins", "",
-             f"Plant `{r['plant']}`. Targets (issue 7): every feasible step settled within 2 % in under "
+             f"Plant `{r['plant']}`. Targets: every feasible step settled within 2 % in under "
              f"{1000 * r['targets']['settling_s']:.0f} ms with overshoot under {r['targets']['overshoot_pct']:g} %. "
              f"Study time {r['elapsed_s']:.0f} s.", ""]
     for name, v in r["variants"].items():

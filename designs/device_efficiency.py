@@ -15,13 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
-from workbench.errors import WorkbenchError
-from workbench.io import atomic_write_json
-from workbench.netlist import netlist
-from workbench.ngspice import run_transient
-from workbench.operating import operating_point
-from workbench.plant import load_plant
-from workbench.pv import current
+from workbench.core.errors import WorkbenchError
+from workbench.core.io import atomic_write_json
+from workbench.model.operating import operating_point
+from workbench.model.plant import load_plant
+from workbench.model.pv import current
+from workbench.spice.netlist import netlist
+from workbench.spice.ngspice import run_transient
 
 OUT = Path(__file__).resolve().parent.parent / "reports" / "cosim" / "efficiency.json"
 

@@ -12,10 +12,10 @@ import argparse
 import sys
 from pathlib import Path
 
-from workbench.errors import WorkbenchError
-from workbench.freqresp import switched_frequency_response
-from workbench.io import atomic_write_json
-from workbench.plant import load_plant
+from workbench.core.errors import WorkbenchError
+from workbench.core.io import atomic_write_json
+from workbench.model.plant import load_plant
+from workbench.sim.frequency_response import switched_frequency_response
 
 
 def main(argv=None) -> int:

@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from workbench.errors import WorkbenchError
-from workbench.io import atomic_savefig, atomic_write_json, atomic_write_text
-from workbench.linear import bode_plot, linearise
-from workbench.plant import load_plant
+from workbench.core.errors import WorkbenchError
+from workbench.core.io import atomic_savefig, atomic_write_json, atomic_write_text
+from workbench.model.linear import bode_plot, linearise
+from workbench.model.plant import load_plant
 
 IRRADIANCES = [200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0, 900.0, 1000.0]
 V_REFS = [150.0, 175.0, 200.0, 225.0, 250.0, 275.0, 300.0]

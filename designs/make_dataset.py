@@ -1,13 +1,13 @@
 """Regenerate the ANN training set from its plan and report on it.
 
-Writes the dataset of ``designs/dataset_plan_<plan>.toml`` to ``designs/dataset/`` (``dataset.npz``
-and ``manifest.json``, committed; the trajectory cache ``designs/dataset/.cache/`` is not), then
+Writes the dataset of ``workbench/data/designs/dataset_plan_<plan>.toml`` to ``workbench/data/designs/dataset/`` (``dataset.npz``
+and ``manifest.json``, committed; the trajectory cache ``workbench/data/designs/dataset/.cache/`` is not), then
 ``reports/dataset/``: ``summary.json`` (sizes, splits, groups, power-limited share, OCP residuals
 and iterations, all read from the dataset), ``summary.md`` (every number read from the JSON),
 ``coverage.png`` (the samples in the (v_ref, v_pv, v_out) space), ``trajectories.png`` (one optimal
 trajectory per scenario kind against time) and ``duty_hist.png`` (the target duty distribution).
 
-Run: ``python designs/make_dataset.py [--plan default] [--out designs/dataset] [--report reports/dataset]
+Run: ``python designs/make_dataset.py [--plan default] [--out workbench/data/designs/dataset] [--report reports/dataset]
 [--workers N]``.
 """
 
@@ -19,10 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from workbench.dataset import generate_dataset
-from workbench.dataset_plan import KINDS, SPLITS
-from workbench.errors import WorkbenchError
-from workbench.io import atomic_savefig, atomic_write_json, atomic_write_text
+from workbench.core.errors import WorkbenchError
+from workbench.core.io import atomic_savefig, atomic_write_json, atomic_write_text
+from workbench.core.paths import designs_dir
+from workbench.dataset.generate import generate_dataset
+from workbench.dataset.plan import KINDS, SPLITS
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -164,7 +165,7 @@ def _markdown(s: dict, data_dir: str) -> str:
     return "\n".join(lines)
 
 
-def run(plan: str = "default", out: Path = ROOT / "designs" / "dataset",
+def run(plan: str = "default", out: Path = designs_dir() / "dataset",
         report: Path = ROOT / "reports" / "dataset", workers: int | None = None) -> dict:
     data, stats = generate_dataset(plan, out, workers=workers)
     summary = summarise(data, stats)
@@ -182,7 +183,7 @@ def run(plan: str = "default", out: Path = ROOT / "designs" / "dataset",
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--plan", default="default")
-    ap.add_argument("--out", default=ROOT / "designs" / "dataset", type=Path)
+    ap.add_argument("--out", default=designs_dir() / "dataset", type=Path)
     ap.add_argument("--report", default=ROOT / "reports" / "dataset", type=Path)
     ap.add_argument("--workers", type=int, default=None)
     args = ap.parse_args(argv)

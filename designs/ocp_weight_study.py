@@ -1,6 +1,6 @@
 """How the optimal-control criterion of the dataset shapes what the paper's network can learn.
 
-The dataset's labels are the optimal duties of :mod:`workbench.ocp`.  With the duty-rate weight
+The dataset's labels are the optimal duties of :mod:`workbench.dataset.ocp`.  With the duty-rate weight
 small, the optimum is close to time-optimal: bang-like duty moves right after every change and a
 braking manoeuvre at the end of a start-up that draws the module far left of its maximum-power
 point, all of them functions of the inductor currents and of the irradiance, which a network on
@@ -14,7 +14,7 @@ those two OCP settings (``.cache/ocp_weight_study/<label>/``, per-trajectory cac
 trains the paper's network on it with the paper network's settings and selection rule
 (``designs/train_ann.py``), and measures:
 
-* the test-set RMS duty error (target < 0.005, issue 7), per scenario group;
+* the test-set RMS duty error (target < 0.005), per scenario group;
 * how much slower the optimum itself becomes: the mean time the start-up trajectories take to
   enter the 2 % band;
 * the paper's network in closed loop on the paper's scenarios (switched simulation, the targets of
@@ -28,8 +28,6 @@ the OCP or of the plan: ``python designs/ocp_weight_study.py [--variants LABEL .
 from __future__ import annotations
 
 import argparse
-import functools
-import importlib.util
 import math
 import sys
 import tempfile
@@ -39,28 +37,27 @@ from pathlib import Path
 
 import numpy as np
 
-from workbench.ann import forward, repo_root, save_weights
-from workbench.ann_train import select_architecture
-from workbench.ann_workflow import dataset_for_training, finish_weights
-from workbench.cli_ann import parse_hidden
-from workbench.dataset import generate_dataset
-from workbench.dataset_plan import load_plan
-from workbench.errors import WorkbenchError
-from workbench.io import atomic_write_json, atomic_write_text
-from workbench.plant import load_plant
+from workbench.ann.network import forward, save_weights
+from workbench.ann.train import select_architecture
+from workbench.ann.workflow import (
+    DEFAULT_CANDIDATES,
+    TRAINING_CONFIG,
+    dataset_for_training,
+    finish_weights,
+    parse_hidden,
+)
+from workbench.core.errors import WorkbenchError
+from workbench.core.io import atomic_write_json, atomic_write_text
+from workbench.core.paths import cache_dir
+from workbench.dataset.generate import generate_dataset
+from workbench.dataset.plan import load_plan
+from workbench.model.plant import load_plant
+from workbench.study.acceptance import closed_loop
 
 # (label, w_duty_rate, v_pv_min_V): the first is the criterion of the first dataset.
 VARIANTS = (("rate0.01", 0.01, 0.0), ("rate0.01-pv", 0.01, 29.55), ("rate0.1-pv", 0.1, 29.55),
             ("rate0.3", 0.3, 0.0), ("rate0.3-pv", 0.3, 29.55), ("rate1", 1.0, 0.0), ("rate1-pv", 1.0, 29.55))
 RMS_TARGET = 0.005
-
-
-@functools.lru_cache(maxsize=None)
-def _load(filename: str, name: str):
-    spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name(filename))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def _group_rms(ds, pred) -> dict:
@@ -94,24 +91,22 @@ def _startup_band_time(ds, band: float = 0.02) -> float:
 
 
 def run_variant(label: str, w_rate: float, v_pv_min: float, plant, workers: int | None = None) -> dict:
-    root = repo_root()
-    folder = root / ".cache" / "ocp_weight_study" / label
+    folder = cache_dir() / "ocp_weight_study" / label
     plan = load_plan("default")
     plan = replace(plan, ocp=replace(plan.ocp, w_duty_rate=w_rate, v_pv_min_V=v_pv_min))
     t0 = time.perf_counter()
     ds, _ = generate_dataset(plan, folder, workers=workers, progress=True)  # from its cache once solved
     gen_s = time.perf_counter() - t0
-    train = _load("train_ann.py", "train_ann")
     data = dataset_for_training(plant, folder)
-    cfg = replace(train.CONFIG, d_min=plant.converter.d_min, d_max=plant.converter.d_max)
-    sel = select_architecture(data, [parse_hidden(c) for c in train.CANDIDATES], cfg, checkpoint_dir=folder / "ann")
+    cfg = replace(TRAINING_CONFIG, d_min=plant.converter.d_min, d_max=plant.converter.d_max)
+    sel = select_architecture(data, [parse_hidden(c) for c in DEFAULT_CANDIDATES], cfg, checkpoint_dir=folder / "ann")
     w = finish_weights(sel, data, plant)
     a = ds.arrays
     pred = forward(w, ds.ann_inputs())
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "weights.json"
         save_weights(w, path)
-        cl, _ = _load("ann_study.py", "ann_study").closed_loop(plant, "ann", weights=path)
+        cl, _ = closed_loop(plant, "ann", weights=path)
     segs = [dict(s, scenario=scn, segment=k + 1) for scn, c in cl.items() for k, s in enumerate(c["segments"])]
     feas = [s for s in segs if s["feasible"]]
     return {"label": label, "w_duty_rate": w_rate, "v_pv_min_V": v_pv_min, "dataset_sha256": ds.manifest["sha256"],
@@ -126,8 +121,7 @@ def run_variant(label: str, w_rate: float, v_pv_min: float, plant, workers: int 
 
 
 def run(labels=None, out=None, workers: int | None = None) -> dict:
-    root = repo_root()
-    out = Path(out) if out else root / "reports" / "dataset"
+    out = Path(out) if out else Path(__file__).resolve().parent.parent / "reports" / "dataset"
     plant = load_plant("default")
     chosen = [v for v in VARIANTS if labels is None or v[0] in labels]
     if not chosen:

@@ -1,6 +1,6 @@
 """PID design study: optimised PID over the envelope, its independent check, the baseline, the trade-off.
 
-Writes ``designs/pid_gains.json`` (the gains the ``pid`` and ``baseline-pid`` controllers read) and
+Writes ``workbench/data/designs/pid_gains.json`` (the gains the ``pid`` and ``baseline-pid`` controllers read) and
 ``reports/pid/``: ``margins.json`` and ``margins.md`` (independent margins at every design-grid point,
 the validation grid's worst case, the guard and the baseline), ``bode_corners.png`` (loop gain at
 the envelope's corner points), ``step_responses.png`` and ``steps.json`` (closed-loop reference steps
@@ -9,7 +9,7 @@ on the averaged model: the linear sampled loop and the discrete PID on the nonli
 ``switched_<scenario>.png`` (the paper's scenarios on the switched simulation) and ``summary.md``
 (every number read from those JSON files).
 
-Run: ``python designs/pid_design.py [--spec designs/pid_spec.toml] [--out reports/pid] [--quick]``.
+Run: ``python designs/pid_design.py [--spec workbench/data/designs/pid_spec.toml] [--out reports/pid] [--quick]``.
 """
 
 from __future__ import annotations
@@ -23,17 +23,24 @@ from pathlib import Path
 
 import numpy as np
 
-from workbench.averaged_loop import simulate_averaged
-from workbench.errors import WorkbenchError
-from workbench.io import atomic_savefig, atomic_write_json, atomic_write_text
-from workbench.margin_table import margin_table
-from workbench.margins import MarginSpec, loop_model
-from workbench.metrics import segment_metrics
-from workbench.pid import DiscretePID, PIDGains, designed_pid, gains_file, pid_feedback_tf
-from workbench.pid_design import (PIDSpec, amigo_baseline, design_guard, design_pid, linear_step_response,
-                                  load_spec, tradeoff)
-from workbench.plant import load_plant
-from workbench.profiles import Profile
+from workbench.controllers.pid import DiscretePID, PIDGains, designed_pid, gains_file, pid_feedback_tf
+from workbench.core.errors import WorkbenchError
+from workbench.core.io import atomic_savefig, atomic_write_json, atomic_write_text
+from workbench.model.plant import load_plant
+from workbench.sim.averaged_loop import simulate_averaged
+from workbench.sim.metrics import segment_metrics
+from workbench.sim.profiles import Profile
+from workbench.tuning.margin_table import margin_table
+from workbench.tuning.margins import MarginSpec, loop_model
+from workbench.tuning.pid_design import (
+    PIDSpec,
+    amigo_baseline,
+    design_guard,
+    design_pid,
+    linear_step_response,
+    load_spec,
+    tradeoff,
+)
 
 HERE = Path(__file__).resolve().parent
 STEP_V = 5.0  # reference step of the averaged-model responses [V]
@@ -171,7 +178,7 @@ def tradeoff_study(plant, spec: PIDSpec, grid, out: Path, quick: bool) -> dict:
 
 def _baseline_with_guard(plant, gains_path: Path):
     """The baseline PI with the optimised PID's PV-voltage guard: separates tuning from anti-windup."""
-    from workbench.pid import PVGuard, baseline_pid
+    from workbench.controllers.pid import PVGuard, baseline_pid
 
     guard = PVGuard(**json.loads(Path(gains_path).read_text())["pid"]["pv_guard"])
     base = baseline_pid(plant, path=gains_path)
@@ -180,8 +187,8 @@ def _baseline_with_guard(plant, gains_path: Path):
 
 
 def switched_study(plant, gains_path: Path, out: Path, scenarios) -> list[dict]:
-    from workbench.pid import baseline_pid
-    from workbench.verify import verify
+    from workbench.controllers.pid import baseline_pid
+    from workbench.study.verify import verify
 
     plt = _plt()
     rows = []

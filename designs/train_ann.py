@@ -1,11 +1,11 @@
 """Train the paper's ANN duty controller on the optimal-control dataset.
 
 Reads the dataset of the ``default`` plan (``.cache/dataset/default``, regenerated through
-:mod:`workbench.dataset` when missing), trains one network per candidate hidden shape (two sigmoid
+:mod:`workbench.dataset.generate` when missing), trains one network per candidate hidden shape (two sigmoid
 layers, as in the paper; sizes not given there, so chosen here by validation MSE), evaluates the
 chosen one once on the test set and writes:
 
-* ``designs/ann_weights.json`` — the weights file the ``ann`` controller loads;
+* ``workbench/data/designs/ann_weights.json`` — the weights file the ``ann`` controller loads;
 * ``reports/ann/training.json``, ``training.md``, ``mse_per_epoch.png`` (the paper's Fig. 4) and
   ``mse_per_set.png`` (Fig. 5).
 
@@ -23,27 +23,32 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from workbench.ann import DEFAULT_WEIGHTS, repo_root, save_weights
-from workbench.ann_train import TrainConfig, select_architecture
-from workbench.ann_workflow import dataset_for_training, finish_weights, write_training_report
-from workbench.cli_ann import parse_hidden
-from workbench.errors import WorkbenchError
-from workbench.plant import load_plant
+from workbench.ann.network import DEFAULT_WEIGHTS, save_weights
+from workbench.ann.train import TrainConfig, select_architecture
+from workbench.ann.workflow import (
+    DEFAULT_CANDIDATES,
+    TRAINING_CONFIG,
+    dataset_for_training,
+    display_path,
+    finish_weights,
+    parse_hidden,
+    write_training_report,
+)
+from workbench.core.errors import WorkbenchError
+from workbench.core.paths import cache_dir
+from workbench.model.plant import load_plant
 
-CANDIDATES = ("8x8", "16x16", "32x32")
-# Adam at 1e-2 decaying 1 % per epoch, minibatches of 128 (76 steps per epoch on the default
-# dataset): the validation MSE flattens near epoch 200-300 (batches of 512 at 3e-3 stopped at
-# twice the RMS error).  One thread: faster than two for networks this small, and repeatable.
-CONFIG = TrainConfig(epochs=300, batch_size=128, lr=1e-2, lr_decay=0.99, patience=40, seed=0, threads=1,
-                     dtype="float32")
+ROOT = Path(__file__).resolve().parent.parent
+CANDIDATES = DEFAULT_CANDIDATES
+CONFIG = TRAINING_CONFIG
+
 
 
 def run(dataset=None, plan: str = "default", candidates=CANDIDATES, weights_out=None, reports=None,
         checkpoints=None, plant_name: str = "default", config: TrainConfig = CONFIG) -> dict:
-    root = repo_root()
-    weights_out = Path(weights_out) if weights_out else root / DEFAULT_WEIGHTS
-    reports = Path(reports) if reports else root / "reports" / "ann"
-    checkpoints = Path(checkpoints) if checkpoints else root / ".cache" / "ann"
+    weights_out = Path(weights_out) if weights_out else DEFAULT_WEIGHTS
+    reports = Path(reports) if reports else ROOT / "reports" / "ann"
+    checkpoints = Path(checkpoints) if checkpoints else cache_dir() / "ann"
     plant = load_plant(plant_name)
     t0 = time.perf_counter()
     data = dataset_for_training(plant, dataset, plan=plan)
@@ -51,10 +56,7 @@ def run(dataset=None, plan: str = "default", candidates=CANDIDATES, weights_out=
     sel = select_architecture(data, [parse_hidden(c) for c in candidates], cfg, checkpoint_dir=checkpoints)
     weights = finish_weights(sel, data, plant)
     save_weights(weights, weights_out)
-    try:
-        shown = weights_out.relative_to(root)
-    except ValueError:
-        shown = weights_out
+    shown = display_path(weights_out)
     rep = write_training_report(sel, data, reports, weights_path=shown, elapsed_s=time.perf_counter() - t0)
     sys.stderr.write(f"ann: chose {rep['architecture']}; MSE train {rep['train_mse']:.3e}, validation "
                      f"{rep['val_mse']:.3e}, test {rep['test_mse']:.3e}; wrote {shown} and {reports}\n")

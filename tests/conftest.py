@@ -2,7 +2,7 @@ import dataclasses
 
 import pytest
 
-from workbench.plant import load_plant
+from workbench.model.plant import load_plant
 
 
 @pytest.fixture(scope="session")

@@ -2,17 +2,24 @@
 
 import json
 import math
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
 import pytest
 
-from workbench.ann_controller import AnnController
-from workbench.ann import (AnnArchitecture, AnnWeights, FastAnn, casadi_function, forward,
-                           load_weights, random_weights, save_weights)
-from workbench.control_interface import Measurement
-from workbench.errors import DatasetMismatch, ModelFileError, ParameterError
+from workbench.ann.controller import AnnController
+from workbench.ann.network import (
+    AnnArchitecture,
+    AnnWeights,
+    FastAnn,
+    casadi_function,
+    forward,
+    load_weights,
+    random_weights,
+    save_weights,
+)
+from workbench.core.errors import DatasetMismatch, ModelFileError, ParameterError
+from workbench.sim.interface import Measurement
 
 MEAN = [220.0, 200.0, 34.0, 20.0]
 SCALE = [45.0, 70.0, 3.0, 60.0]
@@ -39,7 +46,7 @@ def _measurement(t=0.0, v_ref=250.0, v_out=240.0, v_pv=36.0):
 
 def test_three_forms_agree(weights):
     torch = pytest.importorskip("torch")
-    from workbench.ann_train import torch_module
+    from workbench.ann.train import torch_module
 
     sig, X = _inputs(2000)
     d_np = forward(weights, X)
@@ -102,7 +109,7 @@ def test_jacobian_hand_checked_single_neurons():
     chain = 0.8 * s(a3) * (1 - s(a3)) * w3 * s(a2) * (1 - s(a2)) * w2 * s(a1) * (1 - s(a1))
     du = w1[0] / SCALE                                            # d a1 / d (v_ref, v_out, v_pv, e)
     expect = chain * np.array([du[0] + du[3], du[1] - du[3], du[2]])
-    from workbench.ann_analysis import ann_sensitivities
+    from workbench.ann.analysis import ann_sensitivities
 
     J = np.array(ann_sensitivities(w)([vr, vo, vp])).ravel()
     np.testing.assert_allclose(J, expect, rtol=1e-12)
@@ -146,7 +153,7 @@ def test_bad_weights_files(weights, tmp_path):
     # a consistent checksum over a payload whose shapes contradict its architecture
     doc = json.loads(p.read_text())
     doc["payload"]["architecture"]["hidden"] = [12, 10]
-    from workbench.ann import _digest
+    from workbench.ann.network import _digest
 
     doc["sha256"] = _digest(doc["payload"])
     p.write_text(json.dumps(doc))
@@ -170,7 +177,7 @@ def test_bad_architecture():
 # --- training ---------------------------------------------------------------------------------
 
 def _tiny_data(seed=0):
-    from workbench.ann_train import TrainingData
+    from workbench.ann.train import TrainingData
 
     rng = np.random.default_rng(seed)
 
@@ -186,7 +193,7 @@ def _tiny_data(seed=0):
 
 def test_training_repeatable_and_reduces_mse(tmp_path):
     pytest.importorskip("torch")
-    from workbench.ann_train import TrainConfig, mse, train
+    from workbench.ann.train import TrainConfig, mse, train
 
     data = _tiny_data()
     cfg = TrainConfig(hidden=(6, 6), epochs=12, batch_size=64, lr=1e-2, seed=7)
@@ -203,7 +210,7 @@ def test_training_repeatable_and_reduces_mse(tmp_path):
 
 def test_training_resumes_bit_identically(tmp_path):
     pytest.importorskip("torch")
-    from workbench.ann_train import TrainConfig, train
+    from workbench.ann.train import TrainConfig, train
 
     data = _tiny_data(1)
     cfg = TrainConfig(hidden=(5, 5), epochs=8, batch_size=128, seed=2)
@@ -219,7 +226,7 @@ def test_training_resumes_bit_identically(tmp_path):
 
 def test_selection_reports_test_once():
     pytest.importorskip("torch")
-    from workbench.ann_train import TrainConfig, select_architecture
+    from workbench.ann.train import TrainConfig, select_architecture
 
     data = _tiny_data(2)
     sel = select_architecture(data, [(3, 3), (8, 8)], TrainConfig(epochs=6, batch_size=128), progress=False)
@@ -228,7 +235,7 @@ def test_selection_reports_test_once():
 
 
 def test_dataset_mismatch_shapes():
-    from workbench.ann_train import TrainingData
+    from workbench.ann.train import TrainingData
 
     X = np.zeros((10, 4))
     with pytest.raises(DatasetMismatch, match="train"):
@@ -240,7 +247,7 @@ def test_dataset_mismatch_shapes():
 # --- controller -------------------------------------------------------------------------------
 
 def test_controller_interface_and_integrator(weights):
-    from workbench.control_interface import Controller
+    from workbench.sim.interface import Controller
 
     c = AnnController(weights, d_min=0.05, d_max=0.8)
     assert isinstance(c, Controller)
@@ -262,7 +269,7 @@ def test_controller_interface_and_integrator(weights):
 
 
 def test_closed_loop_smoke(plant, weights):
-    switched = pytest.importorskip("workbench.switched")
+    switched = pytest.importorskip("workbench.sim.switched")
     c = AnnController(weights, d_min=plant.converter.d_min, d_max=plant.converter.d_max)
     res = switched.simulate(plant, c, t_end=0.01, irradiance=1000.0, v_ref=250.0, record_raw=False)
     p = res.period
@@ -272,15 +279,17 @@ def test_closed_loop_smoke(plant, weights):
 
 
 def test_committed_weights_controller(plant):
-    from workbench.ann import DEFAULT_WEIGHTS, repo_root, trained_ann
+    from workbench.ann.controller import trained_ann
+    from workbench.ann.network import DEFAULT_WEIGHTS
 
-    assert (repo_root() / DEFAULT_WEIGHTS).exists()
+    assert DEFAULT_WEIGHTS.exists()
     c = trained_ann(plant)
     c.reset(_measurement(), 0.0)
     assert plant.converter.d_min <= c.step(_measurement()) <= plant.converter.d_max
-    from workbench.ann import IMPROVED_WEIGHTS, improved_ann
+    from workbench.ann.controller import improved_ann
+    from workbench.ann.network import IMPROVED_WEIGHTS
 
-    if (repo_root() / IMPROVED_WEIGHTS).exists():
+    if IMPROVED_WEIGHTS.exists():
         ci = improved_ann(plant)
         assert ci.startup is not None and ci.startup.cap and ci.precharge_v is not None
         # the same kind of network (the paper's inputs, two hidden layers), sizes chosen by the same rule
@@ -289,10 +298,10 @@ def test_committed_weights_controller(plant):
 
 
 def test_registry_names():
-    from workbench.registry import CONTROLLERS
+    from workbench.study.registry import CONTROLLERS
 
-    assert CONTROLLERS["ann"][0] == "workbench.ann:trained_ann"
-    assert CONTROLLERS["ann-improved"][0] == "workbench.ann:improved_ann"
+    assert CONTROLLERS["ann"][0] == "workbench.ann.controller:trained_ann"
+    assert CONTROLLERS["ann-improved"][0] == "workbench.ann.controller:improved_ann"
 
 
 # --- margins ----------------------------------------------------------------------------------
@@ -300,9 +309,9 @@ def test_registry_names():
 def test_ann_margins_match_static_gain_loop(plant, weights):
     import control
 
-    from workbench.ann_analysis import ann_equilibrium, ann_margin_table, ann_sensitivities
-    from workbench.linear import linearise
-    from workbench.margins import loop_margins
+    from workbench.ann.analysis import ann_equilibrium, ann_margin_table, ann_sensitivities
+    from workbench.model.linear import linearise
+    from workbench.tuning.margins import loop_margins
 
     c = AnnController(weights, d_min=plant.converter.d_min, d_max=plant.converter.d_max)
     eq = ann_equilibrium(plant, c, 1000.0, 250.0)
@@ -323,7 +332,7 @@ def test_ann_margins_match_static_gain_loop(plant, weights):
 
 
 def test_precharge_interlock_and_guard(weights):
-    from workbench.pid import PVGuard
+    from workbench.controllers.pid import PVGuard
 
     c = AnnController(weights, d_min=0.05, d_max=0.8, precharge_v=30.0,
                       guard=PVGuard(v_pv_min_V=30.0, kp=0.01, ki=0.5, tt_s=0.1))
@@ -340,8 +349,8 @@ def test_precharge_interlock_and_guard(weights):
 
 
 def test_guard_equilibrium_at_power_limit(plant, weights):
-    from workbench.ann_analysis import ann_equilibrium
-    from workbench.pid import PVGuard
+    from workbench.ann.analysis import ann_equilibrium
+    from workbench.controllers.pid import PVGuard
 
     c = AnnController(weights, d_min=plant.converter.d_min, d_max=plant.converter.d_max,
                       guard=PVGuard(v_pv_min_V=29.6, kp=0.01, ki=0.5))
@@ -352,8 +361,8 @@ def test_guard_equilibrium_at_power_limit(plant, weights):
 
 
 def test_cli_train_ann_parser():
-    from workbench.cli import build_parser
-    from workbench.cli_ann import parse_hidden
+    from workbench.ann.workflow import parse_hidden
+    from workbench.cli.main import build_parser
 
     assert parse_hidden("16x16") == (16, 16) and parse_hidden("8,4") == (8, 4)
     with pytest.raises(ParameterError, match="16x16"):
@@ -365,7 +374,7 @@ def test_cli_train_ann_parser():
 
 
 def test_factories_bad_files(plant, tmp_path, weights):
-    from workbench.ann import improved_ann, trained_ann
+    from workbench.ann.controller import improved_ann, trained_ann
 
     with pytest.raises(ModelFileError, match="does not exist"):
         trained_ann(plant, weights=tmp_path / "none.json")

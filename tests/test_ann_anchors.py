@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from workbench.ann import AnnArchitecture, FastAnn, random_weights
-from workbench.ann_anchors import Anchors, input_matrix, steady_anchors
-from workbench.errors import ParameterError
+from workbench.ann.anchors import Anchors, input_matrix, steady_anchors
+from workbench.ann.network import AnnArchitecture, FastAnn, random_weights
+from workbench.core.errors import ParameterError
 
 torch = pytest.importorskip("torch")
 
@@ -27,8 +27,8 @@ def test_input_matrix_forms_the_error():
 
 def test_terms_against_numpy_and_casadi():
     """The value term is the MSE of the numpy forward pass; the slopes are CasADi's Jacobian."""
-    from workbench.ann_analysis import ann_sensitivities
-    from workbench.ann_train import torch_module
+    from workbench.ann.analysis import ann_sensitivities
+    from workbench.ann.train import torch_module
 
     w = random_weights(AnnArchitecture(hidden=(6, 5), d_min=0.05, d_max=0.8), seed=4,
                        input_mean=[220.0, 220.0, 34.0, 0.0], input_scale=[45.0, 45.0, 3.0, 5.0], gain=3.0)
@@ -46,7 +46,7 @@ def test_terms_against_numpy_and_casadi():
 
 
 def _slope_errors(weights, a):
-    from workbench.ann_analysis import ann_sensitivities
+    from workbench.ann.analysis import ann_sensitivities
 
     jac = ann_sensitivities(weights)
     J = np.array([np.array(jac(s)).ravel() for s in a.S])
@@ -54,9 +54,9 @@ def _slope_errors(weights, a):
 
 
 def test_anchors_pull_the_trained_slopes_to_the_law():
-    from workbench.ann_train import TrainConfig, _run_key, train
-
     from test_ann import _tiny_data  # the same synthetic data as the training tests
+
+    from workbench.ann.train import TrainConfig, _run_key, train
 
     data = _tiny_data()
     a = _anchors(n=60, w_value=1.0, w_slope=0.1, slope_scale=1e-3)
@@ -73,7 +73,7 @@ def test_anchors_pull_the_trained_slopes_to_the_law():
 
 
 def test_steady_anchors_are_operating_points(plant):
-    from workbench.operating import operating_point
+    from workbench.model.operating import operating_point
 
     a = steady_anchors(plant, kp=0.0015, v_pv_slope=0.0, irradiances=[600.0, 1000.0], v_refs=[200.0, 250.0],
                        load_factors=(1.0,))
@@ -103,13 +103,8 @@ def test_bad_anchors(kwargs, match):
 
 
 def _design_script():
-    import importlib.util
-    from pathlib import Path
+    import workbench.ann.improved_design as mod
 
-    path = Path(__file__).resolve().parent.parent / "designs" / "ann_improved.py"
-    spec = importlib.util.spec_from_file_location("ann_improved_design", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
     return mod
 
 
@@ -130,9 +125,9 @@ def test_integrator_rule_needs_margins_and_the_power_limit_check(monkeypatch):
 
 def test_anchored_training_resumes_bit_identically(tmp_path):
     """Anchors drawn per minibatch from a per-epoch seed: an interrupted run ends identically."""
-    from workbench.ann_train import TrainConfig, train
-
     from test_ann import _tiny_data
+
+    from workbench.ann.train import TrainConfig, train
 
     data = _tiny_data(1)
     a = _anchors(n=50, w_value=1.0, w_slope=0.1, per_batch=16)

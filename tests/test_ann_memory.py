@@ -5,13 +5,12 @@ import cmath
 import numpy as np
 import pytest
 
-from workbench.ann import (MEMORY_INPUTS, AnnArchitecture, FastAnn, casadi_function, forward,
-                           random_weights)
-from workbench.ann_analysis import ann_loop_channels, ann_sensitivities, steady_signals
-from workbench.ann_controller import AnnController
-from workbench.ann_train import memory_columns
-from workbench.control_interface import Measurement
-from workbench.errors import ParameterError
+from workbench.ann.analysis import ann_loop_channels, ann_sensitivities, steady_signals
+from workbench.ann.controller import AnnController
+from workbench.ann.network import MEMORY_INPUTS, AnnArchitecture, FastAnn, casadi_function, forward, random_weights
+from workbench.ann.train import memory_columns
+from workbench.core.errors import ParameterError
+from workbench.sim.interface import Measurement
 
 MEAN = [220.0, 200.0, 34.0, 20.0, 0.5, 0.0, 0.0]
 SCALE = [45.0, 70.0, 3.0, 60.0, 0.1, 2.0, 0.5]
@@ -107,8 +106,8 @@ def test_memory_channels_are_the_linearised_recursion(mweights):
 
 def test_memory_equilibrium_holds_its_own_duty(mweights):
     """At the loop's equilibrium the memory holds the equilibrium: f(steady signals) = d."""
-    from workbench.ann_analysis import ann_equilibrium
-    from workbench.plant import load_plant
+    from workbench.ann.analysis import ann_equilibrium
+    from workbench.model.plant import load_plant
 
     plant = load_plant()
     c = AnnController(mweights, d_min=plant.converter.d_min, d_max=plant.converter.d_max, update_every=15)

@@ -1,13 +1,12 @@
 """Per-mode equations and the averaged model against closed forms and a time simulation."""
 
-import casadi as ca
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from workbench.averaged import averaged_model
-from workbench.operating import ideal_gain, operating_point, steady_state_at_duty
-from workbench.topology import MODES, OFF, ON, mode_functions, off_entry_projection
+from workbench.model.averaged import averaged_model
+from workbench.model.operating import ideal_gain, operating_point, steady_state_at_duty
+from workbench.model.topology import mode_functions, off_entry_projection
 
 
 def test_mode_equations_hand_checked_ideal(ideal_plant):
@@ -85,7 +84,7 @@ def test_steady_state_matches_time_simulation(plant):
 
 
 def test_pv_current_closed_loop_matches_numpy_model(plant):
-    from workbench.pv import current
+    from workbench.model.pv import current
 
     am = averaged_model(plant)
     x = np.array([35.0, 6.0, 75.0, 1.0, 1.0, 230.0])

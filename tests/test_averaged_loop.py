@@ -4,11 +4,11 @@ import math
 
 import pytest
 
-from workbench.averaged_loop import simulate_averaged
-from workbench.control_interface import ConstantDuty
-from workbench.errors import ParameterError, SimulationDiverged
-from workbench.plant import load_plant
-from workbench.profiles import Profile
+from workbench.core.errors import ParameterError, SimulationDiverged
+from workbench.model.plant import load_plant
+from workbench.sim.averaged_loop import simulate_averaged
+from workbench.sim.interface import ConstantDuty
+from workbench.sim.profiles import Profile
 
 
 @pytest.fixture(scope="module")

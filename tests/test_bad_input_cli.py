@@ -1,7 +1,7 @@
 """Bad input on every ``workbench`` sub-command: exit status 2, one line naming the problem, no file.
 
-Each case runs in-process through :func:`workbench.cli.main` (fast); a few also run as a real
-``python -m workbench.cli`` process to check the exit path end to end.  Every ``--out`` points
+Each case runs in-process through :func:`workbench.cli.main.main` (fast); a few also run as a real
+``python -m workbench.cli.main`` process to check the exit path end to end.  Every ``--out`` points
 into ``tmp_path``, and after the run ``tmp_path`` must hold only the input files the case wrote.
 """
 
@@ -10,8 +10,8 @@ import sys
 
 import pytest
 
-from workbench.cli import main
-from workbench.modelfiles import models_dir
+from workbench.cli.main import main
+from workbench.core.paths import models_dir
 
 MALFORMED = "a = [1,\n"
 
@@ -200,7 +200,7 @@ def test_bad_input_subprocess(k, tmp_path):
     argv, match = CASES[k]
     args = _materialise(argv, tmp_path)
     before = _inputs(tmp_path)
-    p = subprocess.run([sys.executable, "-m", "workbench.cli", *args], capture_output=True, text=True, timeout=120)
+    p = subprocess.run([sys.executable, "-m", "workbench.cli.main", *args], capture_output=True, text=True, timeout=120)
     _check(p.returncode, p.stderr, match, before, tmp_path)
     assert p.stdout == ""
 
@@ -214,7 +214,7 @@ def test_table_is_large_enough():
 
 def test_a_bug_keeps_its_traceback(monkeypatch):
     """Only WorkbenchError becomes a one-line message; anything else propagates (exit 1)."""
-    import workbench.cli as cli
+    import workbench.cli.main as cli
 
     def boom(args):
         raise RuntimeError("a bug")
@@ -225,7 +225,7 @@ def test_a_bug_keeps_its_traceback(monkeypatch):
 
 
 def test_ctrl_c_is_one_line_exit_130(monkeypatch, capsys):
-    import workbench.cli as cli
+    import workbench.cli.main as cli
 
     def interrupted(args):
         raise KeyboardInterrupt

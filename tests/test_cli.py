@@ -6,11 +6,11 @@ import sys
 
 import pytest
 
-from workbench.cli import main
+from workbench.cli.main import main
 
 
 def run(*args):
-    p = subprocess.run([sys.executable, "-m", "workbench.cli", *args], capture_output=True, text=True)
+    p = subprocess.run([sys.executable, "-m", "workbench.cli.main", *args], capture_output=True, text=True)
     return p.returncode, p.stdout, p.stderr
 
 

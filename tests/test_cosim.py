@@ -11,18 +11,19 @@ import math
 import numpy as np
 import pytest
 
-from workbench import libngspice
-from workbench.cli import main as cli_main
-from workbench.control_interface import ConstantDuty, SimplePI
-from workbench.cosim import cosim_scenario, cosimulate, truncate_scenario
-from workbench.errors import ExternalToolMissing, ParameterError, SimulationDiverged
-from workbench.netlist import netlist
-from workbench.ngspice import run_transient
-from workbench.operating import operating_point
-from workbench.profiles import Profile
-from workbench.scenarios import load_scenario
-from workbench.switched import periodic_steady_state, simulate
-from workbench.verify import WAVEFORM_COLUMNS, verify
+from workbench.cli.main import main as cli_main
+from workbench.controllers.pi import SimplePI
+from workbench.core.errors import ExternalToolMissing, ParameterError, SimulationDiverged
+from workbench.model.operating import operating_point
+from workbench.sim.interface import ConstantDuty
+from workbench.sim.profiles import Profile
+from workbench.sim.switched import periodic_steady_state, simulate
+from workbench.spice import libngspice
+from workbench.spice.netlist import netlist
+from workbench.spice.ngspice import run_transient
+from workbench.study.cosim import cosim_scenario, cosimulate, truncate_scenario
+from workbench.study.scenarios import load_scenario
+from workbench.study.verify import WAVEFORM_COLUMNS, verify
 
 
 def needs_lib(test):
@@ -237,7 +238,7 @@ def test_controller_failures_stop_the_run(plant10p):
 
 @needs_lib
 def test_cli_failure_writes_nothing(tmp_path, monkeypatch):
-    from workbench import registry
+    from workbench.study import registry
 
     monkeypatch.setattr(registry, "make_controller", lambda name, plant, **kw: Boom())
     out = tmp_path / "out"

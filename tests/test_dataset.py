@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import workbench.dataset as ds
-from workbench.cli import main as cli_main
-from workbench.dataset_plan import SPLITS, load_plan, sample_scenarios
-from workbench.errors import DatasetMismatch, ModelFileError
+import workbench.dataset.generate as ds
+from workbench.cli.main import main as cli_main
+from workbench.core.errors import DatasetMismatch, ModelFileError
+from workbench.dataset.plan import SPLITS, load_plan, sample_scenarios
 
 TINY = """
 [meta]

@@ -5,7 +5,7 @@ import stat
 
 import pytest
 
-from workbench.io import atomic_path, atomic_write_json, atomic_write_text
+from workbench.core.io import atomic_path, atomic_write_json, atomic_write_text
 
 
 def test_interrupted_write_leaves_nothing(tmp_path):
@@ -34,7 +34,7 @@ def test_mode_follows_umask(tmp_path):
 
 
 def test_unwritable_target_is_an_output_error(tmp_path):
-    from workbench.errors import OutputError
+    from workbench.core.errors import OutputError
 
     blocker = atomic_write_text(tmp_path / "file", "x")
     with pytest.raises(OutputError, match=r"cannot write .*file/a\.txt: .*file is a file, not a folder"):
@@ -51,8 +51,8 @@ def test_unknown_figure_format_named(tmp_path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from workbench.errors import ParameterError
-    from workbench.io import atomic_savefig
+    from workbench.core.errors import ParameterError
+    from workbench.core.io import atomic_savefig
 
     fig = plt.figure()
     with pytest.raises(ParameterError, match=r"b\.xyz: format 'xyz' is not supported; allowed: .*png"):

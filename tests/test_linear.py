@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from workbench.averaged import averaged_model
-from workbench.linear import bode_plot, linearise
+from workbench.model.averaged import averaged_model
+from workbench.model.linear import bode_plot, linearise
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +57,7 @@ def test_nominal_plant_structure(nominal):
 
 
 def test_dc_gain_matches_steady_state_sensitivity(plant, nominal):
-    from workbench.operating import steady_state_at_duty
+    from workbench.model.operating import steady_state_at_duty
 
     d = nominal.op.duty
     v_hi = steady_state_at_duty(plant, d + 1e-4, 1000.0)[2]

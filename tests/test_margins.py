@@ -6,11 +6,11 @@ import control
 import numpy as np
 import pytest
 
-from workbench.errors import ParameterError
-from workbench.linear import Linearisation, linearise
-from workbench.margin_table import envelope_grid, margin_table
-from workbench.margins import MarginSpec, frequency_grid, loop_margins, loop_model, margins, sampled_plant
-from workbench.pid import PIDGains, designed_pid, pid_feedback_tf
+from workbench.controllers.pid import PIDGains, designed_pid, pid_feedback_tf
+from workbench.core.errors import ParameterError
+from workbench.model.linear import Linearisation, linearise
+from workbench.tuning.margin_table import envelope_grid, margin_table
+from workbench.tuning.margins import MarginSpec, frequency_grid, loop_margins, loop_model, margins, sampled_plant
 
 F_SW = 30e3
 T = 1.0 / F_SW
@@ -23,7 +23,7 @@ def nominal(plant):
 
 @pytest.fixture(scope="module")
 def shipped(plant):
-    """The PID of designs/pid_gains.json."""
+    """The PID of workbench/data/designs/pid_gains.json."""
     return designed_pid(plant)
 
 
@@ -186,7 +186,7 @@ def test_pole_summary_of_known_poles():
 
     import numpy as np
 
-    from workbench.margins import Margins
+    from workbench.tuning.margins import Margins
 
     dt = 1 / 30e3
     wn = 2 * math.pi * 220.0

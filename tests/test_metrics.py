@@ -1,4 +1,4 @@
-"""Tests of workbench.metrics: closed-form reference cases, properties and bad inputs."""
+"""Tests of workbench.sim.metrics: closed-form reference cases, properties and bad inputs."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from workbench.errors import ParameterError
-from workbench.metrics import (
+from workbench.core.errors import ParameterError
+from workbench.sim.metrics import (
     REASONS,
     SegmentMetrics,
     find_segments,

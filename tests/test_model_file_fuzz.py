@@ -4,12 +4,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from workbench.errors import WorkbenchError
-from workbench.modelfiles import models_dir
-from workbench.pid_design import load_spec
-from workbench.plant import load_converter, load_load, load_plant
-from workbench.pv import load_pv_module
-from workbench.scenarios import load_scenario
+from workbench.core.errors import WorkbenchError
+from workbench.core.paths import models_dir
+from workbench.model.plant import load_converter, load_load, load_plant
+from workbench.model.pv import load_pv_module
+from workbench.study.scenarios import load_scenario
+from workbench.tuning.pid_design import load_spec
 
 LOADERS = {
     "converters/hgbc_paper.toml": load_converter,

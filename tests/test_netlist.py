@@ -1,7 +1,7 @@
 """SPICE netlist of the converter and the ngspice runner.
 
 The ngspice runs (marked ``ngspice``, skipped when the binary is missing) check that the netlist
-is the workbench's circuit: the PV subcircuit's DC sweep against :func:`workbench.pv.current`,
+is the workbench's circuit: the PV subcircuit's DC sweep against :func:`workbench.model.pv.current`,
 the piecewise-linear diode construction against ``v_f + r_d i``, and a transient at the nominal
 point against the averaged steady state.
 """
@@ -11,14 +11,11 @@ import re
 import numpy as np
 import pytest
 
-from workbench.errors import ExternalToolMissing, ParameterError, SimulationDiverged
-from workbench.netlist import GATE_EDGE_S, IRFP264_MODEL, STANDARD_VECTORS, netlist
-from workbench.ngspice import (TransientResult, diode_iv_sweep, parse_raw, pv_iv_sweep, run_dc,
-                               run_transient)
-from workbench.operating import steady_state_at_duty
-from workbench.pv import current, open_circuit_voltage
-from workbench.topology import STATE_NAMES
-
+from workbench.core.errors import ExternalToolMissing, ParameterError, SimulationDiverged
+from workbench.model.operating import steady_state_at_duty
+from workbench.model.pv import current, open_circuit_voltage
+from workbench.spice.netlist import GATE_EDGE_S, IRFP264_MODEL, STANDARD_VECTORS, netlist
+from workbench.spice.ngspice import TransientResult, diode_iv_sweep, parse_raw, pv_iv_sweep, run_dc, run_transient
 
 
 def needs_ngspice(test):
@@ -119,7 +116,7 @@ def test_result_averages_and_ripple_on_a_known_waveform():
     # per period the ramp adds at most 0.5 * T_sw / 0.01 = 0.005
     assert res.ripple("y", last=0.2, period=t_sw) == pytest.approx(1.0, abs=0.005)
     with pytest.raises(KeyError, match="v_Cin"):
-        res.states
+        _ = res.states
     # a 2 ns spike is in the raw points' peak-to-peak, not on a T_sw / 200 grid
     ts = np.sort(np.r_[t, 9.00001e-3, 9.00002e-3, 9.00003e-3])
     ys = np.interp(ts, t, y) + np.where((ts > 9.00001e-3) & (ts < 9.00003e-3), 0.5, 0.0)
@@ -277,7 +274,7 @@ def test_parse_raw_rejects_truncated_files():
     assert ok.names == ("time", "v(a)") and ok.data[:, 1].tolist() == [1.0, 2.0, 3.0]
     binary = parse_raw(head + b"Binary:\n" + np.array([[0, 1], [1e-3, 2], [2e-3, 3]], "<f8").tobytes())
     np.testing.assert_array_equal(binary.data, ok.data)
-    from workbench.errors import SolverFailed
+    from workbench.core.errors import SolverFailed
 
     with pytest.raises(SolverFailed, match="truncated"):
         parse_raw(head + b"Values:\n 0\t0.0\n\t1.0\n")

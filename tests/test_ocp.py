@@ -4,10 +4,9 @@ duty bounds, matches an independent integration, labels power-limited targets, f
 import numpy as np
 import pytest
 
-from workbench.errors import ParameterError, SolverFailed
-from workbench.ocp import (STATE_SCALE, OCPConfig, integrate_duty, precharged_state, reference_model,
-                           solve_ocp)
-from workbench.operating import operating_point
+from workbench.core.errors import ParameterError, SolverFailed
+from workbench.dataset.ocp import STATE_SCALE, OCPConfig, integrate_duty, precharged_state, reference_model, solve_ocp
+from workbench.model.operating import operating_point
 
 I_L1, I_L2, I_L3, V_CO = 1, 3, 4, 5
 

@@ -2,12 +2,11 @@
 
 import math
 
-import numpy as np
 import pytest
 
-from workbench.errors import InfeasibleOperatingPoint, ParameterError
-from workbench.operating import max_output, operating_point, steady_state_at_duty
-from workbench.pv import characteristic
+from workbench.core.errors import InfeasibleOperatingPoint, ParameterError
+from workbench.model.operating import max_output, operating_point, steady_state_at_duty
+from workbench.model.pv import characteristic
 
 
 def test_nominal_point_feasible_near_053(plant):
@@ -42,13 +41,12 @@ def test_power_limited_point(plant):
 def test_maximum_is_the_top_of_the_branch(plant):
     mx = max_output(plant, 700.0, 25.0, 445.0)
     for dv in (-0.3, 0.3):
-        from workbench.operating import steady_state_at_pv_voltage
+        from workbench.model.operating import steady_state_at_pv_voltage
 
         assert steady_state_at_pv_voltage(plant, mx.v_pv_V + dv, 700.0, 25.0, 445.0)[2] < mx.v_out_V
 
 
 def test_duty_limit(plant):
-    import dataclasses
 
     p = plant.with_converter(d_max=0.45)
     op = operating_point(p, 1000.0, 250.0)

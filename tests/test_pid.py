@@ -8,20 +8,27 @@ import control
 import numpy as np
 import pytest
 
-from workbench.averaged_loop import simulate_averaged
-from workbench.cli import main as cli_main
-from workbench.control_interface import Measurement
-from workbench.errors import ModelFileError, ParameterError
-from workbench.linear import linearise
-from workbench.margins import MarginSpec, loop_model, margins
-from workbench.metrics import segment_metrics
-from workbench.operating import operating_point
-from workbench.pid import DiscretePID, PIDGains, PVGuard, baseline_pid, designed_pid, pid_feedback_tf
-from workbench.pid_design import (PIDSpec, SpecInfeasible, amigo_baseline, design_guard, design_pid,
-                                  linear_step_response, load_spec)
-from workbench.profiles import Profile
-from workbench.pv import characteristic
-from workbench.registry import make_controller
+from workbench.cli.main import main as cli_main
+from workbench.controllers.pid import DiscretePID, PIDGains, PVGuard, baseline_pid, designed_pid, pid_feedback_tf
+from workbench.core.errors import ModelFileError, ParameterError
+from workbench.model.linear import linearise
+from workbench.model.operating import operating_point
+from workbench.model.pv import characteristic
+from workbench.sim.averaged_loop import simulate_averaged
+from workbench.sim.interface import Measurement
+from workbench.sim.metrics import segment_metrics
+from workbench.sim.profiles import Profile
+from workbench.study.registry import make_controller
+from workbench.tuning.margins import MarginSpec, loop_model, margins
+from workbench.tuning.pid_design import (
+    PIDSpec,
+    SpecInfeasible,
+    amigo_baseline,
+    design_guard,
+    design_pid,
+    linear_step_response,
+    load_spec,
+)
 
 F_SW = 30e3
 T = 1.0 / F_SW
@@ -179,7 +186,7 @@ def test_empty_grid_is_an_error(plant):
 
 
 def test_spec_file(tmp_path):
-    spec = load_spec("designs/pid_spec.toml")
+    spec = load_spec("workbench/data/designs/pid_spec.toml")
     assert spec.margins == MarginSpec(45.0, 6.0, 1.7, 1.3) and spec.slew_V_per_s == 1500.0
     assert spec.setpoint_weight is None  # "auto"
     bad = tmp_path / "bad.toml"
@@ -229,7 +236,7 @@ def test_discrete_pid_reproduces_linear_step_on_averaged_model(plant, small_desi
 
 
 def _switched(plant, controller, G, v_ref, t_end):
-    from workbench.switched import simulate
+    from workbench.sim.switched import simulate
 
     op = operating_point(plant, 1000.0, 250.0)
     return simulate(plant, controller, t_end=t_end, irradiance=G, v_ref=v_ref, x0="pss", duty0=op.duty,

@@ -4,9 +4,9 @@ import math
 
 import pytest
 
-from workbench.errors import ModelFileError, ParameterError
-from workbench.modelfiles import read_quantities, to_si
-from workbench.plant import ConverterParams, LoadParams, load_converter, load_load, load_plant
+from workbench.core.errors import ModelFileError, ParameterError
+from workbench.model.files import read_quantities, to_si
+from workbench.model.plant import ConverterParams, LoadParams, load_converter, load_load, load_plant
 
 
 def test_default_plant_values(plant):
@@ -53,7 +53,7 @@ def test_malformed_and_missing_files(tmp_path):
 
 
 def test_non_positive_component_in_file(tmp_path):
-    from workbench.modelfiles import models_dir
+    from workbench.core.paths import models_dir
 
     text = (models_dir() / "converters" / "hgbc_paper.toml").read_text()
     bad = tmp_path / "neg.toml"

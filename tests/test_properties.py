@@ -4,9 +4,9 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from workbench.operating import operating_point
-from workbench.plant import load_plant
-from workbench.pv import characteristic, current
+from workbench.model.operating import operating_point
+from workbench.model.plant import load_plant
+from workbench.model.pv import characteristic, current
 
 PLANT = load_plant()
 

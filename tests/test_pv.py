@@ -1,4 +1,4 @@
-"""Tests of workbench.pv: De Soto/CEC parameters, single-diode solution, CasADi twin, fit, files."""
+"""Tests of workbench.model.pv: De Soto/CEC parameters, single-diode solution, CasADi twin, fit, files."""
 
 from __future__ import annotations
 
@@ -14,11 +14,20 @@ from pvlib import pvsystem
 from pvlib.ivtools.sdm import fit_desoto
 from scipy import optimize
 
-from workbench.errors import ModelFileError, ParameterError, SolverFailed
-from workbench.modelfiles import find_model_file
-from workbench.pv import (
-    DiodeParams, PVModule, casadi_current_function, casadi_desoto, characteristic, current,
-    current_derivative, fit_single_diode, load_pv_module, mpp_voltage, open_circuit_voltage,
+from workbench.core.errors import ModelFileError, ParameterError, SolverFailed
+from workbench.model.files import find_model_file
+from workbench.model.pv import (
+    DiodeParams,
+    PVModule,
+    casadi_current_function,
+    casadi_desoto,
+    characteristic,
+    current,
+    current_derivative,
+    fit_single_diode,
+    load_pv_module,
+    mpp_voltage,
+    open_circuit_voltage,
     single_diode_residual,
 )
 
@@ -26,7 +35,7 @@ MODULES = ["jkm275pp60_paper", "jkm275pp60_cec"]
 CEC_KEY = "Jinko_Solar_Co___Ltd_JKM275PP_60"
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _cec_row():
     return pvsystem.retrieve_sam("CECMod")[CEC_KEY]
 

@@ -4,9 +4,9 @@ import json
 
 import pytest
 
-from workbench.cache import StepCache, step_key
-from workbench.report import ReportConfig, _run_scenarios
-from workbench.report_md import headline_table, paper_segments, write_report
+from workbench.report.cache import StepCache, step_key
+from workbench.report.markdown import headline_table, paper_segments, write_report
+from workbench.report.pipeline import ReportConfig, _run_scenarios
 
 
 @pytest.fixture(scope="module")
@@ -55,14 +55,14 @@ def test_step_cache_key_mismatch(tmp_path):
 
 def test_committed_report_is_what_the_code_makes_of_the_committed_json():
     """Every table of reports/report.md (and the README's headline) regenerates from reports/**.json."""
-    from workbench.report import CONTROLLERS, REPO, SCENARIOS
-    from workbench.report_md import scenario_table
+    from workbench.report.markdown import scenario_table
+    from workbench.report.pipeline import REPO, REPORT_CONTROLLERS, REPORT_SCENARIOS
 
     out = REPO / "reports"
     text = (out / "report.md").read_text()
-    for scn in SCENARIOS:
-        assert scenario_table(out, scn, CONTROLLERS) in text, scn
-    head = headline_table(out, SCENARIOS, CONTROLLERS)
+    for scn in REPORT_SCENARIOS:
+        assert scenario_table(out, scn, REPORT_CONTROLLERS) in text, scn
+    head = headline_table(out, REPORT_SCENARIOS, REPORT_CONTROLLERS)
     assert head in text
     assert head in (REPO / "README.md").read_text()
 
@@ -73,7 +73,7 @@ def test_fast_pipeline_end_to_end(tmp_path):
     every output under tmp_path: design steps, scenarios for all four controllers, report.md."""
     from pathlib import Path
 
-    from workbench.report import REPO, ReportConfig, run_report
+    from workbench.report.pipeline import REPO, ReportConfig, run_report
 
     cfg = ReportConfig(out=tmp_path / "rep", fast=True, scenarios=("paper-a",),
                        pid_spec=Path(__file__).parent / "data" / "pid_spec_fast.toml")

@@ -2,8 +2,8 @@
 
 import pytest
 
-from workbench.errors import ModelFileError
-from workbench.scenarios import known_scenarios, load_scenario
+from workbench.core.errors import ModelFileError
+from workbench.study.scenarios import known_scenarios, load_scenario
 
 
 def test_paper_scenarios_exist_and_match_the_paper():

@@ -6,14 +6,15 @@ import math
 import numpy as np
 import pytest
 
-from workbench.ann import improved_ann
-from workbench.averaged_loop import simulate_averaged
-from workbench.control_interface import Measurement
-from workbench.errors import ParameterError
-from workbench.ocp import precharged_state
-from workbench.operating import ideal_duty, ideal_gain
-from workbench.plant import load_plant
-from workbench.startup import ChargeLoop, StartupCharge, charge_equilibrium, charge_margin_table
+from workbench.ann.controller import improved_ann
+from workbench.controllers.startup import ChargeLoop, StartupCharge
+from workbench.core.errors import ParameterError
+from workbench.dataset.ocp import precharged_state
+from workbench.model.operating import ideal_duty, ideal_gain
+from workbench.model.plant import load_plant
+from workbench.sim.averaged_loop import simulate_averaged
+from workbench.sim.interface import Measurement
+from workbench.tuning.charge import charge_equilibrium, charge_margin_table
 
 V_SET = 31.81
 
@@ -144,7 +145,7 @@ def test_ann_controller_charges_at_maximum_power(plant):
     """From the precharged state at 700 W/m2 to 250 V on the averaged plant: while the mode is in
     control the module gives at least 97 % of its maximum power, and the output enters the 2 %
     band within 100 ms (the optimal start-up of the near-time-optimal OCP takes 79.5 ms)."""
-    from workbench.pv import characteristic, current
+    from workbench.model.pv import characteristic, current
 
     p_mp = characteristic(plant.pv, 700.0, plant.load.temperature_C).p_mp_W
     c = improved_ann(plant)
@@ -189,8 +190,8 @@ def test_cap_holds_the_power_limit_with_the_residual_integrator(plant):
     reference above the reachable voltage (averaged plant): the cap keeps the PV voltage at or
     right of the set point and the output at the reachable voltage; without the cap the integrator
     winds the PV voltage past the maximum-power point and the output falls."""
-    from workbench.operating import max_output, operating_point
-    from workbench.profiles import Profile
+    from workbench.model.operating import max_output, operating_point
+    from workbench.sim.profiles import Profile
 
     mx = max_output(plant, 400.0, plant.load.temperature_C, plant.load.R_load)
     v_ref = 1.03 * mx.v_out_V

@@ -1,7 +1,7 @@
 """Switched simulator: physics against an independent reference, averages, DCM events, control timing.
 
 The reference integrates each mode with scipy's DOP853 (rtol 1e-10) by calling the CasADi mode
-functions of :mod:`workbench.topology` directly, with the PV current solved from the single-diode
+functions of :mod:`workbench.model.topology` directly, with the PV current solved from the single-diode
 residual at every right-hand-side evaluation (brentq), the switching instant and diode events
 handled by solve_ivp itself.  It shares no code with the simulator beyond the mode functions.
 """
@@ -16,15 +16,15 @@ from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
-from workbench import switched_kernel as K
-from workbench.control_interface import ConstantDuty, Measurement, SimplePI
-from workbench.errors import ParameterError, SimulationDiverged
-from workbench.operating import ideal_gain, steady_state_at_duty, steady_state_at_pv_voltage
-from workbench.profiles import Profile
-from workbench.pv import single_diode_residual
-from workbench.switched import (MODE_NAMES, affine_modes, period_map, periodic_steady_state,
-                                simulate)
-from workbench.topology import mode_functions, off_entry_projection
+from workbench.controllers.pi import SimplePI
+from workbench.core.errors import ParameterError, SimulationDiverged
+from workbench.model.operating import ideal_gain, steady_state_at_duty, steady_state_at_pv_voltage
+from workbench.model.pv import single_diode_residual
+from workbench.model.topology import mode_functions, off_entry_projection
+from workbench.sim import kernel as K
+from workbench.sim.interface import ConstantDuty, Measurement
+from workbench.sim.profiles import Profile
+from workbench.sim.switched import MODE_NAMES, affine_modes, period_map, periodic_steady_state, simulate
 
 ON, OFF, D1B, DOB, BB = range(5)
 
@@ -145,7 +145,12 @@ def test_mismatched_inductors_match_reference(plant):
     ref, _ = _reference(p, x0, 0.53, 1000.0, 2)
     ours = _ours(p, x0, 0.53, 1000.0, 2)
     assert _rel_err(ours, ref) < 1e-6
-    assert ours[1, 3] != ours[1, 4]  # ON redistributes the currents again
+    # at the end of a period (OFF) L2 and L3 are in series: one current, to rounding
+    for k in (1, 2):
+        assert ours[k, 3] == pytest.approx(ours[k, 4], rel=1e-9)
+    # but not the current of matched inductors: ON charged L2 and L3 at different rates
+    matched = _ours(plant, x0, 0.53, 1000.0, 2)
+    assert abs(ours[1, 3] - matched[1, 3]) > 2e-3 * abs(matched[1, 3])  # about 1 % apart
 
 
 @pytest.mark.parametrize("duty", [0.1, 0.53])
@@ -207,8 +212,8 @@ def test_taylor_propagator_matches_expm(plant):
 
 
 def test_kernel_pv_newton_matches_pv_module(plant):
-    """The kernel's Newton on the single-diode residual against workbench.pv.current (Lambert W)."""
-    from workbench.pv import current
+    """The kernel's Newton on the single-diode residual against workbench.model.pv.current (Lambert W)."""
+    from workbench.model.pv import current
 
     r_x = plant.converter.esr_Cin
     for G in (0.0, 50.0, 1000.0, 1500.0):
@@ -301,10 +306,10 @@ def test_dcm_zero_current_intervals_and_event_location(plant):
         name = MODE_NAMES[res.mode[k - 1]]
         f = fs[name]
 
-        def ipv(x):
+        def ipv(x, f=f):
             return brentq(lambda i: single_diode_residual(i, float(f(x, i, R)[1]), *prm), -100, 100, xtol=1e-14)
 
-        def rhs(t, x):
+        def rhs(t, x, f=f):
             return np.array(f(x, ipv(x), R)[0]).ravel()
 
         def g(t, x):
@@ -374,7 +379,7 @@ def test_profile_interpolates_within_bounds(points, ts):
     v = prof.at(np.array(ts))
     lo, hi = min(p[1] for p in points), max(p[1] for p in points)
     assert np.all(v >= lo - 1e-9) and np.all(v <= hi + 1e-9)
-    for t_i, v_i in points:  # right-continuous: at a breakpoint time, the last value with that time
+    for t_i, _ in points:  # right-continuous: at a breakpoint time, the last value with that time
         last = [p[1] for p in points if p[0] == t_i][-1]
         assert prof.at(t_i) == pytest.approx(last, abs=1e-9)
 

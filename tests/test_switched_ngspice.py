@@ -10,12 +10,12 @@ file's 1 nF (for the device level) alone shifts v_out by 0.45 % at the nominal p
 import numpy as np
 import pytest
 
-from workbench.control_interface import ConstantDuty
-from workbench.errors import InfeasibleOperatingPoint
-from workbench.netlist import netlist
-from workbench.ngspice import run_transient
-from workbench.operating import steady_state_at_duty
-from workbench.switched import simulate
+from workbench.core.errors import InfeasibleOperatingPoint
+from workbench.model.operating import steady_state_at_duty
+from workbench.sim.interface import ConstantDuty
+from workbench.sim.switched import simulate
+from workbench.spice.netlist import netlist
+from workbench.spice.ngspice import run_transient
 
 pytestmark = pytest.mark.ngspice
 

@@ -5,10 +5,10 @@ import json
 import numpy as np
 import pytest
 
-from workbench.cli import main
-from workbench.freqresp import switched_frequency_response, zoh_response
-from workbench.scenarios import load_scenario
-from workbench.verify import verify
+from workbench.cli.main import main
+from workbench.sim.frequency_response import switched_frequency_response, zoh_response
+from workbench.study.scenarios import load_scenario
+from workbench.study.verify import verify
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +58,7 @@ def test_unknown_names_exit_2(tmp_path, capsys):
 
 
 def test_nan_controller_stops_with_time_and_state(plant):
-    from workbench.errors import SimulationDiverged
+    from workbench.core.errors import SimulationDiverged
 
     class Bad:
         initial_duty = 0.3

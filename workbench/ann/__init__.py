@@ -1,0 +1,1 @@
+"""The neural-network controller: network and weights, controller, training, anchors, analysis."""

@@ -1,0 +1,278 @@
+"""The ANN as a sampled duty controller (the simulator's controller interface).
+
+``ann`` (the paper's controller) applies the network's duty as it is.  ``ann-improved`` adds
+classical parts around the same kind of network, each switchable and documented with its reason
+(which ones it uses: ``designs/ann_improved.py``):
+
+* a **start-up interlock** (``precharge_v``): ``d_min`` until the module has charged the
+  capacitors through the diodes, the state the dataset's start-ups begin in;
+* a **start-up charge mode** (:class:`workbench.controllers.startup.ChargeLoop`): after the interlock, while
+  the output is far below the reference, the duty is the conversion-ratio feedforward that holds
+  the PV voltage at its maximum-power value, with a slow integral trim; the network takes over
+  ``handover_V`` below the reference.  A static network charges the output at what its
+  imitation of the optimal trajectories gives; the mode charges at the module's maximum power,
+  as the optimal start-ups do;
+* the **maximum-power cap** (``startup.cap``): after the hand-over the same law caps the duty,
+  so neither the network nor the integrator can pull the module left of its maximum-power point
+  when the reference asks for more power than it has;
+* a **bounded residual integrator** ``z``: ``d = f(v_ref, v_out, v_pv) + z``,
+  ``z <- clip(z + ki e dt, -z_max, z_max)``, running only for ``|e| <= e_band`` and held when the
+  duty saturates in the direction of the error (clamping anti-windup, against the caps).  A
+  static network settles where its duty equals the plant's steady duty; the integrator removes
+  that steady-state error while the network keeps the large-signal response;
+* a **PV-voltage guard** (the override loop of :class:`workbench.controllers.pid.PVGuard`, optional): a PI on
+  ``v_pv - v_pv_min`` whose output caps the duty, with back-calculation tracking of the applied
+  duty.
+
+Without them (``ki = 0``, ``guard = None``, ``startup = None``) the controller is the network alone.
+
+A network with memory inputs (:data:`workbench.ann.network.MEMORY_INPUTS`: the duty of the previous
+control update and the change of ``v_out`` and ``v_pv`` since then) is trained on the dataset's
+control interval, so it must run at that interval: ``update_every`` switching periods per update,
+the duty held in between (the dataset's 0.5 ms is 15 periods at 30 kHz).  The memory holds the
+duty this controller returned at the previous update and the voltages measured then; after
+:meth:`AnnController.reset` (and while the start-up interlock holds ``d_min``) it is the present
+measurement and the present duty, the "resting" memory the dataset's first samples have.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from ..controllers.startup import ChargeLoop, StartupCharge
+from ..core.errors import DatasetMismatch, ParameterError
+from ..core.validation import check_range
+from .network import (
+    DEFAULT_WEIGHTS,
+    IMPROVED_WEIGHTS,
+    MEMORY_SIGNALS,
+    MEMORY_WEIGHTS,
+    AnnWeights,
+    FastAnn,
+    load_weights,
+)
+
+__all__ = ["AnnController", "trained_ann", "improved_ann", "memory_ann"]
+
+
+class AnnController:
+    """The network as a duty controller, optionally with a residual integrator and a PV guard.
+
+    Parameters
+    ----------
+    weights : AnnWeights
+        A network on the paper's inputs (``v_ref, v_out, v_pv, e``).
+    d_min, d_max : float
+        Output limits [-] (the converter's).
+    ki : float
+        Integral gain of the residual integrator [1/(V s)], >= 0 (0: none).
+    z_max : float
+        Authority of the integrator [-].
+    e_band : float
+        Error band in which the integrator runs [V].
+    guard : workbench.controllers.pid.PVGuard or None
+        PV-voltage override loop; None disables it.
+    precharge_v : float or None
+        Start-up interlock [V]: after :meth:`reset` the duty stays at ``d_min`` until
+        ``v_pv >= precharge_v`` and ``v_out >= 0.9 v_pv`` (the converter idle at ``d_min`` passes
+        the module voltage to the output), i.e. until the state is the one the training start-ups
+        begin in; None disables it.
+    """
+
+    def __init__(self, weights: AnnWeights, *, d_min: float, d_max: float, ki: float = 0.0,
+                 z_max: float = 0.05, e_band: float = 10.0, guard=None, precharge_v: float | None = None,
+                 update_every: int = 1, startup=None):
+        self.weights = weights
+        self.net = FastAnn(weights)
+        measured = tuple(s for s in self.net.signals if s not in MEMORY_SIGNALS)
+        if measured != ("v_ref", "v_out", "v_pv"):
+            raise ParameterError(f"AnnController needs a network on v_ref, v_out, v_pv (and e, and optionally "
+                                 f"the memory signals {', '.join(MEMORY_SIGNALS)}); this one uses "
+                                 f"{', '.join(self.net.signals)}")
+        self._mem_names = self.net.memory
+        if isinstance(update_every, bool) or not isinstance(update_every, int):
+            raise ParameterError(f"update_every must be an integer, got {update_every!r}")
+        self.update_every = int(check_range("update_every", update_every, 1, 1000))
+        self.d_min = check_range("d_min", d_min, 0.0, 1.0, high_inclusive=False)
+        self.d_max = check_range("d_max", d_max, self.d_min, 1.0, high_inclusive=False)
+        self.ki = check_range("ki", ki, 0.0, None, "1/(V s)")
+        self.z_max = check_range("z_max", z_max, 0.0, 1.0)
+        self.e_band = check_range("e_band", e_band, 0.0, None, "V")
+        if guard is not None:
+            from ..controllers.pid import PVGuard
+
+            if isinstance(guard, dict):
+                guard = PVGuard(**guard)
+            if not isinstance(guard, PVGuard):
+                raise ParameterError(f"guard must be a PVGuard, a dict of its fields or None, got {type(guard).__name__}")
+        self.guard = guard
+        self.precharge_v = None if precharge_v is None else check_range("precharge_v", precharge_v, 0.0, None, "V")
+        self.startup = StartupCharge.coerce(startup)
+        self._charge = None if self.startup is None else ChargeLoop(self.startup, self.d_min, self.d_max)
+        self._armed = True
+        self._capped = False
+        self._z = 0.0
+        self._t = None
+        self._ig = 0.0
+        self._ug = self.d_max
+        self._u = self.d_min
+        self._calls = 0
+        self._mem = {"d_prev": self.d_min, "v_out_prev": 0.0, "v_pv_prev": 0.0}
+
+    @property
+    def initial_duty(self) -> float:
+        """Duty before the first output [-]: the modulator's minimum."""
+        return self.d_min
+
+    @property
+    def charging(self) -> bool:
+        """Whether the start-up charge mode is in control."""
+        return self._charge is not None and self._charge.active and self._armed
+
+    @property
+    def integrator(self) -> float:
+        """Present integrator state [-]."""
+        return self._z
+
+    def settings(self) -> dict:
+        """JSON-ready controller settings (what ``meta["controller"]`` of a weights file holds)."""
+        return {"ki": self.ki, "z_max": self.z_max, "e_band": self.e_band,
+                "guard": None if self.guard is None else self.guard.to_dict(), "precharge_v": self.precharge_v,
+                "update_every": self.update_every,
+                "startup": None if self.startup is None else self.startup.to_dict()}
+
+    def reset(self, measurement, duty0: float) -> None:
+        """Start a run: integrator at 0, the guard's integrator set so that its cap equals ``duty0``."""
+        self._z = 0.0
+        self._t = measurement.t_s
+        self._u = min(max(float(duty0), self.d_min), self.d_max)
+        self._armed = self.precharge_v is None
+        self._calls = 0
+        self._capped = False
+        if self._charge is not None:
+            self._charge.reset(measurement.t_s)
+        self._remember(measurement, self._u)
+        self._track_guard(self._u, measurement.v_pv_V)
+
+    def _track_guard(self, duty: float, v_pv: float) -> None:
+        """Set the guard's integrator so that its cap equals ``duty`` at ``v_pv`` (bumpless)."""
+        if self.guard is not None:
+            self._ig = duty - self.guard.kp * (v_pv - self.guard.v_pv_min_V)
+            self._ug = duty
+
+    def _remember(self, m, duty: float) -> None:
+        self._mem["d_prev"], self._mem["v_out_prev"], self._mem["v_pv_prev"] = duty, m.v_out_V, m.v_pv_V
+
+    def step(self, measurement) -> float:
+        """Duty for the next period [-]; raises :class:`ParameterError` on non-finite inputs.
+
+        Every ``update_every``-th call (the first after :meth:`reset` included) computes a new
+        duty; the calls in between return the held one.
+        """
+        k, self._calls = self._calls, self._calls + 1
+        if k % self.update_every:
+            return self._u
+        v_ref, v_out, v_pv = measurement.v_ref_V, measurement.v_out_V, measurement.v_pv_V
+        try:
+            if self._mem_names:
+                u = self.net.from_measurement(measurement, **self._mem)
+            else:
+                u = self.net(v_ref, v_out, v_pv)
+        except ParameterError as err:
+            raise ParameterError(f"ANN controller at t = {measurement.t_s:g} s: {err}") from None
+        dt = 0.0 if self._t is None else measurement.t_s - self._t
+        self._t = measurement.t_s
+        if not self._armed:
+            if v_pv >= self.precharge_v and v_out >= 0.9 * v_pv:
+                self._armed = True
+            else:
+                self._u = self.d_min
+                if self._charge is not None:
+                    self._charge.hold(measurement.t_s)
+                self._remember(measurement, self._u)
+                return self._u
+        if self._charge is not None and self._charge.active:
+            d = self._charge.step(measurement.t_s, v_ref, v_out, v_pv)
+            if d is not None:
+                self._u = d
+                self._track_guard(d, v_pv)  # the guard's cap meets the applied duty at the hand-over
+                self._remember(measurement, self._u)
+                return self._u
+        cap = self.d_max
+        if self._charge is not None and self.startup.cap:
+            cap = min(cap, self._charge.cap(measurement.t_s, v_out, v_pv, self._capped))
+        if self.guard is not None:
+            g = self.guard
+            eg = v_pv - g.v_pv_min_V
+            self._ig += g.ki * dt * eg + (dt / max(g.tt_s, dt) if dt > 0 else 0.0) * (self._u - self._ug)
+            self._ug = g.kp * eg + self._ig
+            cap = min(cap, self._ug)
+        if self.ki > 0.0:
+            e = v_ref - v_out
+            if abs(e) <= self.e_band:
+                z = min(max(self._z + self.ki * e * dt, -self.z_max), self.z_max)
+                d = u + z
+                if not ((d > cap and e > 0.0) or (d < self.d_min and e < 0.0)):
+                    self._z = z
+            u += self._z
+        self._capped = u >= cap
+        self._u = min(max(min(u, cap), self.d_min), self.d_max)
+        self._remember(measurement, self._u)
+        return self._u
+
+    def __repr__(self) -> str:
+        return (f"AnnController({self.weights.architecture.label}, ki={self.ki:g}, "
+                f"guard={'on' if self.guard else 'off'}, startup={'on' if self.startup else 'off'}, "
+                f"update_every={self.update_every})")
+
+
+# ---------------------------------------------------------------------------------------------
+# controller factories (registry entries "ann" and "ann-improved")
+# ---------------------------------------------------------------------------------------------
+
+def trained_ann(plant, *, weights: str | os.PathLike = DEFAULT_WEIGHTS, **options):
+    """The paper's ANN controller (the network alone) from the committed weights file.
+
+    Parameters
+    ----------
+    plant : Plant
+        Gives the duty limits.
+    weights : path-like
+        Weights file; default ``workbench/data/designs/ann_weights.json``.
+    **options
+        Passed to :class:`~workbench.ann.controller.AnnController` (``ki``, ``guard``, ...).
+
+    Returns
+    -------
+    workbench.ann.controller.AnnController
+    """
+    w = load_weights(Path(weights))
+    return AnnController(w, d_min=plant.converter.d_min, d_max=plant.converter.d_max, **options)
+
+
+def improved_ann(plant, *, weights: str | os.PathLike | None = None, **options):
+    """The improved ANN controller of ``workbench/data/designs/ann_improved.json``: its network with the integrator
+    and PV guard whose settings that file stores in ``meta["controller"]``.
+
+    Parameters
+    ----------
+    plant : Plant
+    weights : path-like, optional
+        Weights file; default ``workbench/data/designs/ann_improved.json``.
+    **options
+        Override the stored settings (``ki``, ``z_max``, ``e_band``, ``guard``).
+    """
+    path = Path(IMPROVED_WEIGHTS if weights is None else weights)
+    w = load_weights(path)
+    settings = dict(w.meta.get("controller", {}))
+    if not settings:
+        raise DatasetMismatch(f"{path} has no controller settings (meta.controller): not an improved-ANN file")
+    settings.update(options)
+    return AnnController(w, d_min=plant.converter.d_min, d_max=plant.converter.d_max, **settings)
+
+
+def memory_ann(plant, *, weights: str | os.PathLike | None = None, **options):
+    """The network with one control interval of memory (``workbench/data/designs/ann_memory.json``, tried and not
+    adopted: see ``reports/ann/improved.md``) with its stored controller settings."""
+    return improved_ann(plant, weights=MEMORY_WEIGHTS if weights is None else weights, **options)

@@ -1,0 +1,171 @@
+"""Design rules of the improved ANN controller: each part around the network chosen by a stated rule.
+
+* the local proportional law the anchors ask for (:func:`local_law`);
+* the start-up interlock threshold and the charge mode's set point (:func:`interlock_threshold`,
+  :func:`charge_set_point`) from the module's maximum-power voltages over the envelope;
+* the charge mode's trim gain by its loop margins (:func:`choose_charge`);
+* the residual integrator's gain by the linearised margins and a large-signal power-limit check
+  (:func:`integrator_sweep`, :func:`power_limit_check`, :func:`choose_ki`).
+
+``designs/ann_improved.py`` orchestrates them (training, files, report).
+"""
+
+from __future__ import annotations
+
+import sys
+
+import control
+import numpy as np
+
+from ..controllers.startup import StartupCharge
+from ..core.errors import WorkbenchError
+from ..model.operating import max_output, operating_point
+from ..model.pv import characteristic
+from ..sim.averaged_loop import simulate_averaged
+from ..sim.profiles import Profile
+from ..tuning.charge import charge_margin_table
+from ..tuning.margin_table import envelope_grid, margin_table
+from ..tuning.margins import MarginSpec
+from .analysis import ann_envelope, ann_margin_table
+from .controller import AnnController
+
+__all__ = ["KI_SWEEP", "POWER_LIMIT_CHECK_W_M2", "POWER_LIMIT_KEEP", "KI_RULE", "INTEGRATOR_BAND_V",
+           "INTEGRATOR_AUTHORITY", "KP_SCAN", "ANCHOR_SETTINGS", "INTERLOCK_FRACTION", "CHARGE_KI_SCAN",
+           "CHARGE_HANDOVER_V", "CHARGE_RULE", "interlock_threshold", "charge_set_point", "choose_charge",
+           "integrator_sweep", "power_limit_check", "choose_ki", "local_law"]
+
+KI_SWEEP = (0.0, 0.05, 0.1, 0.2, 0.5, 1.0)  # residual-integrator gains tried [1/(V s)]
+POWER_LIMIT_CHECK_W_M2 = (400.0, 700.0)  # irradiances of the large-signal check at the power limit
+POWER_LIMIT_KEEP = 0.97  # fraction of the reachable output it must hold there
+KI_RULE = ("the largest swept gain whose linearised loop is stable at every equilibrium, with no more "
+           "margin-spec violations and no more reachable references without equilibrium than the network alone "
+           "(ki = 0), and which holds 97 % of the reachable output when the irradiance steps from 1000 W/m2 down "
+           "to 400 or 700 W/m2 under a reference 3 % above it (averaged plant, the maximum-power cap in the loop)")
+# The integrator runs only within INTEGRATOR_BAND of the reference (no wind-up during start-ups and
+# large steps, which the network handles) with the authority INTEGRATOR_AUTHORITY (the duty error
+# the anchors leave is below 0.01).
+INTEGRATOR_BAND_V = 10.0
+INTEGRATOR_AUTHORITY = 0.05
+KP_SCAN = (0.0005, 0.001, 0.0015, 0.002, 0.0025, 0.003)  # local proportional laws tried [1/V]
+# Anchor weights: the value term at 30x the data MSE; the slope term scaled by 1e-3 /V and weighted
+# 1e-3 (with 1 it dominates the data and the fit of the trajectories is lost, with 1e-4 the slopes
+# are missed by about their own size); 128 anchors per minibatch.  dd/dv_pv = 0 is a target: left
+# free, the values make the network copy the steady duty's fall with v_pv (about -0.01 1/V), which
+# is positive feedback on the PV voltage (tried: steady duty met to 0.001, but 5 equilibria of
+# the envelope unstable).  Held at 0 it conflicts with the values (the steady duty is met to about
+# 0.007, volts of steady-state error), which the residual integrator then removes.
+ANCHOR_SETTINGS = {"v_pv_slope": 0.0, "w_value": 30.0, "w_slope": 1e-3, "slope_scale": 1e-3, "per_batch": 128}
+INTERLOCK_FRACTION = 0.95
+# Start-up charge mode: integral trims tried [1/(V s)] (no proportional term: it excites the input
+# resonance, see workbench.controllers.startup) and the hand-over distance below the reference [V] (3-20 V give
+# the same start-ups within 2 ms on paper-a and paper-d).
+CHARGE_KI_SCAN = (0.25, 0.5, 1.0, 2.0)
+CHARGE_HANDOVER_V = 10.0
+CHARGE_RULE = ("the largest trim gain whose loop meets the PID's margin spec at every equilibrium of the mode "
+               "(the power-limited start: PV voltage at the set point, envelope irradiances x loads)")
+
+
+def _mpp_voltages(plant) -> list[float]:
+    """The module's maximum-power voltage at 9 irradiances across the envelope [V]."""
+    env = plant.load
+    return [characteristic(plant.pv, float(g), env.temperature_C).v_mp_V
+            for g in np.linspace(env.irradiance_min, env.irradiance_max, 9)]
+
+
+def interlock_threshold(plant) -> float:
+    """``INTERLOCK_FRACTION`` times the lowest maximum-power voltage over the envelope [V]."""
+    return round(INTERLOCK_FRACTION * min(_mpp_voltages(plant)), 2)
+
+
+def charge_set_point(plant) -> float:
+    """The mean maximum-power voltage over the envelope's irradiances [V] (the start-up set point)."""
+    return round(float(np.mean(_mpp_voltages(plant))), 2)
+
+
+def choose_charge(plant, spec: MarginSpec):
+    """The start-up charge mode chosen by :data:`CHARGE_RULE`: (settings, scan rows, its margin table)."""
+    v_set = charge_set_point(plant)
+    rows, best = [], None
+    for ki in CHARGE_KI_SCAN:
+        st = StartupCharge(v_pv_set_V=v_set, ki=ki, handover_V=CHARGE_HANDOVER_V, cap=True)
+        table, skipped = charge_margin_table(plant, st)
+        w = table.worst()
+        rows.append({"ki": ki, "worst": w, "n_violations": len(table.violations(spec)), "skipped": skipped})
+        if w["all_stable"] and not rows[-1]["n_violations"]:
+            best = (st, table)
+    if best is None:
+        raise WorkbenchError(f"no start-up trim gain of {CHARGE_KI_SCAN} meets the margin spec {spec}")
+    return best[0], rows, best[1]
+
+
+def integrator_sweep(plant, weights, spec: MarginSpec) -> list[dict]:
+    """Worst margins over the envelope for the network with each residual-integrator gain."""
+    out = []
+    for ki in KI_SWEEP:
+        c = AnnController(weights, d_min=plant.converter.d_min, d_max=plant.converter.d_max, ki=ki,
+                          z_max=INTEGRATOR_AUTHORITY, e_band=1e9)
+        eqs = ann_envelope(plant, c)
+        table, skipped = ann_margin_table(plant, c, eqs)
+        w = table.worst()
+        out.append({"ki": ki, "worst": w, "n_violations": len(table.violations(spec)), "no_equilibrium": len(skipped),
+                    "no_equilibrium_reachable": sum(e.reference_feasible for e in skipped),
+                    "n_unstable": sum(not r.margins.stable for r in table.rows), "n_points": len(table.rows)})
+        sys.stderr.write(f"ki = {ki:g} 1/(V s): worst GM {w['worst_gain_margin_db']:.1f} dB, PM "
+                         f"{w['worst_phase_margin_deg']:.1f} deg, Ms {w['worst_ms']:.2f}, "
+                         f"{out[-1]['n_unstable']} unstable of {w['n_points']}\n")
+    return out
+
+
+def power_limit_check(plant, ctrl, irradiances=POWER_LIMIT_CHECK_W_M2, over: float = 1.03,
+                      t_step: float = 0.1, t_end: float = 0.4) -> list[dict]:
+    """Large-signal check at the power limit (the averaged plant, not a paper scenario): steady at
+    1000 W/m2 with the reference ``over`` times the highest output reachable at ``G``, the
+    irradiance steps down to ``G``; the mean output of the last 50 ms should stay near the
+    reachable voltage (a controller that pushes the PV voltage past the maximum-power point, e.g. an
+    integrator winding up against the power limit, loses it)."""
+    T, R = plant.load.temperature_C, plant.load.R_load
+    g0 = plant.load.irradiance_max
+    rows = []
+    for g in irradiances:
+        mx = max_output(plant, float(g), T, R)
+        v_ref = over * mx.v_out_V
+        op = operating_point(plant, g0, v_ref)
+        r = simulate_averaged(plant, ctrl, t_end=t_end, v_ref=v_ref, x0=op.x, duty0=op.duty,
+                              irradiance=Profile.steps(g0, [(t_step, float(g))]))
+        tail = r.v_out_V[r.t_s >= t_end - 0.05]
+        rows.append({"irradiance_W_m2": float(g), "v_reachable_V": mx.v_out_V, "v_ref_V": v_ref,
+                     "v_out_mean_V": float(tail.mean()), "v_out_pp_V": float(tail.max() - tail.min()),
+                     "ok": bool(tail.mean() >= POWER_LIMIT_KEEP * mx.v_out_V)})
+    return rows
+
+
+def choose_ki(sweep: list[dict], plant=None, make=None) -> float:
+    """The integrator gain of the sweep chosen by :data:`KI_RULE` (0 when none qualifies);
+    ``make(ki)`` builds the controller for the power-limit check (skipped when None)."""
+    base = next(r for r in sweep if r["ki"] == 0.0)
+    ok = [r for r in sweep if r["ki"] > 0 and r["n_unstable"] == 0
+          and r["no_equilibrium_reachable"] <= base["no_equilibrium_reachable"]
+          and r["n_violations"] <= base["n_violations"]]
+    for r in sorted(ok, key=lambda r: -r["ki"]):
+        if make is None:
+            return r["ki"]
+        r["power_limit_check"] = power_limit_check(plant, make(r["ki"]))
+        if all(c["ok"] for c in r["power_limit_check"]):
+            return r["ki"]
+    return 0.0
+
+
+def local_law(plant, spec: MarginSpec) -> tuple[float, list[dict]]:
+    """The largest ``k_p`` of :data:`KP_SCAN` whose per-period proportional loop (``C_e = k_p``,
+    ``C_pv = 0``) meets ``spec`` over the envelope grid, and the scan."""
+    grid = envelope_grid(plant)
+    f_sw = plant.converter.f_sw
+    dt = 1.0 / f_sw
+    rows = []
+    for kp in KP_SCAN:
+        t = margin_table(grid, (control.tf([kp], [1.0], dt), control.tf([0.0], [1.0], dt)), f_sw_hz=f_sw)
+        rows.append({"kp": kp, "worst": t.worst(), "n_violations": len(t.violations(spec))})
+    ok = [r["kp"] for r in rows if r["n_violations"] == 0 and r["worst"]["all_stable"]]
+    if not ok:
+        raise WorkbenchError(f"no proportional gain of {KP_SCAN} meets the margin spec {spec}")
+    return max(ok), rows

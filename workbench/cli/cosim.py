@@ -1,0 +1,52 @@
+"""CLI sub-command ``cosim``: a closed-loop scenario co-simulated on ngspice, with metrics."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .main import emit, plant_from_args
+
+__all__ = ["register"]
+
+
+def cmd_cosim(args) -> None:
+    from ..core.io import atomic_write_json, atomic_write_text
+    from ..core.validation import check_positive
+    from ..study.cosim import cosim_scenario
+
+    plant = plant_from_args(args)
+    if args.c_oss is not None:
+        plant = plant.with_converter(c_oss=check_positive("c_oss", args.c_oss, "F"))
+    v = cosim_scenario(plant, args.scenario, args.controller, t_end=args.t_end, devices=args.devices)
+    res = v.result
+    wf, mj = v.write(args.out)
+    out = Path(args.out)
+    atomic_write_text(out / "netlist.cir", res.netlist)
+    info = {"simulator": "ngspice co-simulation", "devices": res.devices, "t_end_s": res.t_end_s,
+            "c_oss_F": plant.converter.c_oss, "ngspice_wall_s": res.wall_s, "ngspice_cpu_s": res.cpu_s,
+            "simulated_s_per_wall_s": res.speed, "accepted_points": res.n_points,
+            "late_samples": res.late_samples}
+    atomic_write_json(out / "cosim.json", info)
+    lines = [f"{v.scenario.name} with {v.controller} on ngspice ({res.devices} devices): {len(v.segments)} segments, "
+             f"{res.t_end_s:g} s simulated in {res.wall_s:.1f} s ({res.speed:.4g} simulated s per s)",
+             f"  wrote {wf}, {mj}, {out / 'cosim.json'} and {out / 'netlist.cir'}"]
+    lines += [s.summary_line(3) for s in v.segments]
+    data = v.to_dict()
+    data.update(info)
+    emit(args, data, "\n".join(lines))
+
+
+def register(sub, common) -> None:
+    """Add ``cosim`` to the ``workbench`` parser."""
+    sp = sub.add_parser("cosim", help="closed-loop scenario co-simulated on ngspice (libngspice), with metrics")
+    common(sp)
+    sp.add_argument("--scenario", required=True, help="scenario name (models/scenarios) or file")
+    sp.add_argument("--controller", required=True, help="controller name (see the registry)")
+    sp.add_argument("--out", type=Path, required=True, help="output folder")
+    sp.add_argument("--devices", choices=("ideal", "spice"), default="ideal",
+                    help="netlist device level: the workbench's element models or MUR840/IRFP264 models")
+    sp.add_argument("--t-end", type=float, default=None, help="stop early [s] (the scenario is cut there)")
+    sp.add_argument("--c-oss", type=float, default=None,
+                    help="switch output capacitance [F] (default the plant's; 1e-11 for comparisons with the "
+                         "switched simulation at the ideal level)")
+    sp.set_defaults(func=cmd_cosim)

@@ -1,0 +1,46 @@
+"""CLI sub-command ``dataset``: regenerate the optimal-trajectory training set from a plan.
+
+``workbench dataset --plan NAME-or-FILE --out DIR [--workers N]`` solves every scenario of the plan
+(:mod:`workbench.dataset.plan`; built-in names ``default`` and ``smoke``), with a progress bar on
+stderr, and writes ``DIR/dataset.npz`` and ``DIR/manifest.json`` (:mod:`workbench.dataset.generate`).
+Solved trajectories are cached in ``DIR/.cache/ocp``: an interrupted run resumes.
+"""
+
+from __future__ import annotations
+
+from .main import emit
+
+__all__ = ["register", "cmd_dataset"]
+
+
+def cmd_dataset(args) -> None:
+    from ..core.errors import ParameterError
+    from ..dataset.generate import generate_dataset
+    from ..dataset.plan import load_plan
+
+    if args.workers is not None and args.workers < 1:
+        raise ParameterError(f"--workers = {args.workers} must be >= 1")
+    plan = load_plan(args.plan)
+    ds, stats = generate_dataset(plan, args.out, workers=args.workers, progress=not args.quiet,
+                                 use_cache=not args.no_cache)
+    sizes = ds.manifest["sizes"]
+    d = {"out": str(args.out), "plan": plan.name, "seed": plan.seed, "sha256": ds.sha256, "sizes": sizes,
+         "run": stats.to_dict()}
+    per = ", ".join(f"{k} {v['trajectories']} ({v['samples']} samples)" for k, v in sizes["per_split"].items())
+    text = (f"wrote {ds.path / 'dataset.npz'}: plan '{plan.name}' (seed {plan.seed}), {sizes['samples']} samples "
+            f"from {sizes['trajectories']} trajectories ({sizes['rejected']} rejected)\n"
+            f"  splits: {per}\n  sha256 {ds.sha256}\n"
+            f"  {stats.solved} solved, {stats.cached} from cache, {stats.elapsed_s:.1f} s on {stats.workers} worker(s)")
+    emit(args, d, text)
+
+
+def register(subparsers, common) -> None:
+    """Add ``dataset`` to the ``workbench`` parser (the plan names the plant)."""
+    sp = subparsers.add_parser("dataset", help="regenerate the optimal-trajectory dataset from a plan")
+    sp.add_argument("--plan", required=True, help="plan name (default, smoke) or path to a plan TOML file")
+    sp.add_argument("--out", required=True, help="output folder (dataset.npz, manifest.json, .cache/)")
+    sp.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    sp.add_argument("--no-cache", action="store_true", help="neither read nor write the trajectory cache")
+    sp.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    sp.add_argument("--json", action="store_true", help="print one JSON object")
+    sp.set_defaults(func=cmd_dataset)

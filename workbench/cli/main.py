@@ -1,0 +1,174 @@
+"""Command-line interface: a thin layer over the library functions.
+
+Every sub-command prints a human-readable summary, or one JSON object with ``--json``.  Errors the
+user can fix (``WorkbenchError``) print one line and exit with status 2; Ctrl-C prints one line and
+exits with 130; bugs keep their traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from ..core.errors import WorkbenchError
+from ..core.io import to_jsonable
+
+__all__ = ["main", "build_parser", "plant_from_args", "emit"]
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(2)
+
+
+def emit(args, data: dict, text: str) -> None:
+    """Print ``data`` as one JSON object with --json, else ``text``."""
+    if getattr(args, "json", False):
+        print(json.dumps(to_jsonable(data), allow_nan=False))
+    else:
+        print(text)
+
+
+def plant_from_args(args):
+    """The plant named by the common --plant/--module/--converter options."""
+    from ..model.plant import load_plant
+
+    plant = load_plant(args.plant, pv_module=args.module, converter=args.converter)
+    return plant
+
+
+def _temperature(args, plant):
+    return plant.load.temperature_C if args.temperature is None else args.temperature
+
+
+def cmd_pv(args) -> None:
+    from ..core.validation import check_range
+    from ..model.pv import characteristic
+
+    plant = plant_from_args(args)
+    check_range("irradiance", args.irradiance, 0.0, 1500.0, "W/m2")
+    ch = characteristic(plant.pv, args.irradiance, _temperature(args, plant))
+    data = {"module": plant.pv.name, "irradiance_W_m2": args.irradiance,
+            "temperature_C": _temperature(args, plant), "i_sc_A": ch.i_sc_A, "v_oc_V": ch.v_oc_V,
+            "p_mp_W": ch.p_mp_W, "v_mp_V": ch.v_mp_V, "i_mp_A": ch.i_mp_A}
+    text = (f"{plant.pv.name} at {args.irradiance:g} W/m2, {data['temperature_C']:g} degC:\n"
+            f"  Isc = {ch.i_sc_A:.4f} A   Voc = {ch.v_oc_V:.4f} V\n"
+            f"  Pmp = {ch.p_mp_W:.3f} W at Vmp = {ch.v_mp_V:.4f} V, Imp = {ch.i_mp_A:.4f} A")
+    emit(args, data, text)
+
+
+def cmd_operating_point(args) -> None:
+    from ..model.operating import operating_point
+
+    plant = plant_from_args(args)
+    op = operating_point(plant, args.irradiance, args.vref, args.temperature, args.load)
+    d = op.to_dict()
+    verdict = "feasible" if op.feasible else f"NOT feasible ({op.reason})"
+    text = (f"operating point at {op.irradiance_W_m2:g} W/m2, {op.temperature_C:g} degC, "
+            f"R = {op.R_load:g} ohm, Vref = {op.v_ref_V:g} V: {verdict}\n"
+            f"  duty = {op.duty:.5f}   v_out = {op.v_out_V:.3f} V   v_pv = {op.v_pv_V:.3f} V   "
+            f"i_pv = {op.i_pv_A:.4f} A   p_pv = {op.p_pv_W:.2f} W   efficiency = {op.efficiency:.4f}\n"
+            f"  highest reachable v_out = {op.v_out_max_V:.2f} V at duty {op.duty_at_v_out_max:.4f}\n"
+            + "  states: " + ", ".join(f"{k} = {v:.4g}" for k, v in op.states.items()))
+    emit(args, d, text)
+
+
+def cmd_linearise(args) -> None:
+    from ..model.linear import bode_plot, linearise
+
+    plant = plant_from_args(args)
+    lin = linearise(plant, args.irradiance, args.vref, args.temperature, args.load)
+    d = lin.to_dict()
+    if args.plot:
+        bode_plot([lin.duty_to_vout], ["duty -> v_out"], args.plot,
+                  title=f"{args.irradiance:g} W/m2, {args.vref:g} V, R = {lin.op.R_load:g} ohm")
+        d["plot"] = str(args.plot)
+    fmt = lambda z: ", ".join(f"{v.real:.4g}{v.imag:+.4g}j" for v in z)  # noqa: E731
+    note = "" if lin.op.feasible else f"  (NOT feasible: {lin.op.reason}; linearised at the best reachable point)\n"
+    text = (f"duty -> v_out at {args.irradiance:g} W/m2, {args.vref:g} V, duty {lin.op.duty:.4f}\n{note}"
+            f"  poles [rad/s]: {fmt(lin.poles)}\n  zeros [rad/s]: {fmt(lin.zeros())}\n"
+            f"  DC gain: {lin.dc_gain():.4g} V per unit duty")
+    emit(args, d, text)
+
+
+def cmd_model(args) -> None:
+    import dataclasses
+
+    plant = plant_from_args(args)
+    c = plant.converter.to_dict()
+    pv = plant.pv
+    data = dict(c)
+    data.update({"R_load": plant.load.R_load, "temperature_C": plant.load.temperature_C,
+                 "pv_module": pv.name, "i_l_ref": pv.i_l_ref, "i_o_ref": pv.i_o_ref, "r_s": pv.r_s,
+                 "r_sh_ref": pv.r_sh_ref, "a_ref": pv.a_ref, "n_s": pv.n_s, "alpha_sc": pv.alpha_sc,
+                 "beta_oc": pv.beta_oc, "gamma_pmp": pv.gamma_pmp, "adjust": pv.adjust,
+                 "t_ref_C": pv.t_ref_C, "envelope": dataclasses.asdict(plant.load)})
+    lines = [f"plant {plant.name}: module {pv.name}, converter {c['name']}, load {plant.load.R_load:g} ohm"]
+    lines += [f"  {k} = {v}" for k, v in data.items() if k != "envelope"]
+    emit(args, data, "\n".join(lines))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``workbench`` argument parser."""
+    p = _Parser(prog="workbench", description="Model-based control design of a PV-fed high-gain boost converter")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    def common(sp, *, op=False):
+        sp.add_argument("--plant", default="default", help="plant file in models/plants or a path")
+        sp.add_argument("--module", default=None, help="PV module (models/pv_modules), overrides the plant's")
+        sp.add_argument("--converter", default=None, help="converter (models/converters), overrides the plant's")
+        sp.add_argument("--json", action="store_true", help="print one JSON object")
+        if op:
+            sp.add_argument("--irradiance", type=float, required=True, help="irradiance [W/m2]")
+            sp.add_argument("--temperature", type=float, default=None, help="cell temperature [degC]")
+
+    sp = sub.add_parser("pv", help="PV module characteristic points")
+    common(sp, op=True)
+    sp.set_defaults(func=cmd_pv)
+
+    for name, func in (("operating-point", cmd_operating_point), ("linearise", cmd_linearise)):
+        sp = sub.add_parser(name, help="steady operating point" if func is cmd_operating_point else "linearised plant")
+        common(sp, op=True)
+        sp.add_argument("--vref", type=float, required=True, help="output reference [V]")
+        sp.add_argument("--load", type=float, default=None, help="load resistance [ohm]")
+        if func is cmd_linearise:
+            sp.add_argument("--plot", default=None, help="write a Bode plot of duty -> v_out to this PNG")
+        sp.set_defaults(func=func)
+
+    sp = sub.add_parser("model", help="the resolved parameter set (SI units)")
+    common(sp)
+    sp.set_defaults(func=cmd_model)
+
+    import importlib
+
+    for mod in _EXTENSIONS:
+        importlib.import_module(mod).register(sub, common)
+    return p
+
+
+# Feature modules that add sub-commands: each has ``register(subparsers, common)`` where
+# ``common(sp, op=False)`` adds the shared --plant/--module/--converter/--json (and, with
+# ``op=True``, --irradiance/--temperature) options; handlers are ``set_defaults(func=...)``
+# taking the parsed args and raising WorkbenchError for user errors.
+_EXTENSIONS: list[str] = ["workbench.cli.sim", "workbench.cli.ann", "workbench.cli.report", "workbench.cli.dataset", "workbench.cli.cosim", "workbench.cli.pid"]
+
+
+def main(argv=None) -> int:
+    """Entry point of the ``workbench`` command."""
+    args = build_parser().parse_args(argv)
+    try:
+        args.func(args)
+    except WorkbenchError as err:
+        msg = str(err).splitlines()[0] if str(err) else type(err).__name__
+        sys.stderr.write(f"workbench: error: {msg}\n")
+        return 2
+    except KeyboardInterrupt:  # outputs are atomic: nothing half-written is left behind
+        sys.stderr.write("workbench: interrupted\n")
+        return 130
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

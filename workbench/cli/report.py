@@ -1,0 +1,41 @@
+"""CLI sub-command ``report``: the whole study on the default plant."""
+
+from __future__ import annotations
+
+from .main import emit
+
+__all__ = ["register"]
+
+
+def cmd_report(args) -> None:
+    from ..core.errors import ParameterError
+    from ..model.plant import load_plant
+    from ..report.pipeline import REPORT_CONTROLLERS, REPORT_SCENARIOS, ReportConfig, run_report
+    from ..study.registry import known_controllers
+    from ..study.scenarios import load_scenario
+
+    if args.module or args.converter:
+        raise ParameterError("report runs the design scripts on a plant file: name it with --plant "
+                             "(--module/--converter are not passed to them)")
+    load_plant(args.plant)
+
+    controllers = tuple(args.controllers.split(",")) if args.controllers else REPORT_CONTROLLERS
+    unknown = [c for c in controllers if c not in known_controllers()]
+    if unknown:
+        raise ParameterError(f"unknown controller(s) {', '.join(unknown)}; known: {', '.join(known_controllers())}")
+    scenarios = tuple(args.scenarios.split(",")) if args.scenarios else REPORT_SCENARIOS
+    for s in scenarios:
+        load_scenario(s)
+    cfg = ReportConfig(plant=args.plant, controllers=controllers, scenarios=scenarios, force=args.force)
+    path = run_report(cfg)
+    emit(args, {"report": str(path)}, f"wrote {path}")
+
+
+def register(sub, common) -> None:
+    """Add ``report`` to the ``workbench`` parser."""
+    sp = sub.add_parser("report", help="run the whole study (cached) and write reports/report.md")
+    common(sp)
+    sp.add_argument("--controllers", default=None, help="comma-separated registry names (default: all four)")
+    sp.add_argument("--scenarios", default=None, help="comma-separated scenario names (default: paper-a..d)")
+    sp.add_argument("--force", action="store_true", help="ignore cached steps")
+    sp.set_defaults(func=cmd_report)

@@ -1,0 +1,106 @@
+"""CLI sub-commands of the switched simulation: ``simulate``, ``netlist`` and ``verify``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .main import emit, plant_from_args
+
+__all__ = ["register"]
+
+
+def _start_state(args, plant, duty):
+    if args.start == "pss":
+        return "pss"
+    if args.start == "steady":
+        from ..model.operating import steady_state_at_duty
+
+        return steady_state_at_duty(plant, duty, args.irradiance, args.temperature, args.load)[0]
+    return None
+
+
+def cmd_simulate(args) -> None:
+    from ..core.validation import check_duty
+    from ..sim.interface import ConstantDuty
+    from ..sim.switched import simulate
+
+    plant = plant_from_args(args)
+    duty = check_duty("duty", args.duty)
+    res = simulate(plant, ConstantDuty(duty), t_end=args.t_end, irradiance=args.irradiance,
+                   temperature_C=args.temperature, load=args.load, x0=_start_state(args, plant, duty),
+                   duty0=duty, samples_per_period=args.samples_per_period,
+                   thin_raw_before=args.thin_before)
+    res.to_csv(args.out, kind="raw")
+    p = res.period
+    n = max(1, len(p.t_s) // 5)
+    data = {"out": str(args.out), "periods": len(p.t_s), "samples": len(res.t),
+            "v_out_V_last20pct_mean": float(p.v_out[-n:].mean()),
+            "v_pv_V_last20pct_mean": float(p.v_pv[-n:].mean()),
+            "i_L1_A_last20pct_mean": float(p.state("i_L1")[-n:].mean())}
+    text = (f"wrote {args.out}: {len(res.t)} samples, {len(p.t_s)} periods\n"
+            f"  last 20 %: v_out = {data['v_out_V_last20pct_mean']:.3f} V, v_pv = {data['v_pv_V_last20pct_mean']:.3f} V, "
+            f"i_L1 = {data['i_L1_A_last20pct_mean']:.4f} A")
+    emit(args, data, text)
+
+
+def cmd_netlist(args) -> None:
+    from ..core.io import atomic_write_text
+    from ..core.validation import check_duty
+    from ..spice.netlist import netlist
+
+    plant = plant_from_args(args)
+    duty = check_duty("duty", args.duty)
+    x0 = _start_state(args, plant, duty)
+    if isinstance(x0, str):
+        from ..sim.switched import periodic_steady_state
+
+        x0 = periodic_steady_state(plant, duty, args.irradiance, args.temperature, args.load)
+    text = netlist(plant, duty=duty, irradiance=args.irradiance, temperature_C=args.temperature,
+                   R_load=args.load, t_end=args.t_end, x0=x0, devices=args.devices)
+    if args.out:
+        atomic_write_text(args.out, text)
+        emit(args, {"out": str(args.out), "devices": args.devices}, f"wrote {args.out}")
+    else:
+        print(text, end="")
+
+
+def cmd_verify(args) -> None:
+    from ..study.verify import verify
+
+    plant = plant_from_args(args)
+    v = verify(plant, args.scenario, args.controller, control_every=args.control_every)
+    wf, mj = v.write(args.out)
+    lines = [f"{v.scenario.name} with {v.controller}: {len(v.segments)} segments, simulated in {v.wall_s:.2f} s",
+             f"  wrote {wf} and {mj}"]
+    lines += [s.summary_line(2) for s in v.segments]
+    emit(args, v.to_dict(), "\n".join(lines))
+
+
+def register(sub, common) -> None:
+    """Add ``simulate``, ``netlist`` and ``verify`` to the ``workbench`` parser."""
+    for name, func, hlp in (("simulate", cmd_simulate, "open-loop switched simulation to CSV"),
+                            ("netlist", cmd_netlist, "the circuit as a SPICE netlist (open loop)")):
+        sp = sub.add_parser(name, help=hlp)
+        common(sp, op=True)
+        sp.add_argument("--duty", type=float, required=True, help="duty ratio in [0, 1)")
+        sp.add_argument("--load", type=float, default=None, help="load resistance [ohm]")
+        sp.add_argument("--t-end", type=float, required=True, help="simulated time [s]")
+        sp.add_argument("--start", choices=("discharged", "steady", "pss"), default="discharged",
+                        help="initial state: discharged capacitors, the averaged steady state, or the periodic steady state")
+        if func is cmd_simulate:
+            sp.add_argument("--out", type=Path, required=True, help="CSV file to write")
+            sp.add_argument("--samples-per-period", type=int, default=20)
+            sp.add_argument("--thin-before", type=float, default=None,
+                            help="before this time [s] keep one sample per period")
+        else:
+            sp.add_argument("--out", type=Path, default=None, help="file to write (default: stdout)")
+            sp.add_argument("--devices", choices=("ideal", "spice"), default="ideal")
+        sp.set_defaults(func=func)
+
+    sp = sub.add_parser("verify", help="closed-loop scenario on the switched simulation, with metrics")
+    common(sp)
+    sp.add_argument("--scenario", required=True, help="scenario name (models/scenarios) or file")
+    sp.add_argument("--controller", required=True, help="controller name (see the registry)")
+    sp.add_argument("--out", type=Path, required=True, help="output folder")
+    sp.add_argument("--control-every", type=int, default=1, help="controller sampled every N periods")
+    sp.set_defaults(func=cmd_verify)

@@ -1,0 +1,1 @@
+"""Run-time controllers: the PID with its PV guard, the simple PI, the start-up charge loop."""

@@ -1,0 +1,390 @@
+"""Discrete PID duty controller with a PV-voltage guard: the workbench's PID, used everywhere.
+
+The controller implements :class:`workbench.sim.interface.Controller`.  Every ``N`` switching
+periods (its sample time ``dt = N / f_sw``) it computes, in parallel form with the error
+``e = v_ref - v_out`` [V]::
+
+    P[k] = kp (b v_ref[k] - v_out[k])                             proportional, set-point weight b
+    I[k] = I[k-1] + ki dt e[k] + (dt / Tt) (u_applied[k-1] - u[k-1])     backward Euler + tracking
+    D[k] = (Tf D[k-1] - kd (v_out[k] - v_out[k-1])) / (Tf + dt)   filtered derivative on v_out
+    u[k] = P[k] + I[k] + D[k]
+
+so that its feedback part is ``C(z) = kp + ki dt z/(z-1) + kd (z-1)/((Tf+dt) z - Tf)`` (what
+:mod:`workbench.tuning.margins` analyses; the set-point weight ``b`` and the reference slew limits only
+shape the reference response).  Anti-windup is clamping (the integrator runs up to the output
+limit and no further) or back-calculation (the tracking term above, tracking time ``Tt``; Astrom &
+Hagglund, *Advanced PID Control*, 2006, sec. 3.5).
+
+A duty limit alone does not stop windup when the reference is *power-limited*: the integrator then
+drives the duty past the module's maximum-power duty, the PV voltage collapses towards zero and
+the output with it, and the loop stays latched there even when the irradiance returns.  The
+optional PV-voltage guard (:class:`PVGuard`) is an override loop whose output caps the duty,
+``u_applied = clip(min(u, cap), d_min, d_max)``: in control it is a PI on ``v_pv - v_pv_min``
+(duty -> v_pv is monotone on both sides of the maximum power point, so this loop is stable where
+the voltage loop is not), out of control it tracks the applied duty plus a headroom that closes as
+``v_pv`` approaches the floor.  The voltage loop's clamping uses the cap as its limit, so neither
+loop winds up and the hand-over is bumpless.
+
+The start is bumpless: :meth:`DiscretePID.reset` sets the integrators so that the first output
+equals the ``duty0`` the simulator applied before.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import control
+
+from ..core.errors import ModelFileError, ParameterError
+from ..core.paths import designs_dir
+from ..core.validation import check_duty, check_positive, check_range, check_real
+
+__all__ = ["PIDGains", "PVGuard", "DiscretePID", "designed_pid", "baseline_pid", "gains_file",
+           "pid_feedback_tf", "ANTI_WINDUP"]
+
+ANTI_WINDUP = ("back-calculation", "clamping")
+
+
+@dataclass(frozen=True)
+class PIDGains:
+    """Gains of the discrete PID.
+
+    Parameters
+    ----------
+    kp : float
+        Proportional gain [1/V], >= 0.
+    ki : float
+        Integral gain [1/(V s)], >= 0.
+    kd : float
+        Derivative gain [s/V], >= 0.
+    tf_s : float
+        Derivative filter time constant [s], > 0.
+    b : float
+        Set-point weight of the proportional term [-], in [0, 1].
+    tt_s : float or None
+        Tracking time constant of the back-calculation [s]; None: ``sqrt(Ti Td)`` for a PID and
+        ``Ti`` for a PI (``Ti = kp/ki``, ``Td = kd/kp``), at least one sample.
+    anti_windup : str
+        ``"back-calculation"`` or ``"clamping"``.
+    slew_V_per_s : float or None
+        Rate limit of a falling reference [V/s] (a 2-DOF element like ``b``: it shapes the
+        reference response only); None: steps pass unchanged.  The output can only fall as fast as
+        the load discharges ``Co`` (``v / (R Co)``, about 1.7 kV/s at 200 V and 445 ohm); a
+        reference falling faster drives the duty to zero, the inductor currents to zero, and the
+        output undershoots when they have to be rebuilt.  The limited reference starts at the
+        measured output and catches up with the output whenever the output is ahead of it.
+    slew_up_V_per_s : float or None
+        Rate limit of a rising reference [V/s]; None: the same as ``slew_V_per_s``.
+    periods_per_sample : int
+        Switching periods per control sample ``N`` (>= 1).
+    """
+
+    kp: float
+    ki: float
+    kd: float = 0.0
+    tf_s: float = 1e-4
+    b: float = 1.0
+    tt_s: float | None = None
+    anti_windup: str = "back-calculation"
+    slew_V_per_s: float | None = None
+    slew_up_V_per_s: float | None = None
+    periods_per_sample: int = 1
+
+    def __post_init__(self):
+        check_range("kp", self.kp, 0.0, None, "1/V")
+        check_range("ki", self.ki, 0.0, None, "1/(V s)")
+        check_range("kd", self.kd, 0.0, None, "s/V")
+        check_positive("tf_s", self.tf_s, "s")
+        check_range("b", self.b, 0.0, 1.0)
+        if self.tt_s is not None:
+            check_positive("tt_s", self.tt_s, "s")
+        if self.slew_V_per_s is not None:
+            check_positive("slew_V_per_s", self.slew_V_per_s, "V/s")
+        if self.slew_up_V_per_s is not None:
+            check_positive("slew_up_V_per_s", self.slew_up_V_per_s, "V/s")
+        if self.anti_windup not in ANTI_WINDUP:
+            raise ParameterError(f"anti_windup = {self.anti_windup!r} is unknown; allowed: {', '.join(ANTI_WINDUP)}")
+        n = self.periods_per_sample
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ParameterError(f"periods_per_sample must be an integer >= 1, got {n!r}")
+
+    def tracking_time(self, dt: float) -> float:
+        """The back-calculation tracking time [s] used at sample time ``dt`` [s]."""
+        if self.tt_s is not None:
+            return max(self.tt_s, dt)
+        if self.ki <= 0.0:
+            return math.inf
+        ti = self.kp / self.ki
+        tt = math.sqrt(ti * self.kd / self.kp) if (self.kd > 0.0 and self.kp > 0.0) else ti
+        return max(tt, dt)
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict (SI units)."""
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class PVGuard:
+    """PV-voltage override loop: caps the duty so that ``v_pv`` stays above ``v_pv_min_V``.
+
+    In control (its cap is the smaller output) the guard is a PI on ``e_g = v_pv - v_pv_min``:
+    ``cap = kp e_g + I_g``, ``I_g += ki dt e_g``.  Out of control its integrator tracks the applied
+    duty plus a headroom, ``cap -> u_applied + headroom_per_V * max(e_g, 0)``, with the time
+    constant ``tt_s``: the cap then stays out of the voltage loop's way while ``v_pv`` is well above
+    the floor and meets the applied duty as ``v_pv`` approaches it, whatever the guard's (slow,
+    resonance-limited) integral gain.
+
+    Parameters
+    ----------
+    v_pv_min_V : float
+        PV-voltage floor [V], > 0 (a little below the module's maximum-power voltage).
+    kp : float
+        Proportional gain [1/V], >= 0.
+    ki : float
+        Integral gain [1/(V s)], > 0.
+    headroom : float
+        Largest cap above the applied duty while out of control [-], in [0, 1].
+    band_V : float
+        PV-voltage band above the floor over which the headroom closes [V], > 0.
+    tt_s : float
+        Tracking time constant while out of control [s], > 0.
+    """
+
+    v_pv_min_V: float
+    kp: float
+    ki: float
+    headroom: float = 0.3
+    band_V: float = 3.0
+    tt_s: float = 1e-3
+
+    def __post_init__(self):
+        check_positive("v_pv_min_V", self.v_pv_min_V, "V")
+        check_range("guard kp", self.kp, 0.0, None, "1/V")
+        check_positive("guard ki", self.ki, "1/(V s)")
+        check_range("guard headroom", self.headroom, 0.0, 1.0)
+        check_positive("guard band_V", self.band_V, "V")
+        check_positive("guard tt_s", self.tt_s, "s")
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict (SI units)."""
+        return asdict(self)
+
+
+def pid_feedback_tf(gains: PIDGains, dt: float) -> control.TransferFunction:
+    """Feedback part ``C(z)`` of the discrete PID, from ``e`` [V] to the duty [-], sample ``dt`` [s]."""
+    z = control.tf([1.0, 0.0], [1.0], dt)
+    c = gains.kp + gains.ki * dt * z / (z - 1)
+    if gains.kd > 0.0:
+        c = c + gains.kd * (z - 1) / ((gains.tf_s + dt) * z - gains.tf_s)
+    return c
+
+
+class DiscretePID:
+    """The discrete PID of the module docstring (implements the controller interface).
+
+    Parameters
+    ----------
+    gains : PIDGains
+    f_sw_hz : float
+        Switching frequency [Hz]; the sample time is ``gains.periods_per_sample / f_sw_hz``.
+    d_min, d_max : float
+        Duty limits [-] (use the converter's).
+    guard : PVGuard or None
+        PV-voltage override loop; None disables it.
+    duty0 : float
+        Duty the simulator applies before the first output [-] (``initial_duty``).
+
+    Examples
+    --------
+    >>> c = DiscretePID(PIDGains(kp=5e-4, ki=0.1), f_sw_hz=30e3, d_min=0.0, d_max=0.8)
+    >>> c.dt
+    3.3333333333333335e-05
+    """
+
+    def __init__(self, gains: PIDGains, *, f_sw_hz: float, d_min: float = 0.0, d_max: float = 0.8,
+                 guard: PVGuard | None = None, duty0: float = 0.0):
+        if not isinstance(gains, PIDGains):
+            raise ParameterError(f"gains must be a PIDGains, got {type(gains).__name__}")
+        if guard is not None and not isinstance(guard, PVGuard):
+            raise ParameterError(f"guard must be a PVGuard or None, got {type(guard).__name__}")
+        self.gains = gains
+        self.guard = guard
+        self.f_sw_hz = check_positive("f_sw_hz", f_sw_hz, "Hz")
+        self.d_min = check_duty("d_min", d_min)
+        self.d_max = check_range("d_max", d_max, self.d_min, 1.0, high_inclusive=False)
+        self.initial_duty = check_range("duty0", duty0, self.d_min, self.d_max)
+        self.dt = gains.periods_per_sample / self.f_sw_hz
+        self._tt = gains.tracking_time(self.dt)
+        self._tt_g = max(guard.tt_s, self.dt) if guard is not None else math.inf
+        self._started = False
+
+    # -- linear view -------------------------------------------------------------------------
+    def loop_transfer_functions(self):
+        """``(C_e, None)``: the feedback law in the linear range (guard inactive), for margins."""
+        return pid_feedback_tf(self.gains, self.dt), None
+
+    def guard_transfer_functions(self):
+        """``(0, C_pv)``: the guard's law from ``v_pv`` when it is in control, for margins."""
+        if self.guard is None:
+            raise ParameterError("this PID has no PV-voltage guard")
+        z = control.tf([1.0, 0.0], [1.0], self.dt)
+        c_pv = self.guard.kp + self.guard.ki * self.dt * z / (z - 1)
+        return control.tf([0.0], [1.0], self.dt), c_pv
+
+    # -- controller interface ----------------------------------------------------------------
+    def reset(self, measurement, duty0: float) -> None:
+        """Start a run at ``measurement`` with ``duty0`` applied (bumpless start)."""
+        d0 = min(max(check_real("duty0", duty0), self.d_min), self.d_max)
+        y, r = self._read(measurement)
+        g = self.gains
+        self._r = y if (g.slew_V_per_s is not None or g.slew_up_V_per_s is not None) else r
+        r = self._r
+        self._i = d0 - g.kp * (g.b * r - y)
+        self._d = 0.0
+        self._y = y
+        self._u = self._u_applied = d0
+        if self.guard is not None:
+            self._ug = d0 + self._headroom(measurement.v_pv_V - self.guard.v_pv_min_V)
+            self._ig = self._ug - self.guard.kp * (measurement.v_pv_V - self.guard.v_pv_min_V)
+            self._guard_active = False
+        self._t_next = measurement.t_s
+        self._started = True
+
+    def step(self, measurement) -> float:
+        """Duty for the next period [-] (held between samples when ``N > 1``)."""
+        if not self._started:
+            self.reset(measurement, self.initial_duty)
+        if measurement.t_s < self._t_next - 1e-3 * self.dt:
+            return self._u_applied
+        self._t_next = measurement.t_s + self.dt
+        g, dt = self.gains, self.dt
+        y, r = self._read(measurement)
+        down = math.inf if g.slew_V_per_s is None else g.slew_V_per_s * dt
+        up = down if g.slew_up_V_per_s is None else g.slew_up_V_per_s * dt
+        if (r - self._r) * (y - self._r) > 0.0:  # the output is ahead of the ramp: catch up with it
+            self._r = min(max(y, min(self._r, r)), max(self._r, r))
+        r = self._r + min(max(r - self._r, -down), up)
+        self._r = r
+        e = r - y
+        prev_sat = self._u_applied
+        if g.anti_windup == "back-calculation":
+            track = (dt / self._tt) * (prev_sat - self._u) if math.isfinite(self._tt) else 0.0
+            i_new = self._i + g.ki * dt * e + track
+        else:
+            i_new = self._i + g.ki * dt * e
+        self._d = (g.tf_s * self._d - g.kd * (y - self._y)) / (g.tf_s + dt)
+        self._y = y
+        p = g.kp * (g.b * r - y)
+        u = p + i_new + self._d
+        if g.anti_windup == "clamping":  # integrate only up to the limit, never further into it
+            cap = self._cap()
+            if u > cap and e > 0.0:
+                i_new = max(self._i, cap - p - self._d)
+            elif u < self.d_min and e < 0.0:
+                i_new = min(self._i, self.d_min - p - self._d)
+            u = p + i_new + self._d
+        self._i = i_new
+        self._u = u
+        cap = self.d_max
+        if self.guard is not None:
+            cap = min(cap, self._guard_step(measurement.v_pv_V))
+            self._guard_active = self._ug < u
+        ua = min(max(min(u, cap), self.d_min), self.d_max)
+        self._u_applied = ua
+        return ua
+
+    def _cap(self) -> float:
+        return min(self.d_max, self._ug) if self.guard is not None else self.d_max
+
+    def _headroom(self, eg: float) -> float:
+        return self.guard.headroom * min(max(eg / self.guard.band_V, 0.0), 1.0)
+
+    def _guard_step(self, v_pv: float) -> float:
+        gd, dt = self.guard, self.dt
+        eg = check_real("v_pv_V", v_pv, "V") - gd.v_pv_min_V
+        self._ig += gd.ki * dt * eg
+        if not self._guard_active:
+            target = self._u_applied + self._headroom(eg)
+            self._ig += (dt / self._tt_g) * (target - self._ug)
+        self._ug = gd.kp * eg + self._ig
+        return self._ug
+
+    @staticmethod
+    def _read(measurement) -> tuple[float, float]:
+        y, r = measurement.v_out_V, measurement.v_ref_V
+        if not (math.isfinite(y) and math.isfinite(r)):
+            raise ParameterError(f"the PID needs a finite reference and output voltage at t = "
+                                 f"{measurement.t_s:g} s (v_ref = {r}, v_out = {y})")
+        return float(y), float(r)
+
+    def __repr__(self) -> str:
+        g = self.gains
+        return (f"DiscretePID(kp={g.kp:.4g}, ki={g.ki:.4g}, kd={g.kd:.4g}, tf_s={g.tf_s:.3g}, "
+                f"b={g.b:g}, N={g.periods_per_sample}, guard={'on' if self.guard else 'off'})")
+
+
+# ---------------------------------------------------------------------------------------------
+# factories (registry entries "pid" and "baseline-pid")
+
+
+def gains_file() -> Path:
+    """Default gains file, ``workbench/data/designs/pid_gains.json`` (written by ``designs/pid_design.py``)."""
+    return designs_dir() / "pid_gains.json"
+
+
+def _load_entry(path, key: str) -> dict:
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError as err:
+        raise ModelFileError(f"{path}: gains file not found; run designs/pid_design.py") from err
+    except json.JSONDecodeError as err:
+        raise ModelFileError(f"{path}: not valid JSON ({err})") from err
+    if key not in data or "gains" not in data[key]:
+        raise ModelFileError(f"{path}: no '{key}' gains; keys: {', '.join(sorted(data))}")
+    return data[key]
+
+
+def _from_entry(plant, entry: dict, path, *, guard: bool, duty0, **overrides) -> DiscretePID:
+    try:
+        g = dict(entry["gains"])
+        g.update(overrides)
+        gains = PIDGains(**g)
+        pv_guard = PVGuard(**entry["pv_guard"]) if (guard and entry.get("pv_guard")) else None
+    except TypeError as err:
+        raise ModelFileError(f"{path}: bad gains entry ({err})") from err
+    c = plant.converter
+    d0 = c.d_min if duty0 is None else duty0
+    return DiscretePID(gains, f_sw_hz=c.f_sw, d_min=c.d_min, d_max=c.d_max, guard=pv_guard, duty0=d0)
+
+
+def designed_pid(plant, *, path=None, guard: bool = True, duty0: float | None = None, **overrides) -> DiscretePID:
+    """The optimised PID of ``workbench/data/designs/pid_gains.json`` (key ``"pid"``) for ``plant``.
+
+    Parameters
+    ----------
+    plant : Plant
+        Gives ``f_sw`` and the duty limits.
+    path : path-like, optional
+        Gains file; default :func:`gains_file`.
+    guard : bool, optional
+        Use the PV-voltage guard stored with the gains (default True).
+    duty0 : float, optional
+        Initial duty [-]; default ``d_min``.
+    **overrides
+        Replace :class:`PIDGains` fields (for example ``anti_windup="clamping"``).
+    """
+    path = gains_file() if path is None else path
+    return _from_entry(plant, _load_entry(path, "pid"), path, guard=guard, duty0=duty0, **overrides)
+
+
+def baseline_pid(plant, *, path=None, guard: bool = False, duty0: float | None = None, **overrides) -> DiscretePID:
+    """The classical-rule baseline (key ``"baseline-pid"``), tuned at the nominal point only.
+
+    Same parameters as :func:`designed_pid`; the guard is off by default (a plain PID).
+    """
+    path = gains_file() if path is None else path
+    return _from_entry(plant, _load_entry(path, "baseline-pid"), path, guard=guard, duty0=duty0, **overrides)

@@ -1,0 +1,196 @@
+"""Start-up charge at the module's maximum power, then hand-over; the same law as a maximum-power cap.
+
+A start from discharged capacitors is power-limited: charging ``Co`` to the reference takes the
+energy ``Co v_ref^2 / 2`` plus what the load draws meanwhile, and the module can give no more than
+its maximum power.  The fastest start-up holds the PV voltage at the maximum-power voltage for as
+long as the output is well below the reference.  A voltage-loop controller does not do that by
+itself: the static networks let the module drift to 34-36 V (a third of its power lost at
+700 W/m2) and ring at the 220 Hz input resonance; the PID charges at what its gains give.
+
+:class:`ChargeLoop` is the classical remedy, a start-up mode in front of the voltage controller:
+
+* **feedforward of the conversion ratio**: ``d_ff = ideal_duty(v_out / v_pv_set)``, the duty whose
+  ideal gain ``(1 + d) / (1 - d)^2`` (:func:`workbench.model.operating.ideal_gain`) maps the set point
+  ``v_pv_set`` to the measured output.  As ``v_out`` rises the duty follows, so the PV voltage
+  stays near the set point whatever the irradiance;
+* **integral trim on the PV voltage**: ``z <- clip(z + ki (v_pv - v_pv_set) dt, -z_max, z_max)``
+  for the losses and the charging currents the ideal gain ignores.  There is no proportional
+  term: ``dd/dv_pv`` feedback excites the input resonance (tried: kp = 0.005 1/V with ki = 2
+  grows a 200 Hz oscillation of +-5 V during the charge), and the integral gain is chosen by the
+  margins of this loop (:func:`workbench.tuning.charge.charge_margin_table`);
+* **hand-over**: when ``v_ref - v_out <= handover_V`` the mode ends for good (until the next
+  reset) and the voltage controller takes over.  A reference that stays out of reach (a
+  power-limited start) keeps the mode in control, which is then a maximum-power operating point.
+
+``duty = clip(d_ff + z, d_min, d_max)``.  With ``cap`` set, the same law stays on after the
+hand-over as an upper limit of the voltage controller's duty (:meth:`ChargeLoop.cap`, the
+*maximum-power cap*): the duty that puts the module at the set point is the most the controller
+may ask for, so a reference out of reach (or an integrator winding up against it) cannot pull the
+PV voltage past the maximum-power point and collapse it.  The trim then integrates only while
+the cap binds.  Its loop where it binds is the one :func:`workbench.tuning.charge.charge_margin_table` analyses.
+
+The mode knows neither the irradiance nor the load: the
+set point is a fixed voltage near the maximum-power voltage (which moves little with irradiance,
+31.1-32.0 V over 200-1000 W/m2 for the default module at 25 degC; it falls about 0.4 %/K with
+temperature, which a deployed converter would track with an MPPT).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import control
+
+from ..core.errors import ParameterError
+from ..core.validation import check_positive, check_range
+from ..model.operating import ideal_duty
+
+__all__ = ["StartupCharge", "ChargeLoop"]
+
+
+@dataclass(frozen=True)
+class StartupCharge:
+    """Settings of the start-up charge mode.
+
+    Parameters
+    ----------
+    v_pv_set_V : float
+        PV-voltage set point during the charge [V], > 0 (near the maximum-power voltage).
+    ki : float
+        Integral gain of the PV-voltage trim [1/(V s)], >= 0.
+    handover_V : float
+        The mode ends when ``v_ref - v_out`` falls to this [V], >= 0.
+    z_max : float
+        Authority of the trim [-], in [0, 1].
+    cap : bool
+        After the hand-over, keep the law as a cap on the voltage controller's duty (the
+        maximum-power cap, see :meth:`ChargeLoop.cap`).
+    """
+
+    v_pv_set_V: float
+    ki: float
+    handover_V: float = 10.0
+    z_max: float = 0.2
+    cap: bool = False
+
+    def __post_init__(self):
+        check_positive("startup v_pv_set_V", self.v_pv_set_V, "V")
+        check_range("startup ki", self.ki, 0.0, None, "1/(V s)")
+        check_range("startup handover_V", self.handover_V, 0.0, None, "V")
+        check_range("startup z_max", self.z_max, 0.0, 1.0)
+        if not isinstance(self.cap, bool):
+            raise ParameterError(f"startup cap must be true or false, got {self.cap!r}")
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict (SI units)."""
+        return asdict(self)
+
+    @classmethod
+    def coerce(cls, value) -> StartupCharge | None:
+        """A :class:`StartupCharge` from itself, a dict of its fields, or None."""
+        if value is None or isinstance(value, cls):
+            return value
+        if isinstance(value, dict):
+            unknown = set(value) - set(cls.__dataclass_fields__)
+            if unknown:
+                raise ParameterError(f"startup has unknown fields {sorted(unknown)}; allowed: "
+                                     f"{sorted(cls.__dataclass_fields__)}")
+            return cls(**value)
+        raise ParameterError(f"startup must be a StartupCharge, a dict of its fields or None, got {type(value).__name__}")
+
+    def feedforward(self, v_out: float) -> float:
+        """Feedforward duty ``ideal_duty(v_out / v_pv_set)`` [-] (unclipped)."""
+        return ideal_duty(max(float(v_out), 0.0) / self.v_pv_set_V)
+
+    def feedforward_slope(self, v_out: float) -> float:
+        """``d d_ff / d v_out`` [1/V]: ``1 / (v_pv_set dM/dd)``, ``dM/dd = (3 + d) / (1 - d)^3``."""
+        d = self.feedforward(v_out)
+        if d <= 0.0:
+            return 0.0
+        return (1.0 - d) ** 3 / ((3.0 + d) * self.v_pv_set_V)
+
+    def loop_transfer_functions(self, dt: float, v_out: float):
+        """``(C_e, C_pv)`` of the mode linearised at ``v_out`` [V], sample time ``dt`` [s].
+
+        ``delta d = C_pv delta v_pv - slope delta v_out``, so ``C_e = -slope`` (the feedforward is a
+        positive feedback of ``v_out``) and ``C_pv = ki dt z / (z - 1)``.
+        """
+        z = control.tf([1.0, 0.0], [1.0], dt)
+        c_e = control.tf([-self.feedforward_slope(v_out)], [1.0], dt)
+        c_pv = (self.ki * dt * z / (z - 1)) if self.ki > 0 else control.tf([0.0], [1.0], dt)
+        return c_e, c_pv
+
+
+class ChargeLoop:
+    """The stateful start-up charge mode (see the module docstring).
+
+    Parameters
+    ----------
+    spec : StartupCharge
+    d_min, d_max : float
+        Duty limits [-].
+    """
+
+    def __init__(self, spec: StartupCharge, d_min: float, d_max: float):
+        self.spec = StartupCharge.coerce(spec)
+        if self.spec is None:
+            raise ParameterError("ChargeLoop needs a StartupCharge")
+        self.d_min, self.d_max = float(d_min), float(d_max)
+        self.active = True
+        self._z = 0.0
+        self._t = None
+
+    def reset(self, t_s: float) -> None:
+        """Start a run at ``t_s`` [s]: the mode active, the trim at 0."""
+        self.active = True
+        self._z = 0.0
+        self._t = float(t_s)
+
+    def hold(self, t_s: float) -> None:
+        """Note a step in which another part (an interlock) set the duty [s]."""
+        self._t = float(t_s)
+
+    def _tick(self, t_s: float) -> float:
+        """Time since the previous call [s] (0 on the first), and note this one."""
+        dt = 0.0 if self._t is None else max(t_s - self._t, 0.0)
+        self._t = float(t_s)
+        return dt
+
+    def _trimmed(self, e: float, dt: float) -> float:
+        """The trim after ``dt`` [s] of PV-voltage error ``e`` [V], within its authority."""
+        s = self.spec
+        return min(max(self._z + s.ki * e * dt, -s.z_max), s.z_max)
+
+    @property
+    def trim(self) -> float:
+        """Present trim ``z`` [-]."""
+        return self._z
+
+    def step(self, t_s: float, v_ref: float, v_out: float, v_pv: float) -> float | None:
+        """Duty of the mode [-], or None once it has handed over (for good, until :meth:`reset`)."""
+        if not self.active:
+            return None
+        s = self.spec
+        if v_ref - v_out <= s.handover_V:
+            self.active = False
+            return None
+        dt = self._tick(t_s)
+        e = v_pv - s.v_pv_set_V
+        ff = s.feedforward(v_out)
+        z = self._trimmed(e, dt)
+        d = ff + z
+        if not ((d > self.d_max and e > 0.0) or (d < self.d_min and e < 0.0)):
+            self._z = z
+        return min(max(ff + self._z, self.d_min), self.d_max)
+
+    def cap(self, t_s: float, v_out: float, v_pv: float, binding: bool) -> float:
+        """The maximum-power cap after the hand-over [-]: the same law, ``d_ff(v_out) + z``, as an
+        upper limit of the voltage controller's duty.  The trim integrates only while the cap was
+        the binding limit of the previous output (``binding``), so it does not wind up while the
+        PV voltage is right of the set point; frozen, it leaves the cap at the duty that puts the
+        PV voltage at or right of the set point (the real gain is below the ideal one).
+        """
+        dt = self._tick(t_s)
+        if binding:
+            self._z = self._trimmed(v_pv - self.spec.v_pv_set_V, dt)
+        return self.spec.feedforward(v_out) + self._z

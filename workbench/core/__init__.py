@@ -1,0 +1,1 @@
+"""Foundations every stage uses: the error hierarchy, input validation, atomic output, shipped data."""

@@ -1,0 +1,1 @@
+"""The optimal-control dataset: the OCP, sampling plans, generation."""

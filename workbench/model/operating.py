@@ -1,0 +1,340 @@
+"""Steady operating points of the averaged plant, with an honest feasibility verdict.
+
+For a fixed load the steady states form a one-parameter family that is best parametrised by the PV
+voltage ``v_pv``: at each ``v_pv`` the module gives ``i_pv`` and the converter's averaged steady
+state (duty and all states) follows by Newton's method.  The output voltage along this family rises
+from 0 (at open circuit) to a maximum near the module's maximum power point and falls beyond it.
+The *stable branch* is the part right of that maximum (PV voltage above it): there a higher duty
+draws more current and the module voltage sags gracefully.
+
+A reference above the maximum is *power-limited*: the module cannot feed ``v_ref**2 / R`` plus the
+losses.  :func:`operating_point` then reports ``feasible = False`` with the highest reachable
+output voltage and the duty that reaches it, instead of a silent wrong answer.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+from scipy import optimize
+
+from ..core.errors import SolverFailed
+from ..core.validation import check_duty, check_positive, check_range
+from .averaged import averaged_model
+from .plant import Plant
+from .pv import characteristic, current
+from .topology import N_STATES, STATE_NAMES
+
+__all__ = ["OperatingPoint", "operating_point", "steady_state_at_pv_voltage", "steady_state_at_duty",
+           "max_output", "MaxOutput", "ideal_gain", "ideal_duty"]
+
+
+def ideal_gain(d):
+    """Ideal voltage gain ``(1 + d) / (1 - d)**2`` of the converter [-]."""
+    return (1.0 + d) / (1.0 - d) ** 2
+
+
+def ideal_duty(gain: float) -> float:
+    """Duty of the ideal gain ``gain`` (the inverse of :func:`ideal_gain`; 0 for ``gain <= 1``) [-]."""
+    # (1+d) = g (1-d)^2  ->  g d^2 - (2g+1) d + (g-1) = 0, smaller root
+    if gain <= 1.0:
+        return 0.0
+    return ((2 * gain + 1) - math.sqrt((2 * gain + 1) ** 2 - 4 * gain * (gain - 1))) / (2 * gain)
+
+
+@functools.lru_cache(maxsize=32)
+def _ss_solver(plant: Plant):
+    am = averaged_model(plant)
+    z = ca.MX.sym("z", N_STATES + 1)  # states, duty
+    prm = ca.MX.sym("p", 3)  # i_pv, v_pv, R
+    x, d = z[:N_STATES], z[N_STATES]
+    xdot, _vout, vpv = am.f_conv(x, d, prm[0], prm[2])
+    scale = ca.DM([1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3])  # derivatives are O(1e3..1e4)
+    res = ca.vertcat(xdot * scale, vpv - prm[1])
+    g = ca.Function("ss_res", [z, prm], [res])
+    rf = ca.rootfinder("ss", "newton", g, {"abstol": 1e-10, "max_iter": 60, "error_on_fail": False,
+                                               "show_eval_warnings": False})
+    return rf, am
+
+
+def _ideal_guess(plant: Plant, v_pv: float, i_pv: float, R: float) -> np.ndarray:
+    p = max(v_pv * i_pv, 1e-9)
+    v_out = math.sqrt(p * R)
+    d = ideal_duty(v_out / max(v_pv, 1e-9))
+    d = min(max(d, 0.05), 0.95)
+    i_loop = v_out / (R * (1 - d))
+    return np.array([v_pv, i_pv, v_pv / (1 - d), i_loop, i_loop, v_out, d])
+
+
+def steady_state_at_pv_voltage(plant: Plant, v_pv: float, irradiance: float,
+                               temperature_C: float | None = None, R_load: float | None = None):
+    """Averaged steady state with the PV terminal held at ``v_pv`` [V].
+
+    Returns
+    -------
+    x : ndarray (6,)
+        Steady states [V, A, V, A, A, V].
+    duty : float
+        Duty ratio [-].
+    v_out : float
+        Output voltage [V].
+    i_pv : float
+        PV current [A].
+    """
+    T = plant.load.temperature_C if temperature_C is None else temperature_C
+    R = plant.load.R_load if R_load is None else R_load
+    pvp = plant.pv.at(irradiance, T)
+    i_pv = float(current(v_pv, pvp))
+    rf, am = _ss_solver(plant)
+    z0 = _ideal_guess(plant, v_pv, i_pv, R)
+    z = np.array(rf(z0, [i_pv, v_pv, R])).ravel()
+    if not rf.stats()["success"] or not np.all(np.isfinite(z)) or not (-5.0 < z[-1] < 1.0):
+        raise SolverFailed(f"averaged steady state did not converge at v_pv = {v_pv:g} V, "
+                           f"G = {irradiance:g} W/m2, R = {R:g} ohm")
+    x, d = z[:N_STATES], float(z[N_STATES])
+    v_out = float(am.f_conv(x, d, i_pv, R)[1])
+    return x, d, v_out, i_pv
+
+
+@dataclass(frozen=True)
+class MaxOutput:
+    """Highest output voltage reachable in steady state.
+
+    Attributes
+    ----------
+    v_out_V : float
+        Highest steady output voltage [V].
+    duty : float
+        Duty that reaches it [-].
+    v_pv_V : float
+        PV voltage there [V] (near the module's maximum power point).
+    """
+
+    v_out_V: float
+    duty: float
+    v_pv_V: float
+
+
+@functools.lru_cache(maxsize=4096)
+def max_output(plant: Plant, irradiance: float, temperature_C: float, R_load: float) -> MaxOutput:
+    """Highest steady output voltage for an irradiance, temperature and load."""
+    ch = characteristic(plant.pv, irradiance, temperature_C)
+    if ch.p_mp_W <= 1e-6:
+        return MaxOutput(0.0, 0.0, ch.v_oc_V)
+
+    def neg_vout(v):
+        return -steady_state_at_pv_voltage(plant, v, irradiance, temperature_C, R_load)[2]
+
+    lo, hi = 0.5 * ch.v_mp_V, min(1.05 * ch.v_mp_V, 0.999 * ch.v_oc_V)
+    res = optimize.minimize_scalar(neg_vout, bounds=(lo, hi), method="bounded",
+                                   options={"xatol": 1e-6})
+    x, d, v_out, _ = steady_state_at_pv_voltage(plant, res.x, irradiance, temperature_C, R_load)
+    return MaxOutput(v_out, d, float(res.x))
+
+
+def _v_pv_at_duty(plant, duty, G, T, R, mx) -> float:
+    """PV voltage on the stable branch where the steady duty equals ``duty``."""
+    ss = lambda v: steady_state_at_pv_voltage(plant, v, G, T, R)[1]  # noqa: E731
+    if duty >= mx.duty:
+        return mx.v_pv_V
+    v_oc = characteristic(plant.pv, G, T).v_oc_V
+    span = v_oc - mx.v_pv_V
+    for k in range(12):  # back off from open circuit until the steady state exists below `duty`
+        hi = v_oc - span * 1e-6 * 4.0 ** k
+        try:
+            if ss(hi) < duty:
+                break
+        except SolverFailed:
+            continue
+    else:
+        raise SolverFailed(f"no stable-branch steady state with duty {duty:g} at G = {G:g} W/m2")
+    return optimize.brentq(lambda v: ss(v) - duty, mx.v_pv_V, hi, xtol=1e-10)
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    """A steady operating point of the averaged plant.
+
+    Attributes
+    ----------
+    irradiance_W_m2, temperature_C, R_load, v_ref_V : float
+        The request.
+    feasible : bool
+        Whether ``v_ref`` is reachable in steady state on the stable branch within the duty limits.
+    reason : str or None
+        Why not: ``"power_limit"`` (the module cannot supply the load at ``v_ref``),
+        ``"duty_limit"`` (the duty needed lies outside ``[d_min, d_max]``) or ``"voltage_limit"``
+        (reachable, but above the converter's ``v_out_max`` rating; the states are then those
+        at ``v_ref``).
+    duty : float
+        Steady duty [-] (the one reaching ``v_out_max_V`` when power-limited).
+    x : ndarray (6,)
+        Steady states (named in :attr:`states`).
+    v_out_V, v_pv_V, i_pv_A, p_pv_W, p_out_W : float
+        Output and PV quantities at the point [V, V, A, W, W].
+    v_out_max_V, duty_at_v_out_max, v_pv_at_v_out_max_V : float
+        Highest reachable output voltage, its duty and PV voltage.
+    """
+
+    irradiance_W_m2: float
+    temperature_C: float
+    R_load: float
+    v_ref_V: float
+    feasible: bool
+    reason: str | None
+    duty: float
+    x: np.ndarray = field(repr=False)
+    v_out_V: float
+    v_pv_V: float
+    i_pv_A: float
+    p_pv_W: float
+    p_out_W: float
+    v_out_max_V: float
+    duty_at_v_out_max: float
+    v_pv_at_v_out_max_V: float
+
+    @property
+    def states(self) -> dict[str, float]:
+        """Steady states by name [V or A]."""
+        return {n: float(v) for n, v in zip(STATE_NAMES, self.x)}
+
+    @property
+    def efficiency(self) -> float:
+        """Output power over PV power [-]."""
+        return self.p_out_W / self.p_pv_W if self.p_pv_W > 0 else float("nan")
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict (SI units in the key names)."""
+        out = {
+            "feasible": bool(self.feasible),
+            "reason": self.reason,
+            "irradiance_W_m2": self.irradiance_W_m2,
+            "temperature_C": self.temperature_C,
+            "R_load_ohm": self.R_load,
+            "v_ref_V": self.v_ref_V,
+            "duty": self.duty,
+            "v_out_V": self.v_out_V,
+            "v_pv_V": self.v_pv_V,
+            "i_pv_A": self.i_pv_A,
+            "p_pv_W": self.p_pv_W,
+            "p_out_W": self.p_out_W,
+            "efficiency": self.efficiency,
+            "v_out_max_V": self.v_out_max_V,
+            "duty_at_v_out_max": self.duty_at_v_out_max,
+            "v_pv_at_v_out_max_V": self.v_pv_at_v_out_max_V,
+        }
+        out.update(self.states)
+        return out
+
+
+def _defaults(plant, temperature_C, R_load):
+    T = plant.load.temperature_C if temperature_C is None else temperature_C
+    R = plant.load.R_load if R_load is None else R_load
+    check_range("temperature", T, -40.0, 100.0, "degC")
+    check_positive("load", R, "ohm")
+    return float(T), float(R)
+
+
+def operating_point(plant: Plant, irradiance: float, v_ref: float,
+                    temperature_C: float | None = None, R_load: float | None = None) -> OperatingPoint:
+    """Solve duty and all states for an output reference on the stable branch.
+
+    Parameters
+    ----------
+    plant : Plant
+    irradiance : float
+        Irradiance [W/m2], 0-1500.
+    v_ref : float
+        Output-voltage reference [V], > 0.
+    temperature_C : float, optional
+        Cell temperature [degC]; default the plant's.
+    R_load : float, optional
+        Load [ohm]; default the plant's.
+
+    Returns
+    -------
+    OperatingPoint
+        With ``feasible = False`` and the best reachable point when ``v_ref`` is out of reach.
+
+    Examples
+    --------
+    >>> op = operating_point(load_plant(), 1000.0, 250.0)   # doctest: +SKIP
+    >>> op.feasible, round(op.duty, 2)                       # doctest: +SKIP
+    (True, 0.53)
+    """
+    check_range("irradiance", irradiance, 0.0, 1500.0, "W/m2")
+    check_range("v_ref", v_ref, 0.0, None, "V", low_inclusive=False)
+    T, R = _defaults(plant, temperature_C, R_load)
+    G = float(irradiance)
+    mx = max_output(plant, G, T, R)
+    d_min, d_max = plant.converter.d_min, plant.converter.d_max
+    ss = lambda v: steady_state_at_pv_voltage(plant, v, G, T, R)  # noqa: E731
+    reason = None
+    if mx.v_out_V <= 0.0:  # no light: nothing to convert
+        zero = np.zeros(N_STATES)
+        return OperatingPoint(G, T, R, float(v_ref), False, "power_limit", 0.0, zero, 0.0, 0.0, 0.0,
+                              0.0, 0.0, 0.0, 0.0, 0.0)
+    if mx.v_out_V < v_ref:
+        reason = "power_limit"
+        v_pv = mx.v_pv_V
+    else:
+        v_hi = _v_pv_at_duty(plant, d_min, G, T, R, mx)
+        if ss(v_hi)[2] > v_ref:
+            reason = "duty_limit"  # below what d_min gives
+            v_pv = v_hi
+        else:
+            v_pv = optimize.brentq(lambda v: ss(v)[2] - v_ref, mx.v_pv_V, v_hi, xtol=1e-10, rtol=1e-12)
+    if ss(v_pv)[1] > d_max or (reason == "power_limit" and mx.duty > d_max):
+        reason = "duty_limit"
+        v_pv = _v_pv_at_duty(plant, d_max, G, T, R, mx)
+    x, d, v_out, i_pv = ss(v_pv)
+    if reason is None and v_ref > plant.converter.v_out_max:
+        reason = "voltage_limit"  # reachable, but beyond the rating of the output stage
+    if reason in (None, "voltage_limit"):
+        v_best, d_best, vpv_best = mx.v_out_V, mx.duty, mx.v_pv_V
+    else:
+        v_best, d_best, vpv_best = v_out, d, v_pv
+    return OperatingPoint(
+        irradiance_W_m2=G, temperature_C=T, R_load=R, v_ref_V=float(v_ref),
+        feasible=reason is None, reason=reason, duty=float(d), x=np.asarray(x),
+        v_out_V=float(v_out), v_pv_V=float(v_pv), i_pv_A=float(i_pv), p_pv_W=float(v_pv * i_pv),
+        p_out_W=float(v_out ** 2 / R), v_out_max_V=float(v_best), duty_at_v_out_max=float(d_best),
+        v_pv_at_v_out_max_V=float(vpv_best),
+    )
+
+
+def steady_state_at_duty(plant: Plant, duty: float, irradiance: float,
+                         temperature_C: float | None = None, R_load: float | None = None):
+    """Averaged steady state for a fixed duty, on the stable branch (PV right of the maximum).
+
+    Returns
+    -------
+    x : ndarray (6,)
+    v_pv : float
+        PV voltage [V].
+    v_out : float
+        Output voltage [V].
+
+    Raises
+    ------
+    InfeasibleOperatingPoint
+        If ``duty`` exceeds the duty of the maximum output (no stable-branch steady state).
+    """
+    from ..core.errors import InfeasibleOperatingPoint
+
+    check_duty("duty", duty)
+    check_range("irradiance", irradiance, 0.0, 1500.0, "W/m2")
+    T, R = _defaults(plant, temperature_C, R_load)
+    G = float(irradiance)
+    mx = max_output(plant, G, T, R)
+    if duty > mx.duty:
+        raise InfeasibleOperatingPoint(
+            f"duty = {duty:g} is beyond the stable branch at G = {G:g} W/m2, R = {R:g} ohm: "
+            f"allowed [0, {mx.duty:.4f}] (maximum output {mx.v_out_V:.1f} V)")
+    v_pv = _v_pv_at_duty(plant, duty, G, T, R, mx)
+    x, _d, v_out, _ = steady_state_at_pv_voltage(plant, v_pv, G, T, R)
+    return x, v_pv, v_out

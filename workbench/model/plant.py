@@ -1,0 +1,253 @@
+"""Plant data: converter parts and parasitics, load and envelope, and the plant bundle.
+
+The values come from the TOML files in ``models/`` (see :mod:`workbench.model.files`); the
+dataclasses here are frozen and validated on construction, all values in SI units.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..core.errors import ModelFileError, ParameterError
+from ..core.validation import check_positive, check_range
+from .files import find_model_file, read_quantities, read_toml
+
+__all__ = ["ConverterParams", "LoadParams", "Plant", "load_converter", "load_load", "load_plant"]
+
+
+@dataclass(frozen=True)
+class ConverterParams:
+    """Components, parasitics and limits of the high-gain boost converter (SI units).
+
+    Parameters
+    ----------
+    L1, L2, L3 : float
+        Inductances [H].
+    Cin, C1, Co : float
+        Capacitances [F].
+    f_sw : float
+        Switching frequency [Hz].
+    r_ds_on : float
+        MOSFET on-resistance [ohm] (all three switches).
+    c_oss : float
+        MOSFET output capacitance [F] (used by the SPICE netlist only).
+    diode_v_f, diode_r_d : float
+        Diode piecewise-linear forward model: threshold [V] and slope resistance [ohm].
+    r_L1, r_L2, r_L3 : float
+        Inductor DC resistances [ohm].
+    esr_Cin, esr_C1, esr_Co : float
+        Capacitor equivalent series resistances [ohm].
+    d_min, d_max : float
+        Duty-ratio limits of the modulator [-].
+    v_out_max : float
+        Highest admissible output voltage [V].
+    name : str
+        Name of the model file.
+    """
+
+    L1: float
+    L2: float
+    L3: float
+    Cin: float
+    C1: float
+    Co: float
+    f_sw: float
+    r_ds_on: float = 0.0
+    c_oss: float = 0.0
+    diode_v_f: float = 0.0
+    diode_r_d: float = 0.0
+    r_L1: float = 0.0
+    r_L2: float = 0.0
+    r_L3: float = 0.0
+    esr_Cin: float = 0.0
+    esr_C1: float = 0.0
+    esr_Co: float = 0.0
+    d_min: float = 0.0
+    d_max: float = 0.8
+    v_out_max: float = 400.0
+    name: str = "custom"
+
+    _POSITIVE = ("L1", "L2", "L3", "Cin", "C1", "Co", "f_sw", "v_out_max")
+    _NONNEG = ("r_ds_on", "c_oss", "diode_v_f", "diode_r_d", "r_L1", "r_L2", "r_L3",
+               "esr_Cin", "esr_C1", "esr_Co")
+    _UNITS = {"L1": "H", "L2": "H", "L3": "H", "Cin": "F", "C1": "F", "Co": "F", "f_sw": "Hz",
+              "r_ds_on": "ohm", "c_oss": "F", "diode_v_f": "V", "diode_r_d": "ohm",
+              "r_L1": "ohm", "r_L2": "ohm", "r_L3": "ohm", "esr_Cin": "ohm", "esr_C1": "ohm",
+              "esr_Co": "ohm", "d_min": "1", "d_max": "1", "v_out_max": "V"}
+
+    def __post_init__(self):
+        for f in self._POSITIVE:
+            object.__setattr__(self, f, check_positive(f, getattr(self, f), self._UNITS[f]))
+        for f in self._NONNEG:
+            object.__setattr__(self, f, check_range(f, getattr(self, f), 0.0, None, self._UNITS[f]))
+        check_range("d_min", self.d_min, 0.0, 1.0, high_inclusive=False)
+        check_range("d_max", self.d_max, self.d_min, 1.0, low_inclusive=False, high_inclusive=False)
+
+    @property
+    def t_sw(self) -> float:
+        """Switching period [s]."""
+        return 1.0 / self.f_sw
+
+    def ideal(self) -> ConverterParams:
+        """The same converter without any parasitic (for closed-form checks)."""
+        zero = {f: 0.0 for f in self._NONNEG}
+        return dataclasses.replace(self, **zero)
+
+    def to_dict(self) -> dict:
+        """Plain dict of the parameters (SI units)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+
+@dataclass(frozen=True)
+class LoadParams:
+    """Load and design envelope.
+
+    Parameters
+    ----------
+    R_load : float
+        Load resistance across Co [ohm].
+    irradiance_min, irradiance_max : float
+        Irradiance range of the design envelope [W/m2].
+    v_ref_min, v_ref_max : float
+        Output-voltage reference range of the envelope [V].
+    load_factor_min, load_factor_max : float
+        Load-resistance range of the envelope as multiples of ``R_load`` [-].
+    temperature_C : float
+        Cell temperature used by default [degC].
+    """
+
+    R_load: float
+    irradiance_min: float = 200.0
+    irradiance_max: float = 1000.0
+    v_ref_min: float = 150.0
+    v_ref_max: float = 300.0
+    load_factor_min: float = 0.5
+    load_factor_max: float = 2.0
+    temperature_C: float = 25.0
+    name: str = "custom"
+
+    def __post_init__(self):
+        check_positive("R_load", self.R_load, "ohm")
+        check_range("irradiance_min", self.irradiance_min, 0.0, None, "W/m2")
+        check_range("irradiance_max", self.irradiance_max, self.irradiance_min, 1500.0, "W/m2")
+        check_positive("v_ref_min", self.v_ref_min, "V")
+        check_range("v_ref_max", self.v_ref_max, self.v_ref_min, None, "V")
+        check_positive("load_factor_min", self.load_factor_min)
+        check_range("load_factor_max", self.load_factor_max, self.load_factor_min, None)
+        check_range("temperature_C", self.temperature_C, -40.0, 100.0, "degC")
+
+
+@dataclass(frozen=True)
+class Plant:
+    """A PV module, a converter and a load: what every analysis takes.
+
+    Parameters
+    ----------
+    pv : workbench.model.pv.PVModule
+        The PV module.
+    converter : ConverterParams
+        The converter.
+    load : LoadParams
+        The load and the design envelope.
+    """
+
+    pv: object
+    converter: ConverterParams
+    load: LoadParams
+    name: str = "custom"
+
+    def with_load(self, R_load: float) -> Plant:
+        """The same plant with another load resistance [ohm]."""
+        return dataclasses.replace(self, load=dataclasses.replace(self.load, R_load=R_load))
+
+    def with_converter(self, **changes) -> Plant:
+        """The same plant with converter parameters replaced."""
+        return dataclasses.replace(self, converter=dataclasses.replace(self.converter, **changes))
+
+
+_CONV_SCHEMA = {
+    "components": {k: ConverterParams._UNITS[k] for k in ("L1", "L2", "L3", "Cin", "C1", "Co", "f_sw")},
+    "parasitics": {k: ConverterParams._UNITS[k] for k in ConverterParams._NONNEG},
+    "limits": {k: ConverterParams._UNITS[k] for k in ("d_min", "d_max", "v_out_max")},
+}
+_LOAD_SCHEMA = {
+    "load": {"R_load": "ohm"},
+    "envelope": {"irradiance_min": "W/m2", "irradiance_max": "W/m2", "v_ref_min": "V",
+                 "v_ref_max": "V", "load_factor_min": "1", "load_factor_max": "1",
+                 "temperature": "degC"},
+}
+
+
+def _read_tables(path: Path, schema: dict, optional_tables: tuple = ()) -> dict:
+    data = read_toml(path)
+    allowed = set(schema) | {"meta"}
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise ModelFileError(f"{path}: unknown table(s) {', '.join(unknown)}; allowed: {', '.join(sorted(allowed))}")
+    values = {}
+    for table, sch in schema.items():
+        if table not in data:
+            if table in optional_tables:
+                continue
+            raise ModelFileError(f"{path}: missing table [{table}]")
+        q = read_quantities(data[table], sch, f"{path} [{table}]")
+        values.update({k: v.value for k, v in q.items()})
+    return values
+
+
+def _construct(cls, path: Path, **kw):
+    try:
+        return cls(**kw)
+    except ParameterError as err:
+        raise ModelFileError(f"{path}: {err}") from err
+
+
+def load_converter(name: str = "hgbc_paper") -> ConverterParams:
+    """Load a converter model file from ``models/converters`` (or a path)."""
+    path = find_model_file("converters", name)
+    values = _read_tables(path, _CONV_SCHEMA)
+    return _construct(ConverterParams, path, name=path.stem, **values)
+
+
+def load_load(name: str = "paper_default") -> LoadParams:
+    """Load a load/envelope file from ``models/loads`` (or a path)."""
+    path = find_model_file("loads", name)
+    values = _read_tables(path, _LOAD_SCHEMA, optional_tables=("envelope",))
+    if "temperature" in values:
+        values["temperature_C"] = values.pop("temperature")
+    return _construct(LoadParams, path, name=path.stem, **values)
+
+
+def load_plant(name: str = "default", *, pv_module: str | None = None,
+               converter: str | None = None, load: str | None = None) -> Plant:
+    """Load a plant description from ``models/plants`` and the files it names.
+
+    Parameters
+    ----------
+    name : str
+        Plant file name (``default``) or path.
+    pv_module, converter, load : str, optional
+        Override the module, converter or load named in the plant file.
+    """
+    from .pv import load_pv_module
+
+    path = find_model_file("plants", name)
+    data = read_toml(path)
+    allowed = {"pv_module", "converter", "load"}
+    table = data.get("plant")
+    if not isinstance(table, dict) or set(data) - {"plant", "meta"}:
+        raise ModelFileError(f"{path}: expected a single [plant] table")
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise ModelFileError(f"{path} [plant]: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(allowed))}")
+    missing = sorted(allowed - set(table))
+    if missing:
+        raise ModelFileError(f"{path} [plant]: missing key(s) {', '.join(missing)}")
+    return Plant(
+        pv=load_pv_module(pv_module or table["pv_module"]),
+        converter=load_converter(converter or table["converter"]),
+        load=load_load(load or table["load"]),
+        name=path.stem,
+    )

@@ -1,0 +1,1 @@
+"""The full report: pipeline, Markdown and figures, step cache."""

@@ -1,0 +1,45 @@
+"""Controllers by name: the one table every CLI command and report looks controllers up in.
+
+Each entry maps a name to ``"module:factory"``; the factory takes the plant and returns a fresh
+controller implementing :class:`workbench.sim.interface.Controller`.  Modules are imported
+lazily, so a controller's dependencies (torch for the ANN) load only when it is used.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from ..core.errors import ParameterError
+
+__all__ = ["CONTROLLERS", "make_controller", "known_controllers"]
+
+# name -> ("module:factory", one-line description)
+CONTROLLERS: dict[str, tuple[str, str]] = {
+    "pi": ("workbench.controllers.pi:simple_pi", "simple PI on v_out (kp 1e-4 /V, ki 0.05 /(V s)), clamping anti-windup"),
+    "ann": ("workbench.ann.controller:trained_ann", "the paper's ANN (v_ref, v_out, v_pv, e; two sigmoid layers), no integrator"),
+    "ann-improved": ("workbench.ann.controller:improved_ann", "the paper's network trained with steady-state anchors, with a start-up interlock, start-up charge at the maximum-power voltage, maximum-power cap and residual integrator (see reports/ann)"),
+    "ann-memory": ("workbench.ann.controller:memory_ann", "a network with one control interval of memory (tried, not adopted; "
+                   "reports/ann/improved.md)"),
+    "pid": ("workbench.controllers.pid:designed_pid", "PID optimised over the envelope (workbench/data/designs/pid_gains.json), PV-voltage guard"),
+    "baseline-pid": ("workbench.controllers.pid:baseline_pid", "AMIGO PI tuned at 1000 W/m2, 250 V only (workbench/data/designs/pid_gains.json)"),
+}
+
+
+def known_controllers() -> list[str]:
+    """Names of the registered controllers."""
+    return sorted(CONTROLLERS)
+
+
+def make_controller(name: str, plant, **options):
+    """A new controller ``name`` for ``plant``.
+
+    Raises
+    ------
+    ParameterError
+        If ``name`` is not registered (the message lists the known names).
+    """
+    if name not in CONTROLLERS:
+        raise ParameterError(f"unknown controller '{name}'; known: {', '.join(known_controllers()) or 'none'}")
+    target = CONTROLLERS[name][0]
+    mod, _, func = target.partition(":")
+    return getattr(importlib.import_module(mod), func)(plant, **options)

@@ -1,0 +1,177 @@
+"""Test scenarios: piecewise profiles of irradiance, output reference and load, from TOML files.
+
+A scenario file (``models/scenarios/<name>.toml``) has a ``[scenario]`` table (``t_end_s``,
+``start`` = ``"discharged"`` or ``"steady"``, ``temperature_C``) and an array of ``[[segments]]``,
+each with ``t_start_s``, ``v_ref_V``, ``irradiance_W_m2`` and optionally ``load_ohm`` (default: the
+plant's load) and ``ramp_s`` (the change from the previous segment's values is a linear ramp of
+that length instead of a step).  The first segment starts at 0.  Users write their own files in
+the same format and pass their path instead of a name.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..core.errors import ModelFileError, ParameterError
+from ..core.paths import models_dir
+from ..model.files import find_model_file, read_toml
+
+__all__ = ["Segment", "Scenario", "load_scenario", "known_scenarios"]
+
+_SEG_KEYS = {"t_start_s", "v_ref_V", "irradiance_W_m2", "load_ohm", "ramp_s"}
+_SCN_KEYS = {"t_end_s", "start", "temperature_C"}
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One segment of a scenario.
+
+    Attributes
+    ----------
+    t_start_s : float
+        Start time [s].
+    v_ref_V : float
+        Output reference [V].
+    irradiance_W_m2 : float
+        Irradiance [W/m2].
+    load_ohm : float or None
+        Load resistance [ohm]; None keeps the plant's.
+    ramp_s : float
+        Length of the ramp from the previous segment's values [s]; 0 is a step.
+    """
+
+    t_start_s: float
+    v_ref_V: float
+    irradiance_W_m2: float
+    load_ohm: float | None = None
+    ramp_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A closed-loop test: segments of reference, irradiance and load over ``[0, t_end_s]``."""
+
+    name: str
+    description: str
+    t_end_s: float
+    segments: tuple
+    start: str = "discharged"
+    temperature_C: float = 25.0
+
+    def __post_init__(self):
+        where = f"scenario '{self.name}'"
+        if not (isinstance(self.t_end_s, (int, float)) and math.isfinite(self.t_end_s) and self.t_end_s > 0):
+            raise ParameterError(f"{where}: t_end_s = {self.t_end_s} must be > 0 s")
+        if self.start not in ("discharged", "steady"):
+            raise ParameterError(f"{where}: start = {self.start!r}; allowed: 'discharged', 'steady'")
+        if not (-40.0 <= self.temperature_C <= 100.0):
+            raise ParameterError(f"{where}: temperature_C = {self.temperature_C} is out of range: allowed [-40, 100] degC")
+        if not self.segments:
+            raise ParameterError(f"{where}: needs at least one segment")
+        if self.segments[0].t_start_s != 0.0:
+            raise ParameterError(f"{where}: the first segment must start at t_start_s = 0, got {self.segments[0].t_start_s}")
+        for k in range(1, len(self.segments)):
+            if not self.segments[k].t_start_s > self.segments[k - 1].t_start_s:
+                raise ParameterError(f"{where}: segments[{k}].t_start_s = {self.segments[k].t_start_s} s is out "
+                                     f"of order (previous segment starts at {self.segments[k - 1].t_start_s} s)")
+        for k, s in enumerate(self.segments):
+            for name, v, lo, hi in (("v_ref_V", s.v_ref_V, 0.0, 1000.0),
+                                    ("irradiance_W_m2", s.irradiance_W_m2, 0.0, 1500.0),
+                                    ("ramp_s", s.ramp_s, 0.0, None)):
+                if not (math.isfinite(v) and v >= lo and (hi is None or v <= hi)) or (name == "v_ref_V" and v <= 0):
+                    rng = f"(0, {hi:g}]" if name == "v_ref_V" else f"[{lo:g}, {'inf' if hi is None else f'{hi:g}'}]"
+                    raise ParameterError(f"{where}: segments[{k}].{name} = {v} is out of range: allowed {rng}")
+            if s.load_ohm is not None and not (math.isfinite(s.load_ohm) and s.load_ohm > 0):
+                raise ParameterError(f"{where}: segments[{k}].load_ohm = {s.load_ohm} must be > 0 ohm")
+            end = self.segments[k + 1].t_start_s if k + 1 < len(self.segments) else self.t_end_s
+            if s.t_start_s + s.ramp_s >= end:
+                raise ParameterError(f"{where}: segments[{k}] (t_start_s = {s.t_start_s}, ramp_s = {s.ramp_s}) "
+                                     f"does not end before {end} s")
+
+    def breakpoints(self, key: str, default: float | None = None) -> tuple[list[float], list[float]]:
+        """Breakpoints (times [s], values) of one signal: ``v_ref_V``, ``irradiance_W_m2`` or ``load_ohm``.
+
+        Steps are a repeated time; ramps two breakpoints ``ramp_s`` apart.
+        """
+        times, values = [], []
+        for k, s in enumerate(self.segments):
+            v = getattr(s, key)
+            v = default if v is None else v
+            if v is None:
+                raise ParameterError(f"scenario '{self.name}': no value for {key} in segments[{k}] and no default")
+            if k == 0:
+                times.append(0.0)
+            else:
+                times += [s.t_start_s, s.t_start_s + s.ramp_s]  # equal times: a step
+                values.append(values[-1])
+            values.append(float(v))
+        times.append(self.t_end_s)
+        values.append(values[-1])
+        return times, values
+
+    def profiles(self, plant) -> dict:
+        """Profiles ``irradiance``, ``v_ref`` and ``load`` for the simulator."""
+        from ..sim.profiles import Profile
+
+        return {
+            "irradiance": Profile(*self.breakpoints("irradiance_W_m2")),
+            "v_ref": Profile(*self.breakpoints("v_ref_V")),
+            "load": Profile(*self.breakpoints("load_ohm", plant.load.R_load)),
+        }
+
+    def segment_bounds(self) -> list[tuple[float, float]]:
+        """(start, end) [s] of every segment, measured from the end of its ramp."""
+        ends = [s.t_start_s for s in self.segments[1:]] + [self.t_end_s]
+        return [(s.t_start_s + s.ramp_s, e) for s, e in zip(self.segments, ends)]
+
+
+def known_scenarios() -> list[str]:
+    """Names of the bundled scenarios."""
+    return sorted(p.stem for p in (models_dir() / "scenarios").glob("*.toml"))
+
+
+def load_scenario(name: str) -> Scenario:
+    """Load a bundled scenario by name (``paper-a`` ...) or a scenario file by path."""
+    try:
+        path = find_model_file("scenarios", name)
+    except ModelFileError as err:
+        if "file not found" in str(err):
+            raise
+        raise ModelFileError(f"unknown scenario '{name}'; known: {', '.join(known_scenarios())}") from err
+    data = read_toml(Path(path))
+    unknown = sorted(set(data) - {"meta", "scenario", "segments"})
+    if unknown:
+        raise ModelFileError(f"{path}: unknown table(s) {', '.join(unknown)}; allowed: meta, scenario, segments")
+    scn = data.get("scenario", {})
+    bad = sorted(set(scn) - _SCN_KEYS)
+    if bad:
+        raise ModelFileError(f"{path} [scenario]: unknown key(s) {', '.join(bad)}; allowed: {', '.join(sorted(_SCN_KEYS))}")
+    if "t_end_s" not in scn:
+        raise ModelFileError(f"{path} [scenario]: missing key t_end_s")
+    segs = data.get("segments")
+    if not isinstance(segs, list) or not segs:
+        raise ModelFileError(f"{path}: needs at least one [[segments]] entry")
+    segments = []
+    for k, s in enumerate(segs):
+        bad = sorted(set(s) - _SEG_KEYS)
+        if bad:
+            raise ModelFileError(f"{path} segments[{k}]: unknown key(s) {', '.join(bad)}; allowed: {', '.join(sorted(_SEG_KEYS))}")
+        missing = sorted({"t_start_s", "v_ref_V", "irradiance_W_m2"} - set(s))
+        if missing:
+            raise ModelFileError(f"{path} segments[{k}]: missing key(s) {', '.join(missing)}")
+        try:
+            segments.append(Segment(float(s["t_start_s"]), float(s["v_ref_V"]), float(s["irradiance_W_m2"]),
+                                    None if s.get("load_ohm") is None else float(s["load_ohm"]),
+                                    float(s.get("ramp_s", 0.0))))
+        except (TypeError, ValueError) as err:
+            raise ModelFileError(f"{path} segments[{k}]: values must be numbers ({err})") from err
+    meta = data.get("meta", {})
+    try:
+        return Scenario(name=str(meta.get("name", Path(path).stem)), description=str(meta.get("description", "")),
+                        t_end_s=float(scn["t_end_s"]), segments=tuple(segments),
+                        start=str(scn.get("start", "discharged")),
+                        temperature_C=float(scn.get("temperature_C", 25.0)))
+    except ParameterError as err:
+        raise ModelFileError(f"{path}: {err}") from err
