@@ -88,3 +88,38 @@ def test_switched_frequency_response_matches_averaged_with_hold(plant):
     # the hold matters: without it the phase at 3 kHz would be off by about 18 deg
     raw = np.degrees(np.angle(sweep.switched[-1] / sweep.averaged[-1]))
     assert raw == pytest.approx(-18.0, abs=3.0)
+
+
+def _steady_scenario(tmp_path, v_ref=250.0, irradiance=1000.0, temperature=25.0, t_end=0.1):
+    p = tmp_path / "steady.toml"
+    p.write_text(f'[scenario]\nt_end_s = {t_end}\nstart = "steady"\ntemperature_C = {temperature}\n\n'
+                 f'[[segments]]\nt_start_s = 0.0\nv_ref_V = {v_ref}\nirradiance_W_m2 = {irradiance}\n')
+    return load_scenario(str(p))
+
+
+@pytest.mark.parametrize("controller", ["pid", "ann-improved", "pi"])
+def test_steady_start_begins_at_the_reference(tmp_path, plant, controller):
+    """``start = "steady"``: the periodic steady state at the first segment's operating point, the
+    controller reset bumplessly there: no start-up, the output stays at the reference."""
+    from workbench.model.operating import operating_point
+    from workbench.study.verify import steady_start
+
+    scn = _steady_scenario(tmp_path)
+    x0, duty0 = steady_start(plant, scn)
+    op = operating_point(plant, 1000.0, 250.0)
+    assert x0 == "pss" and duty0 == pytest.approx(op.duty, abs=1e-12)
+    v = verify(plant, scn, controller)
+    p = v.result.period
+    assert p.v_out[0] == pytest.approx(250.0, rel=0.01)      # the first period is already at the reference
+    assert p.duty[0] == pytest.approx(duty0, abs=1e-12)        # the duty applied before the first output
+    assert np.max(np.abs(p.v_out - 250.0)) < 0.02 * 250.0     # it never leaves the 2 % band
+    m = v.segments[0].metrics
+    assert m.settled and m.steady_state_error_V < 0.5
+
+
+def test_steady_start_at_a_power_limited_reference_starts_at_the_reachable_voltage(tmp_path, plant):
+    scn = _steady_scenario(tmp_path, v_ref=250.0, irradiance=500.0)
+    v = verify(plant, scn, "pid")
+    seg = v.segments[0]
+    assert not seg.metrics.feasible
+    assert v.result.period.v_out[0] == pytest.approx(seg.v_reachable_V, rel=0.01)

@@ -143,10 +143,23 @@ class AnnController:
                 "startup": None if self.startup is None else self.startup.to_dict()}
 
     def reset(self, measurement, duty0: float) -> None:
-        """Start a run: integrator at 0, the guard's integrator set so that its cap equals ``duty0``."""
+        """Start a run at ``measurement`` with ``duty0`` applied.
+
+        The guard's integrator is set so that its cap equals ``duty0``.  The residual integrator
+        starts at 0, except at a steady start (the output within ``e_band`` of the reference and
+        ``duty0`` above the modulator's minimum): then it takes up the difference between ``duty0``
+        and the network's duty there, within its authority ``z_max``, so the first output is
+        ``duty0`` (bumpless) as far as that authority allows.  A steady start also needs no
+        start-up interlock or charge mode: the interlock arms and the charge mode hands over at the
+        first step, as their conditions (PV voltage up, output near the reference) already hold.
+        """
         self._z = 0.0
         self._t = measurement.t_s
         self._u = min(max(float(duty0), self.d_min), self.d_max)
+        if (self.ki > 0.0 and self._u > self.d_min and self.update_every == 1 and not self._mem_names
+                and abs(measurement.v_ref_V - measurement.v_out_V) <= self.e_band):
+            net = self.net(measurement.v_ref_V, measurement.v_out_V, measurement.v_pv_V)
+            self._z = min(max(self._u - net, -self.z_max), self.z_max)
         self._armed = self.precharge_v is None
         self._calls = 0
         self._capped = False

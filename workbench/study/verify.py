@@ -27,7 +27,7 @@ from ..sim.switched import SwitchedResult, simulate
 from .registry import make_controller
 from .scenarios import Scenario, load_scenario
 
-__all__ = ["SegmentVerdict", "Verification", "verify", "WAVEFORM_COLUMNS", "PV_COLLAPSE_FRACTION"]
+__all__ = ["SegmentVerdict", "Verification", "verify", "steady_start", "WAVEFORM_COLUMNS", "PV_COLLAPSE_FRACTION"]
 
 #: A segment's PV voltage is "collapsed" when its tail mean falls below this fraction of V_mp.
 PV_COLLAPSE_FRACTION = 0.7
@@ -137,6 +137,32 @@ def judge_segments(plant: Plant, scenario: Scenario, result: SwitchedResult) -> 
     return tuple(out)
 
 
+def steady_start(plant: Plant, scenario: Scenario) -> tuple[str, float]:
+    """Initial condition of a ``start = "steady"`` scenario: the periodic steady state at the first
+    segment's operating point.
+
+    The duty is that of the averaged steady state at the first segment's irradiance, reference,
+    load and the scenario's temperature (:func:`~workbench.model.operating.operating_point`); for a
+    power-limited reference it is the duty of the highest reachable output.  The switched
+    simulation starts from the periodic steady state of that duty (``x0 = "pss"``), and the
+    controller is reset with it (each controller's ``reset(measurement, duty0)`` starts
+    bumplessly there: see :class:`~workbench.controllers.pid.DiscretePID` and
+    :class:`~workbench.ann.controller.AnnController`).
+
+    Returns
+    -------
+    x0 : str
+        ``"pss"``.
+    duty0 : float
+        The steady duty [-].
+    """
+    seg = scenario.segments[0]
+    R0 = plant.load.R_load if seg.load_ohm is None else seg.load_ohm
+    op = operating_point(plant, seg.irradiance_W_m2, seg.v_ref_V, temperature_C=scenario.temperature_C, R_load=R0)
+    duty = min(max(op.duty, plant.converter.d_min), plant.converter.d_max)
+    return "pss", float(duty)
+
+
 def verify(plant: Plant, scenario, controller, *, controller_name: str | None = None,
            controller_options: dict | None = None, **sim_options) -> Verification:
     """Run ``controller`` on ``scenario`` on the switched simulation and judge every segment.
@@ -162,7 +188,10 @@ def verify(plant: Plant, scenario, controller, *, controller_name: str | None = 
     else:
         name, ctrl = controller_name or type(controller).__name__, controller
     prof = scn.profiles(plant)
-    x0 = None if scn.start == "discharged" else "pss"
+    x0 = sim_options.pop("x0", None)
+    if scn.start == "steady" and x0 is None:
+        x0, duty0 = steady_start(plant, scn)
+        sim_options.setdefault("duty0", duty0)
     t0 = time.perf_counter()
     res = simulate(plant, ctrl, t_end=scn.t_end_s, irradiance=prof["irradiance"], v_ref=prof["v_ref"],
                    load=prof["load"], temperature_C=scn.temperature_C, x0=x0, record_raw=False, **sim_options)
