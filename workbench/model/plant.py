@@ -116,6 +116,9 @@ class LoadParams:
         Load-resistance range of the envelope as multiples of ``R_load`` [-].
     temperature_C : float
         Cell temperature used by default [degC].
+    temperature_min_C, temperature_max_C : float
+        Cell-temperature range of the envelope [degC] (default -10 to 70: a cold clear morning to a
+        module in full sun, whose cells run 20-45 K above the air).
     """
 
     R_load: float
@@ -126,6 +129,8 @@ class LoadParams:
     load_factor_min: float = 0.5
     load_factor_max: float = 2.0
     temperature_C: float = 25.0
+    temperature_min_C: float = -10.0
+    temperature_max_C: float = 70.0
     name: str = "custom"
 
     def __post_init__(self):
@@ -137,6 +142,8 @@ class LoadParams:
         check_positive("load_factor_min", self.load_factor_min)
         check_range("load_factor_max", self.load_factor_max, self.load_factor_min, None)
         check_range("temperature_C", self.temperature_C, -40.0, 100.0, "degC")
+        check_range("temperature_min_C", self.temperature_min_C, -40.0, 100.0, "degC")
+        check_range("temperature_max_C", self.temperature_max_C, self.temperature_min_C, 100.0, "degC")
 
 
 @dataclass(frozen=True)
@@ -176,11 +183,13 @@ _LOAD_SCHEMA = {
     "load": {"R_load": "ohm"},
     "envelope": {"irradiance_min": "W/m2", "irradiance_max": "W/m2", "v_ref_min": "V",
                  "v_ref_max": "V", "load_factor_min": "1", "load_factor_max": "1",
-                 "temperature": "degC"},
+                 "temperature": "degC", "temperature_min": "degC", "temperature_max": "degC"},
 }
+#: Keys of a table that may be left out, with their SI defaults.
+_LOAD_OPTIONAL = {"envelope": {"temperature_min": -10.0, "temperature_max": 70.0}}
 
 
-def _read_tables(path: Path, schema: dict, optional_tables: tuple = ()) -> dict:
+def _read_tables(path: Path, schema: dict, optional_tables: tuple = (), optional_keys: dict | None = None) -> dict:
     data = read_toml(path)
     allowed = set(schema) | {"meta"}
     unknown = sorted(set(data) - allowed)
@@ -192,7 +201,7 @@ def _read_tables(path: Path, schema: dict, optional_tables: tuple = ()) -> dict:
             if table in optional_tables:
                 continue
             raise ModelFileError(f"{path}: missing table [{table}]")
-        q = read_quantities(data[table], sch, f"{path} [{table}]")
+        q = read_quantities(data[table], sch, f"{path} [{table}]", (optional_keys or {}).get(table))
         values.update({k: v.value for k, v in q.items()})
     return values
 
@@ -214,9 +223,10 @@ def load_converter(name: str = "hgbc_paper") -> ConverterParams:
 def load_load(name: str = "paper_default") -> LoadParams:
     """Load a load/envelope file from ``models/loads`` (or a path)."""
     path = find_model_file("loads", name)
-    values = _read_tables(path, _LOAD_SCHEMA, optional_tables=("envelope",))
-    if "temperature" in values:
-        values["temperature_C"] = values.pop("temperature")
+    values = _read_tables(path, _LOAD_SCHEMA, optional_tables=("envelope",), optional_keys=_LOAD_OPTIONAL)
+    for key in ("temperature", "temperature_min", "temperature_max"):
+        if key in values:
+            values[f"{key}_C"] = values.pop(key)
     return _construct(LoadParams, path, name=path.stem, **values)
 
 

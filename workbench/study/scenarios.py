@@ -18,7 +18,7 @@ from ..core.errors import ModelFileError, ParameterError
 from ..core.paths import models_dir
 from ..model.files import find_model_file, read_toml
 
-__all__ = ["Segment", "Scenario", "load_scenario", "known_scenarios"]
+__all__ = ["scenario_to_toml", "Segment", "Scenario", "load_scenario", "known_scenarios"]
 
 _SEG_KEYS = {"t_start_s", "v_ref_V", "irradiance_W_m2", "load_ohm", "ramp_s"}
 _SCN_KEYS = {"t_end_s", "start", "temperature_C"}
@@ -125,6 +125,27 @@ class Scenario:
         """(start, end) [s] of every segment, measured from the end of its ramp."""
         ends = [s.t_start_s for s in self.segments[1:]] + [self.t_end_s]
         return [(s.t_start_s + s.ramp_s, e) for s, e in zip(self.segments, ends)]
+
+
+def scenario_to_toml(scenario: Scenario) -> str:
+    """The scenario as a scenario file (TOML) that :func:`load_scenario` reads back to the same scenario.
+
+    Values are written with 17 significant digits (``repr``), so they read back exactly.
+    """
+    def q(text: str) -> str:
+        return '"' + str(text).replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+    lines = ["[meta]", f"name = {q(scenario.name)}", f"description = {q(scenario.description)}", "",
+             "[scenario]", f"t_end_s = {float(scenario.t_end_s)!r}", f"start = {q(scenario.start)}",
+             f"temperature_C = {float(scenario.temperature_C)!r}"]
+    for s in scenario.segments:
+        lines += ["", "[[segments]]", f"t_start_s = {float(s.t_start_s)!r}", f"v_ref_V = {float(s.v_ref_V)!r}",
+                  f"irradiance_W_m2 = {float(s.irradiance_W_m2)!r}"]
+        if s.load_ohm is not None:
+            lines.append(f"load_ohm = {float(s.load_ohm)!r}")
+        if s.ramp_s:
+            lines.append(f"ramp_s = {float(s.ramp_s)!r}")
+    return "\n".join(lines) + "\n"
 
 
 def known_scenarios() -> list[str]:

@@ -1,0 +1,235 @@
+"""Envelope-wide closed-loop verification: requirements, physical bounds, cases, the search, the executors."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from workbench.cli.main import main
+from workbench.core.errors import ModelFileError, ParameterError
+from workbench.study.bounds import charge_time_bound, discharge_time_bound, settling_bound
+from workbench.study.cases import N_DIMS, Case, Change, case_margins, decode
+from workbench.study.falsify import falsify
+from workbench.study.requirements import Requirements, load_requirements
+from workbench.study.scenarios import load_scenario, scenario_to_toml
+from workbench.study.verify import verify
+
+
+def _same_margins(a: dict, b: dict, rel=1e-9) -> bool:
+    return a.keys() == b.keys() and all((a[k] is None and b[k] is None) or
+                                        (a[k] is not None and b[k] is not None and a[k] == pytest.approx(b[k], rel=rel))
+                                        for k in a)
+
+
+# ---------------------------------------------------------------------------------------------
+# requirements
+# ---------------------------------------------------------------------------------------------
+
+
+def test_shipped_requirements():
+    r = load_requirements()
+    assert r.settling_band == pytest.approx(0.02) and r.settling_time_min == pytest.approx(0.1)
+    assert r.overshoot_max == pytest.approx(0.05) and r.power_limit_hold == pytest.approx(0.98)
+    assert r.settling_limit(0.01) == pytest.approx(0.1) and r.settling_limit(0.2) == pytest.approx(0.3)
+
+
+@pytest.mark.parametrize("body, match", [
+    ('bogus = { value = 1, unit = "1" }', "unknown key"),
+    ('settling_band = 2', "must be a table"),
+    ('settling_band = { value = 2, unit = "V" }', "not convertible"),
+    ('overshoot_max = { value = -5, unit = "%" }', "overshoot_max"),
+    ('settling_time_min = { value = 0, unit = "ms" }', "settling_time_min"),
+])
+def test_bad_requirements_files(tmp_path, body, match):
+    base = {"settling_band": '{ value = 2, unit = "%" }', "settling_time_min": '{ value = 100, unit = "ms" }',
+            "settling_time_factor": '{ value = 1.5, unit = "1" }', "overshoot_max": '{ value = 5, unit = "%" }',
+            "steady_state_error_max": '{ value = 0.5, unit = "%" }',
+            "pv_collapse_fraction": '{ value = 70, unit = "%" }', "power_limit_hold": '{ value = 98, unit = "%" }'}
+    key = body.split("=")[0].strip()
+    lines = [f"{k} = {v}" for k, v in base.items() if k != key] + [body]
+    p = tmp_path / "req.toml"
+    p.write_text("[requirements]\n" + "\n".join(lines) + "\n")
+    with pytest.raises(ModelFileError, match=match):
+        load_requirements(p)
+    with pytest.raises(ModelFileError, match="directory"):
+        load_requirements(tmp_path)
+
+
+# ---------------------------------------------------------------------------------------------
+# physical bounds
+# ---------------------------------------------------------------------------------------------
+
+
+def test_charge_bound_is_the_solution_of_the_energy_balance():
+    """Co v' = P / v - v / R integrated numerically reaches v2 at the closed-form time."""
+    P, R, Co, v1, v2 = 150.0, 445.0, 260e-6, 20.0, 240.0
+    t_bound = charge_time_bound(v1, v2, P, R, Co)
+
+    def hit(t, y):
+        return y[0] - v2
+    hit.terminal = True
+    sol = solve_ivp(lambda t, y: [(P / y[0] - y[0] / R) / Co], (0, 1.0), [v1], events=hit, rtol=1e-10, atol=1e-10)
+    assert sol.t_events[0][0] == pytest.approx(t_bound, rel=1e-6)
+    assert charge_time_bound(0, 300, 150.0, 445.0, Co) == math.inf  # 300 V needs 202 W
+    assert charge_time_bound(200, 100, P, R, Co) == 0.0
+    assert discharge_time_bound(250, 150, R, Co) == pytest.approx(R * Co * math.log(250 / 150))
+
+
+def test_settling_bound_is_a_lower_bound_of_the_optimal_start_up(plant):
+    """The OCP (a second, independent computation) cannot start up faster than the energy bound,
+    and the bound is not loose: it ignores only C1, Cin and the inductors."""
+    from workbench.dataset.ocp import OCPConfig, precharged_state, solve_ocp
+
+    G, v_ref, R = 1000.0, 250.0, plant.load.R_load
+    cfg = OCPConfig(max_iter=1000)
+    n = int(round(0.06 / cfg.interval_s(plant)))
+    r = solve_ocp(plant, precharged_state(plant, G, R_load=R), v_ref, G, R, n_intervals=n, config=cfg)
+    outside = np.flatnonzero(np.abs(r.v_out - v_ref) > 0.02 * v_ref)
+    t_ocp = float(r.t[outside[-1] + 1])
+    b = settling_bound(plant, 0.0, v_ref, G, 25.0, R)
+    assert b <= t_ocp <= 1.3 * b, (b, t_ocp)
+    assert settling_bound(plant, 250.0, 251.0, G, 25.0, R) == 0.0
+
+
+# ---------------------------------------------------------------------------------------------
+# cases
+# ---------------------------------------------------------------------------------------------
+
+
+def test_decode_covers_the_envelope_and_round_trips(plant, tmp_path):
+    rng = np.random.default_rng(1)
+    env = plant.load
+    kinds = set()
+    for u in rng.random((200, N_DIMS)):
+        c = decode(u, plant)
+        assert env.temperature_min_C <= c.temperature_C <= env.temperature_max_C
+        assert env.irradiance_min <= c.irradiance_W_m2 <= env.irradiance_max
+        assert env.v_ref_min <= c.v_ref_V <= env.v_ref_max
+        assert 1 <= len(c.changes) <= (1 if c.start == "discharged" else 2)
+        kinds |= {ch.kind for ch in c.changes}
+        assert Case.from_dict(json.loads(json.dumps(c.to_dict()))) == c
+        scn = c.scenario(plant)
+        assert scn.t_end_s <= 0.4 + 1e-9
+    assert kinds == {"reference", "irradiance", "load"}
+    assert decode(np.zeros(N_DIMS), plant).temperature_C == env.temperature_min_C
+    assert decode(np.ones(N_DIMS), plant).temperature_C == env.temperature_max_C
+    p = tmp_path / "case.toml"
+    scn = decode(rng.random(N_DIMS), plant).scenario(plant)
+    p.write_text(scenario_to_toml(scn))
+    assert load_scenario(str(p)).segments == scn.segments
+    with pytest.raises(ParameterError, match="12 finite values"):
+        decode([0.5] * 3, plant)
+
+
+def test_margins_of_a_hand_checked_case(plant):
+    """A steady start at 1000 W/m2 and 200 V, then a 200 -> 250 V step with the PID: every
+    requirement is met, and the margins are the ones worked out from the metrics by hand."""
+    req = Requirements()
+    case = Case(25.0, "steady", 1000.0, 200.0, 1.0, (Change("reference", 250.0),))
+    v = verify(plant, case.scenario(plant), "pid")
+    r = case_margins(plant, case, v, req)
+    m = v.segments[1].metrics
+    b = settling_bound(plant, m.v_start_V, 250.0, 1000.0, 25.0, plant.load.R_load)
+    limit = max(0.1, 1.5 * b)
+    assert r["margins"]["settling"] == pytest.approx((limit - m.settling_time_s) / limit)
+    assert r["margins"]["overshoot"] == pytest.approx((0.05 - m.overshoot_V / (250.0 - m.v_start_V)) / 0.05)
+    assert r["margins"]["steady_state_error"] == pytest.approx((1.25 - m.steady_state_error_V) / 1.25)
+    assert r["margins"]["power_limit_hold"] is None  # 250 V is reachable at 1000 W/m2
+    assert r["worst"] > 0
+
+
+# ---------------------------------------------------------------------------------------------
+# the search
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def detuned(tmp_path_factory, plant):
+    """A deliberately detuned PID (ten times the integral gain): the search must catch it."""
+    out = tmp_path_factory.mktemp("falsify") / "detuned"
+    from workbench.controllers.pid import _load_entry, gains_file
+
+    ki = _load_entry(gains_file(), "pid")["gains"]["ki"]
+    res = falsify(plant, "pid", out=out, budget=8, seed=3, controller_options={"ki": 10 * ki}, progress=False,
+                  figures=False)
+    return res, out
+
+
+def test_search_finds_a_planted_violation(detuned):
+    res, out = detuned
+    s = json.loads((out / "summary.json").read_text())
+    assert s["cases"] == 8 and s["cases_with_violation"] >= 1
+    assert min(w["margin"] for w in s["worst"].values() if w) < 0
+    assert (out / "worst.md").read_text().startswith("# Falsification of `pid`")
+
+
+def test_counterexample_replays_to_the_same_metrics(detuned, plant, tmp_path):
+    res, out = detuned
+    s = json.loads((out / "summary.json").read_text())
+    name = min((n for n, w in s["worst"].items() if w), key=lambda n: s["worst"][n]["margin"])
+    path = out / s["counterexamples"][name]
+    ki = res.records[s["worst"][name]["key"]]
+    case = Case.from_dict(ki["case"])
+    from workbench.controllers.pid import _load_entry, gains_file
+
+    v = verify(plant, str(path), "pid", controller_options={"ki": 10 * _load_entry(gains_file(), "pid")["gains"]["ki"]})
+    again = case_margins(plant, case, v, res.requirements)
+    assert again["margins"][name] == pytest.approx(s["worst"][name]["margin"], rel=1e-9, abs=1e-12)
+
+
+def test_search_is_seeded_and_resumes(plant, tmp_path):
+    a = falsify(plant, "pi", out=tmp_path / "a", budget=4, seed=7, progress=False, figures=False)
+    assert a.ran == 4
+    again = falsify(plant, "pi", out=tmp_path / "a", budget=6, seed=7, progress=False, figures=False)
+    assert again.ran == 2 and again.order[:4] == a.order  # the first four come from cases.jsonl
+    b = falsify(plant, "pi", out=tmp_path / "b", budget=4, seed=7, progress=False, figures=False)
+    assert b.order == a.order
+    assert all(_same_margins(b.records[k]["margins"], a.records[k]["margins"]) for k in a.order)
+
+
+def test_local_workers_give_the_serial_results(plant, tmp_path):
+    a = falsify(plant, "pi", out=tmp_path / "serial", budget=2, seed=5, progress=False, figures=False)
+    b = falsify(plant, "pi", out=tmp_path / "pool", budget=2, seed=5, workers=2, progress=False, figures=False)
+    assert sorted(a.order) == sorted(b.order)
+    assert all(_same_margins(b.records[k]["margins"], a.records[k]["margins"]) for k in a.order)
+
+
+def test_dask_local_cluster_gives_the_serial_results(plant, tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
+    a = falsify(plant, "pi", out=tmp_path / "serial", budget=2, seed=11, progress=False, figures=False)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
+        b = falsify(plant, "pi", out=tmp_path / "dask", budget=2, seed=11, scheduler=cl.scheduler_address,
+                    progress=False, figures=False)
+    assert sorted(a.order) == sorted(b.order)
+    assert all(_same_margins(b.records[k]["margins"], a.records[k]["margins"]) for k in a.order)
+
+
+@pytest.mark.parametrize("args, match", [
+    (["--budget", "0"], "--budget 0 is out of range"),
+    (["--budget", "x"], "must be a whole number"),
+    (["--workers", "0"], "--workers 0 is out of range"),
+    (["--seed", "-1"], "--seed -1 is out of range"),
+    (["--controller", "nope"], "unknown controller"),
+    (["--scheduler", "tcp://127.0.0.1:9"], "scheduler tcp://127.0.0.1:9 is unreachable"),
+])
+def test_bad_input_exits_2_and_writes_nothing(tmp_path, capsys, args, match):
+    out = tmp_path / "out"
+    argv = ["falsify", "--controller", "pid", "--out", str(out)] + args
+    if "--controller" in args:
+        argv = ["falsify", "--out", str(out)] + args
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and match in err[0]
+    assert not out.exists()
+
+
+def test_output_that_is_a_file_is_refused(tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("x")
+    assert main(["falsify", "--controller", "pi", "--budget", "1", "--out", str(f)]) == 2
+    assert "not a folder" in capsys.readouterr().err
+    assert f.read_text() == "x"

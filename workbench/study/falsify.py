@@ -1,0 +1,392 @@
+"""Falsification: search the operating envelope for the cases where a controller misses its requirements.
+
+The search runs closed-loop cases (:mod:`workbench.study.cases`) on the switched simulation and
+drives the worst requirement margin down:
+
+1. a space-filling start: a scrambled Sobol sequence (``scipy.stats.qmc``) over the case cube,
+   half the budget (rounded down to a power of two, the size at which a Sobol design is balanced);
+2. then differential evolution (``scipy.optimize.differential_evolution``) from the worst cases
+   found, on the worst margin of each case, for the rest of the budget.  Differential evolution
+   because the space mixes discrete choices (start, kind of change) with continuous values, the
+   margin is not smooth in them (a case that stops settling jumps), and it needs no gradient,
+   takes an initial population, evaluates a whole generation at once (so the generation runs in
+   parallel on the executor) and is in scipy; CMA-ES would assume a smoother landscape and need
+   another package.
+
+Everything is seeded: the same seed, budget and controller give the same cases.  Each case's
+result is appended to ``<out>/cases.jsonl`` as it arrives; a rerun (after an interruption, or
+with a larger budget) reads it and runs only the cases it does not hold.
+
+Outputs under ``<out>``: ``summary.json`` (runs, violations, the worst margin per requirement),
+``worst.md`` (the worst case per requirement), ``counterexamples/<requirement>.toml`` (the worst
+case per requirement as a scenario file; ``workbench verify --scenario FILE`` replays it to the same
+metrics) and ``figures/<requirement>.png`` (its waveforms).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..core.errors import OutputError, ParameterError
+from ..core.io import atomic_savefig, atomic_write_json, atomic_write_text
+from ..model.plant import Plant
+from .cases import N_DIMS, Case, case_margins, decode
+from .executor import make_executor
+from .registry import make_controller
+from .requirements import REQUIREMENT_NAMES, Requirements, load_requirements
+from .scenarios import scenario_to_toml
+from .verify import verify
+
+__all__ = ["FalsificationResult", "falsify", "run_case", "check_output_folder", "MAX_BUDGET"]
+
+#: Largest budget accepted (a guard against typos: 10^6 cases would run for days).
+MAX_BUDGET = 200_000
+#: Population of the differential evolution.
+POPULATION = 24
+
+
+@dataclass(frozen=True)
+class _Task:
+    plant: Plant
+    controller: str
+    options: dict
+    case: dict
+    requirements: Requirements
+
+
+def run_case(task: _Task) -> dict:
+    """Run and judge one case (a module-level function, so worker processes can take it)."""
+    case = Case.from_dict(task.case)
+    t0 = time.perf_counter()
+    ctrl = make_controller(task.controller, task.plant, **task.options)
+    try:
+        v = verify(task.plant, case.scenario(task.plant), ctrl, controller_name=task.controller)
+    except Exception as err:  # a run that fails (diverges, a controller error) violates everything
+        return {"key": case.key(), "case": task.case, "error": f"{type(err).__name__}: {err}",
+                "margins": {k: -1e3 for k in REQUIREMENT_NAMES}, "worst": -1e3, "detail": {}, "segments": [],
+                "wall_s": time.perf_counter() - t0}
+    r = case_margins(task.plant, case, v, task.requirements)
+    r.update({"key": case.key(), "case": task.case, "error": None, "wall_s": time.perf_counter() - t0})
+    return r
+
+
+@dataclass
+class FalsificationResult:
+    """What a falsification run found.
+
+    Attributes
+    ----------
+    controller : str
+    requirements : Requirements
+    budget, seed : int
+    records : dict
+        Case key -> result record (margins per requirement, the case, wall time).
+    order : list of str
+        Case keys in the order the search asked for them (first occurrence).
+    elapsed_s : float
+        Wall time of this call [s].
+    ran : int
+        Cases simulated in this call (the others came from ``cases.jsonl``).
+    """
+
+    controller: str
+    requirements: Requirements
+    budget: int
+    seed: int
+    records: dict = field(default_factory=dict)
+    order: list = field(default_factory=list)
+    elapsed_s: float = 0.0
+    ran: int = 0
+    workers: int = 1
+
+    def worst(self) -> dict:
+        """Per requirement: the worst margin and the key of its case (None where never judged)."""
+        out = {}
+        for name in REQUIREMENT_NAMES:
+            best = None
+            for k in self.order:
+                m = self.records[k]["margins"].get(name)
+                if m is not None and (best is None or m < best[0]):
+                    best = (m, k)
+            out[name] = None if best is None else {"margin": best[0], "key": best[1]}
+        return out
+
+    def violations(self) -> dict:
+        """Per requirement, the number of cases that violate it (margin < 0)."""
+        return {name: sum(1 for k in self.order if (self.records[k]["margins"].get(name) or 0.0) < 0.0)
+                for name in REQUIREMENT_NAMES}
+
+    def summary(self) -> dict:
+        """JSON-ready summary."""
+        worst = self.worst()
+        n_viol = sum(1 for k in self.order if (self.records[k]["worst"] is not None and self.records[k]["worst"] < 0))
+        sim_s = sum(self.records[k]["wall_s"] for k in self.order)
+        return {"controller": self.controller, "requirements": self.requirements.to_dict(), "budget": self.budget,
+                "seed": self.seed, "cases": len(self.order), "cases_with_violation": n_viol,
+                "violations": self.violations(), "errors": sum(1 for k in self.order if self.records[k]["error"]),
+                "worst": {n: (None if w is None else dict(w, case=self.records[w["key"]]["case"],
+                                                          detail=self.records[w["key"]]["detail"].get(n)))
+                          for n, w in worst.items()},
+                "elapsed_s": self.elapsed_s, "ran_in_this_call": self.ran, "workers": self.workers,
+                "case_wall_s_total": sim_s}
+
+
+def check_output_folder(out) -> Path:
+    """``out`` as a folder that can be written: an existing folder or a new one; refuses a file."""
+    out = Path(out)
+    if str(out) == "":
+        raise OutputError("--out is empty: give a folder")
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"--out {out} exists and is not a folder")
+    parent = out if out.exists() else out.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not os.access(parent, os.W_OK):
+        raise OutputError(f"--out {out}: {parent} is not writable")
+    return out
+
+
+def _load_store(path: Path) -> dict:
+    records = {}
+    if not path.exists():
+        return records
+    for line in path.read_text().splitlines():
+        try:
+            r = json.loads(line)
+        except json.JSONDecodeError:  # a line cut by an interruption: run that case again
+            continue
+        if isinstance(r, dict) and "key" in r and "margins" in r:
+            records[r["key"]] = r
+    return records
+
+
+class _Search:
+    def __init__(self, plant, controller, options, req, budget, executor, store_path, progress):
+        self.plant, self.controller, self.options, self.req = plant, controller, options, req
+        self.budget, self.executor, self.store_path, self.progress = budget, executor, store_path, progress
+        self.stored = _load_store(store_path)
+        self.records: dict = {}
+        self.order: list = []
+        self.ran = 0
+        self.t0 = time.perf_counter()
+
+    def _report(self):
+        if not self.progress:
+            return
+        n = len(self.order)
+        worst = min((self.records[k]["worst"] for k in self.order if self.records[k]["worst"] is not None),
+                    default=None)
+        rate = self.ran / max(time.perf_counter() - self.t0, 1e-9) * 60.0
+        w = "-" if worst is None else f"{worst:+.3f}"
+        sys.stderr.write(f"\rfalsify {self.controller}: {n}/{self.budget} cases, worst margin {w}, "
+                         f"{rate:.0f} cases/min")
+        sys.stderr.flush()
+
+    def evaluate(self, points) -> list[float]:
+        """Worst margin of each point (cases beyond the budget are not run: +inf)."""
+        cases = [decode(u, self.plant) for u in points]
+        keys = [c.key() for c in cases]
+        todo, seen = [], set()
+        for c, k in zip(cases, keys):
+            if k in self.records or k in seen:
+                continue
+            if k in self.stored:
+                self._add(k, self.stored[k], ran=False)
+                continue
+            if len(self.order) + len(todo) >= self.budget:
+                continue
+            seen.add(k)
+            todo.append(c)
+        if todo:
+            tasks = [_Task(self.plant, self.controller, self.options, c.to_dict(), self.req) for c in todo]
+            with open(self.store_path, "a") as fh:
+                def on_result(_, r):
+                    fh.write(json.dumps(r) + "\n")
+                    fh.flush()
+                    self._add(r["key"], r, ran=True)
+                self.executor.map(run_case, tasks, on_result)
+        out = []
+        for k in keys:
+            r = self.records.get(k)
+            out.append(math.inf if r is None or r["worst"] is None else float(r["worst"]))
+        return out
+
+    def _add(self, key, record, ran: bool):
+        if key not in self.records:
+            self.records[key] = record
+            self.order.append(key)
+            self.ran += int(ran)
+            self._report()
+
+    @property
+    def exhausted(self) -> bool:
+        return len(self.order) >= self.budget
+
+
+class _BudgetSpent(Exception):
+    pass
+
+
+def falsify(plant: Plant, controller: str, *, out, requirements: Requirements | str | None = None,
+            budget: int = 2000, workers: int = 1, seed: int = 0, scheduler: str | None = None,
+            controller_options: dict | None = None, progress: bool = True, figures: bool = True
+            ) -> FalsificationResult:
+    """Search ``plant``'s envelope for the worst closed-loop cases of ``controller``.
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant; its envelope (irradiance, reference, load factor, temperature) is searched.
+    controller : str
+        A registered controller name.
+    out : path-like
+        Output folder (created; an existing one is resumed from its ``cases.jsonl``).
+    requirements : Requirements or path, optional
+        The requirements (default: the shipped file).
+    budget : int
+        Number of distinct cases to run, 1 to :data:`MAX_BUDGET`.
+    workers : int
+        Local worker processes (1: in this process).
+    seed : int
+        Seed of the Sobol scrambling and of the differential evolution, >= 0.
+    scheduler : str, optional
+        A Dask scheduler address instead of local workers.
+    controller_options : dict, optional
+        Passed to the controller's factory.
+    progress : bool
+        Show progress on stderr.
+    figures : bool
+        Draw the worst cases' waveforms.
+
+    Returns
+    -------
+    FalsificationResult
+    """
+    from scipy.optimize import differential_evolution
+    from scipy.stats import qmc
+
+    if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or not 1 <= budget <= MAX_BUDGET:
+        raise ParameterError(f"budget = {budget!r} must be a whole number in [1, {MAX_BUDGET}]")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ParameterError(f"seed = {seed!r} must be a whole number >= 0")
+    req = requirements if isinstance(requirements, Requirements) else load_requirements(requirements)
+    make_controller(controller, plant, **(controller_options or {}))  # fails now on an unknown name or file
+    out = check_output_folder(out)
+    executor = make_executor(workers, scheduler)  # an unreachable scheduler fails here, before any output
+    t0 = time.perf_counter()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        search = _Search(plant, controller, dict(controller_options or {}), req, int(budget), executor,
+                         out / "cases.jsonl", progress)
+        n0 = 1 << max(0, int(math.floor(math.log2(max(1, budget // 2)))))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            start = qmc.Sobol(N_DIMS, scramble=True, seed=int(seed)).random(n0)
+        search.evaluate(start)
+        if not search.exhausted:
+            ranked = sorted(range(len(start)), key=lambda i: search.evaluate([start[i]])[0])
+            pop = POPULATION if len(start) >= POPULATION else max(5, len(start))
+            init = np.array([start[i] for i in ranked[:pop]])
+            if len(init) < 5:
+                init = np.vstack([init, np.random.default_rng(seed).random((5 - len(init), N_DIMS))])
+
+            def batch(func, xs):
+                values = search.evaluate(list(xs))
+                if search.exhausted:
+                    raise _BudgetSpent
+                return values
+
+            def objective(u):  # used by scipy's bookkeeping only; the batches go through ``batch``
+                return search.evaluate([u])[0]
+
+            remaining = budget - len(search.order)
+            try:
+                differential_evolution(objective, [(0.0, 1.0)] * N_DIMS, init=init, seed=int(seed),
+                                       maxiter=max(1, 4 * remaining // len(init)), tol=0.0, atol=0.0,
+                                       polish=False, updating="deferred", workers=batch, mutation=(0.5, 1.0),
+                                       recombination=0.7)
+            except _BudgetSpent:
+                pass
+    finally:
+        executor.close()
+        if progress:
+            sys.stderr.write("\n")
+    res = FalsificationResult(controller, req, int(budget), int(seed), search.records, search.order,
+                              time.perf_counter() - t0, search.ran, getattr(executor, "workers", workers))
+    _write_outputs(plant, res, out, figures)
+    return res
+
+
+def _write_outputs(plant: Plant, res: FalsificationResult, out: Path, figures: bool) -> None:
+    worst = res.worst()
+    files = {}
+    for name, w in worst.items():
+        if w is None:
+            continue
+        case = Case.from_dict(res.records[w["key"]]["case"])
+        scn = case.scenario(plant, name=f"worst-{name}-{res.controller}")
+        path = out / "counterexamples" / f"{name}.toml"
+        atomic_write_text(path, scenario_to_toml(scn))
+        files[name] = path
+    summary = res.summary()
+    summary["counterexamples"] = {n: f"counterexamples/{p.name}" for n, p in files.items()}
+    atomic_write_json(out / "summary.json", summary)
+    atomic_write_text(out / "worst.md", _markdown(res, summary))
+    if figures:
+        for name, path in files.items():
+            _figure(plant, res, name, path, out / "figures" / f"{name}.png")
+
+
+def _markdown(res: FalsificationResult, summary: dict) -> str:
+    lines = [f"# Falsification of `{res.controller}`", "",
+             f"{summary['cases']} cases searched (budget {res.budget}, seed {res.seed}); "
+             f"{summary['cases_with_violation']} violate at least one requirement; "
+             f"{summary['errors']} runs failed.", "", "Requirements:", ""]
+    lines += [f"* {d}" for d in res.requirements.describe()]
+    lines += ["", "| requirement | cases violating | worst margin | worst case | values |", "|---|---|---|---|---|"]
+    for name in REQUIREMENT_NAMES:
+        w = summary["worst"][name]
+        if w is None:
+            lines.append(f"| {name} | 0 | not judged | - | - |")
+            continue
+        vals = ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
+                         for k, v in (w.get("detail") or {}).items() if v is not None)
+        lines.append(f"| {name} | {summary['violations'][name]} | {w['margin']:+.3f} | "
+                     f"{Case.from_dict(w['case']).describe()} | {vals} |")
+    lines += ["", "A margin is (limit - value) / limit: negative means violated. Each worst case is a scenario "
+              "file in `counterexamples/` that `workbench verify --scenario FILE` replays."]
+    return "\n".join(lines) + "\n"
+
+
+def _figure(plant, res: FalsificationResult, name: str, scenario_path: Path, png: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    v = verify(plant, str(scenario_path), res.controller)
+    p = v.result.period
+    fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    ax[0].plot(p.t_s * 1e3, p.v_out, label="v_out")
+    ax[0].plot(p.t_s * 1e3, p.v_ref, "--", label="v_ref")
+    ax[0].set_ylabel("V")
+    ax[0].legend()
+    ax[1].plot(p.t_s * 1e3, p.v_pv, label="v_pv")
+    ax[1].set_ylabel("V")
+    ax[1].legend()
+    ax[2].plot(p.t_s * 1e3, p.duty, label="duty")
+    ax[2].set_ylabel("duty")
+    ax[2].set_xlabel("t [ms]")
+    ax[0].set_title(f"{res.controller}: worst {name}\n{v.scenario.description}", fontsize=8)
+    fig.tight_layout()
+    atomic_savefig(fig, png, dpi=90)
+    plt.close(fig)
