@@ -74,8 +74,8 @@ from workbench.ann.improved_design import (
     KI_RULE,
     choose_charge,
     choose_ki,
+    design_temperatures,
     integrator_sweep,
-    interlock_threshold,
     local_law,
 )
 from workbench.ann.memory import memory_markdown, memory_study
@@ -90,6 +90,7 @@ from workbench.ann.workflow import (
     parse_hidden,
     write_training_report,
 )
+from workbench.controllers.mpp import mpp_map
 from workbench.core.errors import WorkbenchError
 from workbench.core.io import atomic_write_json, atomic_write_text
 from workbench.core.paths import cache_dir, designs_dir
@@ -110,21 +111,21 @@ def run(out=None, reports=None, plant_name: str = "default", dataset=None, candi
     t0 = time.perf_counter()
     spec = load_spec(designs_dir() / "pid_spec.toml").margins  # the PID's margin spec
     kp, kp_scan = local_law(plant, spec)
-    anchors = steady_anchors(plant, kp=kp, **ANCHOR_SETTINGS)
+    anchors = steady_anchors(plant, kp=kp, temperatures=design_temperatures(plant), **ANCHOR_SETTINGS)
     data = dataset_for_training(plant, dataset)
     cfg = replace(TRAINING_CONFIG, d_min=plant.converter.d_min, d_max=plant.converter.d_max)
     sel = select_architecture(data, [parse_hidden(c) for c in candidates], cfg, checkpoint_dir=checkpoints,
                               anchors=anchors)
     w = finish_weights(sel, data, plant)
     train_s = time.perf_counter() - t0
-    v_min = interlock_threshold(plant)
+    mpp = mpp_map(plant.pv, plant.load.temperature_C)
     sweep = integrator_sweep(plant, w, spec)
     charge, charge_scan, ctable = choose_charge(plant, spec)
 
     def make(ki_):
         return AnnController(w, d_min=plant.converter.d_min, d_max=plant.converter.d_max,
-                             precharge_v=v_min, ki=ki_, z_max=INTEGRATOR_AUTHORITY, e_band=INTEGRATOR_BAND_V,
-                             startup=charge)
+                             precharge_fraction=INTERLOCK_FRACTION, mpp=mpp, ki=ki_, z_max=INTEGRATOR_AUTHORITY,
+                             e_band=INTEGRATOR_BAND_V, startup=charge)
 
     ki = choose_ki(sweep, plant, make)
     ctrl = make(ki)
@@ -132,15 +133,15 @@ def run(out=None, reports=None, plant_name: str = "default", dataset=None, candi
     meta = dict(w.meta)
     meta.update({"controller": settings, "variant": "ann-improved",
                  "design": {"local_law": {"kp": kp, "v_pv_slope": 0.0}, "anchors": anchors.to_dict(),
-                            "interlock_rule": f"{INTERLOCK_FRACTION} x the lowest maximum-power voltage over the "
-                            "envelope's irradiances", "ki_rule": KI_RULE, "startup_rule": CHARGE_RULE}})
+                            "interlock_rule": f"{INTERLOCK_FRACTION} x the maximum-power voltage at the measured "
+                            "irradiance and temperature", "ki_rule": KI_RULE, "startup_rule": CHARGE_RULE}})
     save_weights(AnnWeights(w.architecture, w.input_mean, w.input_scale, w.layers, meta), out)
     shown = display_path(out)
     rep = write_training_report(sel, data, reports / "improved", weights_path=shown, elapsed_s=train_s,
                                 title="the improved network: the paper's, trained with steady-state anchors")
     memory = memory_study(
         plant, TRAINING_CONFIG, tuple(memory_candidates or DEFAULT_CANDIDATES), closed_loop, dataset, memory_out, reports / "memory", memory_checkpoints,
-        precharge_v=v_min, spec=spec, startup=charge)
+        precharge_fraction=INTERLOCK_FRACTION, mpp=mpp, spec=spec, startup=charge)
     result = {"settings": settings, "spec": spec.to_dict(), "kp": kp, "kp_scan": kp_scan,
               "anchors": w.meta.get("anchors"), "architecture": rep["architecture"],
               "mse": {"train": sel.train_mse, "val": sel.val_mse, "test": sel.test_mse}, "training_s": train_s,
@@ -175,9 +176,16 @@ def _markdown(r: dict) -> str:
              f"* RMS duty error on the dataset: training {math.sqrt(m['train']):.4f}, validation "
              f"{math.sqrt(m['val']):.4f}, test {math.sqrt(m['test']):.4f} (training {r['training_s']:.0f} s; "
              "[improved/training.md](improved/training.md));",
-             f"* start-up interlock: duty held at d_min until v_pv >= {s['precharge_v']:g} V and v_out >= 0.9 v_pv;",
-             f"* start-up charge mode: PV voltage held at {s['startup']['v_pv_set_V']:g} V (the mean maximum-power "
-             f"voltage over the envelope's irradiances) by the conversion-ratio feedforward and an integral trim "
+             (f"* start-up interlock: duty held at d_min until v_pv >= {s['precharge_fraction']:g} x V_mp(G, T) "
+              "(the maximum-power voltage at the measured irradiance and temperature) and v_out >= 0.9 v_pv;"
+              if s.get("precharge_fraction") else
+              f"* start-up interlock: duty held at d_min until v_pv >= {s['precharge_v']:g} V and v_out >= 0.9 v_pv;"),
+             (f"* start-up charge mode: PV voltage held at {s['startup']['v_pv_fraction']:g} x V_mp(G, T) (the "
+              "maximum-power voltage at the measured irradiance and temperature; "
+              f"{s['startup']['v_pv_set_V']:g} V at the design condition)"
+              if s["startup"].get("v_pv_fraction") else
+              f"* start-up charge mode: PV voltage held at {s['startup']['v_pv_set_V']:g} V (the mean maximum-power "
+              "voltage over the envelope's irradiances)") + " by the conversion-ratio feedforward and an integral trim "
              f"ki = {s['startup']['ki']:g} 1/(V s); the network takes over {s['startup']['handover_V']:g} V below "
              "the reference;",
              "* maximum-power cap: after the hand-over the same law caps the network's duty (the trim runs only "

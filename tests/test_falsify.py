@@ -10,7 +10,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from workbench.cli.main import main
-from workbench.core.errors import ModelFileError, ParameterError
+from workbench.core.errors import ModelFileError, OutputError, ParameterError
 from workbench.study.bounds import charge_time_bound, discharge_time_bound, settling_bound
 from workbench.study.cases import N_DIMS, Case, Change, case_margins, decode
 from workbench.study.falsify import falsify
@@ -136,7 +136,7 @@ def test_margins_of_a_hand_checked_case(plant):
     b = settling_bound(plant, m.v_start_V, 250.0, 1000.0, 25.0, plant.load.R_load)
     limit = max(0.1, 1.5 * b)
     assert r["margins"]["settling"] == pytest.approx((limit - m.settling_time_s) / limit)
-    assert r["margins"]["overshoot"] == pytest.approx((0.05 - m.overshoot_V / (250.0 - m.v_start_V)) / 0.05)
+    assert r["margins"]["overshoot"] == pytest.approx((0.05 - m.overshoot_V / 250.0) / 0.05)
     assert r["margins"]["steady_state_error"] == pytest.approx((1.25 - m.steady_state_error_V) / 1.25)
     assert r["margins"]["power_limit_hold"] is None  # 250 V is reachable at 1000 W/m2
     assert r["worst"] > 0
@@ -233,3 +233,13 @@ def test_output_that_is_a_file_is_refused(tmp_path, capsys):
     assert main(["falsify", "--controller", "pi", "--budget", "1", "--out", str(f)]) == 2
     assert "not a folder" in capsys.readouterr().err
     assert f.read_text() == "x"
+
+
+def test_a_folder_of_another_design_is_not_resumed(plant, tmp_path, capsys):
+    out = tmp_path / "f"
+    falsify(plant, "pi", out=out, budget=1, seed=0, progress=False, figures=False)
+    with pytest.raises(OutputError, match="another plant, controller design or requirements"):
+        falsify(plant, "pi", out=out, budget=1, seed=0, progress=False, figures=False,
+                requirements=Requirements(overshoot_max=0.1))
+    assert main(["falsify", "--controller", "pid", "--budget", "1", "--out", str(out)]) == 2
+    assert "identity.json differs" in capsys.readouterr().err

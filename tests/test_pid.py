@@ -154,9 +154,24 @@ def test_guard_loop_meets_the_margins(plant):
     spec = PIDSpec(irradiances=(200.0, 1000.0), load_factors=(1.0,), n_frequencies=300)
     guard, worst = design_guard(plant, spec)
     v_mp = characteristic(plant.pv, 200.0, plant.load.temperature_C).v_mp_V
-    assert guard.v_pv_min_V == pytest.approx(0.99 * v_mp)
+    assert guard.v_pv_min_V == pytest.approx(0.99 * v_mp) and guard.v_pv_fraction == pytest.approx(0.99)
     assert worst["all_stable"] and worst["worst_ms"] <= 1.7 * 1.001 and worst["worst_phase_margin_deg"] >= 45.0
-    assert len(worst["points"]) == 2
+    assert len(worst["points"]) == 2 * 3  # two irradiances at -10, 25 and 70 degC
+    assert {p["point"].split(",")[0] for p in worst["points"]} == {"-10 degC", "25 degC", "70 degC"}
+
+
+def test_guard_floor_follows_the_maximum_power_voltage(plant):
+    """The designed PID's floor at the measured irradiance and temperature is 0.99 V_mp(G, T)."""
+    from workbench.controllers.pid import designed_pid
+    from workbench.sim.interface import Measurement
+
+    c = designed_pid(plant)
+    if c.guard.v_pv_fraction is None:
+        pytest.skip("the committed design has a fixed floor")
+    for g, T in ((600.0, 70.0), (1000.0, -10.0), (300.0, 25.0)):
+        m = Measurement(0.0, 250.0, 240.0, 30.0, 1.0, 1.0, 1.0, 90.0, 30.0, 240.0, g, 0.5, temperature_C=T)
+        v_mp = characteristic(plant.pv, g, T).v_mp_V
+        assert c.floor_V(m) == pytest.approx(c.guard.v_pv_fraction * v_mp, abs=0.02)
 
 
 def test_pi_is_much_slower_than_pid(plant, small_design):

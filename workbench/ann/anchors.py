@@ -135,7 +135,7 @@ class Anchors:
 
 def steady_anchors(plant, *, kp: float, v_pv_slope: float | None = None, irradiances=None, v_refs=None, load_factors=(0.5, 0.7, 1.0, 1.4, 2.0),
                    slope_scale: float = 1e-3, w_value: float = 1.0, w_slope: float = 1.0,
-                   per_batch: int | None = None) -> Anchors:
+                   per_batch: int | None = None, temperatures=None) -> Anchors:
     """Anchors at the reachable steady operating points of an envelope grid (paper's signals).
 
     Parameters
@@ -152,6 +152,11 @@ def steady_anchors(plant, *, kp: float, v_pv_slope: float | None = None, irradia
         Load over nominal [-].
     slope_scale, w_value, w_slope, per_batch
         See :class:`Anchors`.
+    temperatures : sequence of float, optional
+        Cell temperatures [degC] (default: the plant's default only).  The steady duty at given
+        ``v_ref`` and ``v_pv`` is the converter's, whatever the temperature, but a hot or cold
+        module puts ``v_pv`` where a network trained at 25 degC has never been; anchors there
+        teach it the steady duty and the local law at those PV voltages too.
     """
     from ..model.operating import operating_point
 
@@ -159,13 +164,15 @@ def steady_anchors(plant, *, kp: float, v_pv_slope: float | None = None, irradia
     env = plant.load
     G = np.linspace(env.irradiance_min, env.irradiance_max, 17) if irradiances is None else irradiances
     V = np.linspace(env.v_ref_min, env.v_ref_max, 16) if v_refs is None else v_refs
+    T = (env.temperature_C,) if temperatures is None else tuple(float(t) for t in temperatures)
     rows = []
-    for g in G:
-        for v in V:
-            for f in load_factors:
-                op = operating_point(plant, float(g), float(v), R_load=env.R_load * float(f))
-                if op.feasible:
-                    rows.append((float(v), op.v_out_V, op.v_pv_V, op.duty))
+    for t in T:
+        for g in G:
+            for v in V:
+                for f in load_factors:
+                    op = operating_point(plant, float(g), float(v), temperature_C=t, R_load=env.R_load * float(f))
+                    if op.feasible:
+                        rows.append((float(v), op.v_out_V, op.v_pv_V, op.duty))
     if not rows:
         raise ParameterError("no reachable operating point on the anchor grid")
     arr = np.array(rows)

@@ -37,6 +37,7 @@ measurement and the present duty, the "resting" memory the dataset's first sampl
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
@@ -78,11 +79,22 @@ class AnnController:
         ``v_pv >= precharge_v`` and ``v_out >= 0.9 v_pv`` (the converter idle at ``d_min`` passes
         the module voltage to the output), i.e. until the state is the one the training start-ups
         begin in; None disables it.
+    precharge_fraction : float or None
+        With a value, the interlock's threshold follows the module instead:
+        ``precharge_fraction * V_mp(G, T)`` at the measured irradiance and temperature (a
+        threshold fixed in volts at 25 degC can lie above a hot module's open-circuit voltage, and
+        the interlock would never release); needs ``mpp``.
+    update_every : int
+        The network runs every this many calls (the duty held in between).
+    startup : StartupCharge, dict or None
+        Start-up charge mode and maximum-power cap (:class:`~workbench.controllers.startup.ChargeLoop`).
+    mpp : MppMap, optional
+        The module's ``V_mp(G, T)``, needed when the start-up set point follows it.
     """
 
     def __init__(self, weights: AnnWeights, *, d_min: float, d_max: float, ki: float = 0.0,
                  z_max: float = 0.05, e_band: float = 10.0, guard=None, precharge_v: float | None = None,
-                 update_every: int = 1, startup=None):
+                 update_every: int = 1, startup=None, mpp=None, precharge_fraction: float | None = None):
         self.weights = weights
         self.net = FastAnn(weights)
         measured = tuple(s for s in self.net.signals if s not in MEMORY_SIGNALS)
@@ -108,8 +120,15 @@ class AnnController:
                 raise ParameterError(f"guard must be a PVGuard, a dict of its fields or None, got {type(guard).__name__}")
         self.guard = guard
         self.precharge_v = None if precharge_v is None else check_range("precharge_v", precharge_v, 0.0, None, "V")
+        self.precharge_fraction = (None if precharge_fraction is None else
+                                   check_range("precharge_fraction", precharge_fraction, 0.0, 1.2, low_inclusive=False))
+        if self.precharge_fraction is not None and mpp is None:
+            raise ParameterError("an interlock threshold that follows V_mp(G, T) needs the module's MppMap (mpp=)")
+        self.mpp = mpp
         self.startup = StartupCharge.coerce(startup)
-        self._charge = None if self.startup is None else ChargeLoop(self.startup, self.d_min, self.d_max)
+        if self.startup is not None and self.startup.v_pv_fraction is not None and mpp is None:
+            raise ParameterError("a start-up set point that follows V_mp(G, T) needs the module's MppMap (mpp=)")
+        self._charge = None if self.startup is None else ChargeLoop(self.startup, self.d_min, self.d_max, mpp)
         self._armed = True
         self._capped = False
         self._z = 0.0
@@ -139,6 +158,7 @@ class AnnController:
         """JSON-ready controller settings (what ``meta["controller"]`` of a weights file holds)."""
         return {"ki": self.ki, "z_max": self.z_max, "e_band": self.e_band,
                 "guard": None if self.guard is None else self.guard.to_dict(), "precharge_v": self.precharge_v,
+                "precharge_fraction": self.precharge_fraction,
                 "update_every": self.update_every,
                 "startup": None if self.startup is None else self.startup.to_dict()}
 
@@ -160,7 +180,7 @@ class AnnController:
                 and abs(measurement.v_ref_V - measurement.v_out_V) <= self.e_band):
             net = self.net(measurement.v_ref_V, measurement.v_out_V, measurement.v_pv_V)
             self._z = min(max(self._u - net, -self.z_max), self.z_max)
-        self._armed = self.precharge_v is None
+        self._armed = self.precharge_v is None and self.precharge_fraction is None
         self._calls = 0
         self._capped = False
         if self._charge is not None:
@@ -197,7 +217,12 @@ class AnnController:
         dt = 0.0 if self._t is None else measurement.t_s - self._t
         self._t = measurement.t_s
         if not self._armed:
-            if v_pv >= self.precharge_v and v_out >= 0.9 * v_pv:
+            if self.precharge_fraction is not None:
+                threshold = self.precharge_fraction * self.mpp(measurement.irradiance_W_m2,
+                                                               getattr(measurement, "temperature_C", math.nan))
+            else:
+                threshold = self.precharge_v
+            if v_pv >= threshold and v_out >= 0.9 * v_pv:
                 self._armed = True
             else:
                 self._u = self.d_min
@@ -206,7 +231,8 @@ class AnnController:
                 self._remember(measurement, self._u)
                 return self._u
         if self._charge is not None and self._charge.active:
-            d = self._charge.step(measurement.t_s, v_ref, v_out, v_pv)
+            d = self._charge.step(measurement.t_s, v_ref, v_out, v_pv, measurement.irradiance_W_m2,
+                                  getattr(measurement, "temperature_C", math.nan))
             if d is not None:
                 self._u = d
                 self._track_guard(d, v_pv)  # the guard's cap meets the applied duty at the hand-over
@@ -214,7 +240,8 @@ class AnnController:
                 return self._u
         cap = self.d_max
         if self._charge is not None and self.startup.cap:
-            cap = min(cap, self._charge.cap(measurement.t_s, v_out, v_pv, self._capped))
+            cap = min(cap, self._charge.cap(measurement.t_s, v_out, v_pv, self._capped, measurement.irradiance_W_m2,
+                                            getattr(measurement, "temperature_C", math.nan)))
         if self.guard is not None:
             g = self.guard
             eg = v_pv - g.v_pv_min_V
@@ -282,6 +309,12 @@ def improved_ann(plant, *, weights: str | os.PathLike | None = None, **options):
     if not settings:
         raise DatasetMismatch(f"{path} has no controller settings (meta.controller): not an improved-ANN file")
     settings.update(options)
+    st = StartupCharge.coerce(settings.get("startup"))
+    tracking = (st is not None and st.v_pv_fraction is not None) or settings.get("precharge_fraction") is not None
+    if tracking and "mpp" not in settings:
+        from ..controllers.mpp import mpp_map
+
+        settings["mpp"] = mpp_map(plant.pv, plant.load.temperature_C)
     return AnnController(w, d_min=plant.converter.d_min, d_max=plant.converter.d_max, **settings)
 
 

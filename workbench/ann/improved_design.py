@@ -31,7 +31,7 @@ from .controller import AnnController
 
 __all__ = ["KI_SWEEP", "POWER_LIMIT_CHECK_W_M2", "POWER_LIMIT_KEEP", "KI_RULE", "INTEGRATOR_BAND_V",
            "INTEGRATOR_AUTHORITY", "KP_SCAN", "ANCHOR_SETTINGS", "INTERLOCK_FRACTION", "CHARGE_KI_SCAN",
-           "CHARGE_HANDOVER_V", "CHARGE_RULE", "interlock_threshold", "charge_set_point", "choose_charge",
+           "CHARGE_HANDOVER_V", "CHARGE_RULE", "CHARGE_V_PV_FRACTION", "design_temperatures", "interlock_threshold", "charge_set_point", "choose_charge",
            "integrator_sweep", "power_limit_check", "choose_ki", "local_law"]
 
 KI_SWEEP = (0.0, 0.05, 0.1, 0.2, 0.5, 1.0)  # residual-integrator gains tried [1/(V s)]
@@ -55,14 +55,20 @@ KP_SCAN = (0.0005, 0.001, 0.0015, 0.002, 0.0025, 0.003)  # local proportional la
 # the envelope unstable).  Held at 0 it conflicts with the values (the steady duty is met to about
 # 0.007, volts of steady-state error), which the residual integrator then removes.
 ANCHOR_SETTINGS = {"v_pv_slope": 0.0, "w_value": 30.0, "w_slope": 1e-3, "slope_scale": 1e-3, "per_batch": 128}
+#: The start-up interlock releases at this fraction of the maximum-power voltage at the measured
+#: irradiance and temperature (a level fixed in volts at 25 degC lies above a hot module's
+#: open-circuit voltage at low irradiance, and the interlock would never release).
 INTERLOCK_FRACTION = 0.95
+#: The charge mode's set point and the maximum-power cap follow ``V_mp(G, T)`` at this fraction.
+CHARGE_V_PV_FRACTION = 1.0
 # Start-up charge mode: integral trims tried [1/(V s)] (no proportional term: it excites the input
 # resonance, see workbench.controllers.startup) and the hand-over distance below the reference [V] (3-20 V give
 # the same start-ups within 2 ms on paper-a and paper-d).
 CHARGE_KI_SCAN = (0.25, 0.5, 1.0, 2.0)
 CHARGE_HANDOVER_V = 10.0
 CHARGE_RULE = ("the largest trim gain whose loop meets the PID's margin spec at every equilibrium of the mode "
-               "(the power-limited start: PV voltage at the set point, envelope irradiances x loads)")
+               "(the power-limited start: PV voltage at the set point V_mp(G, T), envelope irradiances x loads x "
+               "temperatures)")
 
 
 def _mpp_voltages(plant) -> list[float]:
@@ -70,6 +76,13 @@ def _mpp_voltages(plant) -> list[float]:
     env = plant.load
     return [characteristic(plant.pv, float(g), env.temperature_C).v_mp_V
             for g in np.linspace(env.irradiance_min, env.irradiance_max, 9)]
+
+
+def design_temperatures(plant) -> tuple:
+    """Cell temperatures the improved controller is designed at: the envelope's extremes and its
+    default [degC] (anchors, charge-mode margins)."""
+    env = plant.load
+    return tuple(sorted({env.temperature_min_C, env.temperature_C, env.temperature_max_C}))
 
 
 def interlock_threshold(plant) -> float:
@@ -83,12 +96,18 @@ def charge_set_point(plant) -> float:
 
 
 def choose_charge(plant, spec: MarginSpec):
-    """The start-up charge mode chosen by :data:`CHARGE_RULE`: (settings, scan rows, its margin table)."""
+    """The start-up charge mode chosen by :data:`CHARGE_RULE`: (settings, scan rows, its margin table).
+
+    The set point follows the module, :data:`CHARGE_V_PV_FRACTION` of ``V_mp(G, T)``; its loop's
+    margins are taken at the equilibria over the envelope's irradiances, loads and temperatures
+    (:func:`design_temperatures`).
+    """
     v_set = charge_set_point(plant)
     rows, best = [], None
     for ki in CHARGE_KI_SCAN:
-        st = StartupCharge(v_pv_set_V=v_set, ki=ki, handover_V=CHARGE_HANDOVER_V, cap=True)
-        table, skipped = charge_margin_table(plant, st)
+        st = StartupCharge(v_pv_set_V=v_set, ki=ki, handover_V=CHARGE_HANDOVER_V, cap=True,
+                           v_pv_fraction=CHARGE_V_PV_FRACTION)
+        table, skipped = charge_margin_table(plant, st, temperatures=design_temperatures(plant))
         w = table.worst()
         rows.append({"ki": ki, "worst": w, "n_violations": len(table.violations(spec)), "skipped": skipped})
         if w["all_stable"] and not rows[-1]["n_violations"]:

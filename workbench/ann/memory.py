@@ -57,7 +57,8 @@ def _limit_cycle(plant, ctrl, irradiance=1000.0, v_ref=250.0, t_end=0.3, tail=0.
 
 
 def memory_study(plant, config, candidates, closed_loop, dataset=None, out=None, reports=None, checkpoints=None,
-                 guard=None, precharge_v=None, spec: MarginSpec | None = None, startup=None) -> dict:
+                 guard=None, precharge_v=None, spec: MarginSpec | None = None, startup=None,
+                 precharge_fraction=None, mpp=None) -> dict:
     """Train, store and judge the network with one control interval of memory (module docstring).
 
     ``config`` and ``candidates`` are the paper network's training settings and hidden shapes
@@ -77,7 +78,8 @@ def memory_study(plant, config, candidates, closed_loop, dataset=None, out=None,
     interval = float(json.loads((Path(data.source) / "manifest.json").read_text())["control_interval_s"])
     every = max(1, int(round(interval * plant.converter.f_sw)))
     ctrl = AnnController(w, d_min=plant.converter.d_min, d_max=plant.converter.d_max, guard=guard,
-                         precharge_v=precharge_v, update_every=every, startup=startup)
+                         precharge_v=precharge_v, update_every=every, startup=startup,
+                         precharge_fraction=precharge_fraction, mpp=mpp)
     meta = dict(w.meta)
     meta.update({"controller": ctrl.settings(), "variant": "ann-memory",
                  "design": {"inputs": list(MEMORY_INPUTS), "control_interval_s": interval}})

@@ -137,10 +137,17 @@ class PVGuard:
     the floor and meets the applied duty as ``v_pv`` approaches it, whatever the guard's (slow,
     resonance-limited) integral gain.
 
+    The floor is either fixed, ``v_pv_min_V``, or follows the module's maximum-power voltage at
+    the measured irradiance and temperature, ``v_pv_fraction * V_mp(G, T)`` (with
+    ``v_pv_fraction`` set; the PID then needs the module's :class:`~workbench.controllers.mpp.MppMap`):
+    a floor fixed at 25 degC lies far right of the maximum-power point of a hot module (it
+    starves the converter) and left of it for a cold one.
+
     Parameters
     ----------
     v_pv_min_V : float
-        PV-voltage floor [V], > 0 (a little below the module's maximum-power voltage).
+        PV-voltage floor [V], > 0 (a little below the module's maximum-power voltage); with
+        ``v_pv_fraction`` the floor at the design condition (informative).
     kp : float
         Proportional gain [1/V], >= 0.
     ki : float
@@ -151,6 +158,8 @@ class PVGuard:
         PV-voltage band above the floor over which the headroom closes [V], > 0.
     tt_s : float
         Tracking time constant while out of control [s], > 0.
+    v_pv_fraction : float or None
+        Floor as a fraction of ``V_mp(G, T)`` [-], in (0, 1.2]; None: the fixed ``v_pv_min_V``.
     """
 
     v_pv_min_V: float
@@ -159,6 +168,7 @@ class PVGuard:
     headroom: float = 0.3
     band_V: float = 3.0
     tt_s: float = 1e-3
+    v_pv_fraction: float | None = None
 
     def __post_init__(self):
         check_positive("v_pv_min_V", self.v_pv_min_V, "V")
@@ -167,6 +177,8 @@ class PVGuard:
         check_range("guard headroom", self.headroom, 0.0, 1.0)
         check_positive("guard band_V", self.band_V, "V")
         check_positive("guard tt_s", self.tt_s, "s")
+        if self.v_pv_fraction is not None:
+            check_range("guard v_pv_fraction", self.v_pv_fraction, 0.0, 1.2, low_inclusive=False)
 
     def to_dict(self) -> dict:
         """JSON-ready dict (SI units)."""
@@ -196,6 +208,8 @@ class DiscretePID:
         PV-voltage override loop; None disables it.
     duty0 : float
         Duty the simulator applies before the first output [-] (``initial_duty``).
+    mpp : MppMap, optional
+        The module's ``V_mp(G, T)``, needed by a guard whose floor follows it.
 
     Examples
     --------
@@ -205,13 +219,16 @@ class DiscretePID:
     """
 
     def __init__(self, gains: PIDGains, *, f_sw_hz: float, d_min: float = 0.0, d_max: float = 0.8,
-                 guard: PVGuard | None = None, duty0: float = 0.0):
+                 guard: PVGuard | None = None, duty0: float = 0.0, mpp=None):
         if not isinstance(gains, PIDGains):
             raise ParameterError(f"gains must be a PIDGains, got {type(gains).__name__}")
         if guard is not None and not isinstance(guard, PVGuard):
             raise ParameterError(f"guard must be a PVGuard or None, got {type(guard).__name__}")
         self.gains = gains
         self.guard = guard
+        if guard is not None and guard.v_pv_fraction is not None and mpp is None:
+            raise ParameterError("a PV guard whose floor follows V_mp(G, T) needs the module's MppMap (mpp=)")
+        self.mpp = mpp
         self.f_sw_hz = check_positive("f_sw_hz", f_sw_hz, "Hz")
         self.d_min = check_duty("d_min", d_min)
         self.d_max = check_range("d_max", d_max, self.d_min, 1.0, high_inclusive=False)
@@ -247,8 +264,9 @@ class DiscretePID:
         self._y = y
         self._u = self._u_applied = d0
         if self.guard is not None:
-            self._ug = d0 + self._headroom(measurement.v_pv_V - self.guard.v_pv_min_V)
-            self._ig = self._ug - self.guard.kp * (measurement.v_pv_V - self.guard.v_pv_min_V)
+            floor = self.floor_V(measurement)
+            self._ug = d0 + self._headroom(measurement.v_pv_V - floor)
+            self._ig = self._ug - self.guard.kp * (measurement.v_pv_V - floor)
             self._guard_active = False
         self._t_next = measurement.t_s
         self._started = True
@@ -290,7 +308,7 @@ class DiscretePID:
         self._u = u
         cap = self.d_max
         if self.guard is not None:
-            cap = min(cap, self._guard_step(measurement.v_pv_V))
+            cap = min(cap, self._guard_step(measurement.v_pv_V, self.floor_V(measurement)))
             self._guard_active = self._ug < u
         ua = min(max(min(u, cap), self.d_min), self.d_max)
         self._u_applied = ua
@@ -302,9 +320,16 @@ class DiscretePID:
     def _headroom(self, eg: float) -> float:
         return self.guard.headroom * min(max(eg / self.guard.band_V, 0.0), 1.0)
 
-    def _guard_step(self, v_pv: float) -> float:
+    def floor_V(self, measurement) -> float:
+        """The guard's PV-voltage floor at ``measurement`` [V]."""
+        gd = self.guard
+        if gd.v_pv_fraction is None:
+            return gd.v_pv_min_V
+        return gd.v_pv_fraction * self.mpp(measurement.irradiance_W_m2, getattr(measurement, "temperature_C", math.nan))
+
+    def _guard_step(self, v_pv: float, floor: float) -> float:
         gd, dt = self.guard, self.dt
-        eg = check_real("v_pv_V", v_pv, "V") - gd.v_pv_min_V
+        eg = check_real("v_pv_V", v_pv, "V") - floor
         self._ig += gd.ki * dt * eg
         if not self._guard_active:
             target = self._u_applied + self._headroom(eg)
@@ -358,7 +383,12 @@ def _from_entry(plant, entry: dict, path, *, guard: bool, duty0, **overrides) ->
         raise ModelFileError(f"{path}: bad gains entry ({err})") from err
     c = plant.converter
     d0 = c.d_min if duty0 is None else duty0
-    return DiscretePID(gains, f_sw_hz=c.f_sw, d_min=c.d_min, d_max=c.d_max, guard=pv_guard, duty0=d0)
+    mpp = None
+    if pv_guard is not None and pv_guard.v_pv_fraction is not None:
+        from .mpp import mpp_map
+
+        mpp = mpp_map(plant.pv, plant.load.temperature_C)
+    return DiscretePID(gains, f_sw_hz=c.f_sw, d_min=c.d_min, d_max=c.d_max, guard=pv_guard, duty0=d0, mpp=mpp)
 
 
 def designed_pid(plant, *, path=None, guard: bool = True, duty0: float | None = None, **overrides) -> DiscretePID:

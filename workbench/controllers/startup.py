@@ -37,6 +37,7 @@ temperature, which a deployed converter would track with an MPPT).
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import control
@@ -65,6 +66,11 @@ class StartupCharge:
     cap : bool
         After the hand-over, keep the law as a cap on the voltage controller's duty (the
         maximum-power cap, see :meth:`ChargeLoop.cap`).
+    v_pv_fraction : float or None
+        With a value, the set point follows the module: ``v_pv_fraction * V_mp(G, T)`` at the
+        measured irradiance and temperature (the loop then needs the module's
+        :class:`~workbench.controllers.mpp.MppMap`), and ``v_pv_set_V`` is the set point at the
+        design condition only; None: the fixed ``v_pv_set_V``.
     """
 
     v_pv_set_V: float
@@ -72,6 +78,7 @@ class StartupCharge:
     handover_V: float = 10.0
     z_max: float = 0.2
     cap: bool = False
+    v_pv_fraction: float | None = None
 
     def __post_init__(self):
         check_positive("startup v_pv_set_V", self.v_pv_set_V, "V")
@@ -80,6 +87,8 @@ class StartupCharge:
         check_range("startup z_max", self.z_max, 0.0, 1.0)
         if not isinstance(self.cap, bool):
             raise ParameterError(f"startup cap must be true or false, got {self.cap!r}")
+        if self.v_pv_fraction is not None:
+            check_range("startup v_pv_fraction", self.v_pv_fraction, 0.0, 1.2, low_inclusive=False)
 
     def to_dict(self) -> dict:
         """JSON-ready dict (SI units)."""
@@ -98,25 +107,28 @@ class StartupCharge:
             return cls(**value)
         raise ParameterError(f"startup must be a StartupCharge, a dict of its fields or None, got {type(value).__name__}")
 
-    def feedforward(self, v_out: float) -> float:
-        """Feedforward duty ``ideal_duty(v_out / v_pv_set)`` [-] (unclipped)."""
-        return ideal_duty(max(float(v_out), 0.0) / self.v_pv_set_V)
+    def feedforward(self, v_out: float, v_set: float | None = None) -> float:
+        """Feedforward duty ``ideal_duty(v_out / v_pv_set)`` [-] (unclipped); ``v_set`` [V] overrides
+        the fixed set point."""
+        return ideal_duty(max(float(v_out), 0.0) / (self.v_pv_set_V if v_set is None else v_set))
 
-    def feedforward_slope(self, v_out: float) -> float:
+    def feedforward_slope(self, v_out: float, v_set: float | None = None) -> float:
         """``d d_ff / d v_out`` [1/V]: ``1 / (v_pv_set dM/dd)``, ``dM/dd = (3 + d) / (1 - d)^3``."""
-        d = self.feedforward(v_out)
+        v_set = self.v_pv_set_V if v_set is None else v_set
+        d = self.feedforward(v_out, v_set)
         if d <= 0.0:
             return 0.0
-        return (1.0 - d) ** 3 / ((3.0 + d) * self.v_pv_set_V)
+        return (1.0 - d) ** 3 / ((3.0 + d) * v_set)
 
-    def loop_transfer_functions(self, dt: float, v_out: float):
-        """``(C_e, C_pv)`` of the mode linearised at ``v_out`` [V], sample time ``dt`` [s].
+    def loop_transfer_functions(self, dt: float, v_out: float, v_set: float | None = None):
+        """``(C_e, C_pv)`` of the mode linearised at ``v_out`` [V] (set point ``v_set`` [V], default the
+        fixed one), sample time ``dt`` [s].
 
         ``delta d = C_pv delta v_pv - slope delta v_out``, so ``C_e = -slope`` (the feedforward is a
         positive feedback of ``v_out``) and ``C_pv = ki dt z / (z - 1)``.
         """
         z = control.tf([1.0, 0.0], [1.0], dt)
-        c_e = control.tf([-self.feedforward_slope(v_out)], [1.0], dt)
+        c_e = control.tf([-self.feedforward_slope(v_out, v_set)], [1.0], dt)
         c_pv = (self.ki * dt * z / (z - 1)) if self.ki > 0 else control.tf([0.0], [1.0], dt)
         return c_e, c_pv
 
@@ -129,12 +141,17 @@ class ChargeLoop:
     spec : StartupCharge
     d_min, d_max : float
         Duty limits [-].
+    mpp : MppMap, optional
+        The module's ``V_mp(G, T)``, needed when the set point follows it.
     """
 
-    def __init__(self, spec: StartupCharge, d_min: float, d_max: float):
+    def __init__(self, spec: StartupCharge, d_min: float, d_max: float, mpp=None):
         self.spec = StartupCharge.coerce(spec)
         if self.spec is None:
             raise ParameterError("ChargeLoop needs a StartupCharge")
+        if self.spec.v_pv_fraction is not None and mpp is None:
+            raise ParameterError("a start-up set point that follows V_mp(G, T) needs the module's MppMap (mpp=)")
+        self.mpp = mpp
         self.d_min, self.d_max = float(d_min), float(d_max)
         self.active = True
         self._z = 0.0
@@ -166,7 +183,15 @@ class ChargeLoop:
         """Present trim ``z`` [-]."""
         return self._z
 
-    def step(self, t_s: float, v_ref: float, v_out: float, v_pv: float) -> float | None:
+    def set_point(self, irradiance: float = math.nan, temperature_C: float = math.nan) -> float:
+        """The PV-voltage set point [V] at the measured irradiance [W/m2] and temperature [degC]."""
+        s = self.spec
+        if s.v_pv_fraction is None:
+            return s.v_pv_set_V
+        return s.v_pv_fraction * self.mpp(irradiance, temperature_C)
+
+    def step(self, t_s: float, v_ref: float, v_out: float, v_pv: float, irradiance: float = math.nan,
+             temperature_C: float = math.nan) -> float | None:
         """Duty of the mode [-], or None once it has handed over (for good, until :meth:`reset`)."""
         if not self.active:
             return None
@@ -175,15 +200,17 @@ class ChargeLoop:
             self.active = False
             return None
         dt = self._tick(t_s)
-        e = v_pv - s.v_pv_set_V
-        ff = s.feedforward(v_out)
+        v_set = self.set_point(irradiance, temperature_C)
+        e = v_pv - v_set
+        ff = s.feedforward(v_out, v_set)
         z = self._trimmed(e, dt)
         d = ff + z
         if not ((d > self.d_max and e > 0.0) or (d < self.d_min and e < 0.0)):
             self._z = z
         return min(max(ff + self._z, self.d_min), self.d_max)
 
-    def cap(self, t_s: float, v_out: float, v_pv: float, binding: bool) -> float:
+    def cap(self, t_s: float, v_out: float, v_pv: float, binding: bool, irradiance: float = math.nan,
+            temperature_C: float = math.nan) -> float:
         """The maximum-power cap after the hand-over [-]: the same law, ``d_ff(v_out) + z``, as an
         upper limit of the voltage controller's duty.  The trim integrates only while the cap was
         the binding limit of the previous output (``binding``), so it does not wind up while the
@@ -191,6 +218,7 @@ class ChargeLoop:
         PV voltage at or right of the set point (the real gain is below the ideal one).
         """
         dt = self._tick(t_s)
+        v_set = self.set_point(irradiance, temperature_C)
         if binding:
-            self._z = self._trimmed(v_pv - self.spec.v_pv_set_V, dt)
-        return self.spec.feedforward(v_out) + self._z
+            self._z = self._trimmed(v_pv - v_set, dt)
+        return self.spec.feedforward(v_out, v_set) + self._z

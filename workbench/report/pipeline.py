@@ -28,6 +28,11 @@ __all__ = ["ReportConfig", "run_report", "REPORT_CONTROLLERS", "REPORT_SCENARIOS
 REPO = checkout_root() or Path.cwd()
 REPORT_CONTROLLERS = ("pid", "baseline-pid", "ann", "ann-improved")
 REPORT_SCENARIOS = ("paper-a", "paper-b", "paper-c", "paper-d")
+#: Controllers searched over the envelope, with their budgets (the paper's network, which fails
+#: widely, with fewer cases: enough to show where).
+FALSIFY = (("pid", 2000), ("ann-improved", 2000), ("ann", 500))
+#: Seed of the searches.
+FALSIFY_SEED = 0
 #: The report keeps every 10th period of the waveforms (3 kHz, enough for its figures; the
 #: metrics are computed on every period before thinning).
 WAVEFORM_EVERY = 10
@@ -53,6 +58,9 @@ class ReportConfig:
         dataset, one 8x8 network, no ANN study.  For tests of the pipeline itself.
     pid_spec : Path, optional
         PID specification file (default ``workbench/data/designs/pid_spec.toml``).
+    falsify : tuple of (str, int)
+        Controllers searched over the envelope by :func:`workbench.study.falsify.falsify`, each with
+        its budget of cases (the fast pipeline: the PID with 4 cases).
     """
 
     out: Path = REPO / "reports"
@@ -62,6 +70,7 @@ class ReportConfig:
     force: bool = False
     fast: bool = False
     pid_spec: Path | None = None
+    falsify: tuple = FALSIFY
 
 
 @dataclass(frozen=True)
@@ -155,6 +164,49 @@ def _controller_inputs(name: str, options: dict) -> list[Path]:
     return [REPO / p for p in cands.get(name, []) if (REPO / p).exists()]
 
 
+def _run_falsification(cfg: ReportConfig, cache: StepCache) -> dict:
+    """The envelope-wide search of every controller of ``cfg.falsify`` (cached; an interrupted
+    search resumes from its ``cases.jsonl``; a design that changed starts afresh)."""
+    import shutil
+
+    from ..model.plant import load_plant
+    from ..study.falsify import falsify
+    from ..study.registry import design_files
+    from ..study.requirements import default_requirements_path
+
+    plant = load_plant(cfg.plant)
+    opts = _controller_options(cfg)
+    items = (("pid", 4),) if cfg.fast else cfg.falsify
+    done = {}
+    for ctrl, budget in items:
+        out = cfg.out / "falsify" / ctrl
+        files = [p for p in design_files(ctrl, opts.get(ctrl)) if p.exists()] + [default_requirements_path()]
+        key = step_key(f"falsify/{ctrl}", {"plant": cfg.plant, "budget": budget, "seed": FALSIFY_SEED,
+                                           "files": files_fingerprint(files)})
+        rec = cache.get(f"falsify/{ctrl}", key)
+        if rec is not None and not cfg.force and (out / "summary.json").exists():
+            _log(f"falsify {ctrl}: unchanged, reused")
+            done[ctrl] = rec
+            continue
+        if (out / "identity.json").exists():
+            import json as _json
+
+            from ..study.falsify import identity
+            from ..study.requirements import load_requirements
+            if _json.loads((out / "identity.json").read_text()) != _json.loads(_json.dumps(
+                    identity(plant, ctrl, opts.get(ctrl), load_requirements()))):
+                shutil.rmtree(out)  # the search of an earlier design: start again
+        _log(f"falsify {ctrl}: {budget} cases ...")
+        t0 = time.perf_counter()
+        res = falsify(plant, ctrl, out=out, budget=budget, seed=FALSIFY_SEED, workers=1 if cfg.fast else
+                      max(1, min(2, os.cpu_count() or 1)), controller_options=opts.get(ctrl))
+        rec = {"elapsed_s": time.perf_counter() - t0, "cases": len(res.order)}
+        cache.put(f"falsify/{ctrl}", key, rec)
+        _log(f"falsify {ctrl}: done in {rec['elapsed_s']:.0f} s")
+        done[ctrl] = rec
+    return done
+
+
 def _run_scenarios(cfg: ReportConfig, cache: StepCache) -> dict:
     from ..model.plant import load_plant
     from ..study.verify import verify
@@ -220,6 +272,8 @@ def run_report(cfg: ReportConfig = ReportConfig()) -> Path:
         for done in pool.map(run_chain, chains):
             steps.update(done)
     _run_scenarios(cfg, cache)
+    for ctrl, rec in _run_falsification(cfg, cache).items():
+        steps[f"falsify-{ctrl}"] = rec
     _log("figures and report.md ...")
     path = write_report(cfg)
     if cfg.out.resolve() == (REPO / "reports").resolve():

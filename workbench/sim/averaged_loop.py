@@ -155,7 +155,7 @@ def simulate_averaged(plant: Plant, controller, *, t_end: float, irradiance, v_r
             m = Measurement(t_s=float(t[k]), v_ref_V=float(VR[k]), v_out_V=float(y[0]), v_pv_V=float(y[1]),
                             i_L1_A=float(x[1]), i_L2_A=float(x[3]), i_L3_A=float(x[4]), v_C1_V=float(x[2]),
                             v_Cin_V=float(x[0]), v_Co_V=float(x[5]), irradiance_W_m2=float(G[k]),
-                            duty_applied=float(prev), i_pv_A=float(y[2]))
+                            duty_applied=float(prev), i_pv_A=float(y[2]), temperature_C=float(T_C))
             if k == 0:
                 controller.reset(m, d0)
             u = float(controller.step(m))

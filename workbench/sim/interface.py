@@ -50,6 +50,9 @@ class Measurement:
         Duty ratio applied in the period that just ended [-].
     i_pv_A : float
         PV terminal current [A].
+    temperature_C : float
+        Module (cell) temperature [degC], as a sensor on the module's back gives it; NaN when
+        not measured.
     """
 
     t_s: float
@@ -65,6 +68,7 @@ class Measurement:
     irradiance_W_m2: float
     duty_applied: float
     i_pv_A: float = math.nan
+    temperature_C: float = math.nan
 
 
 @runtime_checkable

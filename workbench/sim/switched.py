@@ -523,6 +523,7 @@ def simulate(plant: Plant, controller: Controller, *, t_end: float, irradiance, 
 
     duty = np.full(n_periods, duty0)
     run = _Run(plant, n_grid, t0, n_periods, duty, R, pvp, x_init, full_from, record_raw)
+    run.T_C = float(T_C)
     if type(controller) is ConstantDuty:  # open loop: entirely in compiled code
         duty[:] = min(max(controller.duty, conv.d_min), conv.d_max)
         run.advance(n_periods)
@@ -542,7 +543,7 @@ def _measurement(run: _Run, k: int, G, VR, sample: str, duty_prev: float) -> Mea
     return Measurement(t_s=t, v_ref_V=float(VR[k]), v_out_V=float(v_out), v_pv_V=float(v_pv),
                        i_L1_A=float(x[1]), i_L2_A=float(x[3]), i_L3_A=float(x[4]), v_C1_V=float(x[2]),
                        v_Cin_V=float(x[0]), v_Co_V=float(x[5]), irradiance_W_m2=float(G[k]),
-                       duty_applied=float(duty_prev), i_pv_A=float(i_pv))
+                       duty_applied=float(duty_prev), i_pv_A=float(i_pv), temperature_C=run.T_C)
 
 
 def _closed_loop(run, controller, conv, duty0, duty, G, VR, sample, every, delay):

@@ -207,16 +207,20 @@ def segment_margins(plant: Plant, verdict, v_out_tail: float, req: Requirements,
     out["pv_collapse"] = ((verdict.v_pv_tail_V - frac * verdict.v_mp_V) / (frac * verdict.v_mp_V),
                           {"v_pv_tail_V": verdict.v_pv_tail_V, "limit_V": frac * verdict.v_mp_V})
     seg_len = m.t_end_s - m.t_start_s
+    dwell = max(0.05, 0.1 * seg_len)
     if not m.feasible:
         hold = req.power_limit_hold * verdict.v_reachable_V
-        out["power_limit_hold"] = ((v_out_tail - hold) / hold, {"v_out_tail_V": v_out_tail, "limit_V": hold,
-                                                                "v_reachable_V": verdict.v_reachable_V})
+        # judged where the module can bring the output there within the segment at all
+        bound = settling_bound(plant, m.v_start_V, hold, m.irradiance_W_m2, temperature_C, R_load, 1e-9)
+        if req.settling_limit(bound) <= seg_len - dwell:
+            out["power_limit_hold"] = ((v_out_tail - hold) / hold, {"v_out_tail_V": v_out_tail, "limit_V": hold,
+                                                                    "v_reachable_V": verdict.v_reachable_V,
+                                                                    "bound_s": bound})
         return out
     target = m.v_target_V
     bound = settling_bound(plant, m.v_start_V, target, m.irradiance_W_m2, temperature_C, R_load,
                            req.settling_band)
     limit = req.settling_limit(bound)
-    dwell = max(0.05, 0.1 * seg_len)
     band_V = req.settling_band * target
     judged = limit <= seg_len - dwell  # else the change is physically slower than the segment shows
     if judged:
@@ -227,11 +231,10 @@ def segment_margins(plant: Plant, verdict, v_out_tail: float, req: Requirements,
             miss = abs(v_out_tail - target) / band_V
             out["settling"] = (-1.0 - miss, {"settling_time_s": None, "limit_s": limit, "bound_s": bound,
                                              "tail_error_in_bands": miss})
-    step = abs(target - m.v_start_V)
-    if step > band_V:
-        ov = m.overshoot_V / step
+    if abs(target - m.v_start_V) > band_V:  # a step: overshoot relative to the target, as the paper's
+        ov = m.overshoot_V / target
         out["overshoot"] = ((req.overshoot_max - ov) / req.overshoot_max,
-                            {"overshoot_of_step": ov, "overshoot_V": m.overshoot_V, "limit": req.overshoot_max})
+                            {"overshoot_of_target": ov, "overshoot_V": m.overshoot_V, "limit": req.overshoot_max})
     if judged:
         sse_lim = req.steady_state_error_max * target
         out["steady_state_error"] = ((sse_lim - m.steady_state_error_V) / sse_lim,

@@ -194,7 +194,8 @@ class _Driver(Client):
         m = Measurement(t_s=k * self.T, v_ref_V=float(self.VR[k]), v_out_V=o - r, v_pv_V=p,
                         i_L1_A=i1, i_L2_A=i2, i_L3_A=i3, v_C1_V=xc1, v_Cin_V=xcin, v_Co_V=xco - r,
                         irradiance_W_m2=float(self.G[k]),
-                        duty_applied=self.duty[k - 1] if k > 0 else self.duty[0], i_pv_A=i_pv)
+                        duty_applied=self.duty[k - 1] if k > 0 else self.duty[0], i_pv_A=i_pv,
+                        temperature_C=self.T_C)
         if k == 0:
             self.ctrl.reset(m, self.duty[0])
         d = self.ctrl.step(m)
@@ -379,6 +380,7 @@ def cosimulate(plant: Plant, controller: Controller, *, t_end: float, irradiance
     ng.load(text)
     r_cin = max(conv.esr_Cin, R_MIN)
     drv = _Driver(ng, controller, T, n, duty0, conv.d_min, conv.d_max, G, VR, r_cin)
+    drv.T_C = float(T_C)
     drv.breakpoints(0)
     try:
         t0, c0 = time.perf_counter(), time.process_time()

@@ -41,12 +41,12 @@ from ..core.io import atomic_savefig, atomic_write_json, atomic_write_text
 from ..model.plant import Plant
 from .cases import N_DIMS, Case, case_margins, decode
 from .executor import make_executor
-from .registry import make_controller
+from .registry import design_files, make_controller
 from .requirements import REQUIREMENT_NAMES, Requirements, load_requirements
 from .scenarios import scenario_to_toml
 from .verify import verify
 
-__all__ = ["FalsificationResult", "falsify", "run_case", "check_output_folder", "MAX_BUDGET"]
+__all__ = ["FalsificationResult", "falsify", "run_case", "check_output_folder", "identity", "MAX_BUDGET"]
 
 #: Largest budget accepted (a guard against typos: 10^6 cases would run for days).
 MAX_BUDGET = 200_000
@@ -236,6 +236,36 @@ class _BudgetSpent(Exception):
     pass
 
 
+def identity(plant: Plant, controller: str, options: dict | None, req: Requirements) -> dict:
+    """What the stored case results of a search depend on: the plant, the controller and its design
+    files (by SHA-256), its options and the requirements.  A folder holding another identity is
+    not resumed."""
+    import dataclasses
+    import hashlib
+
+    files = {str(p.name): hashlib.sha256(p.read_bytes()).hexdigest() for p in design_files(controller, options)
+             if p.exists()}
+    return {"controller": controller, "options": {k: str(v) for k, v in sorted((options or {}).items())},
+            "design_files": files, "requirements": {k: v for k, v in req.to_dict().items() if k != "source"},
+            "plant": {"pv": plant.pv.name, "converter": dataclasses.asdict(plant.converter),
+                      "load": dataclasses.asdict(plant.load)}}
+
+
+def _check_identity(out: Path, ident: dict) -> None:
+    path = out / "identity.json"
+    if not path.exists():
+        if (out / "cases.jsonl").exists():
+            raise OutputError(f"--out {out} holds cases.jsonl without identity.json: give another folder")
+        return
+    try:
+        old = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        old = None
+    if old != json.loads(json.dumps(ident)):
+        raise OutputError(f"--out {out} holds a search of another plant, controller design or requirements "
+                          "(identity.json differs): give another folder, or remove it to start again")
+
+
 def falsify(plant: Plant, controller: str, *, out, requirements: Requirements | str | None = None,
             budget: int = 2000, workers: int = 1, seed: int = 0, scheduler: str | None = None,
             controller_options: dict | None = None, progress: bool = True, figures: bool = True
@@ -281,10 +311,14 @@ def falsify(plant: Plant, controller: str, *, out, requirements: Requirements | 
     req = requirements if isinstance(requirements, Requirements) else load_requirements(requirements)
     make_controller(controller, plant, **(controller_options or {}))  # fails now on an unknown name or file
     out = check_output_folder(out)
+    ident = identity(plant, controller, controller_options, req)
+    _check_identity(out, ident)
     executor = make_executor(workers, scheduler)  # an unreachable scheduler fails here, before any output
     t0 = time.perf_counter()
     try:
         out.mkdir(parents=True, exist_ok=True)
+        if not (out / "identity.json").exists():
+            atomic_write_json(out / "identity.json", ident)
         search = _Search(plant, controller, dict(controller_options or {}), req, int(budget), executor,
                          out / "cases.jsonl", progress)
         n0 = 1 << max(0, int(math.floor(math.log2(max(1, budget // 2)))))

@@ -11,7 +11,7 @@ import importlib
 
 from ..core.errors import ParameterError
 
-__all__ = ["CONTROLLERS", "make_controller", "known_controllers"]
+__all__ = ["CONTROLLERS", "make_controller", "known_controllers", "design_files"]
 
 # name -> ("module:factory", one-line description)
 CONTROLLERS: dict[str, tuple[str, str]] = {
@@ -43,3 +43,21 @@ def make_controller(name: str, plant, **options):
     target = CONTROLLERS[name][0]
     mod, _, func = target.partition(":")
     return getattr(importlib.import_module(mod), func)(plant, **options)
+
+
+def design_files(name: str, options: dict | None = None) -> list:
+    """The design files controller ``name`` is built from (gains, weights), as paths.
+
+    ``options`` given to the factory (``path=`` or ``weights=``) replace the shipped files.
+    """
+    from ..core.paths import designs_dir
+
+    options = options or {}
+    for key in ("path", "weights"):
+        if options.get(key) is not None:
+            from pathlib import Path
+
+            return [Path(options[key])]
+    shipped = {"pid": ["pid_gains.json"], "baseline-pid": ["pid_gains.json"], "ann": ["ann_weights.json"],
+               "ann-improved": ["ann_improved.json"], "ann-memory": ["ann_memory.json"]}
+    return [designs_dir() / f for f in shipped.get(name, [])]

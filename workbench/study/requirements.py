@@ -16,8 +16,9 @@ model files::
 The settling-time limit of a change is relative to the physical limit of that very change
 (:func:`workbench.study.bounds.settling_bound`): ``max(settling_time_min,
 settling_time_factor * bound)``.  A change whose target is out of the module's power is judged on
-the reachable voltage instead: the output must hold at least ``power_limit_hold`` of it, and no
-segment may collapse the PV voltage below ``pv_collapse_fraction`` of the maximum-power voltage.
+the reachable voltage instead: the output must hold at least ``power_limit_hold`` of it (where
+the module can bring it there within the segment at all), and no segment may collapse the PV
+voltage below ``pv_collapse_fraction`` of the maximum-power voltage.
 
 Every requirement is turned into a *margin*, positive when met and negative when violated,
 normalised by its limit (``(limit - value) / limit``), so one search can drive the worst of them
@@ -56,7 +57,8 @@ class Requirements:
     settling_time_factor : float
         Settling-time limit as a multiple of the change's physical bound [-], >= 1.
     overshoot_max : float
-        Overshoot limit as a fraction of the step [-], in (0, 1].
+        Overshoot limit as a fraction of the target (the paper's definition) [-], in (0, 1]; judged
+        on steps (a change of the target by more than the settling band).
     steady_state_error_max : float
         Steady-state error limit as a fraction of the target [-], in (0, 0.2].
     pv_collapse_fraction : float
@@ -99,7 +101,7 @@ class Requirements:
         return [
             f"settling: into the {self.settling_band * 100:g} % band within max({self.settling_time_min * 1e3:g} ms, "
             f"{self.settling_time_factor:g} x the change's physical bound)",
-            f"overshoot: below {self.overshoot_max * 100:g} % of the step",
+            f"overshoot: below {self.overshoot_max * 100:g} % of the target on every step",
             f"steady-state error: below {self.steady_state_error_max * 100:g} % of the target",
             f"no PV collapse: the PV voltage stays above {self.pv_collapse_fraction * 100:g} % of the "
             "maximum-power voltage",

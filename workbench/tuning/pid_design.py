@@ -33,7 +33,7 @@ from .margin_table import MarginTable, envelope_grid, margin_table
 from .margins import MarginSpec, loop_margins, sampled_plant
 
 __all__ = ["PIDSpec", "load_spec", "SpecInfeasible", "PIDDesign", "design_pid", "choose_setpoint_weight",
-           "guard_linearisations", "design_guard", "amigo_baseline", "linear_step_response", "tradeoff"]
+           "guard_temperatures", "guard_linearisations", "design_guard", "amigo_baseline", "linear_step_response", "tradeoff"]
 
 
 class SpecInfeasible(ParameterError):
@@ -89,8 +89,8 @@ class PIDSpec:
     max_iterations : int
         Convex-concave iterations per filter candidate.
     guard_v_pv_fraction : float
-        PV-voltage floor of the guard over the module's maximum-power voltage at the lowest
-        envelope irradiance [-].
+        PV-voltage floor of the guard over the module's maximum-power voltage at the measured
+        irradiance and temperature [-].
     guard_headroom, guard_band_V, guard_tt_s : float
         The guard's cap above the applied duty while out of control [-], the PV-voltage band over
         which it closes [V] and its tracking time [s] (:class:`workbench.controllers.pid.PVGuard`).
@@ -435,32 +435,44 @@ def choose_setpoint_weight(plant: Plant, gains: PIDGains, grid=(), *, overshoot_
 # PV-voltage guard
 
 
-def guard_linearisations(plant: Plant, spec: PIDSpec, v_pv_min: float):
-    """Linearisations where the guard holds ``v_pv = v_pv_min`` (power-limited), per irradiance x load."""
+def guard_temperatures(plant: Plant) -> tuple:
+    """Cell temperatures the guard is designed at: the envelope's extremes and its default [degC]."""
+    env = plant.load
+    return tuple(sorted({env.temperature_min_C, env.temperature_C, env.temperature_max_C}))
+
+
+def guard_linearisations(plant: Plant, spec: PIDSpec, fraction: float, temperatures=None):
+    """Linearisations where the guard holds ``v_pv = fraction * V_mp(G, T)`` (power-limited), per
+    temperature x irradiance x load (temperatures: :func:`guard_temperatures` by default)."""
     out = []
-    for g in spec.irradiances:
-        for f in spec.load_factors:
-            R = plant.load.R_load * f
-            op = operating_point(plant, g, plant.load.v_ref_max * 2.0, R_load=R)  # surely power-limited
-            x, d, v_out, i_pv = steady_state_at_pv_voltage(plant, v_pv_min, g, R_load=R)
-            op = replace(op, x=np.asarray(x), duty=float(d), v_out_V=float(v_out), v_pv_V=float(v_pv_min),
-                         i_pv_A=float(i_pv), p_pv_W=float(v_pv_min * i_pv), p_out_W=float(v_out ** 2 / R))
-            out.append((f"{g:g} W/m2, {f:g}x load, v_pv = {v_pv_min:.2f} V", linearise_at(plant, op)))
+    for T in (guard_temperatures(plant) if temperatures is None else temperatures):
+        for g in spec.irradiances:
+            v_floor = fraction * characteristic(plant.pv, g, T).v_mp_V
+            for f in spec.load_factors:
+                R = plant.load.R_load * f
+                op = operating_point(plant, g, plant.load.v_ref_max * 2.0, temperature_C=T, R_load=R)  # power-limited
+                x, d, v_out, i_pv = steady_state_at_pv_voltage(plant, v_floor, g, T, R)
+                op = replace(op, x=np.asarray(x), duty=float(d), v_out_V=float(v_out), v_pv_V=float(v_floor),
+                             i_pv_A=float(i_pv), p_pv_W=float(v_floor * i_pv), p_out_W=float(v_out ** 2 / R))
+                out.append((f"{T:g} degC, {g:g} W/m2, {f:g}x load, v_pv = {v_floor:.2f} V", linearise_at(plant, op)))
     return out
 
 
 def design_guard(plant: Plant, spec: PIDSpec | None = None) -> tuple[PVGuard, MarginTable | None]:
     """Tune the PV-voltage guard (a PI from ``v_pv``) with the same margins, where it is active.
 
-    The floor is ``spec.guard_v_pv_fraction`` times the maximum-power voltage at the lowest
-    envelope irradiance.  Returns the guard and the worst margins over its grid (a dict).
+    The floor follows the module: ``spec.guard_v_pv_fraction`` times the maximum-power voltage at
+    the measured irradiance and temperature (a floor fixed in volts at 25 degC starves a hot
+    module and lets a cold one past its maximum-power point).  The gains are designed over the
+    envelope's irradiances x loads x temperatures (:func:`guard_temperatures`).  Returns the
+    guard and the worst margins over its grid (a dict).
     """
     spec = PIDSpec() if spec is None else spec
     f_sw = plant.converter.f_sw
     dt = spec.periods_per_sample / f_sw
-    v_mp = characteristic(plant.pv, min(spec.irradiances), plant.load.temperature_C).v_mp_V
-    v_min = spec.guard_v_pv_fraction * v_mp
-    lins = guard_linearisations(plant, spec, v_min)
+    fraction = spec.guard_v_pv_fraction
+    v_min = fraction * characteristic(plant.pv, min(spec.irradiances), plant.load.temperature_C).v_mp_V
+    lins = guard_linearisations(plant, spec, fraction)
     omega = np.logspace(math.log10(spec.w_min_rad_s), math.log10(math.pi / dt), spec.n_frequencies)
     P = _response_function([lin for _, lin in lins], f_sw, spec, channel=1, sign=-1.0)
     res = convex_concave(P, omega, dt, spec.margins, tf_s=dt, structure="pi",
@@ -470,7 +482,7 @@ def design_guard(plant: Plant, spec: PIDSpec | None = None) -> tuple[PVGuard, Ma
         raise SpecInfeasible("the PV-voltage guard has no integral gain meeting the margin spec: "
                              + "; ".join(str(b) for b in res.binding), res.binding)
     guard = PVGuard(v_pv_min_V=v_min, kp=kp, ki=ki, headroom=spec.guard_headroom, band_V=spec.guard_band_V,
-                    tt_s=spec.guard_tt_s)
+                    tt_s=spec.guard_tt_s, v_pv_fraction=fraction)
     z = control.tf([1.0, 0.0], [1.0], dt)
     c_pv = kp + ki * dt * z / (z - 1)
     zero = control.tf([0.0], [1.0], dt)
