@@ -74,7 +74,6 @@ from workbench.ann.improved_design import (
     KI_RULE,
     choose_charge,
     choose_ki,
-    design_temperatures,
     integrator_sweep,
     local_law,
 )
@@ -111,7 +110,9 @@ def run(out=None, reports=None, plant_name: str = "default", dataset=None, candi
     t0 = time.perf_counter()
     spec = load_spec(designs_dir() / "pid_spec.toml").margins  # the PID's margin spec
     kp, kp_scan = local_law(plant, spec)
-    anchors = steady_anchors(plant, kp=kp, temperatures=design_temperatures(plant), **ANCHOR_SETTINGS)
+    # anchors at the default temperature: over -10/25/70 degC the anchored network came out unstable at
+    # most equilibria (tried; 32 of 38 in the integrator sweep), the interlock and charge mode follow V_mp(G, T)
+    anchors = steady_anchors(plant, kp=kp, **ANCHOR_SETTINGS)
     data = dataset_for_training(plant, dataset)
     cfg = replace(TRAINING_CONFIG, d_min=plant.converter.d_min, d_max=plant.converter.d_max)
     sel = select_architecture(data, [parse_hidden(c) for c in candidates], cfg, checkpoint_dir=checkpoints,

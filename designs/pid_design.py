@@ -178,12 +178,15 @@ def tradeoff_study(plant, spec: PIDSpec, grid, out: Path, quick: bool) -> dict:
 
 def _baseline_with_guard(plant, gains_path: Path):
     """The baseline PI with the optimised PID's PV-voltage guard: separates tuning from anti-windup."""
+    from workbench.controllers.mpp import mpp_map
     from workbench.controllers.pid import PVGuard, baseline_pid
 
     guard = PVGuard(**json.loads(Path(gains_path).read_text())["pid"]["pv_guard"])
     base = baseline_pid(plant, path=gains_path)
     c = plant.converter
-    return DiscretePID(base.gains, f_sw_hz=c.f_sw, d_min=c.d_min, d_max=c.d_max, guard=guard, duty0=base.initial_duty)
+    mpp = mpp_map(plant.pv, plant.load.temperature_C) if guard.v_pv_fraction is not None else None
+    return DiscretePID(base.gains, f_sw_hz=c.f_sw, d_min=c.d_min, d_max=c.d_max, guard=guard, duty0=base.initial_duty,
+                       mpp=mpp)
 
 
 def switched_study(plant, gains_path: Path, out: Path, scenarios) -> list[dict]:
@@ -236,7 +239,11 @@ def summary_md(out: Path) -> str:
              f"| optimised PID | {g['kp']:.5g} | {g['ki']:.5g} | {g['kd']:.5g} | {g['tf_s']:.3g} | {g['b']:g} | "
              f"{g['slew_V_per_s']} / {g['slew_up_V_per_s']} |",
              f"| AMIGO PI baseline | {m['baseline']['gains']['kp']:.5g} | {m['baseline']['gains']['ki']:.5g} | 0 | - | 1 | - |", "",
-             f"PV-voltage guard: floor {m['pid']['pv_guard']['v_pv_min_V']:.2f} V, kp {m['pid']['pv_guard']['kp']:.3g} /V, "
+             (f"PV-voltage guard: floor {m['pid']['pv_guard']['v_pv_fraction']:g} x V_mp at the measured irradiance and "
+              f"temperature ({m['pid']['pv_guard']['v_pv_min_V']:.2f} V at 200 W/m2, 25 degC; designed over -10, 25 "
+              "and 70 degC)" if m['pid']['pv_guard'].get('v_pv_fraction') else
+              f"PV-voltage guard: floor {m['pid']['pv_guard']['v_pv_min_V']:.2f} V") +
+             f", kp {m['pid']['pv_guard']['kp']:.3g} /V, "
              f"ki {m['pid']['pv_guard']['ki']:.3g} /(V s); worst guard-loop margins PM {m['guard']['worst_phase_margin_deg']:.1f} deg, "
              f"GM {m['guard']['worst_gain_margin_db']:.1f} dB, Ms {m['guard']['worst_ms']:.3f}.", "",
              "## Worst case", "",

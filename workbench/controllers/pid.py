@@ -78,6 +78,13 @@ class PIDGains:
         measured output and catches up with the output whenever the output is ahead of it.
     slew_up_V_per_s : float or None
         Rate limit of a rising reference [V/s]; None: the same as ``slew_V_per_s``.
+    lead_V : float or None
+        Largest distance [V] a falling rate-limited reference may run below the output (a reference
+        governor): Co discharges only through the load, ``v / (R Co)``, 0.65-1.7 kV/s over the
+        envelope, so a faster ramp leaves the output behind, winds the integrator down and
+        undershoots at the end; with ``lead_V`` the ramp waits for the output.  (A rising reference
+        is not limited: the output then rises by the loop's own action, which a reference kept
+        close to it would slow down.)  None: no limit.
     periods_per_sample : int
         Switching periods per control sample ``N`` (>= 1).
     """
@@ -92,6 +99,7 @@ class PIDGains:
     slew_V_per_s: float | None = None
     slew_up_V_per_s: float | None = None
     periods_per_sample: int = 1
+    lead_V: float | None = None
 
     def __post_init__(self):
         check_range("kp", self.kp, 0.0, None, "1/V")
@@ -105,6 +113,8 @@ class PIDGains:
             check_positive("slew_V_per_s", self.slew_V_per_s, "V/s")
         if self.slew_up_V_per_s is not None:
             check_positive("slew_up_V_per_s", self.slew_up_V_per_s, "V/s")
+        if self.lead_V is not None:
+            check_positive("lead_V", self.lead_V, "V")
         if self.anti_windup not in ANTI_WINDUP:
             raise ParameterError(f"anti_windup = {self.anti_windup!r} is unknown; allowed: {', '.join(ANTI_WINDUP)}")
         n = self.periods_per_sample
@@ -285,6 +295,8 @@ class DiscretePID:
         if (r - self._r) * (y - self._r) > 0.0:  # the output is ahead of the ramp: catch up with it
             self._r = min(max(y, min(self._r, r)), max(self._r, r))
         r = self._r + min(max(r - self._r, -down), up)
+        if g.lead_V is not None and r < self._r and r < y - g.lead_V:  # a falling ramp waits for the output
+            r = min(y - g.lead_V, self._r)
         self._r = r
         e = r - y
         prev_sat = self._u_applied

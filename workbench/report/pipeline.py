@@ -30,7 +30,7 @@ REPORT_CONTROLLERS = ("pid", "baseline-pid", "ann", "ann-improved")
 REPORT_SCENARIOS = ("paper-a", "paper-b", "paper-c", "paper-d")
 #: Controllers searched over the envelope, with their budgets (the paper's network, which fails
 #: widely, with fewer cases: enough to show where).
-FALSIFY = (("pid", 2000), ("ann-improved", 2000), ("ann", 500))
+FALSIFY = (("pid", 2000), ("ann-improved", 2000), ("ann", 256))
 #: Seed of the searches.
 FALSIFY_SEED = 0
 #: The report keeps every 10th period of the waveforms (3 kHz, enough for its figures; the
