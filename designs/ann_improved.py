@@ -68,6 +68,7 @@ from workbench.ann.controller import AnnController
 from workbench.ann.improved_design import (
     ANCHOR_SETTINGS,
     CHARGE_RULE,
+    GOVERNOR_V,
     INTEGRATOR_AUTHORITY,
     INTEGRATOR_BAND_V,
     INTERLOCK_FRACTION,
@@ -126,7 +127,7 @@ def run(out=None, reports=None, plant_name: str = "default", dataset=None, candi
     def make(ki_):
         return AnnController(w, d_min=plant.converter.d_min, d_max=plant.converter.d_max,
                              precharge_fraction=INTERLOCK_FRACTION, mpp=mpp, ki=ki_, z_max=INTEGRATOR_AUTHORITY,
-                             e_band=INTEGRATOR_BAND_V, startup=charge)
+                             e_band=INTEGRATOR_BAND_V, startup=charge, overvoltage_V=GOVERNOR_V)
 
     ki = choose_ki(sweep, plant, make)
     ctrl = make(ki)
@@ -191,6 +192,10 @@ def _markdown(r: dict) -> str:
              "the reference;",
              "* maximum-power cap: after the hand-over the same law caps the network's duty (the trim runs only "
              "while the cap binds);",
+             (f"* conversion-ratio governor: beyond {s['overvoltage_V']:g} V from the reference the duty is kept on "
+              "the side of the ideal conversion-ratio duty ideal_duty(v_ref / v_pv) that brings the output back "
+              "(a static network has equilibria off its training data, for example with a cold module);"
+              if s.get("overvoltage_V") else "* no conversion-ratio governor;"),
              f"* residual integrator: ki = {s['ki']:g} 1/(V s)" + (" (none passed the rule, see the sweep)." if s["ki"] == 0
                                                                      else " (chosen by the sweep)."), "",
              "## The local law (proportional output feedback, plant sampled per period, over the envelope grid)", "",

@@ -44,6 +44,7 @@ from pathlib import Path
 from ..controllers.startup import ChargeLoop, StartupCharge
 from ..core.errors import DatasetMismatch, ParameterError
 from ..core.validation import check_range
+from ..model.operating import ideal_duty
 from .network import (
     DEFAULT_WEIGHTS,
     IMPROVED_WEIGHTS,
@@ -90,11 +91,22 @@ class AnnController:
         Start-up charge mode and maximum-power cap (:class:`~workbench.controllers.startup.ChargeLoop`).
     mpp : MppMap, optional
         The module's ``V_mp(G, T)``, needed when the start-up set point follows it.
+    overvoltage_V : float or None
+        Conversion-ratio governor: while the output is more than this above the reference [V], the
+        duty is capped at the ideal conversion-ratio duty of the reference,
+        ``ideal_duty(v_ref / v_pv)`` (:func:`workbench.model.operating.ideal_duty`; the real gain
+        is below the ideal one, so under that cap the output can only fall towards the
+        reference); while it is more than this below, the duty is at least that duty (within the
+        maximum-power cap, so a power-limited reference cannot collapse the PV voltage).  A static
+        network has equilibria off its training data (a module far colder or hotter than the
+        data's, a large step) where it holds the output tens of volts off the reference; the
+        governor removes them.  None: off.
     """
 
     def __init__(self, weights: AnnWeights, *, d_min: float, d_max: float, ki: float = 0.0,
                  z_max: float = 0.05, e_band: float = 10.0, guard=None, precharge_v: float | None = None,
-                 update_every: int = 1, startup=None, mpp=None, precharge_fraction: float | None = None):
+                 update_every: int = 1, startup=None, mpp=None, precharge_fraction: float | None = None,
+                 overvoltage_V: float | None = None):
         self.weights = weights
         self.net = FastAnn(weights)
         measured = tuple(s for s in self.net.signals if s not in MEMORY_SIGNALS)
@@ -125,6 +137,8 @@ class AnnController:
         if self.precharge_fraction is not None and mpp is None:
             raise ParameterError("an interlock threshold that follows V_mp(G, T) needs the module's MppMap (mpp=)")
         self.mpp = mpp
+        self.overvoltage_V = (None if overvoltage_V is None else
+                              check_range("overvoltage_V", overvoltage_V, 0.0, None, "V", low_inclusive=False))
         self.startup = StartupCharge.coerce(startup)
         if self.startup is not None and self.startup.v_pv_fraction is not None and mpp is None:
             raise ParameterError("a start-up set point that follows V_mp(G, T) needs the module's MppMap (mpp=)")
@@ -158,7 +172,7 @@ class AnnController:
         """JSON-ready controller settings (what ``meta["controller"]`` of a weights file holds)."""
         return {"ki": self.ki, "z_max": self.z_max, "e_band": self.e_band,
                 "guard": None if self.guard is None else self.guard.to_dict(), "precharge_v": self.precharge_v,
-                "precharge_fraction": self.precharge_fraction,
+                "precharge_fraction": self.precharge_fraction, "overvoltage_V": self.overvoltage_V,
                 "update_every": self.update_every,
                 "startup": None if self.startup is None else self.startup.to_dict()}
 
@@ -239,6 +253,12 @@ class AnnController:
                 self._remember(measurement, self._u)
                 return self._u
         cap = self.d_max
+        floor = self.d_min
+        if self.overvoltage_V is not None and v_pv > 0.0 and abs(v_out - v_ref) > self.overvoltage_V:
+            if v_out > v_ref:
+                cap = min(cap, ideal_duty(v_ref / v_pv))
+            else:
+                floor = ideal_duty(v_ref / v_pv)
         if self._charge is not None and self.startup.cap:
             cap = min(cap, self._charge.cap(measurement.t_s, v_out, v_pv, self._capped, measurement.irradiance_W_m2,
                                             getattr(measurement, "temperature_C", math.nan)))
@@ -256,6 +276,7 @@ class AnnController:
                 if not ((d > cap and e > 0.0) or (d < self.d_min and e < 0.0)):
                     self._z = z
             u += self._z
+        u = max(u, min(floor, cap))  # the governor's floor, never above the caps
         self._capped = u >= cap
         self._u = min(max(min(u, cap), self.d_min), self.d_max)
         self._remember(measurement, self._u)

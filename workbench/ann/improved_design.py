@@ -31,7 +31,7 @@ from .controller import AnnController
 
 __all__ = ["KI_SWEEP", "POWER_LIMIT_CHECK_W_M2", "POWER_LIMIT_KEEP", "KI_RULE", "INTEGRATOR_BAND_V",
            "INTEGRATOR_AUTHORITY", "KP_SCAN", "ANCHOR_SETTINGS", "INTERLOCK_FRACTION", "CHARGE_KI_SCAN",
-           "CHARGE_HANDOVER_V", "CHARGE_RULE", "CHARGE_V_PV_FRACTION", "design_temperatures", "interlock_threshold", "charge_set_point", "choose_charge",
+           "CHARGE_HANDOVER_V", "CHARGE_RULE", "CHARGE_V_PV_FRACTION", "GOVERNOR_V", "design_temperatures", "interlock_threshold", "charge_set_point", "choose_charge",
            "integrator_sweep", "power_limit_check", "choose_ki", "local_law"]
 
 KI_SWEEP = (0.0, 0.05, 0.1, 0.2, 0.5, 1.0)  # residual-integrator gains tried [1/(V s)]
@@ -61,6 +61,11 @@ ANCHOR_SETTINGS = {"v_pv_slope": 0.0, "w_value": 30.0, "w_slope": 1e-3, "slope_s
 INTERLOCK_FRACTION = 0.95
 #: The charge mode's set point and the maximum-power cap follow ``V_mp(G, T)`` at this fraction.
 CHARGE_V_PV_FRACTION = 1.0
+#: The conversion-ratio governor acts beyond this distance from the reference [V] (the residual
+#: integrator's band): chosen by the closed-loop search (256 cases, seed 0): without it the
+#: network held a cold module's output up to 160 V off the reference after start-ups to low
+#: references; with it the worst steady-state error was 5.7 V.
+GOVERNOR_V = 10.0
 # Start-up charge mode: integral trims tried [1/(V s)] (no proportional term: it excites the input
 # resonance, see workbench.controllers.startup) and the hand-over distance below the reference [V] (3-20 V give
 # the same start-ups within 2 ms on paper-a and paper-d).
