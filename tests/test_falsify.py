@@ -79,6 +79,7 @@ def test_charge_bound_is_the_solution_of_the_energy_balance():
     assert discharge_time_bound(250, 150, R, Co) == pytest.approx(R * Co * math.log(250 / 150))
 
 
+@pytest.mark.slow
 def test_settling_bound_is_a_lower_bound_of_the_optimal_start_up(plant):
     """The OCP (a second, independent computation) cannot start up faster than the energy bound,
     and the bound is not loose: it ignores only C1, Cin and the inductors."""
@@ -159,6 +160,7 @@ def detuned(tmp_path_factory, plant):
     return res, out
 
 
+@pytest.mark.slow
 def test_search_finds_a_planted_violation(detuned):
     res, out = detuned
     s = json.loads((out / "summary.json").read_text())
@@ -167,6 +169,7 @@ def test_search_finds_a_planted_violation(detuned):
     assert (out / "worst.md").read_text().startswith("# Falsification of `pid`")
 
 
+@pytest.mark.slow
 def test_counterexample_replays_to_the_same_metrics(detuned, plant, tmp_path):
     res, out = detuned
     s = json.loads((out / "summary.json").read_text())
@@ -181,6 +184,7 @@ def test_counterexample_replays_to_the_same_metrics(detuned, plant, tmp_path):
     assert again["margins"][name] == pytest.approx(s["worst"][name]["margin"], rel=1e-9, abs=1e-12)
 
 
+@pytest.mark.slow
 def test_search_is_seeded_and_resumes(plant, tmp_path):
     a = falsify(plant, "pi", out=tmp_path / "a", budget=4, seed=7, progress=False, figures=False)
     assert a.ran == 4
@@ -191,6 +195,7 @@ def test_search_is_seeded_and_resumes(plant, tmp_path):
     assert all(_same_margins(b.records[k]["margins"], a.records[k]["margins"]) for k in a.order)
 
 
+@pytest.mark.slow
 def test_local_workers_give_the_serial_results(plant, tmp_path):
     a = falsify(plant, "pi", out=tmp_path / "serial", budget=2, seed=5, progress=False, figures=False)
     b = falsify(plant, "pi", out=tmp_path / "pool", budget=2, seed=5, workers=2, progress=False, figures=False)
@@ -198,6 +203,7 @@ def test_local_workers_give_the_serial_results(plant, tmp_path):
     assert all(_same_margins(b.records[k]["margins"], a.records[k]["margins"]) for k in a.order)
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_gives_the_serial_results(plant, tmp_path):
     distributed = pytest.importorskip("dask.distributed")
     a = falsify(plant, "pi", out=tmp_path / "serial", budget=2, seed=11, progress=False, figures=False)

@@ -281,3 +281,17 @@ def test_reference_steps_on_switched_simulation_meet_targets(plant):
         m = segment_metrics(p.t_s, p.v_out, t_start=t0, t_end=t1, v_ref=v, min_dwell_s=0.02)
         assert m.settled and m.settling_time_s < 0.05
         assert m.overshoot_pct < 5.0 and m.steady_state_error_V < 0.5
+
+
+def test_a_falling_ramp_waits_for_the_output():
+    """With lead_V the rate-limited reference never runs more than lead_V below an output that cannot
+    follow it (the output here is held: a load that cannot discharge Co); without, it runs away."""
+    for lead, expect_gap in ((4.0, 4.0), (None, 100.0)):
+        g = PIDGains(kp=0.02, ki=6.5, kd=0.0, tf_s=T, slew_V_per_s=1500.0, lead_V=lead)
+        pid = DiscretePID(g, f_sw_hz=F_SW, d_min=0.0, d_max=0.8)
+        pid.reset(meas(v_ref=250.0, v_out=250.0), 0.5)
+        for k in range(3000):  # 0.1 s at 1.5 kV/s would take the ramp 150 V down
+            pid.step(meas(t=k * T, v_ref=150.0, v_out=250.0))
+        assert 250.0 - pid._r == pytest.approx(expect_gap, abs=1e-9)
+    with pytest.raises(ParameterError, match="lead_V"):
+        PIDGains(kp=0.02, ki=1.0, lead_V=-1.0)

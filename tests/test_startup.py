@@ -17,6 +17,7 @@ from workbench.sim.interface import Measurement
 from workbench.tuning.charge import charge_equilibrium, charge_margin_table
 
 V_SET = 31.81
+T_SW = 1.0 / 30e3
 
 
 @pytest.fixture(scope="module")
@@ -205,3 +206,40 @@ def test_cap_holds_the_power_limit_with_the_residual_integrator(plant):
         tails[cap] = (r.v_out_V[tail].mean(), r.v_pv_V[tail].mean())
     assert tails[True][0] > 0.99 * mx.v_out_V and tails[True][1] > V_SET - 0.5  # at or right of the MPP
     assert tails[False][0] < 0.97 * mx.v_out_V and tails[False][1] < V_SET - 3.0  # pulled left of it
+
+
+def test_conversion_ratio_governor_bounds_the_duty_far_from_the_reference(plant):
+    """Beyond overvoltage_V from the reference the duty is capped at (above) or raised to (below)
+    ideal_duty(v_ref / v_pv); within the band the network alone decides."""
+    base = improved_ann(plant, startup=None, precharge_v=None, precharge_fraction=None, ki=0.0)
+    gov = improved_ann(plant, startup=None, precharge_v=None, precharge_fraction=None, ki=0.0, overvoltage_V=10.0)
+    d_ideal = ideal_duty(160.0 / 37.0)
+    for v_out in (175.0, 300.0):  # above: capped
+        for c in (base, gov):
+            c.reset(_m(0.0, 160.0, v_out, 37.0), 0.3)
+        d_gov = gov.step(_m(T_SW, 160.0, v_out, 37.0))
+        d_net = base.step(_m(T_SW, 160.0, v_out, 37.0))
+        assert d_gov == pytest.approx(min(d_net, d_ideal), abs=1e-12)
+    for c in (base, gov):  # below: raised
+        c.reset(_m(0.0, 250.0, 200.0, 37.0), 0.3)
+    d_net, d_gov = base.step(_m(T_SW, 250.0, 200.0, 37.0)), gov.step(_m(T_SW, 250.0, 200.0, 37.0))
+    assert d_gov == pytest.approx(max(d_net, ideal_duty(250.0 / 37.0)), abs=1e-12)
+    for c in (base, gov):  # within the band: the same
+        c.reset(_m(0.0, 250.0, 245.0, 37.0), 0.3)
+    assert gov.step(_m(T_SW, 250.0, 245.0, 37.0)) == pytest.approx(base.step(_m(T_SW, 250.0, 245.0, 37.0)), abs=1e-12)
+    with pytest.raises(ParameterError, match="overvoltage_V"):
+        improved_ann(plant, overvoltage_V=-1.0)
+
+
+def test_set_point_and_interlock_follow_the_module(plant):
+    """A set point that follows V_mp(G, T) needs the module's table; with it, the charge loop's set
+    point at a hot module is its V_mp there, not the 25 degC value."""
+    from workbench.controllers.mpp import mpp_map
+    from workbench.model.pv import characteristic
+
+    st = StartupCharge(V_SET, 0.5, v_pv_fraction=1.0)
+    with pytest.raises(ParameterError, match="MppMap"):
+        ChargeLoop(st, 0.0, 0.8)
+    loop = ChargeLoop(st, 0.0, 0.8, mpp=mpp_map(plant.pv, 25.0))
+    assert loop.set_point(600.0, 70.0) == pytest.approx(characteristic(plant.pv, 600.0, 70.0).v_mp_V, abs=0.02)
+    assert loop.set_point(600.0, 70.0) < 27.0 < V_SET

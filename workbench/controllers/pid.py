@@ -82,9 +82,13 @@ class PIDGains:
         Largest distance [V] a falling rate-limited reference may run below the output (a reference
         governor): Co discharges only through the load, ``v / (R Co)``, 0.65-1.7 kV/s over the
         envelope, so a faster ramp leaves the output behind, winds the integrator down and
-        undershoots at the end; with ``lead_V`` the ramp waits for the output.  (A rising reference
-        is not limited: the output then rises by the loop's own action, which a reference kept
-        close to it would slow down.)  None: no limit.
+        undershoots at the end; with ``lead_V`` the ramp waits for the output.  A rising reference
+        is limited the same way only while the PV guard holds the duty (the power limit): the loop
+        then sees a reference ``lead_V`` above the output instead of one it cannot reach, so a
+        later step of the reference down to a reachable value is no jump of the proportional term
+        (which collapsed the duty and undershot by 15 %).  Otherwise a rising reference is not
+        limited: the output rises by the loop's own action, which a reference kept close to it
+        would slow down.  None: no limit.
     periods_per_sample : int
         Switching periods per control sample ``N`` (>= 1).
     """
@@ -297,6 +301,8 @@ class DiscretePID:
         r = self._r + min(max(r - self._r, -down), up)
         if g.lead_V is not None and r < self._r and r < y - g.lead_V:  # a falling ramp waits for the output
             r = min(y - g.lead_V, self._r)
+        if g.lead_V is not None and self.guard is not None and self._guard_active and r > y + g.lead_V:
+            r = y + g.lead_V  # at the power limit the reference the loop sees stays near the output
         self._r = r
         e = r - y
         prev_sat = self._u_applied

@@ -237,15 +237,21 @@ class _BudgetSpent(Exception):
 
 
 def identity(plant: Plant, controller: str, options: dict | None, req: Requirements) -> dict:
-    """What the stored case results of a search depend on: the plant, the controller and its design
-    files (by SHA-256), its options and the requirements.  A folder holding another identity is
-    not resumed."""
+    """What the stored case results of a search depend on: the workbench's code, the plant, the
+    controller and its design files (by SHA-256), its options and the requirements.  A folder
+    holding another identity is not resumed."""
     import dataclasses
     import hashlib
 
     files = {str(p.name): hashlib.sha256(p.read_bytes()).hexdigest() for p in design_files(controller, options)
              if p.exists()}
-    return {"controller": controller, "options": {k: str(v) for k, v in sorted((options or {}).items())},
+    code = hashlib.sha256()
+    package = Path(__file__).resolve().parent.parent
+    for src in sorted(package.rglob("*.py")):
+        code.update(str(src.relative_to(package)).encode())
+        code.update(src.read_bytes())
+    return {"controller": controller, "code_sha256": code.hexdigest(),
+            "options": {k: str(v) for k, v in sorted((options or {}).items())},
             "design_files": files, "requirements": {k: v for k, v in req.to_dict().items() if k != "source"},
             "plant": {"pv": plant.pv.name, "converter": dataclasses.asdict(plant.converter),
                       "load": dataclasses.asdict(plant.load)}}
