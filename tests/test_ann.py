@@ -291,7 +291,8 @@ def test_committed_weights_controller(plant):
 
     if IMPROVED_WEIGHTS.exists():
         ci = improved_ann(plant)
-        assert ci.startup is not None and ci.startup.cap and ci.precharge_v is not None
+        assert ci.startup is not None and ci.startup.cap
+        assert ci.precharge_v is not None or ci.precharge_fraction is not None
         # the same kind of network (the paper's inputs, two hidden layers), sizes chosen by the same rule
         assert ci.weights.architecture.inputs == c.weights.architecture.inputs
         assert len(ci.weights.architecture.hidden) == len(c.weights.architecture.hidden) == 2

@@ -150,12 +150,12 @@ def test_margins_of_a_hand_checked_case(plant):
 
 @pytest.fixture(scope="module")
 def detuned(tmp_path_factory, plant):
-    """A deliberately detuned PID (ten times the integral gain): the search must catch it."""
+    """A deliberately detuned PID (five times the proportional gain: the loop rings): the search must catch it."""
     out = tmp_path_factory.mktemp("falsify") / "detuned"
     from workbench.controllers.pid import _load_entry, gains_file
 
-    ki = _load_entry(gains_file(), "pid")["gains"]["ki"]
-    res = falsify(plant, "pid", out=out, budget=8, seed=3, controller_options={"ki": 10 * ki}, progress=False,
+    kp = _load_entry(gains_file(), "pid")["gains"]["kp"]
+    res = falsify(plant, "pid", out=out, budget=8, seed=3, controller_options={"kp": 5 * kp}, progress=False,
                   figures=False)
     return res, out
 
@@ -179,7 +179,7 @@ def test_counterexample_replays_to_the_same_metrics(detuned, plant, tmp_path):
     case = Case.from_dict(ki["case"])
     from workbench.controllers.pid import _load_entry, gains_file
 
-    v = verify(plant, str(path), "pid", controller_options={"ki": 10 * _load_entry(gains_file(), "pid")["gains"]["ki"]})
+    v = verify(plant, str(path), "pid", controller_options={"kp": 5 * _load_entry(gains_file(), "pid")["gains"]["kp"]})
     again = case_margins(plant, case, v, res.requirements)
     assert again["margins"][name] == pytest.approx(s["worst"][name]["margin"], rel=1e-9, abs=1e-12)
 
