@@ -178,15 +178,13 @@ def tradeoff_study(plant, spec: PIDSpec, grid, out: Path, quick: bool) -> dict:
 
 def _baseline_with_guard(plant, gains_path: Path):
     """The baseline PI with the optimised PID's PV-voltage guard: separates tuning from anti-windup."""
-    from workbench.controllers.mpp import mpp_map
-    from workbench.controllers.pid import PVGuard, baseline_pid
+    from workbench.controllers.pid import PVGuard, baseline_pid, guard_mpp
 
     guard = PVGuard(**json.loads(Path(gains_path).read_text())["pid"]["pv_guard"])
     base = baseline_pid(plant, path=gains_path)
     c = plant.converter
-    mpp = mpp_map(plant.pv, plant.load.temperature_C) if guard.v_pv_fraction is not None else None
     return DiscretePID(base.gains, f_sw_hz=c.f_sw, d_min=c.d_min, d_max=c.d_max, guard=guard, duty0=base.initial_duty,
-                       mpp=mpp)
+                       mpp=guard_mpp(plant, guard))
 
 
 def switched_study(plant, gains_path: Path, out: Path, scenarios) -> list[dict]:

@@ -24,7 +24,7 @@ DESIGN_HEADINGS = ("The converter", "The load", "Device data", "ngspice recipe",
 SCANNED = ("workbench", "designs", "tests", "benchmarks", "docs", "README.md", "pyproject.toml")
 SKIPPED_DIRS = {"__pycache__", "_build", ".pytest_cache", ".hypothesis"}
 FORBIDDEN = (
-    ("a path outside the repository", re.compile(re.escape("../shared"))),
+    ("a path outside the repository", re.compile(re.escape(".." + "/" + "shared"))),
     ("the design notes by their old name", re.compile(re.escape("DESIGN.md"))),
     ("an issue number", re.compile(r"\bissue [0-9]+", re.IGNORECASE)),
 )

@@ -72,7 +72,5 @@ def test_installed_verify_runs_the_pid_on_paper_b(installed):
 
 def test_installed_example_runs(installed):
     script = ROOT / "examples" / "operating_point_and_bode.py"
-    if not script.exists():
-        pytest.skip("examples/operating_point_and_bode.py not present")
     r = _run(installed, str(script), "--out", str(installed["work"] / "example"))
     assert "duty" in r.stdout.lower()

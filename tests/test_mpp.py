@@ -42,8 +42,7 @@ def test_a_floor_fixed_at_25_degC_starves_a_hot_module_and_one_that_follows_does
     from workbench.controllers.pid import _load_entry, gains_file
 
     entry = _load_entry(gains_file(), "pid")
-    if entry["pv_guard"].get("v_pv_fraction") is None:
-        pytest.skip("the committed design has a fixed floor")
+    assert entry["pv_guard"].get("v_pv_fraction") is not None  # the committed floor follows the module
     fixed = json.loads(gains_file().read_text())
     fixed["pid"]["pv_guard"]["v_pv_fraction"] = None
     path = tmp_path / "fixed.json"

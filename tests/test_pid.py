@@ -166,8 +166,7 @@ def test_guard_floor_follows_the_maximum_power_voltage(plant):
     from workbench.sim.interface import Measurement
 
     c = designed_pid(plant)
-    if c.guard.v_pv_fraction is None:
-        pytest.skip("the committed design has a fixed floor")
+    assert c.guard.v_pv_fraction is not None  # the committed design's floor follows the module
     for g, T in ((600.0, 70.0), (1000.0, -10.0), (300.0, 25.0)):
         m = Measurement(0.0, 250.0, 240.0, 30.0, 1.0, 1.0, 1.0, 90.0, 30.0, 240.0, g, 0.5, temperature_C=T)
         v_mp = characteristic(plant.pv, g, T).v_mp_V

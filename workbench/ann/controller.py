@@ -230,10 +230,10 @@ class AnnController:
             raise ParameterError(f"ANN controller at t = {measurement.t_s:g} s: {err}") from None
         dt = 0.0 if self._t is None else measurement.t_s - self._t
         self._t = measurement.t_s
+        g_meas, t_meas = measurement.irradiance_W_m2, getattr(measurement, "temperature_C", math.nan)
         if not self._armed:
             if self.precharge_fraction is not None:
-                threshold = self.precharge_fraction * self.mpp(measurement.irradiance_W_m2,
-                                                               getattr(measurement, "temperature_C", math.nan))
+                threshold = self.precharge_fraction * self.mpp(g_meas, t_meas)
             else:
                 threshold = self.precharge_v
             if v_pv >= threshold and v_out >= 0.9 * v_pv:
@@ -245,8 +245,7 @@ class AnnController:
                 self._remember(measurement, self._u)
                 return self._u
         if self._charge is not None and self._charge.active:
-            d = self._charge.step(measurement.t_s, v_ref, v_out, v_pv, measurement.irradiance_W_m2,
-                                  getattr(measurement, "temperature_C", math.nan))
+            d = self._charge.step(measurement.t_s, v_ref, v_out, v_pv, g_meas, t_meas)
             if d is not None:
                 self._u = d
                 self._track_guard(d, v_pv)  # the guard's cap meets the applied duty at the hand-over
@@ -260,8 +259,7 @@ class AnnController:
             else:
                 floor = ideal_duty(v_ref / v_pv)
         if self._charge is not None and self.startup.cap:
-            cap = min(cap, self._charge.cap(measurement.t_s, v_out, v_pv, self._capped, measurement.irradiance_W_m2,
-                                            getattr(measurement, "temperature_C", math.nan)))
+            cap = min(cap, self._charge.cap(measurement.t_s, v_out, v_pv, self._capped, g_meas, t_meas))
         if self.guard is not None:
             g = self.guard
             eg = v_pv - g.v_pv_min_V

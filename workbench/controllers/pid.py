@@ -42,7 +42,7 @@ from ..core.errors import ModelFileError, ParameterError
 from ..core.paths import designs_dir
 from ..core.validation import check_duty, check_positive, check_range, check_real
 
-__all__ = ["PIDGains", "PVGuard", "DiscretePID", "designed_pid", "baseline_pid", "gains_file",
+__all__ = ["PIDGains", "PVGuard", "DiscretePID", "designed_pid", "baseline_pid", "gains_file", "guard_mpp",
            "pid_feedback_tf", "ANTI_WINDUP"]
 
 ANTI_WINDUP = ("back-calculation", "clamping")
@@ -391,6 +391,15 @@ def _load_entry(path, key: str) -> dict:
     return data[key]
 
 
+def guard_mpp(plant, guard: PVGuard | None):
+    """The module's ``V_mp(G, T)`` table a guard whose floor follows it needs (None otherwise)."""
+    if guard is None or guard.v_pv_fraction is None:
+        return None
+    from .mpp import mpp_map
+
+    return mpp_map(plant.pv, plant.load.temperature_C)
+
+
 def _from_entry(plant, entry: dict, path, *, guard: bool, duty0, **overrides) -> DiscretePID:
     try:
         g = dict(entry["gains"])
@@ -401,12 +410,8 @@ def _from_entry(plant, entry: dict, path, *, guard: bool, duty0, **overrides) ->
         raise ModelFileError(f"{path}: bad gains entry ({err})") from err
     c = plant.converter
     d0 = c.d_min if duty0 is None else duty0
-    mpp = None
-    if pv_guard is not None and pv_guard.v_pv_fraction is not None:
-        from .mpp import mpp_map
-
-        mpp = mpp_map(plant.pv, plant.load.temperature_C)
-    return DiscretePID(gains, f_sw_hz=c.f_sw, d_min=c.d_min, d_max=c.d_max, guard=pv_guard, duty0=d0, mpp=mpp)
+    return DiscretePID(gains, f_sw_hz=c.f_sw, d_min=c.d_min, d_max=c.d_max, guard=pv_guard, duty0=d0,
+                       mpp=guard_mpp(plant, pv_guard))
 
 
 def designed_pid(plant, *, path=None, guard: bool = True, duty0: float | None = None, **overrides) -> DiscretePID:

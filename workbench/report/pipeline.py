@@ -170,9 +170,9 @@ def _run_falsification(cfg: ReportConfig, cache: StepCache) -> dict:
     import shutil
 
     from ..model.plant import load_plant
-    from ..study.falsify import falsify
+    from ..study.falsify import falsify, identity, identity_matches
     from ..study.registry import design_files
-    from ..study.requirements import default_requirements_path
+    from ..study.requirements import default_requirements_path, load_requirements
 
     plant = load_plant(cfg.plant)
     opts = _controller_options(cfg)
@@ -188,14 +188,9 @@ def _run_falsification(cfg: ReportConfig, cache: StepCache) -> dict:
             _log(f"falsify {ctrl}: unchanged, reused")
             done[ctrl] = rec
             continue
-        if (out / "identity.json").exists():
-            import json as _json
-
-            from ..study.falsify import identity
-            from ..study.requirements import load_requirements
-            if _json.loads((out / "identity.json").read_text()) != _json.loads(_json.dumps(
-                    identity(plant, ctrl, opts.get(ctrl), load_requirements()))):
-                shutil.rmtree(out)  # the search of an earlier design: start again
+        if (out / "identity.json").exists() and not identity_matches(
+                out, identity(plant, ctrl, opts.get(ctrl), load_requirements())):
+            shutil.rmtree(out)  # the search of an earlier design: start again
         _log(f"falsify {ctrl}: {budget} cases ...")
         t0 = time.perf_counter()
         res = falsify(plant, ctrl, out=out, budget=budget, seed=FALSIFY_SEED, workers=1 if cfg.fast else

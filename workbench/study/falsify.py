@@ -46,7 +46,7 @@ from .requirements import REQUIREMENT_NAMES, Requirements, load_requirements
 from .scenarios import scenario_to_toml
 from .verify import verify
 
-__all__ = ["FalsificationResult", "falsify", "run_case", "check_output_folder", "identity", "MAX_BUDGET"]
+__all__ = ["FalsificationResult", "falsify", "run_case", "check_output_folder", "identity", "identity_matches", "MAX_BUDGET"]
 
 #: Largest budget accepted (a guard against typos: 10^6 cases would run for days).
 MAX_BUDGET = 200_000
@@ -257,17 +257,21 @@ def identity(plant: Plant, controller: str, options: dict | None, req: Requireme
                       "load": dataclasses.asdict(plant.load)}}
 
 
+def identity_matches(out, ident: dict) -> bool:
+    """Whether the search in folder ``out`` was made with ``ident`` (:func:`identity`)."""
+    try:
+        old = json.loads((Path(out) / "identity.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return False
+    return old == json.loads(json.dumps(ident))
+
+
 def _check_identity(out: Path, ident: dict) -> None:
-    path = out / "identity.json"
-    if not path.exists():
+    if not (out / "identity.json").exists():
         if (out / "cases.jsonl").exists():
             raise OutputError(f"--out {out} holds cases.jsonl without identity.json: give another folder")
         return
-    try:
-        old = json.loads(path.read_text())
-    except json.JSONDecodeError:
-        old = None
-    if old != json.loads(json.dumps(ident)):
+    if not identity_matches(out, ident):
         raise OutputError(f"--out {out} holds a search of another plant, controller design or requirements "
                           "(identity.json differs): give another folder, or remove it to start again")
 
@@ -331,9 +335,9 @@ def falsify(plant: Plant, controller: str, *, out, requirements: Requirements | 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             start = qmc.Sobol(N_DIMS, scramble=True, seed=int(seed)).random(n0)
-        search.evaluate(start)
+        values = search.evaluate(start)
         if not search.exhausted:
-            ranked = sorted(range(len(start)), key=lambda i: search.evaluate([start[i]])[0])
+            ranked = sorted(range(len(start)), key=lambda i: values[i])
             pop = POPULATION if len(start) >= POPULATION else max(5, len(start))
             init = np.array([start[i] for i in ranked[:pop]])
             if len(init) < 5:
