@@ -1,18 +1,22 @@
 """Command-line interface: a thin layer over the library functions.
 
 Every sub-command prints a human-readable summary, or one JSON object with ``--json``.  Errors the
-user can fix (``WorkbenchError``) print one line and exit with status 2; Ctrl-C prints one line and
-exits with 130; bugs keep their traceback.
+user can fix (``WorkbenchError``, a closed output pipe) print one line and exit with status 2;
+Ctrl-C prints one line and exits with 130, SIGTERM with 143 (:mod:`workbench.cli.signals`); bugs keep
+their traceback.  Every input a command reads is recorded and no output may replace it, nor
+anything in the shipped package data (:mod:`workbench.core.targets`).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
-from ..core.errors import WorkbenchError
+from ..core.errors import ParameterError, WorkbenchError
 from ..core.io import to_jsonable
+from . import signals
 
 __all__ = ["main", "build_parser", "plant_from_args", "emit"]
 
@@ -35,8 +39,18 @@ def plant_from_args(args):
     """The plant named by the common --plant/--module/--converter options."""
     from ..model.plant import load_plant
 
+    for opt in ("plant", "module", "converter"):
+        value = getattr(args, opt, None)
+        if value is not None and not str(value).strip():
+            raise ParameterError(f"--{opt} {value!r} is empty: give a name (see models/) or a path to a TOML file")
     plant = load_plant(args.plant, pv_module=args.module, converter=args.converter)
     return plant
+
+
+# Options that name an input file or folder: recorded before the work, so no output replaces them.
+_INPUT_OPTIONS = ("plant", "module", "converter", "scenario", "plan", "spec", "dataset", "requirements")
+# Commands whose outputs may go into the shipped package data (they regenerate it on purpose).
+_WRITES_PACKAGE_DATA = {"report"}
 
 
 def _temperature(args, plant):
@@ -113,6 +127,8 @@ def cmd_model(args) -> None:
 def build_parser() -> argparse.ArgumentParser:
     """The ``workbench`` argument parser."""
     p = _Parser(prog="workbench", description="Model-based control design of a PV-fed high-gain boost converter")
+    p.add_argument("--follow-symlinks", action="store_true",
+                   help="an output that is a symbolic link writes the link's target (default: refused)")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     def common(sp, *, op=False):
@@ -155,19 +171,52 @@ def build_parser() -> argparse.ArgumentParser:
 _EXTENSIONS: list[str] = ["workbench.cli.sim", "workbench.cli.falsify", "workbench.cli.ann", "workbench.cli.report", "workbench.cli.dataset", "workbench.cli.cosim", "workbench.cli.pid"]
 
 
+def _error(msg: str) -> int:
+    sys.stderr.write(f"workbench: error: {msg}\n")
+    return 2
+
+
+def _run(args) -> None:
+    from ..core.paths import DATA_DIR
+    from ..core.targets import follow_symlinks, guard_inputs, note_input
+
+    follow_symlinks(getattr(args, "follow_symlinks", False))
+    protected = () if args.command in _WRITES_PACKAGE_DATA else (DATA_DIR,)
+    try:
+        with guard_inputs(protected):
+            for opt in _INPUT_OPTIONS:
+                value = getattr(args, opt, None)
+                if isinstance(value, str) and value.strip() and os.path.exists(value):
+                    note_input(value)
+            args.func(args)
+            sys.stdout.flush()  # a closed pipe shows here, inside the handler, not at interpreter exit
+    finally:
+        follow_symlinks(False)
+
+
 def main(argv=None) -> int:
     """Entry point of the ``workbench`` command."""
-    args = build_parser().parse_args(argv)
+    prev = signals.install()
     try:
-        args.func(args)
-    except WorkbenchError as err:
-        msg = str(err).splitlines()[0] if str(err) else type(err).__name__
-        sys.stderr.write(f"workbench: error: {msg}\n")
-        return 2
-    except KeyboardInterrupt:  # outputs are atomic: nothing half-written is left behind
-        sys.stderr.write("workbench: interrupted\n")
-        return 130
-    return 0
+        try:
+            _run(build_parser().parse_args(argv))
+        except WorkbenchError as err:
+            return _error(str(err).splitlines()[0] if str(err) else type(err).__name__)
+        except BrokenPipeError:
+            try:  # no second error when the interpreter flushes stdout at exit
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            except (OSError, ValueError):
+                pass
+            return _error("the output pipe was closed before everything was written (broken pipe)")
+        except KeyboardInterrupt as err:  # outputs are atomic: nothing half-written is left behind
+            import signal
+
+            signum = signal.SIGTERM if isinstance(err, signals.Terminated) else signal.SIGINT
+            sys.stderr.write(signals.message(signum))
+            return signals.exit_status(signum)
+        return 0
+    finally:
+        signals.restore(prev)
 
 
 if __name__ == "__main__":  # pragma: no cover

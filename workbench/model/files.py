@@ -12,6 +12,7 @@ rejects unknown keys, missing keys and incompatible units, naming the key and th
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -20,6 +21,7 @@ from typing import Any
 
 from ..core.errors import ModelFileError
 from ..core.paths import models_dir
+from ..core.targets import note_input
 
 __all__ = ["Quantity", "find_model_file", "read_toml", "read_quantities", "to_si"]
 
@@ -57,31 +59,47 @@ class Quantity:
 def find_model_file(kind: str, name: str) -> Path:
     """Path of the bundled model ``name`` of ``kind`` (a sub-folder of ``models/``).
 
-    ``name`` may also be a path to a TOML file of the user's own.
+    ``name`` may also be a path to a TOML file of the user's own: anything with a folder part
+    (``./myconv.txt``) or a suffix is taken as a path and must be an existing regular file.
     """
-    p = Path(name)
     what = kind[:-1] if kind.endswith('s') else kind
-    if p.suffix == ".toml" and p.exists():
-        return p
-    if p.suffix == ".toml" or len(p.parts) > 1:
+    if not isinstance(name, (str, os.PathLike)) or not str(name).strip():
+        raise ModelFileError(f"{what} name {name!r} is empty: give a name (see models/{kind}) or a path to a TOML file")
+    text = os.fspath(name)
+    p = Path(text)
+    if p.suffix or os.sep in text or (os.altsep and os.altsep in text):
+        if p.is_file():
+            return p
+        if p.exists():
+            raise ModelFileError(f"{what} file {name} is not a regular file (a folder or a device)")
         raise ModelFileError(f"{what} file not found: {name}")
     folder = models_dir() / kind
     cand = folder / f"{name}.toml"
-    if cand.exists():
+    if cand.is_file():
         return cand
     known = sorted(f.stem for f in folder.glob("*.toml")) if folder.is_dir() else []
     raise ModelFileError(f"unknown {what} '{name}'; known: {', '.join(known) or 'none'}")
 
 
 def read_toml(path: Path) -> dict[str, Any]:
-    """Parse a TOML file, turning I/O and syntax errors into :class:`ModelFileError`."""
+    """Parse a TOML file, turning I/O, encoding and syntax errors into :class:`ModelFileError`.
+
+    The file is recorded as an input of the running command (:func:`workbench.core.targets.note_input`).
+    """
+    note_input(path)
     try:
         with open(path, "rb") as fh:
             return tomllib.load(fh)
     except FileNotFoundError as err:
         raise ModelFileError(f"model file not found: {path}") from err
+    except IsADirectoryError as err:
+        raise ModelFileError(f"model file {path} is a folder, not a file") from err
+    except UnicodeDecodeError as err:
+        raise ModelFileError(f"malformed TOML in {path}: not UTF-8 text (byte {err.start})") from err
     except tomllib.TOMLDecodeError as err:
         raise ModelFileError(f"malformed TOML in {path}: {err}") from err
+    except OSError as err:
+        raise ModelFileError(f"cannot read model file {path}: {err.strerror or err}") from err
 
 
 def to_si(unit: str) -> tuple[str, float]:

@@ -53,6 +53,7 @@ __all__ = [
 
 K_B_EV = constants.value("Boltzmann constant in eV/K")  # [eV/K], the value pvlib uses
 G_MAX = 1500.0  # [W/m2] upper end of the validated irradiance domain
+G_MIN_POSITIVE = 1e-6  # [W/m2] smallest non-zero irradiance of the characteristic (below it the MPP search fails)
 T_MIN_C, T_MAX_C = -40.0, 100.0  # [degC] validated cell-temperature domain
 _N_FSC = 2  # Fritsch iterations: two reach machine precision for every ln(x) in [-700, 1e8]
 
@@ -351,6 +352,9 @@ def characteristic(module: PVModule, irradiance: float, temperature_C: float) ->
     (38.7, 9.38)
     """
     g = check_range("irradiance", irradiance, 0.0, G_MAX, "W/m2")
+    if 0.0 < g < G_MIN_POSITIVE:
+        raise ParameterError(f"irradiance = {g:g} W/m2 is out of range: allowed 0 (dark) or "
+                             f"[{G_MIN_POSITIVE:g}, {G_MAX:g}] W/m2")
     t = check_range("temperature_C", temperature_C, T_MIN_C, T_MAX_C, "degC")
     return characteristic_of(module.at(g, t))
 

@@ -158,7 +158,7 @@ def load_scenario(name: str) -> Scenario:
     try:
         path = find_model_file("scenarios", name)
     except ModelFileError as err:
-        if "file not found" in str(err):
+        if "file" in str(err):  # a path that is missing or not a regular file, an empty name
             raise
         raise ModelFileError(f"unknown scenario '{name}'; known: {', '.join(known_scenarios())}") from err
     data = read_toml(Path(path))

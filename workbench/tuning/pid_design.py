@@ -185,16 +185,28 @@ def load_spec(path) -> PIDSpec:
     ParameterError
         A value out of range.
     """
+    from ..core.targets import note_input
+
     path = Path(path)
+    note_input(path)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_bytes().decode("utf-8"))
     except FileNotFoundError as err:
         raise ModelFileError(f"{path}: specification file not found") from err
+    except IsADirectoryError as err:
+        raise ModelFileError(f"{path}: specification file is a folder, not a file") from err
+    except UnicodeDecodeError as err:
+        raise ModelFileError(f"{path}: not valid TOML (not UTF-8 text, byte {err.start})") from err
     except tomllib.TOMLDecodeError as err:
         raise ModelFileError(f"{path}: not valid TOML ({err})") from err
+    except OSError as err:
+        raise ModelFileError(f"{path}: cannot read the specification file ({err.strerror or err})") from err
     unknown = sorted(set(data) - set(_SPEC_KEYS) - {"meta"})
     if unknown:
         raise ModelFileError(f"{path}: unknown table(s) {', '.join(unknown)}; allowed: {', '.join(_SPEC_KEYS)}")
+    for table in _SPEC_KEYS:
+        if not isinstance(data.get(table, {}), dict):
+            raise ModelFileError(f"{path}: {table} = {data[table]!r} must be a table [{table}] of keys")
     for table, keys in _SPEC_KEYS.items():
         bad = sorted(set(data.get(table, {})) - keys)
         if bad:

@@ -1,0 +1,96 @@
+"""Interrupts of the ``workbench`` command: Ctrl-C (SIGINT) and SIGTERM stop every command promptly.
+
+While a command runs, SIGINT raises :class:`KeyboardInterrupt` and SIGTERM raises
+:class:`Terminated` (a subclass), so the command unwinds: its atomic writers remove their
+temporary files and nothing half-written is left; the CLI prints one line and exits with 130
+(SIGINT) or 143 (SIGTERM).  Code that runs Python inside foreign callbacks (the ngspice shared
+library calls back through ctypes, and an exception raised there is only printed and ignored)
+runs under :func:`hard_exit`: an interrupt removes the temporaries, prints the line and ends the
+process at once.  Before the CLI's handlers are installed (while Python imports the command),
+:func:`early_handler` does the same.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import sys
+from collections.abc import Iterator
+
+__all__ = ["Terminated", "install", "restore", "hard_exit", "early_handler", "exit_status", "message"]
+
+
+class Terminated(KeyboardInterrupt):
+    """The process received SIGTERM."""
+
+
+def exit_status(signum: int) -> int:
+    """The exit status of a command stopped by ``signum``: 128 + the signal number (130, 143)."""
+    return 128 + int(signum)
+
+
+def message(signum: int) -> str:
+    """The one line printed when a command is stopped by ``signum``."""
+    return "workbench: terminated\n" if signum == signal.SIGTERM else "workbench: interrupted\n"
+
+
+def _exit_now(signum: int) -> None:
+    from ..core.io import remove_temporaries
+
+    remove_temporaries()
+    with contextlib.suppress(OSError):
+        os.write(2, message(signum).encode())
+    os._exit(exit_status(signum))
+
+
+def early_handler(signum, frame) -> None:  # noqa: ARG001 - signal handler signature
+    """Handler until :func:`install` runs: leave at once, one line, status 128 + signum."""
+    _exit_now(signum)
+
+
+def _raise(signum, frame) -> None:  # noqa: ARG001
+    if signum == signal.SIGTERM:
+        raise Terminated()
+    raise KeyboardInterrupt()
+
+
+def _hard(signum, frame) -> None:  # noqa: ARG001
+    _exit_now(signum)
+
+
+def install() -> dict:
+    """Install the unwinding handlers of SIGINT and SIGTERM; return the previous ones (for :func:`restore`)."""
+    prev = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        prev[sig] = signal.getsignal(sig)
+        signal.signal(sig, _raise)
+    return prev
+
+
+def restore(prev: dict) -> None:
+    """Put back the handlers :func:`install` replaced."""
+    for sig, handler in prev.items():
+        signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+
+
+@contextlib.contextmanager
+def hard_exit() -> Iterator[None]:
+    """Within the block an interrupt ends the process at once (after removing the temporaries)."""
+    prev = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    for sig in prev:
+        signal.signal(sig, _hard)
+    try:
+        yield
+    finally:
+        restore(prev)
+
+
+def install_early() -> None:
+    """Install :func:`early_handler` when this process is the ``workbench`` command (not a library user)."""
+    argv0 = sys.argv[0] if sys.argv else ""
+    ours = (os.path.basename(argv0) == "workbench" or argv0 == "-m"
+            or argv0.endswith(os.path.join("workbench", "__main__.py")))
+    if ours and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, early_handler)

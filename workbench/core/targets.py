@@ -1,0 +1,204 @@
+"""What an output may be written to: checks made before any work and again when the output is renamed in place.
+
+An output must be a regular file (or a folder, for folder outputs), or not exist yet.  Device
+files, sockets, named pipes and other non-regular targets are refused; so is a symbolic link,
+unless following links was asked for (:func:`follow_symlinks`, the CLI's ``--follow-symlinks``).
+While :func:`guard_inputs` is active (the CLI turns it on for every command), every input the
+command reads (model, scenario, plan and specification files, datasets, weights and gains files,
+and the shipped package data) is recorded, and an output that would replace one of them, or
+write inside an input folder, is refused.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import stat
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+from .errors import OutputError
+
+__all__ = ["guard_inputs", "note_input", "inputs", "follow_symlinks", "following_symlinks", "check_output_file",
+           "check_output_dir", "describe_kind", "resolve_output"]
+
+_STATE = {"active": False, "follow": False}
+_INPUTS: dict[str, bool] = {}  # real path -> is a folder (outputs inside it are refused)
+
+
+@contextlib.contextmanager
+def guard_inputs(protected: Iterable[str | os.PathLike] = ()) -> Iterator[None]:
+    """Record inputs while the block runs and refuse outputs that would overwrite them.
+
+    Parameters
+    ----------
+    protected : iterable of path-like
+        Folders whose contents no output may replace (for example the shipped package data).
+    """
+    old = (_STATE["active"], dict(_INPUTS))
+    _STATE["active"] = True
+    try:
+        for p in protected:
+            note_input(p, folder=True)
+        yield
+    finally:
+        _STATE["active"] = old[0]
+        _INPUTS.clear()
+        _INPUTS.update(old[1])
+
+
+def note_input(path: str | os.PathLike, *, folder: bool | None = None) -> None:
+    """Record ``path`` as an input of the running command (no effect outside :func:`guard_inputs`).
+
+    Parameters
+    ----------
+    path : path-like
+        A file or folder the command reads.
+    folder : bool, optional
+        Whether outputs inside ``path`` are refused too (default: whether it is a folder).
+    """
+    if not _STATE["active"] or str(path) == "":
+        return
+    real = os.path.realpath(path)
+    _INPUTS[real] = os.path.isdir(real) if folder is None else folder
+
+
+def inputs() -> dict[str, bool]:
+    """The recorded inputs, ``{real path: is a folder}``."""
+    return dict(_INPUTS)
+
+
+def follow_symlinks(enabled: bool) -> None:
+    """Allow (``True``) or refuse (``False``, the default) outputs whose final component is a symbolic link."""
+    _STATE["follow"] = bool(enabled)
+
+
+def following_symlinks() -> bool:
+    """Whether outputs may follow a symbolic link."""
+    return _STATE["follow"]
+
+
+def describe_kind(mode: int) -> str:
+    """A file type in words: ``"a folder"``, ``"a character device"`` ..."""
+    for test, words in ((stat.S_ISDIR, "a folder"), (stat.S_ISCHR, "a character device"),
+                        (stat.S_ISBLK, "a block device"), (stat.S_ISFIFO, "a named pipe"),
+                        (stat.S_ISSOCK, "a socket"), (stat.S_ISLNK, "a symbolic link"), (stat.S_ISREG, "a file")):
+        if test(mode):
+            return words
+    return "not a regular file"
+
+
+def _check_text(path) -> Path:
+    text = os.fspath(path)
+    if text.strip() == "":
+        raise OutputError("output path is empty: name a file or folder")
+    if "\0" in text:
+        raise OutputError(f"output path {text!r} contains a NUL character")
+    return Path(text)
+
+
+def resolve_output(path: str | os.PathLike) -> Path:
+    """The path an output is written to: ``path`` itself, or a symbolic link's target when following links.
+
+    Raises
+    ------
+    OutputError
+        ``path`` is empty, or is a symbolic link and following links was not asked for.
+    """
+    p = _check_text(path)
+    try:
+        st = os.lstat(p)
+    except (FileNotFoundError, NotADirectoryError):  # new, or below a file (named by the parent check)
+        return p
+    except OSError as err:
+        raise OutputError(f"cannot write {p}: {err.strerror or err}") from err
+    if stat.S_ISLNK(st.st_mode):
+        if not _STATE["follow"]:
+            raise OutputError(f"cannot write {p}: it is a symbolic link (to {os.readlink(p)}); "
+                              "pass --follow-symlinks to write its target")
+        return Path(os.path.realpath(p))
+    return p
+
+
+def _check_not_input(p: Path) -> None:
+    real = os.path.realpath(p)
+    for inp, folder in _INPUTS.items():
+        if real == inp:
+            raise OutputError(f"cannot write {p}: it is an input of this command ({inp})")
+        if folder and real.startswith(inp.rstrip(os.sep) + os.sep):
+            raise OutputError(f"cannot write {p}: it is inside the input folder {inp}")
+    # an output folder that would replace a folder holding an input
+    for inp in _INPUTS:
+        if inp.startswith(real.rstrip(os.sep) + os.sep):
+            raise OutputError(f"cannot write {p}: it holds the input {inp}")
+
+
+def _check_parent(p: Path) -> None:
+    for parent in p.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise OutputError(f"cannot write {p}: {parent} is a file, not a folder")
+            return
+        if parent.is_symlink():  # a dangling link where a folder must be
+            raise OutputError(f"cannot write {p}: {parent} is a broken symbolic link")
+
+
+def check_output_file(path: str | os.PathLike) -> Path:
+    """Check that a file output may be written at ``path`` (before the work); return the path to write.
+
+    Raises
+    ------
+    OutputError
+        The path is empty, a folder, a device, socket or pipe, a symbolic link (unless following
+        links), an input of the command, or lies below a file.
+    """
+    p = resolve_output(path)
+    if len(p.name.encode()) > 255:
+        raise OutputError(f"cannot write {p}: the file name is {len(p.name.encode())} bytes long (at most 255)")
+    try:
+        st = os.stat(p)
+    except (FileNotFoundError, NotADirectoryError):
+        st = None
+    except OSError as err:
+        raise OutputError(f"cannot write {p}: {err.strerror or err}") from err
+    if st is not None and not stat.S_ISREG(st.st_mode):
+        raise OutputError(f"cannot write {p}: it is {describe_kind(st.st_mode)}, not a regular file")
+    _check_parent(p)
+    _check_not_input(p)
+    return p
+
+
+def check_output_dir(path: str | os.PathLike, names: Iterable[str] = ()) -> Path:
+    """Check that a folder output may be written at ``path`` (before the work); return the path to write.
+
+    An existing folder is replaced as a whole, so it must be empty or hold only the files the
+    output writes (``names``: an earlier run of the same command).
+
+    Raises
+    ------
+    OutputError
+        The path is empty, a file or another non-folder, a symbolic link (unless following links),
+        an input or holds one, or a folder with other contents.
+    """
+    p = resolve_output(path)
+    if len(p.name.encode()) > 200:
+        raise OutputError(f"cannot write {p}: the folder name is {len(p.name.encode())} bytes long (at most 200)")
+    try:
+        st = os.stat(p)
+    except (FileNotFoundError, NotADirectoryError):
+        st = None
+    except OSError as err:
+        raise OutputError(f"cannot write {p}: {err.strerror or err}") from err
+    if st is not None:
+        if not stat.S_ISDIR(st.st_mode):
+            raise OutputError(f"cannot write the folder {p}: it is {describe_kind(st.st_mode)}")
+        allowed = set(names)
+        for entry in os.scandir(p):
+            if entry.name not in allowed:
+                raise OutputError(f"cannot write the folder {p}: it holds {entry.name}, which this command does "
+                                  "not write (name an empty or new folder)")
+            if not entry.is_file(follow_symlinks=False):
+                raise OutputError(f"cannot write the folder {p}: {p / entry.name} is not a regular file")
+    _check_parent(p)
+    _check_not_input(p)
+    return p
