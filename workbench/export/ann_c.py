@@ -1,0 +1,415 @@
+"""C mirror of :class:`workbench.ann.controller.AnnController` (registry entries ``ann`` and ``ann-improved``).
+
+:func:`ann_source` writes the whole step of ``AnnController`` in C, statement by statement: the
+network (the folded weights of :class:`~workbench.ann.network.FastAnn`), the start-up interlock
+(fixed or following ``V_mp(G, T)``), the start-up charge mode and the maximum-power cap of
+:class:`~workbench.controllers.startup.ChargeLoop`, the conversion-ratio governor
+(``overvoltage_V``), the PV-voltage guard, the bounded residual integrator with its clamping, the
+duty limits, the bumpless steady start, ``update_every``.  When the Python step changes, this is
+the one place to change.
+
+The network's arithmetic: :class:`FastAnn` evaluates each layer with ``numpy.dot`` (OpenBLAS,
+whose kernel and summation order depend on the CPU) and ``numpy.tanh`` (numpy's own SIMD
+``tanh`` where the CPU has AVX2, about 28 % of results one ulp from the C library's).  Neither is
+a fixed sequence of IEEE operations, so no C code equals it bit for bit on every machine.  The C
+therefore evaluates the same folded weights in a fixed order (products summed left to right,
+the bias last, the C library's ``tanh``), and :class:`ScalarAnn` is that order in Python: the
+Python controller with its network evaluated by :class:`ScalarAnn` is what the double-precision
+C equals bit for bit; against ``FastAnn`` the duty differs by rounding (measured in the tests
+and ``reports/sil``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..core.errors import ParameterError
+from .ctext import array, literal, mpp_table, prelude
+
+__all__ = ["ann_source", "ScalarAnn", "folded_layers"]
+
+
+def folded_layers(net) -> tuple[list, np.ndarray, float, float]:
+    """The folded matrices of a :class:`~workbench.ann.network.FastAnn` (bias as the last column),
+    its output row, and its output offset and half span [-]."""
+    return [np.array(W) for W, _view, _buf in net._layers], np.array(net._w_out), net._lo, net._half_span
+
+
+class ScalarAnn:
+    """A :class:`~workbench.ann.network.FastAnn`'s network evaluated in the exported C's order.
+
+    Each neuron is ``tanh(W[0] x[0] + W[1] x[1] + ... + W[n] 1)``, summed left to right, with
+    :func:`math.tanh` (the C library's); the output ``lo + half_span (1 + tanh(w . h))``.
+
+    Parameters
+    ----------
+    net : FastAnn
+    """
+
+    def __init__(self, net):
+        self.signals, self.memory = net.signals, net.memory
+        mats, w_out, self._lo, self._half = folded_layers(net)
+        self._mats = [W.tolist() for W in mats]
+        self._w_out = w_out.tolist()
+        self._n = len(net.signals)
+
+    @staticmethod
+    def _dot(row, x) -> float:
+        acc = row[0] * x[0]
+        for j in range(1, len(row)):
+            acc = acc + row[j] * x[j]
+        return acc
+
+    def __call__(self, *signals: float) -> float:
+        if len(signals) != self._n:
+            raise ParameterError(f"ScalarAnn takes {self._n} signals, got {len(signals)}")
+        if not math.isfinite(sum(signals)):
+            raise ParameterError(f"ANN inputs must be finite: {dict(zip(self.signals, signals))}")
+        x = [float(s) for s in signals] + [1.0]
+        for W in self._mats:
+            x = [math.tanh(self._dot(row, x)) for row in W] + [1.0]
+        return self._lo + self._half * (1.0 + math.tanh(self._dot(self._w_out, x)))
+
+
+def _network_c(net, precision: str) -> str:
+    mats, w_out, lo, half = folded_layers(net)
+    lit = lambda x: literal(x, precision)  # noqa: E731
+    out = []
+    for k, W in enumerate(mats):
+        out.append(array(f"W{k}", W, precision, "wb_real"))
+    out.append(array("W_OUT", w_out, precision, "wb_real"))
+    widths = [len(net.signals)] + [W.shape[0] for W in mats]
+    bufs = "".join(f"    wb_real x{k}[{w + 1}];\n" for k, w in enumerate(widths))
+    loop = ""
+    for k, W in enumerate(mats):
+        n_in = W.shape[1]
+        loop += f"""    for (i = 0; i < {W.shape[0]}; i++) {{
+        const wb_real *row = &W{k}[i * {n_in}];
+        acc = row[0] * x{k}[0];
+        for (j = 1; j < {n_in}; j++) {{
+            acc = acc + row[j] * x{k}[j];
+        }}
+        x{k + 1}[i] = WB_TANH(acc);
+    }}
+    x{k + 1}[{W.shape[0]}] = {lit(1.0)};
+"""
+    last = len(mats)
+    out.append(f"""
+/* FastAnn.__call__ in a fixed order (see workbench.export.ann_c.ScalarAnn); 0 on non-finite inputs */
+static int network(wb_real v_ref, wb_real v_out, wb_real v_pv, wb_real *duty)
+{{
+    int i, j;
+    wb_real acc;
+{bufs}    if (!wb_finite(v_ref + v_out + v_pv)) {{
+        return 0;
+    }}
+    x0[0] = v_ref;
+    x0[1] = v_out;
+    x0[2] = v_pv;
+    x0[3] = {lit(1.0)};
+{loop}    acc = W_OUT[0] * x{last}[0];
+    for (j = 1; j < {w_out.size}; j++) {{
+        acc = acc + W_OUT[j] * x{last}[j];
+    }}
+    *duty = {lit(lo)} + {lit(half)} * ({lit(1.0)} + WB_TANH(acc));
+    return 1;
+}}
+""")
+    return "".join(out)
+
+
+def ann_source(ctrl, p: str, precision: str, f_sw_hz: float) -> tuple[str, dict, list]:
+    """C source of an :class:`~workbench.ann.controller.AnnController` with prefix ``p``.
+
+    Returns the ``.c`` text, the header's constants (name -> (value, unit, meaning)) and the
+    members of the state struct.
+    """
+    from ..ann.controller import AnnController
+
+    if not isinstance(ctrl, AnnController):
+        raise ParameterError(f"ann_source needs an AnnController, got {type(ctrl).__name__}")
+    if ctrl._mem_names or tuple(ctrl.net.signals) != ("v_ref", "v_out", "v_pv"):
+        raise ParameterError("export-c supports networks on v_ref, v_out, v_pv only (no memory inputs)")
+    lit = lambda x: literal(x, precision)  # noqa: E731
+    st, gd = ctrl.startup, ctrl.guard
+    follow_ilk = ctrl.precharge_fraction is not None
+    follow_set = st is not None and st.v_pv_fraction is not None
+    need_mpp = follow_ilk or follow_set
+    defs = [f"#define D_MIN {lit(ctrl.d_min)}", f"#define D_MAX {lit(ctrl.d_max)}",
+            f"#define UPDATE_EVERY {ctrl.update_every}u", f"#define KI {lit(ctrl.ki)}",
+            f"#define HAS_KI {int(ctrl.ki > 0.0)}", f"#define Z_MAX {lit(ctrl.z_max)}",
+            f"#define NEG_Z_MAX {lit(-ctrl.z_max)}", f"#define E_BAND {lit(ctrl.e_band)}",
+            f"#define HAS_INTERLOCK {int(ctrl.precharge_v is not None or follow_ilk)}",
+            f"#define FOLLOW_ILK {int(follow_ilk)}", f"#define HAS_CHARGE {int(st is not None)}",
+            f"#define HAS_CAP {int(st is not None and st.cap)}", f"#define FOLLOW_SET {int(follow_set)}",
+            f"#define HAS_OV {int(ctrl.overvoltage_V is not None)}", f"#define HAS_GUARD {int(gd is not None)}"]
+    if ctrl.precharge_v is not None:
+        defs.append(f"#define ILK_V {lit(ctrl.precharge_v)}")
+    if follow_ilk:
+        defs.append(f"#define ILK_FRACTION {lit(ctrl.precharge_fraction)}")
+    if ctrl.overvoltage_V is not None:
+        defs.append(f"#define OV_V {lit(ctrl.overvoltage_V)}")
+    if st is not None:
+        defs += [f"#define C_SET {lit(st.v_pv_set_V)}", f"#define C_KI {lit(st.ki)}",
+                 f"#define C_HANDOVER {lit(st.handover_V)}", f"#define C_ZMAX {lit(st.z_max)}",
+                 f"#define C_NEG_ZMAX {lit(-st.z_max)}"]
+        if follow_set:
+            defs.append(f"#define C_FRACTION {lit(st.v_pv_fraction)}")
+    if gd is not None:
+        defs += [f"#define G_KP {lit(gd.kp)}", f"#define G_KI {lit(gd.ki)}", f"#define G_TT {lit(gd.tt_s)}",
+                 f"#define G_VMIN {lit(gd.v_pv_min_V)}"]
+    z = lit(0.0)
+    body = f"""
+{chr(10).join(defs)}
+
+#if HAS_CHARGE
+/* ChargeLoop.set_point */
+static wb_real c_set_point(wb_real g, wb_real t)
+{{
+#if FOLLOW_SET
+    return C_FRACTION * wb_vmp(g, t);
+#else
+    (void)g;
+    (void)t;
+    return C_SET;
+#endif
+}}
+
+/* StartupCharge.feedforward */
+static wb_real c_feedforward(wb_real v_out, wb_real v_set)
+{{
+    return wb_ideal_duty(wb_max(v_out, {z}) / v_set);
+}}
+
+/* ChargeLoop._tick */
+static wb_real c_tick({p}_state_t *st, wb_time_t now)
+{{
+    wb_real dt = WB_DT(now, st->c_t);
+    dt = wb_max(dt, {z});
+    st->c_t = now;
+    return dt;
+}}
+
+/* ChargeLoop._trimmed */
+static wb_real c_trimmed(const {p}_state_t *st, wb_real e, wb_real dt)
+{{
+    return wb_min(wb_max(st->c_z + C_KI * e * dt, C_NEG_ZMAX), C_ZMAX);
+}}
+
+/* ChargeLoop.step: 1 and the duty while the mode is in control, 0 once it has handed over */
+static int c_step({p}_state_t *st, wb_time_t now, wb_real v_ref, wb_real v_out, wb_real v_pv, wb_real g,
+                  wb_real t, wb_real *duty)
+{{
+    wb_real dt, v_set, e, ff, zz, d;
+    if (!st->c_active) {{
+        return 0;
+    }}
+    if (v_ref - v_out <= C_HANDOVER) {{
+        st->c_active = 0;
+        return 0;
+    }}
+    dt = c_tick(st, now);
+    v_set = c_set_point(g, t);
+    e = v_pv - v_set;
+    ff = c_feedforward(v_out, v_set);
+    zz = c_trimmed(st, e, dt);
+    d = ff + zz;
+    if (!((d > D_MAX && e > {z}) || (d < D_MIN && e < {z}))) {{
+        st->c_z = zz;
+    }}
+    *duty = wb_min(wb_max(ff + st->c_z, D_MIN), D_MAX);
+    return 1;
+}}
+
+#if HAS_CAP
+/* ChargeLoop.cap: the maximum-power cap after the hand-over */
+static wb_real c_cap({p}_state_t *st, wb_time_t now, wb_real v_out, wb_real v_pv, int binding, wb_real g, wb_real t)
+{{
+    wb_real dt = c_tick(st, now);
+    wb_real v_set = c_set_point(g, t);
+    if (binding) {{
+        st->c_z = c_trimmed(st, v_pv - v_set, dt);
+    }}
+    return c_feedforward(v_out, v_set) + st->c_z;
+}}
+#endif
+#endif
+
+/* AnnController._track_guard */
+static void track_guard({p}_state_t *st, wb_real duty, wb_real v_pv)
+{{
+#if HAS_GUARD
+    st->ig = duty - G_KP * (v_pv - G_VMIN);
+    st->ug = duty;
+#else
+    (void)st;
+    (void)duty;
+    (void)v_pv;
+#endif
+}}
+
+void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
+{{
+    wb_real net;
+    st->fault = 0u;
+    st->tick = 0u;
+    st->z = {z};
+    st->t = WB_NOW(st, m);
+    st->u = wb_min(wb_max(duty0, D_MIN), D_MAX);
+    if (!wb_finite(duty0)) {{
+        st->fault = 1u;
+    }}
+#if HAS_KI
+    if (st->u > D_MIN && UPDATE_EVERY == 1u && WB_FABS(m->v_ref_V - m->v_out_V) <= E_BAND) {{
+        if (!network(m->v_ref_V, m->v_out_V, m->v_pv_V, &net)) {{
+            st->fault = 1u;
+            return;
+        }}
+        st->z = wb_min(wb_max(st->u - net, NEG_Z_MAX), Z_MAX);
+    }}
+#else
+    (void)net;
+#endif
+#if HAS_INTERLOCK
+    st->armed = 0;
+#else
+    st->armed = 1;
+#endif
+    st->calls = 0u;
+    st->capped = 0;
+#if HAS_CHARGE
+    st->c_active = 1;
+    st->c_z = {z};
+    st->c_t = WB_NOW(st, m);
+#endif
+    track_guard(st, st->u, m->v_pv_V);
+    st->started = 1;
+}}
+
+{p}_real_t {p}_step({p}_state_t *st, const {p}_measurement_t *m)
+{{
+    uint32_t k;
+    wb_time_t now;
+    wb_real v_ref, v_out, v_pv, u, dt, g_meas, t_meas, cap, floor;
+#if HAS_INTERLOCK
+    wb_real threshold;
+#endif
+#if HAS_CHARGE
+    wb_real dc;
+#endif
+#if HAS_GUARD
+    wb_real eg;
+#endif
+#if HAS_KI
+    wb_real e, zz, d;
+#endif
+    if (!st->started) {{
+        {p}_reset(st, m, D_MIN);
+    }}
+    now = WB_NOW(st, m);
+#if WB_TICKS
+    st->tick++;
+#endif
+    k = st->calls;
+    st->calls = k + 1u;
+    if (k % UPDATE_EVERY) {{
+        return st->u;
+    }}
+    v_ref = m->v_ref_V;
+    v_out = m->v_out_V;
+    v_pv = m->v_pv_V;
+    if (!network(v_ref, v_out, v_pv, &u)) {{
+        st->fault = 1u;
+        return st->u;
+    }}
+    dt = WB_DT(now, st->t);
+    st->t = now;
+    g_meas = m->irradiance_W_m2;
+    t_meas = m->temperature_C;
+    (void)g_meas;
+    (void)t_meas;
+#if HAS_INTERLOCK
+    if (!st->armed) {{
+#if FOLLOW_ILK
+        threshold = ILK_FRACTION * wb_vmp(g_meas, t_meas);
+#else
+        threshold = ILK_V;
+#endif
+        if (v_pv >= threshold && v_out >= {lit(0.9)} * v_pv) {{
+            st->armed = 1;
+        }} else {{
+            st->u = D_MIN;
+#if HAS_CHARGE
+            st->c_t = now; /* ChargeLoop.hold */
+#endif
+            return st->u;
+        }}
+    }}
+#endif
+#if HAS_CHARGE
+    if (st->c_active) {{
+        if (c_step(st, now, v_ref, v_out, v_pv, g_meas, t_meas, &dc)) {{
+            st->u = dc;
+            track_guard(st, dc, v_pv); /* the guard's cap meets the applied duty at the hand-over */
+            return st->u;
+        }}
+    }}
+#endif
+    cap = D_MAX;
+    floor = D_MIN;
+#if HAS_OV /* the conversion-ratio governor */
+    if (v_pv > {z} && WB_FABS(v_out - v_ref) > OV_V) {{
+        if (v_out > v_ref) {{
+            cap = wb_min(cap, wb_ideal_duty(v_ref / v_pv));
+        }} else {{
+            floor = wb_ideal_duty(v_ref / v_pv);
+        }}
+    }}
+#endif
+#if HAS_CAP
+    cap = wb_min(cap, c_cap(st, now, v_out, v_pv, st->capped, g_meas, t_meas));
+#endif
+#if HAS_GUARD
+    eg = v_pv - G_VMIN;
+    st->ig += G_KI * dt * eg + (dt > {z} ? dt / wb_max(G_TT, dt) : {z}) * (st->u - st->ug);
+    st->ug = G_KP * eg + st->ig;
+    cap = wb_min(cap, st->ug);
+#endif
+#if HAS_KI
+    e = v_ref - v_out;
+    if (WB_FABS(e) <= E_BAND) {{
+        zz = wb_min(wb_max(st->z + KI * e * dt, NEG_Z_MAX), Z_MAX);
+        d = u + zz;
+        if (!((d > cap && e > {z}) || (d < D_MIN && e < {z}))) {{
+            st->z = zz;
+        }}
+    }}
+    u += st->z;
+#else
+    (void)dt;
+#endif
+    u = wb_max(u, wb_min(floor, cap)); /* the governor's floor, never above the caps */
+    st->capped = (u >= cap) ? 1 : 0;
+    st->u = wb_min(wb_max(wb_min(u, cap), D_MIN), D_MAX);
+    return st->u;
+}}
+"""
+    src = (prelude(p, precision, f_sw_hz, st is not None or ctrl.overvoltage_V is not None) + (mpp_table(ctrl.mpp, precision) if need_mpp else "")
+           + _network_c(ctrl.net, precision) + body)
+    state = ["wb_time_t t;", "uint32_t tick;", "uint32_t calls;", "int started;", "unsigned fault;",
+             "int armed;", "int capped;", "wb_real_t z;", "wb_real_t u;"]
+    if st is not None:
+        state += ["int c_active;", "wb_real_t c_z;", "wb_time_t c_t;"]
+    if gd is not None:
+        state += ["wb_real_t ig;", "wb_real_t ug;"]
+    limits = {"D_MIN": (ctrl.d_min, "-", "lowest duty"), "D_MAX": (ctrl.d_max, "-", "highest duty"),
+              "INITIAL_DUTY": (ctrl.initial_duty, "-", "duty before the first output"),
+              "KI": (ctrl.ki, "1/(V s)", "residual integrator gain"), "Z_MAX": (ctrl.z_max, "-", "integrator authority"),
+              "E_BAND": (ctrl.e_band, "V", "error band of the integrator")}
+    if ctrl.overvoltage_V is not None:
+        limits["OVERVOLTAGE_V"] = (ctrl.overvoltage_V, "V", "distance from the reference beyond which the governor acts")
+    if st is not None:
+        limits["HANDOVER_V"] = (st.handover_V, "V", "charge mode hands over this far below the reference")
+    return src, limits, state

@@ -1,0 +1,241 @@
+"""``export_c``: a designed controller as C99 for a microcontroller (``workbench export-c``).
+
+The controller is built by its factory from the committed design (the same object ``workbench
+verify`` runs), its step is written in C by the mirror of its class (:mod:`workbench.export.pid_c`,
+:mod:`workbench.export.ann_c`), and the folder gets
+
+* ``<prefix>.h``: the measurement and state structs, the units and limits, the API
+  ``<prefix>_reset(&state, &measurement, duty0)`` and ``duty = <prefix>_step(&state, &measurement)``
+  (the Python controller interface), ``<prefix>_fault(&state)``;
+* ``<prefix>.c``: C99, no dynamic memory, no stdio, the only external calls the math library's
+  (``tanh``/``sqrt``/``pow``, or ``tanhf``/``sqrtf``/``powf`` in float);
+* ``manifest.json``: controller, precision, prefix, the design files' SHA-256, the plant's
+  fingerprint, the sampling period, the compiler flags the SIL check uses.
+
+Why a small emitter and not CasADi's code generator: the step is a state machine (interlock,
+charge mode, hand-over, caps, clamping) over scalar statements, which CasADi would have to see as
+one expression graph of ``if_else`` nodes, and CasADi's graph simplification reorders and folds
+arithmetic, so its C would not be the Python controller's sequence of IEEE operations (the bit-for-bit
+check would fail).  Mirroring the statements keeps the C readable beside the Python.
+
+The folder is written completely or not at all (built in a sibling temporary folder, then renamed).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+from ..core.errors import OutputError, ParameterError
+from ..core.paths import designs_dir
+from .ctext import PRECISIONS, literal
+
+__all__ = ["EXPORTABLE", "CFLAGS", "export_c", "build_exportable", "plant_fingerprint", "c_prefix"]
+
+#: name -> (factory "module:function", shipped design files)
+EXPORTABLE: dict[str, tuple[str, tuple[str, ...]]] = {
+    "pid": ("workbench.controllers.pid:designed_pid", ("pid_gains.json",)),
+    "baseline-pid": ("workbench.controllers.pid:baseline_pid", ("pid_gains.json",)),
+    "ann": ("workbench.ann.controller:trained_ann", ("ann_weights.json",)),
+    "ann-improved": ("workbench.ann.controller:improved_ann", ("ann_improved.json",)),
+}
+
+#: Flags of the host build that the bit-for-bit check uses: ISO C99, every warning an error, no
+#: contraction of a * b + c into a fused multiply-add (-ffp-contract=off: the Python controller rounds
+#: the product), no value-changing optimisation (no -ffast-math).
+CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-ffp-contract=off", "-fno-fast-math")
+
+_MEASUREMENT = ("t_s", "v_ref_V", "v_out_V", "v_pv_V", "irradiance_W_m2", "temperature_C")
+
+
+def c_prefix(name: str) -> str:
+    """C identifier prefix of controller ``name`` (``ann-improved`` -> ``ann_improved``)."""
+    return name.replace("-", "_")
+
+
+def plant_fingerprint(plant) -> str:
+    """SHA-256 of the plant's parameters (module, converter, load)."""
+    blob = {"name": plant.name, "pv": dataclasses.asdict(plant.pv), "converter": plant.converter.to_dict(),
+            "load": dataclasses.asdict(plant.load)}
+    return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def build_exportable(name: str, plant, design: str | os.PathLike | None = None):
+    """The Python controller ``name`` for ``plant`` from its design file (default the shipped one).
+
+    Raises
+    ------
+    ParameterError
+        ``name`` is not exportable.
+    DatasetMismatch, ModelFileError
+        The design file fails its checksum or is malformed.
+    """
+    if name not in EXPORTABLE:
+        raise ParameterError(f"controller '{name}' cannot be exported; exportable: {', '.join(EXPORTABLE)}")
+    import importlib
+
+    target, _files = EXPORTABLE[name]
+    mod, _, func = target.partition(":")
+    factory = getattr(importlib.import_module(mod), func)
+    if design is None:
+        return factory(plant)
+    key = "path" if name.endswith("pid") else "weights"
+    return factory(plant, **{key: Path(design)})
+
+
+def _header(p: str, precision: str, name: str, limits: dict, state: list, f_sw_hz: float) -> str:
+    P = p.upper()
+    real = "double" if precision == "double" else "float"
+    time = "double" if precision == "double" else "uint32_t"
+    lines = [f"#define {P}_{k} {literal(v, precision)} /* [{unit}] {what} */" for k, (v, unit, what) in limits.items()]
+    fields = "\n".join(f"    {p}_real_t {f};" for f in _MEASUREMENT)
+    members = "\n".join("    " + s.replace("wb_real_t", f"{p}_real_t").replace("wb_time_t", f"{p}_time_t")
+                        for s in state)
+    return f"""/* {p}.h: the workbench's '{name}' controller, exported by `workbench export-c` ({precision}).
+ * Generated; do not edit.  Units SI: V, A, s, W/m2, degC; duty ratios [-].
+ *
+ * Call {p}_reset once with the first measurement and the duty applied before the first output,
+ * then {p}_step once per switching period ({f_sw_hz:g} Hz, the sample at the start of the period);
+ * its duty applies to the next period.  The state lives in a {p}_state_t the caller owns (a
+ * static variable): no dynamic memory, no stdio.  A non-finite input sets the fault flag
+ * ({p}_fault) and holds the previous duty.
+ */
+#ifndef {P}_H
+#define {P}_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {{
+#endif
+
+typedef {real} {p}_real_t;
+typedef {time} {p}_time_t; /* {"the measurement's t_s [s]" if time == "double" else "calls since reset"} */
+
+#define {P}_F_SW_HZ {literal(f_sw_hz, precision)} /* [Hz] switching (and sampling) frequency */
+{chr(10).join(lines)}
+
+/* What the controller reads at a sampling instant (a subset of workbench.sim.interface.Measurement).
+ * t_s [s] is read in double precision only; the float build counts calls instead. */
+typedef struct {{
+{fields}
+}} {p}_measurement_t;
+
+typedef struct {{
+{members}
+}} {p}_state_t;
+
+void {p}_reset({p}_state_t *state, const {p}_measurement_t *measurement, {p}_real_t duty0);
+{p}_real_t {p}_step({p}_state_t *state, const {p}_measurement_t *measurement);
+unsigned {p}_fault(const {p}_state_t *state);
+size_t {p}_state_size(void);
+
+#ifdef __cplusplus
+}}
+#endif
+
+#endif
+"""
+
+
+def _tail(p: str) -> str:
+    return f"""
+unsigned {p}_fault(const {p}_state_t *st)
+{{
+    return st->fault;
+}}
+
+size_t {p}_state_size(void)
+{{
+    return sizeof({p}_state_t);
+}}
+"""
+
+
+def generate(ctrl, name: str, precision: str, f_sw_hz: float) -> tuple[str, str, str]:
+    """``(prefix, header text, source text)`` of the Python controller ``ctrl`` registered as ``name``."""
+    from ..ann.controller import AnnController
+    from ..controllers.pid import DiscretePID
+    from .ann_c import ann_source
+    from .pid_c import pid_source
+
+    if precision not in PRECISIONS:
+        raise ParameterError(f"precision = {precision!r} is unknown; allowed: {', '.join(PRECISIONS)}")
+    p = c_prefix(name)
+    if isinstance(ctrl, DiscretePID):
+        src, limits, state = pid_source(ctrl, p, precision)
+    elif isinstance(ctrl, AnnController):
+        src, limits, state = ann_source(ctrl, p, precision, f_sw_hz)
+    else:
+        raise ParameterError(f"no C emitter for a {type(ctrl).__name__}")
+    head = f"/* {p}.c: the workbench's '{name}' controller ({precision}); generated by `workbench export-c`. */\n"
+    return p, _header(p, precision, name, limits, state, f_sw_hz), head + src + _tail(p)
+
+
+def export_c(name: str, plant, out_dir: str | os.PathLike, *, precision: str = "double",
+             design: str | os.PathLike | None = None) -> Path:
+    """Write controller ``name`` as C into ``out_dir`` (created; replaced if it is an export).
+
+    Parameters
+    ----------
+    name : str
+        ``pid``, ``baseline-pid``, ``ann`` or ``ann-improved``.
+    plant : Plant
+    out_dir : path-like
+    precision : str
+        ``"double"`` or ``"float"``.
+    design : path-like, optional
+        Design file (gains or weights); default the shipped one.
+
+    Returns
+    -------
+    Path
+        ``out_dir``.
+
+    Raises
+    ------
+    ParameterError, DatasetMismatch, ModelFileError, OutputError
+        Unknown controller or precision, a design that fails its checksum, an output folder that
+        cannot be written (nothing is left behind then).
+    """
+    if precision not in PRECISIONS:
+        raise ParameterError(f"precision = {precision!r} is unknown; allowed: {', '.join(PRECISIONS)}")
+    ctrl = build_exportable(name, plant, design)
+    f_sw = plant.converter.f_sw
+    p, header, source = generate(ctrl, name, precision, f_sw)
+    files = [Path(design)] if design is not None else [designs_dir() / f for f in EXPORTABLE[name][1]]
+    manifest = {"format": "workbench-export-c", "version": 1, "controller": name, "prefix": p,
+                "precision": precision, "sampling_period_s": 1.0 / f_sw, "f_sw_hz": f_sw,
+                "d_min": plant.converter.d_min, "d_max": plant.converter.d_max,
+                "initial_duty": float(ctrl.initial_duty),
+                "design_files": {f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in files},
+                "plant": plant.name, "plant_sha256": plant_fingerprint(plant),
+                "files": [f"{p}.h", f"{p}.c"], "cflags_check": list(CFLAGS),
+                "api": {"reset": f"{p}_reset", "step": f"{p}_step", "fault": f"{p}_fault",
+                        "state_size": f"{p}_state_size", "measurement": list(_MEASUREMENT)}}
+    out = Path(out_dir)
+    if out.exists() and not (out / "manifest.json").is_file() and any(out.iterdir()):
+        raise OutputError(f"{out} exists and is not an export-c folder (no manifest.json); not overwriting it")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    except OSError as err:
+        raise OutputError(f"cannot write to {out}: {err.strerror or err}") from err
+    try:
+        (tmp / f"{p}.h").write_text(header)
+        (tmp / f"{p}.c").write_text(source)
+        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
+        os.chmod(tmp, 0o755)
+        if out.exists():
+            shutil.rmtree(out)
+        os.replace(tmp, out)
+    except OSError as err:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise OutputError(f"cannot write to {out}: {err.strerror or err}") from err
+    return out
