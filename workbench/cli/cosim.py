@@ -41,7 +41,7 @@ def register(sub, common) -> None:
     sp = sub.add_parser("cosim", help="closed-loop scenario co-simulated on ngspice (libngspice), with metrics")
     common(sp)
     sp.add_argument("--scenario", required=True, help="scenario name (models/scenarios) or file")
-    sp.add_argument("--controller", required=True, help="controller name (see the registry)")
+    sp.add_argument("--controller", required=True, help="controller name (see the registry), or c:DIR (an export-c folder)")
     sp.add_argument("--out", type=Path, required=True, help="output folder")
     sp.add_argument("--devices", choices=("ideal", "spice"), default="ideal",
                     help="netlist device level: the workbench's element models or MUR840/IRFP264 models")

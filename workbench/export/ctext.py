@@ -16,6 +16,8 @@ as constants.  The pieces every controller shares are here:
   counts calls (one call per switching period, as a timer interrupt is) and forms
   ``dt = (k - k_prev) T_sw``, because a float time of 1 s has a resolution of 0.06 us, 0.2 % of
   a period;
+* ``wb_ideal_duty``: :func:`workbench.model.operating.ideal_duty`, whose ``(2 g + 1) ** 2`` is the C
+  library's ``pow`` (kept as a call in double precision);
 * :func:`mpp_table`: the :class:`~workbench.controllers.mpp.MppMap` grid and table and its
   bilinear interpolation, as the Python class computes it.
 """
@@ -59,6 +61,10 @@ def prelude(p: str, precision: str, f_sw_hz: float, ideal: bool = False) -> str:
     if precision not in PRECISIONS:
         raise ParameterError(f"precision = {precision!r} is unknown; allowed: {', '.join(PRECISIONS)}")
     f = "f" if precision == "float" else ""
+    # Python's (2 g + 1) ** 2 calls the C library's pow(), which differs from a * a in about one
+    # square of 1200 by an ulp; gcc folds pow(a, 2.0) into a * a, so the double build reads the
+    # exponent from a volatile to keep the call.  The float build squares (no bit-equality asked).
+    square = "WB_POW(a, wb_two)" if precision == "double" else "a * a"
     ts = literal(1.0 / f_sw_hz, precision)
     if precision == "double":
         time = ("/* time base: the measurement's t_s [s], time steps t - t_prev as in the Python controller */\n"
@@ -87,6 +93,7 @@ static wb_real wb_min(wb_real a, wb_real b) {{ return (b < a) ? b : a; }}
 static int wb_finite(wb_real x) {{ return isfinite(x) ? 1 : 0; }}
 #define WB_IDEAL {int(ideal)}
 #if WB_IDEAL
+{"static const volatile wb_real wb_two = 2.0; /* not folded: pow(a, 2.0) as Python calls it */" if precision == "double" else ""}
 /* workbench.model.operating.ideal_duty: the duty of the ideal gain (1 + d) / (1 - d)^2 */
 static wb_real wb_ideal_duty(wb_real gain)
 {{
@@ -95,7 +102,7 @@ static wb_real wb_ideal_duty(wb_real gain)
         return {literal(0.0, precision)};
     }}
     a = {literal(2.0, precision)} * gain + {literal(1.0, precision)};
-    return (a - WB_SQRT(WB_POW(a, {literal(2.0, precision)}) - {literal(4.0, precision)} * gain
+    return (a - WB_SQRT({square} - {literal(4.0, precision)} * gain
                         * (gain - {literal(1.0, precision)}))) / ({literal(2.0, precision)} * gain);
 }}
 #endif

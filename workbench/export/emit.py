@@ -18,7 +18,7 @@ one expression graph of ``if_else`` nodes, and CasADi's graph simplification reo
 arithmetic, so its C would not be the Python controller's sequence of IEEE operations (the bit-for-bit
 check would fail).  Mirroring the statements keeps the C readable beside the Python.
 
-The folder is written completely or not at all (built in a sibling temporary folder, then renamed).
+The folder is written completely or not at all (:func:`workbench.core.io.atomic_dir`).
 """
 
 from __future__ import annotations
@@ -27,11 +27,10 @@ import dataclasses
 import hashlib
 import json
 import os
-import shutil
-import tempfile
 from pathlib import Path
 
-from ..core.errors import OutputError, ParameterError
+from ..core.errors import ParameterError
+from ..core.io import atomic_dir
 from ..core.paths import designs_dir
 from .ctext import PRECISIONS, literal
 
@@ -179,7 +178,7 @@ def generate(ctrl, name: str, precision: str, f_sw_hz: float) -> tuple[str, str,
 
 
 def export_c(name: str, plant, out_dir: str | os.PathLike, *, precision: str = "double",
-             design: str | os.PathLike | None = None) -> Path:
+             design: str | os.PathLike | None = None, check=None) -> Path:
     """Write controller ``name`` as C into ``out_dir`` (created; replaced if it is an export).
 
     Parameters
@@ -192,6 +191,10 @@ def export_c(name: str, plant, out_dir: str | os.PathLike, *, precision: str = "
         ``"double"`` or ``"float"``.
     design : path-like, optional
         Design file (gains or weights); default the shipped one.
+    check : callable, optional
+        ``check(folder) -> dict`` run on the complete export before it is moved into place (a
+        compilation); what it returns is stored as the manifest's ``"checks"``, and if it raises,
+        nothing is written.
 
     Returns
     -------
@@ -220,22 +223,11 @@ def export_c(name: str, plant, out_dir: str | os.PathLike, *, precision: str = "
                 "api": {"reset": f"{p}_reset", "step": f"{p}_step", "fault": f"{p}_fault",
                         "state_size": f"{p}_state_size", "measurement": list(_MEASUREMENT)}}
     out = Path(out_dir)
-    if out.exists() and not (out / "manifest.json").is_file() and any(out.iterdir()):
-        raise OutputError(f"{out} exists and is not an export-c folder (no manifest.json); not overwriting it")
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    except OSError as err:
-        raise OutputError(f"cannot write to {out}: {err.strerror or err}") from err
-    try:
+    with atomic_dir(out, (f"{p}.h", f"{p}.c", "manifest.json")) as tmp:
         (tmp / f"{p}.h").write_text(header)
         (tmp / f"{p}.c").write_text(source)
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
-        os.chmod(tmp, 0o755)
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    except OSError as err:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise OutputError(f"cannot write to {out}: {err.strerror or err}") from err
+        if check is not None:
+            manifest["checks"] = check(tmp)
+            (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
     return out

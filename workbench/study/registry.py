@@ -37,7 +37,16 @@ def make_controller(name: str, plant, **options):
     ------
     ParameterError
         If ``name`` is not registered (the message lists the known names).
+
+    Notes
+    -----
+    ``c:DIR`` is the C export in folder ``DIR`` (``workbench export-c``), compiled and run in the
+    loop by :class:`workbench.export.sil.CController`.
     """
+    if isinstance(name, str) and name.startswith("c:"):
+        from ..export.sil import load_c_controller
+
+        return load_c_controller(name, plant)
     if name not in CONTROLLERS:
         raise ParameterError(f"unknown controller '{name}'; known: {', '.join(known_controllers()) or 'none'}")
     target = CONTROLLERS[name][0]

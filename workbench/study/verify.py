@@ -27,7 +27,11 @@ from ..sim.switched import SwitchedResult, simulate
 from .registry import make_controller
 from .scenarios import Scenario, load_scenario
 
-__all__ = ["SegmentVerdict", "Verification", "verify", "steady_start", "WAVEFORM_COLUMNS", "PV_COLLAPSE_FRACTION"]
+__all__ = ["SegmentVerdict", "Verification", "verify", "steady_start", "WAVEFORM_COLUMNS", "PV_COLLAPSE_FRACTION",
+           "VERIFY_FILES"]
+
+#: The files :meth:`Verification.write` writes (a folder output holds exactly these).
+VERIFY_FILES = ("waveform.csv", "metrics.json", "run.json")
 
 #: A segment's PV voltage is "collapsed" when its tail mean falls below this fraction of V_mp.
 PV_COLLAPSE_FRACTION = 0.7
@@ -164,7 +168,7 @@ def steady_start(plant: Plant, scenario: Scenario) -> tuple[str, float]:
 
 
 def verify(plant: Plant, scenario, controller, *, controller_name: str | None = None,
-           controller_options: dict | None = None, **sim_options) -> Verification:
+           controller_options: dict | None = None, quantisation=None, **sim_options) -> Verification:
     """Run ``controller`` on ``scenario`` on the switched simulation and judge every segment.
 
     Parameters
@@ -179,14 +183,23 @@ def verify(plant: Plant, scenario, controller, *, controller_name: str | None = 
     controller_options : dict, optional
         Passed to the registry's factory with a controller name (for example ``path=`` of a
         gains file).
+    quantisation : workbench.sim.quantise.Quantisation, optional
+        ADC resolution per measured signal and PWM timer counts: the controller sees quantised
+        measurements and its duty is rounded to timer counts in the switched simulation
+        (:class:`~workbench.sim.quantise.QuantisedController`).
     **sim_options
         Passed to :func:`workbench.sim.switched.simulate` (for example ``control_every``).
     """
     scn = load_scenario(scenario) if isinstance(scenario, str) else scenario
+    scn.check_plant(plant)
     if isinstance(controller, str):
         name, ctrl = controller, make_controller(controller, plant, **(controller_options or {}))
     else:
         name, ctrl = controller_name or type(controller).__name__, controller
+    if quantisation is not None:
+        from ..sim.quantise import QuantisedController
+
+        ctrl = QuantisedController(ctrl, quantisation, plant.converter.f_sw)
     prof = scn.profiles(plant)
     x0 = sim_options.pop("x0", None)
     if scn.start == "steady" and x0 is None:
