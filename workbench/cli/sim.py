@@ -4,12 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .main import check_run_args, emit, plant_from_args
+from .main import emit, plant_from_args
 
-__all__ = ["register", "NETLIST_MAX_PERIODS"]
-
-#: Longest netlist transient, in switching periods (ngspice needs minutes per 10^4 periods).
-NETLIST_MAX_PERIODS = 100_000
+__all__ = ["register"]
 
 
 def _start_state(args, plant, duty):
@@ -23,20 +20,17 @@ def _start_state(args, plant, duty):
 
 
 def cmd_simulate(args) -> None:
-    from ..core.targets import check_output_file
     from ..core.validation import check_duty
     from ..sim.interface import ConstantDuty
     from ..sim.switched import simulate
 
     plant = plant_from_args(args)
-    check_run_args(args, plant)
-    check_output_file(args.out)
     duty = check_duty("duty", args.duty)
     res = simulate(plant, ConstantDuty(duty), t_end=args.t_end, irradiance=args.irradiance,
                    temperature_C=args.temperature, load=args.load, x0=_start_state(args, plant, duty),
                    duty0=duty, samples_per_period=args.samples_per_period,
                    thin_raw_before=args.thin_before)
-    res.to_csv(args.out, kind="raw", fmt=args.format)
+    res.to_csv(args.out, kind="raw")
     p = res.period
     n = max(1, len(p.t_s) // 5)
     data = {"out": str(args.out), "periods": len(p.t_s), "samples": len(res.t),
@@ -51,15 +45,10 @@ def cmd_simulate(args) -> None:
 
 def cmd_netlist(args) -> None:
     from ..core.io import atomic_write_text
-    from ..core.targets import check_output_file
-    from ..core.validation import check_duty, check_range
+    from ..core.validation import check_duty
     from ..spice.netlist import netlist
 
     plant = plant_from_args(args)
-    check_run_args(args, plant)
-    check_range("t_end", args.t_end, 0.0, NETLIST_MAX_PERIODS * plant.converter.t_sw, "s", low_inclusive=False)
-    if args.out:
-        check_output_file(args.out)
     duty = check_duty("duty", args.duty)
     x0 = _start_state(args, plant, duty)
     if isinstance(x0, str):
@@ -73,17 +62,6 @@ def cmd_netlist(args) -> None:
         emit(args, {"out": str(args.out), "devices": args.devices}, f"wrote {args.out}")
     else:
         print(text, end="")
-
-
-def check_control_every(value: int, scenario, plant) -> int:
-    """``--control-every`` within [1, the scenario's number of switching periods]."""
-    from ..core.errors import ParameterError
-
-    n = max(1, int(scenario.t_end_s * plant.converter.f_sw))
-    if not 1 <= value <= n:
-        raise ParameterError(f"control_every = {value} is out of range: allowed [1, {n}] (the scenario's "
-                             f"{n} switching periods)")
-    return value
 
 
 def cmd_verify(args) -> None:
@@ -115,9 +93,7 @@ def register(sub, common) -> None:
         sp.add_argument("--start", choices=("discharged", "steady", "pss"), default="discharged",
                         help="initial state: discharged capacitors, the averaged steady state, or the periodic steady state")
         if func is cmd_simulate:
-            sp.add_argument("--out", type=Path, required=True, help="waveform file to write")
-            sp.add_argument("--format", choices=("csv", "parquet", "npz"), default=None,
-                            help="waveform format (default: from the --out suffix, else csv); same columns in each")
+            sp.add_argument("--out", type=Path, required=True, help="CSV file to write")
             sp.add_argument("--samples-per-period", type=int, default=20)
             sp.add_argument("--thin-before", type=float, default=None,
                             help="before this time [s] keep one sample per period")
