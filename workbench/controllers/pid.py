@@ -41,6 +41,7 @@ import control
 from ..core.errors import ModelFileError, ParameterError
 from ..core.paths import designs_dir
 from ..core.validation import check_duty, check_positive, check_range, check_real
+from ..model.operating import ideal_duty
 
 __all__ = ["PIDGains", "PVGuard", "DiscretePID", "designed_pid", "baseline_pid", "gains_file", "guard_mpp",
            "pid_feedback_tf", "ANTI_WINDUP"]
@@ -91,6 +92,18 @@ class PIDGains:
         would slow down.  None: no limit.
     periods_per_sample : int
         Switching periods per control sample ``N`` (>= 1).
+    discharge_V : float or None
+        Threshold [V] of the discharge mode of a large downward step (a 2-DOF element: it shapes
+        the reference response only, the loop of :func:`pid_feedback_tf` is unchanged).  When the
+        output is more than ``discharge_V`` above the reference, the duty is the conversion-ratio
+        feedforward ``ideal_duty(v_ref / v_pv) + delta`` (``delta``: the applied duty's offset from
+        the ideal duty at the output when the mode begins, the converter's losses there), the
+        integrator tracks it, and the rate limit and ``lead_V`` do not apply.  Below that duty no
+        energy flows while the output is above the reference, so ``Co`` discharges through the
+        load at the physical rate ``v / (R Co)``; as the output reaches the reference the
+        converter takes up the load at about the right duty instead of rebuilding its inductor
+        currents from zero duty.  The mode ends when the output is within ``lead_V`` (or 1 %)
+        of the reference; the loop takes over bumplessly from the feedforward duty.  None: off.
     """
 
     kp: float
@@ -104,6 +117,7 @@ class PIDGains:
     slew_up_V_per_s: float | None = None
     periods_per_sample: int = 1
     lead_V: float | None = None
+    discharge_V: float | None = None
 
     def __post_init__(self):
         check_range("kp", self.kp, 0.0, None, "1/V")
@@ -119,6 +133,8 @@ class PIDGains:
             check_positive("slew_up_V_per_s", self.slew_up_V_per_s, "V/s")
         if self.lead_V is not None:
             check_positive("lead_V", self.lead_V, "V")
+        if self.discharge_V is not None:
+            check_positive("discharge_V", self.discharge_V, "V")
         if self.anti_windup not in ANTI_WINDUP:
             raise ParameterError(f"anti_windup = {self.anti_windup!r} is unknown; allowed: {', '.join(ANTI_WINDUP)}")
         n = self.periods_per_sample
@@ -282,6 +298,8 @@ class DiscretePID:
             self._ug = d0 + self._headroom(measurement.v_pv_V - floor)
             self._ig = self._ug - self.guard.kp * (measurement.v_pv_V - floor)
             self._guard_active = False
+        self._discharging = False
+        self._delta = 0.0
         self._t_next = measurement.t_s
         self._started = True
 
@@ -294,6 +312,8 @@ class DiscretePID:
         self._t_next = measurement.t_s + self.dt
         g, dt = self.gains, self.dt
         y, r = self._read(measurement)
+        if g.discharge_V is not None and self._discharge_mode(y, r, measurement.v_pv_V):
+            return self._discharge_step(measurement, y, r)
         down = math.inf if g.slew_V_per_s is None else g.slew_V_per_s * dt
         up = down if g.slew_up_V_per_s is None else g.slew_up_V_per_s * dt
         if (r - self._r) * (y - self._r) > 0.0:  # the output is ahead of the ramp: catch up with it
@@ -331,6 +351,36 @@ class DiscretePID:
         ua = min(max(min(u, cap), self.d_min), self.d_max)
         self._u_applied = ua
         return ua
+
+    def _discharge_mode(self, y: float, r: float, v_pv: float) -> bool:
+        """Enter or leave the discharge mode of ``discharge_V``; True while in it."""
+        g = self.gains
+        if not self._discharging:
+            if y > r + g.discharge_V and v_pv > 0.0:
+                self._discharging = True
+                self._delta = min(max(self._u_applied - ideal_duty(y / v_pv), -0.05), 0.1)
+            return self._discharging
+        exit_V = max(g.lead_V if g.lead_V is not None else 0.0, 0.01 * r)
+        if y <= r + exit_V or v_pv <= 0.0:
+            self._discharging = False
+            self._r = r  # the reference is reached: the loop sees it unlimited
+        return self._discharging
+
+    def _discharge_step(self, measurement, y: float, r: float) -> float:
+        g, dt = self.gains, self.dt
+        self._r = r
+        u = ideal_duty(r / measurement.v_pv_V) + self._delta
+        cap = self.d_max
+        if self.guard is not None:
+            cap = min(cap, self._guard_step(measurement.v_pv_V, self.floor_V(measurement)))
+        u = min(max(u, self.d_min), cap)
+        self._d = (g.tf_s * self._d - g.kd * (y - self._y)) / (g.tf_s + dt)
+        self._y = y
+        self._i = u - g.kp * (g.b * r - y) - self._d  # the integrator tracks the feedforward duty
+        self._u = self._u_applied = u
+        if self.guard is not None:
+            self._guard_active = self._ug < u
+        return u
 
     def _cap(self) -> float:
         return min(self.d_max, self._ug) if self.guard is not None else self.d_max

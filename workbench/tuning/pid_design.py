@@ -78,6 +78,9 @@ class PIDSpec:
         Rate limits of a falling and a rising reference [V/s] (reference response only).
     lead_V : float or None
         How far the rate-limited reference may run ahead of the output [V] (reference response only).
+    discharge_V : float or None
+        Threshold of the discharge mode of a large downward step [V] (reference response only;
+        :class:`workbench.controllers.pid.PIDGains`).
     anti_windup : str
         ``"clamping"`` or ``"back-calculation"``.
     min_crossover_hz : float
@@ -114,6 +117,7 @@ class PIDSpec:
     slew_V_per_s: float | None = None
     slew_up_V_per_s: float | None = None
     lead_V: float | None = None
+    discharge_V: float | None = None
     anti_windup: str = "clamping"
     min_crossover_hz: float = 1.0
     max_hf_gain_per_V: float | None = None
@@ -143,7 +147,8 @@ class PIDSpec:
         if self.max_hf_gain_per_V is not None and not (self.max_hf_gain_per_V > 0):
             raise ParameterError(f"max_hf_gain_per_V must be > 0 (1/V), got {self.max_hf_gain_per_V}")
         PIDGains(kp=0.0, ki=0.0, b=1.0 if self.setpoint_weight is None else self.setpoint_weight, slew_V_per_s=self.slew_V_per_s,
-                 slew_up_V_per_s=self.slew_up_V_per_s, anti_windup=self.anti_windup, lead_V=self.lead_V)  # validates the reference-path options
+                 slew_up_V_per_s=self.slew_up_V_per_s, anti_windup=self.anti_windup, lead_V=self.lead_V,
+                 discharge_V=self.discharge_V)  # validates the reference-path options
         PVGuard(1.0, 0.0, 1.0, self.guard_headroom, self.guard_band_V, self.guard_tt_s)
         if not (0.5 < self.guard_v_pv_fraction <= 1.0):
             raise ParameterError(f"guard_v_pv_fraction = {self.guard_v_pv_fraction} is out of range: allowed (0.5, 1]")
@@ -160,7 +165,8 @@ _SPEC_KEYS = {
     "envelope": {"irradiance_W_m2", "v_ref_V", "load_factor"},
     "validation": {"irradiance_W_m2", "v_ref_V", "load_factor", "max_refinements"},
     "controller": {"structure", "derivative_filter_samples", "periods_per_sample", "delay_periods",
-                   "setpoint_weight", "slew_V_per_s", "slew_up_V_per_s", "lead_V", "anti_windup", "max_hf_gain_per_V"},
+                   "setpoint_weight", "slew_V_per_s", "slew_up_V_per_s", "lead_V", "discharge_V", "anti_windup",
+                   "max_hf_gain_per_V"},
     "requirement": {"min_crossover_hz"},
     "solver": {"n_frequencies", "w_min_rad_s", "max_iterations"},
     "guard": {"v_pv_fraction", "headroom", "band_V", "tracking_time_s"},
@@ -237,6 +243,7 @@ def load_spec(path) -> PIDSpec:
             slew_V_per_s=c.get("slew_V_per_s", d.slew_V_per_s),
             slew_up_V_per_s=c.get("slew_up_V_per_s", d.slew_up_V_per_s),
             lead_V=c.get("lead_V", d.lead_V),
+            discharge_V=c.get("discharge_V", d.discharge_V),
             anti_windup=c.get("anti_windup", d.anti_windup),
             max_hf_gain_per_V=c.get("max_hf_gain_per_V", d.max_hf_gain_per_V),
             min_crossover_hz=float(r.get("min_crossover_hz", d.min_crossover_hz)),
@@ -382,7 +389,7 @@ def design_pid(plant: Plant, spec: PIDSpec | None = None, *, grid=None, progress
         kp, ki, kd = (float(v) for v in best.gains)
         gains = PIDGains(kp=kp, ki=ki, kd=kd, tf_s=best.tf_s, b=1.0,
                          slew_V_per_s=spec.slew_V_per_s, slew_up_V_per_s=spec.slew_up_V_per_s, lead_V=spec.lead_V,
-                         anti_windup=spec.anti_windup,
+                         discharge_V=spec.discharge_V, anti_windup=spec.anti_windup,
                          periods_per_sample=spec.periods_per_sample)
         kw = dict(f_sw_hz=f_sw, periods_per_sample=spec.periods_per_sample, delay_periods=spec.delay_periods)
         ctl = pid_feedback_tf(gains, dt)
