@@ -80,9 +80,9 @@ CASES = [
     (["model", "--converter", "nope"], r"unknown converter 'nope'; known: hgbc_paper"),
     # simulate
     (["simulate", *SIM[:2], "--duty", "1.2", "--t-end", "0.001", "--out", "@out/s.csv"],
-     r"duty = 1\.2 is out of range: allowed \[0, 1\)"),
+     r"duty = 1\.2 is out of range: allowed \[0, 0\.8\] \(the duty limits of converter hgbc_paper\)"),
     (["simulate", *SIM[:4], "--t-end", "-1", "--out", "@out/s.csv"], r"t_end = -1 s is out of range"),
-    (["simulate", *SIM, "--load", "0", "--out", "@out/s.csv"], r"^workbench: error: load = 0 ohm is out of range: must be > 0 ohm$"),
+    (["simulate", *SIM, "--load", "0", "--out", "@out/s.csv"], r"^workbench: error: load = 0 ohm is out of range: it must be > 0 \(in ohm\)$"),
     (["simulate", *SIM, "--temperature", "300", "--out", "@out/s.csv"], r"temperature_C = 300 degC"),
     (["simulate", "--irradiance", "nan", *SIM[2:], "--out", "@out/s.csv"], r"irradiance must be finite"),
     (["simulate", *SIM, "--samples-per-period", "0", "--out", "@out/s.csv"], r"samples_per_period = 0"),
@@ -135,7 +135,7 @@ CASES = [
 # Cases also run as a separate process (the real exit path: interpreter exit status, stderr),
 # named by their first argument and the regular expression.
 _SUBPROCESS = [("pv", r"irradiance must be finite .*nan"), ("pv", r"pv_module file not found"),
-               ("simulate", r"load = 0 ohm is out of range: must be > 0 ohm"),
+               ("simulate", r"load = 0 ohm is out of range: it must be > 0"),
                ("verify", r"scn\.toml \[scenario\]: unknown key"),
                ("train-ann", r"dataset folder not found"), ("dataset", r"malformed TOML")]
 SUBPROCESS = {k for k, (argv, match) in enumerate(CASES)

@@ -53,6 +53,25 @@ _INPUT_OPTIONS = ("plant", "module", "converter", "scenario", "plan", "spec", "d
 _WRITES_PACKAGE_DATA = {"report"}
 
 
+def check_run_args(args, plant) -> None:
+    """The plant's physical limits on the common run options, before any work.
+
+    Checks ``--irradiance`` (a run needs [1, 1500] W/m2), ``--vref`` (at most the converter's
+    ``v_out_max``), ``--duty`` (the converter's ``[d_min, d_max]``) and ``--load`` (the load
+    envelope), whichever the command has.
+    """
+    from ..model.limits import check_plant_duty, check_plant_load, check_plant_v_ref, check_run_irradiance
+
+    if getattr(args, "irradiance", None) is not None:
+        check_run_irradiance(args.irradiance)
+    if getattr(args, "vref", None) is not None:
+        check_plant_v_ref(plant, args.vref)
+    if getattr(args, "duty", None) is not None:
+        check_plant_duty(plant, args.duty)
+    if getattr(args, "load", None) is not None:
+        check_plant_load(plant, args.load)
+
+
 def _temperature(args, plant):
     return plant.load.temperature_C if args.temperature is None else args.temperature
 
@@ -77,6 +96,7 @@ def cmd_operating_point(args) -> None:
     from ..model.operating import operating_point
 
     plant = plant_from_args(args)
+    check_run_args(args, plant)
     op = operating_point(plant, args.irradiance, args.vref, args.temperature, args.load)
     d = op.to_dict()
     verdict = "feasible" if op.feasible else f"NOT feasible ({op.reason})"
@@ -90,9 +110,13 @@ def cmd_operating_point(args) -> None:
 
 
 def cmd_linearise(args) -> None:
+    from ..core.targets import check_output_file
     from ..model.linear import bode_plot, linearise
 
     plant = plant_from_args(args)
+    check_run_args(args, plant)
+    if args.plot is not None:
+        check_output_file(args.plot)
     lin = linearise(plant, args.irradiance, args.vref, args.temperature, args.load)
     d = lin.to_dict()
     if args.plot:

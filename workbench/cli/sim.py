@@ -4,9 +4,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .main import emit, plant_from_args
+from .main import check_run_args, emit, plant_from_args
 
-__all__ = ["register"]
+__all__ = ["register", "NETLIST_MAX_PERIODS"]
+
+#: Longest netlist transient, in switching periods (ngspice needs minutes per 10^4 periods).
+NETLIST_MAX_PERIODS = 100_000
 
 
 def _start_state(args, plant, duty):
@@ -20,17 +23,20 @@ def _start_state(args, plant, duty):
 
 
 def cmd_simulate(args) -> None:
+    from ..core.targets import check_output_file
     from ..core.validation import check_duty
     from ..sim.interface import ConstantDuty
     from ..sim.switched import simulate
 
     plant = plant_from_args(args)
+    check_run_args(args, plant)
+    check_output_file(args.out)
     duty = check_duty("duty", args.duty)
     res = simulate(plant, ConstantDuty(duty), t_end=args.t_end, irradiance=args.irradiance,
                    temperature_C=args.temperature, load=args.load, x0=_start_state(args, plant, duty),
                    duty0=duty, samples_per_period=args.samples_per_period,
                    thin_raw_before=args.thin_before)
-    res.to_csv(args.out, kind="raw")
+    res.to_csv(args.out, kind="raw", fmt=args.format)
     p = res.period
     n = max(1, len(p.t_s) // 5)
     data = {"out": str(args.out), "periods": len(p.t_s), "samples": len(res.t),
@@ -45,10 +51,15 @@ def cmd_simulate(args) -> None:
 
 def cmd_netlist(args) -> None:
     from ..core.io import atomic_write_text
-    from ..core.validation import check_duty
+    from ..core.targets import check_output_file
+    from ..core.validation import check_duty, check_range
     from ..spice.netlist import netlist
 
     plant = plant_from_args(args)
+    check_run_args(args, plant)
+    check_range("t_end", args.t_end, 0.0, NETLIST_MAX_PERIODS * plant.converter.t_sw, "s", low_inclusive=False)
+    if args.out:
+        check_output_file(args.out)
     duty = check_duty("duty", args.duty)
     x0 = _start_state(args, plant, duty)
     if isinstance(x0, str):
@@ -65,16 +76,18 @@ def cmd_netlist(args) -> None:
 
 
 def cmd_verify(args) -> None:
-    from ..study.verify import verify
+    from ..study.verify import VERIFY_FILES, verify
+    from .outputs import verify_inputs, write_folder
 
     plant = plant_from_args(args)
+    scn = verify_inputs(args, plant, VERIFY_FILES)
     quant = None
     if args.adc or args.pwm_timer_hz is not None:
         from ..sim.quantise import Quantisation, parse_adc
 
         quant = Quantisation(adc=dict(parse_adc(a) for a in args.adc), timer_hz=args.pwm_timer_hz)
-    v = verify(plant, args.scenario, args.controller, control_every=args.control_every, quantisation=quant)
-    wf, mj = v.write(args.out)
+    v = verify(plant, scn, args.controller, control_every=args.control_every, quantisation=quant)
+    wf, mj = write_folder(args.out, VERIFY_FILES, v.write)[:2]
     lines = [f"{v.scenario.name} with {v.controller}: {len(v.segments)} segments, simulated in {v.wall_s:.2f} s",
              f"  wrote {wf} and {mj}"]
     lines += [s.summary_line(2) for s in v.segments]
@@ -93,7 +106,9 @@ def register(sub, common) -> None:
         sp.add_argument("--start", choices=("discharged", "steady", "pss"), default="discharged",
                         help="initial state: discharged capacitors, the averaged steady state, or the periodic steady state")
         if func is cmd_simulate:
-            sp.add_argument("--out", type=Path, required=True, help="CSV file to write")
+            sp.add_argument("--out", type=Path, required=True, help="waveform file to write")
+            sp.add_argument("--format", choices=("csv", "parquet", "npz"), default=None,
+                            help="waveform format (default: from the --out suffix, else csv); same columns in each")
             sp.add_argument("--samples-per-period", type=int, default=20)
             sp.add_argument("--thin-before", type=float, default=None,
                             help="before this time [s] keep one sample per period")

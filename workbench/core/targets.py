@@ -106,6 +106,8 @@ def resolve_output(path: str | os.PathLike) -> Path:
         ``path`` is empty, or is a symbolic link and following links was not asked for.
     """
     p = _check_text(path)
+    if p.name in ("", ".", ".."):
+        raise OutputError(f"output path {os.fspath(path)!r} names no file or folder of its own: give a new name")
     try:
         st = os.lstat(p)
     except (FileNotFoundError, NotADirectoryError):  # new, or below a file (named by the parent check)

@@ -77,9 +77,13 @@ class ConverterParams:
               "r_L1": "ohm", "r_L2": "ohm", "r_L3": "ohm", "esr_Cin": "ohm", "esr_C1": "ohm",
               "esr_Co": "ohm", "d_min": "1", "d_max": "1", "v_out_max": "V"}
 
+    #: Switching frequencies the models are meant for [Hz] (the co-simulation's cost grows with f_sw).
+    F_SW_RANGE = (1e3, 1e6)
+
     def __post_init__(self):
         for f in self._POSITIVE:
             object.__setattr__(self, f, check_positive(f, getattr(self, f), self._UNITS[f]))
+        check_range("f_sw", self.f_sw, *self.F_SW_RANGE, "Hz")
         for f in self._NONNEG:
             object.__setattr__(self, f, check_range(f, getattr(self, f), 0.0, None, self._UNITS[f]))
         check_range("d_min", self.d_min, 0.0, 1.0, high_inclusive=False)

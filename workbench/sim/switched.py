@@ -44,13 +44,11 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 from numbers import Integral
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 from ..core.errors import InfeasibleOperatingPoint, ParameterError, SimulationDiverged, SolverFailed
-from ..core.io import atomic_path
 from ..core.validation import check_duty, check_range
 from ..model.plant import ConverterParams, Plant
 from ..model.topology import I_L1, I_L2, I_L3, MODES, N_STATES, STATE_NAMES, mode_functions, off_entry_projection
@@ -273,8 +271,8 @@ class SwitchedResult:
         """Raw samples of the state ``name`` (one of ``STATE_NAMES``)."""
         return self.x[:, _state_index(name)]
 
-    def to_csv(self, path, kind: str = "raw"):
-        """Write the raw samples or the period averages as CSV (atomically; header row).
+    def columns(self, kind: str = "raw") -> dict:
+        """The raw samples or the period averages as named columns (names carry the SI unit).
 
         Columns: ``t_s, v_out_V, v_pv_V, i_L1_A, i_L2_A, i_L3_A, v_C1_V, duty, v_Cin_V, v_Co_V,
         i_pv_A, v_ref_V, irradiance_W_m2``, then ``mode`` (raw) or ``load_ohm`` (period).  For
@@ -293,10 +291,14 @@ class SwitchedResult:
             names = _RAW_COLUMNS + ("load_ohm",)
         else:
             raise ParameterError(f"kind = {kind!r} is unknown; allowed: 'raw', 'period'")
-        data = np.column_stack([np.asarray(c, dtype=float) for c in cols])
-        with atomic_path(path) as tmp:
-            np.savetxt(tmp, data, delimiter=",", header=",".join(names), comments="", fmt="%.12g")
-        return Path(path)
+        return {n: np.asarray(c) if n == "mode" else np.asarray(c, dtype=float) for n, c in zip(names, cols)}
+
+    def to_csv(self, path, kind: str = "raw", fmt: str | None = None):
+        """Write :meth:`columns` atomically as CSV (header row), Parquet or NPZ (``fmt``, default from
+        the suffix; :func:`workbench.core.tables.write_table`)."""
+        from ..core.tables import write_table
+
+        return write_table(path, self.columns(kind), fmt)
 
 
 # ---------------------------------------------------------------------------------------------

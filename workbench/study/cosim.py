@@ -443,6 +443,7 @@ def cosim_scenario(plant: Plant, scenario, controller, *, controller_name: str |
     from .verify import Verification, judge_segments
 
     scn = load_scenario(scenario) if isinstance(scenario, str) else scenario
+    scn.check_plant(plant)
     if t_end is not None:
         scn = truncate_scenario(scn, t_end)
     if isinstance(controller, str):

@@ -90,6 +90,30 @@ class Scenario:
                 raise ParameterError(f"{where}: segments[{k}] (t_start_s = {s.t_start_s}, ramp_s = {s.ramp_s}) "
                                      f"does not end before {end} s")
 
+    def check_plant(self, plant) -> None:
+        """Refuse a scenario outside ``plant``'s physical limits, before any run.
+
+        Every segment's reference must be at most the converter's ``v_out_max``, its irradiance at
+        least 1 W/m2 (a run at 0 W/m2 has no operating point to judge) and its load within the
+        plant's load envelope.
+
+        Raises
+        ------
+        ParameterError
+            Naming the segment, the value and the allowed range.
+        """
+        from ..model.limits import check_plant_load, check_plant_v_ref, check_run_irradiance
+
+        where = f"scenario '{self.name}'"
+        for k, s in enumerate(self.segments):
+            try:
+                check_plant_v_ref(plant, s.v_ref_V, f"segments[{k}].v_ref_V")
+                check_run_irradiance(s.irradiance_W_m2, f"segments[{k}].irradiance_W_m2")
+                if s.load_ohm is not None:
+                    check_plant_load(plant, s.load_ohm, f"segments[{k}].load_ohm")
+            except ParameterError as err:
+                raise ParameterError(f"{where}: {err}") from err
+
     def breakpoints(self, key: str, default: float | None = None) -> tuple[list[float], list[float]]:
         """Breakpoints (times [s], values) of one signal: ``v_ref_V``, ``irradiance_W_m2`` or ``load_ohm``.
 
@@ -148,6 +172,13 @@ def scenario_to_toml(scenario: Scenario) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _number(where: str, key: str, value) -> float:
+    """A TOML number (integer or float, not a boolean or a string) as a float."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ModelFileError(f"{where}: {key} = {value!r} must be a number, not {type(value).__name__}")
+    return float(value)
+
+
 def known_scenarios() -> list[str]:
     """Names of the bundled scenarios."""
     return sorted(p.stem for p in (models_dir() / "scenarios").glob("*.toml"))
@@ -166,6 +197,8 @@ def load_scenario(name: str) -> Scenario:
     if unknown:
         raise ModelFileError(f"{path}: unknown table(s) {', '.join(unknown)}; allowed: meta, scenario, segments")
     scn = data.get("scenario", {})
+    if not isinstance(scn, dict):
+        raise ModelFileError(f"{path}: scenario = {scn!r} must be a table [scenario]")
     bad = sorted(set(scn) - _SCN_KEYS)
     if bad:
         raise ModelFileError(f"{path} [scenario]: unknown key(s) {', '.join(bad)}; allowed: {', '.join(sorted(_SCN_KEYS))}")
@@ -176,23 +209,29 @@ def load_scenario(name: str) -> Scenario:
         raise ModelFileError(f"{path}: needs at least one [[segments]] entry")
     segments = []
     for k, s in enumerate(segs):
+        if not isinstance(s, dict):
+            raise ModelFileError(f"{path}: segments[{k}] = {s!r} must be a table [[segments]]")
         bad = sorted(set(s) - _SEG_KEYS)
         if bad:
             raise ModelFileError(f"{path} segments[{k}]: unknown key(s) {', '.join(bad)}; allowed: {', '.join(sorted(_SEG_KEYS))}")
         missing = sorted({"t_start_s", "v_ref_V", "irradiance_W_m2"} - set(s))
         if missing:
             raise ModelFileError(f"{path} segments[{k}]: missing key(s) {', '.join(missing)}")
-        try:
-            segments.append(Segment(float(s["t_start_s"]), float(s["v_ref_V"]), float(s["irradiance_W_m2"]),
-                                    None if s.get("load_ohm") is None else float(s["load_ohm"]),
-                                    float(s.get("ramp_s", 0.0))))
-        except (TypeError, ValueError) as err:
-            raise ModelFileError(f"{path} segments[{k}]: values must be numbers ({err})") from err
+        where = f"{path} segments[{k}]"
+        segments.append(Segment(_number(where, "t_start_s", s["t_start_s"]), _number(where, "v_ref_V", s["v_ref_V"]),
+                                _number(where, "irradiance_W_m2", s["irradiance_W_m2"]),
+                                None if s.get("load_ohm") is None else _number(where, "load_ohm", s["load_ohm"]),
+                                _number(where, "ramp_s", s.get("ramp_s", 0.0))))
     meta = data.get("meta", {})
+    if not isinstance(meta, dict):
+        raise ModelFileError(f"{path}: meta = {meta!r} must be a table [meta]")
+    start = scn.get("start", "discharged")
+    if not isinstance(start, str):
+        raise ModelFileError(f"{path} [scenario]: start = {start!r} must be a string: 'discharged' or 'steady'")
+    where = f"{path} [scenario]"
     try:
         return Scenario(name=str(meta.get("name", Path(path).stem)), description=str(meta.get("description", "")),
-                        t_end_s=float(scn["t_end_s"]), segments=tuple(segments),
-                        start=str(scn.get("start", "discharged")),
-                        temperature_C=float(scn.get("temperature_C", 25.0)))
+                        t_end_s=_number(where, "t_end_s", scn["t_end_s"]), segments=tuple(segments), start=start,
+                        temperature_C=_number(where, "temperature_C", scn.get("temperature_C", 25.0)))
     except ParameterError as err:
         raise ModelFileError(f"{path}: {err}") from err

@@ -27,7 +27,11 @@ from ..sim.switched import SwitchedResult, simulate
 from .registry import make_controller
 from .scenarios import Scenario, load_scenario
 
-__all__ = ["SegmentVerdict", "Verification", "verify", "steady_start", "WAVEFORM_COLUMNS", "PV_COLLAPSE_FRACTION"]
+__all__ = ["SegmentVerdict", "Verification", "verify", "steady_start", "WAVEFORM_COLUMNS", "PV_COLLAPSE_FRACTION",
+           "VERIFY_FILES"]
+
+#: The files :meth:`Verification.write` writes (a folder output holds exactly these).
+VERIFY_FILES = ("waveform.csv", "metrics.json", "run.json")
 
 #: A segment's PV voltage is "collapsed" when its tail mean falls below this fraction of V_mp.
 PV_COLLAPSE_FRACTION = 0.7
@@ -187,6 +191,7 @@ def verify(plant: Plant, scenario, controller, *, controller_name: str | None = 
         Passed to :func:`workbench.sim.switched.simulate` (for example ``control_every``).
     """
     scn = load_scenario(scenario) if isinstance(scenario, str) else scenario
+    scn.check_plant(plant)
     if isinstance(controller, str):
         name, ctrl = controller, make_controller(controller, plant, **(controller_options or {}))
     else:
