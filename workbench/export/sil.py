@@ -22,7 +22,7 @@ from pathlib import Path
 from ..core.errors import ParameterError
 from .build import build_shared, read_manifest
 
-__all__ = ["CController", "load_c_controller"]
+__all__ = ["CController", "load_c_controller", "Lockstep"]
 
 
 class CController:
@@ -114,3 +114,35 @@ def load_c_controller(spec: str, plant) -> CController:
     if not spec.startswith("c:") or len(spec) <= 2:
         raise ParameterError(f"'{spec}' is not a C controller; write c:DIR with DIR an export-c folder")
     return CController(spec[2:], plant)
+
+
+class Lockstep:
+    """Two controllers fed the same measurements; the first one's duty drives the loop.
+
+    Both duty sequences are recorded (``duties_a``, ``duties_b``), so a run compares the two
+    controllers step by step on identical inputs (the SIL's bit-for-bit check).
+
+    Parameters
+    ----------
+    a, b : Controller
+    """
+
+    def __init__(self, a, b):
+        self.a, self.b = a, b
+        self.duties_a: list[float] = []
+        self.duties_b: list[float] = []
+
+    @property
+    def initial_duty(self) -> float:
+        """The first controller's initial duty [-]."""
+        return self.a.initial_duty
+
+    def reset(self, measurement, duty0: float) -> None:
+        self.a.reset(measurement, duty0)
+        self.b.reset(measurement, duty0)
+
+    def step(self, measurement) -> float:
+        da = self.a.step(measurement)
+        self.duties_b.append(float(self.b.step(measurement)))
+        self.duties_a.append(float(da))
+        return da

@@ -1,0 +1,212 @@
+"""Software-in-the-loop results and the quantisation study of the exported controllers (issue 18).
+
+For each exportable controller (pid, baseline-pid, ann, ann-improved) and each paper scenario:
+
+* **double, lockstep**: the Python controller and the double-precision C (compiled by the host gcc,
+  loaded by ctypes) fed the same measurements every period; the duty sequences compared bit for
+  bit.  For the ANN controllers twice: against the Python controller as it runs (its network by
+  ``FastAnn``: OpenBLAS ``dot`` and numpy's SIMD ``tanh``) and against the same controller with its
+  network evaluated in the C's order (``ScalarAnn``);
+* **float, closed loop**: the float C in the loop on its own against the Python controller's run:
+  the largest duty difference and every segment's settling-time difference;
+* **quantised, closed loop**: the Python controller with a 12-bit ADC on v_out (0-400 V), v_pv
+  (0-50 V), the irradiance (0-1500 W/m2) and the temperature (-50-100 degC), and a 100 MHz PWM
+  timer at 30 kHz (3333 counts per period): settling, overshoot, steady-state error against the
+  unquantised run, and the limit cycle in the last 10 % of each segment (peak-to-peak of the
+  period-averaged output and of the duty in timer counts).
+
+Writes ``reports/sil/sil.json``, ``reports/sil/quantisation.json`` and ``reports/sil/README.md``
+(and the Cortex-M4F sizes).  Run: ``python designs/sil_study.py [--out reports/sil] [--scenarios paper-a,...]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from workbench.core.io import atomic_write_text
+from workbench.export.ann_c import ScalarAnn
+from workbench.export.build import cross_compile
+from workbench.export.emit import EXPORTABLE, build_exportable, export_c
+from workbench.export.sil import CController, Lockstep
+from workbench.model.plant import load_plant
+from workbench.sim.quantise import Adc, Quantisation
+from workbench.study.verify import verify
+
+SCENARIOS = ("paper-a", "paper-b", "paper-c", "paper-d")
+QUANT = Quantisation(adc={"v_out": Adc(12, 400.0), "v_pv": Adc(12, 50.0), "irradiance": Adc(12, 1500.0),
+                          "temperature": Adc(12, 150.0, -50.0)}, timer_hz=100e6)
+
+
+def _settling(v):
+    return [s.metrics.settling_time_s for s in v.segments]
+
+
+def _dsettle(a, b):
+    out = []
+    for x, y in zip(a, b):
+        out.append(None if (x is None) != (y is None) else (0.0 if x is None else abs(x - y)))
+    return out
+
+
+def _tail_cycles(v, counts: int) -> list[dict]:
+    p = v.result.period
+    out = []
+    for s in v.segments:
+        m = s.metrics
+        sel = (p.t_s >= m.t_end_s - 0.1 * (m.t_end_s - m.t_start_s)) & (p.t_s < m.t_end_s)
+        out.append({"v_out_pp_V": float(np.ptp(p.v_out[sel])),
+                    "duty_pp_counts": float(np.ptp(p.duty[sel]) * counts)})
+    return out
+
+
+def sil(plant, name: str, scenarios, work: Path) -> dict:
+    dd, df = work / f"{name}-double", work / f"{name}-float"
+    export_c(name, plant, dd, precision="double")
+    export_c(name, plant, df, precision="float")
+    rows = []
+    for scn in scenarios:
+        row = {"scenario": scn}
+        lock = Lockstep(build_exportable(name, plant), CController(dd, plant))
+        ref = verify(plant, scn, lock, controller_name=name)
+        a, b = np.array(lock.duties_a), np.array(lock.duties_b)
+        row["steps"] = int(a.size)
+        row["double_identical"] = bool(np.array_equal(a.view(np.int64), b.view(np.int64)))
+        row["double_max_abs_diff"] = float(np.max(np.abs(a - b)))
+        if name.startswith("ann"):
+            py = build_exportable(name, plant)
+            py.net = ScalarAnn(py.net)
+            lock2 = Lockstep(py, CController(dd, plant))
+            verify(plant, scn, lock2, controller_name=name)
+            a2, b2 = np.array(lock2.duties_a), np.array(lock2.duties_b)
+            row["double_identical_scalar_network"] = bool(np.array_equal(a2.view(np.int64), b2.view(np.int64)))
+            row["fastann_vs_scalar_max_abs_diff"] = float(np.max(np.abs(a - a2))) if a.size == a2.size else None
+        vf = verify(plant, scn, CController(df, plant), controller_name=f"c:{name}-float")
+        row["float_max_abs_duty_diff"] = float(np.max(np.abs(vf.result.period.duty - ref.result.period.duty)))
+        row["settling_python_s"] = _settling(ref)
+        row["settling_float_s"] = _settling(vf)
+        row["float_settling_abs_diff_s"] = _dsettle(_settling(ref), _settling(vf))
+        rows.append(row)
+        print(f"  {name} {scn}: double identical {row['double_identical']}, float max |dd| "
+              f"{row['float_max_abs_duty_diff']:.2e}", flush=True)
+    return {"controller": name, "runs": rows}
+
+
+def quantisation(plant, name: str, scenarios) -> dict:
+    counts = QUANT.counts(plant.converter.f_sw)
+    rows = []
+    for scn in scenarios:
+        base = verify(plant, scn, name)
+        q = verify(plant, scn, name, quantisation=QUANT)
+        segs = []
+        for s0, s1, c0, c1 in zip(base.segments, q.segments, _tail_cycles(base, counts), _tail_cycles(q, counts)):
+            m0, m1 = s0.metrics, s1.metrics
+            segs.append({"v_ref_V": m0.v_ref_V, "irradiance_W_m2": m0.irradiance_W_m2, "feasible": m0.feasible,
+                         "settling_s": [m0.settling_time_s, m1.settling_time_s],
+                         "overshoot_pct": [m0.overshoot_pct, m1.overshoot_pct],
+                         "steady_state_error_V": [m0.steady_state_error_V, m1.steady_state_error_V],
+                         "tail_v_out_pp_V": [c0["v_out_pp_V"], c1["v_out_pp_V"]],
+                         "tail_duty_pp_counts": [c0["duty_pp_counts"], c1["duty_pp_counts"]],
+                         "settled": [m0.settled, m1.settled]})
+        rows.append({"scenario": scn, "segments": segs})
+        print(f"  quantised {name} {scn}: done", flush=True)
+    return {"controller": name, "runs": rows}
+
+
+def _fmt(x, f="{:.1f}", scale=1.0):
+    return "-" if x is None else f.format(x * scale)
+
+
+def markdown(sil_rows, quant_rows, sizes, plant) -> str:
+    n = QUANT.counts(plant.converter.f_sw)
+    L = ["# Controllers in C: software in the loop, float32, Cortex-M4F, quantisation", "",
+         "Generated by `python designs/sil_study.py` (issue 18). Exports by `workbench export-c`; the C compiled by "
+         "the host gcc with `-std=c99 -O2 -Wall -Wextra -Werror -pedantic -ffp-contract=off -fno-fast-math` and run "
+         "through ctypes in the switched simulation.", "",
+         "## Double precision: the duty sequence against the Python controller (lockstep, same measurements)", "",
+         "| controller | scenario | steps | bit-identical | max abs diff | bit-identical (network in the C's order) |",
+         "|---|---|---|---|---|---|"]
+    for c in sil_rows:
+        for r in c["runs"]:
+            sc = r.get("double_identical_scalar_network")
+            L.append(f"| {c['controller']} | {r['scenario']} | {r['steps']} | {'yes' if r['double_identical'] else 'no'} "
+                     f"| {r['double_max_abs_diff']:.2e} | {'-' if sc is None else ('yes' if sc else 'no')} |")
+    L += ["", "The ANN controllers' Python network runs on numpy (`FastAnn`: OpenBLAS `dot`, whose kernel and "
+          "summation order depend on the CPU, and numpy's AVX2 `tanh`, which differs from the C library's in about "
+          "28 % of results by an ulp), so its duties differ from the C's by rounding only (the max abs diff column); "
+          "with the network evaluated in the C's fixed order (`ScalarAnn`, `math.tanh`) every duty of the whole "
+          "controller (interlock, charge mode, caps, governor, integrator) is bit-identical.", "",
+          "## Float precision: the float C alone in the loop against the Python controller", "",
+          "| controller | scenario | max abs duty diff | largest settling difference |", "|---|---|---|---|"]
+    for c in sil_rows:
+        for r in c["runs"]:
+            ds = [x for x in r["float_settling_abs_diff_s"] if x is not None]
+            mismatch = any(x is None for x in r["float_settling_abs_diff_s"])
+            L.append(f"| {c['controller']} | {r['scenario']} | {r['float_max_abs_duty_diff']:.2e} | "
+                     f"{(max(ds) * 1e6 if ds else 0):.1f} us{' (settled in one run only)' if mismatch else ''} |")
+    L += ["", f"One switching period is {1e6 / plant.converter.f_sw:.1f} us.", "",
+          "## Cortex-M4F build (`arm-none-eabi-gcc -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -O2`)", "",
+          "| controller | precision | text [B] | data [B] | bss [B] | external symbols |", "|---|---|---|---|---|---|"]
+    for s in sizes:
+        L.append(f"| {s['controller']} | {s['precision']} | {s['text_bytes']} | {s['data_bytes']} | {s['bss_bytes']} "
+                 f"| {', '.join(s['undefined']) or '-'} |")
+    L += ["", "A double export on the M4F calls the software double routines (`__aeabi_d*`); the float export needs "
+          "only `tanhf`/`sqrtf` (the FPU does the rest).", "",
+          f"## Quantisation: 12-bit ADC, 100 MHz PWM timer at {plant.converter.f_sw / 1e3:g} kHz ({n} counts)", "",
+          "ADC ranges: v_out 0-400 V (98 mV per code), v_pv 0-50 V (12 mV), irradiance 0-1500 W/m2, temperature "
+          "-50-100 degC. Each cell: unquantised / quantised. Limit cycle: peak-to-peak of the period-averaged output "
+          "and of the duty in timer counts over the last 10 % of the segment.", "",
+          "| controller | scenario, segment | settling [ms] | overshoot [%] | steady-state error [V] | tail v_out p-p [V] "
+          "| tail duty p-p [counts] |", "|---|---|---|---|---|---|---|"]
+    for c in quant_rows:
+        for r in c["runs"]:
+            for k, s in enumerate(r["segments"]):
+                st = " / ".join(_fmt(x, "{:.1f}", 1e3) for x in s["settling_s"])
+                L.append(f"| {c['controller']} | {r['scenario']} #{k + 1}: {s['v_ref_V']:g} V, {s['irradiance_W_m2']:g} W/m2 "
+                         f"| {st} | {s['overshoot_pct'][0]:.2f} / {s['overshoot_pct'][1]:.2f} "
+                         f"| {s['steady_state_error_V'][0]:.3f} / {s['steady_state_error_V'][1]:.3f} "
+                         f"| {s['tail_v_out_pp_V'][0]:.3f} / {s['tail_v_out_pp_V'][1]:.3f} "
+                         f"| {s['tail_duty_pp_counts'][0]:.1f} / {s['tail_duty_pp_counts'][1]:.1f} |")
+    return "\n".join(L) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("reports/sil"))
+    ap.add_argument("--scenarios", default=",".join(SCENARIOS))
+    ap.add_argument("--controllers", default=",".join(EXPORTABLE))
+    args = ap.parse_args(argv)
+    plant = load_plant()
+    scenarios = args.scenarios.split(",")
+    names = args.controllers.split(",")
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="wb-sil-study-") as tmp:
+        work = Path(tmp)
+        sil_rows = [sil(plant, n, scenarios, work) for n in names]
+        sizes = []
+        for n in names:
+            for prec in ("double", "float"):
+                d = export_c(n, plant, work / f"m4-{n}-{prec}", precision=prec)
+                s = cross_compile(d, work / f"{n}-{prec}.o")
+                sizes.append({"controller": n, "precision": prec, **{k: s[k] for k in
+                              ("text_bytes", "data_bytes", "bss_bytes", "undefined")}})
+    quant_rows = [quantisation(plant, n, scenarios) for n in names]
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {"generated_by": "designs/sil_study.py", "wall_s": round(time.perf_counter() - t0, 1)}
+    atomic_write_text(out / "sil.json", json.dumps({**meta, "controllers": sil_rows, "cortex_m4f": sizes}, indent=1) + "\n")
+    atomic_write_text(out / "quantisation.json", json.dumps({**meta, "quantisation": QUANT.to_dict(),
+                                                              "controllers": quant_rows}, indent=1) + "\n")
+    atomic_write_text(out / "README.md", markdown(sil_rows, quant_rows, sizes, plant))
+    print(f"wrote {out} in {meta['wall_s']} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,93 @@
+"""Issue 18: the exported C in the loop equals the Python controller (double bit for bit; float within bounds)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from workbench.export.ann_c import ScalarAnn
+from workbench.export.emit import build_exportable, export_c
+from workbench.export.sil import CController, Lockstep
+from workbench.model.plant import load_plant
+from workbench.study.registry import make_controller
+from workbench.study.verify import verify
+
+pytestmark = pytest.mark.skipif(__import__("shutil").which("gcc") is None, reason="needs gcc")
+
+
+@pytest.fixture(scope="module")
+def plant():
+    return load_plant()
+
+
+@pytest.fixture(scope="module")
+def exports(plant, tmp_path_factory):
+    root = tmp_path_factory.mktemp("exports")
+    return {(n, p): export_c(n, plant, root / f"{n}-{p}", precision=p)
+            for n in ("pid", "ann-improved") for p in ("double", "float")}
+
+
+def _bits(x):
+    return np.asarray(x, dtype=np.float64).view(np.int64)
+
+
+def test_double_pid_is_bit_identical_over_paper_b(plant, exports):
+    lock = Lockstep(build_exportable("pid", plant), CController(exports["pid", "double"], plant))
+    verify(plant, "paper-b", lock)
+    assert len(lock.duties_a) == 54000
+    assert np.array_equal(_bits(lock.duties_a), _bits(lock.duties_b))
+
+
+def test_double_ann_improved_is_bit_identical_with_the_network_in_c_order(plant, exports):
+    """Interlock, charge mode, hand-over, cap, governor and integrator all run in paper-a; the network
+    evaluated in the C's order (ScalarAnn) makes the whole duty sequence bit-identical, and numpy's
+    FastAnn differs from it by rounding only."""
+    py = build_exportable("ann-improved", plant)
+    fast = py.net
+    py.net = ScalarAnn(fast)
+    lock = Lockstep(py, CController(exports["ann-improved", "double"], plant))
+    verify(plant, "paper-a", lock)
+    a = np.array(lock.duties_a)
+    assert np.array_equal(_bits(a), _bits(lock.duties_b))
+    assert np.unique(a).size > 1000 and a.min() == 0.0  # the interlock's d_min and a real trajectory
+    x = np.random.default_rng(0).uniform([150, 0, 20], [300, 300, 40], (2000, 3))
+    diff = max(abs(fast(*r) - py.net(*r)) for r in x)
+    assert diff < 1e-13
+
+
+def test_float_ann_improved_within_bounds(plant, exports):
+    ref = verify(plant, "paper-a", "ann-improved")
+    c = verify(plant, "paper-a", CController(exports["ann-improved", "float"], plant))
+    assert np.max(np.abs(c.result.period.duty - ref.result.period.duty)) <= 1e-5
+    for s0, s1 in zip(ref.segments, c.segments):
+        assert s0.metrics.settled and s1.metrics.settled
+        assert abs(s0.metrics.settling_time_s - s1.metrics.settling_time_s) <= 1.0 / plant.converter.f_sw
+
+
+def test_float_pid_settles_within_one_period(plant, exports):
+    """The float PID's duty differs by up to 3.3e-5 (the float integrator's rounding, see reports/sil);
+    its settling times stay within one switching period."""
+    ref = verify(plant, "paper-a", "pid")
+    c = verify(plant, "paper-a", CController(exports["pid", "float"], plant))
+    assert np.max(np.abs(c.result.period.duty - ref.result.period.duty)) <= 5e-5
+    for s0, s1 in zip(ref.segments, c.segments):
+        assert abs(s0.metrics.settling_time_s - s1.metrics.settling_time_s) <= 1.0 / plant.converter.f_sw
+
+
+def test_c_dir_runs_through_the_registry(plant, exports):
+    ctrl = make_controller(f"c:{exports['pid', 'double']}", plant)
+    assert isinstance(ctrl, CController) and ctrl.precision == "double"
+    assert ctrl.initial_duty == build_exportable("pid", plant).initial_duty
+
+
+def test_non_finite_input_raises_like_python(plant, exports):
+    from workbench.core.errors import ParameterError
+    from workbench.sim.interface import Measurement
+
+    m = Measurement(t_s=0.0, v_ref_V=250.0, v_out_V=float("nan"), v_pv_V=36.0, i_L1_A=0.0, i_L2_A=0.0, i_L3_A=0.0,
+                    v_C1_V=0.0, v_Cin_V=36.0, v_Co_V=0.0, irradiance_W_m2=1000.0, duty_applied=0.0)
+    for key in (("pid", "double"), ("ann-improved", "float")):
+        c = CController(exports[key], plant)
+        with pytest.raises(ParameterError, match="non-finite"):
+            c.reset(m, 0.0)
+            c.step(m)
