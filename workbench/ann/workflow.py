@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.errors import ModelFileError, ParameterError
+from ..core.errors import DatasetMismatch, ModelFileError, ParameterError
 from ..core.io import atomic_savefig, atomic_write_json, atomic_write_text
 from ..core.paths import cache_dir, checkout_root, designs_dir
 from .network import AnnWeights
@@ -97,7 +97,12 @@ def dataset_for_training(plant, path: str | os.PathLike | None = None, *, plan: 
     if path is not None and not folder.is_dir():
         raise ModelFileError(f"dataset folder not found: {folder} (make it with `workbench dataset --out {folder}`, "
                              "or give an existing, possibly empty, folder to generate into)")
-    if not ((folder / ds.MANIFEST_FILE).exists() and (folder / ds.DATA_FILE).exists()):
+    have = [(folder / f).exists() for f in (ds.MANIFEST_FILE, ds.DATA_FILE)]
+    if any(have) and not all(have):
+        there, missing = (ds.MANIFEST_FILE, ds.DATA_FILE) if have[0] else (ds.DATA_FILE, ds.MANIFEST_FILE)
+        raise DatasetMismatch(f"{folder} holds {there} but no {missing}: not regenerating over it "
+                              "(remove it, or regenerate with `workbench dataset`)")
+    if not all(have):
         plan = load_plan(plan)
         sys.stderr.write(f"ann: no dataset in {folder}; generating plan '{plan.name}' (workbench dataset)\n")
         ds.generate_dataset(plan, folder, workers=workers)

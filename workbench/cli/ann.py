@@ -20,11 +20,20 @@ def cmd_train_ann(args) -> None:
     from ..ann.train import TrainConfig, select_architecture
     from ..ann.workflow import dataset_for_training, finish_weights, parse_hidden
 
+    from pathlib import Path
+
+    from ..core.targets import check_output_file, note_input
+
     plant = plant_from_args(args)
+    if args.dataset and (Path(args.dataset) / "manifest.json").exists():  # a dataset, not a folder to generate into
+        note_input(args.dataset, folder=True)
+    check_output_file(args.out)
     shapes = [parse_hidden(h) for h in args.hidden]
     cfg = replace(TrainConfig(batch_size=128, lr=1e-2, lr_decay=0.99, patience=40), epochs=args.epochs, seed=args.seed, d_min=plant.converter.d_min,
                   d_max=plant.converter.d_max)
     data = dataset_for_training(plant, args.dataset, plan=args.plan)
+    if args.dataset:
+        note_input(args.dataset, folder=True)
     sel = select_architecture(data, shapes, cfg, checkpoint_dir=args.checkpoints, progress=not args.quiet)
     weights = finish_weights(sel, data, plant)
     save_weights(weights, args.out)

@@ -6,27 +6,40 @@ from pathlib import Path
 
 from .main import emit, plant_from_args
 
-__all__ = ["register"]
+__all__ = ["register", "COSIM_FILES"]
+
+#: The files a co-simulation writes beside :data:`workbench.study.verify.VERIFY_FILES`.
+COSIM_FILES = ("netlist.cir", "cosim.json")
 
 
 def cmd_cosim(args) -> None:
     from ..core.io import atomic_write_json, atomic_write_text
     from ..core.validation import check_positive
     from ..study.cosim import cosim_scenario
+    from ..study.verify import VERIFY_FILES
+    from .outputs import verify_inputs, write_folder
+    from .signals import hard_exit
 
     plant = plant_from_args(args)
     if args.c_oss is not None:
         plant = plant.with_converter(c_oss=check_positive("c_oss", args.c_oss, "F"))
-    v = cosim_scenario(plant, args.scenario, args.controller, t_end=args.t_end, devices=args.devices)
+    names = VERIFY_FILES + COSIM_FILES
+    scn = verify_inputs(args, plant, names)
+    with hard_exit():  # ngspice calls back into Python: an interrupt there would only be printed
+        v = cosim_scenario(plant, scn, args.controller, t_end=args.t_end, devices=args.devices)
     res = v.result
-    wf, mj = v.write(args.out)
     out = Path(args.out)
-    atomic_write_text(out / "netlist.cir", res.netlist)
     info = {"simulator": "ngspice co-simulation", "devices": res.devices, "t_end_s": res.t_end_s,
             "c_oss_F": plant.converter.c_oss, "ngspice_wall_s": res.wall_s, "ngspice_cpu_s": res.cpu_s,
             "simulated_s_per_wall_s": res.speed, "accepted_points": res.n_points,
             "late_samples": res.late_samples}
-    atomic_write_json(out / "cosim.json", info)
+
+    def write(folder):
+        v.write(folder)
+        atomic_write_text(folder / "netlist.cir", res.netlist)
+        atomic_write_json(folder / "cosim.json", info)
+
+    wf, mj = write_folder(out, names, write)[:2]
     lines = [f"{v.scenario.name} with {v.controller} on ngspice ({res.devices} devices): {len(v.segments)} segments, "
              f"{res.t_end_s:g} s simulated in {res.wall_s:.1f} s ({res.speed:.4g} simulated s per s)",
              f"  wrote {wf}, {mj}, {out / 'cosim.json'} and {out / 'netlist.cir'}"]

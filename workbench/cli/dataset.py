@@ -15,21 +15,24 @@ __all__ = ["register", "cmd_dataset"]
 
 def cmd_dataset(args) -> None:
     from ..core.errors import ParameterError
-    from ..dataset.generate import generate_dataset
+    from ..dataset.generate import check_dataset_dir, generate_dataset
+    from ..dataset.identity import TOLERANCE
     from ..dataset.plan import load_plan
 
-    if args.workers is not None and args.workers < 1:
-        raise ParameterError(f"--workers = {args.workers} must be >= 1")
+    if args.workers is not None and not 1 <= args.workers <= 256:
+        raise ParameterError(f"--workers = {args.workers} is out of range: allowed [1, 256]")
+    check_dataset_dir(args.out)
     plan = load_plan(args.plan)
     ds, stats = generate_dataset(plan, args.out, workers=args.workers, progress=not args.quiet,
                                  use_cache=not args.no_cache)
     sizes = ds.manifest["sizes"]
-    d = {"out": str(args.out), "plan": plan.name, "seed": plan.seed, "sha256": ds.sha256, "sizes": sizes,
+    d = {"out": str(args.out), "plan": plan.name, "seed": plan.seed, "sha256": ds.sha256, "identity": ds.identity, "sizes": sizes,
          "run": stats.to_dict()}
     per = ", ".join(f"{k} {v['trajectories']} ({v['samples']} samples)" for k, v in sizes["per_split"].items())
     text = (f"wrote {ds.path / 'dataset.npz'}: plan '{plan.name}' (seed {plan.seed}), {sizes['samples']} samples "
             f"from {sizes['trajectories']} trajectories ({sizes['rejected']} rejected)\n"
-            f"  splits: {per}\n  sha256 {ds.sha256}\n"
+            f"  splits: {per}\n  sha256 {ds.sha256} (exact bytes)\n  identity {ds.identity} (values to "
+            f"{TOLERANCE:g} of full scale: the same on every CPU)\n"
             f"  {stats.solved} solved, {stats.cached} from cache, {stats.elapsed_s:.1f} s on {stats.workers} worker(s)")
     emit(args, d, text)
 

@@ -48,7 +48,8 @@ def plant_from_args(args):
 
 
 # Options that name an input file or folder: recorded before the work, so no output replaces them.
-_INPUT_OPTIONS = ("plant", "module", "converter", "scenario", "plan", "spec", "dataset", "requirements")
+# (``train-ann --dataset`` may name an empty folder to generate into: cli/ann.py records it itself.)
+_INPUT_OPTIONS = ("plant", "module", "converter", "scenario", "plan", "spec", "requirements")
 # Commands whose outputs may go into the shipped package data (they regenerate it on purpose).
 _WRITES_PACKAGE_DATA = {"report"}
 

@@ -170,11 +170,12 @@ def check_output_file(path: str | os.PathLike) -> Path:
     return p
 
 
-def check_output_dir(path: str | os.PathLike, names: Iterable[str] = ()) -> Path:
+def check_output_dir(path: str | os.PathLike, names: Iterable[str] | dict = ()) -> Path:
     """Check that a folder output may be written at ``path`` (before the work); return the path to write.
 
-    An existing folder is replaced as a whole, so it must be empty or hold only the files the
-    output writes (``names``: an earlier run of the same command).
+    An existing folder is replaced as a whole (or, for a resumable output, added to), so it must
+    be empty or hold only the entries the output writes (``names``: an earlier run of the same
+    command).  ``names`` is an iterable of file names, or a mapping ``{name: "file" or "folder"}``.
 
     Raises
     ------
@@ -194,13 +195,15 @@ def check_output_dir(path: str | os.PathLike, names: Iterable[str] = ()) -> Path
     if st is not None:
         if not stat.S_ISDIR(st.st_mode):
             raise OutputError(f"cannot write the folder {p}: it is {describe_kind(st.st_mode)}")
-        allowed = set(names)
+        kinds = dict(names) if isinstance(names, dict) else dict.fromkeys(names, "file")
         for entry in os.scandir(p):
-            if entry.name not in allowed:
+            if entry.name not in kinds:
                 raise OutputError(f"cannot write the folder {p}: it holds {entry.name}, which this command does "
                                   "not write (name an empty or new folder)")
-            if not entry.is_file(follow_symlinks=False):
-                raise OutputError(f"cannot write the folder {p}: {p / entry.name} is not a regular file")
+            want_dir = kinds[entry.name] == "folder"
+            if entry.is_symlink() or not (entry.is_dir() if want_dir else entry.is_file()):
+                raise OutputError(f"cannot write the folder {p}: {p / entry.name} is not a regular "
+                                  f"{'folder' if want_dir else 'file'}")
     _check_parent(p)
     _check_not_input(p)
     return p

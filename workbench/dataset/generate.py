@@ -57,6 +57,7 @@ manifest), never used.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import multiprocessing as mp
@@ -74,9 +75,11 @@ import numpy as np
 
 from ..core.errors import DatasetMismatch, SolverFailed, WorkbenchError
 from ..core.io import atomic_path, atomic_write_json
+from ..core.lock import LOCK_FILE, folder_lock
 from ..model.averaged import averaged_model
 from ..model.operating import max_output, operating_point
 from ..model.plant import Plant, load_plant
+from .identity import identity_record, values_identity
 from .ocp import OCP_FORMULATION_VERSION, OCPConfig, precharged_state, solve_ocp
 from .plan import KINDS, SPLITS, Plan, PlanScenario, load_plan, sample_scenarios
 
@@ -217,6 +220,14 @@ def solve_scenario(plant: Plant, cfg: OCPConfig, sc: PlanScenario) -> dict:
 _WORKER_PLANTS: dict = {}
 
 
+def _worker_signals() -> None:
+    """Workers leave Ctrl-C to the parent (which terminates the pool); SIGTERM ends them quietly."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 def _worker(task):
     """Solve one scenario in a worker process and cache the outcome (spawn-safe, module level)."""
     plant_name, cfg, sc, cache_file = task
@@ -316,7 +327,7 @@ def _solve_all(plan, plant, scenarios, out: Path, workers: int, use_cache: bool,
     if n_proc == 1:
         it, pool = map(_worker, todo), None
     else:
-        pool = mp.get_context("spawn").Pool(n_proc)
+        pool = mp.get_context("spawn").Pool(n_proc, initializer=_worker_signals)
         it = pool.imap_unordered(_worker, todo, chunksize=1)
     try:
         for sid, rec, status in it:
@@ -408,6 +419,7 @@ def _manifest(plan, plant, scenarios, arrays, rejected, dt, data_path) -> dict:
     return {
         "format": DATASET_FORMAT, "format_version": DATASET_FORMAT_VERSION,
         "data_file": DATA_FILE, "sha256": _sha256(data_path), "size_bytes": data_path.stat().st_size,
+        "identity": identity_record(arrays, ARRAYS),
         "plan": {"name": plan.name, "file": Path(plan.path).name, "sha256": plan.sha256, "seed": plan.seed,
                  "content": plan.raw},
         "plant": _plant_fingerprint(plant), "ocp": plan.ocp.to_dict(),
@@ -447,20 +459,49 @@ def generate_dataset(plan: Plan | str, out_dir: str | os.PathLike, *, workers: i
     (Dataset, GenerationStats)
     """
     plan = load_plan(plan) if isinstance(plan, str) else plan
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_dataset_dir(out_dir)
     plant = plan.plant()
     scenarios = sample_scenarios(plan, plant)
     if not scenarios:
         raise WorkbenchError(f"plan '{plan.name}' has no scenarios (every count is 0)")
     workers = (os.cpu_count() or 1) if workers is None else int(workers)
-    results, stats = _solve_all(plan, plant, scenarios, out, max(1, workers), use_cache, progress)
-    dt = plan.ocp.interval_s(plant)
-    arrays, rejected = _assemble(plan, scenarios, results, dt)
-    data_path = out / DATA_FILE
-    _write_npz(data_path, arrays)
-    atomic_write_json(out / MANIFEST_FILE, _manifest(plan, plant, scenarios, arrays, rejected, dt, data_path))
+    created = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        with folder_lock(out):
+            results, stats = _solve_all(plan, plant, scenarios, out, max(1, workers), use_cache, progress)
+            dt = plan.ocp.interval_s(plant)
+            arrays, rejected = _assemble(plan, scenarios, results, dt)
+            data_path = out / DATA_FILE
+            _write_npz(data_path, arrays)
+            atomic_write_json(out / MANIFEST_FILE,
+                              _manifest(plan, plant, scenarios, arrays, rejected, dt, data_path))
+    except BaseException:
+        if created:  # a run that failed before any result leaves no folder behind
+            (out / LOCK_FILE).unlink(missing_ok=True)
+            with contextlib.suppress(OSError):
+                out.rmdir()
+        raise
+    (out / LOCK_FILE).unlink(missing_ok=True)
     return load_dataset(out), stats
+
+
+#: What a dataset folder may hold: the files :func:`generate_dataset` writes and its cache.
+DATASET_ENTRIES = {DATA_FILE: "file", MANIFEST_FILE: "file", ".cache": "folder", LOCK_FILE: "file", "README.md": "file"}
+
+
+def check_dataset_dir(out_dir) -> Path:
+    """Check a dataset output folder before any work: a new folder, or one that holds only a dataset.
+
+    Raises
+    ------
+    OutputError
+        The path is a file or another non-folder, a symbolic link, an input of the running
+        command (the shipped dataset, for one) or a folder holding other files.
+    """
+    from ..core.targets import check_output_dir
+
+    return check_output_dir(out_dir, DATASET_ENTRIES)
 
 
 @dataclass(frozen=True, eq=False)
@@ -486,6 +527,12 @@ class Dataset:
     @property
     def source(self) -> str:
         return str(self.path)
+
+    @property
+    def identity(self) -> str:
+        """SHA-256 over the values rounded to a stated tolerance (:mod:`workbench.dataset.identity`): the
+        same on every CPU, where :attr:`sha256` (the exact bytes) is the same on one machine."""
+        return values_identity(self.arrays, ARRAYS)
 
     @property
     def n_samples(self) -> int:
@@ -560,4 +607,8 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
         if str(arrays[k].dtype) != s["dtype"] or list(arrays[k].shape) != s["shape"]:
             raise DatasetMismatch(f"{dpath}: array '{k}' is {arrays[k].dtype} {arrays[k].shape}, "
                                   f"manifest says {s['dtype']} {tuple(s['shape'])}")
+    ident = man.get("identity", {}).get("sha256") if isinstance(man.get("identity"), dict) else None
+    if ident is not None and ident != values_identity(arrays, ARRAYS):
+        raise DatasetMismatch(f"{mpath}: the identity hash of the values differs from the manifest's: the manifest "
+                              "was edited or written for other data")
     return Dataset(arrays=arrays, manifest=man, path=folder, sha256=digest)
