@@ -15,13 +15,11 @@ __all__ = ["register"]
 
 def cmd_train_ann(args) -> None:
     from dataclasses import replace
+    from pathlib import Path
 
     from ..ann.network import save_weights
     from ..ann.train import TrainConfig, select_architecture
     from ..ann.workflow import dataset_for_training, finish_weights, parse_hidden
-
-    from pathlib import Path
-
     from ..core.targets import check_output_file, note_input
 
     plant = plant_from_args(args)
