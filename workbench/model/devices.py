@@ -35,6 +35,7 @@ DEVICE_TABLE_UNITS = {
     "c_oss_S1": "F", "c_oss_S2": "F", "c_oss_S3": "F", "c_j_D1": "F", "c_j_Do": "F",
     "body_v_f": "V", "body_r_d": "ohm",
     "e_on": "J", "e_off": "J", "v_sw_ref": "V", "i_sw_ref": "A", "q_rr": "C", "i_rr_ref": "A",
+    "t_d_on": "s", "t_d_off": "s",
 }
 
 
@@ -68,6 +69,9 @@ class DeviceParams:
     q_rr : float
         Diode reverse-recovery charge [C] at the forward current ``i_rr_ref`` [A]; a diode forced
         off from a forward current ``I`` against a reverse voltage ``V`` costs ``q_rr (I / i_rr_ref) V``.
+    t_d_on, t_d_off : float
+        Gate-drive delays [s]: the channel turns on ``t_d_on`` after the gate command and off
+        ``t_d_off`` after it (beyond what the capacitances already delay), each < 1 us.
     """
 
     level: str
@@ -84,12 +88,16 @@ class DeviceParams:
     i_sw_ref: float = 1.0
     q_rr: float = 0.0
     i_rr_ref: float = 1.0
+    t_d_on: float = 0.0
+    t_d_off: float = 0.0
 
     def __post_init__(self):
         if self.level not in DEVICE_LEVELS[1:]:
             raise ParameterError(f"DeviceParams level = {self.level!r} is unknown; allowed: capacitive, full")
         for f in ("c_oss_S1", "c_oss_S2", "c_oss_S3"):
             object.__setattr__(self, f, check_positive(f, getattr(self, f), "F"))
+        for f in ("t_d_on", "t_d_off"):
+            object.__setattr__(self, f, check_range(f, getattr(self, f), 0.0, 1e-6, "s"))
         for f in ("c_j_D1", "c_j_Do", "body_v_f", "body_r_d", "e_on", "e_off", "q_rr"):
             object.__setattr__(self, f, check_range(f, getattr(self, f), 0.0, None, DEVICE_TABLE_UNITS[f]))
         for f in ("v_sw_ref", "i_sw_ref", "i_rr_ref"):

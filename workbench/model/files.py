@@ -26,7 +26,7 @@ from ..core.targets import note_input
 __all__ = ["Quantity", "find_model_file", "read_toml", "read_quantities", "to_si"]
 
 _PREFIX = {"p": 1e-12, "n": 1e-9, "u": 1e-6, "µ": 1e-6, "m": 1e-3, "": 1.0, "k": 1e3, "M": 1e6}
-_BASE = {"H", "F", "Hz", "ohm", "V", "A", "W", "s", "K"}
+_BASE = {"H", "F", "Hz", "ohm", "V", "A", "W", "s", "K", "J", "C"}
 # Units that are not a prefixed base unit, as (SI unit, factor).
 _SPECIAL = {
     "1": ("1", 1.0),

@@ -162,12 +162,38 @@ class Plant:
         The converter.
     load : LoadParams
         The load and the design envelope.
+    name : str
+        Name of the plant file.
+    devices : {"ideal", "capacitive", "full"}
+        Device level of the switched simulation (:mod:`workbench.model.devices`); ``ideal`` is the
+        model the controllers are designed on.
+    device_table : dict, optional
+        The converter file's ``[devices]`` table (SI values), needed by the ``full`` level.
     """
 
     pv: object
     converter: ConverterParams
     load: LoadParams
     name: str = "custom"
+    devices: str = "ideal"
+    device_table: dict | None = dataclasses.field(default=None, compare=False, hash=False, repr=False)
+
+    def __post_init__(self):
+        from .devices import check_level
+
+        check_level(self.devices)
+        if self.device_table is not None:  # frozen: a read-only copy that hashes like the file
+            object.__setattr__(self, "device_table", _Frozen(self.device_table))
+
+    def device_model(self):
+        """Device data of this plant's level (:class:`~workbench.model.devices.DeviceParams`, None if ideal)."""
+        from .devices import device_params
+
+        return device_params(self.converter, self.devices, self.device_table)
+
+    def with_devices(self, level: str) -> Plant:
+        """The same plant at another device level (``ideal``, ``capacitive``, ``full``)."""
+        return dataclasses.replace(self, devices=level)
 
     def with_load(self, R_load: float) -> Plant:
         """The same plant with another load resistance [ohm]."""
@@ -193,9 +219,22 @@ _LOAD_SCHEMA = {
 _LOAD_OPTIONAL = {"envelope": {"temperature_min": -10.0, "temperature_max": 70.0}}
 
 
-def _read_tables(path: Path, schema: dict, optional_tables: tuple = (), optional_keys: dict | None = None) -> dict:
+class _Frozen(dict):
+    """A read-only dict that hashes by its items (the ``[devices]`` table inside a frozen plant)."""
+
+    def __hash__(self):
+        return hash(tuple(sorted(self.items())))
+
+    def _ro(self, *a, **k):
+        raise TypeError("the device table of a plant is read-only")
+
+    __setitem__ = __delitem__ = update = pop = clear = setdefault = _ro
+
+
+def _read_tables(path: Path, schema: dict, optional_tables: tuple = (), optional_keys: dict | None = None,
+                 extra_tables: tuple = ()) -> dict:
     data = read_toml(path)
-    allowed = set(schema) | {"meta"}
+    allowed = set(schema) | {"meta"} | set(extra_tables)
     unknown = sorted(set(data) - allowed)
     if unknown:
         raise ModelFileError(f"{path}: unknown table(s) {', '.join(unknown)}; allowed: {', '.join(sorted(allowed))}")
@@ -220,7 +259,7 @@ def _construct(cls, path: Path, **kw):
 def load_converter(name: str = "hgbc_paper") -> ConverterParams:
     """Load a converter model file from ``models/converters`` (or a path)."""
     path = find_model_file("converters", name)
-    values = _read_tables(path, _CONV_SCHEMA)
+    values = _read_tables(path, _CONV_SCHEMA, extra_tables=("devices",))
     return _construct(ConverterParams, path, name=path.stem, **values)
 
 
@@ -247,21 +286,29 @@ def load_plant(name: str = "default", *, pv_module: str | None = None,
     """
     from .pv import load_pv_module
 
+    from .devices import DEVICE_LEVELS, read_device_table
+
     path = find_model_file("plants", name)
     data = read_toml(path)
-    allowed = {"pv_module", "converter", "load"}
+    allowed = {"pv_module", "converter", "load", "devices"}
     table = data.get("plant")
     if not isinstance(table, dict) or set(data) - {"plant", "meta"}:
         raise ModelFileError(f"{path}: expected a single [plant] table")
     unknown = sorted(set(table) - allowed)
     if unknown:
         raise ModelFileError(f"{path} [plant]: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(allowed))}")
-    missing = sorted(allowed - set(table))
+    missing = sorted(allowed - set(table) - {"devices"})
     if missing:
         raise ModelFileError(f"{path} [plant]: missing key(s) {', '.join(missing)}")
+    level = table.get("devices", "ideal")
+    if level not in DEVICE_LEVELS:
+        raise ModelFileError(f"{path} [plant]: devices = {level!r} is unknown; allowed: {', '.join(DEVICE_LEVELS)}")
+    conv = load_converter(converter or table["converter"])
     return Plant(
         pv=load_pv_module(pv_module or table["pv_module"]),
-        converter=load_converter(converter or table["converter"]),
+        converter=conv,
         load=load_load(load or table["load"]),
         name=path.stem,
+        devices=level,
+        device_table=read_device_table(find_model_file("converters", converter or table["converter"])),
     )

@@ -40,8 +40,8 @@ N_PER = 25
 # raw record: t, x (9), v_out, v_pv, i_pv
 N_RAW = 13
 # parameters of the switching energies (full level)
-E_ON, E_OFF, V_REF, I_REF, Q_RR, I_RR, C_C1, C_CO, V_F = range(9)
-N_EPAR = 9
+E_ON, E_OFF, V_REF, I_REF, Q_RR, I_RR, C_C1, C_CO, V_F, T_D_ON, T_D_OFF = range(11)
+N_EPAR = 11
 ST_OK, ST_BUFFER, ST_DIVERGED, ST_PV_FAILED, ST_ZENO = 0, 1, 2, 3, 4
 X_LIMIT = 1e7
 MAX_EVENTS_PER_PERIOD = 400
@@ -322,7 +322,15 @@ def run_periods(k0, n_per, t0, T, n_grid, K, n_el, duty, set_idx, Es, rowss, pvp
         n_on = int(round(duty[p] * N))
         if n_on >= N:
             n_on = N - 1
-        gate = 1 if n_on > 0 else 0
+        # gate-drive delays (full level): the channel turns on n_d_on quanta after the period start
+        # and off n_d_off after the duty instant
+        n_start = 0
+        if n_on > 0:
+            n_start = min(int(round(ep[T_D_ON] / q)), N - 2)
+            n_on = min(n_on + int(round(ep[T_D_OFF] / q)), N - 1)
+            if n_on <= n_start:
+                n_on = n_start + 1
+        gate = 1 if n_on > 0 and n_start == 0 else 0
         if gate == 1 and use_energy:
             e1, eo = edge_energy(rows, m, z, True, ep)
             _take(z, 2, ep[C_C1], e1)
@@ -345,6 +353,8 @@ def run_periods(k0, n_per, t0, T, n_grid, K, n_el, duty, set_idx, Es, rowss, pvp
             nxt = min(pos + (1 << K), N)
             if gate == 1 and pos < n_on < nxt:
                 nxt = n_on
+            if gate == 0 and pos < n_start < nxt:
+                nxt = n_start
             d = _segment(E, rows, K, n_el, z, m, nxt - pos, pvrow, h, work, st)
             if st[1] < 0.0 or not math.isfinite(z[IU]):
                 status[0] = ST_PV_FAILED
@@ -369,7 +379,16 @@ def run_periods(k0, n_per, t0, T, n_grid, K, n_el, duty, set_idx, Es, rowss, pvp
                 status[1] = t_k + pos * q
                 ok = False
                 break
-            if gate == 1 and pos == n_on:
+            if gate == 0 and n_start > 0 and pos == n_start:
+                gate = 1
+                if use_energy:
+                    e1, eo = edge_energy(rows, m, z, True, ep)
+                    _take(z, 2, ep[C_C1], e1)
+                    _take(z, 5, ep[C_CO], eo)
+                    energy += e1 + eo
+                m = select_mode(rows, 1, m, n_el, z)
+                z[IU] = _pv(rows, m, z, pvrow, z[IU])
+            elif gate == 1 and pos == n_on:
                 gate = 0
                 if use_energy:
                     e1, eo = edge_energy(rows, m, z, False, ep)

@@ -35,10 +35,19 @@ from ..model.plant import ConverterParams, Plant
 from . import device_kernel as DK
 from . import kernel as K
 
-__all__ = ["K_QUANTA", "DeviceRun", "device_sets", "device_initial_state", "device_period_map",
+__all__ = ["pv_rows", "K_QUANTA", "DeviceRun", "device_sets", "device_initial_state", "device_period_map",
            "device_periodic_steady_state", "augmented_matrices"]
 
 K_QUANTA = 20  #: quanta per sub-step: 2^K_QUANTA (the event resolution is h / 2^20, 0.8 ps at 40 sub-steps)
+
+
+def pv_rows(plant: Plant, G, T_C) -> np.ndarray:
+    """Single-diode rows ``(i_l, i_o, r_s, 1/r_sh, n_ns_vth)`` (n, 5) of the module at irradiances ``G`` [W/m2]."""
+    p = plant.pv.at(np.atleast_1d(np.asarray(G, dtype=float)), T_C)
+    with np.errstate(divide="ignore"):
+        g_sh = np.where(np.isfinite(p.r_sh), 1.0 / np.asarray(p.r_sh, dtype=float), 0.0)
+    rows = np.stack(np.broadcast_arrays(p.i_l, p.i_o, p.r_s, g_sh, p.n_ns_vth), axis=-1)
+    return np.ascontiguousarray(rows, dtype=float)
 
 
 @functools.lru_cache(maxsize=16)
@@ -154,6 +163,7 @@ def _energy_params(conv: ConverterParams, dev: DeviceParams) -> np.ndarray:
     ep[DK.E_ON], ep[DK.E_OFF], ep[DK.V_REF], ep[DK.I_REF] = dev.e_on, dev.e_off, dev.v_sw_ref, dev.i_sw_ref
     ep[DK.Q_RR], ep[DK.I_RR], ep[DK.C_C1], ep[DK.C_CO] = dev.q_rr, dev.i_rr_ref, conv.C1, conv.Co
     ep[DK.V_F] = conv.diode_v_f
+    ep[DK.T_D_ON], ep[DK.T_D_OFF] = dev.t_d_on, dev.t_d_off
     return ep
 
 
@@ -298,13 +308,11 @@ def device_initial_state(x0, plant: Plant, duty0, G0, T_C, R0, n_grid) -> np.nda
 def device_period_map(plant: Plant, duty: float, irradiance: float, x, temperature_C: float | None = None,
                       R_load: float | None = None, *, n_periods: int = 1, samples_per_period: int = 20) -> np.ndarray:
     """Device-level state (9,) after ``n_periods`` at constant duty from ``x`` (start of a period)."""
-    from .switched import _pv_rows
-
     T_C = plant.load.temperature_C if temperature_C is None else temperature_C
     R = plant.load.R_load if R_load is None else R_load
     c = plant.converter
     d = min(max(float(duty), c.d_min), c.d_max)
-    pvp = np.repeat(_pv_rows(plant, float(irradiance), float(T_C)), n_periods, axis=0)
+    pvp = np.repeat(pv_rows(plant, float(irradiance), float(T_C)), n_periods, axis=0)
     run = DeviceRun(plant, samples_per_period, 0.0, n_periods, np.full(n_periods, d), np.full(n_periods, float(R)),
                     np.ascontiguousarray(pvp), np.asarray(x, float), 0, False)
     run.advance(n_periods)
@@ -314,25 +322,28 @@ def device_period_map(plant: Plant, duty: float, irradiance: float, x, temperatu
 def device_periodic_steady_state(plant: Plant, duty: float, irradiance: float, temperature_C: float | None = None,
                                  R_load: float | None = None, *, samples_per_period: int = 20, tol: float = 1e-9,
                                  max_iter: int = 30) -> np.ndarray:
-    """Periodic steady state (9,) of the device level at constant duty (shooting from the ideal one).
+    """Periodic steady state (9,) of the device level at constant duty (shooting).
+
+    Newton on the one-period map with a finite-difference Jacobian, started from the ideal model's
+    averaged steady state (or, where it has none, from 0.1 s settled from discharged capacitors).
 
     Raises
     ------
     SolverFailed
         If Newton on ``P(x) - x`` does not converge to ``tol`` (relative, per state).
     """
-    import dataclasses
-
-    from .switched import periodic_steady_state
-
-    ideal = dataclasses.replace(plant, devices="ideal")
-    x6 = periodic_steady_state(ideal, duty, irradiance, temperature_C, R_load, samples_per_period=samples_per_period)
+    from ..core.errors import InfeasibleOperatingPoint
+    from ..model.operating import steady_state_at_duty
 
     def P(x, n=1):
         return device_period_map(plant, duty, irradiance, x, temperature_C, R_load, n_periods=n,
                                  samples_per_period=samples_per_period)
 
-    x = P(np.concatenate([x6, np.zeros(3)]), 3)
+    try:  # the averaged steady state of the ideal model, then a few periods for the switch nodes
+        x6 = np.asarray(steady_state_at_duty(plant, duty, irradiance, temperature_C, R_load)[0], dtype=float)
+        x = P(np.concatenate([x6, np.zeros(3)]), 20)
+    except (InfeasibleOperatingPoint, SolverFailed):
+        x = P(np.zeros(N_DEVICE_STATES), 3000)
     for _ in range(max_iter):
         px = P(x)
         F = px - x

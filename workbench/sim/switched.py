@@ -39,6 +39,7 @@ Examples
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections import deque
@@ -53,6 +54,8 @@ from ..core.validation import check_duty, check_range
 from ..model.plant import ConverterParams, Plant
 from ..model.topology import I_L1, I_L2, I_L3, MODES, N_STATES, STATE_NAMES, mode_functions, off_entry_projection
 from . import kernel as K
+from .device_switched import DeviceRun, device_initial_state
+from .device_switched import pv_rows as _pv_rows
 from .interface import ConstantDuty, Controller, Measurement
 from .profiles import as_profile
 
@@ -176,12 +179,6 @@ def _sets(conv: ConverterParams, n_grid: int) -> _Sets:
     return _Sets(conv, n_grid)
 
 
-def _pv_rows(plant: Plant, G, T_C) -> np.ndarray:
-    p = plant.pv.at(np.atleast_1d(np.asarray(G, dtype=float)), T_C)
-    with np.errstate(divide="ignore"):
-        g_sh = np.where(np.isfinite(p.r_sh), 1.0 / np.asarray(p.r_sh, dtype=float), 0.0)
-    rows = np.stack(np.broadcast_arrays(p.i_l, p.i_o, p.r_s, g_sh, p.n_ns_vth), axis=-1)
-    return np.ascontiguousarray(rows, dtype=float)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -247,6 +244,12 @@ class SwitchedResult:
     period : PeriodAverages
     x_end : (6,) state at ``t_end_s``;  t_end_s : float, end of the last whole period [s]
     samples_per_period : int;  t_sw : float [s];  averaging : str (``'exact'``)
+    devices : str
+        Device level of the run (``plant.devices``).  For ``capacitive`` and ``full`` also:
+        ``x_devices`` (m, 9) raw states with the switch-node voltages, ``x_devices_end`` (9,),
+        ``period_x_devices`` (n, 9) period averages and ``edge_energy_J`` (n,) the switching energy
+        taken in each period [J] (:mod:`workbench.sim.device_switched`); ``mode`` then indexes the
+        device modes named in ``mode_names``.
     """
 
     t: np.ndarray
@@ -266,6 +269,11 @@ class SwitchedResult:
     averaging: str = "exact"
     mode_names: tuple = field(default=MODE_NAMES)
     state_names: tuple = field(default=STATE_NAMES)
+    devices: str = "ideal"
+    x_devices: np.ndarray | None = None
+    x_devices_end: np.ndarray | None = None
+    period_x_devices: np.ndarray | None = None
+    edge_energy_J: np.ndarray | None = None
 
     def state(self, name: str) -> np.ndarray:
         """Raw samples of the state ``name`` (one of ``STATE_NAMES``)."""
@@ -521,17 +529,23 @@ def simulate(plant: Plant, controller: Controller, *, t_end: float, irradiance, 
     R = np.asarray(r_prof.at(t_k), dtype=float).reshape(-1)
     VR = np.full(n_periods, np.nan) if vr_prof is None else np.asarray(vr_prof.at(t_k), dtype=float).reshape(-1)
     pvp = _pv_rows(plant, G, T_C)
-    x_init = _initial_state(x0, plant, duty0, float(G[0]), T_C, float(R[0]), n_grid)
-
     duty = np.full(n_periods, duty0)
-    run = _Run(plant, n_grid, t0, n_periods, duty, R, pvp, x_init, full_from, record_raw)
+    if getattr(plant, "devices", "ideal") == "ideal":
+        x_init = _initial_state(x0, plant, duty0, float(G[0]), T_C, float(R[0]), n_grid)
+        run = _Run(plant, n_grid, t0, n_periods, duty, R, pvp, x_init, full_from, record_raw)
+    else:
+        x_init = device_initial_state(x0, plant, duty0, float(G[0]), T_C, float(R[0]), n_grid)
+        run = DeviceRun(plant, n_grid, t0, n_periods, duty, R, pvp, x_init, full_from, record_raw)
     run.T_C = float(T_C)
     if type(controller) is ConstantDuty:  # open loop: entirely in compiled code
         duty[:] = min(max(controller.duty, conv.d_min), conv.d_max)
         run.advance(n_periods)
     else:
         _closed_loop(run, controller, conv, duty0, duty, G, VR, sample, control_every, delay_periods)
-    return _result(run, G, VR, R, n_grid)
+    if getattr(plant, "devices", "ideal") == "ideal":
+        return _result(run, G, VR, R, n_grid)
+    run.finish()
+    return dataclasses.replace(_result(run, G, VR, R, n_grid), **run.extras())
 
 
 def _measurement(run: _Run, k: int, G, VR, sample: str, duty_prev: float) -> Measurement:
