@@ -27,6 +27,7 @@ import math
 import os
 import sys
 import time
+import zipfile
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -374,29 +375,61 @@ def _save_checkpoint(path: Path, key: str, epoch: int, net, opt, best_state, bes
     for i, s in st["state"].items():
         for name in ("step", "exp_avg", "exp_avg_sq"):
             arrays[f"opt/{i}/{name}"] = torch.as_tensor(s[name]).numpy()
+    arrays["sha256"] = np.frombuffer(_checkpoint_digest(arrays).encode(), dtype=np.uint8)
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
             np.savez(fh, **arrays)
 
 
+def _checkpoint_digest(arrays) -> str:
+    """SHA-256 over a checkpoint's members (names, dtypes, shapes, bytes), the ``sha256`` member excluded."""
+    h = hashlib.sha256()
+    for name in sorted(k for k in arrays if k != "sha256"):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(f"{name}|{a.dtype.str}|{a.shape}\n".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
 def _load_checkpoint(path: Path, key: str, net, opt):
+    """Resume state from a checkpoint of the run ``key`` (None: absent or of another run).
+
+    Raises
+    ------
+    DatasetMismatch
+        The checkpoint is truncated, unreadable or fails its SHA-256 (edited or corrupted): it is
+        never resumed, and never silently replaced.
+    """
+    if not path.exists():
+        return None
     try:
         with np.load(path, allow_pickle=False) as z:
-            if bytes(z["key"]).decode() != key:
-                return None
-            net.load_state_dict({k[4:]: torch.from_numpy(z[k].copy()) for k in z.files if k.startswith("net/")})
-            best = {k[5:]: torch.from_numpy(z[k].copy()) for k in z.files if k.startswith("best/")}
-            st = opt.state_dict()
-            for i in range(len(st["param_groups"][0]["params"])):
-                st["state"][i] = {n: torch.from_numpy(z[f"opt/{i}/{n}"].copy()) for n in ("step", "exp_avg", "exp_avg_sq")}
-            opt.load_state_dict(st)
-            hist_val = list(z["hist_val"])
-            hist_obj = list(z["hist_obj"]) if "hist_obj" in z.files else list(hist_val)
-            return (int(z["epoch"]), best, float(z["best_val"]), int(z["bad"]),
-                    list(z["hist_train"]), hist_val, hist_obj)
-    except (OSError, KeyError, ValueError) as err:
-        sys.stderr.write(f"ann: ignoring unreadable checkpoint {path} ({err})\n")
+            members = {k: z[k] for k in z.files}
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as err:
+        raise DatasetMismatch(f"checkpoint {path} is unreadable ({type(err).__name__}: {err}); "
+                              "delete it to train afresh") from None
+    if "sha256" not in members:  # written before checkpoints carried one: not trusted, not resumed
+        sys.stderr.write(f"ann: checkpoint {path} has no SHA-256 (an older workbench wrote it); training afresh\n")
         return None
+    if bytes(members["sha256"]).decode(errors="replace") != _checkpoint_digest(members):
+        raise DatasetMismatch(f"checkpoint {path} fails its SHA-256 (edited or corrupted); delete it to train afresh")
+    z = members
+    if bytes(z["key"]).decode() != key:
+        return None
+    try:
+        net.load_state_dict({k[4:]: torch.from_numpy(z[k].copy()) for k in z if k.startswith("net/")})
+        best = {k[5:]: torch.from_numpy(z[k].copy()) for k in z if k.startswith("best/")}
+        st = opt.state_dict()
+        for i in range(len(st["param_groups"][0]["params"])):
+            st["state"][i] = {n: torch.from_numpy(z[f"opt/{i}/{n}"].copy()) for n in ("step", "exp_avg", "exp_avg_sq")}
+        opt.load_state_dict(st)
+        hist_val = list(z["hist_val"])
+        hist_obj = list(z["hist_obj"]) if "hist_obj" in z else list(hist_val)
+        return (int(z["epoch"]), best, float(z["best_val"]), int(z["bad"]),
+                list(z["hist_train"]), hist_val, hist_obj)
+    except (KeyError, ValueError, RuntimeError) as err:
+        raise DatasetMismatch(f"checkpoint {path} does not match this network ({type(err).__name__}: {err}); "
+                              "delete it to train afresh") from None
 
 
 def _eval_mse(net, X, y, chunk: int = 65536) -> float:
