@@ -22,13 +22,22 @@ def _start_state(args, plant, duty):
     return None
 
 
+def _with_devices(args, plant):
+    """The plant at the ``--devices`` level (default: the plant file's), checked to be buildable."""
+    level = getattr(args, "devices", None)
+    if level is not None:
+        plant = plant.with_devices(level)
+    plant.device_model()  # a level the converter file cannot express fails here (exit 2)
+    return plant
+
+
 def cmd_simulate(args) -> None:
     from ..core.targets import check_output_file
     from ..core.validation import check_duty
     from ..sim.interface import ConstantDuty
     from ..sim.switched import simulate
 
-    plant = plant_from_args(args)
+    plant = _with_devices(args, plant_from_args(args))
     check_run_args(args, plant)
     check_output_file(args.out)
     duty = check_duty("duty", args.duty)
@@ -39,7 +48,7 @@ def cmd_simulate(args) -> None:
     res.to_csv(args.out, kind="raw", fmt=args.format)
     p = res.period
     n = max(1, len(p.t_s) // 5)
-    data = {"out": str(args.out), "periods": len(p.t_s), "samples": len(res.t),
+    data = {"out": str(args.out), "devices": plant.devices, "periods": len(p.t_s), "samples": len(res.t),
             "v_out_V_last20pct_mean": float(p.v_out[-n:].mean()),
             "v_pv_V_last20pct_mean": float(p.v_pv[-n:].mean()),
             "i_L1_A_last20pct_mean": float(p.state("i_L1")[-n:].mean())}
@@ -61,16 +70,17 @@ def cmd_netlist(args) -> None:
     if args.out:
         check_output_file(args.out)
     duty = check_duty("duty", args.duty)
+    devices = plant.devices if args.devices is None else args.devices
     x0 = _start_state(args, plant, duty)
     if isinstance(x0, str):
         from ..sim.switched import periodic_steady_state
 
         x0 = periodic_steady_state(plant, duty, args.irradiance, args.temperature, args.load)
     text = netlist(plant, duty=duty, irradiance=args.irradiance, temperature_C=args.temperature,
-                   R_load=args.load, t_end=args.t_end, x0=x0, devices=args.devices)
+                   R_load=args.load, t_end=args.t_end, x0=x0, devices=devices)
     if args.out:
         atomic_write_text(args.out, text)
-        emit(args, {"out": str(args.out), "devices": args.devices}, f"wrote {args.out}")
+        emit(args, {"out": str(args.out), "devices": devices}, f"wrote {args.out}")
     else:
         print(text, end="")
 
@@ -79,7 +89,7 @@ def cmd_verify(args) -> None:
     from ..study.verify import VERIFY_FILES, verify
     from .outputs import verify_inputs, write_folder
 
-    plant = plant_from_args(args)
+    plant = _with_devices(args, plant_from_args(args))
     scn = verify_inputs(args, plant, VERIFY_FILES)
     quant = None
     if args.adc or args.pwm_timer_hz is not None:
@@ -112,9 +122,12 @@ def register(sub, common) -> None:
             sp.add_argument("--samples-per-period", type=int, default=20)
             sp.add_argument("--thin-before", type=float, default=None,
                             help="before this time [s] keep one sample per period")
+            sp.add_argument("--devices", choices=("ideal", "capacitive", "full"), default=None,
+                            help="device level of the switched model (default: the plant file's, else ideal)")
         else:
             sp.add_argument("--out", type=Path, default=None, help="file to write (default: stdout)")
-            sp.add_argument("--devices", choices=("ideal", "spice"), default="ideal")
+            sp.add_argument("--devices", choices=("ideal", "capacitive", "full", "spice"), default=None,
+                            help="netlist device level (default: the plant file's; 'spice' = 'full')")
         sp.set_defaults(func=func)
 
     sp = sub.add_parser("verify", help="closed-loop scenario on the switched simulation, with metrics")
@@ -123,6 +136,8 @@ def register(sub, common) -> None:
     sp.add_argument("--controller", required=True, help="controller name (see the registry), or c:DIR (an export-c folder)")
     sp.add_argument("--out", type=Path, required=True, help="output folder")
     sp.add_argument("--control-every", type=int, default=1, help="controller sampled every N periods")
+    sp.add_argument("--devices", choices=("ideal", "capacitive", "full"), default=None,
+                    help="device level of the switched model (default: the plant file's, else ideal)")
     sp.add_argument("--adc", action="append", default=[], metavar="SIGNAL=BITS:FULL_SCALE[:LOW]",
                     help="quantise a measured signal (v_out, v_pv, irradiance, ...), e.g. v_out=12:400; repeatable")
     sp.add_argument("--pwm-timer-hz", type=float, default=None,

@@ -21,9 +21,14 @@ Two device levels:
   a very sharp junction (``N = 0.01``, 0.26 mV per e-fold of current) in series with a voltage
   source and ``r_d``; :data:`SHARP_DIODE_N` and :func:`pwl_diode_offset` document the construction
   and its I-V error (about +-0.7 mV over 0.05-10 A, see ``tests/test_netlist.py``).
-* ``devices="spice"`` uses device models: the public MUR840 diode model and an IRFP264 VDMOS model
-  built from datasheet values (:data:`IRFP264_MODEL`), each MOSFET driven through a gate resistor
-  by an isolated driver referenced to its source (S3 is a high-side switch).
+* ``devices="capacitive"`` is the circuit of the switched model's ``capacitive`` level
+  (:mod:`workbench.model.devices`): the same elements with each switch's capacitance and, where the
+  level has them, the diodes' junction capacitances.  With the plant file's ``c_oss`` and no
+  junction capacitance it is the ``ideal`` netlist itself.
+* ``devices="full"`` (formerly ``"spice"``, still accepted) uses device models: the public MUR840
+  diode model and an IRFP264 VDMOS model built from datasheet values (:data:`IRFP264_MODEL`), each
+  MOSFET driven through a gate resistor by an isolated driver referenced to its source (S3 is a
+  high-side switch); the switched model's ``full`` level takes its numbers from these models.
 
 The PV module is its single-diode model at the requested condition (:meth:`PVModule.at`): a
 photocurrent source in parallel with a diode (``IS = i_o``, ``N = n_ns_vth / V_t(T)`` for the
@@ -67,7 +72,7 @@ __all__ = [
     "IRFP264_NOTES",
 ]
 
-DEVICE_LEVELS = ("ideal", "spice")
+DEVICE_LEVELS = ("ideal", "capacitive", "full", "spice")  #: "spice" is the former name of "full"
 GATE_KINDS = ("pulse", "external")  #: gate sources :func:`netlist` writes
 
 #: Standard result vectors: name -> ngspice expression.  ``v_Cin``, ``v_C1``, ``v_Co`` are the
@@ -266,9 +271,10 @@ def netlist(plant: Plant, *, duty: float, irradiance: float, temperature_C: floa
         voltages behind their ESR, inductor currents); default all zero.
     t_step_max : float, optional
         Largest time step [s]; default ``T_sw / 200``.
-    devices : {"ideal", "spice"}
-        Element models: the workbench's (PWL diodes, resistive switches) or device models
-        (MUR840, IRFP264 VDMOS with gate drive).
+    devices : {"ideal", "capacitive", "full", "spice"}
+        Element models: the workbench's (PWL diodes, resistive switches; ``capacitive`` adds the
+        level's junction capacitances) or device models (``full`` = ``spice``: MUR840, IRFP264
+        VDMOS with gate drive).
     save : sequence of str
         Vectors for the ``.save`` line (node voltages ``v(node)`` and branch currents ``i(L1)``);
         an empty sequence saves everything.
@@ -308,6 +314,10 @@ def netlist(plant: Plant, *, duty: float, irradiance: float, temperature_C: floa
     """
     if devices not in DEVICE_LEVELS:
         raise ParameterError(f"devices = {devices!r} is unknown; allowed: {', '.join(DEVICE_LEVELS)}")
+    if devices == "capacitive":
+        from ..model.devices import device_params
+
+        device_params(plant.converter, "capacitive")  # raises if the level cannot be built
     if gate not in GATE_KINDS:
         raise ParameterError(f"gate = {gate!r} is unknown; allowed: {', '.join(GATE_KINDS)}")
     c = plant.converter
@@ -461,7 +471,7 @@ def _switches_and_diodes(plant: Plant, duty: float, T: float, devices: str, gate
     else:
         out = [f"* ---- gate: {GATE_HIGH_V:g} V PWM, D = {duty:.6g}, period {t_sw:g} s, edges "
                f"{GATE_EDGE_S * 1e9:g} ns; switches on in [k T, (k + D) T) (mid-edge crossings)"]
-    if devices == "ideal":
+    if devices in ("ideal", "capacitive"):
         out += [
             "VGATE gate 0 external" if gate == "external" else _gate_source("VGATE", "gate", "0", duty, t_sw),
             f"* switches: ideal, RON = r_ds_on = {c.r_ds_on:g} ohm, ROFF = {R_OFF:g} ohm, "
@@ -481,6 +491,12 @@ def _switches_and_diodes(plant: Plant, duty: float, T: float, devices: str, gate
             "XD1 s c DPWL",
             "XDO a o DPWL",
         ]
+        if devices == "capacitive":
+            from ..model.devices import device_params
+
+            dev = device_params(c, "capacitive")
+            out += [f"CJD1 s c {_g(dev.c_j_D1)} IC=0"] if dev.c_j_D1 > 0.0 else []
+            out += [f"CJDO a o {_g(dev.c_j_Do)} IC=0"] if dev.c_j_Do > 0.0 else []
     else:
         out += [
             f"* isolated gate drivers (one per switch, referenced to its source) through {R_GATE:g} ohm",
@@ -546,7 +562,7 @@ def diode_dc_netlist(plant: Plant, currents, temperature_C: float | None = None,
     c = plant.converter
     pts = i if i.size > 1 else np.array([i[0], i[0]])
     pairs = ", ".join(f"{k}, {_g(val)}" for k, val in enumerate(pts))
-    if devices == "ideal":
+    if devices in ("ideal", "capacitive"):
         dev = [pwl_diode_subcircuit(c.diode_v_f, c.diode_r_d, T), "XD a 0 DPWL"]
     else:
         dev = [MUR840_MODEL, "D1 a 0 MUR840"]
