@@ -30,6 +30,7 @@ from workbench.model.plant import load_plant
 from workbench.sim.averaged_loop import simulate_averaged
 from workbench.sim.metrics import segment_metrics
 from workbench.sim.profiles import Profile
+from workbench.tuning.gains_file import write_gains_file
 from workbench.tuning.margin_table import margin_table
 from workbench.tuning.margins import MarginSpec, loop_model
 from workbench.tuning.pid_design import (
@@ -299,7 +300,7 @@ def main(argv=None) -> int:
             "baseline-pid": {"gains": base.to_dict(), "rule": "AMIGO PI on an FOPDT fit at 1000 W/m2, 250 V",
                              "fopdt": fit, "worst": base_table.worst()},
         }
-        atomic_write_json(args.gains, gains_doc)
+        write_gains_file(args.gains, gains_doc)
         atomic_write_json(out / "margins.json", {
             "spec": spec.to_dict(),
             "pid": {"gains": design.gains.to_dict(), "pv_guard": guard.to_dict(), "worst": design.table.worst(),

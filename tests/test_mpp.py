@@ -40,13 +40,14 @@ def test_a_floor_fixed_at_25_degC_starves_a_hot_module_and_one_that_follows_does
     The same gains with the floor fixed at its 25 degC value (30.8 V) cannot hold the power-limited
     output: the PV voltage is kept far right of the maximum-power point."""
     from workbench.controllers.pid import _load_entry, gains_file
+    from workbench.tuning.gains_file import write_gains_file
 
     entry = _load_entry(gains_file(), "pid")
     assert entry["pv_guard"].get("v_pv_fraction") is not None  # the committed floor follows the module
     fixed = json.loads(gains_file().read_text())
     fixed["pid"]["pv_guard"]["v_pv_fraction"] = None
     path = tmp_path / "fixed.json"
-    path.write_text(json.dumps(fixed))
+    write_gains_file(path, fixed)  # with its SHA-256: the registry runs no unverified gains
     case = Case(70.0, "steady", 600.0, 230.0, 1.0, (Change("reference", 280.0),))
     req = Requirements()
     follow = case_margins(plant, case, verify(plant, case.scenario(plant), "pid"), req)

@@ -25,6 +25,10 @@ CONTROLLERS: dict[str, tuple[str, str]] = {
 }
 
 
+#: Controllers built from a gains file with a SHA-256 (:mod:`workbench.tuning.gains_file`).
+GAINS_CONTROLLERS = ("pid", "baseline-pid")
+
+
 def known_controllers() -> list[str]:
     """Names of the registered controllers."""
     return sorted(CONTROLLERS)
@@ -49,6 +53,11 @@ def make_controller(name: str, plant, **options):
         return load_c_controller(name, plant)
     if name not in CONTROLLERS:
         raise ParameterError(f"unknown controller '{name}'; known: {', '.join(known_controllers()) or 'none'}")
+    if name in GAINS_CONTROLLERS:  # a hand-edited gains file is never run as the design
+        from ..tuning.gains_file import verify_gains_file
+
+        for path in design_files(name, options):
+            verify_gains_file(path)
     target = CONTROLLERS[name][0]
     mod, _, func = target.partition(":")
     return getattr(importlib.import_module(mod), func)(plant, **options)
