@@ -11,8 +11,9 @@ flux-conserving jump (L2 and L3 keep their own currents).  States::
 
 ``v_S1 = v_s`` (S1 drain-source), ``v_S2 = v_a`` and ``v_S3 = v_c - v_r`` [V].  A mode is the gate
 state and the conduction of each piecewise-linear element (:data:`ELEMENTS`: D1, Do and the body
-diodes B1-B3 of S1-S3, which conduct when the switch voltage is below ``-body_v_f``); its index is
-``gate + 2 d1 + 4 do + 8 b1 + 16 b2 + 32 b3`` (:func:`mode_index`).
+diodes B1-B3 of S1-S3, which conduct when the switch voltage is below ``-body_v_f``, and Bp, the
+PV module's bypass diodes seen at the input, which conduct when ``v_pv`` is below ``-bypass_v_f``);
+its index is ``gate + 2 d1 + 4 do + 8 b1 + 16 b2 + 32 b3 + 64 bp`` (:func:`mode_index`).
 
 Junction capacitances: D1 (s-c) sees node c held by C1 (260 uF against ~100 pF) and Do (a-o) sees
 node o held to r by Co, so each is taken between its anode and that stiff node: D1's adds to the
@@ -40,12 +41,13 @@ __all__ = ["DEVICE_STATE_NAMES", "N_DEVICE_STATES", "ELEMENTS", "DeviceModeEquat
 
 DEVICE_STATE_NAMES = ("v_Cin", "i_L1", "v_C1", "i_L2", "i_L3", "v_Co", "v_S1", "v_S2", "v_S3")
 N_DEVICE_STATES = len(DEVICE_STATE_NAMES)
-ELEMENTS = ("D1", "Do", "B1", "B2", "B3")  #: piecewise-linear elements, in mode-bit order
+ELEMENTS = ("D1", "Do", "B1", "B2", "B3", "Bp")  #: piecewise-linear elements, in mode-bit order
 
 
 def n_elements(dev: DeviceParams) -> int:
-    """Piecewise-linear elements of a level: the two diodes, plus the three body diodes if modelled."""
-    return 5 if dev.body_diodes else 2
+    """Piecewise-linear elements of a level: the two diodes, plus the three body diodes and the
+    module's bypass diodes at the input if modelled."""
+    return 6 if dev.body_diodes else 2
 
 
 def mode_index(gate: bool, flags) -> int:
@@ -84,7 +86,8 @@ class DeviceModeEquations:
         Diode currents [A] (0 when blocked).
     guards : expression (n_el,)
         Per element, voltage beyond its threshold [V]: ``v_D - v_f`` for D1 and Do, ``-v_S - body_v_f``
-        for the body diodes; the element conducts where its guard is positive.
+        for the body diodes, ``-v_pv - bypass_v_f`` for the bypass diodes; the element conducts where
+        its guard is positive.
     """
 
     xdot: object
@@ -117,12 +120,16 @@ def device_mode_equations(x, i_pv, R, c: ConverterParams, dev: DeviceParams, gat
         Conduction of :data:`ELEMENTS` (first ``n_elements(dev)`` entries).
     """
     v_cin, i1, v_c1, i2, i3, v_co, v_s, v_a, v_q = (x[k] for k in range(N_DEVICE_STATES))
-    fl = list(flags) + [False] * (5 - len(flags))
+    fl = list(flags) + [False] * (6 - len(flags))
     g_d1 = 1.0 / c.diode_r_d if fl[0] else 0.0
     g_do = 1.0 / c.diode_r_d if fl[1] else 0.0
     k_out = R / (R + c.esr_Co)
     e1, eo = c.esr_C1, c.esr_Co
-    v_p = v_cin + c.esr_Cin * (i_pv - i1)
+    # input node p: the bypass diodes (g -> p) conduct below -bypass_v_f
+    g_bp = 1.0 / dev.bypass_r_d if (dev.body_diodes and dev.bypass_r_d > 0.0 and fl[5]) else 0.0
+    ec = c.esr_Cin
+    v_p = (v_cin + ec * (i_pv - i1) - ec * g_bp * dev.bypass_v_f) / (1.0 + ec * g_bp)
+    i_bp = g_bp * (-v_p - dev.bypass_v_f)
     # algebraic unknowns (v_c, i_d1, i_do, v_out): KCL at c, the two diodes, the output divider
     #   v_c - e1 i_d1 - e1 i_do         = v_C1 - e1 (i_L2 + i_L3)
     #   g_d1 v_c + i_d1                 = g_d1 (v_s - v_f)
@@ -153,7 +160,7 @@ def device_mode_equations(x, i_pv, R, c: ConverterParams, dev: DeviceParams, gat
                    [0.0, cj, dev.c_oss_S3 + cj]])
     dv_sw = ca.mtimes(ca.DM(np.linalg.inv(Cm)), ca.vertcat(i_sw1, i_sw2, i_sw3))
     xdot = ca.vertcat(
-        (i_pv - i1) / c.Cin,
+        (i_pv + i_bp - i1) / c.Cin,
         (v_p - c.r_L1 * i1 - v_s) / c.L1,
         i_c1 / c.C1,
         (v_c - c.r_L2 * i2 - v_a) / c.L2,
@@ -163,5 +170,5 @@ def device_mode_equations(x, i_pv, R, c: ConverterParams, dev: DeviceParams, gat
     )
     guards = [v_s - v_c - c.diode_v_f, v_a + v_q - v_c - v_out - c.diode_v_f]
     if dev.body_diodes:
-        guards += [-v_s - vb, -v_a - vb, -v_q - vb]
+        guards += [-v_s - vb, -v_a - vb, -v_q - vb, -v_p - dev.bypass_v_f]
     return DeviceModeEquations(xdot, v_p, v_out, i_d1, i_do, ca.vertcat(*guards))

@@ -35,7 +35,7 @@ DEVICE_TABLE_UNITS = {
     "c_oss_S1": "F", "c_oss_S2": "F", "c_oss_S3": "F", "c_j_D1": "F", "c_j_Do": "F",
     "body_v_f": "V", "body_r_d": "ohm",
     "e_on": "J", "e_off": "J", "v_sw_ref": "V", "i_sw_ref": "A", "q_rr": "C", "i_rr_ref": "A",
-    "t_d_on": "s", "t_d_off": "s",
+    "t_d_on": "s", "t_d_off": "s", "bypass_v_f": "V", "bypass_r_d": "ohm",
 }
 
 
@@ -72,6 +72,11 @@ class DeviceParams:
     t_d_on, t_d_off : float
         Gate-drive delays [s]: the channel turns on ``t_d_on`` after the gate command and off
         ``t_d_off`` after it (beyond what the capacitances already delay), each < 1 us.
+    bypass_v_f, bypass_r_d : float
+        The PV module's bypass diodes as seen at the converter input (all in series when the whole
+        module is reverse biased): threshold [V] and slope resistance [ohm]; modelled with the body
+        diodes (``body_r_d > 0``) when ``bypass_r_d > 0``.  They keep a collapsed run's ``v_pv``
+        above about ``-bypass_v_f``, as the module's junction box does.
     """
 
     level: str
@@ -90,6 +95,8 @@ class DeviceParams:
     i_rr_ref: float = 1.0
     t_d_on: float = 0.0
     t_d_off: float = 0.0
+    bypass_v_f: float = 0.0
+    bypass_r_d: float = 0.0
 
     def __post_init__(self):
         if self.level not in DEVICE_LEVELS[1:]:
@@ -98,7 +105,7 @@ class DeviceParams:
             object.__setattr__(self, f, check_positive(f, getattr(self, f), "F"))
         for f in ("t_d_on", "t_d_off"):
             object.__setattr__(self, f, check_range(f, getattr(self, f), 0.0, 1e-6, "s"))
-        for f in ("c_j_D1", "c_j_Do", "body_v_f", "body_r_d", "e_on", "e_off", "q_rr"):
+        for f in ("c_j_D1", "c_j_Do", "body_v_f", "body_r_d", "e_on", "e_off", "q_rr", "bypass_v_f", "bypass_r_d"):
             object.__setattr__(self, f, check_range(f, getattr(self, f), 0.0, None, DEVICE_TABLE_UNITS[f]))
         for f in ("v_sw_ref", "i_sw_ref", "i_rr_ref"):
             object.__setattr__(self, f, check_positive(f, getattr(self, f), DEVICE_TABLE_UNITS[f]))
