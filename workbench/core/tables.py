@@ -88,7 +88,9 @@ def write_table(path: str | os.PathLike, columns: Mapping[str, np.ndarray], fmt:
         else:
             import pyarrow.csv as pcsv
 
-            pcsv.write_csv(_arrow_table(cols), tmp, pcsv.WriteOptions(quoting_style="none"))
+            with open(tmp, "wb") as fh:  # the header unquoted, as the names are plain identifiers
+                fh.write((",".join(cols) + "\n").encode())
+                pcsv.write_csv(_arrow_table(cols), fh, pcsv.WriteOptions(include_header=False, quoting_style="none"))
     return Path(path)
 
 
@@ -105,5 +107,5 @@ def read_table(path: str | os.PathLike, fmt: str | None = None) -> dict[str, np.
     else:
         import pyarrow.csv as pcsv
 
-        t = pcsv.read_csv(path)
+        t = pcsv.read_csv(path, convert_options=pcsv.ConvertOptions(null_values=[], strings_can_be_null=False))
     return {name: t.column(name).to_numpy() for name in t.column_names}

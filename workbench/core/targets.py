@@ -108,6 +108,8 @@ def resolve_output(path: str | os.PathLike) -> Path:
     p = _check_text(path)
     if p.name in ("", ".", ".."):
         raise OutputError(f"output path {os.fspath(path)!r} names no file or folder of its own: give a new name")
+    if len(p.name.encode()) > 255:
+        raise OutputError(f"cannot write {p}: the file name is {len(p.name.encode())} bytes long (at most 255)")
     try:
         st = os.lstat(p)
     except (FileNotFoundError, NotADirectoryError):  # new, or below a file (named by the parent check)
@@ -155,8 +157,6 @@ def check_output_file(path: str | os.PathLike) -> Path:
         links), an input of the command, or lies below a file.
     """
     p = resolve_output(path)
-    if len(p.name.encode()) > 255:
-        raise OutputError(f"cannot write {p}: the file name is {len(p.name.encode())} bytes long (at most 255)")
     try:
         st = os.stat(p)
     except (FileNotFoundError, NotADirectoryError):
