@@ -20,7 +20,15 @@ True
 
 from __future__ import annotations
 
-import importlib
+import sys as _sys
+
+if _sys.argv[:1] and (_sys.argv[0] == "-m" or _sys.argv[0].endswith("/workbench")):
+    # the ``workbench`` command is starting: Ctrl-C from here on is one line (workbench.cli.signals)
+    from .cli.signals import install_early as _install_early
+
+    _install_early()
+
+import importlib  # noqa: E402
 from importlib import metadata as _metadata
 
 try:

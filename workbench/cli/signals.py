@@ -36,12 +36,15 @@ def message(signum: int) -> str:
 
 
 def _exit_now(signum: int) -> None:
-    from ..core.io import remove_temporaries
-
-    remove_temporaries()
-    with contextlib.suppress(OSError):
+    try:  # the writers' module may not be imported yet (or be half imported): no import here
+        remove = getattr(sys.modules.get("workbench.core.io"), "remove_temporaries", None)
+        if remove is not None:
+            remove()
         os.write(2, message(signum).encode())
-    os._exit(exit_status(signum))
+    except BaseException:  # noqa: BLE001 - leaving is all that is left to do
+        pass
+    finally:
+        os._exit(exit_status(signum))
 
 
 def early_handler(signum, frame) -> None:  # noqa: ARG001 - signal handler signature

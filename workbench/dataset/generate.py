@@ -327,7 +327,13 @@ def _solve_all(plan, plant, scenarios, out: Path, workers: int, use_cache: bool,
     if n_proc == 1:
         it, pool = map(_worker, todo), None
     else:
-        pool = mp.get_context("spawn").Pool(n_proc, initializer=_worker_signals)
+        import signal
+
+        prev = signal.signal(signal.SIGINT, signal.SIG_IGN)  # inherited: a worker still starting ignores Ctrl-C
+        try:
+            pool = mp.get_context("spawn").Pool(n_proc, initializer=_worker_signals)
+        finally:
+            signal.signal(signal.SIGINT, prev)
         it = pool.imap_unordered(_worker, todo, chunksize=1)
     try:
         for sid, rec, status in it:

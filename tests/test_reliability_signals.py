@@ -1,0 +1,108 @@
+"""Issue 20, item 4 and the early Ctrl-C of item 5: an interrupt stops every long command within a
+second, exit 130 (SIGINT) or 143 (SIGTERM), one line on stderr, nothing partial left.
+
+Each case is a real ``workbench`` process (``python -m workbench.cli.main``) in ``tmp_path``.
+"""
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+CLI = [sys.executable, "-m", "workbench.cli.main"]
+
+
+def _start(args, cwd):
+    return subprocess.Popen([*CLI, *args], cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+
+
+def _stop(p, sig, *, group=False, limit_s=1.0):
+    """Send ``sig`` and return (exit status, stderr, seconds until the process ended)."""
+    t0 = time.monotonic()
+    os.killpg(p.pid, sig) if group else p.send_signal(sig)
+    try:
+        out, err = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    return p.returncode, err, time.monotonic() - t0
+
+
+def _wait_for(cond, timeout_s, p):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        if p.poll() is not None:
+            pytest.fail(f"the command ended early: {p.communicate()[1]}")
+        if cond():
+            return
+        time.sleep(0.05)
+    pytest.fail("the command did not reach the state to interrupt")
+
+
+def _maps(pid) -> str:
+    try:
+        with open(f"/proc/{pid}/maps") as fh:
+            return fh.read()
+    except OSError:
+        return ""
+
+
+@pytest.mark.ngspice
+def test_ctrl_c_stops_cosim_inside_ngspice(tmp_path):
+    from workbench.spice.libngspice import find_libngspice
+
+    try:
+        find_libngspice()
+    except Exception as err:  # noqa: BLE001 - not installed here
+        pytest.skip(f"libngspice not available: {err}")
+    p = _start(["cosim", "--scenario", "paper-b", "--controller", "pi", "--out", "co"], tmp_path)
+    _wait_for(lambda: "libngspice" in _maps(p.pid), 120, p)
+    time.sleep(1.5)  # the transient runs, calling back into Python every period
+    code, err, took = _stop(p, signal.SIGINT)
+    assert code == 130 and err == "workbench: interrupted\n", err
+    assert took < 1.0, took
+    assert os.listdir(tmp_path) == []  # no folder, no temporary folder
+
+
+def _dataset_running(tmp_path):
+    p = _start(["dataset", "--plan", "smoke", "--out", "ds", "--workers", "2", "--quiet", "--no-cache"], tmp_path)
+    _wait_for(lambda: (tmp_path / "ds" / ".lock").exists(), 120, p)
+    time.sleep(2.0)  # the workers are solving
+    return p
+
+
+@pytest.mark.parametrize("sig,group", [(signal.SIGTERM, False), (signal.SIGINT, True)],
+                         ids=["SIGTERM to the command", "Ctrl-C to the process group (workers too)"])
+def test_interrupt_stops_dataset_and_its_workers(sig, group, tmp_path):
+    p = _dataset_running(tmp_path)
+    code, err, took = _stop(p, sig, group=group)
+    assert code == 128 + sig, err
+    assert err == ("workbench: terminated\n" if sig == signal.SIGTERM else "workbench: interrupted\n"), err
+    assert took < 1.0, took
+    t0 = time.monotonic()  # the workers and multiprocessing's resource tracker end with the command
+    while (left := subprocess.run(["pgrep", "-s", str(p.pid)], capture_output=True, text=True).stdout.split()):
+        assert time.monotonic() - t0 < 5.0, f"processes outlived the command: {left}"
+        time.sleep(0.1)
+    assert not (tmp_path / "ds" / "dataset.npz").exists()
+    shutil.rmtree(tmp_path / "ds", ignore_errors=True)
+
+
+def test_ctrl_c_while_the_command_is_still_importing(tmp_path):
+    """Ctrl-C in the first fraction of a second (before main() installs its handlers) is one line too."""
+    for delay in (0.15, 0.3, 0.6):
+        p = _start(["simulate", "--irradiance", "1000", "--duty", "0.5", "--t-end", "0.01", "--out", "s.csv"],
+                   tmp_path)
+        time.sleep(delay)
+        code, err, took = _stop(p, signal.SIGINT)
+        assert "Traceback" not in err and "Exception ignored" not in err, (delay, err)
+        # before Python's own handler exists the signal kills the interpreter (-2); after: one line
+        assert code in (130, -signal.SIGINT) or (code == 0 and err == ""), (delay, code, err)
+        if code == 130:
+            assert err == "workbench: interrupted\n", err
+        assert not (tmp_path / "s.csv").exists() or code == 0
+        assert [f for f in os.listdir(tmp_path) if f.startswith(".")] == []
