@@ -64,12 +64,12 @@ def test_float_ann_improved_within_bounds(plant, exports):
         assert abs(s0.metrics.settling_time_s - s1.metrics.settling_time_s) <= 1.0 / plant.converter.f_sw
 
 
-def test_float_pid_settles_within_one_period(plant, exports):
-    """The float PID's duty differs by up to 3.3e-5 (the float integrator's rounding, see reports/sil);
-    its settling times stay within one switching period."""
+def test_float_pid_within_bounds(plant, exports):
+    """The float PID (compensated integrators and ramp) within 1e-5 of the Python duty over paper-a
+    (start-up, ramp, guard floor): 9.0e-6 measured; settling within one switching period."""
     ref = verify(plant, "paper-a", "pid")
     c = verify(plant, "paper-a", CController(exports["pid", "float"], plant))
-    assert np.max(np.abs(c.result.period.duty - ref.result.period.duty)) <= 5e-5
+    assert np.max(np.abs(c.result.period.duty - ref.result.period.duty)) <= 1e-5
     for s0, s1 in zip(ref.segments, c.segments):
         assert abs(s0.metrics.settling_time_s - s1.metrics.settling_time_s) <= 1.0 / plant.converter.f_sw
 

@@ -8,6 +8,15 @@ bumpless reset.  Parameters come from the controller object (built by the regist
 the committed design); every constant the Python code forms from them (``ki dt``, ``tf + dt``,
 ``dt / Tt``) is computed here in Python, once, so the C uses the identical double.  When the
 Python step changes, this is the one place to change.
+
+In float precision the integrator is kept as a compensated sum (Knuth's TwoSum: the state ``i`` and
+the rounding error ``i_lo`` of its last update, added to the next increment).  A float integrator of
+about 0.5 has a resolution of 6e-8, while the PI's increment ``ki dt e`` is 1.8e-6 per volt of
+error: plain float summation loses a sizeable part of every small increment (a dead band of
+0.02 V of error) and the closed loop's duty then wanders by some 1e-5 from the double one.  With
+the compensation the sum is exact to about 1e-15.  The guard's integrator and the rate-limited reference are kept the same way
+(a ramp of 0.1 V per period on 250 V loses up to 8e-6 V per period in float).  The double build
+sums as the Python does.
 """
 
 from __future__ import annotations
@@ -87,6 +96,16 @@ static wb_real floor_v(const {p}_measurement_t *m)
 }}
 #endif
 
+#if WB_TICKS
+/* Knuth's TwoSum: s = fl(a + b) and the rounding error *err = (a + b) - s exactly */
+static wb_real two_sum(wb_real a, wb_real b, wb_real *err)
+{{
+    wb_real s = a + b, bp = s - a, ap = s - bp;
+    *err = (a - ap) + (b - bp);
+    return s;
+}}
+#endif
+
 /* DiscretePID._read: a finite reference and output, else a fault (the Python raises ParameterError) */
 static int read_ok({p}_state_t *st, const {p}_measurement_t *m)
 {{
@@ -120,6 +139,8 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
 #endif
     r = st->r;
     st->i = d0 - KP * (B * r - y);
+    st->i_lo = {z};
+    st->r_lo = {z};
     st->d = {z};
     st->y = y;
     st->u = d0;
@@ -128,6 +149,7 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
     floor = floor_v(m);
     st->ug = d0 + headroom(m->v_pv_V - floor);
     st->ig = st->ug - G_KP * (m->v_pv_V - floor);
+    st->ig_lo = {z};
     st->guard_active = 0;
 #endif
     st->t_next = WB_NOW(st, m);
@@ -143,11 +165,19 @@ static wb_real guard_step({p}_state_t *st, wb_real v_pv, wb_real floor)
         st->fault = 1u;
     }}
     eg = v_pv - floor;
+#if WB_TICKS /* float: the guard's integrator as a compensated sum too */
+    st->ig = two_sum(st->ig, G_KI_DT * eg + st->ig_lo, &st->ig_lo);
+    if (!st->guard_active) {{
+        target = st->u_applied + headroom(eg);
+        st->ig = two_sum(st->ig, G_DT_TT * (target - st->ug) + st->ig_lo, &st->ig_lo);
+    }}
+#else
     st->ig += G_KI_DT * eg;
     if (!st->guard_active) {{
         target = st->u_applied + headroom(eg);
         st->ig += G_DT_TT * (target - st->ug);
     }}
+#endif
     st->ug = G_KP * eg + st->ig;
     return st->ug;
 }}
@@ -156,7 +186,7 @@ static wb_real guard_step({p}_state_t *st, wb_real v_pv, wb_real floor)
 {p}_real_t {p}_step({p}_state_t *st, const {p}_measurement_t *m)
 {{
     wb_time_t now;
-    wb_real y, r, e, prev_sat, i_new, pr, u, cap, ua;
+    wb_real y, r, e, prev_sat, i_new, pr, u, cap, ua, i_lo = {z};
     if (!st->started) {{
         {p}_reset(st, m, {p.upper()}_INITIAL_DUTY);
     }}
@@ -180,8 +210,24 @@ static wb_real guard_step({p}_state_t *st, wb_real v_pv, wb_real floor)
     r = m->v_ref_V;
     if ((r - st->r) * (y - st->r) > {z}) {{ /* the output is ahead of the ramp: catch up with it */
         st->r = wb_min(wb_max(y, wb_min(st->r, r)), wb_max(st->r, r));
+        st->r_lo = {z};
     }}
-#if HAS_DOWN && HAS_UP
+#if WB_TICKS && HAS_SLEW /* float: the ramp as a compensated sum (r, r_lo); a step within the limits lands on r */
+    {{
+        wb_real step = r - st->r;
+#if HAS_DOWN
+        step = wb_max(step, NEG_DOWN);
+#endif
+#if HAS_UP
+        step = wb_min(step, UP);
+#endif
+        if (step == r - st->r) {{
+            st->r_lo = {z};
+        }} else {{
+            r = two_sum(st->r, step + st->r_lo, &st->r_lo);
+        }}
+    }}
+#elif HAS_DOWN && HAS_UP
     r = st->r + wb_min(wb_max(r - st->r, NEG_DOWN), UP);
 #elif HAS_UP
     r = st->r + wb_min(r - st->r, UP);
@@ -193,17 +239,26 @@ static wb_real guard_step({p}_state_t *st, wb_real v_pv, wb_real floor)
 #if HAS_LEAD
     if (r < st->r && r < y - LEAD) {{ /* a falling ramp waits for the output */
         r = wb_min(y - LEAD, st->r);
+        st->r_lo = {z};
     }}
 #if HAS_GUARD
     if (st->guard_active && r > y + LEAD) {{ /* at the power limit the reference stays near the output */
         r = y + LEAD;
+        st->r_lo = {z};
     }}
 #endif
 #endif
     st->r = r;
     e = r - y;
     prev_sat = st->u_applied;
+#if WB_TICKS /* float: the integrator as a compensated sum (i, i_lo), see the module notes */
 #if TRACKING
+    i_new = two_sum(st->i, KI_DT * e + DT_TT * (prev_sat - st->u) + st->i_lo, &i_lo);
+#else
+    i_new = two_sum(st->i, KI_DT * e + st->i_lo, &i_lo);
+    (void)prev_sat;
+#endif
+#elif TRACKING
     i_new = st->i + KI_DT * e + DT_TT * (prev_sat - st->u);
 #elif CLAMPING
     i_new = st->i + KI_DT * e;
@@ -224,12 +279,15 @@ static wb_real guard_step({p}_state_t *st, wb_real v_pv, wb_real floor)
 #endif
     if (u > cap && e > {z}) {{
         i_new = wb_max(st->i, cap - pr - st->d);
+        i_lo = (i_new == st->i) ? st->i_lo : {z};
     }} else if (u < D_MIN && e < {z}) {{
         i_new = wb_min(st->i, D_MIN - pr - st->d);
+        i_lo = (i_new == st->i) ? st->i_lo : {z};
     }}
     u = pr + i_new + st->d;
 #endif
     st->i = i_new;
+    st->i_lo = i_lo;
     st->u = u;
     cap = D_MAX;
 #if HAS_GUARD
@@ -243,9 +301,9 @@ static wb_real guard_step({p}_state_t *st, wb_real v_pv, wb_real floor)
 """
     src = prelude(p, precision, ctrl.f_sw_hz) + (mpp_table(ctrl.mpp, precision) if follow else "") + body
     state = ["wb_time_t t_next;", "uint32_t tick;", "int started;", "unsigned fault;",
-             "wb_real_t r;", "wb_real_t i;", "wb_real_t d;", "wb_real_t y;", "wb_real_t u;", "wb_real_t u_applied;"]
+             "wb_real_t r;", "wb_real_t r_lo;", "wb_real_t i;", "wb_real_t i_lo;", "wb_real_t d;", "wb_real_t y;", "wb_real_t u;", "wb_real_t u_applied;"]
     if gd is not None:
-        state += ["wb_real_t ug;", "wb_real_t ig;", "int guard_active;"]
+        state += ["wb_real_t ug;", "wb_real_t ig;", "wb_real_t ig_lo;", "int guard_active;"]
     limits = {"D_MIN": (ctrl.d_min, "-", "lowest duty"), "D_MAX": (ctrl.d_max, "-", "highest duty"),
               "INITIAL_DUTY": (ctrl.initial_duty, "-", "duty before the first output"),
               "KP": (g.kp, "1/V", "proportional gain"), "KI": (g.ki, "1/(V s)", "integral gain"),
