@@ -8,7 +8,8 @@ therefore records two hashes:
 * ``sha256`` -- the exact bytes of ``dataset.npz`` (what :func:`~workbench.dataset.generate.load_dataset`
   verifies: the file is the one the manifest describes), identical on one machine;
 * ``identity.sha256`` -- this module's hash over the *values*: every float column rounded to
-  :data:`TOLERANCE` of its full scale (the power of ten at or above the column's largest magnitude:
+  :data:`TOLERANCE` of its full scale (the power of ten at or above the column's largest magnitude,
+  a few ulps above a round maximum such as 1000 W/m2 included:
   ``v_out`` up to 400 V is rounded to 1e-4 V, ``duty`` to 1e-7), integer and boolean arrays exact,
   with the names, dtypes and shapes.  It is the same on every CPU unless a value differs by more
   than the tolerance (or, very rarely, sits on a rounding boundary).
@@ -48,7 +49,9 @@ def rounded(values: np.ndarray, tolerance: float = TOLERANCE) -> np.ndarray:
     cols = a.reshape(a.shape[0], -1) if a.ndim > 1 else a.reshape(-1, 1)
     finite = np.isfinite(cols)
     mag = np.max(np.where(finite, np.abs(cols), 0.0), axis=0, initial=0.0)
-    scale = np.where(mag > 0, 10.0 ** np.ceil(np.log10(np.where(mag > 0, mag, 1.0))), 1.0)
+    # the decade at or above the largest magnitude; a round maximum (1000 W/m2, a few ulps either side on
+    # another CPU) must not flip to the next decade, so the boundary sits 1e-6 decades above the power of ten
+    scale = np.where(mag > 0, 10.0 ** np.ceil(np.log10(np.where(mag > 0, mag, 1.0)) - 1e-6), 1.0)
     q = np.rint(np.where(finite, cols, 0.0) / (scale * tolerance)).astype(np.int64)
     q = np.where(np.isnan(cols), np.iinfo(np.int64).min, q)
     q = np.where(np.isposinf(cols), np.iinfo(np.int64).max, q)
