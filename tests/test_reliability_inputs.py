@@ -1,4 +1,4 @@
-"""Issue 20, items 5-7 and 9: bad or meaningless input is one line naming the parameter, its value and
+"""bad or meaningless input is one line naming the parameter, its value and
 the allowed range (exit 2), before any work; no tracebacks.
 
 In-process through :func:`workbench.cli.main.main`; every file in ``tmp_path``.

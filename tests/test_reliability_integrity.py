@@ -1,4 +1,4 @@
-"""Issue 20, items 8 and 10: design files and checkpoints are verified; the dataset's identity survives a
+"""design files and checkpoints are verified; the dataset's identity survives a
 change of CPU (last-digit differences) while its exact-bytes hash does not.
 """
 

@@ -1,4 +1,4 @@
-"""Issue 20, items 1-3 and 9: outputs never replace devices, sockets, pipes, symlinks or inputs; folder
+"""outputs never replace devices, sockets, pipes, symlinks or inputs; folder
 outputs are checked before the work and written as a set; small output cases.
 
 Every path is in ``tmp_path``; the device file is a character device made there (as root only),

@@ -1,4 +1,4 @@
-"""Issue 20, item 4 and the early Ctrl-C of item 5: an interrupt stops every long command within a
+"""an interrupt stops every long command within a
 second, exit 130 (SIGINT) or 143 (SIGTERM), one line on stderr, nothing partial left.
 
 Each case is a real ``workbench`` process (``python -m workbench.cli.main``) in ``tmp_path``.
