@@ -123,6 +123,20 @@ def _fmt(x, f="{:.1f}", scale=1.0):
     return "-" if x is None else f.format(x * scale)
 
 
+def _derivative_note(plant) -> list[str]:
+    """What one ADC code of v_out does to each PID's duty through its derivative term (computed)."""
+    lsb, n = QUANT.adc["v_out"].lsb, QUANT.counts(plant.converter.f_sw)
+    out = []
+    for name in ("pid", "baseline-pid"):
+        c = build_exportable(name, plant)
+        g = c.gains
+        kd = g.kd / (g.tf_s + c.dt)
+        out.append(f"* {name}: one v_out code ({lsb * 1e3:.0f} mV) moves the duty by {g.kp * lsb:.2e} through kp and "
+                   f"by {kd * lsb:.2e} ({kd * lsb * n:.0f} counts) through the filtered derivative "
+                   f"(kd / (tf + dt) = {kd:.3g} per V).")
+    return out + ["", "A controller whose duty toggles between ADC codes shows it as the tail duty p-p below.", ""]
+
+
 def markdown(sil_rows, quant_rows, sizes, plant) -> str:
     n = QUANT.counts(plant.converter.f_sw)
     L = ["# Controllers in C: software in the loop, float32, Cortex-M4F, quantisation", "",
@@ -150,7 +164,19 @@ def markdown(sil_rows, quant_rows, sizes, plant) -> str:
             mismatch = any(x is None for x in r["float_settling_abs_diff_s"])
             L.append(f"| {c['controller']} | {r['scenario']} | {r['float_max_abs_duty_diff']:.2e} | "
                      f"{(max(ds) * 1e6 if ds else 0):.1f} us{' (settled in one run only)' if mismatch else ''} |")
-    L += ["", f"One switching period is {1e6 / plant.converter.f_sw:.1f} us.", "",
+    t_sw = 1.0 / plant.converter.f_sw
+    off = [(c["controller"], r["scenario"]) for c in sil_rows for r in c["runs"]
+           if r["float_max_abs_duty_diff"] > 1e-5 or any(x is None or x > t_sw for x in r["float_settling_abs_diff_s"])]
+    L += ["", f"One switching period is {1e6 * t_sw:.1f} us. The float PID keeps its integrators and its rate-limited "
+          "reference as compensated sums (TwoSum: in a plain float state of about 0.5, resolution 6e-8, much of the PI's "
+          "increment ki dt e, 1.8e-6 per volt of error, would be lost every period)."]
+    if off:
+        L += ["", "Beyond 1e-5 or one period: " + ", ".join(f"{c} on {s}" for c, s in off) + ". There the PV guard "
+              "holds the duty at the power limit during the start-up, its cap within about 1e-5 of the voltage "
+              "loop's duty, so the test `ug < u` (guard in control, which also switches the reference governor "
+              "`r = y + lead_V`) is a near-equality that float rounding decides one period apart; from there the "
+              "float run is shifted by a period or two. The double C, like the Python, decides it identically."]
+    L += ["",
           "## Cortex-M4F build (`arm-none-eabi-gcc -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -O2`)", "",
           "| controller | precision | text [B] | data [B] | bss [B] | external symbols |", "|---|---|---|---|---|---|"]
     for s in sizes:
@@ -162,6 +188,7 @@ def markdown(sil_rows, quant_rows, sizes, plant) -> str:
           "ADC ranges: v_out 0-400 V (98 mV per code), v_pv 0-50 V (12 mV), irradiance 0-1500 W/m2, temperature "
           "-50-100 degC. Each cell: unquantised / quantised. Limit cycle: peak-to-peak of the period-averaged output "
           "and of the duty in timer counts over the last 10 % of the segment.", "",
+          ] + _derivative_note(plant) + [
           "| controller | scenario, segment | settling [ms] | overshoot [%] | steady-state error [V] | tail v_out p-p [V] "
           "| tail duty p-p [counts] |", "|---|---|---|---|---|---|---|"]
     for c in quant_rows:
@@ -181,8 +208,14 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=Path("reports/sil"))
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
     ap.add_argument("--controllers", default=",".join(EXPORTABLE))
+    ap.add_argument("--render", action="store_true", help="only rewrite README.md from the JSON files in --out")
     args = ap.parse_args(argv)
     plant = load_plant()
+    if args.render:
+        sj = json.loads((args.out / "sil.json").read_text())
+        qj = json.loads((args.out / "quantisation.json").read_text())
+        atomic_write_text(args.out / "README.md", markdown(sj["controllers"], qj["controllers"], sj["cortex_m4f"], plant))
+        return 0
     scenarios = args.scenarios.split(",")
     names = args.controllers.split(",")
     t0 = time.perf_counter()

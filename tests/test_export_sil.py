@@ -91,3 +91,15 @@ def test_non_finite_input_raises_like_python(plant, exports):
         with pytest.raises(ParameterError, match="non-finite"):
             c.reset(m, 0.0)
             c.step(m)
+
+
+@pytest.mark.ngspice
+def test_cosim_runs_the_c_controller_bit_identically(plant, exports):
+    """``workbench cosim --controller c:DIR``: the C in the loop of the ngspice circuit, in lockstep
+    with the Python PID (5 ms of start-up)."""
+    from workbench.study.cosim import cosim_scenario
+
+    lock = Lockstep(build_exportable("pid", plant), make_controller(f"c:{exports['pid', 'double']}", plant))
+    cosim_scenario(plant, "paper-a", lock, t_end=0.005)
+    assert len(lock.duties_a) >= 140
+    assert np.array_equal(_bits(lock.duties_a), _bits(lock.duties_b))
