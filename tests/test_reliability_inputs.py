@@ -157,3 +157,29 @@ def test_a_path_without_toml_suffix_is_a_path(tmp_path, capsys, monkeypatch):
     assert main(["model", "--converter", "./myconv.txt", "--json"]) == 0
     assert '"name": "myconv"' in capsys.readouterr().out
     _fails(["model", "--converter", "./other.txt"], r"converter file not found: \./other\.txt", capsys, tmp_path)
+
+
+def test_run_inputs_are_checked_in_one_place(plant, monkeypatch):
+    """The switched simulation, the averaged loop and the co-simulation share one run-input check."""
+    import workbench.sim.run_inputs as ri
+    from workbench.controllers.pi import simple_pi
+    from workbench.core.errors import ParameterError
+    from workbench.sim.averaged_loop import simulate_averaged
+    from workbench.sim.switched import simulate
+    from workbench.study.cosim import cosimulate
+
+    calls = []
+    real = ri.check_run_inputs
+
+    def spy(*a, **k):
+        calls.append(k.get("temperature_C"))
+        return real(*a, **k)
+
+    for mod in ("workbench.sim.switched", "workbench.sim.averaged_loop", "workbench.study.cosim"):
+        monkeypatch.setattr(f"{mod}.check_run_inputs", spy)
+    for run in (simulate, simulate_averaged, cosimulate):
+        with pytest.raises(ParameterError, match=r"temperature_C = 300 degC is out of range"):
+            run(plant, simple_pi(plant), t_end=1e-3, irradiance=1000.0, v_ref=250.0, temperature_C=300.0)
+        with pytest.raises(ParameterError, match=r"controller must have reset\(measurement, duty0\) and step"):
+            run(plant, object(), t_end=1e-3, irradiance=1000.0, v_ref=250.0)
+    assert calls.count(300.0) == 3  # each of the three runs went through the one check

@@ -21,13 +21,13 @@ import casadi as ca
 import numpy as np
 
 from ..core.errors import ParameterError, SimulationDiverged
-from ..core.validation import check_duty, check_range
+from ..core.validation import check_range
 from ..model.averaged import averaged_model
 from ..model.operating import steady_state_at_duty
 from ..model.plant import Plant
 from ..model.topology import N_STATES, STATE_NAMES
 from .interface import Measurement
-from .profiles import as_profile
+from .run_inputs import check_run_inputs
 
 __all__ = ["AveragedRun", "simulate_averaged"]
 
@@ -118,21 +118,17 @@ def simulate_averaged(plant: Plant, controller, *, t_end: float, irradiance, v_r
                         ("substeps", substeps, 1)):
         if isinstance(v, bool) or not isinstance(v, int) or v < lo:
             raise ParameterError(f"{name} must be an integer >= {lo}, got {v!r}")
-    if not (callable(getattr(controller, "step", None)) and callable(getattr(controller, "reset", None))):
-        raise ParameterError(f"controller must have reset(measurement, duty0) and step(measurement); "
-                             f"got {type(controller).__name__}")
-    T_C = plant.load.temperature_C if temperature_C is None else check_range("temperature_C", temperature_C, -40.0, 100.0, "degC")
+    run_in = check_run_inputs(plant, controller, irradiance=irradiance, load=load, v_ref=v_ref,
+                              temperature_C=temperature_C, duty0=duty0, v_ref_required=True)
+    T_C, d0 = run_in.temperature_C, run_in.duty0
     n = max(1, int(math.ceil(t_end / T_sw - 1e-9)))
     if n > MAX_PERIODS:
         raise ParameterError(f"t_end = {t_end:g} s is out of range: at most {MAX_PERIODS * T_sw:g} s "
                              f"({MAX_PERIODS:g} switching periods of {T_sw:g} s) in one run")
     t = np.arange(n) * T_sw
-    G = np.asarray(as_profile(irradiance, "irradiance").check_range(0.0, 1500.0, "W/m2").at(t), float).reshape(-1)
-    VR = np.asarray(as_profile(v_ref, "v_ref").check_positive("V").at(t), float).reshape(-1)
-    R = np.asarray(as_profile(plant.load.R_load if load is None else load, "load").check_positive("ohm").at(t),
-                   float).reshape(-1)
-    d0 = getattr(controller, "initial_duty", conv.d_min) if duty0 is None else duty0
-    d0 = min(max(check_duty("duty0", d0), conv.d_min), conv.d_max)
+    G = np.asarray(run_in.irradiance.at(t), float).reshape(-1)
+    VR = np.asarray(run_in.v_ref.at(t), float).reshape(-1)
+    R = np.asarray(run_in.load.at(t), float).reshape(-1)
     if x0 is None:
         x = np.asarray(steady_state_at_duty(plant, d0, float(G[0]), T_C, float(R[0]))[0], float)
     else:

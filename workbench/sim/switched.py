@@ -57,7 +57,7 @@ from . import kernel as K
 from .device_switched import DeviceRun, device_initial_state
 from .device_switched import pv_rows as _pv_rows
 from .interface import ConstantDuty, Controller, Measurement
-from .profiles import as_profile
+from .run_inputs import check_controller, check_run_inputs
 
 __all__ = ["AffineMode", "affine_modes", "PeriodAverages", "SwitchedResult", "simulate",
            "periodic_steady_state", "period_map", "MODE_NAMES", "OUTPUT_ROWS"]
@@ -485,9 +485,7 @@ def simulate(plant: Plant, controller: Controller, *, t_end: float, irradiance, 
     SimulationDiverged
         Non-finite or runaway states, or a non-finite controller output (time and state named).
     """
-    if not (callable(getattr(controller, "step", None)) and callable(getattr(controller, "reset", None))):
-        raise ParameterError(f"controller must have reset(measurement, duty0) and step(measurement); "
-                             f"got {type(controller).__name__}")
+    check_controller(controller)
     conv = plant.converter
     T = conv.t_sw
     t0 = check_range("t0", t0, 0.0, None, "s")
@@ -497,18 +495,10 @@ def simulate(plant: Plant, controller: Controller, *, t_end: float, irradiance, 
     delay_periods = _as_int("delay_periods", delay_periods, 0)
     if sample not in ("instant", "average"):
         raise ParameterError(f"sample = {sample!r} is unknown; allowed: 'instant', 'average'")
-    T_C = plant.load.temperature_C if temperature_C is None else temperature_C
-    T_C = check_range("temperature_C", T_C, -40.0, 100.0, "degC")
-    g_prof = as_profile(irradiance, "irradiance").check_range(0.0, 1500.0, "W/m2")
-    r_prof = as_profile(plant.load.R_load if load is None else load, "load")
-    r_prof.check_positive("ohm")
-    vr_prof = None if v_ref is None else as_profile(v_ref, "v_ref")
-    if vr_prof is not None:
-        vr_prof.check_positive("V")
-    if duty0 is None:
-        duty0 = getattr(controller, "initial_duty", conv.d_min)
-    duty0 = check_duty("duty0", duty0)
-    duty0 = min(max(duty0, conv.d_min), conv.d_max)
+    run_in = check_run_inputs(plant, controller, irradiance=irradiance, load=load, v_ref=v_ref,
+                              temperature_C=temperature_C, duty0=duty0)
+    T_C, g_prof, r_prof, vr_prof, duty0 = (run_in.temperature_C, run_in.irradiance, run_in.load, run_in.v_ref,
+                                           run_in.duty0)
 
     n_periods = max(1, int(math.ceil((t_end - t0) / T - 1e-9)))
     if n_periods > MAX_PERIODS:

@@ -51,11 +51,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..core.errors import ParameterError, SimulationDiverged
-from ..core.validation import check_duty, check_positive, check_range
+from ..core.validation import check_positive
 from ..model.plant import Plant
 from ..model.topology import N_STATES, STATE_NAMES
 from ..sim.interface import Controller, Measurement
-from ..sim.profiles import as_profile
+from ..sim.run_inputs import check_controller, check_run_inputs
 from ..sim.switched import PeriodAverages, periodic_steady_state
 from ..spice.libngspice import Client, shared
 from ..spice.netlist import GATE_EDGE_S, GATE_HIGH_V, R_MIN, netlist
@@ -349,21 +349,14 @@ def cosimulate(plant: Plant, controller: Controller, *, t_end: float, irradiance
     The controller's first output (from the sample at t = 0) applies from period 1, so period 0
     runs at ``duty0``, exactly as in :func:`workbench.sim.switched.simulate` with ``delay_periods=1``.
     """
-    if not (callable(getattr(controller, "step", None)) and callable(getattr(controller, "reset", None))):
-        raise ParameterError(f"controller must have reset(measurement, duty0) and step(measurement); "
-                             f"got {type(controller).__name__}")
+    check_controller(controller)
     conv = plant.converter
     T = conv.t_sw
     t_end = check_positive("t_end", t_end, "s")
-    T_C = plant.load.temperature_C if temperature_C is None else temperature_C
-    T_C = check_range("temperature_C", T_C, -40.0, 100.0, "degC")
-    g_prof = as_profile(irradiance, "irradiance").check_range(0.0, 1500.0, "W/m2")
-    r_prof = as_profile(plant.load.R_load if load is None else load, "load")
-    r_prof.check_positive("ohm")
-    vr_prof = None if v_ref is None else as_profile(v_ref, "v_ref")
-    if duty0 is None:
-        duty0 = getattr(controller, "initial_duty", conv.d_min)
-    duty0 = min(max(check_duty("duty0", duty0), conv.d_min), conv.d_max)
+    run_in = check_run_inputs(plant, controller, irradiance=irradiance, load=load, v_ref=v_ref,
+                              temperature_C=temperature_C, duty0=duty0)
+    T_C, g_prof, r_prof, vr_prof, duty0 = (run_in.temperature_C, run_in.irradiance, run_in.load, run_in.v_ref,
+                                           run_in.duty0)
 
     n = max(1, int(math.ceil(t_end / T - 1e-9)))
     t_k = np.arange(n) * T
