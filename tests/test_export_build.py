@@ -1,4 +1,4 @@
-"""Issue 18: the export's build: single-precision math only, the sanitizer build, the Cortex-M4F object, bad input."""
+"""The export's build: single-precision math only, the sanitizer build, the Cortex-M4F object, bad input."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Issue 18: ADC and PWM-timer quantisation in the loop (workbench.sim.quantise)."""
+"""ADC and PWM-timer quantisation in the loop (workbench.sim.quantise)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Issue 18: the exported C in the loop equals the Python controller (double bit for bit; float within bounds)."""
+"""The exported C in the loop equals the Python controller (double bit for bit; float within bounds)."""
 
 from __future__ import annotations
 
