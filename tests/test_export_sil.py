@@ -103,3 +103,25 @@ def test_cosim_runs_the_c_controller_bit_identically(plant, exports):
     cosim_scenario(plant, "paper-a", lock, t_end=0.005)
     assert len(lock.duties_a) >= 140
     assert np.array_equal(_bits(lock.duties_a), _bits(lock.duties_b))
+
+
+def test_double_pid_discharge_mode_is_bit_identical(plant, tmp_path):
+    """The PID's discharge mode of a large downward step (``discharge_V``), exported from a
+    controller object: paper-b's 250 -> 200 V step enters it with a 20 V threshold."""
+    from workbench.controllers.pid import designed_pid
+    from workbench.export.emit import export_controller
+
+    d = export_controller(designed_pid(plant, discharge_V=20.0), "pid", plant, tmp_path / "dis")
+    py = designed_pid(plant, discharge_V=20.0)
+    entered = []
+    step = py._discharge_step
+
+    def spy(*a):
+        entered.append(1)
+        return step(*a)
+
+    py._discharge_step = spy
+    lock = Lockstep(py, CController(d, plant))
+    verify(plant, "paper-b", lock)
+    assert len(entered) > 100
+    assert np.array_equal(_bits(lock.duties_a), _bits(lock.duties_b))

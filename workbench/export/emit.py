@@ -34,7 +34,8 @@ from ..core.io import atomic_dir
 from ..core.paths import designs_dir
 from .ctext import PRECISIONS, literal
 
-__all__ = ["EXPORTABLE", "CFLAGS", "export_c", "build_exportable", "plant_fingerprint", "c_prefix"]
+__all__ = ["EXPORTABLE", "CFLAGS", "export_c", "export_controller", "build_exportable", "plant_fingerprint", "c_prefix",
+           "generate"]
 
 #: name -> (factory "module:function", shipped design files)
 EXPORTABLE: dict[str, tuple[str, tuple[str, ...]]] = {
@@ -210,9 +211,22 @@ def export_c(name: str, plant, out_dir: str | os.PathLike, *, precision: str = "
     if precision not in PRECISIONS:
         raise ParameterError(f"precision = {precision!r} is unknown; allowed: {', '.join(PRECISIONS)}")
     ctrl = build_exportable(name, plant, design)
+    files = [Path(design)] if design is not None else [designs_dir() / f for f in EXPORTABLE[name][1]]
+    return export_controller(ctrl, name, plant, out_dir, precision=precision, design_files=files, check=check)
+
+
+def export_controller(ctrl, name: str, plant, out_dir: str | os.PathLike, *, precision: str = "double",
+                      design_files=(), check=None) -> Path:
+    """Write a Python controller object (a ``DiscretePID`` or an ``AnnController``) as C.
+
+    :func:`export_c` for a controller built in a script (other gains, another option); ``name``
+    gives the C prefix, ``design_files`` the files whose SHA-256 the manifest records.
+    """
+    if precision not in PRECISIONS:
+        raise ParameterError(f"precision = {precision!r} is unknown; allowed: {', '.join(PRECISIONS)}")
     f_sw = plant.converter.f_sw
     p, header, source = generate(ctrl, name, precision, f_sw)
-    files = [Path(design)] if design is not None else [designs_dir() / f for f in EXPORTABLE[name][1]]
+    files = [Path(f) for f in design_files]
     manifest = {"format": "workbench-export-c", "version": 1, "controller": name, "prefix": p,
                 "precision": precision, "sampling_period_s": 1.0 / f_sw, "f_sw_hz": f_sw,
                 "d_min": plant.converter.d_min, "d_max": plant.converter.d_max,

@@ -4,6 +4,7 @@
 slew limits and the reference governor (``lead_V``), the set-point weight, the filtered
 derivative, the clamping or back-calculation anti-windup, the PV-voltage guard (override loop
 with its headroom tracking, the floor fixed or following ``V_mp(G, T)``), the duty limits, the
+discharge mode of a large downward step (``discharge_V``: conversion-ratio feedforward), the
 bumpless reset.  Parameters come from the controller object (built by the registry's factory from
 the committed design); every constant the Python code forms from them (``ki dt``, ``tf + dt``,
 ``dt / Tt``) is computed here in Python, once, so the C uses the identical double.  When the
@@ -52,6 +53,7 @@ def pid_source(ctrl, p: str, precision: str) -> tuple[str, dict, str]:
     down = math.inf if g.slew_V_per_s is None else g.slew_V_per_s * dt
     up = down if g.slew_up_V_per_s is None else g.slew_up_V_per_s * dt
     follow = gd is not None and gd.v_pv_fraction is not None
+    discharge = getattr(g, "discharge_V", None)
     defs = [f"#define N_PER {g.periods_per_sample}", f"#define DT {lit(dt)}", f"#define T_TOL {lit(1e-3 * dt)}",
             f"#define D_MIN {lit(ctrl.d_min)}", f"#define D_MAX {lit(ctrl.d_max)}", f"#define KP {lit(g.kp)}",
             f"#define B {lit(g.b)}", f"#define KI_DT {lit(g.ki * dt)}", f"#define KD {lit(g.kd)}",
@@ -59,7 +61,10 @@ def pid_source(ctrl, p: str, precision: str) -> tuple[str, dict, str]:
             f"#define HAS_SLEW {int(slew)}", f"#define HAS_DOWN {int(math.isfinite(down))}",
             f"#define HAS_UP {int(math.isfinite(up))}", f"#define HAS_LEAD {int(g.lead_V is not None)}",
             f"#define CLAMPING {int(g.anti_windup == 'clamping')}", f"#define TRACKING {int(tracking)}",
-            f"#define HAS_GUARD {int(gd is not None)}", f"#define FOLLOW_VMP {int(follow)}"]
+            f"#define HAS_GUARD {int(gd is not None)}", f"#define FOLLOW_VMP {int(follow)}",
+            f"#define HAS_DISCHARGE {int(discharge is not None)}"]
+    if discharge is not None:
+        defs += [f"#define DISCHARGE {lit(discharge)}", f"#define LEAD_OR_0 {lit(0.0 if g.lead_V is None else g.lead_V)}"]
     if math.isfinite(down):
         defs.append(f"#define NEG_DOWN {lit(-down)}")
     if math.isfinite(up):
@@ -152,6 +157,8 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
     st->ig_lo = {z};
     st->guard_active = 0;
 #endif
+    st->discharging = 0;
+    st->delta = {z};
     st->t_next = WB_NOW(st, m);
     st->started = 1;
 }}
@@ -183,6 +190,52 @@ static wb_real guard_step({p}_state_t *st, wb_real v_pv, wb_real floor)
 }}
 #endif
 
+#if HAS_DISCHARGE
+/* DiscretePID._discharge_mode: enter or leave the discharge mode of a large downward step */
+static int discharge_mode({p}_state_t *st, wb_real y, wb_real r, wb_real v_pv)
+{{
+    wb_real exit_v;
+    if (!st->discharging) {{
+        if (y > r + DISCHARGE && v_pv > {z}) {{
+            st->discharging = 1;
+            st->delta = wb_min(wb_max(st->u_applied - wb_ideal_duty(y / v_pv), {lit(-0.05)}), {lit(0.1)});
+        }}
+        return st->discharging;
+    }}
+    exit_v = wb_max(LEAD_OR_0, {lit(0.01)} * r);
+    if (y <= r + exit_v || v_pv <= {z}) {{
+        st->discharging = 0;
+        st->r = r; /* the reference is reached: the loop sees it unlimited */
+        st->r_lo = {z};
+    }}
+    return st->discharging;
+}}
+
+/* DiscretePID._discharge_step: the conversion-ratio feedforward, the integrator tracking it */
+static wb_real discharge_step({p}_state_t *st, const {p}_measurement_t *m, wb_real y, wb_real r)
+{{
+    wb_real u, cap;
+    st->r = r;
+    st->r_lo = {z};
+    u = wb_ideal_duty(r / m->v_pv_V) + st->delta;
+    cap = D_MAX;
+#if HAS_GUARD
+    cap = wb_min(cap, guard_step(st, m->v_pv_V, floor_v(m)));
+#endif
+    u = wb_min(wb_max(u, D_MIN), cap);
+    st->d = (TF * st->d - KD * (y - st->y)) / TF_DT;
+    st->y = y;
+    st->i = u - KP * (B * r - y) - st->d; /* the integrator tracks the feedforward duty */
+    st->i_lo = {z};
+    st->u = u;
+    st->u_applied = u;
+#if HAS_GUARD
+    st->guard_active = (st->ug < u) ? 1 : 0;
+#endif
+    return u;
+}}
+#endif
+
 {p}_real_t {p}_step({p}_state_t *st, const {p}_measurement_t *m)
 {{
     wb_time_t now;
@@ -208,6 +261,11 @@ static wb_real guard_step({p}_state_t *st, wb_real v_pv, wb_real floor)
     }}
     y = m->v_out_V;
     r = m->v_ref_V;
+#if HAS_DISCHARGE
+    if (discharge_mode(st, y, r, m->v_pv_V)) {{
+        return discharge_step(st, m, y, r);
+    }}
+#endif
     if ((r - st->r) * (y - st->r) > {z}) {{ /* the output is ahead of the ramp: catch up with it */
         st->r = wb_min(wb_max(y, wb_min(st->r, r)), wb_max(st->r, r));
         st->r_lo = {z};
@@ -299,9 +357,10 @@ static wb_real guard_step({p}_state_t *st, wb_real v_pv, wb_real floor)
     return ua;
 }}
 """
-    src = prelude(p, precision, ctrl.f_sw_hz) + (mpp_table(ctrl.mpp, precision) if follow else "") + body
+    src = prelude(p, precision, ctrl.f_sw_hz, discharge is not None) + (mpp_table(ctrl.mpp, precision) if follow else "") + body
     state = ["wb_time_t t_next;", "uint32_t tick;", "int started;", "unsigned fault;",
-             "wb_real_t r;", "wb_real_t r_lo;", "wb_real_t i;", "wb_real_t i_lo;", "wb_real_t d;", "wb_real_t y;", "wb_real_t u;", "wb_real_t u_applied;"]
+             "wb_real_t r;", "wb_real_t r_lo;", "wb_real_t i;", "wb_real_t i_lo;", "wb_real_t d;", "wb_real_t y;", "wb_real_t u;", "wb_real_t u_applied;",
+             "int discharging;", "wb_real_t delta;"]
     if gd is not None:
         state += ["wb_real_t ug;", "wb_real_t ig;", "wb_real_t ig_lo;", "int guard_active;"]
     limits = {"D_MIN": (ctrl.d_min, "-", "lowest duty"), "D_MAX": (ctrl.d_max, "-", "highest duty"),
