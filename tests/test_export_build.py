@@ -162,3 +162,13 @@ def test_measurement_fields_match_the_interface():
     from workbench.export.emit import _MEASUREMENT
 
     assert set(_MEASUREMENT) <= set(Measurement.__dataclass_fields__)
+
+
+def test_an_unknown_parameter_field_is_refused():
+    """A field the C mirror does not know (a new mode of the Python step) stops the export."""
+    from workbench.core.errors import ParameterError
+    from workbench.export.ctext import check_known
+
+    check_known("PIDGains", {"kp": 1.0}, {"kp", "ki"})
+    with pytest.raises(ParameterError, match="does not know the PIDGains field"):
+        check_known("PIDGains", {"kp": 1.0, "new_mode_V": 3.0}, {"kp", "ki"})

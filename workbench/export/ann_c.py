@@ -26,7 +26,7 @@ import math
 import numpy as np
 
 from ..core.errors import ParameterError
-from .ctext import array, literal, mpp_table, prelude
+from .ctext import array, check_known, literal, mpp_table, prelude
 
 __all__ = ["ann_source", "ScalarAnn", "folded_layers"]
 
@@ -134,6 +134,12 @@ def ann_source(ctrl, p: str, precision: str, f_sw_hz: float) -> tuple[str, dict,
         raise ParameterError("export-c supports networks on v_ref, v_out, v_pv only (no memory inputs)")
     lit = lambda x: literal(x, precision)  # noqa: E731
     st, gd = ctrl.startup, ctrl.guard
+    check_known("AnnController settings", ctrl.settings(), {"e_band", "guard", "ki", "overvoltage_V", "precharge_fraction",
+                                                            "precharge_v", "startup", "update_every", "z_max"})
+    if st is not None:
+        check_known("StartupCharge", st, {"cap", "handover_V", "ki", "v_pv_fraction", "v_pv_set_V", "z_max"})
+    if gd is not None:
+        check_known("PVGuard", gd, {"band_V", "headroom", "ki", "kp", "tt_s", "v_pv_fraction", "v_pv_min_V"})
     follow_ilk = ctrl.precharge_fraction is not None
     follow_set = st is not None and st.v_pv_fraction is not None
     need_mpp = follow_ilk or follow_set

@@ -30,7 +30,7 @@ import numpy as np
 
 from ..core.errors import ParameterError
 
-__all__ = ["PRECISIONS", "literal", "array", "prelude", "mpp_table"]
+__all__ = ["PRECISIONS", "literal", "array", "prelude", "mpp_table", "check_known"]
 
 PRECISIONS = ("double", "float")
 
@@ -162,3 +162,19 @@ static wb_real wb_vmp(wb_real g, wb_real t)
             + a * (({lit(1.0)} - b) * r1[j] + b * r1[j + 1]));
 }}
 """)
+
+
+def check_known(what: str, obj, known: set) -> None:
+    """Refuse to export a parameter set with fields the C mirror does not know.
+
+    A field added to a controller's parameters (a new mode, a new limit) changes its step; the
+    emitter must learn it before it can claim to mirror the step, so an unknown field is an error
+    rather than silently left out.
+    """
+    import dataclasses
+
+    names = set(obj) if isinstance(obj, dict) else {f.name for f in dataclasses.fields(obj)}
+    unknown = names - known
+    if unknown:
+        raise ParameterError(f"the C emitter does not know the {what} field(s) {', '.join(sorted(unknown))}; "
+                             "update workbench/export to mirror them")

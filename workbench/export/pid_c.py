@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 
 from ..core.errors import ParameterError
-from .ctext import literal, mpp_table, prelude
+from .ctext import check_known, literal, mpp_table, prelude
 
 __all__ = ["pid_source"]
 
@@ -47,6 +47,10 @@ def pid_source(ctrl, p: str, precision: str) -> tuple[str, dict, str]:
     if not isinstance(ctrl, DiscretePID):
         raise ParameterError(f"pid_source needs a DiscretePID, got {type(ctrl).__name__}")
     g, gd, dt = ctrl.gains, ctrl.guard, ctrl.dt
+    check_known("PIDGains", g, {"anti_windup", "b", "discharge_V", "kd", "ki", "kp", "lead_V", "periods_per_sample",
+                                "slew_V_per_s", "slew_up_V_per_s", "tf_s", "tt_s"})
+    if gd is not None:
+        check_known("PVGuard", gd, {"band_V", "headroom", "ki", "kp", "tt_s", "v_pv_fraction", "v_pv_min_V"})
     lit = lambda x: literal(x, precision)  # noqa: E731
     tracking = g.anti_windup == "back-calculation" and math.isfinite(ctrl._tt)
     slew = g.slew_V_per_s is not None or g.slew_up_V_per_s is not None
