@@ -51,16 +51,9 @@ class ScalarAnn:
     def __init__(self, net):
         self.signals, self.memory = net.signals, net.memory
         mats, w_out, self._lo, self._half = folded_layers(net)
-        self._mats = [W.tolist() for W in mats]
+        self._cols = [[np.ascontiguousarray(W[:, j]) for j in range(W.shape[1])] for W in mats]
         self._w_out = w_out.tolist()
         self._n = len(net.signals)
-
-    @staticmethod
-    def _dot(row, x) -> float:
-        acc = row[0] * x[0]
-        for j in range(1, len(row)):
-            acc = acc + row[j] * x[j]
-        return acc
 
     def __call__(self, *signals: float) -> float:
         if len(signals) != self._n:
@@ -68,9 +61,17 @@ class ScalarAnn:
         if not math.isfinite(sum(signals)):
             raise ParameterError(f"ANN inputs must be finite: {dict(zip(self.signals, signals))}")
         x = [float(s) for s in signals] + [1.0]
-        for W in self._mats:
-            x = [math.tanh(self._dot(row, x)) for row in W] + [1.0]
-        return self._lo + self._half * (1.0 + math.tanh(self._dot(self._w_out, x)))
+        for cols in self._cols:
+            # every row summed left to right: elementwise IEEE products and sums, one column at a time
+            acc = cols[0] * x[0]
+            for j in range(1, len(cols)):
+                acc = acc + cols[j] * x[j]
+            x = [math.tanh(a) for a in acc.tolist()] + [1.0]
+        w = self._w_out
+        acc = w[0] * x[0]
+        for j in range(1, len(w)):
+            acc = acc + w[j] * x[j]
+        return self._lo + self._half * (1.0 + math.tanh(acc))
 
 
 def _network_c(net, precision: str) -> str:
