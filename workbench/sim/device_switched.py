@@ -4,7 +4,7 @@ The circuit is :func:`workbench.model.device_topology.device_mode_equations`; pe
 resistance its Jacobians give the affine system ``x' = A x + b i_pv + c`` and the output rows
 (v_pv, v_out, diode currents, guards), from which the augmented propagators of
 :mod:`workbench.sim.device_kernel` are built: ``exp(M q)`` by its Taylor series for the quantum
-``q = h / 2^K`` (``||M q|| < 1e-4``), kept as ``F = exp - I`` and squared up
+``q = h / 2^K`` (after as many halvings as make ``||M q|| <= 0.05``), kept as ``F = exp - I`` and squared up
 (``F <- 2 F + F^2``) to ``h / 2^j``, so the small increments of the slow states are not lost to
 rounding against the identity.
 
@@ -28,17 +28,23 @@ import casadi as ca
 import numpy as np
 
 from ..core.errors import ParameterError, SimulationDiverged, SolverFailed
-from ..model.device_topology import (DEVICE_STATE_NAMES, N_DEVICE_STATES, device_mode_equations, device_mode_names,
-                                     mode_flags, n_elements)
+from ..model.device_topology import (
+    DEVICE_STATE_NAMES,
+    N_DEVICE_STATES,
+    device_mode_equations,
+    device_mode_names,
+    mode_flags,
+    n_elements,
+)
 from ..model.devices import DeviceParams
 from ..model.plant import ConverterParams, Plant
 from . import device_kernel as DK
 from . import kernel as K
 
-__all__ = ["pv_rows", "K_QUANTA", "DeviceRun", "device_sets", "device_initial_state", "device_period_map",
+__all__ = ["pv_rows", "K_QUANTA", "RING_STEPS", "internal_steps", "quanta_exponent", "DeviceRun", "device_sets", "device_initial_state", "device_period_map",
            "device_periodic_steady_state", "augmented_matrices"]
 
-K_QUANTA = 20  #: quanta per sub-step: 2^K_QUANTA (the event resolution is h / 2^20, 0.8 ps at 40 sub-steps)
+K_QUANTA = 20  #: fewest quanta per sub-step: 2^K_QUANTA (h / 2^20 is 0.8 ps at 40 sub-steps)
 
 
 def pv_rows(plant: Plant, G, T_C) -> np.ndarray:
@@ -112,15 +118,41 @@ def augmented_matrices(conv: ConverterParams, dev: DeviceParams, R: float) -> tu
     return M, rows
 
 
+RING_STEPS = 8  #: sub-steps per period of the fastest ringing (guards are checked at sub-step ends)
+
+
+@functools.lru_cache(maxsize=64)
+def internal_steps(conv: ConverterParams, dev: DeviceParams, R: float, n_grid: int) -> int:
+    """Sub-steps per switching period: ``n_grid``, or more so that each lasts at most 1/:data:`RING_STEPS`
+    of the fastest oscillation of any mode (an L-C_oss ring; 91 kHz with 1 nF and 3 mH, 2.9 MHz
+    with 1 pF), since a guard is only checked at the end of a sub-step."""
+    M, _ = augmented_matrices(conv, dev, R)
+    w = max(float(np.max(np.abs(np.linalg.eigvals(M[k, :N_DEVICE_STATES, :N_DEVICE_STATES]).imag)))
+            for k in range(M.shape[0]))
+    need = int(np.ceil(conv.t_sw * w / (2.0 * np.pi) * RING_STEPS))
+    return max(int(n_grid), min(need, 4000))
+
+
+def quanta_exponent(M: np.ndarray, h: float) -> int:
+    """``K`` with the quantum ``h / 2^K`` below 1/8 of the fastest time constant (bounded by the
+    largest row sum of the state matrices), at least :data:`K_QUANTA`, at most 40."""
+    norm = float(np.max(np.sum(np.abs(M[:, :N_DEVICE_STATES, :N_DEVICE_STATES]), axis=-1)))
+    return int(min(40, max(K_QUANTA, np.ceil(np.log2(max(h * norm * 8.0, 1.0))))))
+
+
 def _levels(M: np.ndarray, h: float, K_: int) -> np.ndarray:
     """``exp(M h / 2^j)`` for j = 0..K_ (n_modes, K_ + 1, NZ, NZ)."""
     q = h / 2.0 ** K_
-    Mq = M * q
+    norm = float(np.max(np.sum(np.abs(M), axis=-1))) * q
+    extra = max(0, int(np.ceil(np.log2(norm / 0.05)))) if norm > 0.05 else 0  # more squarings if stiffer
+    Mq = M * (q / 2.0 ** extra)
     F = Mq.copy()
     term = Mq.copy()
     for k in range(2, 12):
         term = term @ Mq / k
         F += term
+    for _ in range(extra):
+        F = 2.0 * F + F @ F
     out = np.empty((M.shape[0], K_ + 1, DK.NZ, DK.NZ))
     eye = np.eye(DK.NZ)
     out[:, K_] = eye + F
@@ -138,13 +170,17 @@ class _DeviceSets:
         self.h = conv.t_sw / n_grid
         self.cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
 
+    K: int | None = None
+
     def records(self, R_values):
         r = np.asarray(R_values, dtype=float)
         uniq, idx = np.unique(r, return_inverse=True)
         for v in uniq:
             if float(v) not in self.cache:
                 M, rows = augmented_matrices(self.conv, self.dev, float(v))
-                self.cache[float(v)] = (_levels(M, self.h, K_QUANTA), rows)
+                if self.K is None:
+                    self.K = quanta_exponent(M, self.h)
+                self.cache[float(v)] = (_levels(M, self.h, self.K), rows)
         if len(self.cache) > 8:
             self.cache = {float(v): self.cache[float(v)] for v in uniq}
         Es = np.ascontiguousarray(np.stack([self.cache[float(v)][0] for v in uniq]))
@@ -180,6 +216,8 @@ class DeviceRun:
         self.T = c.t_sw
         self.n_grid, self.t0, self.n = n_grid, t0, n_periods
         self.duty, self.R, self.pvp = duty, R, pvp
+        n_grid = internal_steps(c, self.dev, float(R[0]), n_grid)
+        self.n_grid = n_grid
         self.src = device_sets(c, self.dev, n_grid)
         self.ep = _energy_params(c, self.dev)
         self.use_energy = self.dev.switching_energies
@@ -221,7 +259,7 @@ class DeviceRun:
             k = self.k
             end = min(stop, k + self.MAX_SETS * 64)
             Es, rows, idx = self.src.records(self.R[k:end])
-            done = DK.run_periods(k, end - k, self.t0, self.T, self.n_grid, K_QUANTA, self.n_el,
+            done = DK.run_periods(k, end - k, self.t0, self.T, self.n_grid, self.src.K, self.n_el,
                                   self.duty[k:end], idx, Es, rows, self.pvp[k:end], self.ep, self.use_energy,
                                   self.z, self.mode, self.full_from, self.rec, self.raw, self.raw_m, self.cnt,
                                   self.per_dev[k:end], self.status)
