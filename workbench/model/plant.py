@@ -284,9 +284,8 @@ def load_plant(name: str = "default", *, pv_module: str | None = None,
     pv_module, converter, load : str, optional
         Override the module, converter or load named in the plant file.
     """
-    from .pv import load_pv_module
-
     from .devices import DEVICE_LEVELS, read_device_table
+    from .pv import load_pv_module
 
     path = find_model_file("plants", name)
     data = read_toml(path)
