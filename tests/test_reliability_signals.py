@@ -106,3 +106,31 @@ def test_ctrl_c_while_the_command_is_still_importing(tmp_path):
             assert err == "workbench: interrupted\n", err
         assert not (tmp_path / "s.csv").exists() or code == 0
         assert [f for f in os.listdir(tmp_path) if f.startswith(".")] == []
+
+
+def test_ctrl_c_stops_a_long_open_loop_simulation(tmp_path):
+    p = _start(["simulate", "--irradiance", "1000", "--duty", "0.5", "--t-end", "20", "--thin-before", "19.99",
+                "--out", "long.csv"], tmp_path)
+    _wait_for(lambda: "numba" in _maps(p.pid) or "llvmlite" in _maps(p.pid), 120, p)
+    time.sleep(3.0)  # the compiled kernel runs (the whole run takes over 10 s)
+    code, err, took = _stop(p, signal.SIGINT)
+    assert code == 130 and err == "workbench: interrupted\n", err
+    assert took < 1.0, took
+    assert os.listdir(tmp_path) == []
+
+
+def test_open_loop_chunks_are_bit_identical(plant, monkeypatch):
+    """The open-loop run goes back to Python every OPEN_LOOP_CHUNK periods; the state carries over exactly."""
+    import numpy as np
+
+    import workbench.sim.switched as sw
+    from workbench.sim.interface import ConstantDuty
+
+    assert sw.OPEN_LOOP_CHUNK < 6000  # 0.2 s are 6000 periods: several compiled calls against one
+    a = sw.simulate(plant, ConstantDuty(0.5), t_end=0.2, irradiance=1000.0, duty0=0.5)
+    monkeypatch.setattr(sw, "OPEN_LOOP_CHUNK", 10**9)
+    b = sw.simulate(plant, ConstantDuty(0.5), t_end=0.2, irradiance=1000.0, duty0=0.5)
+    assert a.period.t_s.size == 6000
+    for name, col in a.columns().items():
+        assert np.array_equal(col, b.columns()[name], equal_nan=True), name
+    assert np.array_equal(a.x_end, b.x_end)

@@ -221,6 +221,10 @@ def _run(args) -> None:
 
 def main(argv=None) -> int:
     """Entry point of the ``workbench`` command."""
+    return signals.leave(_main(argv))
+
+
+def _main(argv) -> int:
     prev = signals.install()
     try:
         try:

@@ -18,7 +18,8 @@ import signal
 import sys
 from collections.abc import Iterator
 
-__all__ = ["Terminated", "install", "restore", "hard_exit", "early_handler", "exit_status", "message"]
+__all__ = ["Terminated", "install", "restore", "hard_exit", "early_handler", "exit_status", "message", "is_command",
+           "leave"]
 
 
 class Terminated(KeyboardInterrupt):
@@ -95,5 +96,34 @@ def install_early() -> None:
     ours = (os.path.basename(argv0) == "workbench" or argv0 == "-m"
             or argv0.endswith(os.path.join("workbench", "__main__.py")))
     if ours and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        _COMMAND[0] = True
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, early_handler)
+
+
+_COMMAND = [False]
+
+
+def is_command() -> bool:
+    """Whether this process is the ``workbench`` command (its early handler was installed)."""
+    return _COMMAND[0]
+
+
+def leave(code: int) -> int:
+    """End the ``workbench`` command with ``code`` at once (flushing stdout and stderr), or return it.
+
+    The command's work is done and its outputs are closed; the interpreter's own teardown of the
+    numerical libraries takes seconds, during which Python has already put back the default
+    SIGINT action (a Ctrl-C then would kill the process without a word).  A library caller (tests
+    calling :func:`workbench.cli.main.main`) gets the code back.
+    """
+    if not _COMMAND[0]:
+        return code
+    import atexit
+
+    with contextlib.suppress(Exception):
+        atexit._run_exitfuncs()  # the libraries' own exit hooks (multiprocessing releases its semaphores)
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(code)

@@ -313,6 +313,11 @@ class SwitchedResult:
 # the driver
 # ---------------------------------------------------------------------------------------------
 
+#: Periods per compiled call of an open-loop run (a few ms): the state carries over exactly, and an
+#: interrupt is handled between calls instead of after the whole run.
+OPEN_LOOP_CHUNK = 2000
+
+
 class _Run:
     """Buffers and kernel calls of one simulation."""
 
@@ -529,7 +534,8 @@ def simulate(plant: Plant, controller: Controller, *, t_end: float, irradiance, 
     run.T_C = float(T_C)
     if type(controller) is ConstantDuty:  # open loop: entirely in compiled code
         duty[:] = min(max(controller.duty, conv.d_min), conv.d_max)
-        run.advance(n_periods)
+        for k in range(0, n_periods, OPEN_LOOP_CHUNK):  # back in Python between chunks: Ctrl-C is seen at once
+            run.advance(min(OPEN_LOOP_CHUNK, n_periods - k))
     else:
         _closed_loop(run, controller, conv, duty0, duty, G, VR, sample, control_every, delay_periods)
     if getattr(plant, "devices", "ideal") == "ideal":
