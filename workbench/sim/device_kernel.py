@@ -208,14 +208,15 @@ def _segment(E, rows, K, n_el, z, m, L, pvrow, h, work, st):
     s = L * h / (1 << K)
     if L == (1 << K):
         # a whole sub-step: one propagation, the ramp's response is the column of d i_pv/dt
+        # (predictor: i_pv held; corrector: the ramp to the predicted end; the ramp's end then moves
+        # to i_pv at the corrected end, as in the ideal kernel: two module solves per sub-step)
         E0 = E[m, 0]
         _mv(E0, z0, zp)
         u1 = _pv(rows, m, zp, pvrow, u0)
-        for _ in range(2):
-            du = (u1 - u0) / s
-            for i in range(NS):
-                tmp[i] = zp[i] + du * E0[i, IDU]
-            u1 = _pv(rows, m, tmp, pvrow, u1)
+        du = (u1 - u0) / s
+        for i in range(NS):
+            tmp[i] = zp[i] + du * E0[i, IDU]
+        u1 = _pv(rows, m, tmp, pvrow, u1)
         if not math.isfinite(u1):
             st[1] = -1.0
             return 0
@@ -234,7 +235,6 @@ def _segment(E, rows, K, n_el, z, m, L, pvrow, h, work, st):
         for i in range(NZ):
             z[i] = zp[i]
         z[IDU] = 0.0
-        z[IU] = _pv(rows, m, z, pvrow, z[IU])
         st[0] = m
         return L
     return _bisect(E, rows, K, n_el, z, z0, m, L, pvrow, zl, tmp, st)
@@ -243,7 +243,7 @@ def _segment(E, rows, K, n_el, z, m, L, pvrow, h, work, st):
 @nb.njit(**_JIT)
 def _pc(E, rows, K, m, z0, zp, tmp, L, pvrow, u0, s, st):
     """Predictor-corrector over ``L`` quanta: sets the ramp ``z0[IDU]``."""
-    for _ in range(2):  # predictor (constant i_pv), then corrector (ramp to the predicted end)
+    for _ in range(2):  # predictor (constant i_pv), then the ramp's end at the predicted end
         for i in range(NS):
             zp[i] = z0[i]
         propagate_state(E, m, K, zp, L, tmp)
@@ -259,8 +259,16 @@ def _bisect(E, rows, K, n_el, z, z0, m, L, pvrow, zl, tmp, st):
     """First quantum in ``(0, L]`` where mode ``m`` is inconsistent (bisection on the binary digits)."""
     for i in range(NZ):
         zl[i] = z0[i]
+    # most events follow an edge within picoseconds: search upwards from one quantum for the first
+    # inconsistent power of two, then bisect below it
+    top = K
+    while top > 0 and (1 << (K - top + 1)) < L:
+        _mvs(E[m, top - 1], zl, tmp)
+        if not consistent(rows, m, n_el, tmp):
+            break
+        top -= 1
     lo = 0
-    for j in range(K + 1):
+    for j in range(top, K + 1):
         step = 1 << (K - j)
         if lo + step < L:
             _mvs(E[m, j], zl, tmp)
