@@ -224,13 +224,19 @@ def _segment(E, rows, K, n_el, z, m, L, pvrow, h, work, st):
         for i in range(NZ):
             zp[i] += du * E0[i, IDU]
         z0[IDU] = du
+        st[2] = du
     else:
-        _pc(E, rows, K, m, z0, zp, tmp, L, pvrow, u0, s, st)
-        if st[1] < 0.0:
-            return 0
+        # a piece up to an edge or the period end: the PV current's ramp continues the last sub-step's
+        # slope (st[2]) and its end moves to the module's current at the end state (one solve)
+        z0[IDU] = st[2]
         for i in range(NZ):
             zp[i] = z0[i]
         propagate(E, m, K, zp, L, tmp)
+        u1 = _pv(rows, m, zp, pvrow, zp[IU])
+        if not math.isfinite(u1):
+            st[1] = -1.0
+            return 0
+        zp[IU] = u1
     if consistent(rows, m, n_el, zp):
         for i in range(NZ):
             z[i] = zp[i]
@@ -238,20 +244,6 @@ def _segment(E, rows, K, n_el, z, m, L, pvrow, h, work, st):
         st[0] = m
         return L
     return _bisect(E, rows, K, n_el, z, z0, m, L, pvrow, zl, tmp, st)
-
-
-@nb.njit(**_JIT)
-def _pc(E, rows, K, m, z0, zp, tmp, L, pvrow, u0, s, st):
-    """Predictor-corrector over ``L`` quanta: sets the ramp ``z0[IDU]``."""
-    for _ in range(2):  # predictor (constant i_pv), then the ramp's end at the predicted end
-        for i in range(NS):
-            zp[i] = z0[i]
-        propagate_state(E, m, K, zp, L, tmp)
-        u1 = _pv(rows, m, zp, pvrow, u0)
-        if not math.isfinite(u1):
-            st[1] = -1.0
-            return
-        z0[IDU] = (u1 - u0) / s
 
 
 @nb.njit(**_JIT)
@@ -301,7 +293,7 @@ def run_periods(k0, n_per, t0, T, n_grid, K, n_el, duty, set_idx, Es, rowss, pvp
     h = T / n_grid
     q = h / (1 << K)
     work = np.zeros((4, NZ))
-    st = np.zeros(2)
+    st = np.zeros(3)
     z = np.empty(NZ)
     for i in range(NZ):
         z[i] = zc[i]

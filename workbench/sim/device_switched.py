@@ -118,7 +118,7 @@ def augmented_matrices(conv: ConverterParams, dev: DeviceParams, R: float) -> tu
     return M, rows
 
 
-RING_STEPS = 8  #: sub-steps per period of the fastest ringing (guards are checked at sub-step ends)
+RING_STEPS = 6  #: sub-steps per period of the fastest ringing (guards are checked at sub-step ends)
 
 
 @functools.lru_cache(maxsize=64)
