@@ -110,8 +110,7 @@ def controllers(plant):
         out[level] = {"wall_s": time.perf_counter() - t,
                       "segments": [{"settling_ms": None if s.metrics.settling_time_s is None
                                     else 1e3 * s.metrics.settling_time_s,
-                                    "overshoot_pct": s.metrics.overshoot_pct,
-                                    "v_final_V": float(getattr(s.metrics, "final_value", float("nan")))}
+                                    "overshoot_pct": s.metrics.overshoot_pct}
                                    for s in v.segments]}
         print("verify", level, out[level]["segments"], flush=True)
     return out

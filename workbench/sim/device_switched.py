@@ -171,6 +171,8 @@ class _DeviceSets:
         self.cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
 
     K: int | None = None
+    _last_key: tuple | None = None
+    _last: tuple = ()
 
     def records(self, R_values):
         r = np.asarray(R_values, dtype=float)
@@ -183,9 +185,12 @@ class _DeviceSets:
                 self.cache[float(v)] = (_levels(M, self.h, self.K), rows)
         if len(self.cache) > 8:
             self.cache = {float(v): self.cache[float(v)] for v in uniq}
-        Es = np.ascontiguousarray(np.stack([self.cache[float(v)][0] for v in uniq]))
-        rows = np.ascontiguousarray(np.stack([self.cache[float(v)][1] for v in uniq]))
-        return Es, rows, idx.astype(np.int64)
+        key = tuple(float(v) for v in uniq)
+        if key != self._last_key:  # a closed loop asks every period: stack once per set of loads
+            self._last = (np.ascontiguousarray(np.stack([self.cache[v][0] for v in key])),
+                          np.ascontiguousarray(np.stack([self.cache[v][1] for v in key])))
+            self._last_key = key
+        return self._last[0], self._last[1], idx.astype(np.int64)
 
 
 @functools.lru_cache(maxsize=8)
