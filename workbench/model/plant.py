@@ -225,6 +225,9 @@ class _Frozen(dict):
     def __hash__(self):
         return hash(tuple(sorted(self.items())))
 
+    def __reduce__(self):  # pickled for worker processes: rebuilt from a plain dict
+        return (_Frozen, (dict(self),))
+
     def _ro(self, *a, **k):
         raise TypeError("the device table of a plant is read-only")
 
