@@ -294,3 +294,48 @@ def test_a_falling_ramp_waits_for_the_output():
         assert 250.0 - pid._r == pytest.approx(expect_gap, abs=1e-9)
     with pytest.raises(ParameterError, match="lead_V"):
         PIDGains(kp=0.02, ki=1.0, lead_V=-1.0)
+
+
+def test_discharge_mode_law_entry_and_exit():
+    """Hand-checked law: entering, the duty is ideal_duty(v_ref / v_pv) plus the entry offset from the
+    ideal duty at the output; the integrator tracks it, so the loop takes over from that duty."""
+    from workbench.model.operating import ideal_duty
+
+    g = PIDGains(kp=0.02, ki=6.5, kd=0.0, tf_s=T, b=0.4, slew_V_per_s=1500.0, lead_V=4.0, discharge_V=10.0)
+    pid = DiscretePID(g, f_sw_hz=F_SW, d_min=0.0, d_max=0.8)
+    pid.reset(meas(v_ref=296.0, v_out=296.0, v_pv=30.0), 0.62)
+    delta = 0.62 - ideal_duty(296.0 / 30.0)
+    u = pid.step(meas(t=0.0, v_ref=152.0, v_out=296.0, v_pv=30.0))
+    assert u == pytest.approx(ideal_duty(152.0 / 30.0) + delta, abs=1e-12)
+    u = pid.step(meas(t=T, v_ref=152.0, v_out=250.0, v_pv=36.0))  # the module unloads: v_pv rises
+    assert u == pytest.approx(ideal_duty(152.0 / 36.0) + delta, abs=1e-12)
+    u_mode = pid.step(meas(t=2 * T, v_ref=152.0, v_out=157.0, v_pv=33.0))  # still 5 V > lead_V above
+    assert pid._discharging
+    u = pid.step(meas(t=3 * T, v_ref=152.0, v_out=155.0, v_pv=33.0))  # within lead_V: the loop takes over
+    assert not pid._discharging
+    e = 152.0 - 155.0
+    assert u == pytest.approx(u_mode + g.kp * (g.b * 152.0 - 155.0) - g.kp * (g.b * 152.0 - 157.0)
+                              + g.ki * T * e, abs=1e-12)
+    with pytest.raises(ParameterError, match="discharge_V"):
+        PIDGains(kp=0.02, ki=1.0, discharge_V=0.0)
+
+
+def test_discharge_mode_settles_a_large_down_step_near_the_physical_bound(plant):
+    """296 -> 152 V at 1000 W/m2, nominal load, on the switched simulation: with the discharge mode the
+    output settles within 1.5x the discharge-through-the-load bound R Co ln(v1 / (1.02 v2)) and without
+    undershoot beyond 5 %; the rate-limited ramp alone (the previous law) takes far longer."""
+    from workbench.sim.switched import simulate
+    from workbench.study.bounds import discharge_time_bound
+
+    op = operating_point(plant, 1000.0, 296.0)
+    bound = discharge_time_bound(296.0, 1.02 * 152.0, plant.load.R_load, plant.converter.Co)
+    ts = {}
+    for dv in (10.0, None):
+        ctrl = designed_pid(plant, discharge_V=dv, slew_up_V_per_s=4500.0)
+        p = simulate(plant, ctrl, t_end=0.2, irradiance=1000.0, v_ref=Profile.steps(296.0, [(0.01, 152.0)]),
+                     x0="pss", duty0=op.duty, record_raw=False).period
+        m = segment_metrics(p.t_s, p.v_out, t_start=0.01, t_end=0.1999, v_ref=152.0, min_dwell_s=0.02)
+        assert m.settled and m.overshoot_V < 0.05 * 152.0
+        ts[dv] = m.settling_time_s
+    assert ts[10.0] < 1.5 * bound
+    assert ts[None] > ts[10.0] + 0.02
