@@ -135,6 +135,12 @@ def test_cli_export_and_bad_input(tmp_path):
     r = _cli("export-c", "--controller", "ann-improved", "--design", str(bad), "--out", str(tmp_path / "y"))
     assert r.returncode == 2 and "SHA-256" in r.stderr and not (tmp_path / "y").exists()
 
+    gains = json.loads((designs_dir() / "pid_gains.json").read_text())
+    gains["pid"]["gains"]["kp"] *= 1.01
+    bad.write_text(json.dumps(gains))
+    r = _cli("export-c", "--controller", "pid", "--design", str(bad), "--out", str(tmp_path / "y"))
+    assert r.returncode == 2 and "SHA-256" in r.stderr and not (tmp_path / "y").exists()
+
     r = _cli("export-c", "--controller", "pid", "--out", "/proc/nope/x")
     assert r.returncode == 2 and r.stderr.startswith("workbench: error:")
 

@@ -79,7 +79,11 @@ def build_exportable(name: str, plant, design: str | os.PathLike | None = None):
         raise ParameterError(f"controller '{name}' cannot be exported; exportable: {', '.join(EXPORTABLE)}")
     import importlib
 
-    target, _files = EXPORTABLE[name]
+    target, files = EXPORTABLE[name]
+    if name.endswith("pid"):  # a hand-edited gains file is never exported as the design (its SHA-256)
+        from ..tuning.gains_file import verify_gains_file
+
+        verify_gains_file(designs_dir() / files[0] if design is None else design)
     mod, _, func = target.partition(":")
     factory = getattr(importlib.import_module(mod), func)
     if design is None:
