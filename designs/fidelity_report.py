@@ -74,7 +74,7 @@ def ring_figure(plant):
     ax[1].plot(ng.t * 1e6, ng["v_s"], "--", label="v(s) ngspice")
     ax[1].set_ylabel("switch node s [V]")
     ax[1].set_xlabel("t [us]")
-    fig.suptitle("Light-load DCM (1000 W/m2, D = 0.30, 4450 ohm): L1 rings with c_oss = 1 nF")
+    fig.suptitle("Light load (1000 W/m2, D = 0.30, 4450 ohm; Do in DCM): model and ngspice, c_oss = 1 nF")
     fig.tight_layout()
     fig.savefig(FIG / "fidelity_dcm_ring.png", dpi=110)
     plt.close(fig)
@@ -145,12 +145,13 @@ def write(rows, collapse, ctrl, p_edge, bench):
               "its netlist carries the 1 nF the model lacks, which is the error the device levels remove.", "",
               "## Where it misses, and why", "",
               "* **ngspice's step in DCM.** With its default step (T_sw/200) and gear integration ngspice damps the",
-              "  91 kHz ring of L1 with the switch capacitance; the energy dumped at each turn-on changes and the",
+              "  ring of the switch capacitances with the inductors in the discontinuous intervals (about 90 kHz",
+              "  with 1 nF and 3 mH); the energy dumped at each turn-on changes and the",
               "  light-load input current drifts 10 % away within 4 ms.  At T_sw/2000 it stays within 0.3 % of the",
               "  switched model (docstring of `workbench.spice.fidelity.compare`).  All figures above use T_sw/1000.",
               "* **`full` in light-load DCM** misses by tens of percent on i_L1 (v_out and v_pv stay within 0.3 %): the",
               "  device-level netlist loses several watts there (its efficiency falls to 50-75 %), the switched model",
-              "  does not.  Not resolved in this issue.  What the `full` level lacks that matters in DCM: the",
+              "  does not.  Not resolved here.  What the `full` level lacks that matters in DCM: the",
               "  voltage-dependent capacitances (the VDMOS output capacitance is 3.8 nF at 0 V and Cgd 2.4 nF below",
               "  the knee; the model holds charge-equivalent constants taken at the CCM blocking voltages), the Miller",
               "  coupling of the ringing drain into the gate drive, and body-diode recovery when the ring swings the",
@@ -167,7 +168,10 @@ def write(rows, collapse, ctrl, p_edge, bench):
               f"Committed co-simulation figures (reports/cosim/efficiency.json, D = {eff['duty']:.4f}): averaged model",
               f"{100 * eff['averaged']['efficiency']:.2f} %, ngspice with device models {100 * c['efficiency']:.2f} %.",
               f"Here (D = 0.53): ideal {100 * nom['ideal']['eff_model']:.2f} %, capacitive {100 * nom['capacitive']['eff_model']:.2f} %,",
-              f"full {100 * nom['full']['eff_model']:.2f} % against ngspice's device-level {100 * nom['full']['eff_ngspice']:.2f} %.", ""]
+              f"full {100 * nom['full']['eff_model']:.2f} % against ngspice's device-level {100 * nom['full']['eff_ngspice']:.2f} %.",
+              "ngspice's own figure moves with its step and window: 94.96 % at T_sw/200 over 6 ms, 94.80 % at",
+              "T_sw/2000 over 4 ms, 95.31 % in the committed 30 ms co-simulation run (D = 0.5318); the full level is",
+              "within 0.3 points of the first and the last, 0.37-0.38 points off at the finer steps over 4 ms.", ""]
     lines += ["## A collapsed run", "",
               "200 W/m2, 30 ohm, D = 0.8 from the nominal steady state (the module pulled far past its short-circuit",
               "current).  The ideal model has no body diodes and forces D1 off while the gate is on, so v_pv and v_C1",
@@ -175,7 +179,7 @@ def write(rows, collapse, ctrl, p_edge, bench):
               "bypass diodes clamp them as the real circuit does.", "",
               "| level | min v_pv | min v_C1 |", "|---|---|---|"]
     lines += [f"| {k} | {v['v_pv_min_V']:.2f} V | {v['v_C1_min_V']:.2f} V |" for k, v in collapse.items()]
-    lines += ["", "![collapse](figures/fidelity_collapse.png)", "", "## The DCM ring", "",
+    lines += ["", "![collapse](figures/fidelity_collapse.png)", "", "## Waveforms at a light-load point", "",
               "![DCM ring](figures/fidelity_dcm_ring.png)", ""]
     lines += ["## Controllers designed on `ideal`, verified on the other levels", "",
               "The PID (committed design) on the paper's scenario B, switched simulation at each level:", "",

@@ -95,8 +95,9 @@ def compare(plant: Plant, level: str, *, irradiance: float, duty: float, R_load:
     """Run one open-loop point on the switched model at ``level`` and on ngspice (see the module).
 
     ``t_step_max`` is ngspice's largest step [s] (default the netlist's ``T_sw / 200``).  In
-    discontinuous conduction use ``T_sw / 2000``: with the default, ngspice's gear integration damps
-    the 91 kHz ring of L1 with the switch capacitance, which moves the energy taken at each turn-on
+    discontinuous conduction use ``T_sw / 1000`` or finer: with the default, ngspice's gear
+    integration damps the ring of the switch capacitances with the inductors in the discontinuous
+    intervals (about 90 kHz with 1 nF and 3 mH), which moves the energy taken at each turn-on
     (at 1000 W/m2, D = 0.3, 4450 ohm the input current drifts 10 % off in 4 ms; with T_sw / 2000 it
     stays within 0.3 % of the switched model's periodic steady state).
     """
