@@ -73,6 +73,7 @@ from workbench.ann.improved_design import (
     INTEGRATOR_BAND_V,
     INTERLOCK_FRACTION,
     KI_RULE,
+    VOLTAGE_SCALING,
     choose_charge,
     choose_ki,
     integrator_sweep,
@@ -127,7 +128,8 @@ def run(out=None, reports=None, plant_name: str = "default", dataset=None, candi
     def make(ki_):
         return AnnController(w, d_min=plant.converter.d_min, d_max=plant.converter.d_max,
                              precharge_fraction=INTERLOCK_FRACTION, mpp=mpp, ki=ki_, z_max=INTEGRATOR_AUTHORITY,
-                             e_band=INTEGRATOR_BAND_V, startup=charge, overvoltage_V=GOVERNOR_V)
+                             e_band=INTEGRATOR_BAND_V, startup=charge, overvoltage_V=GOVERNOR_V,
+                             voltage_scaling=VOLTAGE_SCALING)
 
     ki = choose_ki(sweep, plant, make)
     ctrl = make(ki)
@@ -196,6 +198,9 @@ def _markdown(r: dict) -> str:
               "the side of the ideal conversion-ratio duty ideal_duty(v_ref / v_pv) that brings the output back "
               "(a static network has equilibria off its training data, for example with a cold module);"
               if s.get("overvoltage_V") else "* no conversion-ratio governor;"),
+             ("* voltage scaling: the network sees the measured voltages times V_mp(G, 25 degC) / V_mp(G, T), "
+              "which keeps the conversion ratio and brings a hot or cold module's PV voltage back into the range "
+              "of the 25 degC data;" if s.get("voltage_scaling") else "* no voltage scaling;"),
              f"* residual integrator: ki = {s['ki']:g} 1/(V s)" + (" (none passed the rule, see the sweep)." if s["ki"] == 0
                                                                      else " (chosen by the sweep)."), "",
              "## The local law (proportional output feedback, plant sampled per period, over the envelope grid)", "",

@@ -2,6 +2,7 @@
 
 import json
 import math
+from dataclasses import replace
 
 import casadi as ca
 import numpy as np
@@ -20,6 +21,7 @@ from workbench.ann.network import (
 )
 from workbench.core.errors import DatasetMismatch, ModelFileError, ParameterError
 from workbench.sim.interface import Measurement
+from workbench.study.registry import make_controller
 
 MEAN = [220.0, 200.0, 34.0, 20.0]
 SCALE = [45.0, 70.0, 3.0, 60.0]
@@ -382,3 +384,31 @@ def test_factories_bad_files(plant, tmp_path, weights):
     p = save_weights(weights, tmp_path / "plain.json")
     with pytest.raises(DatasetMismatch, match="controller settings"):
         improved_ann(plant, weights=p)
+
+
+def test_voltage_scaling_keeps_the_conversion_ratio_and_fixes_a_hot_module(plant):
+    """At the design temperature the scale is 1 (the same duty bit for bit); at 68.7 degC it is
+    V_mp(G, 25) / V_mp(G, T) > 1, and the case the envelope search found (steady at 287.4 V, 658 ->
+    845 W/m2, 1.12x load) settles within the 0.5 % steady-state requirement with it and stays
+    volts off without (the network learnt at 25 degC only)."""
+    from workbench.controllers.mpp import mpp_map
+    from workbench.study.cases import Case, Change
+    from workbench.study.verify import verify
+
+    mpp = mpp_map(plant.pv, plant.load.temperature_C)
+    plain = make_controller("ann-improved", plant, voltage_scaling=False)
+    scaled = make_controller("ann-improved", plant, voltage_scaling=True)
+    m = Measurement(0.0, 250.0, 240.0, 30.0, 1.0, 1.0, 1.0, 90.0, 30.0, 240.0, 800.0, 0.5,
+                    temperature_C=plant.load.temperature_C)
+    assert scaled.voltage_scale(m) == 1.0 and scaled._network(m) == plain._network(m)
+    hot = replace(m, temperature_C=68.7)
+    assert scaled.voltage_scale(hot) == pytest.approx(mpp(800.0, 25.0) / mpp(800.0, 68.7), rel=1e-12)
+    assert scaled.voltage_scale(hot) > 1.15
+    case = Case(68.7, "steady", 658.0, 287.4, 1.12, (Change("irradiance", 845.0),))
+    sse = {}
+    for name, opt in (("plain", False), ("scaled", True)):
+        v = verify(plant, case.scenario(plant), make_controller("ann-improved", plant, voltage_scaling=opt))
+        sse[name] = v.segments[1].metrics.steady_state_error_V
+    assert sse["scaled"] < 0.005 * 287.4 < 2.0 < sse["plain"]
+    with pytest.raises(ParameterError, match="voltage_scaling"):
+        make_controller("ann-improved", plant, voltage_scaling="yes")

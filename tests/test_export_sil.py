@@ -125,3 +125,19 @@ def test_double_pid_discharge_mode_is_bit_identical(plant, tmp_path):
     verify(plant, "paper-b", lock)
     assert len(entered) > 100
     assert np.array_equal(_bits(lock.duties_a), _bits(lock.duties_b))
+
+
+def test_double_ann_improved_voltage_scaling_is_bit_identical_hot(plant, tmp_path):
+    """The network's voltage scaling by V_mp(G, 25 degC) / V_mp(G, T), exported from a controller
+    object, on a case at 68.7 degC (the scale is 1.2 there): bit-identical in double."""
+    from workbench.export.emit import export_controller
+    from workbench.study.cases import Case, Change
+
+    ctrl = make_controller("ann-improved", plant, voltage_scaling=True)
+    d = export_controller(ctrl, "ann-improved", plant, tmp_path / "scaled")
+    py = make_controller("ann-improved", plant, voltage_scaling=True)
+    py.net = ScalarAnn(py.net)
+    case = Case(68.7, "steady", 658.0, 287.4, 1.12, (Change("irradiance", 845.0),))
+    lock = Lockstep(py, CController(d, plant))
+    verify(plant, case.scenario(plant), lock)
+    assert np.array_equal(_bits(lock.duties_a), _bits(lock.duties_b))

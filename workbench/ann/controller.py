@@ -101,12 +101,21 @@ class AnnController:
         network has equilibria off its training data (a module far colder or hotter than the
         data's, a large step) where it holds the output tens of volts off the reference; the
         governor removes them.  None: off.
+    voltage_scaling : bool
+        Feed the network the measured voltages scaled by ``k = V_mp(G, T_design) / V_mp(G, T)``
+        (the module's maximum-power voltage at the design temperature over that at the measured
+        temperature; needs ``mpp``).  The converter's ideal gain depends on the conversion ratio
+        only, so scaling every voltage by ``k`` keeps the duty the operating point needs, while
+        it brings the PV voltage of a hot or cold module (25-26 V at 70 degC, 36-42 V at
+        -10 degC) back to the range of the 25 degC data the network learnt.  Without it the
+        network's steady duty was 0.03 off at 65-70 degC and at -10 degC: volts of steady-state
+        error the bounded integrator could not remove, and start-up overshoots of 10-20 V.
     """
 
     def __init__(self, weights: AnnWeights, *, d_min: float, d_max: float, ki: float = 0.0,
                  z_max: float = 0.05, e_band: float = 10.0, guard=None, precharge_v: float | None = None,
                  update_every: int = 1, startup=None, mpp=None, precharge_fraction: float | None = None,
-                 overvoltage_V: float | None = None):
+                 overvoltage_V: float | None = None, voltage_scaling: bool = False):
         self.weights = weights
         self.net = FastAnn(weights)
         measured = tuple(s for s in self.net.signals if s not in MEMORY_SIGNALS)
@@ -139,6 +148,11 @@ class AnnController:
         self.mpp = mpp
         self.overvoltage_V = (None if overvoltage_V is None else
                               check_range("overvoltage_V", overvoltage_V, 0.0, None, "V", low_inclusive=False))
+        if not isinstance(voltage_scaling, bool):
+            raise ParameterError(f"voltage_scaling must be true or false, got {voltage_scaling!r}")
+        if voltage_scaling and (mpp is None or self._mem_names):
+            raise ParameterError("voltage_scaling needs the module's MppMap (mpp=) and a network without memory inputs")
+        self.voltage_scaling = voltage_scaling
         self.startup = StartupCharge.coerce(startup)
         if self.startup is not None and self.startup.v_pv_fraction is not None and mpp is None:
             raise ParameterError("a start-up set point that follows V_mp(G, T) needs the module's MppMap (mpp=)")
@@ -173,7 +187,7 @@ class AnnController:
         return {"ki": self.ki, "z_max": self.z_max, "e_band": self.e_band,
                 "guard": None if self.guard is None else self.guard.to_dict(), "precharge_v": self.precharge_v,
                 "precharge_fraction": self.precharge_fraction, "overvoltage_V": self.overvoltage_V,
-                "update_every": self.update_every,
+                "update_every": self.update_every, "voltage_scaling": self.voltage_scaling,
                 "startup": None if self.startup is None else self.startup.to_dict()}
 
     def reset(self, measurement, duty0: float) -> None:
@@ -192,7 +206,7 @@ class AnnController:
         self._u = min(max(float(duty0), self.d_min), self.d_max)
         if (self.ki > 0.0 and self._u > self.d_min and self.update_every == 1 and not self._mem_names
                 and abs(measurement.v_ref_V - measurement.v_out_V) <= self.e_band):
-            net = self.net(measurement.v_ref_V, measurement.v_out_V, measurement.v_pv_V)
+            net = self._network(measurement)
             self._z = min(max(self._u - net, -self.z_max), self.z_max)
         self._armed = self.precharge_v is None and self.precharge_fraction is None
         self._calls = 0
@@ -201,6 +215,21 @@ class AnnController:
             self._charge.reset(measurement.t_s)
         self._remember(measurement, self._u)
         self._track_guard(self._u, measurement.v_pv_V)
+
+    def voltage_scale(self, measurement) -> float:
+        """The factor ``k`` of ``voltage_scaling`` at ``measurement`` [-] (1 without it)."""
+        if not self.voltage_scaling:
+            return 1.0
+        g = measurement.irradiance_W_m2
+        return self.mpp(g, self.mpp.t_default_C) / self.mpp(g, getattr(measurement, "temperature_C", math.nan))
+
+    def _network(self, measurement) -> float:
+        """The network's duty at ``measurement`` (its voltages scaled by :meth:`voltage_scale`)."""
+        v_ref, v_out, v_pv = measurement.v_ref_V, measurement.v_out_V, measurement.v_pv_V
+        if not self.voltage_scaling:
+            return self.net(v_ref, v_out, v_pv)
+        k = self.voltage_scale(measurement)
+        return self.net(k * v_ref, k * v_out, k * v_pv)
 
     def _track_guard(self, duty: float, v_pv: float) -> None:
         """Set the guard's integrator so that its cap equals ``duty`` at ``v_pv`` (bumpless)."""
@@ -225,7 +254,7 @@ class AnnController:
             if self._mem_names:
                 u = self.net.from_measurement(measurement, **self._mem)
             else:
-                u = self.net(v_ref, v_out, v_pv)
+                u = self._network(measurement)
         except ParameterError as err:
             raise ParameterError(f"ANN controller at t = {measurement.t_s:g} s: {err}") from None
         dt = 0.0 if self._t is None else measurement.t_s - self._t
@@ -329,7 +358,8 @@ def improved_ann(plant, *, weights: str | os.PathLike | None = None, **options):
         raise DatasetMismatch(f"{path} has no controller settings (meta.controller): not an improved-ANN file")
     settings.update(options)
     st = StartupCharge.coerce(settings.get("startup"))
-    tracking = (st is not None and st.v_pv_fraction is not None) or settings.get("precharge_fraction") is not None
+    tracking = ((st is not None and st.v_pv_fraction is not None) or settings.get("precharge_fraction") is not None
+                or bool(settings.get("voltage_scaling")))
     if tracking and "mpp" not in settings:
         from ..controllers.mpp import mpp_map
 

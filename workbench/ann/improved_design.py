@@ -31,7 +31,7 @@ from .controller import AnnController
 
 __all__ = ["KI_SWEEP", "POWER_LIMIT_CHECK_W_M2", "POWER_LIMIT_KEEP", "KI_RULE", "INTEGRATOR_BAND_V",
            "INTEGRATOR_AUTHORITY", "KP_SCAN", "ANCHOR_SETTINGS", "INTERLOCK_FRACTION", "CHARGE_KI_SCAN",
-           "CHARGE_HANDOVER_V", "CHARGE_RULE", "CHARGE_V_PV_FRACTION", "GOVERNOR_V", "design_temperatures", "interlock_threshold", "charge_set_point", "choose_charge",
+           "CHARGE_HANDOVER_V", "CHARGE_RULE", "CHARGE_V_PV_FRACTION", "GOVERNOR_V", "VOLTAGE_SCALING", "design_temperatures", "interlock_threshold", "charge_set_point", "choose_charge",
            "integrator_sweep", "power_limit_check", "choose_ki", "local_law"]
 
 KI_SWEEP = (0.0, 0.05, 0.1, 0.2, 0.5, 1.0)  # residual-integrator gains tried [1/(V s)]
@@ -66,6 +66,12 @@ CHARGE_V_PV_FRACTION = 1.0
 #: network held a cold module's output up to 160 V off the reference after start-ups to low
 #: references; with it the worst steady-state error was 5.7 V.
 GOVERNOR_V = 10.0
+#: Voltage scaling of the network's inputs by V_mp(G, 25 degC) / V_mp(G, T)
+#: (:class:`workbench.ann.controller.AnnController`): the network learnt at 25 degC; without the
+#: scaling its steady duty was about 0.03 off at 65-70 degC and at -10 degC, and the envelope-wide
+#: search (2000 cases, seed 0) found 465 cases violating a requirement, 353 of them above 55 degC.
+#: Replaying those 465 and 250 that passed, with the scaling: 52 violate (41 of them start-up overshoots).
+VOLTAGE_SCALING = True
 # Start-up charge mode: integral trims tried [1/(V s)] (no proportional term: it excites the input
 # resonance, see workbench.controllers.startup) and the hand-over distance below the reference [V] (3-20 V give
 # the same start-ups within 2 ms on paper-a and paper-d).

@@ -136,14 +136,16 @@ def ann_source(ctrl, p: str, precision: str, f_sw_hz: float) -> tuple[str, dict,
     lit = lambda x: literal(x, precision)  # noqa: E731
     st, gd = ctrl.startup, ctrl.guard
     check_known("AnnController settings", ctrl.settings(), {"e_band", "guard", "ki", "overvoltage_V", "precharge_fraction",
-                                                            "precharge_v", "startup", "update_every", "z_max"})
+                                                            "precharge_v", "startup", "update_every", "z_max",
+                                                            "voltage_scaling"})
     if st is not None:
         check_known("StartupCharge", st, {"cap", "handover_V", "ki", "v_pv_fraction", "v_pv_set_V", "z_max"})
     if gd is not None:
         check_known("PVGuard", gd, {"band_V", "headroom", "ki", "kp", "tt_s", "v_pv_fraction", "v_pv_min_V"})
     follow_ilk = ctrl.precharge_fraction is not None
     follow_set = st is not None and st.v_pv_fraction is not None
-    need_mpp = follow_ilk or follow_set
+    scaling = bool(getattr(ctrl, "voltage_scaling", False))
+    need_mpp = follow_ilk or follow_set or scaling
     defs = [f"#define D_MIN {lit(ctrl.d_min)}", f"#define D_MAX {lit(ctrl.d_max)}",
             f"#define UPDATE_EVERY {ctrl.update_every}u", f"#define KI {lit(ctrl.ki)}",
             f"#define HAS_KI {int(ctrl.ki > 0.0)}", f"#define Z_MAX {lit(ctrl.z_max)}",
@@ -151,7 +153,10 @@ def ann_source(ctrl, p: str, precision: str, f_sw_hz: float) -> tuple[str, dict,
             f"#define HAS_INTERLOCK {int(ctrl.precharge_v is not None or follow_ilk)}",
             f"#define FOLLOW_ILK {int(follow_ilk)}", f"#define HAS_CHARGE {int(st is not None)}",
             f"#define HAS_CAP {int(st is not None and st.cap)}", f"#define FOLLOW_SET {int(follow_set)}",
-            f"#define HAS_OV {int(ctrl.overvoltage_V is not None)}", f"#define HAS_GUARD {int(gd is not None)}"]
+            f"#define HAS_OV {int(ctrl.overvoltage_V is not None)}", f"#define HAS_GUARD {int(gd is not None)}",
+            f"#define HAS_SCALING {int(scaling)}"]
+    if scaling:
+        defs.append(f"#define T_DESIGN {lit(ctrl.mpp.t_default_C)}")
     if ctrl.precharge_v is not None:
         defs.append(f"#define ILK_V {lit(ctrl.precharge_v)}")
     if follow_ilk:
@@ -257,6 +262,18 @@ static void track_guard({p}_state_t *st, wb_real duty, wb_real v_pv)
 #endif
 }}
 
+/* AnnController._network: the network at the measured voltages, scaled by voltage_scale */
+static int scaled_network(const {p}_measurement_t *m, wb_real *out)
+{{
+#if HAS_SCALING
+    wb_real k;
+    k = wb_vmp(m->irradiance_W_m2, T_DESIGN) / wb_vmp(m->irradiance_W_m2, m->temperature_C);
+    return network(k * m->v_ref_V, k * m->v_out_V, k * m->v_pv_V, out);
+#else
+    return network(m->v_ref_V, m->v_out_V, m->v_pv_V, out);
+#endif
+}}
+
 void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
 {{
     wb_real net;
@@ -270,7 +287,7 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
     }}
 #if HAS_KI
     if (st->u > D_MIN && UPDATE_EVERY == 1u && WB_FABS(m->v_ref_V - m->v_out_V) <= E_BAND) {{
-        if (!network(m->v_ref_V, m->v_out_V, m->v_pv_V, &net)) {{
+        if (!scaled_network(m, &net)) {{
             st->fault = 1u;
             return;
         }}
@@ -327,7 +344,7 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
     v_ref = m->v_ref_V;
     v_out = m->v_out_V;
     v_pv = m->v_pv_V;
-    if (!network(v_ref, v_out, v_pv, &u)) {{
+    if (!scaled_network(m, &u)) {{
         st->fault = 1u;
         return st->u;
     }}
