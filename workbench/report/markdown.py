@@ -312,6 +312,8 @@ def write_report(cfg) -> Path:
     parts += _section(out, "linearisation/summary.md", "Linearisation over the envelope")
     parts += robustness_section(out)
     parts += cosim_section(out)
+    parts += _section(out, "fidelity.md", "Model fidelity per device level (`python designs/fidelity_report.py`)")
+    parts += _section(out, "sil/README.md", "Controllers in C (`python designs/sil_study.py`)")
     fr = out / "frequency_response" / "sweep.json"
     if fr.exists():
         d = json.loads(fr.read_text())
