@@ -74,6 +74,7 @@ from workbench.ann.improved_design import (
     INTERLOCK_FRACTION,
     KI_RULE,
     VOLTAGE_SCALING,
+    HANDOVER_RAMP_V_PER_S,
     choose_charge,
     choose_ki,
     integrator_sweep,
@@ -129,7 +130,7 @@ def run(out=None, reports=None, plant_name: str = "default", dataset=None, candi
         return AnnController(w, d_min=plant.converter.d_min, d_max=plant.converter.d_max,
                              precharge_fraction=INTERLOCK_FRACTION, mpp=mpp, ki=ki_, z_max=INTEGRATOR_AUTHORITY,
                              e_band=INTEGRATOR_BAND_V, startup=charge, overvoltage_V=GOVERNOR_V,
-                             voltage_scaling=VOLTAGE_SCALING)
+                             voltage_scaling=VOLTAGE_SCALING, ramp_V_per_s=HANDOVER_RAMP_V_PER_S)
 
     ki = choose_ki(sweep, plant, make)
     ctrl = make(ki)
@@ -191,7 +192,9 @@ def _markdown(r: dict) -> str:
               f"* start-up charge mode: PV voltage held at {s['startup']['v_pv_set_V']:g} V (the mean maximum-power "
               "voltage over the envelope's irradiances)") + " by the conversion-ratio feedforward and an integral trim "
              f"ki = {s['startup']['ki']:g} 1/(V s); the network takes over {s['startup']['handover_V']:g} V below "
-             "the reference;",
+             "the reference" + (f", the reference it sees ramped from there at {s['ramp_V_per_s']:g} V/s (once, after "
+                                "the hand-over: the inductors still carry the module's maximum power);"
+                                if s.get("ramp_V_per_s") else ";"),
              "* maximum-power cap: after the hand-over the same law caps the network's duty (the trim runs only "
              "while the cap binds);",
              (f"* conversion-ratio governor: beyond {s['overvoltage_V']:g} V from the reference the duty is kept on "

@@ -412,3 +412,47 @@ def test_voltage_scaling_keeps_the_conversion_ratio_and_fixes_a_hot_module(plant
     assert sse["scaled"] < 0.005 * 287.4 < 2.0 < sse["plain"]
     with pytest.raises(ParameterError, match="voltage_scaling"):
         make_controller("ann-improved", plant, voltage_scaling="yes")
+
+
+def test_handover_ramp_law_by_hand(plant):
+    """Without charge mode or interlock the ramp starts at the first step: the network sees
+    r = v_out(0) + ramp t until r reaches v_ref, then the reference as it is (a later step too)."""
+    ctrl = make_controller("ann-improved", plant, startup=None, precharge_fraction=None, ki=0.0,
+                           overvoltage_V=None, ramp_V_per_s=2000.0)
+    seen = []
+    net = ctrl.net
+    ctrl.net = lambda v_ref, v_out, v_pv: (seen.append(v_ref), net(v_ref, v_out, v_pv))[1]
+    k = ctrl.voltage_scale(Measurement(0.0, 250.0, 100.0, 30.0, 1.0, 1.0, 1.0, 90.0, 30.0, 100.0, 800.0, 0.5,
+                                       temperature_C=plant.load.temperature_C))
+    assert k == 1.0
+    ctrl.reset(Measurement(0.0, 250.0, 100.0, 30.0, 1.0, 1.0, 1.0, 90.0, 30.0, 100.0, 800.0, 0.5,
+                           temperature_C=plant.load.temperature_C), 0.0)
+    r_seen = []
+    for i, t in enumerate(np.arange(0.0, 0.1, 1e-3)):
+        v_ref = 250.0 if t < 0.09 else 260.0
+        seen.clear()
+        ctrl.step(Measurement(t, v_ref, 100.0 + 1000.0 * t, 30.0, 1.0, 1.0, 1.0, 90.0, 30.0, 100.0, 800.0, 0.5,
+                              temperature_C=plant.load.temperature_C))
+        r_seen.append(seen[-1])
+    t = np.arange(0.0, 0.1, 1e-3)
+    expect = np.where(t < 0.09, np.minimum(100.0 + 2000.0 * t, 250.0), 260.0)
+    assert np.allclose(r_seen, expect, rtol=0, atol=1e-9)
+    with pytest.raises(ParameterError, match="ramp_V_per_s"):
+        make_controller("ann-improved", plant, ramp_V_per_s=-1.0)
+
+
+def test_handover_ramp_removes_the_cold_startup_overshoot(plant):
+    """The case the envelope search found (-2.9 degC, start-up to 158.6 V at 985 W/m2, 1.63x load):
+    handed over 10 V below with the whole error the network overshoots beyond the 5 % limit; handed
+    over 30 V below with the reference ramped at 2 kV/s it stays within it."""
+    from workbench.study.cases import Case, Change
+    from workbench.study.verify import verify
+
+    case = Case(-2.9, "discharged", 985.0, 158.6, 1.63, (Change("irradiance", 662.0),))
+    st = {"v_pv_set_V": 31.81, "ki": 0.25, "z_max": 0.2, "cap": True, "v_pv_fraction": 1.0}
+    over = {}
+    for name, h, ramp in (("plain", 10.0, None), ("ramp", 30.0, 2000.0)):
+        c = make_controller("ann-improved", plant, voltage_scaling=True, ramp_V_per_s=ramp,
+                            startup=dict(st, handover_V=h))
+        over[name] = verify(plant, case.scenario(plant), c).segments[0].metrics.overshoot_V
+    assert over["ramp"] < 0.05 * 158.6 < over["plain"]

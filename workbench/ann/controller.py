@@ -12,6 +12,13 @@ classical parts around the same kind of network, each switchable and documented 
   ``handover_V`` below the reference.  A static network charges the output at what its
   imitation of the optimal trajectories gives; the mode charges at the module's maximum power,
   as the optimal start-ups do;
+* a **hand-over ramp** (``ramp_V_per_s``): from the hand-over (or from a reset) the reference the
+  network and the integrator see rises from the measured output to the reference at this rate,
+  once; later changes of the reference reach the network as they are.  At the hand-over the
+  converter draws the module's maximum power and its inductors and C1 carry that energy: a
+  network that sees the whole remaining error keeps the duty up and overshoots (8-14 V on
+  start-ups to low references with a cold module); with the ramp it sees a small error and gives
+  about the steady duty of the ramp's present value;
 * the **maximum-power cap** (``startup.cap``): after the hand-over the same law caps the duty,
   so neither the network nor the integrator can pull the module left of its maximum-power point
   when the reference asks for more power than it has;
@@ -115,7 +122,8 @@ class AnnController:
     def __init__(self, weights: AnnWeights, *, d_min: float, d_max: float, ki: float = 0.0,
                  z_max: float = 0.05, e_band: float = 10.0, guard=None, precharge_v: float | None = None,
                  update_every: int = 1, startup=None, mpp=None, precharge_fraction: float | None = None,
-                 overvoltage_V: float | None = None, voltage_scaling: bool = False):
+                 overvoltage_V: float | None = None, voltage_scaling: bool = False,
+                 ramp_V_per_s: float | None = None):
         self.weights = weights
         self.net = FastAnn(weights)
         measured = tuple(s for s in self.net.signals if s not in MEMORY_SIGNALS)
@@ -153,6 +161,10 @@ class AnnController:
         if voltage_scaling and (mpp is None or self._mem_names):
             raise ParameterError("voltage_scaling needs the module's MppMap (mpp=) and a network without memory inputs")
         self.voltage_scaling = voltage_scaling
+        self.ramp_V_per_s = (None if ramp_V_per_s is None else
+                             check_range("ramp_V_per_s", ramp_V_per_s, 0.0, None, "V/s", low_inclusive=False))
+        self._r = None
+        self._ramped = False
         self.startup = StartupCharge.coerce(startup)
         if self.startup is not None and self.startup.v_pv_fraction is not None and mpp is None:
             raise ParameterError("a start-up set point that follows V_mp(G, T) needs the module's MppMap (mpp=)")
@@ -188,6 +200,7 @@ class AnnController:
                 "guard": None if self.guard is None else self.guard.to_dict(), "precharge_v": self.precharge_v,
                 "precharge_fraction": self.precharge_fraction, "overvoltage_V": self.overvoltage_V,
                 "update_every": self.update_every, "voltage_scaling": self.voltage_scaling,
+                "ramp_V_per_s": self.ramp_V_per_s,
                 "startup": None if self.startup is None else self.startup.to_dict()}
 
     def reset(self, measurement, duty0: float) -> None:
@@ -203,6 +216,8 @@ class AnnController:
         """
         self._z = 0.0
         self._t = measurement.t_s
+        self._r = None
+        self._ramped = False
         self._u = min(max(float(duty0), self.d_min), self.d_max)
         if (self.ki > 0.0 and self._u > self.d_min and self.update_every == 1 and not self._mem_names
                 and abs(measurement.v_ref_V - measurement.v_out_V) <= self.e_band):
@@ -223,9 +238,11 @@ class AnnController:
         g = measurement.irradiance_W_m2
         return self.mpp(g, self.mpp.t_default_C) / self.mpp(g, getattr(measurement, "temperature_C", math.nan))
 
-    def _network(self, measurement) -> float:
-        """The network's duty at ``measurement`` (its voltages scaled by :meth:`voltage_scale`)."""
-        v_ref, v_out, v_pv = measurement.v_ref_V, measurement.v_out_V, measurement.v_pv_V
+    def _network(self, measurement, v_ref: float | None = None) -> float:
+        """The network's duty at ``measurement`` (its voltages scaled by :meth:`voltage_scale`), at the
+        reference ``v_ref`` [V] when given (the hand-over ramp's) instead of the measured one."""
+        v_out, v_pv = measurement.v_out_V, measurement.v_pv_V
+        v_ref = measurement.v_ref_V if v_ref is None else v_ref
         if not self.voltage_scaling:
             return self.net(v_ref, v_out, v_pv)
         k = self.voltage_scale(measurement)
@@ -280,6 +297,15 @@ class AnnController:
                 self._track_guard(d, v_pv)  # the guard's cap meets the applied duty at the hand-over
                 self._remember(measurement, self._u)
                 return self._u
+        r = v_ref
+        if self.ramp_V_per_s is not None and not self._ramped:
+            # the hand-over ramp: starts at the output at the first step the network is in control
+            self._r = min(v_out, v_ref) if self._r is None else min(v_ref, self._r + self.ramp_V_per_s * dt)
+            if self._r >= v_ref:
+                self._ramped = True
+            else:
+                r = self._r
+                u = self._network(measurement, r)
         cap = self.d_max
         floor = self.d_min
         if self.overvoltage_V is not None and v_pv > 0.0 and abs(v_out - v_ref) > self.overvoltage_V:
@@ -296,7 +322,7 @@ class AnnController:
             self._ug = g.kp * eg + self._ig
             cap = min(cap, self._ug)
         if self.ki > 0.0:
-            e = v_ref - v_out
+            e = r - v_out
             if abs(e) <= self.e_band:
                 z = min(max(self._z + self.ki * e * dt, -self.z_max), self.z_max)
                 d = u + z

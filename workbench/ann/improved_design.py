@@ -31,7 +31,7 @@ from .controller import AnnController
 
 __all__ = ["KI_SWEEP", "POWER_LIMIT_CHECK_W_M2", "POWER_LIMIT_KEEP", "KI_RULE", "INTEGRATOR_BAND_V",
            "INTEGRATOR_AUTHORITY", "KP_SCAN", "ANCHOR_SETTINGS", "INTERLOCK_FRACTION", "CHARGE_KI_SCAN",
-           "CHARGE_HANDOVER_V", "CHARGE_RULE", "CHARGE_V_PV_FRACTION", "GOVERNOR_V", "VOLTAGE_SCALING", "design_temperatures", "interlock_threshold", "charge_set_point", "choose_charge",
+           "CHARGE_HANDOVER_V", "HANDOVER_RAMP_V_PER_S", "CHARGE_RULE", "CHARGE_V_PV_FRACTION", "GOVERNOR_V", "VOLTAGE_SCALING", "design_temperatures", "interlock_threshold", "charge_set_point", "choose_charge",
            "integrator_sweep", "power_limit_check", "choose_ki", "local_law"]
 
 KI_SWEEP = (0.0, 0.05, 0.1, 0.2, 0.5, 1.0)  # residual-integrator gains tried [1/(V s)]
@@ -73,10 +73,16 @@ GOVERNOR_V = 10.0
 #: Replaying those 465 and 250 that passed, with the scaling: 52 violate (41 of them start-up overshoots).
 VOLTAGE_SCALING = True
 # Start-up charge mode: integral trims tried [1/(V s)] (no proportional term: it excites the input
-# resonance, see workbench.controllers.startup) and the hand-over distance below the reference [V] (3-20 V give
-# the same start-ups within 2 ms on paper-a and paper-d).
+# resonance, see workbench.controllers.startup) and the hand-over distance below the reference [V].
 CHARGE_KI_SCAN = (0.25, 0.5, 1.0, 2.0)
-CHARGE_HANDOVER_V = 10.0
+#: Hand-over distance [V] and the hand-over ramp [V/s] (``AnnController(ramp_V_per_s=...)``): at the
+#: hand-over the converter draws the module's maximum power; handed over 10 V below the reference with the
+#: whole error, the network overshot start-ups to low references by 8-14 V (41 of the 52 violations left by
+#: the voltage scaling).  Handed over 30 V below with the reference ramped at 2 kV/s, replaying 465 cases
+#: that violated with the unscaled network plus 200 that passed: 10 violate, no start-up overshoot among
+#: them (ramping every rising reference, not only the hand-over, gave 11 and slowed paper-b #3 by 6 ms).
+CHARGE_HANDOVER_V = 30.0
+HANDOVER_RAMP_V_PER_S = 2000.0
 CHARGE_RULE = ("the largest trim gain whose loop meets the PID's margin spec at every equilibrium of the mode "
                "(the power-limited start: PV voltage at the set point V_mp(G, T), envelope irradiances x loads at "
                "the default temperature)")

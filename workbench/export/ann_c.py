@@ -137,7 +137,7 @@ def ann_source(ctrl, p: str, precision: str, f_sw_hz: float) -> tuple[str, dict,
     st, gd = ctrl.startup, ctrl.guard
     check_known("AnnController settings", ctrl.settings(), {"e_band", "guard", "ki", "overvoltage_V", "precharge_fraction",
                                                             "precharge_v", "startup", "update_every", "z_max",
-                                                            "voltage_scaling"})
+                                                            "voltage_scaling", "ramp_V_per_s"})
     if st is not None:
         check_known("StartupCharge", st, {"cap", "handover_V", "ki", "v_pv_fraction", "v_pv_set_V", "z_max"})
     if gd is not None:
@@ -154,7 +154,10 @@ def ann_source(ctrl, p: str, precision: str, f_sw_hz: float) -> tuple[str, dict,
             f"#define FOLLOW_ILK {int(follow_ilk)}", f"#define HAS_CHARGE {int(st is not None)}",
             f"#define HAS_CAP {int(st is not None and st.cap)}", f"#define FOLLOW_SET {int(follow_set)}",
             f"#define HAS_OV {int(ctrl.overvoltage_V is not None)}", f"#define HAS_GUARD {int(gd is not None)}",
-            f"#define HAS_SCALING {int(scaling)}"]
+            f"#define HAS_SCALING {int(scaling)}",
+            f"#define HAS_RAMP {int(getattr(ctrl, 'ramp_V_per_s', None) is not None)}"]
+    if getattr(ctrl, "ramp_V_per_s", None) is not None:
+        defs.append(f"#define RAMP {lit(ctrl.ramp_V_per_s)}")
     if scaling:
         defs.append(f"#define T_DESIGN {lit(ctrl.mpp.t_default_C)}")
     if ctrl.precharge_v is not None:
@@ -262,15 +265,15 @@ static void track_guard({p}_state_t *st, wb_real duty, wb_real v_pv)
 #endif
 }}
 
-/* AnnController._network: the network at the measured voltages, scaled by voltage_scale */
-static int scaled_network(const {p}_measurement_t *m, wb_real *out)
+/* AnnController._network: the network at the measured voltages and the reference v_ref, scaled by voltage_scale */
+static int scaled_network(const {p}_measurement_t *m, wb_real v_ref, wb_real *out)
 {{
 #if HAS_SCALING
     wb_real k;
     k = wb_vmp(m->irradiance_W_m2, T_DESIGN) / wb_vmp(m->irradiance_W_m2, m->temperature_C);
-    return network(k * m->v_ref_V, k * m->v_out_V, k * m->v_pv_V, out);
+    return network(k * v_ref, k * m->v_out_V, k * m->v_pv_V, out);
 #else
-    return network(m->v_ref_V, m->v_out_V, m->v_pv_V, out);
+    return network(v_ref, m->v_out_V, m->v_pv_V, out);
 #endif
 }}
 
@@ -287,7 +290,7 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
     }}
 #if HAS_KI
     if (st->u > D_MIN && UPDATE_EVERY == 1u && WB_FABS(m->v_ref_V - m->v_out_V) <= E_BAND) {{
-        if (!scaled_network(m, &net)) {{
+        if (!scaled_network(m, m->v_ref_V, &net)) {{
             st->fault = 1u;
             return;
         }}
@@ -303,6 +306,11 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
 #endif
     st->calls = 0u;
     st->capped = 0;
+#if HAS_RAMP
+    st->r = {z};
+    st->r_valid = 0;
+    st->ramped = 0;
+#endif
 #if HAS_CHARGE
     st->c_active = 1;
     st->c_z = {z};
@@ -316,7 +324,7 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
 {{
     uint32_t k;
     wb_time_t now;
-    wb_real v_ref, v_out, v_pv, u, dt, g_meas, t_meas, cap, floor;
+    wb_real v_ref, v_out, v_pv, u, dt, g_meas, t_meas, cap, floor, r;
 #if HAS_INTERLOCK
     wb_real threshold;
 #endif
@@ -344,10 +352,12 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
     v_ref = m->v_ref_V;
     v_out = m->v_out_V;
     v_pv = m->v_pv_V;
-    if (!scaled_network(m, &u)) {{
+    if (!scaled_network(m, v_ref, &u)) {{
         st->fault = 1u;
         return st->u;
     }}
+    (void)v_out; /* used only by some of the optional parts */
+    (void)v_pv;
     dt = WB_DT(now, st->t);
     st->t = now;
     g_meas = m->irradiance_W_m2;
@@ -381,6 +391,27 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
         }}
     }}
 #endif
+    r = v_ref;
+#if HAS_RAMP /* the hand-over ramp */
+    if (!st->ramped) {{
+        if (!st->r_valid) {{
+            st->r = wb_min(v_out, v_ref);
+            st->r_valid = 1;
+        }} else {{
+            st->r = wb_min(v_ref, st->r + RAMP * dt);
+        }}
+        if (st->r >= v_ref) {{
+            st->ramped = 1;
+        }} else {{
+            r = st->r;
+            if (!scaled_network(m, r, &u)) {{
+                st->fault = 1u;
+                return st->u;
+            }}
+        }}
+    }}
+#endif
+    (void)r;
     cap = D_MAX;
     floor = D_MIN;
 #if HAS_OV /* the conversion-ratio governor */
@@ -402,7 +433,7 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
     cap = wb_min(cap, st->ug);
 #endif
 #if HAS_KI
-    e = v_ref - v_out;
+    e = r - v_out;
     if (WB_FABS(e) <= E_BAND) {{
         zz = wb_min(wb_max(st->z + KI * e * dt, NEG_Z_MAX), Z_MAX);
         d = u + zz;
@@ -426,12 +457,16 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
              "int armed;", "int capped;", "wb_real_t z;", "wb_real_t u;"]
     if st is not None:
         state += ["int c_active;", "wb_real_t c_z;", "wb_time_t c_t;"]
+    if getattr(ctrl, "ramp_V_per_s", None) is not None:
+        state += ["wb_real_t r;", "int r_valid;", "int ramped;"]
     if gd is not None:
         state += ["wb_real_t ig;", "wb_real_t ug;"]
     limits = {"D_MIN": (ctrl.d_min, "-", "lowest duty"), "D_MAX": (ctrl.d_max, "-", "highest duty"),
               "INITIAL_DUTY": (ctrl.initial_duty, "-", "duty before the first output"),
               "KI": (ctrl.ki, "1/(V s)", "residual integrator gain"), "Z_MAX": (ctrl.z_max, "-", "integrator authority"),
               "E_BAND": (ctrl.e_band, "V", "error band of the integrator")}
+    if getattr(ctrl, "ramp_V_per_s", None) is not None:
+        limits["RAMP_V_PER_S"] = (ctrl.ramp_V_per_s, "V/s", "rate of the reference the network sees after the hand-over")
     if ctrl.overvoltage_V is not None:
         limits["OVERVOLTAGE_V"] = (ctrl.overvoltage_V, "V", "distance from the reference beyond which the governor acts")
     if st is not None:
