@@ -300,7 +300,7 @@ def main(argv=None) -> int:
             "baseline-pid": {"gains": base.to_dict(), "rule": "AMIGO PI on an FOPDT fit at 1000 W/m2, 250 V",
                              "fopdt": fit, "worst": base_table.worst()},
         }
-        write_gains_file(args.gains, gains_doc)
+        write_gains_file(args.gains, gains_doc, plant=plant)
         atomic_write_json(out / "margins.json", {
             "spec": spec.to_dict(),
             "pid": {"gains": design.gains.to_dict(), "pv_guard": guard.to_dict(), "worst": design.table.worst(),

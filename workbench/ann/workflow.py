@@ -69,7 +69,7 @@ def dataset_for_training(plant, path: str | os.PathLike | None = None, *, plan: 
     Parameters
     ----------
     plant : Plant
-        Only used when the dataset must be generated (the plan names its own plant otherwise).
+        The plant the network is trained for: the dataset's manifest must record its fingerprint.
     path : path-like, optional
         Dataset folder; default :func:`default_dataset_dir` of ``plan``.  A given folder must
         exist; when it holds no dataset, ``plan`` is generated into it.
@@ -88,6 +88,8 @@ def dataset_for_training(plant, path: str | os.PathLike | None = None, *, plan: 
         A given ``path`` does not exist, or ``plan`` is unknown or invalid.
     DatasetMismatch
         The dataset's files do not match its manifest.
+    DesignMismatch
+        The dataset was made for another plant than ``plant``, or its manifest records none.
     """
     from ..dataset import generate as ds
     from ..dataset.plan import load_plan
@@ -103,22 +105,50 @@ def dataset_for_training(plant, path: str | os.PathLike | None = None, *, plan: 
         raise DatasetMismatch(f"{folder} holds {there} but no {missing}: not regenerating over it "
                               "(remove it, or regenerate with `workbench dataset`)")
     if not all(have):
+        from ..model.fingerprint import check_design_plant, plant_stamp
+
         plan = load_plan(plan)
+        check_design_plant(f"'{plan.name}'", plant_stamp(plan.plant()), plant, what="dataset plan",
+                           remedy="give a plan naming this plant (--plan FILE)")
         sys.stderr.write(f"ann: no dataset in {folder}; generating plan '{plan.name}' (workbench dataset)\n")
         ds.generate_dataset(plan, folder, workers=workers)
+    _check_dataset_plant(folder, plant)
     data = load_training_data(folder)
     return replace(data, source=display_path(folder))
 
 
+def _check_dataset_plant(folder: Path, plant) -> None:
+    """Refuse a dataset whose manifest records another plant than ``plant`` (or none)."""
+    import json
+
+    from ..dataset.generate import MANIFEST_FILE
+    from ..model.fingerprint import check_design_plant
+
+    try:
+        man = json.loads((folder / MANIFEST_FILE).read_text())
+    except (OSError, ValueError) as err:
+        raise DatasetMismatch(f"{folder / MANIFEST_FILE}: unreadable manifest ({err})") from err
+    check_design_plant(display_path(folder), man if isinstance(man, dict) else {}, plant, what="dataset",
+                       remedy="generate a dataset for this plant (`workbench dataset --plan FILE --out DIR`, "
+                       "a plan naming this plant)")
+
+
 def finish_weights(selection, data, plant=None, extra: dict | None = None) -> AnnWeights:
-    """The chosen network with its training record in ``meta`` (what the weights file keeps)."""
+    """The chosen network with its training record in ``meta`` (what the weights file keeps).
+
+    With ``plant``, ``meta`` records its name, ``plant_fingerprint`` and ``plant_description``
+    (:mod:`workbench.model.fingerprint`), covered by the weights file's checksum.
+    """
     w = selection.weights
     meta = dict(w.meta)
     meta.update({"selection": selection.to_dict(), "sizes": data.sizes, "dataset_sha256": data.sha256,
                  "dataset": data.source,
                  "mse": {"train": selection.train_mse, "val": selection.val_mse, "test": selection.test_mse}})
-    if plant is not None:
+    if plant is not None:  # the plant's name, fingerprint and description (workbench.model.fingerprint)
+        from ..model.fingerprint import stamped
+
         meta["plant"] = plant.name
+        meta = stamped(meta, plant)
     if extra:
         meta.update(extra)
     return AnnWeights(w.architecture, w.input_mean, w.input_scale, w.layers, meta)

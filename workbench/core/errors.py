@@ -17,6 +17,7 @@ __all__ = [
     "SimulationDiverged",
     "ExternalToolMissing",
     "DatasetMismatch",
+    "DesignMismatch",
     "OutputError",
 ]
 
@@ -51,6 +52,10 @@ class ExternalToolMissing(WorkbenchError, RuntimeError):
 
 class DatasetMismatch(WorkbenchError, ValueError):
     """A dataset or weights file does not match its manifest (checksum, version, shapes)."""
+
+
+class DesignMismatch(DatasetMismatch):
+    """A design file or dataset was made for another plant than the run's, or records no plant."""
 
 
 class OutputError(WorkbenchError, OSError):

@@ -10,8 +10,10 @@ A folder holds two files:
     NumPy arrays (``numpy.load(path, allow_pickle=False)``; written with fixed zip timestamps, so
     the same plan and seed give the same bytes).
 ``manifest.json``
-    Format version, the plan (name, seed, SHA-256, parsed content), the resolved plant and OCP
-    settings, the code version (``git describe`` and package version), sizes, the SHA-256 of
+    Format version, the plan (name, seed, SHA-256, parsed content), the resolved plant (its
+    parameters, ``plant_fingerprint`` and ``plant_description``: :mod:`workbench.model.fingerprint`;
+    the fingerprint must agree with the parameters, and training refuses a dataset of another
+    plant) and OCP settings, the code version (``git describe`` and package version), sizes, the SHA-256 of
     ``dataset.npz``, the rejected scenarios with their reasons, and every array's dtype, shape,
     unit and meaning.  :func:`load_dataset` checks all of it and raises
     :class:`~workbench.core.errors.DatasetMismatch` on any difference.
@@ -77,6 +79,7 @@ from ..core.errors import DatasetMismatch, SolverFailed, WorkbenchError
 from ..core.io import atomic_path, atomic_write_json
 from ..core.lock import LOCK_FILE, folder_lock
 from ..model.averaged import averaged_model
+from ..model.fingerprint import DESCRIPTION_KEY, FINGERPRINT_KEY, plant_description, plant_fingerprint, record_fingerprint
 from ..model.operating import max_output, operating_point
 from ..model.plant import Plant, load_plant
 from .identity import identity_record, values_identity
@@ -149,8 +152,18 @@ def code_version() -> dict:
 
 
 def _plant_fingerprint(plant: Plant) -> dict:
+    """The plant record hashed into the OCP cache keys and stored in the manifest (unchanged on purpose:
+    another record would invalidate every cached trajectory); design files' fingerprint is
+    :func:`workbench.model.fingerprint.plant_fingerprint`, which hashes this record canonically."""
     return {"name": plant.name, "pv": asdict(plant.pv), "converter": plant.converter.to_dict(),
             "load": asdict(plant.load)}
+
+
+def _record_fingerprint(record: dict):
+    try:
+        return record_fingerprint(record)
+    except (KeyError, TypeError, ValueError):
+        return None
 
 
 def scenario_key(plant: Plant, cfg: OCPConfig, sc: PlanScenario) -> str:
@@ -428,7 +441,8 @@ def _manifest(plan, plant, scenarios, arrays, rejected, dt, data_path) -> dict:
         "identity": identity_record(arrays, ARRAYS),
         "plan": {"name": plan.name, "file": Path(plan.path).name, "sha256": plan.sha256, "seed": plan.seed,
                  "content": plan.raw},
-        "plant": _plant_fingerprint(plant), "ocp": plan.ocp.to_dict(),
+        "plant": _plant_fingerprint(plant), FINGERPRINT_KEY: plant_fingerprint(plant),
+        DESCRIPTION_KEY: plant_description(plant), "ocp": plan.ocp.to_dict(),
         "ocp_formulation_version": OCP_FORMULATION_VERSION, "control_interval_s": dt,
         "code": code_version(), "sizes": sizes,
         "kinds": list(KINDS), "splits": list(SPLITS), "groups": [g.name for g in plan.groups],
@@ -613,6 +627,10 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
         if str(arrays[k].dtype) != s["dtype"] or list(arrays[k].shape) != s["shape"]:
             raise DatasetMismatch(f"{dpath}: array '{k}' is {arrays[k].dtype} {arrays[k].shape}, "
                                   f"manifest says {s['dtype']} {tuple(s['shape'])}")
+    if FINGERPRINT_KEY in man and (not isinstance(man.get("plant"), dict)
+                                   or man[FINGERPRINT_KEY] != _record_fingerprint(man["plant"])):
+        raise DatasetMismatch(f"{mpath}: {FINGERPRINT_KEY} differs from the fingerprint of the manifest's plant "
+                              "record: the manifest was edited")
     ident = man.get("identity", {}).get("sha256") if isinstance(man.get("identity"), dict) else None
     if ident is not None and ident != values_identity(arrays, ARRAYS):
         raise DatasetMismatch(f"{mpath}: the identity hash of the values differs from the manifest's: the manifest "

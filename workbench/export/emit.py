@@ -9,8 +9,8 @@ verify`` runs), its step is written in C by the mirror of its class (:mod:`workb
   (the Python controller interface), ``<prefix>_fault(&state)``;
 * ``<prefix>.c``: C99, no dynamic memory, no stdio, the only external calls the math library's
   (``tanh``/``sqrt``/``pow``, or ``tanhf``/``sqrtf``/``powf`` in float);
-* ``manifest.json``: controller, precision, prefix, the design files' SHA-256, the plant's
-  fingerprint, the sampling period, the compiler flags the SIL check uses.
+* ``manifest.json``: controller, precision, prefix, the design files' SHA-256 and the plant fingerprint
+  each records (``design_plants``), the plant's fingerprint, the sampling period, the compiler flags the SIL check uses.
 
 Why a small emitter and not CasADi's code generator: the step is a state machine (interlock,
 charge mode, hand-over, caps, clamping) over scalar statements, which CasADi would have to see as
@@ -23,7 +23,6 @@ The folder is written completely or not at all (:func:`workbench.core.io.atomic_
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import os
@@ -34,7 +33,7 @@ from ..core.io import atomic_dir
 from ..core.paths import designs_dir
 from .ctext import PRECISIONS, literal
 
-__all__ = ["EXPORTABLE", "CFLAGS", "export_c", "export_controller", "build_exportable", "plant_fingerprint", "c_prefix",
+__all__ = ["EXPORTABLE", "CFLAGS", "export_c", "export_controller", "build_exportable", "plant_fingerprint", "design_plant", "c_prefix",
            "generate"]
 
 #: name -> (factory "module:function", shipped design files)
@@ -59,10 +58,29 @@ def c_prefix(name: str) -> str:
 
 
 def plant_fingerprint(plant) -> str:
-    """SHA-256 of the plant's parameters (module, converter, load)."""
-    blob = {"name": plant.name, "pv": dataclasses.asdict(plant.pv), "converter": plant.converter.to_dict(),
-            "load": dataclasses.asdict(plant.load)}
-    return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()
+    """SHA-256 of the plant's parameters (module, converter, load): :func:`workbench.model.fingerprint.plant_fingerprint`."""
+    from ..model.fingerprint import plant_fingerprint as fingerprint
+
+    return fingerprint(plant)
+
+
+def design_plant(path) -> dict:
+    """``{"plant_fingerprint", "plant_description"}`` a design file records (None where it records none).
+
+    Parameters
+    ----------
+    path : path-like
+        A gains file or a weights file (its checksum is verified by the controller's factory).
+    """
+    from ..model.fingerprint import DESCRIPTION_KEY, FINGERPRINT_KEY
+
+    try:
+        doc = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return {FINGERPRINT_KEY: None, DESCRIPTION_KEY: None}
+    rec = doc.get("payload", {}).get("meta", {}) if isinstance(doc.get("payload"), dict) else doc
+    rec = rec if isinstance(rec, dict) else {}
+    return {k: rec.get(k) for k in (FINGERPRINT_KEY, DESCRIPTION_KEY)}
 
 
 def build_exportable(name: str, plant, design: str | os.PathLike | None = None):
@@ -74,6 +92,8 @@ def build_exportable(name: str, plant, design: str | os.PathLike | None = None):
         ``name`` is not exportable.
     DatasetMismatch, ModelFileError
         The design file fails its checksum or is malformed.
+    DesignMismatch
+        The shipped design was made for another plant (a ``design`` given explicitly only warns).
     """
     if name not in EXPORTABLE:
         raise ParameterError(f"controller '{name}' cannot be exported; exportable: {', '.join(EXPORTABLE)}")
@@ -84,6 +104,15 @@ def build_exportable(name: str, plant, design: str | os.PathLike | None = None):
         from ..tuning.gains_file import verify_gains_file
 
         verify_gains_file(designs_dir() / files[0] if design is None else design)
+    from ..model.fingerprint import check_design_plant
+
+    path = designs_dir() / files[0] if design is None else Path(design)
+    if not name.endswith("pid"):
+        from ..ann.network import load_weights
+
+        load_weights(path)  # its checksum first: the fingerprint below is read from a verified file
+    check_design_plant(path, design_plant(path), plant, explicit=design is not None,
+                       remedy="pass --design FILE to export it anyway")
     mod, _, func = target.partition(":")
     factory = getattr(importlib.import_module(mod), func)
     if design is None:
@@ -237,6 +266,7 @@ def export_controller(ctrl, name: str, plant, out_dir: str | os.PathLike, *, pre
                 "initial_duty": float(ctrl.initial_duty),
                 "design_files": {f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in files},
                 "plant": plant.name, "plant_sha256": plant_fingerprint(plant),
+                "design_plants": {f.name: design_plant(f) for f in files},
                 "files": [f"{p}.h", f"{p}.c"], "cflags_check": list(CFLAGS),
                 "api": {"reset": f"{p}_reset", "step": f"{p}_step", "fault": f"{p}_fault",
                         "state_size": f"{p}_state_size", "measurement": list(_MEASUREMENT)}}

@@ -5,8 +5,10 @@ baseline (``"baseline-pid"``), written by ``designs/pid_design.py``.  A gains fi
 (``kp`` times 100) would otherwise be run as if it were the design, so the writer adds ``sha256``:
 the SHA-256 of the canonical JSON of everything else (keys sorted, no spaces, floats in their
 shortest round-trip form), and every controller built by name from a gains file
-(:func:`workbench.study.registry.make_controller`) verifies it first.  To run gains of your own,
-write them with :func:`write_gains_file`.
+(:func:`workbench.study.registry.make_controller`) verifies it first.  The file also records the
+fingerprint of the plant the gains were designed for (``plant_fingerprint``, covered by the
+checksum; :mod:`workbench.model.fingerprint`), and a run on another plant is refused.  To run gains
+of your own, write them with :func:`write_gains_file` and its ``plant``.
 
 Examples
 --------
@@ -40,7 +42,7 @@ def gains_digest(doc: dict) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
-def write_gains_file(path: str | os.PathLike, doc: dict) -> Path:
+def write_gains_file(path: str | os.PathLike, doc: dict, *, plant=None) -> Path:
     """Write a gains document atomically with its ``sha256``.
 
     Parameters
@@ -49,7 +51,16 @@ def write_gains_file(path: str | os.PathLike, doc: dict) -> Path:
         Output file (JSON).
     doc : dict
         ``{"pid": {...}, "baseline-pid": {...}, ...}``; a ``sha256`` entry in it is replaced.
+    plant : workbench.model.plant.Plant, optional
+        The plant the gains were designed for: its ``plant_fingerprint`` and ``plant_description``
+        (:mod:`workbench.model.fingerprint`) are recorded after the ``plant`` entry, inside the part
+        the checksum covers.  A gains file without them is refused by
+        :func:`workbench.study.registry.make_controller` (it records no plant).
     """
+    if plant is not None:
+        from ..model.fingerprint import stamped
+
+        doc = stamped(doc, plant)
     body = {k: v for k, v in to_jsonable(doc).items() if k != CHECKSUM_KEY}
     body[CHECKSUM_KEY] = gains_digest(body)
     return atomic_write_json(path, body)
