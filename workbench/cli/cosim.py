@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .main import emit, plant_from_args
+from .main import add_design_option, design_from_args, emit, plant_from_args
 
 __all__ = ["register", "COSIM_FILES"]
 
@@ -24,9 +24,11 @@ def cmd_cosim(args) -> None:
     if args.c_oss is not None:
         plant = plant.with_converter(c_oss=check_positive("c_oss", args.c_oss, "F"))
     names = VERIFY_FILES + COSIM_FILES
+    design = design_from_args(args)
     scn = verify_inputs(args, plant, names)
     with hard_exit():  # ngspice calls back into Python: an interrupt there would only be printed
-        v = cosim_scenario(plant, scn, args.controller, t_end=args.t_end, devices=args.devices)
+        v = cosim_scenario(plant, scn, args.controller, t_end=args.t_end, devices=args.devices,
+                           controller_options=design)
     res = v.result
     out = Path(args.out)
     info = {"simulator": "ngspice co-simulation", "devices": res.devices, "t_end_s": res.t_end_s,
@@ -62,4 +64,5 @@ def register(sub, common) -> None:
     sp.add_argument("--c-oss", type=float, default=None,
                     help="switch output capacitance [F] (default the plant's; 1e-11 for comparisons with the "
                          "switched simulation at the ideal level)")
+    add_design_option(sp)
     sp.set_defaults(func=cmd_cosim)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..core.errors import ParameterError
-from .main import emit, plant_from_args
+from .main import add_design_option, design_from_args, emit, plant_from_args
 
 __all__ = ["register"]
 
@@ -30,8 +30,10 @@ def cmd_falsify(args) -> None:
     workers = _whole("workers", 1, 64)(args.workers)
     seed = _whole("seed", 0)(args.seed)
     plant = plant_from_args(args)
+    design = design_from_args(args)
     res = falsify(plant, args.controller, out=args.out, requirements=args.requirements, budget=budget,
-                  workers=workers, seed=seed, scheduler=args.scheduler, progress=not args.json)
+                  workers=workers, seed=seed, scheduler=args.scheduler, progress=not args.json,
+                  controller_options=design)
     s = res.summary()
     lines = [f"falsify {args.controller}: {s['cases']} cases ({res.ran} run now, {res.elapsed_s:.0f} s), "
              f"{s['cases_with_violation']} with a violation; wrote {Path(args.out) / 'summary.json'}"]
@@ -52,4 +54,5 @@ def register(sub, common) -> None:
     sp.add_argument("--seed", default="0", help="seed of the search (default 0)")
     sp.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://host:port (instead of workers)")
     sp.add_argument("--out", type=Path, required=True, help="output folder (resumed when it holds cases.jsonl)")
+    add_design_option(sp)
     sp.set_defaults(func=cmd_falsify)

@@ -18,7 +18,7 @@ from ..core.errors import ParameterError, WorkbenchError
 from ..core.io import to_jsonable
 from . import signals
 
-__all__ = ["main", "build_parser", "plant_from_args", "emit"]
+__all__ = ["main", "build_parser", "plant_from_args", "emit", "add_design_option", "design_from_args"]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -47,9 +47,35 @@ def plant_from_args(args):
     return plant
 
 
+def add_design_option(sp) -> None:
+    """Add ``--design DIR`` to a closed-loop command (``verify``, ``cosim``, ``falsify``)."""
+    sp.add_argument("--design", default=None, metavar="DIR",
+                    help="folder holding the controller's design file (pid_gains.json, ann_weights.json, ...) "
+                         "to use instead of the shipped one; a design made for another plant then only warns")
+
+
+def design_from_args(args) -> dict | None:
+    """The controller options of ``--design DIR`` (checked before any work), or None without it.
+
+    Raises
+    ------
+    ParameterError
+        ``DIR`` is empty, not an existing folder, or holds no design file of ``--controller``.
+    """
+    folder = getattr(args, "design", None)
+    if folder is None:
+        return None
+    if not str(folder).strip():
+        raise ParameterError("--design '' is empty: give the folder holding the design file")
+    from ..study.registry import design_options
+
+    design_options(args.controller, folder)
+    return {"design": folder}
+
+
 # Options that name an input file or folder: recorded before the work, so no output replaces them.
 # (``train-ann --dataset`` may name an empty folder to generate into: cli/ann.py records it itself.)
-_INPUT_OPTIONS = ("plant", "module", "converter", "scenario", "plan", "spec", "requirements")
+_INPUT_OPTIONS = ("plant", "module", "converter", "scenario", "plan", "spec", "requirements", "design")
 # Commands whose outputs may go into the shipped package data (they regenerate it on purpose).
 _WRITES_PACKAGE_DATA = {"report"}
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .main import check_run_args, emit, plant_from_args
+from .main import add_design_option, check_run_args, design_from_args, emit, plant_from_args
 
 __all__ = ["register", "NETLIST_MAX_PERIODS"]
 
@@ -90,13 +90,15 @@ def cmd_verify(args) -> None:
     from .outputs import verify_inputs, write_folder
 
     plant = _with_devices(args, plant_from_args(args))
+    design = design_from_args(args)
     scn = verify_inputs(args, plant, VERIFY_FILES)
     quant = None
     if args.adc or args.pwm_timer_hz is not None:
         from ..sim.quantise import Quantisation, parse_adc
 
         quant = Quantisation(adc=dict(parse_adc(a) for a in args.adc), timer_hz=args.pwm_timer_hz)
-    v = verify(plant, scn, args.controller, control_every=args.control_every, quantisation=quant)
+    v = verify(plant, scn, args.controller, control_every=args.control_every, quantisation=quant,
+               controller_options=design)
     wf, mj = write_folder(args.out, VERIFY_FILES, v.write)[:2]
     lines = [f"{v.scenario.name} with {v.controller}: {len(v.segments)} segments, simulated in {v.wall_s:.2f} s",
              f"  wrote {wf} and {mj}"]
@@ -142,4 +144,5 @@ def register(sub, common) -> None:
                     help="quantise a measured signal (v_out, v_pv, irradiance, ...), e.g. v_out=12:400; repeatable")
     sp.add_argument("--pwm-timer-hz", type=float, default=None,
                     help="PWM timer clock [Hz]: the duty is rounded to round(clock / f_sw) counts per period")
+    add_design_option(sp)
     sp.set_defaults(func=cmd_verify)

@@ -409,7 +409,7 @@ def truncate_scenario(scenario: Scenario, t_end: float) -> Scenario:
 
 
 def cosim_scenario(plant: Plant, scenario, controller, *, controller_name: str | None = None,
-                   t_end: float | None = None, **options):
+                   t_end: float | None = None, controller_options: dict | None = None, **options):
     """Co-simulate ``controller`` on ``scenario`` and judge every segment like :func:`workbench.study.verify.verify`.
 
     Parameters
@@ -423,6 +423,9 @@ def cosim_scenario(plant: Plant, scenario, controller, *, controller_name: str |
         Name recorded for a controller object.
     t_end : float, optional
         Stop early [s]: the scenario is cut there (:func:`truncate_scenario`).
+    controller_options : dict, optional
+        Passed to :func:`workbench.study.registry.make_controller` with a controller name (for
+        example ``design=DIR``).
     **options
         Passed to :func:`cosimulate` (``devices``, ``t_step_max``, ``library``, ...).
 
@@ -440,7 +443,7 @@ def cosim_scenario(plant: Plant, scenario, controller, *, controller_name: str |
     if t_end is not None:
         scn = truncate_scenario(scn, t_end)
     if isinstance(controller, str):
-        name, ctrl = controller, make_controller(controller, plant)
+        name, ctrl = controller, make_controller(controller, plant, **(controller_options or {}))
     else:
         name, ctrl = controller_name or type(controller).__name__, controller
     prof = scn.profiles(plant)
