@@ -69,6 +69,7 @@ def test_fingerprint_same_plant_same_value_one_value_changed_differs(tmp_path, d
     shutil.copy(find_model_file("converters", "hgbc_paper"), copy)
     assert plant_fingerprint(load_plant("default", converter=str(copy))) == default_fp
     assert plant_fingerprint(a.with_devices("full")) == default_fp
+    assert plant_fingerprint(a.with_converter(c_oss=10e-12)) == default_fp  # device levels and SPICE only
 
 
 def test_fingerprint_ignores_last_bit_differences_of_fitted_values(default_fp):

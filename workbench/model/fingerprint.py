@@ -13,8 +13,11 @@ means nothing for another.  Every design file therefore records
     A short human description: the plant file's name and the module, converter and load names.
 
 The canonical JSON leaves out every ``name`` (a copy of a model file under another name is the
-same plant) and the device level of the switched simulation (the controllers are designed on the
-ideal model; a run at another level is the same plant).  Every number is written as a float
+same plant), the device level of the switched simulation with the converter file's ``[devices]``
+table, and the converter's switch output capacitance ``c_oss`` (:data:`EXCLUDED_CONVERTER`), a value
+of the device levels and the SPICE netlist only: the controllers are designed on the averaged
+model, which has no such capacitance, and a run at another device level, or a co-simulation with
+``--c-oss``, is the same plant.  Every number is written as a float
 rounded to :data:`SIGNIFICANT_DIGITS` significant digits: values read from TOML files are exact
 on any CPU, but a datasheet module's five single-diode parameters are solved numerically and may
 differ in their last bits between CPUs and libraries; rounding makes the same plant files give
@@ -43,7 +46,7 @@ import sys
 
 from ..core.errors import DesignMismatch
 
-__all__ = ["FINGERPRINT_KEY", "DESCRIPTION_KEY", "SIGNIFICANT_DIGITS", "plant_record", "record_fingerprint",
+__all__ = ["FINGERPRINT_KEY", "DESCRIPTION_KEY", "SIGNIFICANT_DIGITS", "EXCLUDED_CONVERTER", "plant_record", "record_fingerprint",
            "plant_fingerprint", "plant_description", "plant_stamp", "stamped", "check_design_plant"]
 
 #: Key of the fingerprint in a design file (inside the part its SHA-256 covers).
@@ -52,6 +55,8 @@ FINGERPRINT_KEY = "plant_fingerprint"
 DESCRIPTION_KEY = "plant_description"
 #: Significant digits every number of the canonical JSON is rounded to.
 SIGNIFICANT_DIGITS = 10
+#: Converter parameters left out of the fingerprint (device levels and SPICE netlist only).
+EXCLUDED_CONVERTER = ("c_oss",)
 
 
 def plant_record(plant) -> dict:
@@ -100,6 +105,7 @@ def record_fingerprint(record: dict) -> str:
         64 hexadecimal digits.
     """
     body = {k: _canonical(record[k]) for k in ("pv", "converter", "load")}
+    body["converter"] = {k: v for k, v in body["converter"].items() if k not in EXCLUDED_CONVERTER}
     blob = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(blob.encode()).hexdigest()
 
