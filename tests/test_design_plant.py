@@ -246,3 +246,19 @@ def test_export_records_and_checks_the_designs_plant(tmp_path, capsys, default_f
     capsys.readouterr()
     export_c("pid", other, tmp_path / "c3", design=data_path("designs", "pid_gains.json"))
     assert "warning" in capsys.readouterr().err
+
+
+def test_an_older_dataset_manifest_is_judged_by_its_plant_record(tmp_path):
+    """A manifest without plant_fingerprint still stores the plant's parameters: those decide."""
+    from workbench.ann.workflow import dataset_for_training
+
+    ds = tmp_path / "ds"
+    shutil.copytree(data_path("designs", "dataset"), ds)
+    man = json.loads((ds / "manifest.json").read_text())
+    for k in (FINGERPRINT_KEY, "plant_description"):
+        del man[k]
+    (ds / "manifest.json").write_text(json.dumps(man, indent=2))
+    plant = load_plant("default")
+    assert len(dataset_for_training(plant, ds).y_train) > 0
+    with pytest.raises(DesignMismatch, match=r"dataset .*ds was made for plant .*hgbc_paper"):
+        dataset_for_training(plant.with_converter(L2=3.3e-3), ds)

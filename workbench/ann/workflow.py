@@ -118,17 +118,31 @@ def dataset_for_training(plant, path: str | os.PathLike | None = None, *, plan: 
 
 
 def _check_dataset_plant(folder: Path, plant) -> None:
-    """Refuse a dataset whose manifest records another plant than ``plant`` (or none)."""
+    """Refuse a dataset whose manifest records another plant than ``plant`` (or none).
+
+    A manifest without ``plant_fingerprint`` (written before designs knew their plant) is judged by
+    the fingerprint of the plant record it stores (its exact parameters).
+    """
     import json
 
     from ..dataset.generate import MANIFEST_FILE
-    from ..model.fingerprint import check_design_plant
+    from ..model.fingerprint import DESCRIPTION_KEY, FINGERPRINT_KEY, check_design_plant, record_fingerprint
 
     try:
         man = json.loads((folder / MANIFEST_FILE).read_text())
     except (OSError, ValueError) as err:
         raise DatasetMismatch(f"{folder / MANIFEST_FILE}: unreadable manifest ({err})") from err
-    check_design_plant(display_path(folder), man if isinstance(man, dict) else {}, plant, what="dataset",
+    man = man if isinstance(man, dict) else {}
+    if FINGERPRINT_KEY not in man and isinstance(man.get("plant"), dict):
+        # a manifest written before designs knew their plant: its plant record says which plant it is
+        try:
+            rec = man["plant"]
+            man = {FINGERPRINT_KEY: record_fingerprint(rec),
+                   DESCRIPTION_KEY: (f"{rec.get('name')}: module {rec['pv'].get('name')}, converter "
+                                     f"{rec['converter'].get('name')}, load {rec['load'].get('name')}")}
+        except (KeyError, TypeError, ValueError, AttributeError):
+            man = {}
+    check_design_plant(display_path(folder), man, plant, what="dataset",
                        remedy="generate a dataset for this plant (`workbench dataset --plan FILE --out DIR`, "
                        "a plan naming this plant)")
 
