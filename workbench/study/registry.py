@@ -3,6 +3,11 @@
 Each entry maps a name to ``"module:factory"``; the factory takes the plant and returns a fresh
 controller implementing :class:`workbench.sim.interface.Controller`.  Modules are imported
 lazily, so a controller's dependencies (torch for the ANN) load only when it is used.
+
+A controller built from design files (gains, weights) is built only if each file passes its
+checksum and was made for the run's plant (its ``plant_fingerprint``,
+:mod:`workbench.model.fingerprint`); a design folder chosen explicitly (``design=DIR``, the CLI's
+``--design DIR``) turns a plant mismatch into a warning on stderr.
 """
 
 from __future__ import annotations
