@@ -262,3 +262,16 @@ def test_an_older_dataset_manifest_is_judged_by_its_plant_record(tmp_path):
     assert len(dataset_for_training(plant, ds).y_train) > 0
     with pytest.raises(DesignMismatch, match=r"dataset .*ds was made for plant .*hgbc_paper"):
         dataset_for_training(plant.with_converter(L2=3.3e-3), ds)
+
+
+@pytest.mark.parametrize("command", ["cosim", "falsify"])
+def test_cosim_and_falsify_refuse_the_shipped_design_on_another_converter(tmp_path, capsys, default_fp, command):
+    conv = _other_converter(tmp_path)
+    out = tmp_path / "out"
+    args = {"cosim": ["--scenario", str(_short_scenario(tmp_path)), "--t-end", "0.001"],
+            "falsify": ["--budget", "1"]}[command]
+    rc = main([command, "--converter", str(conv), "--controller", "ann-improved", *args, "--out", str(out)])
+    assert rc == 2
+    line = _one_line(capsys)
+    assert f"made for plant {default_fp[:8]}" in line and "ann_improved.json" in line and "--design DIR" in line
+    assert not out.exists()
