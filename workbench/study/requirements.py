@@ -114,6 +114,16 @@ def default_requirements_path() -> Path:
     return designs_dir() / "requirements.toml"
 
 
+def _source(p: Path) -> str:
+    """How a requirements file is named in results: the shipped one by its place in the package
+    (``workbench/data/designs/requirements.toml``, the same on every machine), others by their path."""
+    package = Path(__file__).resolve().parent.parent
+    try:
+        return str(Path(package.name) / p.resolve().relative_to(package))
+    except ValueError:
+        return str(p)
+
+
 def load_requirements(path=None) -> Requirements:
     """Read a requirements file (default: the shipped one).
 
@@ -144,6 +154,6 @@ def load_requirements(path=None) -> Requirements:
         raise ModelFileError(f"{p}: missing table [requirements]")
     q = read_quantities(data["requirements"], _SCHEMA, f"{p} [requirements]")
     try:
-        return Requirements(**{k: v.value for k, v in q.items()}, source=str(p))
+        return Requirements(**{k: v.value for k, v in q.items()}, source=_source(p))
     except ParameterError as err:
         raise ModelFileError(f"{p}: {err}") from err
