@@ -147,9 +147,17 @@ def test_identity_survives_last_digit_differences_and_catches_real_ones(tmp_path
             a = a + 1 if a.dtype.kind in "iu" else a * 1.3
         other[k] = a.astype(ds.arrays[k].dtype)
     _write_npz(tmp_path / "a.npz", ds.arrays)
+    _write_npz(tmp_path / "a2.npz", ds.arrays)
     _write_npz(tmp_path / "b.npz", other)
-    assert _sha256(tmp_path / "a.npz") == ds.sha256  # the bytes are reproducible on one machine
-    assert _sha256(tmp_path / "b.npz") != ds.sha256  # but not across CPUs
+    # the bytes are reproducible in one environment, and the members (data, CRC) are the committed
+    # file's; the zip headers themselves differ between Python patch releases (3.11.2 writes
+    # version 2.0 with the sizes in the local header, 3.11.7 version 4.5 with zip64 placeholders),
+    # so the committed file's SHA-256 is not the reference here
+    assert _sha256(tmp_path / "a.npz") == _sha256(tmp_path / "a2.npz")
+    with zipfile.ZipFile(tmp_path / "a.npz") as za, zipfile.ZipFile(data_path("designs", "dataset", "dataset.npz")) as zc:
+        assert [(i.filename, i.CRC, i.file_size) for i in za.infolist()] == \
+            [(i.filename, i.CRC, i.file_size) for i in zc.infolist()]
+    assert _sha256(tmp_path / "b.npz") != _sha256(tmp_path / "a.npz")  # but not across CPUs
     assert values_identity(other, ARRAYS) == ds.identity  # the identity is
     for key, change in (("duty", 1e-5), ("v_out", 1e-3)):  # a real difference is not hidden
         changed = dict(ds.arrays)

@@ -95,8 +95,9 @@ def test_interrupt_stops_dataset_and_its_workers(sig, group, tmp_path):
 def test_ctrl_c_while_the_command_is_still_importing(tmp_path):
     """Ctrl-C in the first fraction of a second (before main() installs its handlers) is one line too."""
     for delay in (0.15, 0.3, 0.6):
-        p = _start(["simulate", "--irradiance", "1000", "--duty", "0.5", "--t-end", "0.01", "--out", "s.csv"],
-                   tmp_path)
+        d = tmp_path / f"d{delay:g}"  # a folder per try: a run that finished before the signal wrote its file
+        d.mkdir()
+        p = _start(["simulate", "--irradiance", "1000", "--duty", "0.5", "--t-end", "0.01", "--out", "s.csv"], d)
         time.sleep(delay)
         code, err, took = _stop(p, signal.SIGINT)
         assert "Traceback" not in err and "Exception ignored" not in err, (delay, err)
@@ -104,8 +105,8 @@ def test_ctrl_c_while_the_command_is_still_importing(tmp_path):
         assert code in (130, -signal.SIGINT) or (code == 0 and err == ""), (delay, code, err)
         if code == 130:
             assert err == "workbench: interrupted\n", err
-        assert not (tmp_path / "s.csv").exists() or code == 0
-        assert [f for f in os.listdir(tmp_path) if f.startswith(".")] == []
+        assert not (d / "s.csv").exists() or code == 0
+        assert [f for f in os.listdir(d) if f.startswith(".")] == []
 
 
 def test_ctrl_c_stops_a_long_open_loop_simulation(tmp_path):
