@@ -69,7 +69,6 @@ from workbench.ann.improved_design import (
     ANCHOR_SETTINGS,
     CHARGE_RULE,
     GOVERNOR_V,
-    GOVERNOR_CAP_V,
     INTEGRATOR_AUTHORITY,
     INTEGRATOR_BAND_V,
     INTERLOCK_FRACTION,
@@ -131,7 +130,6 @@ def run(out=None, reports=None, plant_name: str = "default", dataset=None, candi
         return AnnController(w, d_min=plant.converter.d_min, d_max=plant.converter.d_max,
                              precharge_fraction=INTERLOCK_FRACTION, mpp=mpp, ki=ki_, z_max=INTEGRATOR_AUTHORITY,
                              e_band=INTEGRATOR_BAND_V, startup=charge, overvoltage_V=GOVERNOR_V,
-                             overvoltage_cap_V=GOVERNOR_CAP_V,
                              voltage_scaling=VOLTAGE_SCALING, ramp_V_per_s=HANDOVER_RAMP_V_PER_S)
 
     ki = choose_ki(sweep, plant, make)
@@ -199,9 +197,7 @@ def _markdown(r: dict) -> str:
                                 if s.get("ramp_V_per_s") else ";"),
              "* maximum-power cap: after the hand-over the same law caps the network's duty (the trim runs only "
              "while the cap binds);",
-             (f"* conversion-ratio governor: beyond {s['overvoltage_V']:g} V below the reference"
-              + (f" (or {s['overvoltage_cap_V']:g} V above it)" if s.get("overvoltage_cap_V") else " or above it")
-              + " the duty is kept on "
+             (f"* conversion-ratio governor: beyond {s['overvoltage_V']:g} V from the reference the duty is kept on "
               "the side of the ideal conversion-ratio duty ideal_duty(v_ref / v_pv) that brings the output back "
               "(a static network has equilibria off its training data, for example with a cold module);"
               if s.get("overvoltage_V") else "* no conversion-ratio governor;"),

@@ -456,27 +456,3 @@ def test_handover_ramp_removes_the_cold_startup_overshoot(plant):
                             startup=dict(st, handover_V=h))
         over[name] = verify(plant, case.scenario(plant), c).segments[0].metrics.overshoot_V
     assert over["ramp"] < 0.05 * 158.6 < over["plain"]
-
-
-def test_governor_cap_closer_above_removes_the_overshoot_after_an_irradiance_step(plant):
-    """A case of the search (68.6 degC, start-up to 193.6 V at 312 W/m2, power-limited, then 858 W/m2):
-    with the governor's cap at 10 V above the reference the output overshoots 10.9 V, beyond the 5 %
-    limit (9.7 V); with it at 3 V (the floor still at 10 V) 8.2 V.  Equal values give the symmetric law."""
-    from workbench.study.cases import Case, Change
-    from workbench.study.verify import verify
-
-    case = Case(68.6, "discharged", 312.0, 193.6, 1.3, (Change("irradiance", 858.0),))
-    over = {}
-    for cap in (10.0, 3.0):
-        c = make_controller("ann-improved", plant, overvoltage_V=10.0, overvoltage_cap_V=cap)
-        over[cap] = max(s.metrics.overshoot_V for s in verify(plant, case.scenario(plant), c).segments)
-    assert over[3.0] < 0.05 * 193.6 < over[10.0]
-    m = Measurement(0.0, 200.0, 205.0, 30.0, 1.0, 1.0, 1.0, 90.0, 30.0, 205.0, 800.0, 0.5,
-                    temperature_C=plant.load.temperature_C)
-    sym = make_controller("ann-improved", plant, overvoltage_V=4.0, overvoltage_cap_V=None)
-    same = make_controller("ann-improved", plant, overvoltage_V=4.0, overvoltage_cap_V=4.0)
-    for c in (sym, same):
-        c.reset(m, 0.4)
-    assert sym.step(m) == same.step(m)
-    with pytest.raises(ParameterError, match="overvoltage_cap_V"):
-        make_controller("ann-improved", plant, overvoltage_V=None, overvoltage_cap_V=3.0)

@@ -159,12 +159,11 @@ def test_double_ann_improved_voltage_scaling_is_bit_identical_hot(plant, tmp_pat
 
 def test_double_ann_improved_handover_ramp_is_bit_identical(plant, tmp_path):
     """The hand-over ramp (the reference the network sees after the charge mode, ramped at
-    ramp_V_per_s) and the governor's cap closer above the reference than its floor below, exported
-    from a controller object: bit-identical in double over a cold start-up."""
+    ramp_V_per_s) exported from a controller object: bit-identical in double over a cold start-up."""
     from workbench.export.emit import export_controller
     from workbench.study.cases import Case, Change
 
-    opts = {"ramp_V_per_s": 2000.0, "overvoltage_V": 10.0, "overvoltage_cap_V": 3.0, "startup": {"v_pv_set_V": 31.81, "ki": 0.25, "handover_V": 30.0, "z_max": 0.2,
+    opts = {"ramp_V_per_s": 2000.0, "startup": {"v_pv_set_V": 31.81, "ki": 0.25, "handover_V": 30.0, "z_max": 0.2,
                                                 "cap": True, "v_pv_fraction": 1.0}}
     d = export_controller(make_controller("ann-improved", plant, **opts), "ann-improved", plant, tmp_path / "ramp")
     assert "#define HAS_RAMP 1" in (d / "ann_improved.c").read_text()

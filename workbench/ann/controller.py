@@ -108,11 +108,6 @@ class AnnController:
         network has equilibria off its training data (a module far colder or hotter than the
         data's, a large step) where it holds the output tens of volts off the reference; the
         governor removes them.  None: off.
-    overvoltage_cap_V : float or None
-        The governor's cap acts from this distance above the reference instead [V] (the floor
-        stays at ``overvoltage_V``); None: ``overvoltage_V`` on both sides.  After the irradiance
-        steps up under a power-limited output the PV voltage jumps and the output with it at the
-        old duty: a cap that waits until 10 V above the reference lets it overshoot by 12 V.
     voltage_scaling : bool
         Feed the network the measured voltages scaled by ``k = V_mp(G, T_design) / V_mp(G, T)``
         (the module's maximum-power voltage at the design temperature over that at the measured
@@ -128,7 +123,7 @@ class AnnController:
                  z_max: float = 0.05, e_band: float = 10.0, guard=None, precharge_v: float | None = None,
                  update_every: int = 1, startup=None, mpp=None, precharge_fraction: float | None = None,
                  overvoltage_V: float | None = None, voltage_scaling: bool = False,
-                 ramp_V_per_s: float | None = None, overvoltage_cap_V: float | None = None):
+                 ramp_V_per_s: float | None = None):
         self.weights = weights
         self.net = FastAnn(weights)
         measured = tuple(s for s in self.net.signals if s not in MEMORY_SIGNALS)
@@ -161,10 +156,6 @@ class AnnController:
         self.mpp = mpp
         self.overvoltage_V = (None if overvoltage_V is None else
                               check_range("overvoltage_V", overvoltage_V, 0.0, None, "V", low_inclusive=False))
-        self.overvoltage_cap_V = (None if overvoltage_cap_V is None else
-                                  check_range("overvoltage_cap_V", overvoltage_cap_V, 0.0, None, "V", low_inclusive=False))
-        if self.overvoltage_cap_V is not None and self.overvoltage_V is None:
-            raise ParameterError("overvoltage_cap_V needs the governor (overvoltage_V)")
         if not isinstance(voltage_scaling, bool):
             raise ParameterError(f"voltage_scaling must be true or false, got {voltage_scaling!r}")
         if voltage_scaling and (mpp is None or self._mem_names):
@@ -208,7 +199,6 @@ class AnnController:
         return {"ki": self.ki, "z_max": self.z_max, "e_band": self.e_band,
                 "guard": None if self.guard is None else self.guard.to_dict(), "precharge_v": self.precharge_v,
                 "precharge_fraction": self.precharge_fraction, "overvoltage_V": self.overvoltage_V,
-                "overvoltage_cap_V": self.overvoltage_cap_V,
                 "update_every": self.update_every, "voltage_scaling": self.voltage_scaling,
                 "ramp_V_per_s": self.ramp_V_per_s,
                 "startup": None if self.startup is None else self.startup.to_dict()}
@@ -318,11 +308,10 @@ class AnnController:
                 u = self._network(measurement, r)
         cap = self.d_max
         floor = self.d_min
-        if self.overvoltage_V is not None and v_pv > 0.0:
-            above = self.overvoltage_V if self.overvoltage_cap_V is None else self.overvoltage_cap_V
-            if v_out - v_ref > above:
+        if self.overvoltage_V is not None and v_pv > 0.0 and abs(v_out - v_ref) > self.overvoltage_V:
+            if v_out > v_ref:
                 cap = min(cap, ideal_duty(v_ref / v_pv))
-            elif v_ref - v_out > self.overvoltage_V:
+            else:
                 floor = ideal_duty(v_ref / v_pv)
         if self._charge is not None and self.startup.cap:
             cap = min(cap, self._charge.cap(measurement.t_s, v_out, v_pv, self._capped, g_meas, t_meas))

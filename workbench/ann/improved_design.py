@@ -31,7 +31,7 @@ from .controller import AnnController
 
 __all__ = ["KI_SWEEP", "POWER_LIMIT_CHECK_W_M2", "POWER_LIMIT_KEEP", "KI_RULE", "INTEGRATOR_BAND_V",
            "INTEGRATOR_AUTHORITY", "KP_SCAN", "ANCHOR_SETTINGS", "INTERLOCK_FRACTION", "CHARGE_KI_SCAN",
-           "CHARGE_HANDOVER_V", "HANDOVER_RAMP_V_PER_S", "CHARGE_RULE", "CHARGE_V_PV_FRACTION", "GOVERNOR_V", "GOVERNOR_CAP_V", "VOLTAGE_SCALING", "design_temperatures", "interlock_threshold", "charge_set_point", "choose_charge",
+           "CHARGE_HANDOVER_V", "HANDOVER_RAMP_V_PER_S", "CHARGE_RULE", "CHARGE_V_PV_FRACTION", "GOVERNOR_V", "VOLTAGE_SCALING", "design_temperatures", "interlock_threshold", "charge_set_point", "choose_charge",
            "integrator_sweep", "power_limit_check", "choose_ki", "local_law"]
 
 KI_SWEEP = (0.0, 0.05, 0.1, 0.2, 0.5, 1.0)  # residual-integrator gains tried [1/(V s)]
@@ -66,13 +66,6 @@ CHARGE_V_PV_FRACTION = 1.0
 #: network held a cold module's output up to 160 V off the reference after start-ups to low
 #: references; with it the worst steady-state error was 5.7 V.
 GOVERNOR_V = 10.0
-#: The governor's cap acts from this distance above the reference [V] (its floor stays at GOVERNOR_V):
-#: the 2000-case search (seed 0) with both at 10 V found 11 overshoots of up to 12.4 V after the
-#: irradiance stepped up under a power-limited output (the PV voltage jumps, the output with it at the
-#: old duty); replaying its 17 violating cases with the cap at 3 V: 6 violate (2 overshoots, 4
-#: steady-state errors), and none of 300 cases that passed violates.  The floor at 3 V too pushed two
-#: start-ups over the overshoot limit.
-GOVERNOR_CAP_V = 3.0
 #: Voltage scaling of the network's inputs by V_mp(G, 25 degC) / V_mp(G, T)
 #: (:class:`workbench.ann.controller.AnnController`): the network learnt at 25 degC; without the
 #: scaling its steady duty was about 0.03 off at 65-70 degC and at -10 degC, and the envelope-wide

@@ -135,7 +135,7 @@ def ann_source(ctrl, p: str, precision: str, f_sw_hz: float) -> tuple[str, dict,
         raise ParameterError("export-c supports networks on v_ref, v_out, v_pv only (no memory inputs)")
     lit = lambda x: literal(x, precision)  # noqa: E731
     st, gd = ctrl.startup, ctrl.guard
-    check_known("AnnController settings", ctrl.settings(), {"e_band", "guard", "ki", "overvoltage_V", "overvoltage_cap_V", "precharge_fraction",
+    check_known("AnnController settings", ctrl.settings(), {"e_band", "guard", "ki", "overvoltage_V", "precharge_fraction",
                                                             "precharge_v", "startup", "update_every", "z_max",
                                                             "voltage_scaling", "ramp_V_per_s"})
     if st is not None:
@@ -166,8 +166,6 @@ def ann_source(ctrl, p: str, precision: str, f_sw_hz: float) -> tuple[str, dict,
         defs.append(f"#define ILK_FRACTION {lit(ctrl.precharge_fraction)}")
     if ctrl.overvoltage_V is not None:
         defs.append(f"#define OV_V {lit(ctrl.overvoltage_V)}")
-        ovc = ctrl.overvoltage_V if getattr(ctrl, "overvoltage_cap_V", None) is None else ctrl.overvoltage_cap_V
-        defs.append(f"#define OVC_V {lit(ovc)}")
     if st is not None:
         defs += [f"#define C_SET {lit(st.v_pv_set_V)}", f"#define C_KI {lit(st.ki)}",
                  f"#define C_HANDOVER {lit(st.handover_V)}", f"#define C_ZMAX {lit(st.z_max)}",
@@ -417,10 +415,10 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
     cap = D_MAX;
     floor = D_MIN;
 #if HAS_OV /* the conversion-ratio governor */
-    if (v_pv > {z}) {{
-        if (v_out - v_ref > OVC_V) {{
+    if (v_pv > {z} && WB_FABS(v_out - v_ref) > OV_V) {{
+        if (v_out > v_ref) {{
             cap = wb_min(cap, wb_ideal_duty(v_ref / v_pv));
-        }} else if (v_ref - v_out > OV_V) {{
+        }} else {{
             floor = wb_ideal_duty(v_ref / v_pv);
         }}
     }}
@@ -470,10 +468,7 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
     if getattr(ctrl, "ramp_V_per_s", None) is not None:
         limits["RAMP_V_PER_S"] = (ctrl.ramp_V_per_s, "V/s", "rate of the reference the network sees after the hand-over")
     if ctrl.overvoltage_V is not None:
-        limits["OVERVOLTAGE_V"] = (ctrl.overvoltage_V, "V", "distance below the reference beyond which the governor's floor acts")
-        limits["OVERVOLTAGE_CAP_V"] = (ctrl.overvoltage_V if getattr(ctrl, "overvoltage_cap_V", None) is None
-                                       else ctrl.overvoltage_cap_V, "V",
-                                       "distance above the reference beyond which the governor's cap acts")
+        limits["OVERVOLTAGE_V"] = (ctrl.overvoltage_V, "V", "distance from the reference beyond which the governor acts")
     if st is not None:
         limits["HANDOVER_V"] = (st.handover_V, "V", "charge mode hands over this far below the reference")
     return src, limits, state
