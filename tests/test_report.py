@@ -84,6 +84,6 @@ def test_fast_pipeline_end_to_end(tmp_path):
         assert len(m) == 1 and m[0]["v_ref_V"] == 250.0
     assert "| paper: ANN | 109.6 | 1.53 | 3.83 | 390.0 |" in text
     for f in ("pid_gains.json", "ann_weights.json", "ann_improved.json", "dataset/dataset.npz"):
-        assert (cfg.out / f).exists(), f
+        assert (cfg.out / "designs" / f).exists(), f
     assert json.loads((cfg.out / "report_run.json").read_text())["elapsed_s"] > 0
     assert not (REPO / "reports" / "rep").exists()

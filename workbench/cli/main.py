@@ -43,7 +43,10 @@ def plant_from_args(args):
         value = getattr(args, opt, None)
         if value is not None and not str(value).strip():
             raise ParameterError(f"--{opt} {value!r} is empty: give a name (see models/) or a path to a TOML file")
-    plant = load_plant(args.plant, pv_module=args.module, converter=args.converter)
+    load_file = getattr(args, "load_file", None)  # ``--load FILE`` of ``study`` (elsewhere --load is a resistance)
+    if load_file is not None and not str(load_file).strip():
+        raise ParameterError(f"--load {load_file!r} is empty: give a name (see models/loads) or a path to a TOML file")
+    plant = load_plant(args.plant, pv_module=args.module, converter=args.converter, load=load_file)
     return plant
 
 
@@ -75,7 +78,7 @@ def design_from_args(args) -> dict | None:
 
 # Options that name an input file or folder: recorded before the work, so no output replaces them.
 # (``train-ann --dataset`` may name an empty folder to generate into: cli/ann.py records it itself.)
-_INPUT_OPTIONS = ("plant", "module", "converter", "scenario", "plan", "spec", "requirements", "design")
+_INPUT_OPTIONS = ("plant", "module", "converter", "load_file", "scenario", "plan", "spec", "requirements", "design")
 # Commands whose outputs may go into the shipped package data (they regenerate it on purpose).
 _WRITES_PACKAGE_DATA = {"report"}
 
@@ -219,7 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
 # ``common(sp, op=False)`` adds the shared --plant/--module/--converter/--json (and, with
 # ``op=True``, --irradiance/--temperature) options; handlers are ``set_defaults(func=...)``
 # taking the parsed args and raising WorkbenchError for user errors.
-_EXTENSIONS: list[str] = ["workbench.cli.sim", "workbench.cli.falsify", "workbench.cli.ann", "workbench.cli.report", "workbench.cli.dataset", "workbench.cli.cosim", "workbench.cli.pid", "workbench.cli.export"]
+_EXTENSIONS: list[str] = ["workbench.cli.sim", "workbench.cli.falsify", "workbench.cli.ann", "workbench.cli.report", "workbench.cli.dataset", "workbench.cli.cosim", "workbench.cli.pid", "workbench.cli.export", "workbench.cli.study"]
 
 
 def _error(msg: str) -> int:

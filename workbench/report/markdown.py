@@ -297,6 +297,8 @@ def write_report(cfg) -> Path:
              "the highest reachable voltage. The paper gives no step times; ours are 0.6 s per segment from a "
              "discharged start.",
              ""]
+    if getattr(cfg, "heading", None):
+        parts[1:1] = ["", cfg.heading]
     headline = headline_table(out, cfg.scenarios, cfg.controllers)
     atomic_write_text(out / "headline.md", headline + "\n")
     parts += ["## Headline: settling time (2 % band) and overshoot per segment", "", headline, ""]

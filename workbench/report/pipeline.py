@@ -23,7 +23,7 @@ from ..core.io import atomic_write_json
 from ..core.paths import checkout_root, designs_dir
 from .cache import StepCache, files_fingerprint, fingerprint, step_key
 
-__all__ = ["ReportConfig", "run_report", "REPORT_CONTROLLERS", "REPORT_SCENARIOS", "REPO"]
+__all__ = ["ReportConfig", "run_report", "REPORT_CONTROLLERS", "REPORT_SCENARIOS", "REPO", "FALSIFY", "FAST_FALSIFY"]
 
 REPO = checkout_root() or Path.cwd()
 REPORT_CONTROLLERS = ("pid", "baseline-pid", "ann", "ann-improved")
@@ -31,6 +31,8 @@ REPORT_SCENARIOS = ("paper-a", "paper-b", "paper-c", "paper-d")
 #: Controllers searched over the envelope, with their budgets (the paper's network, which fails
 #: widely, with fewer cases: enough to show where).
 FALSIFY = (("pid", 2000), ("ann-improved", 2000), ("ann", 256))
+#: The fast pipeline's search: a handful of cases of the PID.
+FAST_FALSIFY = (("pid", 4),)
 #: Seed of the searches.
 FALSIFY_SEED = 0
 #: The report keeps every 10th period of the waveforms (3 kHz, enough for its figures; the
@@ -40,14 +42,21 @@ WAVEFORM_EVERY = 10
 
 @dataclass(frozen=True)
 class ReportConfig:
-    """What the report runs.
+    """What the report runs, and where it writes.
+
+    ``workbench report`` is this with its defaults: the default plant, the design files into the
+    shipped package data (``workbench/data/designs``), the reports into the repository's
+    ``reports/``, the step cache in ``.cache/report``, each design script with the outputs it
+    writes by default.  ``workbench study`` (:mod:`workbench.report.study`) is the same pipeline with
+    ``designs`` set: every script is given its outputs under ``out`` and ``designs``, the step cache
+    is ``out/.cache``, and the scenario runs and searches use the designs of the run.
 
     Attributes
     ----------
     out : Path
         Report folder (``reports/``).
     plant : str
-        Plant name.
+        Plant name or plant file.
     controllers, scenarios : tuple of str
         Controllers (registry names) and scenarios (names or paths) to verify.
     force : bool
@@ -55,12 +64,22 @@ class ReportConfig:
     fast : bool
         The pipeline end to end at toy size, every output under ``out`` (which must then not be
         the repository's ``reports/``): the PID on the grid of ``pid_spec``, the ``smoke``
-        dataset, one 8x8 network, no ANN study.  For tests of the pipeline itself.
+        dataset, one 8x8 network, no ANN study, no frequency-response sweep.  For tests of the
+        pipeline itself.
     pid_spec : Path, optional
         PID specification file (default ``workbench/data/designs/pid_spec.toml``).
-    falsify : tuple of (str, int)
+    falsify : tuple of (str, int), optional
         Controllers searched over the envelope by :func:`workbench.study.falsify.falsify`, each with
-        its budget of cases (the fast pipeline: the PID with 4 cases).
+        its budget of cases (default :data:`FALSIFY`; the fast pipeline: :data:`FAST_FALSIFY`).
+    designs : Path, optional
+        Folder the design files (gains, weights, dataset) are written to and read from.  None: the
+        shipped package data (``workbench report``), or ``out/designs`` in the fast pipeline.
+    plan : str, optional
+        Dataset plan (name or file; default ``default``, the fast pipeline ``smoke``).
+    workers : int, optional
+        Worker processes of the dataset and the searches (default: up to 2; the fast pipeline 1).
+    heading : str, optional
+        A paragraph put under the report's title (the study names its plant there).
     """
 
     out: Path = REPO / "reports"
@@ -70,7 +89,30 @@ class ReportConfig:
     force: bool = False
     fast: bool = False
     pid_spec: Path | None = None
-    falsify: tuple = FALSIFY
+    falsify: tuple | None = None
+    designs: Path | None = None
+    plan: str | None = None
+    workers: int | None = None
+    heading: str | None = None
+
+    @property
+    def design_dir(self) -> Path | None:
+        """Where the design files go: ``designs``, else ``out/designs`` (fast), else None (the shipped data)."""
+        if self.designs is not None:
+            return Path(self.designs)
+        return Path(self.out) / "designs" if self.fast else None
+
+    @property
+    def searches(self) -> tuple:
+        """The (controller, budget) pairs searched over the envelope."""
+        if self.falsify is not None:
+            return tuple(self.falsify)
+        return FAST_FALSIFY if self.fast else FALSIFY
+
+    @property
+    def cache_folder(self) -> Path:
+        """The step cache: ``out/.cache`` for a run with its own designs, else the checkout's ``.cache/report``."""
+        return Path(self.out) / ".cache" if self.design_dir is not None else REPO / ".cache" / "report"
 
 
 @dataclass(frozen=True)
@@ -83,61 +125,87 @@ class _Script:
 
 
 def _scripts(cfg: ReportConfig) -> list[_Script]:
+    """The design steps.  With the shipped designs (``workbench report``) each script writes its
+    default outputs; with ``cfg.design_dir`` set each is told where to write, inside ``out`` and
+    ``design_dir``, and which plant to design for."""
     spec = str(cfg.pid_spec or designs_dir() / "pid_spec.toml")
-    if cfg.fast:
-        w = Path(cfg.out)
+    d = cfg.design_dir
+    if d is None:
         return [
-            _Script("linearisation", "designs/linearisation_study.py", ("--plant", cfg.plant, "--out", str(w / "linearisation"))),
-            _Script("pid", "designs/pid_design.py", ("--spec", spec, "--quick", "--out", str(w / "pid"),
-                                                     "--gains", str(w / "pid_gains.json")), (spec,)),
-            _Script("dataset", "designs/make_dataset.py", ("--plan", "smoke", "--out", str(w / "dataset"),
-                                                           "--report", str(w / "dataset_report"), "--workers", "1")),
-            _Script("ann", "designs/train_ann.py", ("--dataset", str(w / "dataset"), "--candidates", "8x8",
-                                                    "--out", str(w / "ann_weights.json"), "--reports", str(w / "ann"),
-                                                    "--checkpoints", str(w / "ann_checkpoints"))),
-            _Script("ann-improved", "designs/ann_improved.py", ("--candidates", "8x8",
-                                                                "--checkpoints", str(w / "ann_improved_checkpoints"),
-                                                                "--out", str(w / "ann_improved.json"),
-                                                                "--reports", str(w / "ann"),
-                                                                "--dataset", str(w / "dataset"),
-                                                                "--memory-candidates", "8x8",
-                                                                "--memory-out", str(w / "ann_memory.json"),
-                                                                "--memory-checkpoints",
-                                                                str(w / "ann_memory_checkpoints"))),
+            _Script("linearisation", "designs/linearisation_study.py", ("--plant", cfg.plant),
+                    outputs=("reports/linearisation/points.json",)),
+            _Script("pid", "designs/pid_design.py", ("--spec", spec), (spec,), ("workbench/data/designs/pid_gains.json",)),
+            _Script("dataset", "designs/make_dataset.py", (), ("workbench/data/designs/dataset_plan_default.toml",)),
+            _Script("ann", "designs/train_ann.py", ()),
+            _Script("ann-improved", "designs/ann_improved.py", (), outputs=("workbench/data/designs/ann_improved.json",
+                                                                            "workbench/data/designs/ann_memory.json")),
+            _Script("ann-study", "designs/ann_study.py", (), outputs=("reports/ann/study.json",)),
+            _Script("frequency-response", "designs/frequency_response.py", ("--plant", cfg.plant),
+                    outputs=("reports/frequency_response/sweep.json",)),
         ]
-    return [
-        _Script("linearisation", "designs/linearisation_study.py", ("--plant", cfg.plant),
-                outputs=("reports/linearisation/points.json",)),
-        _Script("pid", "designs/pid_design.py", ("--spec", spec), (spec,), ("workbench/data/designs/pid_gains.json",)),
-        _Script("dataset", "designs/make_dataset.py", (), ("workbench/data/designs/dataset_plan_default.toml",)),
-        _Script("ann", "designs/train_ann.py", ()),
-        _Script("ann-improved", "designs/ann_improved.py", (), outputs=("workbench/data/designs/ann_improved.json",
-                                                                        "workbench/data/designs/ann_memory.json")),
-        _Script("ann-study", "designs/ann_study.py", (), outputs=("reports/ann/study.json",)),
-        _Script("frequency-response", "designs/frequency_response.py", ("--plant", cfg.plant),
-                outputs=("reports/frequency_response/sweep.json",)),
+    w, ck = Path(cfg.out), Path(cfg.out) / ".cache"
+    from ..dataset.plan import find_plan
+
+    plan = cfg.plan or ("smoke" if cfg.fast else "default")
+    plant = ("--plant", cfg.plant)
+    workers = ("--workers", str(cfg.workers or 1)) if cfg.fast or cfg.workers else ()
+    ann = ("--candidates", "8x8") if cfg.fast else ()
+    memory = ("--memory-candidates", "8x8") if cfg.fast else ()
+    steps = [
+        _Script("linearisation", "designs/linearisation_study.py", plant + ("--out", str(w / "linearisation")),
+                outputs=(str(w / "linearisation" / "points.json"),)),
+        _Script("pid", "designs/pid_design.py", ("--spec", spec) + plant + (("--quick",) if cfg.fast else ())
+                + ("--out", str(w / "pid"), "--gains", str(d / "pid_gains.json")), (spec,),
+                (str(d / "pid_gains.json"), str(w / "pid" / "margins.json"))),
+        _Script("dataset", "designs/make_dataset.py", ("--plan", plan, "--out", str(d / "dataset"),
+                                                       "--report", str(w / "dataset")) + workers,
+                (str(find_plan(plan)),), (str(d / "dataset" / "dataset.npz"),)),
+        _Script("ann", "designs/train_ann.py", ("--dataset", str(d / "dataset")) + ann + plant
+                + ("--out", str(d / "ann_weights.json"), "--reports", str(w / "ann"),
+                   "--checkpoints", str(ck / "ann_checkpoints")), outputs=(str(d / "ann_weights.json"),)),
+        _Script("ann-improved", "designs/ann_improved.py", ann + plant + (
+            "--checkpoints", str(ck / "ann_improved_checkpoints"), "--out", str(d / "ann_improved.json"),
+            "--reports", str(w / "ann"), "--dataset", str(d / "dataset")) + memory + (
+            "--memory-out", str(d / "ann_memory.json"), "--memory-checkpoints", str(ck / "ann_memory_checkpoints")),
+                outputs=(str(d / "ann_improved.json"), str(d / "ann_memory.json"))),
     ]
+    # designs/ann_study.py evaluates the shipped designs only: it runs with them (workbench report)
+    if not cfg.fast:
+        steps.append(_Script("frequency-response", "designs/frequency_response.py",
+                             plant + ("--out", str(w / "frequency_response")),
+                             outputs=(str(w / "frequency_response" / "sweep.json"),)))
+    return steps
 
 
 def _controller_options(cfg: ReportConfig) -> dict[str, dict]:
-    """Where each controller's gains or weights come from (the fast pipeline's own files)."""
-    if not cfg.fast:
+    """Where each controller's gains or weights come from (the run's own files, unless shipped)."""
+    d = cfg.design_dir
+    if d is None:
         return {}
-    w = Path(cfg.out)
-    return {"pid": {"path": w / "pid_gains.json"}, "baseline-pid": {"path": w / "pid_gains.json"},
-            "ann": {"weights": w / "ann_weights.json"}, "ann-improved": {"weights": w / "ann_improved.json"}}
+    return {"pid": {"path": d / "pid_gains.json"}, "baseline-pid": {"path": d / "pid_gains.json"},
+            "ann": {"weights": d / "ann_weights.json"}, "ann-improved": {"weights": d / "ann_improved.json"}}
+
+
+def _plant_key(cfg: ReportConfig) -> str:
+    """The plant part of a step key: its name, and its fingerprint for a plant file of a study."""
+    if cfg.design_dir is None:
+        return cfg.plant
+    from ..model.fingerprint import plant_fingerprint
+    from ..model.plant import load_plant
+
+    return f"{cfg.plant}@{plant_fingerprint(load_plant(cfg.plant))}"
 
 
 def _log(msg: str) -> None:
     print(f"[report {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
-def _run_script(s: _Script, cache: StepCache, force: bool) -> dict:
+def _run_script(s: _Script, cache: StepCache, force: bool, plant_key: str) -> dict:
     path = REPO / s.script
     if not path.exists():
         raise WorkbenchError(f"report step '{s.name}' needs {s.script}, which does not exist")
     inputs = [path] + [REPO / p for p in s.inputs if (REPO / p).exists()]
-    key = step_key(s.name, {"args": list(s.args), "files": files_fingerprint(inputs)})
+    key = step_key(s.name, {"args": list(s.args), "files": files_fingerprint(inputs), "plant": plant_key})
     done = cache.get(s.name, key)
     if done is not None and not force and all((REPO / o).exists() for o in s.outputs):
         _log(f"{s.name}: unchanged, reused ({done['elapsed_s']:.1f} s when made)")
@@ -165,7 +233,7 @@ def _controller_inputs(name: str, options: dict) -> list[Path]:
 
 
 def _run_falsification(cfg: ReportConfig, cache: StepCache) -> dict:
-    """The envelope-wide search of every controller of ``cfg.falsify`` (cached; an interrupted
+    """The envelope-wide search of every controller of ``cfg.searches`` (cached; an interrupted
     search resumes from its ``cases.jsonl``; a design that changed starts afresh)."""
     import shutil
 
@@ -176,12 +244,13 @@ def _run_falsification(cfg: ReportConfig, cache: StepCache) -> dict:
 
     plant = load_plant(cfg.plant)
     opts = _controller_options(cfg)
-    items = (("pid", 4),) if cfg.fast else cfg.falsify
+    items = cfg.searches
+    workers = cfg.workers or (1 if cfg.fast else max(1, min(2, os.cpu_count() or 1)))
     done = {}
     for ctrl, budget in items:
         out = cfg.out / "falsify" / ctrl
         files = [p for p in design_files(ctrl, opts.get(ctrl)) if p.exists()] + [default_requirements_path()]
-        key = step_key(f"falsify/{ctrl}", {"plant": cfg.plant, "budget": budget, "seed": FALSIFY_SEED,
+        key = step_key(f"falsify/{ctrl}", {"plant": _plant_key(cfg), "budget": budget, "seed": FALSIFY_SEED,
                                            "files": files_fingerprint(files)})
         rec = cache.get(f"falsify/{ctrl}", key)
         if rec is not None and not cfg.force and (out / "summary.json").exists():
@@ -193,8 +262,8 @@ def _run_falsification(cfg: ReportConfig, cache: StepCache) -> dict:
             shutil.rmtree(out)  # the search of an earlier design: start again
         _log(f"falsify {ctrl}: {budget} cases ...")
         t0 = time.perf_counter()
-        res = falsify(plant, ctrl, out=out, budget=budget, seed=FALSIFY_SEED, workers=1 if cfg.fast else
-                      max(1, min(2, os.cpu_count() or 1)), controller_options=opts.get(ctrl))
+        res = falsify(plant, ctrl, out=out, budget=budget, seed=FALSIFY_SEED, workers=workers,
+                      controller_options=opts.get(ctrl))
         rec = {"elapsed_s": time.perf_counter() - t0, "cases": len(res.order)}
         cache.put(f"falsify/{ctrl}", key, rec)
         _log(f"falsify {ctrl}: done in {rec['elapsed_s']:.0f} s")
@@ -215,7 +284,7 @@ def _run_scenarios(cfg: ReportConfig, cache: StepCache) -> dict:
         for ctrl in cfg.controllers:
             k += 1
             out = cfg.out / "scenarios" / Path(scn).stem / ctrl
-            key = step_key(f"verify/{scn}/{ctrl}", {"plant": cfg.plant, "scenario": str(scn),
+            key = step_key(f"verify/{scn}/{ctrl}", {"plant": _plant_key(cfg), "scenario": str(scn),
                                                      "files": files_fingerprint(_controller_inputs(ctrl, opts.get(ctrl, {})))})
             done = cache.get(f"verify/{scn}/{ctrl}", key)
             if done is not None and not cfg.force and (out / "metrics.json").exists():
@@ -250,9 +319,13 @@ def run_report(cfg: ReportConfig = ReportConfig()) -> Path:
     from .markdown import write_report
 
     t0 = time.perf_counter()
-    if cfg.fast and Path(cfg.out).resolve() == (REPO / "reports").resolve():
-        raise WorkbenchError("the fast pipeline must not write into the repository's reports/: give another out")
-    cache = StepCache((Path(cfg.out) / ".cache") if cfg.fast else REPO / ".cache" / "report")
+    if cfg.design_dir is not None:  # a run with its own designs writes under its folders only
+        from .places import check_outside_repository
+
+        check_outside_repository(cfg.out, "out")
+        check_outside_repository(cfg.design_dir, "designs")
+    cache = StepCache(cfg.cache_folder)
+    plant_key = _plant_key(cfg)
     _log(f"code/model fingerprint {fingerprint()[:12]}")
     steps = {}
     scripts = {s.name: s for s in _scripts(cfg)}
@@ -261,7 +334,7 @@ def run_report(cfg: ReportConfig = ReportConfig()) -> Path:
               [n for n in ("dataset", "ann", "ann-improved", "ann-study") if n in scripts]]
 
     def run_chain(names):
-        return {n: _run_script(scripts[n], cache, cfg.force) for n in names}
+        return {n: _run_script(scripts[n], cache, cfg.force, plant_key) for n in names}
 
     with ThreadPoolExecutor(max_workers=len(chains)) as pool:
         for done in pool.map(run_chain, chains):
