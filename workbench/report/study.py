@@ -28,8 +28,8 @@ from pathlib import Path
 
 from ..core.errors import OutputError
 from ..core.io import atomic_write_json
-from .places import check_outside_repository
 from .pipeline import REPORT_CONTROLLERS, REPORT_SCENARIOS, ReportConfig, run_report
+from .places import check_outside_repository
 
 __all__ = ["StudySpec", "STUDY_FALSIFY", "STUDY_FAST_FALSIFY", "check_outside_repository", "check_study",
            "prepare_study", "run_study"]
