@@ -181,3 +181,39 @@ def test_fast_study_of_another_converter(tmp_path, capsys):
     assert rc == 0, err[-3000:]
     assert "running" not in err and "simulated in" not in err
     assert time.perf_counter() - t1 < elapsed
+
+
+def test_plan_and_spec_follow_the_plant_envelope(tmp_path):
+    """The study's dataset plan and PID grid are the shipped ones mapped onto the plant's envelope."""
+    import tomllib
+
+    from workbench.dataset.plan import load_plan
+    from workbench.report.study_inputs import plan_for_plant, spec_for_plant, write_plant_files
+    from workbench.tuning.pid_design import load_spec
+
+    text = LOAD.read_text()
+    for k, v in (("irradiance_min", 300.0), ("irradiance_max", 900.0), ("v_ref_min", 100.0), ("v_ref_max", 200.0)):
+        text = _edit(text, k, v)
+    (tmp_path / "narrow.toml").write_text(text)
+    plant_file = write_plant_files(tmp_path / "plant", "default", load=str(tmp_path / "narrow.toml"))
+    plant = load_plant(plant_file)
+    assert plant_fingerprint(plant) == plant_fingerprint(load_plant("default", load=str(tmp_path / "narrow.toml")))
+    plan = load_plan(str(plan_for_plant("default", plant_file, plant, tmp_path / "plan.toml")))  # validated
+    assert Path(plan.plant_name) == plant_file
+    groups = {g.name: dict(g.params) for g in plan.groups}
+    assert groups["startup"]["v_ref"] == (100.0, 200.0)  # 150-300 V of the default envelope
+    assert groups["vref_up"]["irradiance"] == (300.0, 900.0)
+    lo, hi = groups["vref_up"]["v_ref_delta"]
+    assert (lo, hi) == (pytest.approx(10.0 * 100 / 150), pytest.approx(80.0 * 100 / 150))
+    shipped = tomllib.loads((designs_dir() / "dataset_plan_default.toml").read_text())
+    assert [g["count"] for g in shipped["groups"]] == [g.count for g in plan.groups]
+    spec = load_spec(spec_for_plant(plant, tmp_path / "spec.toml"))
+    assert min(spec.irradiances) == 300.0 and max(spec.irradiances) == 900.0
+    assert min(spec.v_refs) == 100.0 and max(spec.v_refs) == 200.0
+    assert spec.margins == load_spec(designs_dir() / "pid_spec.toml").margins
+    fast = load_spec(spec_for_plant(plant, tmp_path / "fast.toml", fast=True))
+    assert len(fast.irradiances) == 2 and len(fast.v_refs) == 2 and fast.derivative_filter_samples == (1.0,)
+    # an unchanged envelope gives the shipped values back
+    same = load_plant(write_plant_files(tmp_path / "same", "default"))
+    plan0 = load_plan(str(plan_for_plant("default", tmp_path / "same" / "default.toml", same, tmp_path / "p0.toml")))
+    assert [g.params for g in plan0.groups] == [g.params for g in load_plan("default").groups]
