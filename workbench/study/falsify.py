@@ -366,11 +366,11 @@ def falsify(plant: Plant, controller: str, *, out, requirements: Requirements | 
             sys.stderr.write("\n")
     res = FalsificationResult(controller, req, int(budget), int(seed), search.records, search.order,
                               time.perf_counter() - t0, search.ran, getattr(executor, "workers", workers))
-    _write_outputs(plant, res, out, figures)
+    _write_outputs(plant, res, out, figures, controller_options)
     return res
 
 
-def _write_outputs(plant: Plant, res: FalsificationResult, out: Path, figures: bool) -> None:
+def _write_outputs(plant: Plant, res: FalsificationResult, out: Path, figures: bool, options: dict | None = None) -> None:
     worst = res.worst()
     files = {}
     for name, w in worst.items():
@@ -387,7 +387,7 @@ def _write_outputs(plant: Plant, res: FalsificationResult, out: Path, figures: b
     atomic_write_text(out / "worst.md", _markdown(res, summary))
     if figures:
         for name, path in files.items():
-            _figure(plant, res, name, path, out / "figures" / f"{name}.png")
+            _figure(plant, res, name, path, out / "figures" / f"{name}.png", options)
 
 
 def _markdown(res: FalsificationResult, summary: dict) -> str:
@@ -411,13 +411,15 @@ def _markdown(res: FalsificationResult, summary: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _figure(plant, res: FalsificationResult, name: str, scenario_path: Path, png: Path) -> None:
+def _figure(plant, res: FalsificationResult, name: str, scenario_path: Path, png: Path,
+            options: dict | None = None) -> None:
+    """Replay a worst case with the searched design (``options``: its controller options) and plot it."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    v = verify(plant, str(scenario_path), res.controller)
+    v = verify(plant, str(scenario_path), res.controller, controller_options=options or {})
     p = v.result.period
     fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
     ax[0].plot(p.t_s * 1e3, p.v_out, label="v_out")
