@@ -249,3 +249,22 @@ def test_a_folder_of_another_design_is_not_resumed(plant, tmp_path, capsys):
                 requirements=Requirements(overshoot_max=0.1))
     assert main(["falsify", "--controller", "pid", "--budget", "1", "--out", str(out)]) == 2
     assert "identity.json differs" in capsys.readouterr().err
+
+
+def test_worst_case_figures_replay_the_searched_design(plant, tmp_path, monkeypatch):
+    """The figures of the worst cases run the design that was searched (its controller options), not the
+    shipped one: a study's search of its own designs for another plant failed there."""
+    import workbench.study.falsify as fz
+
+    seen = []
+    real = fz.verify
+
+    def recording(plant_, scenario, controller, **kw):
+        if isinstance(controller, str):  # by registry name (the cases run a controller object made with the options)
+            seen.append(kw.get("controller_options"))
+        return real(plant_, scenario, controller, **kw)
+
+    monkeypatch.setattr(fz, "verify", recording)
+    opts = {"kp": 2e-4, "ki": 0.1}
+    falsify(plant, "pi", out=tmp_path / "f", budget=1, seed=1, controller_options=opts, progress=False)
+    assert seen and all(o == opts for o in seen)
