@@ -49,25 +49,32 @@ def _study(args, capsys):
     return rc, err
 
 
+def _git_status() -> str:
+    return subprocess.run(["git", "status", "--porcelain", "--untracked-files=all"], cwd=REPO, capture_output=True,
+                          text=True, check=True).stdout
+
+
 def _tree(path: Path) -> set:
     return {p.relative_to(path) for p in path.rglob("*")} if path.exists() else set()
 
 
-def _refused(args, capsys, out: Path, pattern: str) -> None:
-    before = _tree(out)
+def _refused(args, capsys, out: Path | None, pattern: str) -> None:
+    """The study refuses ``args`` with one line matching ``pattern``, quickly, and writes nothing under
+    ``out`` (None: nothing in the repository, by ``git status``)."""
+    before = _tree(out) if out is not None else _git_status()
     t0 = time.perf_counter()
     rc, err = _study(args, capsys)
     assert rc == 2, err
     assert err.startswith("workbench: error: ") and err.count("\n") == 1, err
     assert re.search(pattern, err), err
-    assert _tree(out) == before  # nothing written
+    assert (_tree(out) if out is not None else _git_status()) == before  # nothing written
     assert time.perf_counter() - t0 < 30  # refused before the work (the design steps take minutes)
 
 
 @pytest.mark.parametrize("where", ["reports/study-x", "designs/study-x", "workbench/data/study-x", "."])
 def test_output_inside_the_repository_is_refused(where, capsys):
     out = REPO / where
-    _refused(["--out", str(out), "--fast"], capsys, out, r"is inside|holds")
+    _refused(["--out", str(out), "--fast"], capsys, None, r"is inside|holds")
     assert not (REPO / where).exists() or where == "."
 
 
@@ -112,11 +119,6 @@ def test_empty_plant_part_names_are_refused(tmp_path, capsys):
     out = tmp_path / "study"
     _refused(["--load", "", "--out", str(out), "--fast"], capsys, out, r"--load '' is empty")
     _refused(["--workers", "0", "--out", str(out), "--fast"], capsys, out, r"--workers 0 is out of range")
-
-
-def _git_status() -> str:
-    return subprocess.run(["git", "status", "--porcelain", "--untracked-files=all"], cwd=REPO, capture_output=True,
-                          text=True, check=True).stdout
 
 
 @pytest.mark.slow

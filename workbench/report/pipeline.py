@@ -172,9 +172,20 @@ def _scripts(cfg: ReportConfig) -> list[_Script]:
     # designs/ann_study.py evaluates the shipped designs only: it runs with them (workbench report)
     if not cfg.fast:
         steps.append(_Script("frequency-response", "designs/frequency_response.py",
-                             plant + ("--out", str(w / "frequency_response")),
+                             plant + _sweep_point(cfg.plant) + ("--out", str(w / "frequency_response")),
                              outputs=(str(w / "frequency_response" / "sweep.json"),)))
     return steps
+
+
+def _sweep_point(plant_name: str) -> tuple:
+    """``--irradiance/--vref`` of the frequency-response check: the report's 1000 W/m2, 250 V where the
+    plant's envelope holds them, else the envelope's highest irradiance and middle reference."""
+    from ..model.plant import load_plant
+
+    e = load_plant(plant_name).load
+    g = 1000.0 if e.irradiance_min <= 1000.0 <= e.irradiance_max else e.irradiance_max
+    v = 250.0 if e.v_ref_min <= 250.0 <= e.v_ref_max else 0.5 * (e.v_ref_min + e.v_ref_max)
+    return ("--irradiance", f"{g:g}", "--vref", f"{v:g}")
 
 
 def _controller_options(cfg: ReportConfig) -> dict[str, dict]:
