@@ -45,7 +45,7 @@ def register(sub, common) -> None:
     sp = sub.add_parser("study", help="the whole pipeline (designs, dataset, ANN, scenarios, searches, report) "
                                       "for your own plant, written under --out only")
     common(sp)
-    sp.add_argument("--load", dest="load_file", default=None,
+    sp.add_argument("--load", dest="load_file", default=None, metavar="LOAD",
                     help="load and envelope file (models/loads name or a path), overrides the plant's")
     sp.add_argument("--out", required=True, help="the study's folder (new, empty, or an earlier study of the "
                                                  "same plant, which is resumed)")

@@ -120,24 +120,28 @@ def check_study(spec: StudySpec, plant) -> Path:
 
 def prepare_study(spec: StudySpec, plant) -> ReportConfig:
     """Write the study's inputs into ``DIR`` (after :func:`check_study`) and return its pipeline configuration."""
+    from ..model.files import find_model_file
     from ..model.fingerprint import plant_description, plant_fingerprint
     from ..model.plant import load_plant
     from .study_inputs import plan_for_plant, spec_for_plant, write_plant_files
 
     out = Path(os.path.realpath(spec.out))
     designs = out / "designs"
+    fp = plant_fingerprint(plant)
+    # the marker first: a study interrupted from here on is resumed by the next run
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out / STUDY_FILE, {"plant_fingerprint": fp, "plant_description": plant_description(plant),
+                                         "plant_file": str(out / "plant" / f"{find_model_file('plants', spec.plant).stem}.toml"),
+                                         "fast": spec.fast,
+                                         "given": {"plant": spec.plant, "module": spec.module,
+                                                   "converter": spec.converter, "load": spec.load}})
     plant_file = write_plant_files(out / "plant", spec.plant, spec.module, spec.converter, spec.load)
     copied = load_plant(plant_file)
-    fp = plant_fingerprint(plant)
     if plant_fingerprint(copied) != fp:  # pragma: no cover - the copy is the same files
         raise OutputError(f"the plant copied into {plant_file} differs from the one given ({fp[:8]})")
     designs.mkdir(parents=True, exist_ok=True)
     plan = plan_for_plant("smoke" if spec.fast else "default", plant_file, copied, designs / "dataset_plan.toml")
     pid_spec = spec_for_plant(copied, designs / "pid_spec.toml", fast=spec.fast)
-    atomic_write_json(out / STUDY_FILE, {"plant_fingerprint": fp, "plant_description": plant_description(plant),
-                                         "plant_file": str(plant_file), "fast": spec.fast,
-                                         "given": {"plant": spec.plant, "module": spec.module,
-                                                   "converter": spec.converter, "load": spec.load}})
     heading = (f"**Study of plant {plant_description(plant)}** (fingerprint {fp[:8]}, written by `workbench study`"
                f"{', fast: toy sizes' if spec.fast else ''}): the designs are in `designs/`, made for this plant.")
     return ReportConfig(out=out, plant=str(plant_file), controllers=REPORT_CONTROLLERS, scenarios=REPORT_SCENARIOS,
