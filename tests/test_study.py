@@ -219,3 +219,17 @@ def test_plan_and_spec_follow_the_plant_envelope(tmp_path):
     same = load_plant(write_plant_files(tmp_path / "same", "default"))
     plan0 = load_plan(str(plan_for_plant("default", tmp_path / "same" / "default.toml", same, tmp_path / "p0.toml")))
     assert [g.params for g in plan0.groups] == [g.params for g in load_plan("default").groups]
+
+
+def test_an_earlier_study_of_the_same_plant_and_an_empty_folder_are_taken(tmp_path):
+    from workbench.report.study import StudySpec, check_study
+
+    conv = _converter(tmp_path, Co=330.0)
+    plant = load_plant("default", converter=str(conv))
+    earlier = tmp_path / "earlier"
+    (earlier / "designs").mkdir(parents=True)
+    (earlier / "report.md").write_text("an earlier run")
+    (earlier / "study.json").write_text(json.dumps({"plant_fingerprint": plant_fingerprint(plant)}))
+    assert check_study(StudySpec(out=earlier, converter=str(conv)), plant) == earlier.resolve()
+    (tmp_path / "empty").mkdir()
+    assert check_study(StudySpec(out=tmp_path / "empty"), load_plant()) == (tmp_path / "empty").resolve()
