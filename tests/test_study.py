@@ -233,3 +233,19 @@ def test_an_earlier_study_of_the_same_plant_and_an_empty_folder_are_taken(tmp_pa
     assert check_study(StudySpec(out=earlier, converter=str(conv)), plant) == earlier.resolve()
     (tmp_path / "empty").mkdir()
     assert check_study(StudySpec(out=tmp_path / "empty"), load_plant()) == (tmp_path / "empty").resolve()
+
+
+def test_toml_writer_round_trips_and_refuses_what_toml_cannot_hold():
+    import tomllib
+
+    from workbench.core.errors import ParameterError
+    from workbench.core.tomlwrite import dumps
+
+    doc = {"top": 1, "meta": {"name": "x \"quoted\" é", "flag": True},
+           "plan": {"seed": 7, "split": {"train": 0.6, "val": 0.2}, "r": [0.1, 2.5e-7]},
+           "groups": [{"name": "a", "v": [150.0, 300.0]}, {"name": "b", "count": 2}]}
+    assert tomllib.loads(dumps(doc, header="two\nlines")) == doc
+    with pytest.raises(ParameterError, match=r"plan.r = nan cannot be written"):
+        dumps({"plan": {"r": float("nan")}})
+    with pytest.raises(ParameterError, match=r"of type NoneType"):
+        dumps({"plan": {"r": None}})
