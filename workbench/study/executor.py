@@ -72,11 +72,24 @@ class ProcessExecutor:
                     out[k] = f.result()
                     if on_result is not None:
                         on_result(k, out[k])
-        except BaseException:
+        except BaseException as err:
             for f in pending:
                 f.cancel()
+            if isinstance(err, (KeyboardInterrupt, SystemExit)):
+                self.terminate()  # an interrupt stops the cases that are running, not only the queued ones
             raise
         return out
+
+    def terminate(self) -> None:
+        """Stop the worker processes now (their running cases are lost; the store keeps the finished ones).
+
+        ``shutdown(cancel_futures=True)`` cancels only the queued items, and the interpreter's exit
+        then waits for the running ones: seconds per case after Ctrl-C or SIGTERM.
+        """
+        for proc in list((getattr(self._pool, "_processes", None) or {}).values()):
+            if proc.is_alive():
+                proc.terminate()
+        self._pool.shutdown(wait=False, cancel_futures=True)
 
     def close(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)
