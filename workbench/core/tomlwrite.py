@@ -50,7 +50,7 @@ def dumps(doc: dict, header: str = "") -> str:
     doc : dict
         The document (as :func:`tomllib.loads` returns it, for the subset above).
     header : str, optional
-        Comment lines put first (each prefixed with ``# ``).
+        Comment lines put first (each prefixed with ``#`` and a space).
 
     Returns
     -------
