@@ -369,8 +369,12 @@ def casadi_function(weights: AnnWeights, *, name: str = "ann", signals: bool = F
     Examples
     --------
     >>> import casadi as ca
+    >>> from workbench.ann.network import AnnArchitecture, casadi_function, random_weights
     >>> f = casadi_function(random_weights(AnnArchitecture(hidden=(4, 4))))
-    >>> J = ca.Function("J", [f.mx_in(0)], [ca.jacobian(f(f.mx_in(0)), f.mx_in(0))])  # doctest: +SKIP
+    >>> x = f.mx_in(0)   # one symbol: each call of mx_in makes a new one
+    >>> J = ca.Function("J", [x], [ca.jacobian(f(x), x)])
+    >>> J.size_out(0), J.nnz_out(0)   # d duty / d x: a dense row
+    ((1, 4), 4)
     """
     import casadi as ca
 

@@ -55,13 +55,17 @@ piecewise constant to ``f`` integrated independently by :func:`scipy.integrate.s
 
 Examples
 --------
->>> from workbench.model.plant import load_plant
+A reference step from 250 to 200 V over 80 intervals (40 ms); the output falls at the rate Co
+discharges into the load and holds 200 V at the end:
+
+>>> from workbench.dataset.ocp import solve_ocp
 >>> from workbench.model.operating import operating_point
+>>> from workbench.model.plant import load_plant
 >>> plant = load_plant()
 >>> op = operating_point(plant, 1000.0, 250.0)
->>> res = solve_ocp(plant, op.x, [200.0] * 80, [1000.0] * 80, d_prev=op.duty)  # doctest: +SKIP
->>> round(res.v_out[-1])                                                        # doctest: +SKIP
-200
+>>> res = solve_ocp(plant, op.x, [200.0] * 80, [1000.0] * 80, d_prev=op.duty)
+>>> res.status, round(float(res.t[-1]), 3), round(float(res.v_out[-1])), res.residual_v_out_V < 1e-3
+('Solve_Succeeded', 0.04, 200, True)
 """
 
 from __future__ import annotations

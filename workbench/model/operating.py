@@ -262,9 +262,10 @@ def operating_point(plant: Plant, irradiance: float, v_ref: float,
 
     Examples
     --------
-    >>> op = operating_point(load_plant(), 1000.0, 250.0)   # doctest: +SKIP
-    >>> op.feasible, round(op.duty, 2)                       # doctest: +SKIP
-    (True, 0.53)
+    >>> from workbench.model.plant import load_plant
+    >>> op = operating_point(load_plant(), 1000.0, 250.0)
+    >>> op.feasible, round(op.duty, 2), round(op.v_pv_V, 1), round(op.p_pv_W), round(op.p_out_W)
+    (True, 0.53, 36.9, 145, 140)
     """
     check_range("irradiance", irradiance, 0.0, 1500.0, "W/m2")
     check_range("v_ref", v_ref, 0.0, None, "V", low_inclusive=False)

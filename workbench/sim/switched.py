@@ -31,10 +31,15 @@ stays in compiled code.
 
 Examples
 --------
->>> plant = load_plant()                                             # doctest: +SKIP
->>> res = simulate(plant, ConstantDuty(0.53), t_end=0.3, irradiance=1000.0)   # doctest: +SKIP
->>> float(res.period.v_out[-1])                                      # doctest: +SKIP
-248.0...
+Open loop at a constant duty from discharged capacitors; after 0.3 s (9000 periods) the output
+has settled at the averaged steady state of d = 0.53 (248.0 V from 36.9 V; the ideal gain
+(1 + d) / (1 - d)^2 = 6.9 less the losses):
+
+>>> from workbench.model.plant import load_plant
+>>> from workbench.sim.switched import ConstantDuty, simulate
+>>> res = simulate(load_plant(), ConstantDuty(0.53), t_end=0.3, irradiance=1000.0)
+>>> len(res.period.v_out), round(float(res.period.v_out[-1]), 1), round(float(res.period.v_pv[-1]), 1)
+(9000, 248.0, 36.9)
 """
 
 from __future__ import annotations

@@ -26,9 +26,28 @@ What works with the Debian build of ngspice 39 and what does not (measured here)
 
 Examples
 --------
->>> ng = shared()                                          # doctest: +SKIP
->>> ng.load("* rc\\nV1 1 0 external\\nR1 1 0 1k\\n.tran 1u 10u uic\\n.end\\n")  # doctest: +SKIP
->>> ng.run(client)                                          # doctest: +SKIP
+A voltage ramp set from Python across a 1 kohm resistor.  It needs ``libngspice``, so it is not
+run as a doctest; here it took 0.2 s and ``client.points`` ended at ``(1e-05, 1.0)`` after 61
+accepted points:
+
+.. code-block:: python
+
+    from workbench.spice.libngspice import Client, shared
+
+    class Ramp(Client):
+        def on_init(self, names):
+            self.i_v1, self.points = ng.index("v(1)"), []
+
+        def on_point(self, t):
+            self.points.append((t, ng.value(self.i_v1)))
+
+        def vsrc(self, name, t):
+            return 1e5 * t  # V1: 0.1 V per microsecond
+
+    ng = shared()
+    ng.load("* rc\\nV1 1 0 external\\nR1 1 0 1k\\n.tran 1u 10u uic\\n.end\\n")
+    client = Ramp()
+    ng.run(client)
 """
 
 from __future__ import annotations

@@ -310,7 +310,12 @@ def netlist(plant: Plant, *, duty: float, irradiance: float, temperature_C: floa
 
     Examples
     --------
-    >>> text = netlist(load_plant(), duty=0.53, irradiance=1000.0, t_end=0.02)  # doctest: +SKIP
+    >>> from workbench.model.plant import load_plant
+    >>> text = netlist(load_plant(), duty=0.53, irradiance=1000.0, t_end=0.02)
+    >>> print(text.splitlines()[0])
+    * HGBC open loop: plant 'default' (module 'jkm275pp60_paper', converter 'hgbc_paper')
+    >>> "RLOAD o r 445" in text.splitlines(), text.rstrip().endswith(".end"), ".control" in text
+    (True, True, False)
     """
     if devices not in DEVICE_LEVELS:
         raise ParameterError(f"devices = {devices!r} is unknown; allowed: {', '.join(DEVICE_LEVELS)}")

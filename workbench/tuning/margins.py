@@ -160,9 +160,14 @@ def sampled_plant(lin: Linearisation, f_sw_hz: float, *, periods_per_sample: int
 
     Examples
     --------
-    >>> sp = sampled_plant(linearise(load_plant(), 1000.0, 250.0), 30e3)   # doctest: +SKIP
-    >>> sp.ss.dt                                                            # doctest: +SKIP
-    3.3333333333333335e-05
+    >>> import control
+    >>> from workbench.model.linear import linearise
+    >>> from workbench.model.plant import load_plant
+    >>> sp = sampled_plant(linearise(load_plant(), 1000.0, 250.0), 30e3)
+    >>> sp.ss.dt == 1 / 30e3, sp.ss.nstates   # six plant states and one of the delay
+    (True, 7)
+    >>> [round(float(g)) for g in control.dcgain(sp.ss).ravel()]   # v_out, v_pv [V per unit duty]
+    [1073, -19]
     """
     f_sw = check_positive("f_sw_hz", f_sw_hz, "Hz")
     N = _int_param("periods_per_sample", periods_per_sample, 1)
@@ -563,11 +568,14 @@ def loop_margins(lin: Linearisation, c_e, c_pv=None, *, f_sw_hz: float, periods_
 
     Examples
     --------
-    >>> lin = linearise(load_plant(), 1000.0, 250.0)                         # doctest: +SKIP
-    >>> c = control.tf([1e-3, -1e-3 + 0.1 / 30e3], [1, -1], 1 / 30e3)        # doctest: +SKIP
-    >>> m = loop_margins(lin, c, f_sw_hz=30e3)                              # doctest: +SKIP
-    >>> m.stable, m.pm_deg > 45                                             # doctest: +SKIP
-    (True, True)
+    >>> import control
+    >>> from workbench.model.linear import linearise
+    >>> from workbench.model.plant import load_plant
+    >>> lin = linearise(load_plant(), 1000.0, 250.0)
+    >>> c = control.tf([1e-3, -1e-3 + 0.1 / 30e3], [1, -1], 1 / 30e3)   # PI, kp = 1e-3, ki = 0.1
+    >>> m = loop_margins(lin, c, f_sw_hz=30e3)
+    >>> m.stable, round(m.pm_deg), round(m.gm_db)
+    (True, 61, 25)
     """
     loop = loop_model(lin, c_e, c_pv, f_sw_hz=f_sw_hz, periods_per_sample=periods_per_sample,
                       delay_periods=delay_periods)
