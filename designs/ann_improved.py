@@ -69,14 +69,16 @@ from workbench.ann.improved_design import (
     ANCHOR_SETTINGS,
     CHARGE_RULE,
     GOVERNOR_V,
+    HANDOVER_RAMP_V_PER_S,
     INTEGRATOR_AUTHORITY,
     INTEGRATOR_BAND_V,
     INTERLOCK_FRACTION,
     KI_RULE,
+    RESIDUAL_RULE,
     VOLTAGE_SCALING,
-    HANDOVER_RAMP_V_PER_S,
     choose_charge,
     choose_ki,
+    choose_residual,
     integrator_sweep,
     local_law,
 )
@@ -126,20 +128,23 @@ def run(out=None, reports=None, plant_name: str = "default", dataset=None, candi
     sweep = integrator_sweep(plant, w, spec)
     charge, charge_scan, ctable = choose_charge(plant, spec)
 
-    def make(ki_):
+    def make(ki_, kp_r=0.0, kd_r=0.0):
         return AnnController(w, d_min=plant.converter.d_min, d_max=plant.converter.d_max,
                              precharge_fraction=INTERLOCK_FRACTION, mpp=mpp, ki=ki_, z_max=INTEGRATOR_AUTHORITY,
                              e_band=INTEGRATOR_BAND_V, startup=charge, overvoltage_V=GOVERNOR_V,
-                             voltage_scaling=VOLTAGE_SCALING, ramp_V_per_s=HANDOVER_RAMP_V_PER_S)
+                             voltage_scaling=VOLTAGE_SCALING, ramp_V_per_s=HANDOVER_RAMP_V_PER_S,
+                             kp_residual=kp_r, kd_residual=kd_r, tf_residual_s=1.0 / plant.converter.f_sw)
 
     ki = choose_ki(sweep, plant, make)
-    ctrl = make(ki)
+    kp_r, kd_r, residual_scan = choose_residual(plant, lambda kp_, kd_: make(ki, kp_, kd_), spec)
+    ctrl = make(ki, kp_r, kd_r)
     settings = ctrl.settings()
     meta = dict(w.meta)
     meta.update({"controller": settings, "variant": "ann-improved",
                  "design": {"local_law": {"kp": kp, "v_pv_slope": 0.0}, "anchors": anchors.to_dict(),
                             "interlock_rule": f"{INTERLOCK_FRACTION} x the maximum-power voltage at the measured "
-                            "irradiance and temperature", "ki_rule": KI_RULE, "startup_rule": CHARGE_RULE}})
+                            "irradiance and temperature", "ki_rule": KI_RULE, "startup_rule": CHARGE_RULE,
+                            "residual_rule": RESIDUAL_RULE}})
     save_weights(AnnWeights(w.architecture, w.input_mean, w.input_scale, w.layers, meta), out)
     shown = display_path(out)
     rep = write_training_report(sel, data, reports / "improved", weights_path=shown, elapsed_s=train_s,
@@ -151,6 +156,7 @@ def run(out=None, reports=None, plant_name: str = "default", dataset=None, candi
               "anchors": w.meta.get("anchors"), "architecture": rep["architecture"],
               "mse": {"train": sel.train_mse, "val": sel.val_mse, "test": sel.test_mse}, "training_s": train_s,
               "integrator_sweep": sweep, "chosen_ki": ki, "ki_rule": KI_RULE, "memory": memory,
+              "residual_scan": residual_scan, "residual_rule": RESIDUAL_RULE,
               "charge_scan": charge_scan, "charge_rule": CHARGE_RULE,
               "charge_margins": ctable.to_dict(), "elapsed_s": time.perf_counter() - t0}
     reports.mkdir(parents=True, exist_ok=True)
@@ -204,8 +210,12 @@ def _markdown(r: dict) -> str:
              ("* voltage scaling: the network sees the measured voltages times V_mp(G, 25 degC) / V_mp(G, T), "
               "which keeps the conversion ratio and brings a hot or cold module's PV voltage back into the range "
               "of the 25 degC data;" if s.get("voltage_scaling") else "* no voltage scaling;"),
-             f"* residual integrator: ki = {s['ki']:g} 1/(V s)" + (" (none passed the rule, see the sweep)." if s["ki"] == 0
-                                                                     else " (chosen by the sweep)."), "",
+             f"* residual integrator: ki = {s['ki']:g} 1/(V s)" + (" (none passed the rule, see the sweep);" if s["ki"] == 0
+                                                                     else " (chosen by the sweep);"),
+             (f"* residual PD: kp = {s['kp_residual']:g} 1/V on the error (clipped to the integrator's band), "
+              f"kd = {s['kd_residual']:g} s/V on the measured output (filtered over {s['tf_residual_s'] * 1e6:.1f} us, "
+              "clipped to the integrator's authority): the network's own local gain is weak, see the residual-PD table."
+              if s.get("kp_residual") or s.get("kd_residual") else "* no residual PD (none met the margin spec)."), "",
              "## The local law (proportional output feedback, plant sampled per period, over the envelope grid)", "",
              f"Rule: the largest k_p whose loop meets the PID's spec (PM >= {r['spec']['pm_min_deg']:g} deg, "
              f"GM >= {r['spec']['gm_min_db']:g} dB, Ms <= {r['spec']['ms_max']:g}"
@@ -236,6 +246,18 @@ def _markdown(r: dict) -> str:
                              f"{'yes' if c['ok'] else 'no'} |")
         lines += ["", "A gain that fails here winds the integrator up against the power limit and pushes the PV "
                   "voltage past the maximum-power point."]
+    if r.get("residual_scan"):
+        lines += ["", "## Residual PD (network + integrator + PD linearised over the envelope, averaged model)", "",
+                  f"Rule: {r['residual_rule']}.", "",
+                  "| kp [1/V] | kd [s/V] | worst GM [dB] | worst PM [deg] | worst Ms | worst Mt | stable | "
+                  "spec violations |", "|---:|---:|---:|---:|---:|---:|---|---:|"]
+        for row in r["residual_scan"]:
+            w = row["worst"]
+            lines.append(f"| {row['kp']:g} | {row['kd']:g} | {_n(w['worst_gain_margin_db'])} | "
+                         f"{_n(w['worst_phase_margin_deg'])} | {_n(w['worst_ms'], '{:.2f}')} | "
+                         f"{_n(w['worst_mt'], '{:.2f}')} | {'yes' if w['all_stable'] else 'no'} | "
+                         f"{row['n_violations']} |")
+        lines.append("")
     cw = r["charge_margins"]["worst"]
     lines += ["## Start-up charge mode (its loop at its equilibria: PV voltage at the set point, reference out of "
               "reach)", "", f"Rule: {r['charge_rule']}.", "",

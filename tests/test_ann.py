@@ -456,3 +456,67 @@ def test_handover_ramp_removes_the_cold_startup_overshoot(plant):
                             startup=dict(st, handover_V=h))
         over[name] = verify(plant, case.scenario(plant), c).segments[0].metrics.overshoot_V
     assert over["ramp"] < 0.05 * 158.6 < over["plain"]
+
+
+def test_residual_pd_law_by_hand(plant):
+    """The residual PD adds kp clip(e, +-e_band) and subtracts clip(kd dv_out/dt filtered, +-z_max):
+    two controllers that differ only by it, fed the same measurements, differ by exactly that."""
+    kw = {"startup": None, "precharge_fraction": None, "ki": 0.0, "overvoltage_V": None, "ramp_V_per_s": None}
+    dt = 1.0 / plant.converter.f_sw
+    tf = 4 * dt
+    base = make_controller("ann-improved", plant, **kw)
+    pd = make_controller("ann-improved", plant, kp_residual=0.004, kd_residual=2e-5, tf_residual_s=tf, **kw)
+    T = plant.load.temperature_C
+
+    def meas(t, v_out):
+        return Measurement(t, 250.0, v_out, 30.0, 1.0, 1.0, 1.0, v_out - 5.0, 30.0, 100.0, 800.0, 0.5, temperature_C=T)
+
+    v = [240.0 + 3.0 * i + 0.5 * i * i for i in range(40)]
+    for c in (base, pd):
+        c.reset(meas(0.0, v[0]), 0.5)
+    dv, a = 0.0, dt / (tf + dt)
+    for i in range(1, 40):
+        m = meas(i * dt, v[i])
+        ub, up = base.step(m), pd.step(m)
+        dv += a * ((v[i] - v[i - 1]) / dt - dv)
+        expect = ub + 0.004 * min(max(250.0 - v[i], -10.0), 10.0) - min(max(2e-5 * dv, -0.05), 0.05)
+        expect = min(max(expect, plant.converter.d_min), plant.converter.d_max)
+        assert up == pytest.approx(expect, abs=1e-12)
+    with pytest.raises(ParameterError, match="kp_residual"):
+        make_controller("ann-improved", plant, kp_residual=-1.0)
+    with pytest.raises(ParameterError, match="tf_residual_s"):
+        make_controller("ann-improved", plant, kd_residual=1e-5, tf_residual_s=0.0)
+
+
+def test_residual_pd_removes_the_overshoot_after_an_irradiance_step_up(plant):
+    """The case the envelope search found (64.7 degC, start-up to 172.7 V at 228 W/m2, power-limited,
+    then 986 W/m2): without the residual PD the output overshoots 12 V, beyond the 5 % limit; with the
+    shipped PD (kp 0.005 /V, kd 1e-5 s/V) it stays within it."""
+    from workbench.study.cases import Case, Change
+    from workbench.study.verify import verify
+
+    case = Case(64.7, "discharged", 228.0, 172.7, 1.3, (Change("irradiance", 986.0),))
+    over = {}
+    for name, kp, kd in (("none", 0.0, 0.0), ("pd", 0.005, 1e-5)):
+        c = make_controller("ann-improved", plant, kp_residual=kp, kd_residual=kd)
+        over[name] = verify(plant, case.scenario(plant), c).segments[1].metrics.overshoot_V
+    assert over["pd"] < 0.05 * 172.7 < over["none"]
+
+
+def test_residual_pd_enters_the_loop_margins(plant):
+    """ann_loop_channels adds kp to C_e and the filtered derivative kd (a/dt)(z-1)/(z-(1-a)): checked
+    against the channel without them at two frequencies."""
+    import control
+
+    from workbench.ann.analysis import ann_loop_channels, ann_sensitivities
+    from workbench.ann.network import IMPROVED_WEIGHTS, load_weights
+
+    jac = ann_sensitivities(load_weights(IMPROVED_WEIGHTS))
+    dt, tf = 1 / 30e3, 1 / 30e3
+    c0, _ = ann_loop_channels(jac, 250.0, 250.0, 36.0, dt, ki=0.1)
+    c1, _ = ann_loop_channels(jac, 250.0, 250.0, 36.0, dt, ki=0.1, kp=0.005, kd=1e-5, tf_s=tf)
+    a = dt / (tf + dt)
+    for w in (100.0, 5000.0):
+        z = np.exp(1j * w * dt)
+        extra = 0.005 + 1e-5 * (a / dt) * (z - 1) / (z - (1 - a))
+        assert complex(control.evalfr(c1, z)) - complex(control.evalfr(c0, z)) == pytest.approx(extra, rel=1e-9)

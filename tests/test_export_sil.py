@@ -172,3 +172,21 @@ def test_double_ann_improved_handover_ramp_is_bit_identical(plant, tmp_path):
     lock = Lockstep(py, CController(d, plant))
     verify(plant, Case(-2.9, "discharged", 985.0, 158.6, 1.63, (Change("irradiance", 662.0),)).scenario(plant), lock)
     assert np.array_equal(_bits(lock.duties_a), _bits(lock.duties_b))
+
+
+def test_double_ann_improved_residual_pd_is_bit_identical(plant, tmp_path):
+    """The residual PD (kp on the error, filtered kd on the measured output) exported from a controller
+    object: bit-identical in double over a start-up and an irradiance step up under a power-limited
+    output (the case that made the PD necessary)."""
+    from workbench.export.emit import export_controller
+    from workbench.study.cases import Case, Change
+
+    opts = {"kp_residual": 0.005, "kd_residual": 1e-5, "tf_residual_s": 1.0 / plant.converter.f_sw}
+    d = export_controller(make_controller("ann-improved", plant, **opts), "ann-improved", plant, tmp_path / "pd")
+    src = (d / "ann_improved.c").read_text()
+    assert "#define HAS_KP 1" in src and "#define HAS_KD 1" in src
+    py = make_controller("ann-improved", plant, **opts)
+    py.net = ScalarAnn(py.net)
+    lock = Lockstep(py, CController(d, plant))
+    verify(plant, Case(64.7, "discharged", 228.0, 172.7, 1.3, (Change("irradiance", 986.0),)).scenario(plant), lock)
+    assert np.array_equal(_bits(lock.duties_a), _bits(lock.duties_b))

@@ -217,7 +217,8 @@ def ann_sensitivities(weights: AnnWeights) -> ca.Function:
 
 
 def ann_loop_channels(jac: ca.Function, v_ref: float, v_out: float, v_pv: float, dt: float, *,
-                      ki: float = 0.0, signals=("v_ref", "v_out", "v_pv"), duty: float = math.nan):
+                      ki: float = 0.0, signals=("v_ref", "v_out", "v_pv"), duty: float = math.nan,
+                      kp: float = 0.0, kd: float = 0.0, tf_s: float = 1e-4):
     """The linearised network as the two channels of :mod:`workbench.tuning.margins`.
 
     Parameters
@@ -230,6 +231,13 @@ def ann_loop_channels(jac: ca.Function, v_ref: float, v_out: float, v_pv: float,
         Control update interval [s].
     ki : float
         Residual-integrator gain [1/(V s)].
+    kp : float
+        Residual proportional gain [1/V] (:class:`~workbench.ann.controller.AnnController`'s
+        ``kp_residual``), added to ``C_e``.
+    kd, tf_s : float
+        Residual derivative gain [s/V] on the measured output and its filter time constant [s]
+        (``kd_residual``, ``tf_residual_s``): ``C_e += kd (a/dt) (z-1)/(z-(1-a))``,
+        ``a = dt/(tf_s+dt)``, the controller's discrete filter.
     signals : tuple of str
         The network's signal names (:attr:`FastAnn.signals`).
     duty : float
@@ -247,12 +255,16 @@ def ann_loop_channels(jac: ca.Function, v_ref: float, v_out: float, v_pv: float,
         raise ParameterError(f"ann_loop_channels: non-finite signal values {dict(zip(signals, x))} (duty needed?)")
     J = dict(zip(signals, np.array(jac(x)).ravel()))
     integ = control.tf([ki * dt, 0.0], [1.0, -1.0], dt) if ki > 0 else None
+    if kd > 0:
+        a = dt / (tf_s + dt)
+        deriv = control.tf([kd * a / dt, -kd * a / dt], [1.0, -(1.0 - a)], dt)
+        integ = deriv if integ is None else integ + deriv
     if not any(s in MEMORY_SIGNALS for s in signals):
-        c_e = control.tf([-J["v_out"]], [1.0], dt)
+        c_e = control.tf([kp - J["v_out"]], [1.0], dt)
         return (c_e if integ is None else c_e + integ), control.tf([J["v_pv"]], [1.0], dt)
     jd, jvo_p, jpv_p = (float(J.get(s, 0.0)) for s in MEMORY_SIGNALS)
     memory = control.tf([1.0, 0.0], [1.0, -jd], dt)    # 1 / (1 - J_d z^-1)
-    c_e = control.tf([-J["v_out"], -jvo_p], [1.0, 0.0], dt)
+    c_e = control.tf([kp - J["v_out"], -jvo_p], [1.0, 0.0], dt)
     if integ is not None:
         c_e = c_e + integ
     c_e = c_e * memory
@@ -318,7 +330,10 @@ def ann_margin_table(plant: Plant, controller: AnnController, equilibria) -> tup
         pt = EnvelopePoint(eq.irradiance_W_m2, eq.v_ref_V, eq.R_load_ohm / plant.load.R_load, eq.R_load_ohm, lin)
         points.append(pt)
         chans[id(pt)] = ann_loop_channels(jac, eq.v_ref_V, eq.v_out_V, eq.v_pv_V, dt, ki=controller.ki,
-                                          signals=signals, duty=eq.duty)
+                                          signals=signals, duty=eq.duty,
+                                          kp=getattr(controller, "kp_residual", 0.0),
+                                          kd=getattr(controller, "kd_residual", 0.0),
+                                          tf_s=getattr(controller, "tf_residual_s", 1e-4))
     if not points:
         raise ParameterError("the ANN has no closed-loop equilibrium at any point of the grid")
     table = margin_table(points, lambda pt: chans[id(pt)], f_sw_hz=f_sw, periods_per_sample=every)

@@ -27,6 +27,13 @@ classical parts around the same kind of network, each switchable and documented 
   duty saturates in the direction of the error (clamping anti-windup, against the caps).  A
   static network settles where its duty equals the plant's steady duty; the integrator removes
   that steady-state error while the network keeps the large-signal response;
+* a **residual PD** (``kp_residual``, ``kd_residual``): ``+ kp clip(e, -e_band, e_band)
+  - clip(kd dv_out/dt, -z_max, z_max)``, the derivative of the measured output filtered over
+  ``tf_residual_s``.  The network's own local gain is weak (about 0.0015 duty per volt, the
+  PID's is 0.018): after an irradiance step up under a power-limited output the PV voltage jumps
+  at the old duty and the output overshot by 10-12 V before the network and the slow integrator
+  pulled the duty down; the residual PD adds loop gain (and the phase lead that keeps the
+  margins) around the same equilibria;
 * a **PV-voltage guard** (the override loop of :class:`workbench.controllers.pid.PVGuard`, optional): a PI on
   ``v_pv - v_pv_min`` whose output caps the duty, with back-calculation tracking of the applied
   duty.
@@ -117,13 +124,24 @@ class AnnController:
         -10 degC) back to the range of the 25 degC data the network learnt.  Without it the
         network's steady duty was 0.03 off at 65-70 degC and at -10 degC: volts of steady-state
         error the bounded integrator could not remove, and start-up overshoots of 10-20 V.
+    ramp_V_per_s : float or None
+        Hand-over ramp rate [V/s]; None: off.
+    kp_residual : float
+        Residual proportional gain [1/V] on ``e = r - v_out`` (``r``: the ramped reference), the
+        error clipped to ``e_band``; 0: off.
+    kd_residual : float
+        Residual derivative gain [s/V] on the measured output (not on the error, so reference
+        steps give no kick), its contribution clipped to ``z_max``; 0: off.
+    tf_residual_s : float
+        Time constant of the derivative's first-order filter [s].
     """
 
     def __init__(self, weights: AnnWeights, *, d_min: float, d_max: float, ki: float = 0.0,
                  z_max: float = 0.05, e_band: float = 10.0, guard=None, precharge_v: float | None = None,
                  update_every: int = 1, startup=None, mpp=None, precharge_fraction: float | None = None,
                  overvoltage_V: float | None = None, voltage_scaling: bool = False,
-                 ramp_V_per_s: float | None = None):
+                 ramp_V_per_s: float | None = None,
+                 kp_residual: float = 0.0, kd_residual: float = 0.0, tf_residual_s: float = 1e-4):
         self.weights = weights
         self.net = FastAnn(weights)
         measured = tuple(s for s in self.net.signals if s not in MEMORY_SIGNALS)
@@ -163,6 +181,11 @@ class AnnController:
         self.voltage_scaling = voltage_scaling
         self.ramp_V_per_s = (None if ramp_V_per_s is None else
                              check_range("ramp_V_per_s", ramp_V_per_s, 0.0, None, "V/s", low_inclusive=False))
+        self.kp_residual = check_range("kp_residual", kp_residual, 0.0, None, "1/V")
+        self.kd_residual = check_range("kd_residual", kd_residual, 0.0, None, "s/V")
+        self.tf_residual_s = check_range("tf_residual_s", tf_residual_s, 0.0, None, "s", low_inclusive=False)
+        self._dv = 0.0
+        self._vprev = 0.0
         self._r = None
         self._ramped = False
         self.startup = StartupCharge.coerce(startup)
@@ -201,6 +224,7 @@ class AnnController:
                 "precharge_fraction": self.precharge_fraction, "overvoltage_V": self.overvoltage_V,
                 "update_every": self.update_every, "voltage_scaling": self.voltage_scaling,
                 "ramp_V_per_s": self.ramp_V_per_s,
+                "kp_residual": self.kp_residual, "kd_residual": self.kd_residual, "tf_residual_s": self.tf_residual_s,
                 "startup": None if self.startup is None else self.startup.to_dict()}
 
     def reset(self, measurement, duty0: float) -> None:
@@ -219,6 +243,7 @@ class AnnController:
         self._r = None
         self._ramped = False
         self._u = min(max(float(duty0), self.d_min), self.d_max)
+        self._dv = 0.0
         if (self.ki > 0.0 and self._u > self.d_min and self.update_every == 1 and not self._mem_names
                 and abs(measurement.v_ref_V - measurement.v_out_V) <= self.e_band):
             net = self._network(measurement)
@@ -256,6 +281,7 @@ class AnnController:
 
     def _remember(self, m, duty: float) -> None:
         self._mem["d_prev"], self._mem["v_out_prev"], self._mem["v_pv_prev"] = duty, m.v_out_V, m.v_pv_V
+        self._vprev = m.v_out_V  # the residual derivative's previous sample
 
     def step(self, measurement) -> float:
         """Duty for the next period [-]; raises :class:`ParameterError` on non-finite inputs.
@@ -321,6 +347,13 @@ class AnnController:
             self._ig += g.ki * dt * eg + (dt / max(g.tt_s, dt) if dt > 0 else 0.0) * (self._u - self._ug)
             self._ug = g.kp * eg + self._ig
             cap = min(cap, self._ug)
+        if self.kd_residual > 0.0 and dt > 0.0:
+            # filtered derivative of the measured output, first order (tf_residual_s)
+            a = dt / (self.tf_residual_s + dt)
+            self._dv += a * ((v_out - self._vprev) / dt - self._dv)
+            u -= min(max(self.kd_residual * self._dv, -self.z_max), self.z_max)
+        if self.kp_residual > 0.0:
+            u += self.kp_residual * min(max(r - v_out, -self.e_band), self.e_band)
         if self.ki > 0.0:
             e = r - v_out
             if abs(e) <= self.e_band:

@@ -5,7 +5,8 @@
   :func:`charge_set_point`) from the module's maximum-power voltages over the envelope;
 * the charge mode's trim gain by its loop margins (:func:`choose_charge`);
 * the residual integrator's gain by the linearised margins and a large-signal power-limit check
-  (:func:`integrator_sweep`, :func:`power_limit_check`, :func:`choose_ki`).
+  (:func:`integrator_sweep`, :func:`power_limit_check`, :func:`choose_ki`);
+* the residual PD's gains checked against the margin spec (:func:`choose_residual`).
 
 ``designs/ann_improved.py`` orchestrates them (training, files, report).
 """
@@ -32,7 +33,8 @@ from .controller import AnnController
 __all__ = ["KI_SWEEP", "POWER_LIMIT_CHECK_W_M2", "POWER_LIMIT_KEEP", "KI_RULE", "INTEGRATOR_BAND_V",
            "INTEGRATOR_AUTHORITY", "KP_SCAN", "ANCHOR_SETTINGS", "INTERLOCK_FRACTION", "CHARGE_KI_SCAN",
            "CHARGE_HANDOVER_V", "HANDOVER_RAMP_V_PER_S", "CHARGE_RULE", "CHARGE_V_PV_FRACTION", "GOVERNOR_V", "VOLTAGE_SCALING", "design_temperatures", "interlock_threshold", "charge_set_point", "choose_charge",
-           "integrator_sweep", "power_limit_check", "choose_ki", "local_law"]
+           "integrator_sweep", "power_limit_check", "choose_ki", "local_law", "RESIDUAL_KP", "RESIDUAL_KD",
+           "RESIDUAL_RULE", "choose_residual"]
 
 KI_SWEEP = (0.0, 0.05, 0.1, 0.2, 0.5, 1.0)  # residual-integrator gains tried [1/(V s)]
 POWER_LIMIT_CHECK_W_M2 = (400.0, 700.0)  # irradiances of the large-signal check at the power limit
@@ -83,6 +85,20 @@ CHARGE_KI_SCAN = (0.25, 0.5, 1.0, 2.0)
 #: them (ramping every rising reference, not only the hand-over, gave 11 and slowed paper-b #3 by 6 ms).
 CHARGE_HANDOVER_V = 30.0
 HANDOVER_RAMP_V_PER_S = 2000.0
+#: Residual PD around the network (``AnnController(kp_residual=, kd_residual=)``) [1/V], [s/V]; the
+#: derivative filtered over one switching period.  The network's own local gain is about 0.0015 /V:
+#: the 2000-case search (seed 0) with the voltage scaling and the hand-over ramp left 17 violating
+#: cases, 11 of them overshoots of 10-12 V after irradiance steps up from 205-345 W/m2 under a
+#: power-limited output (the PV voltage jumps at the old duty) and 4 steady-state errors of 1.1-1.3 V
+#: at 60-68 degC.  Replaying those 17 and 400 that passed: with kp = 0.005 alone none violates, but the
+#: worst phase margin over the envelope falls from 47 to 12 deg (Ms 5.2, 1000 W/m2, 300 V, 2x load);
+#: with kd = 1e-5 added the worst is PM 60 deg, GM 20 dB, Ms 1.18 and none of the 17 violates.
+#: kp = 0.01 with kd = 2e-5 also met the spec (PM 64 deg, Ms 1.32) but slowed paper-c #2 from 4 to 24 ms.
+RESIDUAL_KP = 0.005
+RESIDUAL_KD = 1e-5
+RESIDUAL_RULE = ("kp = 0.005 /V and kd = 1e-5 s/V (chosen by the closed-loop replays, see the design module), "
+                 "both halved until the loop with the network and the residual integrator meets the PID's "
+                 "margin spec at every equilibrium of the envelope (at most 4 halvings, then none)")
 CHARGE_RULE = ("the largest trim gain whose loop meets the PID's margin spec at every equilibrium of the mode "
                "(the power-limited start: PV voltage at the set point V_mp(G, T), envelope irradiances x loads at "
                "the default temperature)")
@@ -190,6 +206,41 @@ def choose_ki(sweep: list[dict], plant=None, make=None) -> float:
         if all(c["ok"] for c in r["power_limit_check"]):
             return r["ki"]
     return 0.0
+
+
+def choose_residual(plant, make, spec: MarginSpec, halvings: int = 4) -> tuple[float, float, list[dict]]:
+    """The residual PD of :data:`RESIDUAL_RULE`: ``(kp, kd, rows)``.
+
+    Parameters
+    ----------
+    plant : Plant
+    make : callable
+        ``make(kp, kd)`` builds the controller (network, integrator and the rest) with that PD.
+    spec : MarginSpec
+    halvings : int
+        Halvings tried before giving up (then ``kp = kd = 0``).
+
+    Returns
+    -------
+    kp, kd : float
+        Chosen gains [1/V], [s/V].
+    rows : list of dict
+        The network without the PD, then each pair tried: gains, worst margins, spec violations.
+    """
+    rows = []
+    for i, (kp, kd) in enumerate([(0.0, 0.0)] + [(RESIDUAL_KP / 2 ** k, RESIDUAL_KD / 2 ** k)
+                                                   for k in range(halvings + 1)]):
+        c = make(kp, kd)
+        table, skipped = ann_margin_table(plant, c, ann_envelope(plant, c))
+        w = table.worst()
+        rows.append({"kp": kp, "kd": kd, "worst": w, "n_violations": len(table.violations(spec)),
+                     "n_points": len(table.rows), "no_equilibrium": len(skipped)})
+        sys.stderr.write(f"residual PD kp = {kp:g} /V, kd = {kd:g} s/V: worst PM {w['worst_phase_margin_deg']:.1f} deg, "
+                         f"GM {w['worst_gain_margin_db']:.1f} dB, Ms {w['worst_ms']:.2f}, "
+                         f"{rows[-1]['n_violations']} spec violations\n")
+        if i > 0 and w["all_stable"] and not rows[-1]["n_violations"]:
+            return kp, kd, rows
+    return 0.0, 0.0, rows
 
 
 def local_law(plant, spec: MarginSpec) -> tuple[float, list[dict]]:

@@ -79,7 +79,13 @@ from ..core.errors import DatasetMismatch, SolverFailed, WorkbenchError
 from ..core.io import atomic_path, atomic_write_json
 from ..core.lock import LOCK_FILE, folder_lock
 from ..model.averaged import averaged_model
-from ..model.fingerprint import DESCRIPTION_KEY, FINGERPRINT_KEY, plant_description, plant_fingerprint, record_fingerprint
+from ..model.fingerprint import (
+    DESCRIPTION_KEY,
+    FINGERPRINT_KEY,
+    plant_description,
+    plant_fingerprint,
+    record_fingerprint,
+)
 from ..model.operating import max_output, operating_point
 from ..model.plant import Plant, load_plant
 from .identity import identity_record, values_identity

@@ -137,7 +137,8 @@ def ann_source(ctrl, p: str, precision: str, f_sw_hz: float) -> tuple[str, dict,
     st, gd = ctrl.startup, ctrl.guard
     check_known("AnnController settings", ctrl.settings(), {"e_band", "guard", "ki", "overvoltage_V", "precharge_fraction",
                                                             "precharge_v", "startup", "update_every", "z_max",
-                                                            "voltage_scaling", "ramp_V_per_s"})
+                                                            "voltage_scaling", "ramp_V_per_s",
+                                                            "kp_residual", "kd_residual", "tf_residual_s"})
     if st is not None:
         check_known("StartupCharge", st, {"cap", "handover_V", "ki", "v_pv_fraction", "v_pv_set_V", "z_max"})
     if gd is not None:
@@ -158,6 +159,12 @@ def ann_source(ctrl, p: str, precision: str, f_sw_hz: float) -> tuple[str, dict,
             f"#define HAS_RAMP {int(getattr(ctrl, 'ramp_V_per_s', None) is not None)}"]
     if getattr(ctrl, "ramp_V_per_s", None) is not None:
         defs.append(f"#define RAMP {lit(ctrl.ramp_V_per_s)}")
+    kp_r, kd_r = float(getattr(ctrl, "kp_residual", 0.0)), float(getattr(ctrl, "kd_residual", 0.0))
+    defs += [f"#define HAS_KP {int(kp_r > 0.0)}", f"#define HAS_KD {int(kd_r > 0.0)}"]
+    if kp_r > 0.0:
+        defs += [f"#define KP_R {lit(kp_r)}", f"#define NEG_E_BAND {lit(-ctrl.e_band)}"]
+    if kd_r > 0.0:
+        defs += [f"#define KD_R {lit(kd_r)}", f"#define TF_R {lit(ctrl.tf_residual_s)}"]
     if scaling:
         defs.append(f"#define T_DESIGN {lit(ctrl.mpp.t_default_C)}")
     if ctrl.precharge_v is not None:
@@ -311,6 +318,10 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
     st->r_valid = 0;
     st->ramped = 0;
 #endif
+#if HAS_KD
+    st->dv = {z};
+    st->vprev = m->v_out_V;
+#endif
 #if HAS_CHARGE
     st->c_active = 1;
     st->c_z = {z};
@@ -336,6 +347,9 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
 #endif
 #if HAS_KI
     wb_real e, zz, d;
+#endif
+#if HAS_KD
+    wb_real a;
 #endif
     if (!st->started) {{
         {p}_reset(st, m, D_MIN);
@@ -378,6 +392,9 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
 #if HAS_CHARGE
             st->c_t = now; /* ChargeLoop.hold */
 #endif
+#if HAS_KD
+            st->vprev = v_out;
+#endif
             return st->u;
         }}
     }}
@@ -387,6 +404,9 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
         if (c_step(st, now, v_ref, v_out, v_pv, g_meas, t_meas, &dc)) {{
             st->u = dc;
             track_guard(st, dc, v_pv); /* the guard's cap meets the applied duty at the hand-over */
+#if HAS_KD
+            st->vprev = v_out;
+#endif
             return st->u;
         }}
     }}
@@ -432,6 +452,17 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
     st->ug = G_KP * eg + st->ig;
     cap = wb_min(cap, st->ug);
 #endif
+#if HAS_KD /* the residual derivative on the measured output */
+    if (dt > {z}) {{
+        a = dt / (TF_R + dt);
+        st->dv += a * ((v_out - st->vprev) / dt - st->dv);
+        u -= wb_min(wb_max(KD_R * st->dv, NEG_Z_MAX), Z_MAX);
+    }}
+    st->vprev = v_out;
+#endif
+#if HAS_KP /* the residual proportional term */
+    u += KP_R * wb_min(wb_max(r - v_out, NEG_E_BAND), E_BAND);
+#endif
 #if HAS_KI
     e = r - v_out;
     if (WB_FABS(e) <= E_BAND) {{
@@ -459,6 +490,8 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
         state += ["int c_active;", "wb_real_t c_z;", "wb_time_t c_t;"]
     if getattr(ctrl, "ramp_V_per_s", None) is not None:
         state += ["wb_real_t r;", "int r_valid;", "int ramped;"]
+    if kd_r > 0.0:
+        state += ["wb_real_t dv;", "wb_real_t vprev;"]
     if gd is not None:
         state += ["wb_real_t ig;", "wb_real_t ug;"]
     limits = {"D_MIN": (ctrl.d_min, "-", "lowest duty"), "D_MAX": (ctrl.d_max, "-", "highest duty"),
@@ -467,6 +500,11 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
               "E_BAND": (ctrl.e_band, "V", "error band of the integrator")}
     if getattr(ctrl, "ramp_V_per_s", None) is not None:
         limits["RAMP_V_PER_S"] = (ctrl.ramp_V_per_s, "V/s", "rate of the reference the network sees after the hand-over")
+    if kp_r > 0.0:
+        limits["KP_RESIDUAL"] = (kp_r, "1/V", "residual proportional gain")
+    if kd_r > 0.0:
+        limits["KD_RESIDUAL"] = (kd_r, "s/V", "residual derivative gain on the output")
+        limits["TF_RESIDUAL_S"] = (ctrl.tf_residual_s, "s", "filter time constant of the residual derivative")
     if ctrl.overvoltage_V is not None:
         limits["OVERVOLTAGE_V"] = (ctrl.overvoltage_V, "V", "distance from the reference beyond which the governor acts")
     if st is not None:
