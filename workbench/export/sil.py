@@ -15,6 +15,7 @@ from __future__ import annotations
 import ctypes
 import math
 import shutil
+import sys
 import tempfile
 import weakref
 from pathlib import Path
@@ -41,12 +42,14 @@ class CController:
     def __init__(self, export_dir, plant=None, *, sanitize: bool = False):
         self.export_dir = Path(export_dir)
         self.manifest = man = read_manifest(self.export_dir)
+        self.plant_matches = None  # no plant given: not checked
         if plant is not None:
             c = plant.converter
             if (abs(c.f_sw - man["f_sw_hz"]) > 1e-9 * c.f_sw or c.d_min != man["d_min"] or c.d_max != man["d_max"]):
                 raise ParameterError(f"{self.export_dir} was exported for f_sw = {man['f_sw_hz']:g} Hz, duty "
                                      f"[{man['d_min']}, {man['d_max']}]; the plant has {c.f_sw:g} Hz, "
                                      f"[{c.d_min}, {c.d_max}]")
+            self.plant_matches = _check_export_plant(self.export_dir, man, plant)
         self.name = f"c:{man['controller']}"
         self.precision = man["precision"]
         self._tmp = tempfile.mkdtemp(prefix="wb-sil-")
@@ -107,6 +110,25 @@ class CController:
 
     def __repr__(self) -> str:
         return f"CController({str(self.export_dir)!r}, {self.manifest['controller']}, {self.precision})"
+
+
+def _check_export_plant(folder, manifest: dict, plant) -> bool:
+    """Whether the export was made for ``plant`` (its manifest's ``plant_sha256``); a warning on
+    stderr naming both plants when not.  Not an error: running a controller on a plant it was not
+    designed for (component tolerances, another module) is a legitimate robustness check, and the
+    hard incompatibilities (switching frequency, duty limits) are refused before."""
+    from ..model.fingerprint import plant_description
+    from ..model.fingerprint import plant_fingerprint as fingerprint
+
+    fp = fingerprint(plant)
+    have = manifest.get("plant_sha256")
+    if have == fp:
+        return True
+    made = (f"plant {have[:8]} ({manifest.get('plant', 'unnamed')})" if isinstance(have, str)
+            else "no recorded plant")
+    sys.stderr.write(f"workbench: warning: C export {folder} was made for {made}, this run's plant is "
+                     f"{fp[:8]} ({plant_description(plant)}); running it on this plant\n")
+    return False
 
 
 def load_c_controller(spec: str, plant) -> CController:
