@@ -203,6 +203,48 @@ def test_local_workers_give_the_serial_results(plant, tmp_path):
     assert all(_same_margins(b.records[k]["margins"], a.records[k]["margins"]) for k in a.order)
 
 
+def _twice(x):
+    if x == "fail":
+        raise ValueError("planted")
+    if x == "die":
+        import os
+
+        os._exit(3)
+    return 2 * x
+
+
+def test_process_executor_orders_results_raises_errors_and_recovers():
+    import os
+
+    from workbench.study.executor import ProcessExecutor, WorkerLost
+
+    ex = ProcessExecutor(2)
+    try:
+        seen = []
+        assert ex.map(_twice, range(7), lambda k, r: seen.append((k, r))) == [2 * k for k in range(7)]
+        assert sorted(seen) == [(k, 2 * k) for k in range(7)]
+        pids = [w.proc.pid for w in ex._pool]
+        with pytest.raises(ValueError, match="planted"):
+            ex.map(_twice, [1, "fail", 2])
+        assert ex._pool == [] and not any(os.path.exists(f"/proc/{pid}") for pid in pids)  # ended and reaped
+        with pytest.raises(WorkerLost, match="exit status 3"):
+            ex.map(_twice, [1, "die"])
+        assert ex.map(_twice, [5]) == [10]  # new workers after an error
+    finally:
+        ex.close()
+    assert ex._pool == []
+
+
+def test_a_store_line_cut_short_is_dropped_and_appends_start_on_a_new_line(tmp_path):
+    from workbench.study.falsify import _load_store
+
+    good = json.dumps({"key": "a", "margins": {}})
+    store = tmp_path / "cases.jsonl"
+    store.write_text(good + "\n" + '{"key": "b", "marg')
+    assert list(_load_store(store)) == ["a"]
+    assert store.read_text() == good + "\n"
+
+
 @pytest.mark.slow
 def test_dask_local_cluster_gives_the_serial_results(plant, tmp_path):
     distributed = pytest.importorskip("dask.distributed")

@@ -4,6 +4,7 @@ second, exit 130 (SIGINT) or 143 (SIGTERM), one line on stderr, nothing partial 
 Each case is a real ``workbench`` process (``python -m workbench.cli.main``) in ``tmp_path``.
 """
 
+import json
 import os
 import shutil
 import signal
@@ -90,6 +91,54 @@ def test_interrupt_stops_dataset_and_its_workers(sig, group, tmp_path):
         time.sleep(0.1)
     assert not (tmp_path / "ds" / "dataset.npz").exists()
     shutil.rmtree(tmp_path / "ds", ignore_errors=True)
+
+
+def _stored(path) -> int:
+    try:
+        return path.read_text().count("\n")
+    except OSError:
+        return 0
+
+
+def _alive(pid) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
+def test_ctrl_c_stops_falsify_and_its_workers_keeping_the_cases_for_a_rerun(tmp_path):
+    """Interrupting a 2-worker falsification keeps the cases already run, whole, and a rerun resumes from them."""
+    budget = 16
+    args = ["falsify", "--controller", "pid", "--budget", str(budget), "--workers", "2", "--out", "fz", "--json"]
+    store = tmp_path / "fz" / "cases.jsonl"
+    p = _start(args, tmp_path)
+    _wait_for(lambda: _stored(store) >= 3, 180, p)
+    workers = subprocess.run(["pgrep", "-P", str(p.pid)], capture_output=True, text=True).stdout.split()
+    assert len(workers) >= 2, workers  # the two workers (and multiprocessing's resource tracker, if any)
+    code, err, took = _stop(p, signal.SIGINT)
+    assert code == 130, err
+    assert err == "workbench: interrupted\n", err  # one line, no traceback (from the command or a worker)
+    assert took < 10.0, took  # liveness only; the issue asks for a second, measured in the commit message
+    t0 = time.monotonic()
+    while (left := [w for w in workers if _alive(w)]
+           + subprocess.run(["pgrep", "-s", str(p.pid)], capture_output=True, text=True).stdout.split()):
+        assert time.monotonic() - t0 < 5.0, f"processes outlived the command: {left}"
+        time.sleep(0.1)
+    text = store.read_text()
+    assert text.endswith("\n")
+    records = [json.loads(line) for line in text.splitlines()]  # valid JSON lines, none cut
+    assert len(records) >= 3 and len({r["key"] for r in records}) == len(records)
+    assert not (tmp_path / "fz" / "summary.json").exists()
+    assert [f for f in os.listdir(tmp_path / "fz") if f.startswith(".")] == []
+    assert len(records) < budget, "the search ended before the interrupt"
+
+    rerun = subprocess.run([*CLI, *args], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert rerun.returncode == 0, rerun.stderr
+    summary = json.loads(rerun.stdout)
+    assert summary["cases"] == budget
+    assert summary["ran_in_this_call"] == budget - len(records), (summary["ran_in_this_call"], len(records))
 
 
 def test_ctrl_c_while_the_command_is_still_importing(tmp_path):

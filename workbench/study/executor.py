@@ -17,13 +17,20 @@ progress and for storing results as they come, so an interrupted search keeps wh
 
 from __future__ import annotations
 
+import collections
+import contextlib
 import multiprocessing
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+import multiprocessing.connection as mp_connection
+import os
+import signal
+import sys
+import time
+import traceback
 
-from ..core.errors import ExternalToolMissing, ParameterError
+from ..core.errors import ExternalToolMissing, ParameterError, WorkbenchError
 from ..core.validation import check_range
 
-__all__ = ["make_executor", "SerialExecutor", "ProcessExecutor", "DaskExecutor"]
+__all__ = ["make_executor", "SerialExecutor", "ProcessExecutor", "DaskExecutor", "WorkerLost"]
 
 
 class SerialExecutor:
@@ -45,8 +52,75 @@ class SerialExecutor:
         return None
 
 
+class WorkerLost(WorkbenchError, RuntimeError):
+    """A worker process ended while it ran an item (killed from outside, out of memory, a crash)."""
+
+
+#: Signals a worker process must not see before it has set its own handlers.
+_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+
+def _worker_main(conn, inherited) -> None:
+    """Loop of a worker process: receive ``(fn, item)``, send back ``("ok", result)`` or ``("err", error, text)``.
+
+    Started with SIGINT and SIGTERM blocked (see :meth:`ProcessExecutor._start`): the handlers the
+    fork copied from the command (which turn them into exceptions) are replaced first.  SIGTERM
+    keeps its default action, so the parent's :meth:`~ProcessExecutor.terminate` ends the worker at
+    once, even inside compiled code; SIGINT is ignored (a Ctrl-C at the terminal reaches the whole
+    process group; the parent handles it and ends its workers).  The worker also ends when the
+    parent dies (Linux: ``PR_SET_PDEATHSIG``; elsewhere when its pipe closes).
+    """
+    parent = os.getppid()
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(Exception):
+            import ctypes
+
+            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+    if os.getppid() != parent:  # the parent died before the death signal was armed
+        os._exit(1)
+    for c in inherited:  # the parent's ends of the pipes (this worker's and the older workers'): EOF works
+        c.close()
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _SIGNALS)
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg is None:
+            return
+        fn, item = msg
+        try:
+            reply = ("ok", fn(item))
+        except BaseException as err:  # noqa: BLE001 - handed to the parent, which raises it
+            reply = ("err", err, traceback.format_exc())
+        try:
+            conn.send(reply)
+        except (EOFError, OSError):
+            return
+        except Exception as err:  # noqa: BLE001 - a result or error that does not pickle
+            conn.send(("err", RuntimeError(f"the worker could not send back its result: {type(err).__name__}: {err}"),
+                       traceback.format_exc()))
+
+
+class _Worker:
+    def __init__(self, proc, conn):
+        self.proc, self.conn = proc, conn
+        self.item: int | None = None  # index of the item it runs
+
+
 class ProcessExecutor:
-    """A pool of local worker processes.
+    """A pool of local worker processes, each given one item at a time.
+
+    The workers are forked at the first :meth:`map` (they inherit the loaded modules) and serve
+    the following ones.  An interrupt (:class:`KeyboardInterrupt`, which the command's SIGTERM
+    handler raises too) or any error inside :meth:`map` ends the workers at once
+    (:meth:`terminate`): the item each was running is lost, the results already handed to
+    ``on_result`` are kept, and a later :meth:`map` starts new workers.  (A ``ProcessPoolExecutor``
+    was used before: its workers inherited the command's handlers, so SIGTERM became an exception
+    inside a case that the pool caught and sent back, the workers lived on, and the exit joined them:
+    an interrupted ``falsify`` waited for the running and queued cases, or for ever.)
 
     Parameters
     ----------
@@ -58,41 +132,95 @@ class ProcessExecutor:
 
     def __init__(self, workers: int):
         self.workers = int(workers)
-        self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("fork"))
+        self._context = multiprocessing.get_context("fork")
+        self._pool: list[_Worker] = []
+
+    def _start(self) -> None:
+        if self._pool:
+            return
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, _SIGNALS)  # a signal now waits until the workers are set up
+        try:
+            ends = []
+            for _ in range(self.workers):
+                mine, theirs = self._context.Pipe(duplex=True)
+                ends.append(mine)
+                proc = self._context.Process(target=_worker_main, args=(theirs, list(ends)), daemon=True,
+                                             name="workbench-worker")
+                proc.start()
+                theirs.close()
+                self._pool.append(_Worker(proc, mine))
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
     def map(self, fn, items, on_result=None) -> list:
         items = list(items)
         out = [None] * len(items)
-        pending = {self._pool.submit(fn, item): k for k, item in enumerate(items)}
+        if not items:
+            return out
+        todo = collections.deque(range(len(items)))
         try:
-            while pending:
-                done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for f in done:
-                    k = pending.pop(f)
-                    out[k] = f.result()
+            self._start()
+            while True:
+                for w in self._pool:
+                    if w.item is None and todo:
+                        w.item = todo.popleft()
+                        w.conn.send((fn, items[w.item]))
+                busy = [w for w in self._pool if w.item is not None]
+                if not busy:
+                    return out
+                ready = set(mp_connection.wait([w.conn for w in busy] + [w.proc.sentinel for w in busy]))
+                for w in busy:
+                    if w.conn in ready:
+                        try:
+                            reply = w.conn.recv()
+                        except (EOFError, OSError):
+                            reply = None
+                    elif w.proc.sentinel in ready:
+                        reply = None
+                    else:
+                        continue
+                    if reply is None:
+                        w.proc.join(1.0)
+                        raise WorkerLost(f"worker process {w.proc.pid} ended while running a case "
+                                         f"(exit status {w.proc.exitcode})")
+                    k, w.item = w.item, None
+                    if reply[0] == "err":
+                        err = reply[1]
+                        with contextlib.suppress(Exception):
+                            err.add_note(f"raised in worker process {w.proc.pid}:\n{reply[2]}")
+                        raise err
+                    out[k] = reply[1]
                     if on_result is not None:
                         on_result(k, out[k])
-        except BaseException as err:
-            for f in pending:
-                f.cancel()
-            if isinstance(err, (KeyboardInterrupt, SystemExit)):
-                self.terminate()  # an interrupt stops the cases that are running, not only the queued ones
+        except BaseException:
+            self.terminate()  # an interrupt stops the running items too; the workers' state is unknown
             raise
-        return out
 
     def terminate(self) -> None:
-        """Stop the worker processes now (their running cases are lost; the store keeps the finished ones).
-
-        ``shutdown(cancel_futures=True)`` cancels only the queued items, and the interpreter's exit
-        then waits for the running ones: seconds per case after Ctrl-C or SIGTERM.
-        """
-        for proc in list((getattr(self._pool, "_processes", None) or {}).values()):
-            if proc.is_alive():
-                proc.terminate()
-        self._pool.shutdown(wait=False, cancel_futures=True)
+        """End the worker processes now (SIGTERM, their default action; SIGKILL after 1 s); their running items are lost."""
+        pool, self._pool = self._pool, []
+        for w in pool:
+            with contextlib.suppress(OSError):
+                w.proc.terminate()
+        for w in pool:
+            w.proc.join(1.0)
+            if w.proc.exitcode is None:
+                w.proc.kill()
+                w.proc.join()
+            w.conn.close()
 
     def close(self) -> None:
-        self._pool.shutdown(wait=False, cancel_futures=True)
+        """Let the idle workers leave (ending any that has not within 2 s, and any still running an item)."""
+        pool = self._pool
+        for w in pool:
+            if w.item is None:
+                with contextlib.suppress(OSError):
+                    w.conn.send(None)
+        deadline = time.monotonic() + 2.0
+        for w in pool:
+            if w.item is None:
+                w.proc.join(max(0.0, deadline - time.monotonic()))
+        self.terminate()  # the stragglers; the others have left already
 
 
 class DaskExecutor:

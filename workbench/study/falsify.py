@@ -156,13 +156,19 @@ def check_output_folder(out) -> Path:
 
 
 def _load_store(path: Path) -> dict:
+    """The records of ``path``; a last line cut short (a full disk) is removed, so appends start on a new line."""
     records = {}
     if not path.exists():
         return records
-    for line in path.read_text().splitlines():
+    data = path.read_bytes()
+    if data and not data.endswith(b"\n"):
+        with open(path, "r+b") as fh:
+            fh.truncate(data.rfind(b"\n") + 1)
+        data = data[:data.rfind(b"\n") + 1]
+    for line in data.decode(errors="replace").splitlines():
         try:
             r = json.loads(line)
-        except json.JSONDecodeError:  # a line cut by an interruption: run that case again
+        except json.JSONDecodeError:  # a damaged line: run that case again
             continue
         if isinstance(r, dict) and "key" in r and "margins" in r:
             records[r["key"]] = r
@@ -208,12 +214,16 @@ class _Search:
             todo.append(c)
         if todo:
             tasks = [_Task(self.plant, self.controller, self.options, c.to_dict(), self.req) for c in todo]
-            with open(self.store_path, "a") as fh:
-                def on_result(_, r):
-                    fh.write(json.dumps(r) + "\n")
-                    fh.flush()
+            fd = os.open(self.store_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+            try:
+                def on_result(_, r):  # one write per record: an interrupt keeps it whole or leaves it out
+                    line = (json.dumps(r) + "\n").encode()
+                    if os.write(fd, line) != len(line):
+                        raise OutputError(f"{self.store_path}: short write (disk full?)")
                     self._add(r["key"], r, ran=True)
                 self.executor.map(run_case, tasks, on_result)
+            finally:
+                os.close(fd)
         out = []
         for k in keys:
             r = self.records.get(k)
