@@ -55,3 +55,20 @@ def test_a_floor_fixed_at_25_degC_starves_a_hot_module_and_one_that_follows_does
                          req)
     assert follow["margins"]["power_limit_hold"] > 0.0
     assert stuck["margins"]["power_limit_hold"] < 0.0
+
+
+def test_the_memo_returns_the_interpolated_values(plant):
+    """MppMap memoises (irradiance, temperature) -> V_mp (a run asks the same few points every
+    period): over 600 random points, asked twice each and past the memo's 256-entry bound, every
+    answer equals the bilinear interpolation of the table computed afresh, and a point between grid
+    nodes lies between the node values."""
+    m = MppMap(plant.pv, [200.0, 600.0, 1000.0], [-10.0, 25.0, 70.0])
+    rng = np.random.default_rng(3)
+    pts = [(float(g), float(t)) for g, t in zip(rng.uniform(150, 1100, 600), rng.uniform(-20, 80, 600))]
+    for g, t in pts + pts[::-1]:
+        fresh = MppMap._interpolate(m, g, t)
+        assert m(g, t) == fresh
+    assert len(m._memo) <= 256
+    lo, hi = sorted((m.table[0, 1], m.table[1, 1]))
+    assert lo < m(400.0, 25.0) < hi
+    assert m(400.0) == m(400.0, 25.0)  # no temperature: the default

@@ -50,6 +50,7 @@ class MppMap:
         self._g = g.tolist()
         self._t = t.tolist()
         self._tab = self.table.tolist()
+        self._memo: dict = {}  # (irradiance, temperature) -> V_mp: a run asks the same few points per period
 
     @staticmethod
     def _locate(grid: list, x: float) -> tuple[int, float]:
@@ -68,6 +69,15 @@ class MppMap:
 
     def __call__(self, irradiance: float, temperature_C: float = math.nan) -> float:
         """``V_mp`` [V] at ``irradiance`` [W/m2] and ``temperature_C`` [degC] (clipped to the grid)."""
+        key = (irradiance, temperature_C)
+        v = self._memo.get(key)
+        if v is None:
+            if len(self._memo) >= 256:
+                self._memo.clear()
+            v = self._memo[key] = self._interpolate(irradiance, temperature_C)
+        return v
+
+    def _interpolate(self, irradiance: float, temperature_C: float) -> float:
         t = self.t_default_C if not math.isfinite(temperature_C) else temperature_C
         g = irradiance if math.isfinite(irradiance) else self._g[-1]
         i, a = self._locate(self._g, g)
