@@ -12,6 +12,27 @@ series resistance ``r_s + b`` at the voltage ``a(x)``; :mod:`workbench.model.pv`
 differentiable CasADi function.  The averaged model lets inductor currents reverse (its diodes
 conduct both ways): trajectories that need ``i_L1 < 0`` or ``i_L2 < 0`` are not physical (see the
 optimal-control constraints and the switched simulator).
+
+Mismatched L2/L3 (``L2 != L3`` or ``r_L2 != r_L3``).  The plain average above is wrong there: it
+lets ``i_L2 - i_L3`` integrate ``d (v_L2/L2 - v_L3/L3)`` for ever, so its steady state needs
+``v_L2/L2 = v_L3/L3`` in ON and puts tens of amperes of opposite sign into L2 and L3 (at
+``L2 = 1.5 L3`` on the paper's converter: 59 V out instead of 248 V at the nominal PV voltage).
+In the circuit, the ON -> OFF edge puts L2 and L3 in series and equalises their currents every
+period (:func:`~workbench.model.topology.off_entry_projection`, flux-conserving).  Written with
+the loop current ``i = (L2 i_L2 + L3 i_L3)/(L2 + L3)`` (continuous at the edge) and the difference
+``delta = i_L2 - i_L3`` (0 at the start of ON, reset to 0 at its end), ``delta`` ramps during ON
+with ``a = v_L2/L2 - v_L3/L3`` evaluated at ``delta = 0``, so its mean over the ON interval is
+``delta_on = a d T / 2`` (first order in the period, like every averaged model).  The averaged
+model then takes the ON mode at ``i_L2 = i + delta_on L3/(L2+L3)``, ``i_L3 = i - delta_on
+L2/(L2+L3)`` (which changes the C1 current and the resistive drops: the C1 term is the energy
+``L2 L3/(L2+L3) delta^2 / 2`` the edge dissipates each period) and the OFF mode at
+``i_L2 = i_L3 = i``; ``i`` follows the flux balance of both.  The difference of the averaged
+states, which no output sees, relaxes to its period average ``d delta_on`` at the rate
+``d kappa`` its own resistive decay has in ON (:func:`_mismatch_rate`; the same rate the plain
+average gives a difference when L2 and L3 match).  So ``i_L2`` and ``i_L3`` of the steady state are
+the period averages of the switched currents.  With matched inductors ``a = 0`` and these equations
+reduce to the plain average, which is then used as it stands.  Measured against the switched
+simulation: ``tests/test_generality.py`` and ``docs/design.md`` ("L2/L3 mismatch").
 """
 
 from __future__ import annotations
@@ -21,11 +42,11 @@ from dataclasses import dataclass
 
 import casadi as ca
 
-from .plant import Plant
+from .plant import ConverterParams, Plant
 from .pv import casadi_current_function, casadi_desoto
-from .topology import N_STATES, OFF, ON, STATE_NAMES, mode_equations
+from .topology import I_L2, I_L3, N_STATES, OFF, ON, STATE_NAMES, mode_equations
 
-__all__ = ["AveragedModel", "averaged_model", "OUTPUT_NAMES"]
+__all__ = ["AveragedModel", "averaged_model", "matched_inductors", "OUTPUT_NAMES"]
 
 OUTPUT_NAMES = ("v_out", "v_pv", "i_pv")
 
@@ -59,6 +80,54 @@ class AveragedModel:
     output_names: tuple = OUTPUT_NAMES
 
 
+def matched_inductors(c: ConverterParams) -> bool:
+    """Whether L2 and L3 match (equal inductances and resistances): their currents are then equal
+    in every mode and the plain average of ON and OFF is the averaged model."""
+    return c.L2 == c.L3 and c.r_L2 == c.r_L3
+
+
+def _mismatch_rate(c: ConverterParams) -> float:
+    """``kappa`` [1/s]: the resistive decay rate of ``i_L2 - i_L3`` in ON (``(r_L2 + r_ds_on) L3 /
+    (L2 (L2 + L3)) + (r_L3 + r_ds_on) L2 / (L3 (L2 + L3))``; ``(r_L + r_ds_on)/L`` when they match).
+
+    Without any of these resistances (an ideal converter) it would be 0 and leave the difference
+    undetermined; it is then ``f_sw / 1000`` (the difference settles within about a thousand periods).
+    No output depends on the difference, only the states ``i_L2`` and ``i_L3`` do.
+    """
+    s = c.L2 + c.L3
+    kappa = (c.r_L2 + c.r_ds_on) * c.L3 / (c.L2 * s) + (c.r_L3 + c.r_ds_on) * c.L2 / (c.L3 * s)
+    return kappa if kappa > 0.0 else c.f_sw / 1000.0
+
+
+def _averaged_converter(x, d, i_in, R, c: ConverterParams, *, general: bool = False):
+    """Averaged converter derivatives: ``(on, off, xdot)`` (the mode equations the outputs average).
+
+    Matched L2/L3: ``d f_on(x) + (1 - d) f_off(x)``.  Otherwise (or with ``general``) the
+    equations of the module docstring, with the ON mode at the mean currents of the ON interval.
+    """
+    if matched_inductors(c) and not general:
+        on = mode_equations(x, i_in, R, c, ON)
+        off = mode_equations(x, i_in, R, c, OFF)
+        return on, off, d * on.xdot + (1 - d) * off.xdot
+    b2, b3 = c.L2 / (c.L2 + c.L3), c.L3 / (c.L2 + c.L3)
+    i_loop = b2 * x[I_L2] + b3 * x[I_L3]  # continuous through the ON -> OFF edge
+    diff = x[I_L2] - x[I_L3]
+    rest = [x[k] for k in range(N_STATES)]
+    x_eq = ca.vertcat(*rest[:I_L2], i_loop, i_loop, *rest[I_L3 + 1:])
+    on_eq = mode_equations(x_eq, i_in, R, c, ON)
+    slope = on_eq.xdot[I_L2] - on_eq.xdot[I_L3]  # d(i_L2 - i_L3)/dt in ON from equal currents
+    delta_on = d * c.t_sw * slope / 2  # mean of i_L2 - i_L3 over the ON interval
+    x_on = ca.vertcat(*rest[:I_L2], i_loop + b3 * delta_on, i_loop - b2 * delta_on, *rest[I_L3 + 1:])
+    on = mode_equations(x_on, i_in, R, c, ON)
+    off = mode_equations(x_eq, i_in, R, c, OFF)
+    avg = d * on.xdot + (1 - d) * off.xdot
+    di_loop = b2 * avg[I_L2] + b3 * avg[I_L3]  # flux balance / (L2 + L3)
+    ddiff = -d * _mismatch_rate(c) * (diff - d * delta_on)  # to the period average of i_L2 - i_L3
+    xdot = ca.vertcat(*[avg[k] for k in range(I_L2)], di_loop + b3 * ddiff, di_loop - b2 * ddiff,
+                      *[avg[k] for k in range(I_L3 + 1, N_STATES)])
+    return on, off, xdot
+
+
 @functools.lru_cache(maxsize=32)
 def averaged_model(plant: Plant) -> AveragedModel:
     """Build (and cache) the averaged model of ``plant``."""
@@ -70,9 +139,7 @@ def averaged_model(plant: Plant) -> AveragedModel:
     R = ca.SX.sym("R")
     i_in = ca.SX.sym("i_pv")
 
-    on = mode_equations(x, i_in, R, c, ON)
-    off = mode_equations(x, i_in, R, c, OFF)
-    xdot_c = d * on.xdot + (1 - d) * off.xdot
+    on, off, xdot_c = _averaged_converter(x, d, i_in, R, c)
     vout_c = d * on.v_out + (1 - d) * off.v_out
     vpv_c = d * on.v_pv + (1 - d) * off.v_pv
     f_conv = ca.Function("hgbc_avg_conv", [x, d, i_in, R], [xdot_c, vout_c, vpv_c],
