@@ -83,7 +83,7 @@ from scipy.integrate import solve_ivp
 
 from ..core.errors import ParameterError, SolverFailed, WorkbenchError
 from ..core.validation import check_array_finite, check_range
-from ..model.averaged import averaged_model
+from ..model.averaged import averaged_model, matched_inductors
 from ..model.operating import operating_point
 from ..model.plant import Plant
 from ..model.topology import N_STATES, STATE_NAMES
@@ -437,7 +437,10 @@ def _reversed_diodes(plant: Plant, x0: np.ndarray, G: float, T: float, R: float)
     for k in (_I_L1, _I_L2, _I_L3):
         if x0[k] > 1e-9:
             continue
-        drive = [float(f(x0, dd, G, T, R)[k]) for dd in (c.d_min, c.d_max)]  # affine in d
+        # affine in d with matched L2/L3 (the ends decide); with mismatched ones the ON-interval
+        # current difference adds terms in d^2 and d^3 (workbench.model.averaged), so look inside too
+        duties = (c.d_min, c.d_max) if matched_inductors(c) else np.linspace(c.d_min, c.d_max, 9)
+        drive = [float(f(x0, dd, G, T, R)[k]) for dd in duties]
         if max(drive) < 0.0:
             bad.append(STATE_NAMES[k])
     return bad

@@ -196,7 +196,8 @@ def off_entry_projection(x: np.ndarray, c: ConverterParams) -> np.ndarray:
     """State right after ON -> OFF with Do conducting: L2 and L3 come in series.
 
     Their flux ``L2 i_L2 + L3 i_L3`` is conserved and both take the loop current.  With matched
-    inductors and resistances the currents are already equal and nothing changes.
+    inductors and resistances the currents are already equal and nothing changes.  The averaged
+    model includes the jump's effect over a period (:mod:`workbench.model.averaged`).
     """
     x = np.array(x, dtype=float, copy=True)
     i_loop = (c.L2 * x[..., I_L2] + c.L3 * x[..., I_L3]) / (c.L2 + c.L3)
