@@ -222,7 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
 # ``common(sp, op=False)`` adds the shared --plant/--module/--converter/--json (and, with
 # ``op=True``, --irradiance/--temperature) options; handlers are ``set_defaults(func=...)``
 # taking the parsed args and raising WorkbenchError for user errors.
-_EXTENSIONS: list[str] = ["workbench.cli.sim", "workbench.cli.falsify", "workbench.cli.ann", "workbench.cli.report", "workbench.cli.dataset", "workbench.cli.cosim", "workbench.cli.pid", "workbench.cli.export", "workbench.cli.study"]
+_EXTENSIONS: list[str] = ["workbench.cli.sim", "workbench.cli.falsify", "workbench.cli.ann", "workbench.cli.report", "workbench.cli.dataset", "workbench.cli.cosim", "workbench.cli.pid", "workbench.cli.export", "workbench.cli.study", "workbench.cli.sweep"]
 
 
 def _error(msg: str) -> int:

@@ -96,8 +96,11 @@ def _check_earlier(out: Path, fingerprint: str, description: str) -> None:
                           "allowed a new folder, an empty one or the folder of an earlier study of the same plant")
 
 
-def check_study(spec: StudySpec, plant) -> Path:
+def check_study(spec: StudySpec, plant, *, checkout: bool = True) -> Path:
     """All the checks of a study before any work (see the module docstring); returns ``DIR`` resolved.
+
+    ``checkout=False`` leaves out the need for the source checkout, for a caller that runs none of
+    the design scripts (the ``pid`` steps of :mod:`workbench.report.sweep`).
 
     Raises
     ------
@@ -109,7 +112,8 @@ def check_study(spec: StudySpec, plant) -> Path:
     from ..model.envelope import check_envelope
     from ..model.fingerprint import plant_description, plant_fingerprint
 
-    require_checkout("workbench study")
+    if checkout:
+        require_checkout("workbench study")
     out = check_outside_repository(spec.out)
     check_output_dir(spec.out, {e.name: ("folder" if e.is_dir() else "file") for e in os.scandir(out)}
                      if out.is_dir() else ())
