@@ -158,6 +158,25 @@ def test_mismatched_converter_file_end_to_end(tmp_path, capsys):
     assert np.all(res.x[:, 3] >= -1e-6) and np.all(res.x[:, 4] >= -1e-6)
 
 
+def test_ocp_refuses_substeps_too_long_for_the_plant_and_names_the_fix(plant):
+    """At f_sw = 5 kHz the default 3 RK4 substeps per 15 periods are 1 ms: h |lambda| = 7.1 for the
+    fastest averaged pole (7066 rad/s), unstable (IPOPT stopped at its iteration limit).  The OCP
+    refuses with the substeps needed; with them it solves."""
+    import re
+
+    from workbench.core.errors import ParameterError
+    from workbench.dataset.ocp import OCPConfig
+
+    p = plant.with_converter(f_sw=5e3)
+    o = operating_point(p, 1000.0, 250.0)
+    with pytest.raises(ParameterError, match=r"fastest averaged pole is 70\d\d rad/s .* OCPConfig\(substeps=15\)") as err:
+        solve_ocp(p, o.x, [230.0] * 20, [1000.0] * 20, d_prev=o.duty)
+    assert len(str(err.value).splitlines()) == 1
+    n = int(re.search(r"substeps=(\d+)", str(err.value)).group(1))
+    res = solve_ocp(p, o.x, [230.0] * 20, [1000.0] * 20, d_prev=o.duty, config=OCPConfig(substeps=n))
+    assert res.status == "Solve_Succeeded" and res.residual_v_out_V < 1e-3
+
+
 # ---------------------------------------------------------------------------------------------
 # the CEC modules
 # ---------------------------------------------------------------------------------------------

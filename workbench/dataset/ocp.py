@@ -545,6 +545,36 @@ def reference_model(v_ref: np.ndarray, v0: float, dt: float, tau_s: float) -> np
     return out
 
 
+#: Largest ``h |lambda|`` of an RK4 substep the OCP accepts at its initial and terminal states
+#: (RK4 is stable to 2.78 on the negative real axis and 2.83 on the imaginary one; the default
+#: plant reaches 1.73 at 1500 W/m2, -10 degC, idle at d = 0).
+RK4_STEP_LIMIT = 2.5
+
+
+@functools.lru_cache(maxsize=16)
+def _state_jacobian(plant: Plant) -> ca.Function:
+    f = averaged_model(plant).f
+    x = ca.SX.sym("x", N_STATES)
+    d, G, T, R = (ca.SX.sym(n) for n in ("d", "G", "T_C", "R"))
+    return ca.Function("hgbc_state_jacobian", [x, d, G, T, R], [ca.jacobian(f(x, d, G, T, R), x)])
+
+
+def _check_rk4_step(plant: Plant, cfg: OCPConfig, points, T: float) -> None:
+    """Refuse substeps too long for the plant's fastest averaged pole at ``points`` (x, d, G, R).
+
+    The substeps were chosen for the paper's converter at 30 kHz; a slower switching frequency or
+    smaller capacitors make the same substep unstable, and IPOPT then fails without saying why.
+    """
+    h = cfg.interval_s(plant) / cfg.substeps
+    jac = _state_jacobian(plant)
+    lam = max(float(np.max(np.abs(np.linalg.eigvals(np.array(jac(x, d, g, T, r), dtype=float))))) for x, d, g, r in points)
+    if h * lam > RK4_STEP_LIMIT:
+        need = math.ceil(cfg.interval_s(plant) * lam / 1.5)
+        raise ParameterError(f"OCP substeps of {h * 1e6:.4g} us are too long for this plant: its fastest averaged pole "
+                             f"is {lam:.4g} rad/s (h |lambda| = {h * lam:.3g}, RK4 needs < {RK4_STEP_LIMIT:g}); use "
+                             f"OCPConfig(substeps={need}) or fewer control_periods (now {cfg.control_periods})")
+
+
 def _terminal_state(plant, v_ref, G, R, T) -> tuple[np.ndarray, float]:
     """Steady state and duty of the final conditions (the best reachable ones when power-limited)."""
     try:
@@ -596,7 +626,9 @@ def solve_ocp(plant: Plant, x0, v_ref, irradiance, R_load=None, *, d_prev: float
     Raises
     ------
     ParameterError
-        Bad profiles or initial state.
+        Bad profiles or initial state, or RK4 substeps too long for the plant's fastest averaged pole
+        at the initial or the terminal state (``h |lambda| > RK4_STEP_LIMIT``; the message names the
+        substeps needed).
     SolverFailed
         IPOPT did not succeed, or the solution's dynamics residual exceeds the tolerance.
     """
@@ -625,6 +657,8 @@ def solve_ocp(plant: Plant, x0, v_ref, irradiance, R_load=None, *, d_prev: float
         raise ParameterError(f"x0 is not a valid initial state: every duty drives {', '.join(reversed_)} "
                              "negative at t = 0 (discharged capacitors?); start from precharged_state()")
     x_ss, d_ss = _terminal_state(plant, vr[-1], G[-1], R[-1], T)
+    _check_rk4_step(plant, cfg, [(x0, plant.converter.d_min if d_prev is None else d_prev, G[0], R[0]),
+                                 (x_ss, d_ss, G[-1], R[-1])], T)
     if guess is None and d_prev is not None:
         xg, dg = np.tile(x0, (n, 1)), np.full(n, d_prev)
     elif guess is None:
