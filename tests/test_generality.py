@@ -158,6 +158,25 @@ def test_mismatched_converter_file_end_to_end(tmp_path, capsys):
     assert np.all(res.x[:, 3] >= -1e-6) and np.all(res.x[:, 4] >= -1e-6)
 
 
+def test_conduction_margins_mark_where_the_averaged_model_leaves_ccm(plant):
+    """The sign of the margin predicts discontinuous conduction of the switched circuit."""
+    from workbench.model.operating import conduction_margins
+
+    m = conduction_margins(plant, operating_point(plant, 1000.0, 250.0))
+    assert m["d1"] == pytest.approx(0.97, abs=0.01) and m["do"] == pytest.approx(0.81, abs=0.01)
+    small = plant.with_converter(L1=3e-4, L2=3e-4, L3=3e-4)  # ten times smaller inductors
+    for p, R, ccm in ((plant, 2000.0, True), (plant, 2500.0, False), (small, 445.0, False)):
+        o = operating_point(p, 1000.0, 250.0, R_load=R)
+        margin = conduction_margins(p, o)["do"]
+        xp = periodic_steady_state(p, o.duty, 1000.0, R_load=R, x_guess=o.x)
+        res = simulate(p, ConstantDuty(o.duty), t_end=p.converter.t_sw, irradiance=1000.0, load=R, x0=xp,
+                       samples_per_period=100)
+        dcm = bool(np.any(np.isin(res.mode, [3, 4])))  # Do blocked
+        assert (margin > 0) == ccm and dcm == (not ccm), (R, margin)
+        v = res.period.v_out[0]
+        assert (abs(v / 250.0 - 1) < 2e-3) == ccm, v  # the averaged point holds in CCM only
+
+
 def test_ocp_refuses_substeps_too_long_for_the_plant_and_names_the_fix(plant):
     """At f_sw = 5 kHz the default 3 RK4 substeps per 15 periods are 1 ms: h |lambda| = 7.1 for the
     fastest averaged pole (7066 rad/s), unstable (IPOPT stopped at its iteration limit).  The OCP

@@ -11,7 +11,10 @@ The PV terminal current closes the loop: the PV voltage is affine in the states 
 series resistance ``r_s + b`` at the voltage ``a(x)``; :mod:`workbench.model.pv` provides it as a
 differentiable CasADi function.  The averaged model lets inductor currents reverse (its diodes
 conduct both ways): trajectories that need ``i_L1 < 0`` or ``i_L2 < 0`` are not physical (see the
-optimal-control constraints and the switched simulator).
+optimal-control constraints and the switched simulator).  It is the continuous-conduction model:
+where a diode current's ripple exceeds twice its average the circuit is discontinuous and the
+averaged steady state is not its own (:func:`workbench.model.operating.conduction_margins` says how
+far a steady state is from that).
 
 Mismatched L2/L3 (``L2 != L3`` or ``r_L2 != r_L3``).  The plain average above is wrong there: it
 lets ``i_L2 - i_L3`` integrate ``d (v_L2/L2 - v_L3/L3)`` for ever, so its steady state needs

@@ -27,10 +27,10 @@ from ..core.validation import check_duty, check_positive, check_range
 from .averaged import averaged_model
 from .plant import Plant
 from .pv import characteristic, current
-from .topology import N_STATES, STATE_NAMES
+from .topology import I_L1, I_L2, I_L3, N_STATES, ON, STATE_NAMES, mode_functions
 
 __all__ = ["OperatingPoint", "operating_point", "steady_state_at_pv_voltage", "steady_state_at_duty",
-           "max_output", "MaxOutput", "ideal_gain", "ideal_duty"]
+           "max_output", "MaxOutput", "ideal_gain", "ideal_duty", "conduction_margins"]
 
 
 def ideal_gain(d):
@@ -339,3 +339,34 @@ def steady_state_at_duty(plant: Plant, duty: float, irradiance: float,
     v_pv = _v_pv_at_duty(plant, duty, G, T, R, mx)
     x, _d, v_out, _ = steady_state_at_pv_voltage(plant, v_pv, G, T, R)
     return x, v_pv, v_out
+
+
+def conduction_margins(plant: Plant, op: OperatingPoint) -> dict[str, float]:
+    """How far an averaged steady state is from discontinuous conduction.
+
+    The averaged model is the continuous-conduction (CCM) one.  A diode current's lowest value over
+    a period is about its average less half its ripple, the ON slope times ``d T``; the margin is
+    ``1 - ripple / (2 average)``: 1 without ripple, 0 at the CCM boundary, negative in DCM, where the
+    averaged steady state is not the circuit's.  The paper's converter at 1000 W/m2, 250 V: 0.97
+    for D1 / i_L1 and 0.81 for Do / the L2-L3 loop.  At 250 V with 2000 ohm the loop's margin is
+    0.12 and the switched circuit stays in CCM (250.0 V); with 2500 ohm it is -0.10 and the circuit
+    goes DCM at that duty (259.4 V).  With L1 = L2 = L3 = 300 uH at the nominal point it is -0.89
+    (309 V).
+
+    Returns
+    -------
+    dict
+        ``{"d1": margin of i_L1, "do": margin of the L2/L3 loop current}`` [-]; NaN for a zero average.
+    """
+    c = plant.converter
+    x = np.asarray(op.x, dtype=float)
+    i_loop = (c.L2 * x[I_L2] + c.L3 * x[I_L3]) / (c.L2 + c.L3)
+    xe = x.copy()
+    xe[I_L2] = xe[I_L3] = i_loop
+    xdot = np.array(mode_functions(c)[ON.name](xe, op.i_pv_A, op.R_load)[0], dtype=float).ravel()
+    slope_loop = (c.L2 * xdot[I_L2] + c.L3 * xdot[I_L3]) / (c.L2 + c.L3)
+    out = {}
+    for key, avg, slope in (("d1", x[I_L1], xdot[I_L1]), ("do", i_loop, slope_loop)):
+        ripple = abs(slope) * op.duty * c.t_sw
+        out[key] = float(1.0 - ripple / (2.0 * avg)) if avg > 0.0 else float("nan")
+    return out
