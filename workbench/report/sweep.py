@@ -71,8 +71,8 @@ from ..model.plant import ConverterParams
 from .cache import files_fingerprint, step_key
 
 __all__ = ["MAX_VARIANTS", "STEPS", "PAPER_SCENARIOS", "GridParameter", "Variant", "SweepGrid", "SweepSpec",
-           "load_grid", "check_sweep", "run_sweep", "run_variant", "variant_metrics", "nominal_point",
-           "write_outputs"]
+           "load_grid", "check_sweep", "converter_text", "run_sweep", "run_variant", "variant_metrics",
+           "nominal_point", "write_outputs"]
 
 #: Most variants a grid may have (three parameters at three values each).
 MAX_VARIANTS = 27
@@ -182,7 +182,7 @@ class SweepGrid:
         """The full-factorial variants, in the order of the file's parameters and values."""
         out = []
         for idx in itertools.product(*(range(len(p.values)) for p in self.parameters)):
-            name = "_".join(_safe(f"{p.name}-{p.values[k]:g}{'' if p.unit == '1' else p.unit}")
+            name = "_".join(_safe(f"{p.name}-{p.values[k]:.10g}{'' if p.unit == '1' else p.unit}")
                             for p, k in zip(self.parameters, idx))
             out.append(Variant(name, tuple(idx), {p.name: p.si[k] for p, k in zip(self.parameters, idx)}))
         return out
@@ -251,8 +251,9 @@ def _parameter(key: str, raw, where: str) -> GridParameter:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             raise ModelFileError(f"{where} [grid] {key}: value {v!r} is not a finite number")
     si = tuple(float(v) * factor for v in values)  # as the converter file's loader converts them
-    if len(set(si)) != len(si):
-        raise ModelFileError(f"{where} [grid] {key}: the values {values} repeat one; allowed distinct values")
+    if len(set(si)) != len(si) or len({f"{float(v):.10g}" for v in values}) != len(values):
+        raise ModelFileError(f"{where} [grid] {key}: the values {values} repeat one; allowed distinct values "
+                             "(differing within 10 significant digits)")
     return GridParameter(name, unit, tuple(float(v) for v in values), si)
 
 
@@ -394,7 +395,10 @@ def check_sweep(spec: SweepSpec) -> _Checked:
         raise ParameterError(f"--steps {spec.steps!r} is unknown; allowed: {', '.join(STEPS)}")
     out = _check_folder(Path(spec.out))
     grid = load_grid(spec.grid)
-    base = load_plant(grid.plant, pv_module=grid.module, converter=grid.converter, load=grid.load)
+    try:
+        base = load_plant(grid.plant, pv_module=grid.module, converter=grid.converter, load=grid.load)
+    except WorkbenchError as err:
+        raise type(err)(f"{spec.grid} [sweep]: {str(err).splitlines()[0]}") from None
     req = load_requirements(spec.requirements)
     where = f"{spec.grid} [grid]"
     conv = base.converter
@@ -403,9 +407,11 @@ def check_sweep(spec: SweepSpec) -> _Checked:
             try:
                 dataclasses.replace(conv, **{p.name: si})
             except ParameterError as err:
-                raise ParameterError(f"{where} {p.name} = {v:g} {p.unit}: {err}") from None
+                raise ParameterError(f"{where} {p.name} = {v:g}{'' if p.unit == '1' else ' ' + p.unit}: {err}") from None
     variants = grid.variants()
     plants = {}
+    if len(variants) > 3:
+        _log(f"checking the {len(variants)} variants (converter limits, envelope, folders) ...")
     for var in variants:
         try:
             c = dataclasses.replace(conv, name=var.name, **var.values)
@@ -755,7 +761,6 @@ def run_sweep(spec: SweepSpec) -> Path:
     from ..model.files import find_model_file
     from ..model.fingerprint import plant_description
     from ..study.executor import make_executor
-    from .study import StudySpec, prepare_study
 
     t0 = time.perf_counter()
     chk = check_sweep(spec)  # every check before anything is written
@@ -768,8 +773,41 @@ def run_sweep(spec: SweepSpec) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / SWEEP_FILE, {**record, "status": "running", "rows": []})
     rows: dict[str, dict] = {}
-    tasks = []
     workers = max(1, min(int(spec.workers or 1), len(chk.variants)))
+
+    def finished(k, row):
+        rows[row["variant"]] = row
+        _log(f"[{len(rows)}/{len(chk.variants)}] {row['variant']}: {_one_line(row)} ({row['elapsed_s']:.0f} s)")
+        write_outputs(out, record, chk, rows, plot=False, status="running")
+
+    status = "interrupted"
+    try:
+        tasks = _prepare(spec, chk, base_conv_file, rows, workers)
+        _log(f"{len(chk.variants)} variant(s): {len(rows)} finished earlier, {len(tasks)} to run "
+             f"({spec.steps} steps{', fast' if spec.fast else ''}, {workers} at a time)")
+        if tasks:
+            ex = make_executor(workers)
+            try:
+                ex.map(run_variant, tasks, on_result=finished)
+            finally:
+                ex.close()
+        status = "done"
+    except BaseException as err:
+        status = "interrupted" if isinstance(err, KeyboardInterrupt) else "stopped by an error"
+        raise
+    finally:
+        record["elapsed_s"] = time.perf_counter() - t0
+        path = write_outputs(out, record, chk, rows, plot=status == "done", status=status)
+    _log(f"wrote {path} in {record['elapsed_s']:.1f} s")
+    return path
+
+
+def _prepare(spec: SweepSpec, chk: _Checked, base_conv_file: Path, rows: dict, workers: int) -> list:
+    """Each variant's converter file and study folder; the finished variants' rows go to ``rows``."""
+    from .study import StudySpec, prepare_study
+
+    out, grid = chk.out, chk.grid
+    tasks = []
     for var in chk.variants:
         plant = chk.plants[var.name]
         folder = out / "variants" / var.name
@@ -788,28 +826,7 @@ def run_sweep(spec: SweepSpec) -> Path:
                                       force=spec.force), plant)
         tasks.append(_Task(var.name, str(folder), str(cfg.plant), str(cfg.pid_spec), spec.steps, spec.fast,
                            spec.requirements, key, spec.force, cfg if spec.steps == "full" else None))
-    _log(f"{len(chk.variants)} variant(s): {len(rows)} finished earlier, {len(tasks)} to run "
-         f"({spec.steps} steps{', fast' if spec.fast else ''}, {workers} at a time)")
-
-    def finished(k, row):
-        rows[row["variant"]] = row
-        _log(f"[{len(rows)}/{len(chk.variants)}] {row['variant']}: {_one_line(row)} ({row['elapsed_s']:.0f} s)")
-        write_outputs(out, record, chk, rows, plot=False, status="running")
-
-    status = "interrupted"
-    try:
-        if tasks:
-            ex = make_executor(workers)
-            try:
-                ex.map(run_variant, tasks, on_result=finished)
-            finally:
-                ex.close()
-        status = "done"
-    finally:
-        record["elapsed_s"] = time.perf_counter() - t0
-        path = write_outputs(out, record, chk, rows, plot=status == "done", status=status)
-    _log(f"wrote {path} in {record['elapsed_s']:.1f} s")
-    return path
+    return tasks
 
 
 def _plant_table(plant: str) -> dict:
