@@ -107,7 +107,7 @@ def test_two_point_grid_with_the_pid_steps(tmp_path, capsys):
     t0 = time.perf_counter()
     rc, _stdout, err = _sweep(["--converter-grid", str(grid), "--out", str(out), "--fast"], capsys)
     assert rc == 0, err
-    assert err.count("finished earlier") == 2 and "designing" not in err
+    assert err.count("finished earlier (ok), reused") == 2 and "designing" not in err
     assert time.perf_counter() - t0 < 30
     assert json.loads((out / "sweep.json").read_text())["rows"] == rec["rows"]
 
@@ -192,15 +192,22 @@ def test_other_output_folders_and_options_are_refused(tmp_path, capsys):
 
 
 @pytest.mark.skipif(REPO is None, reason="the full steps need the source checkout")
-def test_full_steps_run_the_study_of_each_variant(tmp_path, capsys, monkeypatch):
+@pytest.mark.parametrize("study_fails", [None, "pid", "ann-improved"])
+def test_full_steps_run_the_study_of_each_variant(study_fails, tmp_path, capsys, monkeypatch):
     """The ``full`` steps give the report pipeline the variant's study (checked here without running it),
-    then read that study's PID; a step's error is recorded in the variant's row, not raised."""
+    then read that study's PID, also when a step after the PID's failed; an error is recorded in the
+    variant's row, not raised."""
     import workbench.report.pipeline as pipeline
 
     seen = {}
 
     def fake_report(cfg):
         seen["cfg"] = cfg
+        for f in (Path(cfg.designs) / "pid_gains.json", Path(cfg.out) / "pid" / "margins.json"):
+            f.parent.mkdir(parents=True, exist_ok=True)
+            f.write_text("{}")
+        if study_fails:
+            raise WorkbenchError(f"report step '{study_fails}' failed (designs/x.py exited 2)")
         return Path(cfg.out) / "report.md"
 
     def fake_metrics(plant, gains, margins, requirements):
@@ -217,8 +224,13 @@ def test_full_steps_run_the_study_of_each_variant(tmp_path, capsys, monkeypatch)
     cfg = seen["cfg"]
     assert Path(cfg.out) == folder and Path(cfg.designs) == folder / "designs" and cfg.fast
     assert Path(cfg.plant) == folder / "plant" / "default.toml" and "ann-improved" in cfg.controllers
+    row = json.loads((out / "sweep.json").read_text())["rows"][0]
+    assert row["status"] == "failed" and row["steps"] == "full"
+    if study_fails == "pid":  # no PID to compare
+        assert "plant" not in seen and row["error"].startswith("report step 'pid' failed")
+        return
     assert seen["plant"].converter.Co == pytest.approx(200e-6)
     assert (seen["gains"], seen["margins"]) == (folder / "designs" / "pid_gains.json", folder / "pid" / "margins.json")
-    row = json.loads((out / "sweep.json").read_text())["rows"][0]
-    assert row["status"] == "failed" and row["error"] == "no PID here (test)" and row["steps"] == "full"
+    assert row["error"] == "no PID here (test)"
     assert "failed: no PID here (test)" in (out / "sweep.md").read_text()
+    assert (row.get("study_error") is not None) == (study_fails is not None)
