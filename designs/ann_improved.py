@@ -125,7 +125,6 @@ def run(out=None, reports=None, plant_name: str = "default", dataset=None, candi
     w = finish_weights(sel, data, plant)
     train_s = time.perf_counter() - t0
     mpp = mpp_map(plant.pv, plant.load.temperature_C)
-    sweep = integrator_sweep(plant, w, spec)
     charge, charge_scan, ctable = choose_charge(plant, spec)
 
     def make(ki_, kp_r=0.0, kd_r=0.0):
@@ -135,8 +134,11 @@ def run(out=None, reports=None, plant_name: str = "default", dataset=None, candi
                              voltage_scaling=VOLTAGE_SCALING, ramp_V_per_s=HANDOVER_RAMP_V_PER_S,
                              kp_residual=kp_r, kd_residual=kd_r, tf_residual_s=1.0 / plant.converter.f_sw)
 
-    ki = choose_ki(sweep, plant, make)
-    kp_r, kd_r, residual_scan = choose_residual(plant, lambda kp_, kd_: make(ki, kp_, kd_), spec)
+    # the residual PD on the network first, then the integrator around both
+    kp_r, kd_r, residual_scan = choose_residual(plant, lambda kp_, kd_: make(0.0, kp_, kd_), spec)
+    tf_r = 1.0 / plant.converter.f_sw
+    sweep = integrator_sweep(plant, w, spec, kp_residual=kp_r, kd_residual=kd_r, tf_residual_s=tf_r)
+    ki = choose_ki(sweep, plant, lambda ki_: make(ki_, kp_r, kd_r), spec)
     ctrl = make(ki, kp_r, kd_r)
     settings = ctrl.settings()
     meta = dict(w.meta)
@@ -225,7 +227,8 @@ def _markdown(r: dict) -> str:
         w = row["worst"]
         lines.append(f"| {row['kp']:g} | {_n(w['worst_gain_margin_db'])} | {_n(w['worst_phase_margin_deg'])} | "
                      f"{_n(w['worst_ms'], '{:.2f}')} | {row['n_violations']} |")
-    lines += ["", "## Residual-integrator sweep (network + integrator linearised over the envelope, averaged model)", "",
+    lines += ["", "## Residual-integrator sweep (network + residual PD + integrator linearised over the envelope, "
+              "averaged model)", "",
               f"Rule: {r['ki_rule']}.", "",
               "| ki [1/(V s)] | worst GM [dB] | worst PM [deg] | worst Ms | unstable points | spec violations |",
               "|---:|---:|---:|---:|---:|---:|"]
@@ -247,7 +250,7 @@ def _markdown(r: dict) -> str:
         lines += ["", "A gain that fails here winds the integrator up against the power limit and pushes the PV "
                   "voltage past the maximum-power point."]
     if r.get("residual_scan"):
-        lines += ["", "## Residual PD (network + integrator + PD linearised over the envelope, averaged model)", "",
+        lines += ["", "## Residual PD (network + PD, no integrator, linearised over the envelope, averaged model)", "",
                   f"Rule: {r['residual_rule']}.", "",
                   "| kp [1/V] | kd [s/V] | worst GM [dB] | worst PM [deg] | worst Ms | worst Mt | stable | "
                   "spec violations |", "|---:|---:|---:|---:|---:|---:|---|---:|"]

@@ -406,10 +406,15 @@ def test_voltage_scaling_keeps_the_conversion_ratio_and_fixes_a_hot_module(plant
     assert scaled.voltage_scale(hot) > 1.15
     case = Case(68.7, "steady", 658.0, 287.4, 1.12, (Change("irradiance", 845.0),))
     sse = {}
+    # without the residual PD and with the integrator gain the scaling was chosen with (0.1): the
+    # PD and the larger integrator of the shipped design (0.2) also shrink the plain network's error
+    weak = {"kp_residual": 0.0, "kd_residual": 0.0, "ki": 0.1}
     for name, opt in (("plain", False), ("scaled", True)):
-        v = verify(plant, case.scenario(plant), make_controller("ann-improved", plant, voltage_scaling=opt))
+        v = verify(plant, case.scenario(plant), make_controller("ann-improved", plant, voltage_scaling=opt, **weak))
         sse[name] = v.segments[1].metrics.steady_state_error_V
     assert sse["scaled"] < 0.005 * 287.4 < 2.0 < sse["plain"]
+    shipped = verify(plant, case.scenario(plant), make_controller("ann-improved", plant))
+    assert shipped.segments[1].metrics.steady_state_error_V < 0.005 * 287.4
     with pytest.raises(ParameterError, match="voltage_scaling"):
         make_controller("ann-improved", plant, voltage_scaling="yes")
 
@@ -451,9 +456,10 @@ def test_handover_ramp_removes_the_cold_startup_overshoot(plant):
     case = Case(-2.9, "discharged", 985.0, 158.6, 1.63, (Change("irradiance", 662.0),))
     st = {"v_pv_set_V": 31.81, "ki": 0.25, "z_max": 0.2, "cap": True, "v_pv_fraction": 1.0}
     over = {}
+    # without the residual PD and with ki 0.1 (the design the ramp was chosen in: the PD also damps it)
     for name, h, ramp in (("plain", 10.0, None), ("ramp", 30.0, 2000.0)):
         c = make_controller("ann-improved", plant, voltage_scaling=True, ramp_V_per_s=ramp,
-                            startup=dict(st, handover_V=h))
+                            startup=dict(st, handover_V=h), kp_residual=0.0, kd_residual=0.0, ki=0.1)
         over[name] = verify(plant, case.scenario(plant), c).segments[0].metrics.overshoot_V
     assert over["ramp"] < 0.05 * 158.6 < over["plain"]
 
@@ -464,7 +470,7 @@ def test_residual_pd_law_by_hand(plant):
     kw = {"startup": None, "precharge_fraction": None, "ki": 0.0, "overvoltage_V": None, "ramp_V_per_s": None}
     dt = 1.0 / plant.converter.f_sw
     tf = 4 * dt
-    base = make_controller("ann-improved", plant, **kw)
+    base = make_controller("ann-improved", plant, kp_residual=0.0, kd_residual=0.0, **kw)
     pd = make_controller("ann-improved", plant, kp_residual=0.004, kd_residual=2e-5, tf_residual_s=tf, **kw)
     T = plant.load.temperature_C
 

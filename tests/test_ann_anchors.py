@@ -121,6 +121,14 @@ def test_integrator_rule_needs_margins_and_the_power_limit_check(monkeypatch):
     assert d.choose_ki(sweep, plant=None, make=lambda ki: ki) == 0.0   # vetoed by the power-limit check
     assert sweep[1]["power_limit_check"] == [{"ok": False}]
     assert d.choose_ki([row(0.0)]) == 0.0
+    # with the spec, the phase-margin reserve: 0.2 (PM 58.9) passes, 0.5 (PM 53.8) does not (45 + 10 deg)
+    from workbench.tuning.margins import MarginSpec
+
+    spec = MarginSpec(pm_min_deg=45.0, gm_min_db=6.0, ms_max=1.7)
+    pm = [row(0.0), row(0.2), row(0.5)]
+    for r, p in zip(pm, (62.4, 58.9, 53.8)):
+        r["worst"] = {"worst_phase_margin_deg": p}
+    assert d.choose_ki(pm) == 0.5 and d.choose_ki(pm, spec=spec) == 0.2
 
 
 def test_anchored_training_resumes_bit_identically(tmp_path):

@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 
 import control
@@ -31,7 +32,7 @@ from .analysis import ann_envelope, ann_margin_table
 from .controller import AnnController
 
 __all__ = ["KI_SWEEP", "POWER_LIMIT_CHECK_W_M2", "POWER_LIMIT_KEEP", "KI_RULE", "INTEGRATOR_BAND_V",
-           "INTEGRATOR_AUTHORITY", "KP_SCAN", "ANCHOR_SETTINGS", "INTERLOCK_FRACTION", "CHARGE_KI_SCAN",
+           "INTEGRATOR_AUTHORITY", "KI_PM_RESERVE_DEG", "KP_SCAN", "ANCHOR_SETTINGS", "INTERLOCK_FRACTION", "CHARGE_KI_SCAN",
            "CHARGE_HANDOVER_V", "HANDOVER_RAMP_V_PER_S", "CHARGE_RULE", "CHARGE_V_PV_FRACTION", "GOVERNOR_V", "VOLTAGE_SCALING", "design_temperatures", "interlock_threshold", "charge_set_point", "choose_charge",
            "integrator_sweep", "power_limit_check", "choose_ki", "local_law", "RESIDUAL_KP", "RESIDUAL_KD",
            "RESIDUAL_RULE", "choose_residual"]
@@ -39,10 +40,18 @@ __all__ = ["KI_SWEEP", "POWER_LIMIT_CHECK_W_M2", "POWER_LIMIT_KEEP", "KI_RULE", 
 KI_SWEEP = (0.0, 0.05, 0.1, 0.2, 0.5, 1.0)  # residual-integrator gains tried [1/(V s)]
 POWER_LIMIT_CHECK_W_M2 = (400.0, 700.0)  # irradiances of the large-signal check at the power limit
 POWER_LIMIT_KEEP = 0.97  # fraction of the reachable output it must hold there
-KI_RULE = ("the largest swept gain whose linearised loop is stable at every equilibrium, with no more "
-           "margin-spec violations and no more reachable references without equilibrium than the network alone "
-           "(ki = 0), and which holds 97 % of the reachable output when the irradiance steps from 1000 W/m2 down "
-           "to 400 or 700 W/m2 under a reference 3 % above it (averaged plant, the maximum-power cap in the loop)")
+KI_RULE = ("the largest swept gain whose linearised loop (network, residual PD and integrator) is stable at every "
+           "equilibrium, meets the PID's margin spec with a phase margin at least 10 deg above it (the margins are "
+           "taken at the default temperature, the controller runs from -10 to 70 degC), has no more "
+           "reachable references without equilibrium than without the integrator (ki = 0), and which holds 97 % of "
+           "the reachable output when the irradiance steps from 1000 W/m2 down to 400 or 700 W/m2 under a reference "
+           "3 % above it (averaged plant, the maximum-power cap in the loop)")
+#: Phase-margin reserve of the integrator rule [deg] (:data:`KI_RULE`).  With the residual PD the
+#: gains 0.2 and 0.5 both meet the spec (worst PM about 59 and 54 deg); 0.5 slowed paper-c #2 from
+#: 8 to 19 ms.  0.1 (the largest gain without the PD) left one case of the 2000-case search (seed 0):
+#: a steady-state error of 1.13 V (limit 0.99 V) 1 V below a reachable 198.9 V at 212 W/m2, 10 degC,
+#: the integrator too slow for the tail; 0.2 meets it (margin +0.10).
+KI_PM_RESERVE_DEG = 10.0
 # The integrator runs only within INTEGRATOR_BAND of the reference (no wind-up during start-ups and
 # large steps, which the network handles) with the authority INTEGRATOR_AUTHORITY (the duty error
 # the anchors leave is below 0.01).
@@ -97,8 +106,9 @@ HANDOVER_RAMP_V_PER_S = 2000.0
 RESIDUAL_KP = 0.005
 RESIDUAL_KD = 1e-5
 RESIDUAL_RULE = ("kp = 0.005 /V and kd = 1e-5 s/V (chosen by the closed-loop replays, see the design module), "
-                 "both halved until the loop with the network and the residual integrator meets the PID's "
-                 "margin spec at every equilibrium of the envelope (at most 4 halvings, then none)")
+                 "both halved until the loop of the network with the PD (no integrator; the integrator is "
+                 "chosen afterwards, around both) meets the PID's margin spec at every equilibrium of the "
+                 "envelope (at most 4 halvings, then none)")
 CHARGE_RULE = ("the largest trim gain whose loop meets the PID's margin spec at every equilibrium of the mode "
                "(the power-limited start: PV voltage at the set point V_mp(G, T), envelope irradiances x loads at "
                "the default temperature)")
@@ -151,12 +161,15 @@ def choose_charge(plant, spec: MarginSpec):
     return best[0], rows, best[1]
 
 
-def integrator_sweep(plant, weights, spec: MarginSpec) -> list[dict]:
-    """Worst margins over the envelope for the network with each residual-integrator gain."""
+def integrator_sweep(plant, weights, spec: MarginSpec, kp_residual: float = 0.0, kd_residual: float = 0.0,
+                     tf_residual_s: float = 1e-4) -> list[dict]:
+    """Worst margins over the envelope for the network (with the residual PD given) and each
+    residual-integrator gain of :data:`KI_SWEEP`."""
     out = []
     for ki in KI_SWEEP:
         c = AnnController(weights, d_min=plant.converter.d_min, d_max=plant.converter.d_max, ki=ki,
-                          z_max=INTEGRATOR_AUTHORITY, e_band=1e9)
+                          z_max=INTEGRATOR_AUTHORITY, e_band=1e9, kp_residual=kp_residual,
+                          kd_residual=kd_residual, tf_residual_s=tf_residual_s)
         eqs = ann_envelope(plant, c)
         table, skipped = ann_margin_table(plant, c, eqs)
         w = table.worst()
@@ -192,13 +205,17 @@ def power_limit_check(plant, ctrl, irradiances=POWER_LIMIT_CHECK_W_M2, over: flo
     return rows
 
 
-def choose_ki(sweep: list[dict], plant=None, make=None) -> float:
+def choose_ki(sweep: list[dict], plant=None, make=None, spec: MarginSpec | None = None) -> float:
     """The integrator gain of the sweep chosen by :data:`KI_RULE` (0 when none qualifies);
-    ``make(ki)`` builds the controller for the power-limit check (skipped when None)."""
+    ``make(ki)`` builds the controller for the power-limit check (skipped when None); ``spec``
+    gives the phase-margin floor (spec + :data:`KI_PM_RESERVE_DEG`; without it only the
+    violation counts of the rows count)."""
     base = next(r for r in sweep if r["ki"] == 0.0)
+    pm_floor = -math.inf if spec is None else spec.pm_min_deg + KI_PM_RESERVE_DEG
     ok = [r for r in sweep if r["ki"] > 0 and r["n_unstable"] == 0
           and r["no_equilibrium_reachable"] <= base["no_equilibrium_reachable"]
-          and r["n_violations"] <= base["n_violations"]]
+          and r["n_violations"] <= base["n_violations"]
+          and (spec is None or r["worst"]["worst_phase_margin_deg"] >= pm_floor)]
     for r in sorted(ok, key=lambda r: -r["ki"]):
         if make is None:
             return r["ki"]
@@ -215,7 +232,7 @@ def choose_residual(plant, make, spec: MarginSpec, halvings: int = 4) -> tuple[f
     ----------
     plant : Plant
     make : callable
-        ``make(kp, kd)`` builds the controller (network, integrator and the rest) with that PD.
+        ``make(kp, kd)`` builds the controller (the network and the rest, no integrator) with that PD.
     spec : MarginSpec
     halvings : int
         Halvings tried before giving up (then ``kp = kd = 0``).
