@@ -175,12 +175,15 @@ def test_other_output_folders_and_options_are_refused(tmp_path, capsys):
     busy = tmp_path / "busy"
     busy.mkdir()
     (busy / "notes.txt").write_text("mine")
+    (tmp_path / "file.txt").write_text("a file")
     rc, _out, err = _sweep(["--converter-grid", str(grid), "--out", str(busy)], capsys)
-    assert rc == 2 and "holds notes.txt" in err, err
-    (busy / "notes.txt").unlink()
+    assert rc == 2 and "is not the folder of an earlier sweep (no readable sweep.json)" in err, err
     (busy / "sweep.json").write_text("{}")
     rc, _out, err = _sweep(["--converter-grid", str(grid), "--out", str(busy)], capsys)
     assert rc == 2 and "not the folder of an earlier sweep" in err, err
+    assert sorted(p.name for p in busy.iterdir()) == ["notes.txt", "sweep.json"]
+    rc, _out, err = _sweep(["--converter-grid", str(grid), "--out", str(tmp_path / "file.txt" / "x")], capsys)
+    assert rc == 2, err
     for args, pattern in ((["--steps", "all"], r"--steps 'all' is unknown; allowed: pid, full"),
                           (["--workers", "0"], r"--workers 0 is out of range"),
                           (["--requirements", str(tmp_path / "none.toml")], r"not found")):

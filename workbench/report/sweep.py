@@ -365,7 +365,7 @@ def _check_folder(out: Path) -> Path:
     from .places import check_outside_repository
 
     real = check_outside_repository(out)
-    check_output_dir(out, SWEEP_ENTRIES)
+    entries = {}
     if real.is_dir() and any(real.iterdir()):
         try:
             rec = json.loads((real / SWEEP_FILE).read_text(encoding="utf-8"))
@@ -373,9 +373,20 @@ def _check_folder(out: Path) -> Path:
         except (OSError, ValueError, AttributeError):
             ok = False
         if not ok:
-            raise OutputError(f"--out {out} is not the folder of an earlier sweep (no readable {SWEEP_FILE}): allowed a "
-                              "new folder, an empty one or the folder of an earlier sweep")
+            raise OutputError(f"--out {out} exists and is not the folder of an earlier sweep (no readable {SWEEP_FILE}): "
+                              "allowed a new folder, an empty one or the folder of an earlier sweep")
+        entries = {e.name: ("folder" if e.is_dir() else "file") for e in os.scandir(real)}  # as the study's
+    check_output_dir(out, {**entries, **SWEEP_ENTRIES})
     return real
+
+
+def _prefixed(err: WorkbenchError, where: str) -> WorkbenchError:
+    """The same error (its class, where it takes a message alone) with ``where`` before its first line."""
+    msg = f"{where}: {str(err).splitlines()[0] if str(err) else type(err).__name__}"
+    try:
+        return type(err)(msg)
+    except TypeError:
+        return WorkbenchError(msg)
 
 
 def check_sweep(spec: SweepSpec) -> _Checked:
@@ -398,7 +409,7 @@ def check_sweep(spec: SweepSpec) -> _Checked:
     try:
         base = load_plant(grid.plant, pv_module=grid.module, converter=grid.converter, load=grid.load)
     except WorkbenchError as err:
-        raise type(err)(f"{spec.grid} [sweep]: {str(err).splitlines()[0]}") from None
+        raise _prefixed(err, f"{spec.grid} [sweep]") from None
     req = load_requirements(spec.requirements)
     where = f"{spec.grid} [grid]"
     conv = base.converter
@@ -421,7 +432,7 @@ def check_sweep(spec: SweepSpec) -> _Checked:
         try:
             check_study(StudySpec(out=out / "variants" / var.name), plant, checkout=spec.steps == "full")
         except WorkbenchError as err:
-            raise type(err)(f"{where} variant {var.name}: {str(err).splitlines()[0]}") from None
+            raise _prefixed(err, f"{where} variant {var.name}") from None
         plants[var.name] = plant
     return _Checked(grid, base, variants, plants, out, req)
 
@@ -918,7 +929,8 @@ def _markdown(record: dict, chk: _Checked, rows: dict, status: str) -> str:
         pid, scn, nom = r["pid"], r["scenarios"], r["nominal"]
         ts = scn["worst_settling_s"]
         sett = ("not settled" if ts is None else f"{ts * 1e3:.1f}") + f" ({scn['worst_settling_at']})"
-        req = "held" if scn["requirements_held"] else "violated: " + ", ".join(f"{k} x{n}" for k, n in scn["violations"].items())
+        req = "held" if scn["requirements_held"] else ("violated: " + ", ".join(f"{k} x{n}" for k, n in scn["violations"].items())
+                                                      + f" (worst {scn['worst_margin_at']})")
         lines.append("| " + " | ".join([name] + vals + [
             f"{pid['gains']['kp']:.4g} / {pid['gains']['ki']:.4g}", _fmt(pid["worst_phase_margin_deg"]),
             _fmt(pid["worst_gain_margin_db"]), _fmt(pid["worst_ms"], 1.0, "{:.3f}"), "met" if pid["spec_met"] else "NOT met",
@@ -996,6 +1008,7 @@ def _plot(path: Path, chk: _Checked, rows: dict) -> Path | None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
 
     params = chk.grid.parameters
     ix = max(range(len(params)), key=lambda i: (len(params[i].values), -i))  # most values, first on ties
@@ -1034,6 +1047,8 @@ def _plot(path: Path, chk: _Checked, rows: dict) -> Path | None:
         ax.set_xlabel(px.axis)
         if logx:
             ax.set_xscale("log")
+            ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.set_xticks(list(px.values), [f"{v:g}" for v in px.values])  # the swept values themselves
         ax.ticklabel_format(axis="y", useOffset=False, style="plain")
         if limit is not None:  # the specification's or requirement's limit, in view
             ax.axhline(limit, color="r", lw=0.8, ls="--")
