@@ -151,3 +151,35 @@ def test_anchored_training_resumes_bit_identically(tmp_path):
     assert rest.resumed_from == 2 and rest.val_mse == full.val_mse and rest.best_epoch == full.best_epoch
     for (W, b), (W2, b2) in zip(full.weights.layers, rest.weights.layers):
         assert np.array_equal(W, W2) and np.array_equal(b, b2)
+
+
+def test_charge_rule_falls_back_to_the_fewest_violations(monkeypatch, capsys):
+    """On a plant where no trim gain meets the spec the stable gain with the fewest violations is
+    taken (said on stderr) instead of stopping the study; no stable gain at all is an error."""
+    from workbench.core.errors import WorkbenchError
+    from workbench.model.plant import load_plant
+    from workbench.tuning.margins import MarginSpec
+
+    d = _design_script()
+    plan = {0.25: (True, 3, 40.0), 0.5: (True, 1, 38.0), 1.0: (True, 1, 41.0), 2.0: (False, 0, 10.0)}
+
+    class T:
+        def __init__(self, ki):
+            self.ki = ki
+
+        def worst(self):
+            stable, _, pm = plan[self.ki]
+            return {"all_stable": stable, "worst_phase_margin_deg": pm}
+
+        def violations(self, spec):
+            return ["x"] * plan[self.ki][1]
+
+    monkeypatch.setattr(d, "charge_margin_table", lambda plant, st, temperatures: (T(st.ki), []))
+    spec = MarginSpec(pm_min_deg=45.0, gm_min_db=6.0, ms_max=1.7)
+    st, rows, table = d.choose_charge(load_plant(), spec)
+    assert st.ki == 1.0 and table.ki == 1.0        # 1 violation, PM 41 beats 0.5's 38; 2.0 is unstable
+    assert "no start-up trim gain" in capsys.readouterr().err
+    assert all("_st" not in r and "_table" not in r for r in rows)
+    plan.update({k: (False, 0, 0.0) for k in plan})
+    with pytest.raises(WorkbenchError, match="stable"):
+        d.choose_charge(load_plant(), spec)

@@ -141,6 +141,10 @@ def charge_set_point(plant) -> float:
 def choose_charge(plant, spec: MarginSpec):
     """The start-up charge mode chosen by :data:`CHARGE_RULE`: (settings, scan rows, its margin table).
 
+    When no gain of the scan meets the spec (another plant), the stable one with the fewest
+    violations is taken with a warning on stderr (the design report's table shows its margins);
+    :class:`WorkbenchError` only when none gives a stable loop.
+
     The set point follows the module, :data:`CHARGE_V_PV_FRACTION` of ``V_mp(G, T)``; its loop's
     margins are taken at the equilibria over the envelope's irradiances and loads at the default
     temperature (over -10/25/70 degC no trim gain of the scan meets the spec at every point: the
@@ -156,8 +160,22 @@ def choose_charge(plant, spec: MarginSpec):
         rows.append({"ki": ki, "worst": w, "n_violations": len(table.violations(spec)), "skipped": skipped})
         if w["all_stable"] and not rows[-1]["n_violations"]:
             best = (st, table)
+        rows[-1]["_st"], rows[-1]["_table"] = st, table
     if best is None:
-        raise WorkbenchError(f"no start-up trim gain of {CHARGE_KI_SCAN} meets the margin spec {spec}")
+        # another plant: no gain meets the spec; the stable one with the fewest violations (then the
+        # largest phase margin) is taken, and said, rather than stopping the whole study here
+        stable = [r for r in rows if r["worst"]["all_stable"]]
+        if not stable:
+            raise WorkbenchError(f"no start-up trim gain of {CHARGE_KI_SCAN} gives a stable charge-mode loop "
+                                 f"at every equilibrium (spec {spec})")
+        pick = min(stable, key=lambda r: (r["n_violations"], -r["worst"]["worst_phase_margin_deg"]))
+        sys.stderr.write(f"ann-improved: no start-up trim gain of {CHARGE_KI_SCAN} meets the margin spec; taking "
+                         f"ki = {pick['ki']:g} 1/(V s) ({pick['n_violations']} violations, worst PM "
+                         f"{pick['worst']['worst_phase_margin_deg']:.1f} deg)\n")
+        best = (pick["_st"], pick["_table"])
+    for r in rows:
+        r.pop("_st", None)
+        r.pop("_table", None)
     return best[0], rows, best[1]
 
 
