@@ -54,7 +54,7 @@ def test_plant_file_selects_the_level(tmp_path):
 
 @pytest.mark.parametrize("command,level,text,match", [
     ("simulate", "capacitive", _conv('c_oss     = { value = 1.0', 'c_oss     = { value = 0.0'), "c_oss > 0"),
-    ("simulate", "full", _conv('c_oss_S2 = { value = 0.55', 'c_oss_S2 = { value = -0.55'), "c_oss_S2"),
+    ("simulate", "full", _conv('c_oss_S2 = { value = 0.644', 'c_oss_S2 = { value = -0.644'), "c_oss_S2"),
     ("simulate", "full", _conv('e_off    = { value = 4.08', 'e_off    = { value = -4.08'), "e_off"),
     ("simulate", "full", _no_devices_table(), r"\[devices\] table"),
     ("netlist", "capacitive", _conv('c_oss     = { value = 1.0', 'c_oss     = { value = 0.0'), "c_oss > 0"),

@@ -11,7 +11,7 @@ from scipy.integrate import solve_ivp
 
 from workbench.core.errors import ModelFileError, ParameterError
 from workbench.model.device_topology import N_DEVICE_STATES, device_mode_equations, mode_flags, mode_index, n_elements
-from workbench.model.devices import DeviceParams, device_params
+from workbench.model.devices import DEVICE_TABLE_OPTIONAL, DeviceParams, device_params
 from workbench.model.files import find_model_file
 from workbench.model.operating import steady_state_at_duty
 from workbench.model.plant import load_plant
@@ -98,7 +98,8 @@ def test_kernel_matches_solve_ivp(plant, level, g, duty, R):
                   duty0=duty, record_raw=False).x_devices_end
     pl_nodelay = pl  # the reference has no gate-drive delays: compare on a level without them
     if level == "full":
-        dev = dataclasses.replace(pl.device_model(), t_d_on=0.0, t_d_off=0.0, e_on=0.0, e_off=0.0, q_rr=0.0)
+        dev = dataclasses.replace(pl.device_model(), t_d_on=0.0, t_d_off=0.0, e_on=0.0, e_off=0.0, q_rr=0.0,
+                                  e_oss=0.0)
         table = {f: getattr(dev, f) for f in pl.device_table}
         pl_nodelay = dataclasses.replace(pl, device_table=table)
     ref = _reference(pl_nodelay, duty, g, R, x0, 1)
@@ -191,7 +192,25 @@ def test_bad_device_input(plant, tmp_path):
         device_params(plant.converter, "full", None)
     bad = tmp_path / "conv.toml"
     text = find_model_file("converters", "hgbc_paper").read_text()
-    bad.write_text(text.replace('c_j_D1   = { value = 100.0', 'c_j_D1   = { value = -100.0'))
+    assert 'c_j_D1   = { value = 108.0' in text
+    bad.write_text(text.replace('c_j_D1   = { value = 108.0', 'c_j_D1   = { value = -108.0'))
     with pytest.raises(ModelFileError, match="c_j_D1"):
         load_plant(converter=str(bad))
     assert math.isfinite(plant.with_devices("full").device_model().e_on)
+    # the optional keys: a diode line comes whole, the reverse current and E_oss exponent in range
+    with pytest.raises(ParameterError, match="rect_v_f and rect_r_d"):
+        DeviceParams("full", 1e-9, 1e-9, 1e-9, rect_v_f=0.6)
+    with pytest.raises(ParameterError, match="rect_i_r"):
+        DeviceParams("full", 1e-9, 1e-9, 1e-9, rect_i_r=-1e-3)
+    with pytest.raises(ParameterError, match="e_oss_exp"):
+        DeviceParams("full", 1e-9, 1e-9, 1e-9, e_oss=1e-6, e_oss_exp=0.5)
+    assert 'rect_i_r = { value = 664.0' in text
+    bad.write_text(text.replace('rect_i_r = { value = 664.0', 'rect_i_r = { value = -664.0'))
+    with pytest.raises(ModelFileError, match="rect_i_r"):
+        load_plant(converter=str(bad))
+    # a [devices] table without the optional keys: the converter's diode line, no E_oss, no reverse current
+    lines = [ln for ln in text.splitlines() if not ln.split("=")[0].strip() in DEVICE_TABLE_OPTIONAL]
+    bad.write_text("\n".join(lines) + "\n")
+    old = load_plant(converter=str(bad)).with_devices("full").device_model()
+    assert old.diode(plant.converter) == (plant.converter.diode_v_f, plant.converter.diode_r_d)
+    assert old.e_oss == 0.0 and old.rect_i_r == 0.0 and old.e_oss_at(100.0) == 0.0

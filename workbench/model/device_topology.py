@@ -21,6 +21,16 @@ capacitance of node s, Do's couples ``v_S2`` and ``v_S3`` (its voltage is ``v_S2
 with ``v_c`` and ``v_out`` slow).  The error is the C1/Co voltage moved by the junction charge
 (below 0.1 mV).
 
+D1 and Do are the piecewise-linear line of the level (:meth:`~workbench.model.devices.DeviceParams.diode`:
+the ``full`` level may carry its own, fitted to the device model over a wider current range).  While
+the switches conduct, the blocked diodes' reverse current ``rect_i_r`` (the ``full`` level's; 0
+below it) is taken from the capacitors that hold their reverse voltage: D1's from C1 (its loop
+c-D1-s-S1-g), Do's from C1 and Co (o-Do-a-S2-g-C1-c-S3-r), i.e. ``2 i_r`` out of C1 and ``i_r``
+out of Co, dissipating ``i_r v_C1`` and ``i_r (v_C1 + v_Co)``.  Not through the switch nodes: a
+constant current there would hold a diode at its threshold (chattering in a collapsed run), where
+the real junction's reverse current vanishes; and not in the off interval, where D1 conducts or
+Do rings down from conduction.
+
 With the capacitances taken to zero the equations become those of :mod:`workbench.model.topology`
 (a singular perturbation: the switch voltages follow their algebraic values); ``tests/test_devices_model.py``
 checks the limit.
@@ -36,12 +46,16 @@ import numpy as np
 from .devices import DeviceParams
 from .plant import ConverterParams
 
-__all__ = ["DEVICE_STATE_NAMES", "N_DEVICE_STATES", "ELEMENTS", "DeviceModeEquations", "device_mode_equations",
-           "mode_index", "mode_flags", "n_elements", "device_mode_names"]
+__all__ = ["DEVICE_STATE_NAMES", "N_DEVICE_STATES", "ELEMENTS", "BRANCH_NAMES", "DeviceModeEquations",
+           "device_mode_equations", "mode_index", "mode_flags", "n_elements", "device_mode_names"]
 
 DEVICE_STATE_NAMES = ("v_Cin", "i_L1", "v_C1", "i_L2", "i_L3", "v_Co", "v_S1", "v_S2", "v_S3")
 N_DEVICE_STATES = len(DEVICE_STATE_NAMES)
 ELEMENTS = ("D1", "Do", "B1", "B2", "B3", "Bp")  #: piecewise-linear elements, in mode-bit order
+#: Branch quantities of :attr:`DeviceModeEquations.branches` [A, V]: the channel current of each
+#: MOSFET (drain to source), each body diode's current (source to drain), the bypass diodes'
+#: current, the current into each capacitor (through its ESR) and the voltage of node c.
+BRANCH_NAMES = ("i_ch1", "i_ch2", "i_ch3", "i_b1", "i_b2", "i_b3", "i_bp", "i_cin", "i_c1", "i_co", "v_c")
 
 
 def n_elements(dev: DeviceParams) -> int:
@@ -83,11 +97,13 @@ class DeviceModeEquations:
     v_pv, v_out : expression
         PV terminal voltage and load voltage [V].
     i_d1, i_do : expression
-        Diode currents [A] (0 when blocked).
+        Diode currents [A] (0 when blocked; their reverse current is drawn from C1 and Co).
     guards : expression (n_el,)
         Per element, voltage beyond its threshold [V]: ``v_D - v_f`` for D1 and Do, ``-v_S - body_v_f``
         for the body diodes, ``-v_pv - bypass_v_f`` for the bypass diodes; the element conducts where
         its guard is positive.
+    branches : expression (len(BRANCH_NAMES),)
+        :data:`BRANCH_NAMES`, for power budgets (:func:`workbench.spice.fidelity.model_power_budget`).
     """
 
     xdot: object
@@ -96,6 +112,7 @@ class DeviceModeEquations:
     i_d1: object
     i_do: object
     guards: object
+    branches: object = None
 
 
 def device_mode_equations(x, i_pv, R, c: ConverterParams, dev: DeviceParams, gate: bool,
@@ -121,8 +138,9 @@ def device_mode_equations(x, i_pv, R, c: ConverterParams, dev: DeviceParams, gat
     """
     v_cin, i1, v_c1, i2, i3, v_co, v_s, v_a, v_q = (x[k] for k in range(N_DEVICE_STATES))
     fl = list(flags) + [False] * (6 - len(flags))
-    g_d1 = 1.0 / c.diode_r_d if fl[0] else 0.0
-    g_do = 1.0 / c.diode_r_d if fl[1] else 0.0
+    v_f, r_d = dev.diode(c)
+    g_d1 = 1.0 / r_d if fl[0] else 0.0
+    g_do = 1.0 / r_d if fl[1] else 0.0
     k_out = R / (R + c.esr_Co)
     e1, eo = c.esr_C1, c.esr_Co
     # input node p: the bypass diodes (g -> p) conduct below -bypass_v_f
@@ -134,9 +152,10 @@ def device_mode_equations(x, i_pv, R, c: ConverterParams, dev: DeviceParams, gat
     #   v_c - e1 i_d1 - e1 i_do         = v_C1 - e1 (i_L2 + i_L3)
     #   g_d1 v_c + i_d1                 = g_d1 (v_s - v_f)
     #   g_do v_c + i_do + g_do v_out    = g_do (v_a + v_q - v_f)
-    #   -k eo i_do + v_out              = k v_Co
-    rhs = ca.vertcat(v_c1 - e1 * (i2 + i3), g_d1 * (v_s - c.diode_v_f), g_do * (v_a + v_q - c.diode_v_f),
-                     k_out * v_co)
+    #   -k eo i_do + v_out              = k (v_Co - eo i_r)       (i_r: the diodes' reverse current, gate on)
+    i_r = dev.rect_i_r if gate else 0.0  # blocked diodes' reverse current, 2 i_r out of C1, i_r out of Co
+    rhs = ca.vertcat(v_c1 - e1 * (i2 + i3 + 2.0 * i_r), g_d1 * (v_s - v_f), g_do * (v_a + v_q - v_f),
+                     k_out * (v_co - eo * i_r))
     Ms = ca.SX(4, 4)
     Ms[0, 0], Ms[0, 1], Ms[0, 2] = 1.0, -e1, -e1
     Ms[1, 0], Ms[1, 1] = g_d1, 1.0
@@ -144,7 +163,7 @@ def device_mode_equations(x, i_pv, R, c: ConverterParams, dev: DeviceParams, gat
     Ms[3, 2], Ms[3, 3] = -k_out * eo, 1.0
     sol = ca.solve(Ms, rhs)
     v_c, i_d1, i_do, v_out = sol[0], sol[1], sol[2], sol[3]
-    i_c1 = i_d1 - i2 - i3 + i_do
+    i_c1 = i_d1 - i2 - i3 + i_do - 2.0 * i_r
     v_r = v_c - v_q
     # switch branches: channel (gate on), body diode (reverse), capacitance
     g_on = 1.0 / c.r_ds_on if gate else 0.0
@@ -165,10 +184,13 @@ def device_mode_equations(x, i_pv, R, c: ConverterParams, dev: DeviceParams, gat
         i_c1 / c.C1,
         (v_c - c.r_L2 * i2 - v_a) / c.L2,
         (v_r - c.r_L3 * i3) / c.L3,
-        (i_do - v_out / R) / c.Co,
+        (i_do - v_out / R - i_r) / c.Co,
         dv_sw[0], dv_sw[1], dv_sw[2],
     )
-    guards = [v_s - v_c - c.diode_v_f, v_a + v_q - v_c - v_out - c.diode_v_f]
+    guards = [v_s - v_c - v_f, v_a + v_q - v_c - v_out - v_f]
     if dev.body_diodes:
         guards += [-v_s - vb, -v_a - vb, -v_q - vb, -v_p - dev.bypass_v_f]
-    return DeviceModeEquations(xdot, v_p, v_out, i_d1, i_do, ca.vertcat(*guards))
+    i_b = [g_b[0] * (-v_s - vb), g_b[1] * (-v_a - vb), g_b[2] * (-v_q - vb)]
+    branches = ca.vertcat(g_on * v_s, g_on * v_a, g_on * v_q, *i_b, i_bp, i_pv + i_bp - i1, i_c1,
+                          i_do - v_out / R - i_r, v_c)
+    return DeviceModeEquations(xdot, v_p, v_out, i_d1, i_do, ca.vertcat(*guards), branches)

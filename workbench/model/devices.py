@@ -8,9 +8,12 @@ Three levels (:data:`DEVICE_LEVELS`):
   optional junction capacitance across each diode, as states (:mod:`workbench.model.device_topology`).
   The circuit the converter file describes with its ``[parasitics]`` alone.
 * ``full`` -- the ``[devices]`` table of the converter file: charge-equivalent output and junction
-  capacitances of the real parts, the MOSFET body diodes (forward drop and resistance) and the
-  switching energies (MOSFET turn-on/turn-off energy, diode reverse-recovery charge), taken per
-  edge by the switched model (:mod:`workbench.sim.device_switched`).
+  capacitances of the real parts, the MOSFET body diodes (forward drop and resistance), the
+  switching energies (MOSFET turn-on/turn-off energy, diode reverse-recovery charge) and the
+  energy of the nonlinear output capacitance at the voltage each MOSFET turns on from, taken per
+  edge by the switched model (:mod:`workbench.sim.device_switched`); optionally its own line for
+  the diodes (the device model's forward voltage over a wider current range than the converter's)
+  and their reverse current while blocked.
 
 :class:`DeviceParams` holds the numbers of one level (SI units, frozen, validated); :func:`device_params`
 builds it from a converter and the optional ``[devices]`` table (:func:`read_device_table`).
@@ -25,8 +28,8 @@ from ..core.errors import ModelFileError, ParameterError
 from ..core.validation import check_positive, check_range
 from .files import read_quantities, read_toml
 
-__all__ = ["DEVICE_LEVELS", "DeviceParams", "DEVICE_TABLE_UNITS", "check_level", "device_params",
-           "read_device_table"]
+__all__ = ["DEVICE_LEVELS", "DeviceParams", "DEVICE_TABLE_UNITS", "DEVICE_TABLE_OPTIONAL", "check_level",
+           "device_params", "read_device_table"]
 
 DEVICE_LEVELS = ("ideal", "capacitive", "full")
 
@@ -36,7 +39,11 @@ DEVICE_TABLE_UNITS = {
     "body_v_f": "V", "body_r_d": "ohm",
     "e_on": "J", "e_off": "J", "v_sw_ref": "V", "i_sw_ref": "A", "q_rr": "C", "i_rr_ref": "A",
     "t_d_on": "s", "t_d_off": "s", "bypass_v_f": "V", "bypass_r_d": "ohm",
+    "e_oss": "J", "e_oss_exp": "1", "rect_v_f": "V", "rect_r_d": "ohm", "rect_i_r": "A",
 }
+#: Keys of the ``[devices]`` table that may be left out: no output-capacitance energy correction, the
+#: converter's own diode line, no diode reverse current.
+DEVICE_TABLE_OPTIONAL = ("e_oss", "e_oss_exp", "rect_v_f", "rect_r_d", "rect_i_r")
 
 
 def check_level(level) -> str:
@@ -77,6 +84,22 @@ class DeviceParams:
         module is reverse biased): threshold [V] and slope resistance [ohm]; modelled with the body
         diodes (``body_r_d > 0``) when ``bypass_r_d > 0``.  They keep a collapsed run's ``v_pv``
         above about ``-bypass_v_f``, as the module's junction box does.
+    e_oss, e_oss_exp : float
+        Energy [J] of a MOSFET's nonlinear output capacitance charged to ``v_sw_ref`` and the
+        exponent of its power law ``E_oss(V) = e_oss (V / v_sw_ref)^e_oss_exp`` (1.5 for a junction
+        capacitance ~ V^-1/2; in (1, 2]).  The linear ``c_oss_S*`` of the states dump ``c V^2 / 2`` into the
+        channel at each turn-on; with ``e_oss > 0`` the switched model corrects that to
+        ``E_oss(V)`` at the voltage the switch turns on from (its blocking voltage in continuous
+        conduction, wherever the ring left it in discontinuous conduction), and at each turn-off it
+        gives the inductor the flux of the nonlinear capacitance's slower rise
+        (:func:`workbench.sim.device_kernel.edge_flux`).  0: neither correction.
+    rect_v_f, rect_r_d : float or None
+        The level's own line ``v_f + r_d i`` for the rectifier diodes D1 and Do [V, ohm]; None takes
+        the converter's ``diode_v_f``/``diode_r_d``.
+    rect_i_r : float
+        Reverse current [A] of D1 and Do while they block with the switches on (independent of the
+        voltage, as a SPICE diode's ``-IS`` beyond a few thermal voltages); it dissipates
+        ``i_r V_R``, taken from the capacitors that hold ``V_R`` (:mod:`workbench.model.device_topology`).
     """
 
     level: str
@@ -97,6 +120,11 @@ class DeviceParams:
     t_d_off: float = 0.0
     bypass_v_f: float = 0.0
     bypass_r_d: float = 0.0
+    e_oss: float = 0.0
+    e_oss_exp: float = 1.5
+    rect_v_f: float | None = None
+    rect_r_d: float | None = None
+    rect_i_r: float = 0.0
 
     def __post_init__(self):
         if self.level not in DEVICE_LEVELS[1:]:
@@ -109,6 +137,15 @@ class DeviceParams:
             object.__setattr__(self, f, check_range(f, getattr(self, f), 0.0, None, DEVICE_TABLE_UNITS[f]))
         for f in ("v_sw_ref", "i_sw_ref", "i_rr_ref"):
             object.__setattr__(self, f, check_positive(f, getattr(self, f), DEVICE_TABLE_UNITS[f]))
+        object.__setattr__(self, "e_oss", check_range("e_oss", self.e_oss, 0.0, None, "J"))
+        object.__setattr__(self, "e_oss_exp", check_range("e_oss_exp", self.e_oss_exp, 1.0, 2.0, "1",
+                                                                 low_inclusive=False))
+        object.__setattr__(self, "rect_i_r", check_range("rect_i_r", self.rect_i_r, 0.0, 0.1, "A"))
+        if (self.rect_v_f is None) != (self.rect_r_d is None):
+            raise ParameterError("rect_v_f and rect_r_d come together (the level's diode line) or not at all")
+        if self.rect_v_f is not None:
+            object.__setattr__(self, "rect_v_f", check_range("rect_v_f", self.rect_v_f, 0.0, None, "V"))
+            object.__setattr__(self, "rect_r_d", check_positive("rect_r_d", self.rect_r_d, "ohm"))
 
     @property
     def body_diodes(self) -> bool:
@@ -118,20 +155,34 @@ class DeviceParams:
     @property
     def switching_energies(self) -> bool:
         """Whether any switching energy is taken per edge."""
-        return self.e_on > 0.0 or self.e_off > 0.0 or self.q_rr > 0.0
+        return self.e_on > 0.0 or self.e_off > 0.0 or self.q_rr > 0.0 or self.e_oss > 0.0
+
+    def diode(self, converter) -> tuple[float, float]:
+        """``(v_f, r_d)`` of D1 and Do at this level: its own line, else the converter's."""
+        if self.rect_v_f is None:
+            return converter.diode_v_f, converter.diode_r_d
+        return self.rect_v_f, self.rect_r_d
+
+    def e_oss_at(self, v: float) -> float:
+        """``E_oss(v)`` [J] of one MOSFET's output capacitance (0 for ``v <= 0`` or without ``e_oss``)."""
+        if self.e_oss <= 0.0 or v <= 0.0:
+            return 0.0
+        return self.e_oss * (v / self.v_sw_ref) ** self.e_oss_exp
 
 
 def read_device_table(path: Path) -> dict | None:
     """The ``[devices]`` table of a converter file as SI values (None if the file has none).
 
-    Every key of :data:`DEVICE_TABLE_UNITS` is required once the table is there, each with its unit
-    and source like the other tables.
+    Every key of :data:`DEVICE_TABLE_UNITS` but those of :data:`DEVICE_TABLE_OPTIONAL` is required
+    once the table is there, each with its unit and source like the other tables.
     """
     data = read_toml(Path(path))
     if "devices" not in data:
         return None
-    q = read_quantities(data["devices"], DEVICE_TABLE_UNITS, f"{path} [devices]")
-    values = {k: v.value for k, v in q.items()}
+    table = data["devices"]
+    q = read_quantities(table, DEVICE_TABLE_UNITS, f"{path} [devices]",
+                        {k: 0.0 for k in DEVICE_TABLE_OPTIONAL})
+    values = {k: v.value for k, v in q.items() if k in table or k not in DEVICE_TABLE_OPTIONAL}
     try:
         DeviceParams("full", **values)
     except ParameterError as err:

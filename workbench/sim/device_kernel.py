@@ -40,8 +40,9 @@ N_PER = 25
 # raw record: t, x (9), v_out, v_pv, i_pv
 N_RAW = 13
 # parameters of the switching energies (full level)
-E_ON, E_OFF, V_REF, I_REF, Q_RR, I_RR, C_C1, C_CO, V_F, T_D_ON, T_D_OFF = range(11)
-N_EPAR = 11
+(E_ON, E_OFF, V_REF, I_REF, Q_RR, I_RR, C_C1, C_CO, V_F, T_D_ON, T_D_OFF, E_OSS, E_OSS_EXP, C_S1, C_S2, C_S3,
+ L_1, L_2, L_3, T_SW) = range(20)
+N_EPAR = 20
 ST_OK, ST_BUFFER, ST_DIVERGED, ST_PV_FAILED, ST_ZENO = 0, 1, 2, 3, 4
 X_LIMIT = 1e7
 MAX_EVENTS_PER_PERIOD = 400
@@ -169,10 +170,63 @@ def edge_energy(rows, m, z, gate_on, ep):
         i_do = _row(rows, m, R_IDO, z)
         e1 += ep[Q_RR] * max(i_d1, 0.0) / ep[I_RR] * v_c1
         eo += ep[Q_RR] * max(i_do, 0.0) / ep[I_RR] * (v_c1 + v_co)
+        if ep[E_OSS] > 0.0:
+            for k in range(3):
+                v = z[6 + k]
+                if v > 0.0:
+                    de = ep[E_OSS] * (v / ep[V_REF]) ** ep[E_OSS_EXP] - 0.5 * ep[C_S1 + k] * v * v
+                    if k == 0:
+                        e1 += de
+                    else:
+                        eo += de
     else:
         e1 += ep[E_OFF] * (v_c1 + ep[V_F]) / ep[V_REF] * max(i1, 0.0) / ep[I_REF]
         half = 0.5 * (v_c1 + v_co + ep[V_F])
         eo += ep[E_OFF] * half * (max(i2, 0.0) + max(i3, 0.0)) / (ep[V_REF] * ep[I_REF])
+    return e1, eo
+
+
+@nb.njit(**_JIT)
+def edge_flux(z, ep):
+    """Flux the turn-off edges give the inductors through a nonlinear output capacitance [J, J].
+
+    A MOSFET turned off with its inductor current ``I`` rises to ``V`` as ``I`` charges its output
+    capacitance; the inductor sees ``V - v(t)`` less than the full voltage for the co-energy
+    ``V Q(V) - E(V)`` divided by ``I`` volt-seconds.  The linear state capacitance ``c`` has a
+    co-energy ``c V^2 / 2``; the power law ``E(V) = e_oss (V / v_ref)^k`` has ``E / (k - 1)``
+    (``Q = k E / ((k - 1) V)``).  The difference, over ``I``, is added to the inductor's flux
+    (``di = dCoE / (I L)``) and its energy taken from C1 (S1, rising to ``v_C1 + v_f``) or Co (S2,
+    S3, each rising to half of ``v_C1 + v_Co + v_f``), so the edge stays lossless.  The correction
+    holds while the edge (``Q / I``) is short against the period; it is faded out as
+    ``1 / (1 + (Q / (I 0.1 T))^2)``.  Returns the energies moved from C1 and from Co.
+    """
+    e1 = 0.0
+    eo = 0.0
+    if ep[E_OSS] <= 0.0:
+        return e1, eo
+    k = ep[E_OSS_EXP]
+    for s in range(3):
+        if s == 0:
+            V = z[2] + ep[V_F]
+            j = 1
+        else:
+            V = 0.5 * (z[2] + z[5] + ep[V_F])
+            j = 2 + s
+        cur = z[j]
+        if V <= 0.0 or cur <= 0.0:
+            continue
+        E = ep[E_OSS] * (V / ep[V_REF]) ** k
+        Q = k * E / ((k - 1.0) * V)
+        fade = Q / (cur * 0.1 * ep[T_SW])
+        dcoe = (E / (k - 1.0) - 0.5 * ep[C_S1 + s] * V * V) / (1.0 + fade * fade)
+        L = ep[L_1 + s]
+        di = dcoe / (cur * L)
+        de = 0.5 * L * ((cur + di) * (cur + di) - cur * cur)
+        z[j] = cur + di
+        if s == 0:
+            e1 += de
+        else:
+            eo += de
     return e1, eo
 
 
@@ -395,6 +449,9 @@ def run_periods(k0, n_per, t0, T, n_grid, K, n_el, duty, set_idx, Es, rowss, pvp
                     _take(z, 2, ep[C_C1], e1)
                     _take(z, 5, ep[C_CO], eo)
                     energy += e1 + eo
+                    e1, eo = edge_flux(z, ep)
+                    _take(z, 2, ep[C_C1], e1)
+                    _take(z, 5, ep[C_CO], eo)
                 m = select_mode(rows, 0, m, n_el, z)
                 z[IU] = _pv(rows, m, z, pvrow, z[IU])
             if rec and pos < N:

@@ -17,7 +17,11 @@ node voltages and the switching energy taken in each period come with the result
 The full level takes its switching energies (:class:`~workbench.model.devices.DeviceParams`) at
 each gate edge from C1 (S1, D1) and Co (S2, S3, Do): the energy is dissipated in the real circuit
 during a commutation of ~100 ns that this model does not resolve, and those are the capacitors
-that supply the commutated current.
+that supply the commutated current.  At each turn-on it also corrects the energy the linear
+switch-node capacitance dumps into the channel (``c V^2 / 2``) to the nonlinear output
+capacitance's ``E_oss(V)`` at the node voltage the switch turns on from
+(:meth:`~workbench.model.devices.DeviceParams.e_oss_at`), and at each turn-off the flux the
+slower rise of that nonlinear capacitance gives the inductors (:func:`~workbench.sim.device_kernel.edge_flux`).
 """
 
 from __future__ import annotations
@@ -203,8 +207,11 @@ def _energy_params(conv: ConverterParams, dev: DeviceParams) -> np.ndarray:
     ep = np.zeros(DK.N_EPAR)
     ep[DK.E_ON], ep[DK.E_OFF], ep[DK.V_REF], ep[DK.I_REF] = dev.e_on, dev.e_off, dev.v_sw_ref, dev.i_sw_ref
     ep[DK.Q_RR], ep[DK.I_RR], ep[DK.C_C1], ep[DK.C_CO] = dev.q_rr, dev.i_rr_ref, conv.C1, conv.Co
-    ep[DK.V_F] = conv.diode_v_f
+    ep[DK.V_F] = dev.diode(conv)[0]
     ep[DK.T_D_ON], ep[DK.T_D_OFF] = dev.t_d_on, dev.t_d_off
+    ep[DK.E_OSS], ep[DK.E_OSS_EXP] = dev.e_oss, dev.e_oss_exp
+    ep[DK.C_S1], ep[DK.C_S2], ep[DK.C_S3] = dev.c_oss_S1, dev.c_oss_S2, dev.c_oss_S3
+    ep[DK.L_1], ep[DK.L_2], ep[DK.L_3], ep[DK.T_SW] = conv.L1, conv.L2, conv.L3, conv.t_sw
     return ep
 
 

@@ -248,7 +248,7 @@ def _gate_source(name: str, plus: str, minus: str, duty: float, t_sw: float) -> 
 def netlist(plant: Plant, *, duty: float, irradiance: float, temperature_C: float | None = None,
             R_load: float | None = None, t_end: float, x0=None, t_step_max: float | None = None,
             devices: str = "ideal", save=SAVE_DEFAULT, gate: str = "pulse", irradiance_pwl=None,
-            load_pwl=None) -> str:
+            load_pwl=None, sense: bool = False) -> str:
     """Open-loop transient netlist of the PV-fed converter at a fixed duty.
 
     Parameters
@@ -291,6 +291,10 @@ def netlist(plant: Plant, *, duty: float, irradiance: float, temperature_C: floa
     load_pwl : (times, values), optional
         Load resistance breakpoints [s, ohm]: the load becomes a behavioural current source
         ``v(o,r) * g(t)`` with the conductance ``g`` a PWL source through the inverse values.
+    sense : bool
+        ``full`` level only: a 0 V source in series with each MOSFET's drain (``VSM1``-``VSM3``,
+        nodes ``m1d``-``m3d``) and each diode's anode (``VSD1``, ``VSDO``), so that ``i(VSM1)`` etc.
+        are the device currents a power budget needs (:func:`workbench.spice.fidelity.power_budget`).
 
     Notes
     -----
@@ -325,6 +329,8 @@ def netlist(plant: Plant, *, duty: float, irradiance: float, temperature_C: floa
         device_params(plant.converter, "capacitive")  # raises if the level cannot be built
     if gate not in GATE_KINDS:
         raise ParameterError(f"gate = {gate!r} is unknown; allowed: {', '.join(GATE_KINDS)}")
+    if sense and devices not in ("full", "spice"):
+        raise ParameterError(f"sense = True needs devices = 'full' (the device models), got {devices!r}")
     c = plant.converter
     cond = _condition(plant, irradiance, temperature_C, R_load)
     duty = check_duty("duty", duty)
@@ -394,7 +400,7 @@ def netlist(plant: Plant, *, duty: float, irradiance: float, temperature_C: floa
     ]
     out += [f"RF{n.upper()} {n} 0 {_g(R_FLOAT)}" for n in ("s", "c", "a", "r", "o")]
     out.append("")
-    out += _switches_and_diodes(plant, duty, T, devices, gate)
+    out += _switches_and_diodes(plant, duty, T, devices, gate, sense)
     out += [
         "",
         f"* ---- transient: print step = max step = {t_max:g} s (T_sw / {t_sw / t_max:.4g}), UIC",
@@ -467,7 +473,8 @@ def _load_lines_pwl(load_pwl) -> list[str]:
             "BLOAD o r I = v(o,r) * v(gload)"]
 
 
-def _switches_and_diodes(plant: Plant, duty: float, T: float, devices: str, gate: str = "pulse") -> list[str]:
+def _switches_and_diodes(plant: Plant, duty: float, T: float, devices: str, gate: str = "pulse",
+                         sense: bool = False) -> list[str]:
     c = plant.converter
     t_sw = c.t_sw
     if gate == "external":
@@ -515,14 +522,15 @@ def _switches_and_diodes(plant: Plant, duty: float, T: float, devices: str, gate
             "* MOSFETs with body diodes:",
             *(f"* {line}" for line in IRFP264_NOTES),
             IRFP264_MODEL,
-            "M1 s g1 0 IRFP264",
-            "M2 a g2 0 IRFP264",
-            "M3 c g3 r IRFP264",
+            *(["* current sensing: 0 V sources in series with the drains and the diode anodes",
+                "VSM1 s m1d DC 0", "M1 m1d g1 0 IRFP264", "VSM2 a m2d DC 0", "M2 m2d g2 0 IRFP264",
+                "VSM3 c m3d DC 0", "M3 m3d g3 r IRFP264"] if sense else
+              ["M1 s g1 0 IRFP264", "M2 a g2 0 IRFP264", "M3 c g3 r IRFP264"]),
             "",
             "* diodes: MUR840 (public SPICE model)",
             MUR840_MODEL,
-            "D1 s c MUR840",
-            "DO a o MUR840",
+            *(["VSD1 s d1a DC 0", "D1 d1a c MUR840", "VSDO a doa DC 0", "DO doa o MUR840"] if sense else
+              ["D1 s c MUR840", "DO a o MUR840"]),
         ]
     return out
 
