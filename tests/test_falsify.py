@@ -310,3 +310,28 @@ def test_worst_case_figures_replay_the_searched_design(plant, tmp_path, monkeypa
     opts = {"kp": 2e-4, "ki": 0.1}
     falsify(plant, "pi", out=tmp_path / "f", budget=1, seed=1, controller_options=opts, progress=False)
     assert seen and all(o == opts for o in seen)
+
+
+def test_steady_state_error_judged_only_where_the_module_can_reach_its_band():
+    """Near the power limit (243 W/m2, 28.7 degC, 1.52x load: reachable 206.4 V) a target of 206.2 V
+    from 194.4 V: the 2 % band's bound (0.087 s) fits a 0.19 s segment, the 0.5 % band's (0.195 s)
+    does not, so settling is judged and the steady-state error is not; 30 V lower both are."""
+    from types import SimpleNamespace
+
+    from workbench.model.plant import load_plant
+    from workbench.study.cases import segment_margins
+    from workbench.study.requirements import load_requirements
+
+    plant, req = load_plant(), load_requirements(None)
+    R = 1.52 * plant.load.R_load
+
+    def verdict(target):
+        m = SimpleNamespace(t_start_s=0.02, t_end_s=0.21, feasible=True, v_target_V=target, v_start_V=194.45,
+                            irradiance_W_m2=243.0, settled=True, settling_time_s=0.05, overshoot_V=0.0,
+                            steady_state_error_V=1.4)
+        return SimpleNamespace(metrics=m, v_pv_tail_V=30.8, v_mp_V=30.8, v_reachable_V=206.4)
+
+    edge = segment_margins(plant, verdict(206.2), 205.0, req, 28.7, R)
+    assert "settling" in edge and "steady_state_error" not in edge
+    below = segment_margins(plant, verdict(176.2), 175.0, req, 28.7, R)
+    assert "steady_state_error" in below and below["steady_state_error"][0] < 0   # 1.4 V > 0.88 V: judged, fails

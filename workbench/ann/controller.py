@@ -354,16 +354,21 @@ class AnnController:
             u -= min(max(self.kd_residual * self._dv, -self.z_max), self.z_max)
         if self.kp_residual > 0.0:
             u += self.kp_residual * min(max(r - v_out, -self.e_band), self.e_band)
+        held = False  # the integrator held by the cap: the cap is what limits the duty
         if self.ki > 0.0:
             e = r - v_out
             if abs(e) <= self.e_band:
                 z = min(max(self._z + self.ki * e * dt, -self.z_max), self.z_max)
                 d = u + z
-                if not ((d > cap and e > 0.0) or (d < self.d_min and e < 0.0)):
+                held = d > cap and e > 0.0
+                if not (held or (d < self.d_min and e < 0.0)):
                     self._z = z
             u += self._z
         u = max(u, min(floor, cap))  # the governor's floor, never above the caps
-        self._capped = u >= cap
+        # binding (the maximum-power cap's trim runs): the duty at the cap, or the integrator held
+        # against it (its step would cross the cap while the duty sits just below it; without this
+        # the two waited for each other and the output stayed 2 V under a reachable reference)
+        self._capped = u >= cap or held
         self._u = min(max(min(u, cap), self.d_min), self.d_max)
         self._remember(measurement, self._u)
         return self._u

@@ -336,6 +336,7 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
     uint32_t k;
     wb_time_t now;
     wb_real v_ref, v_out, v_pv, u, dt, g_meas, t_meas, cap, floor, r;
+    int held;
 #if HAS_INTERLOCK
     wb_real threshold;
 #endif
@@ -463,12 +464,14 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
 #if HAS_KP /* the residual proportional term */
     u += KP_R * wb_min(wb_max(r - v_out, NEG_E_BAND), E_BAND);
 #endif
+    held = 0; /* the integrator held by the cap */
 #if HAS_KI
     e = r - v_out;
     if (WB_FABS(e) <= E_BAND) {{
         zz = wb_min(wb_max(st->z + KI * e * dt, NEG_Z_MAX), Z_MAX);
         d = u + zz;
-        if (!((d > cap && e > {z}) || (d < D_MIN && e < {z}))) {{
+        held = (d > cap && e > {z}) ? 1 : 0;
+        if (!(held || (d < D_MIN && e < {z}))) {{
             st->z = zz;
         }}
     }}
@@ -477,7 +480,7 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
     (void)dt;
 #endif
     u = wb_max(u, wb_min(floor, cap)); /* the governor's floor, never above the caps */
-    st->capped = (u >= cap) ? 1 : 0;
+    st->capped = (u >= cap || held) ? 1 : 0;
     st->u = wb_min(wb_max(wb_min(u, cap), D_MIN), D_MAX);
     return st->u;
 }}

@@ -236,9 +236,17 @@ def segment_margins(plant: Plant, verdict, v_out_tail: float, req: Requirements,
         out["overshoot"] = ((req.overshoot_max - ov) / req.overshoot_max,
                             {"overshoot_of_target": ov, "overshoot_V": m.overshoot_V, "limit": req.overshoot_max})
     if judged:
-        sse_lim = req.steady_state_error_max * target
-        out["steady_state_error"] = ((sse_lim - m.steady_state_error_V) / sse_lim,
-                                     {"steady_state_error_V": m.steady_state_error_V, "limit_V": sse_lim})
+        # judged where the module can bring the output within the error limit before the tail, by
+        # the same rule as the settling: near the power limit the surplus power vanishes as the
+        # output nears the reachable voltage, and reaching 0.5 % can take longer than the segment
+        # even when the 2 % band does not (0.19 s against 0.09 s, 1 V below a reachable 206.4 V)
+        sse_bound = settling_bound(plant, m.v_start_V, target, m.irradiance_W_m2, temperature_C, R_load,
+                                   req.steady_state_error_max)
+        if req.settling_limit(sse_bound) <= seg_len - dwell:
+            sse_lim = req.steady_state_error_max * target
+            out["steady_state_error"] = ((sse_lim - m.steady_state_error_V) / sse_lim,
+                                         {"steady_state_error_V": m.steady_state_error_V, "limit_V": sse_lim,
+                                          "bound_s": sse_bound})
     return out
 
 
