@@ -166,9 +166,10 @@ def ngspice_periodic_steady_state(plant: Plant, level: str, *, irradiance: float
     from ``x`` (its switch nodes and gates from 0 V, as in :func:`compare`): started from the model's
     periodic steady state with the model's Jacobian of the same map (finite differences), updated by
     Broyden's rule from each ngspice run.  It stops when the step is below ``tol`` relative
-    (voltages; currents relative to max(|i_L1|, 0.05 A)).  About 10 runs at light load (the model's
-    Jacobian has a slow mode at 0.996 per 30 periods there, which the update corrects), 2-3 at the
-    nominal point.  ``transform``: a function of the netlist text applied before each run (for
+    (voltages; currents relative to ``max(abs(i_L1), 0.05 A)``).  2-10 runs of 30 periods at the
+    points of ``reports/fidelity.md`` (0.5-1 s each); the most at light load, where the map has a
+    slow mode (0.996 per 30 periods at 4450 ohm: the step amplifies ngspice's own tolerance, reltol
+    1e-3, about 200-fold).  ``transform``: a function of the netlist text applied before each run (for
     example :func:`linear_capacitance_netlist`).
 
     Raises
