@@ -335,3 +335,29 @@ def test_steady_state_error_judged_only_where_the_module_can_reach_its_band():
     assert "settling" in edge and "steady_state_error" not in edge
     below = segment_margins(plant, verdict(176.2), 175.0, req, 28.7, R)
     assert "steady_state_error" in below and below["steady_state_error"][0] < 0   # 1.4 V > 0.88 V: judged, fails
+
+
+def test_summary_marks_a_finished_set(plant, tmp_path, monkeypatch):
+    """summary.json is written last and removed when a run starts on the folder: a rerun with a
+    larger budget interrupted before its end leaves the cases (resumable) but no summary beside
+    them; a stale counterexample of a requirement with no case is removed when the set is written."""
+    import scipy.optimize
+
+    out = tmp_path / "f"
+    falsify(plant, "pi", out=out, budget=2, seed=7, progress=False, figures=False)
+    assert (out / "summary.json").is_file()
+    (out / "counterexamples" / "no_such_requirement.toml").write_text("stale")
+    n = len((out / "cases.jsonl").read_text().splitlines())
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(scipy.optimize, "differential_evolution", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        falsify(plant, "pi", out=out, budget=8, seed=7, progress=False, figures=False)
+    assert not (out / "summary.json").exists()
+    assert len((out / "cases.jsonl").read_text().splitlines()) >= n
+    monkeypatch.undo()
+    falsify(plant, "pi", out=out, budget=8, seed=7, progress=False, figures=False)
+    assert (out / "summary.json").is_file()
+    assert not (out / "counterexamples" / "no_such_requirement.toml").exists()

@@ -20,7 +20,9 @@ with a larger budget) reads it and runs only the cases it does not hold.
 Outputs under ``<out>``: ``summary.json`` (runs, violations, the worst margin per requirement),
 ``worst.md`` (the worst case per requirement), ``counterexamples/<requirement>.toml`` (the worst
 case per requirement as a scenario file; ``workbench verify --scenario FILE`` replays it to the same
-metrics) and ``figures/<requirement>.png`` (its waveforms).
+metrics) and ``figures/<requirement>.png`` (its waveforms).  ``summary.json`` is written last and
+removed when a run starts on the folder, so a folder with it holds one finished, consistent set; without
+it, only the resumable state (``identity.json``, ``cases.jsonl``) counts.
 """
 
 from __future__ import annotations
@@ -339,6 +341,10 @@ def falsify(plant: Plant, controller: str, *, out, requirements: Requirements | 
         out.mkdir(parents=True, exist_ok=True)
         if not (out / "identity.json").exists():
             atomic_write_json(out / "identity.json", ident)
+        # summary.json marks a finished set of results (written last): a run that resumes or extends
+        # this folder removes it first, so an interrupted run never leaves an old summary beside
+        # newer cases, counterexamples or figures
+        (out / "summary.json").unlink(missing_ok=True)
         search = _Search(plant, controller, dict(controller_options or {}), req, int(budget), executor,
                          out / "cases.jsonl", progress)
         n0 = 1 << max(0, int(math.floor(math.log2(max(1, budget // 2)))))
@@ -391,13 +397,17 @@ def _write_outputs(plant: Plant, res: FalsificationResult, out: Path, figures: b
         path = out / "counterexamples" / f"{name}.toml"
         atomic_write_text(path, scenario_to_toml(scn))
         files[name] = path
+    for sub, ext in (("counterexamples", "toml"), ("figures", "png")):
+        for stale in ((out / sub).glob(f"*.{ext}") if (out / sub).is_dir() else ()):
+            if stale.stem not in files:  # a requirement with no case any more
+                stale.unlink()
     summary = res.summary()
     summary["counterexamples"] = {n: f"counterexamples/{p.name}" for n, p in files.items()}
-    atomic_write_json(out / "summary.json", summary)
     atomic_write_text(out / "worst.md", _markdown(res, summary))
     if figures:
         for name, path in files.items():
             _figure(plant, res, name, path, out / "figures" / f"{name}.png", options)
+    atomic_write_json(out / "summary.json", summary)  # last: the set is complete
 
 
 def _markdown(res: FalsificationResult, summary: dict) -> str:
