@@ -134,6 +134,13 @@ def _derivative_note(plant) -> list[str]:
         out.append(f"* {name}: one v_out code ({lsb * 1e3:.0f} mV) moves the duty by {g.kp * lsb:.2e} through kp and "
                    f"by {kd * lsb:.2e} ({kd * lsb * n:.0f} counts) through the filtered derivative "
                    f"(kd / (tf + dt) = {kd:.3g} per V).")
+    a = build_exportable("ann-improved", plant)
+    if getattr(a, "kd_residual", 0.0) > 0.0 or getattr(a, "kp_residual", 0.0) > 0.0:
+        dt = 1.0 / plant.converter.f_sw
+        kd = a.kd_residual / (a.tf_residual_s + dt)
+        out.append(f"* ann-improved (its residual PD): one v_out code moves the duty by {a.kp_residual * lsb:.2e} "
+                   f"through kp_residual and by {kd * lsb:.2e} ({kd * lsb * n:.0f} counts) through the filtered "
+                   f"derivative (kd / (tf + dt) = {kd:.3g} per V), beside the network's own slope.")
     return out + ["", "A controller whose duty toggles between ADC codes shows it as the tail duty p-p below.", ""]
 
 
