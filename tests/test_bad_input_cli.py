@@ -55,7 +55,7 @@ CASES = [
     (["pv", "--irradiance", "nan"], r"irradiance must be finite .*nan"),
     (["pv", "--irradiance", "-5"], r"irradiance = -5 W/m2 is out of range: allowed \[0, 1500\]"),
     (["pv", "--irradiance", "1000", "--temperature", "300"], r"temperature_C = 300 degC is out of range"),
-    (["pv", "--irradiance", "1000", "--module", "nope"], r"unknown pv_module 'nope'; known: jkm275pp60"),
+    (["pv", "--irradiance", "1000", "--module", "nope"], r"unknown pv_module 'nope'; known: [a-z0-9_, ]*jkm275pp60"),
     (["pv", "--irradiance", "1000", "--module", "@missing"], r"pv_module file not found: .*missing\.toml"),
     (["pv", "--irradiance", "1000", "--module", "@pv_key"], r"pv\.toml \[parameters\]: unknown key.*r_sx"),
     (["pv", "--irradiance", "1000", "--module", "@pv_meta"], r"pv2\.toml \[meta\]: unknown key.*author"),
