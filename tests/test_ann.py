@@ -271,7 +271,8 @@ def test_controller_interface_and_integrator(weights):
 
 
 def test_closed_loop_smoke(plant, weights):
-    switched = pytest.importorskip("workbench.sim.switched")
+    import workbench.sim.switched as switched  # the package's own module: a failed import is a failure
+
     c = AnnController(weights, d_min=plant.converter.d_min, d_max=plant.converter.d_max)
     res = switched.simulate(plant, c, t_end=0.01, irradiance=1000.0, v_ref=250.0, record_raw=False)
     p = res.period
