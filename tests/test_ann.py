@@ -434,7 +434,7 @@ def test_handover_ramp_law_by_hand(plant):
     ctrl.reset(Measurement(0.0, 250.0, 100.0, 30.0, 1.0, 1.0, 1.0, 90.0, 30.0, 100.0, 800.0, 0.5,
                            temperature_C=plant.load.temperature_C), 0.0)
     r_seen = []
-    for i, t in enumerate(np.arange(0.0, 0.1, 1e-3)):
+    for t in np.arange(0.0, 0.1, 1e-3):
         v_ref = 250.0 if t < 0.09 else 260.0
         seen.clear()
         ctrl.step(Measurement(t, v_ref, 100.0 + 1000.0 * t, 30.0, 1.0, 1.0, 1.0, 90.0, 30.0, 100.0, 800.0, 0.5,

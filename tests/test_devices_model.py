@@ -209,7 +209,7 @@ def test_bad_device_input(plant, tmp_path):
     with pytest.raises(ModelFileError, match="rect_i_r"):
         load_plant(converter=str(bad))
     # a [devices] table without the optional keys: the converter's diode line, no E_oss, no reverse current
-    lines = [ln for ln in text.splitlines() if not ln.split("=")[0].strip() in DEVICE_TABLE_OPTIONAL]
+    lines = [ln for ln in text.splitlines() if ln.split("=")[0].strip() not in DEVICE_TABLE_OPTIONAL]
     bad.write_text("\n".join(lines) + "\n")
     old = load_plant(converter=str(bad)).with_devices("full").device_model()
     assert old.diode(plant.converter) == (plant.converter.diode_v_f, plant.converter.diode_r_d)

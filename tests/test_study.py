@@ -7,6 +7,7 @@ designs with that plant's fingerprint and leaves the repository as it was.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import re
 import subprocess
@@ -119,6 +120,9 @@ def test_empty_plant_part_names_are_refused(tmp_path, capsys):
     out = tmp_path / "study"
     _refused(["--load", "", "--out", str(out), "--fast"], capsys, out, r"--load '' is empty")
     _refused(["--workers", "0", "--out", str(out), "--fast"], capsys, out, r"--workers 0 is out of range")
+    if importlib.util.find_spec("distributed") is not None:
+        _refused(["--scheduler", "tcp://127.0.0.1:9", "--out", str(out), "--fast"], capsys, out,
+                 r"scheduler tcp://127.0.0.1:9 is unreachable")
 
 
 @pytest.mark.slow

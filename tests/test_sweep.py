@@ -237,3 +237,39 @@ def test_full_steps_run_the_study_of_each_variant(study_fails, tmp_path, capsys,
     assert row["error"] == "no PID here (test)"
     assert "failed: no PID here (test)" in (out / "sweep.md").read_text()
     assert (row.get("study_error") is not None) == (study_fails is not None)
+
+
+def test_unreachable_scheduler_is_refused_before_anything_is_written(tmp_path, capsys):
+    pytest.importorskip("dask.distributed")
+    out = tmp_path / "sweep"
+    rc, _out, err = _sweep(["--converter-grid", str(_grid(tmp_path, GRID_2)), "--out", str(out),
+                            "--scheduler", "tcp://127.0.0.1:9"], capsys)
+    assert rc == 2 and len(err.strip().splitlines()) == 1, err
+    assert "scheduler tcp://127.0.0.1:9 is unreachable" in err
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_variants_run_on_a_dask_cluster(tmp_path, capsys):
+    """A one-point grid run on a Dask ``LocalCluster``: the variant runs in the cluster's worker
+    process (not here), and its row holds the numbers of the files it wrote there."""
+    distributed = pytest.importorskip("dask.distributed")
+    import os
+
+    grid, out = _grid(tmp_path, "[grid]\nCo_uF = [200]\n"), tmp_path / "dask"
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
+        with distributed.Client(cl.scheduler_address) as client:
+            worker_pids = set(client.run(os.getpid).values())
+        rc, _out, err = _sweep(["--converter-grid", str(grid), "--out", str(out), "--fast",
+                                "--scheduler", cl.scheduler_address], capsys)
+    assert rc == 0, err
+    assert f"on the Dask cluster at {cl.scheduler_address}" in err
+    rec = json.loads((out / "sweep.json").read_text())
+    row = rec["rows"][0]
+    assert rec["status"] == "done" and row["status"] == "ok", row.get("error")
+    assert row["ran_on"]["process"] in worker_pids and row["ran_on"]["process"] != os.getpid()
+    folder = out / "variants" / "Co-200uF"
+    margins = json.loads((folder / "sweep" / "pid_margins.json").read_text())
+    assert row["pid"]["worst_phase_margin_deg"] == pytest.approx(margins["pid"]["worst"]["worst_phase_margin_deg"])
+    assert json.loads((folder / "sweep" / "result.json").read_text())["ran_on"] == row["ran_on"]
+    assert load_plant(str(folder / "plant" / "default.toml")).converter.Co == pytest.approx(200e-6)

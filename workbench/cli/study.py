@@ -34,7 +34,8 @@ def cmd_study(args) -> None:
         raise ParameterError("--out '' is empty: give the study's folder")
     plant = plant_from_args(args)
     spec = StudySpec(out=Path(args.out), plant=args.plant, module=args.module, converter=args.converter,
-                     load=args.load_file, fast=args.fast, workers=workers, force=args.force)
+                     load=args.load_file, fast=args.fast, workers=workers, scheduler=args.scheduler or None,
+                     force=args.force)
     check_study(spec, plant)  # every check before anything is written
     path = run_report(prepare_study(spec, plant))
     emit(args, {"report": str(path), "out": str(path.parent)}, f"wrote {path}")
@@ -51,5 +52,7 @@ def register(sub, common) -> None:
                                                  "same plant, which is resumed)")
     sp.add_argument("--fast", action="store_true", help="toy sizes (smoke dataset, one 8x8 network, small searches)")
     sp.add_argument("--workers", default=None, help="worker processes of the dataset and the searches")
+    sp.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="Dask scheduler tcp://host:port: the envelope searches run their cases on that cluster")
     sp.add_argument("--force", action="store_true", help="ignore the study's cached steps")
     sp.set_defaults(func=cmd_study)

@@ -23,7 +23,8 @@ def cmd_sweep(args) -> None:
     if args.requirements is not None and not str(args.requirements).strip():
         raise ParameterError("--requirements '' is empty: give a requirements file")
     spec = SweepSpec(grid=Path(args.converter_grid), out=Path(args.out), steps=args.steps, fast=args.fast,
-                     workers=workers, requirements=args.requirements, force=args.force)
+                     workers=workers, scheduler=args.scheduler or None, requirements=args.requirements,
+                     force=args.force)
     path = run_sweep(spec)
     import json
 
@@ -52,6 +53,8 @@ def register(sub, common) -> None:
                          "efficiency at the nominal point; default) or full (the whole study, about an hour each)")
     sp.add_argument("--fast", action="store_true", help="toy sizes: the 2 x 2 PID grid (pid), the study's --fast (full)")
     sp.add_argument("--workers", default=None, help="variants run at once in local worker processes (default 1)")
+    sp.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="Dask scheduler tcp://host:port: the variants run on that cluster (its workers must see --out)")
     sp.add_argument("--requirements", default=None, metavar="FILE",
                     help="requirements file the scenarios are judged on (default the shipped one)")
     sp.add_argument("--force", action="store_true", help="rerun the finished variants and cached steps")

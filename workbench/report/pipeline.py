@@ -78,6 +78,9 @@ class ReportConfig:
         Dataset plan (name or file; default ``default``, the fast pipeline ``smoke``).
     workers : int, optional
         Worker processes of the dataset and the searches (default: up to 2; the fast pipeline 1).
+    scheduler : str, optional
+        Address of a Dask distributed scheduler (``tcp://host:port``): the envelope searches run
+        their cases on that cluster instead of local workers.
     heading : str, optional
         A paragraph put under the report's title (the study names its plant there).
     """
@@ -93,6 +96,7 @@ class ReportConfig:
     designs: Path | None = None
     plan: str | None = None
     workers: int | None = None
+    scheduler: str | None = None
     heading: str | None = None
 
     @property
@@ -274,7 +278,7 @@ def _run_falsification(cfg: ReportConfig, cache: StepCache) -> dict:
         _log(f"falsify {ctrl}: {budget} cases ...")
         t0 = time.perf_counter()
         res = falsify(plant, ctrl, out=out, budget=budget, seed=FALSIFY_SEED, workers=workers,
-                      controller_options=opts.get(ctrl))
+                      scheduler=cfg.scheduler, controller_options=opts.get(ctrl))
         rec = {"elapsed_s": time.perf_counter() - t0, "cases": len(res.order)}
         cache.put(f"falsify/{ctrl}", key, rec)
         _log(f"falsify {ctrl}: done in {rec['elapsed_s']:.0f} s")

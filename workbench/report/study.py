@@ -59,6 +59,8 @@ class StudySpec:
         per search), for tests.
     workers : int, optional
         Worker processes of the dataset and the searches.
+    scheduler : str, optional
+        Dask scheduler address (``tcp://host:port``) the envelope searches run their cases on.
     force : bool
         Ignore the study's step cache.
     """
@@ -70,6 +72,7 @@ class StudySpec:
     load: str | None = None
     fast: bool = False
     workers: int | None = None
+    scheduler: str | None = None
     force: bool = False
 
 
@@ -119,6 +122,9 @@ def check_study(spec: StudySpec, plant, *, checkout: bool = True) -> Path:
                      if out.is_dir() else ())
     _check_earlier(Path(spec.out), plant_fingerprint(plant), plant_description(plant))
     check_envelope(plant)
+    from ..study.executor import check_scheduler
+
+    check_scheduler(spec.scheduler)
     return out
 
 
@@ -151,7 +157,7 @@ def prepare_study(spec: StudySpec, plant) -> ReportConfig:
     return ReportConfig(out=out, plant=str(plant_file), controllers=REPORT_CONTROLLERS, scenarios=REPORT_SCENARIOS,
                         force=spec.force, fast=spec.fast, pid_spec=pid_spec,
                         falsify=STUDY_FAST_FALSIFY if spec.fast else STUDY_FALSIFY, designs=designs,
-                        plan=str(plan), workers=spec.workers, heading=heading)
+                        plan=str(plan), workers=spec.workers, scheduler=spec.scheduler, heading=heading)
 
 
 def run_study(spec: StudySpec, plant) -> Path:

@@ -28,8 +28,9 @@ Each variant is the base converter with the grid's values: its converter file is
 ``DIR/converters/NAME.toml`` and it runs as an independent study whose folder is
 ``DIR/variants/NAME/`` (:mod:`workbench.report.study`: ``study.json``, ``plant/`` with the
 converter file, ``designs/pid_spec.toml`` mapped onto the plant's envelope).  The variants go
-through the executor (:func:`workbench.study.executor.make_executor`: in this process, or
-``workers`` local processes); a finished variant records its result in
+through the executor (:func:`workbench.study.executor.make_executor`: in this process,
+``workers`` local processes, or the workers of a Dask cluster at ``scheduler``, which must see
+``DIR`` at the same path); a finished variant records its result in
 ``DIR/variants/NAME/sweep/result.json`` with the key of everything it depends on (plant, steps,
 requirements, code), and a rerun skips it.  The steps (:data:`STEPS`):
 
@@ -58,6 +59,7 @@ import json
 import math
 import os
 import re
+import socket
 import sys
 import time
 from dataclasses import dataclass
@@ -335,6 +337,11 @@ class SweepSpec:
         Toy sizes: the fast study's 2 x 2 PID grid (``pid``), the study's ``--fast`` (``full``).
     workers : int, optional
         Variants run at once in local worker processes (default 1: one after the other here).
+    scheduler : str, optional
+        Address of a Dask distributed scheduler (``tcp://host:port``): the variants run on that
+        cluster's workers (as many at once as it has threads) instead of local processes.  The
+        workers must see the sweep's folder at the same path (a shared file system) and have the
+        workbench installed.
     requirements : str, optional
         Requirements file the scenarios are judged on (default the shipped one).
     force : bool
@@ -346,6 +353,7 @@ class SweepSpec:
     steps: str = "pid"
     fast: bool = False
     workers: int | None = None
+    scheduler: str | None = None
     requirements: str | None = None
     force: bool = False
 
@@ -434,6 +442,9 @@ def check_sweep(spec: SweepSpec) -> _Checked:
         except WorkbenchError as err:
             raise _prefixed(err, f"{where} variant {var.name}") from None
         plants[var.name] = plant
+    from ..study.executor import check_scheduler
+
+    check_scheduler(spec.scheduler)
     return _Checked(grid, base, variants, plants, out, req)
 
 
@@ -713,7 +724,8 @@ def run_variant(task: _Task) -> dict:
 
     folder = Path(task.folder)
     t0 = time.perf_counter()
-    row = {"variant": task.name, "steps": task.steps, "fast": task.fast, "key": task.key}
+    row = {"variant": task.name, "steps": task.steps, "fast": task.fast, "key": task.key,
+           "ran_on": {"host": socket.gethostname(), "process": os.getpid()}}  # a cluster's worker, or this one
     _log(f"{task.name}: {task.steps} steps{' (fast)' if task.fast else ''} in {folder} ...")
     try:
         plant = load_plant(task.plant_file)
@@ -793,6 +805,7 @@ def run_sweep(spec: SweepSpec) -> Path:
     atomic_write_json(out / SWEEP_FILE, {**record, "status": "running", "rows": []})
     rows: dict[str, dict] = {}
     workers = max(1, min(int(spec.workers or 1), len(chk.variants)))
+    inner = 1 if (workers > 1 or spec.scheduler) else None  # the variants run side by side: each one serially
 
     def finished(k, row):
         rows[row["variant"]] = row
@@ -801,11 +814,12 @@ def run_sweep(spec: SweepSpec) -> Path:
 
     status = "interrupted"
     try:
-        tasks = _prepare(spec, chk, base_conv_file, rows, workers)
+        tasks = _prepare(spec, chk, base_conv_file, rows, inner)
+        where = f"on the Dask cluster at {spec.scheduler}" if spec.scheduler else f"{workers} at a time"
         _log(f"{len(chk.variants)} variant(s): {len(rows)} finished earlier, {len(tasks)} to run "
-             f"({spec.steps} steps{', fast' if spec.fast else ''}, {workers} at a time)")
+             f"({spec.steps} steps{', fast' if spec.fast else ''}, {where})")
         if tasks:
-            ex = make_executor(workers)
+            ex = make_executor(workers, spec.scheduler)
             try:
                 ex.map(run_variant, tasks, on_result=finished)
             finally:
@@ -821,7 +835,7 @@ def run_sweep(spec: SweepSpec) -> Path:
     return path
 
 
-def _prepare(spec: SweepSpec, chk: _Checked, base_conv_file: Path, rows: dict, workers: int) -> list:
+def _prepare(spec: SweepSpec, chk: _Checked, base_conv_file: Path, rows: dict, inner: int | None) -> list:
     """Each variant's converter file and study folder; the finished variants' rows go to ``rows``."""
     from .study import StudySpec, prepare_study
 
@@ -841,7 +855,7 @@ def _prepare(spec: SweepSpec, chk: _Checked, base_conv_file: Path, rows: dict, w
         if not conv_file.exists() or conv_file.read_text(encoding="utf-8") != text:
             atomic_write_text(conv_file, text)
         cfg = prepare_study(StudySpec(out=folder, plant=grid.plant, module=grid.module, converter=str(conv_file),
-                                      load=grid.load, fast=spec.fast, workers=1 if workers > 1 else None,
+                                      load=grid.load, fast=spec.fast, workers=inner,
                                       force=spec.force), plant)
         tasks.append(_Task(var.name, str(folder), str(cfg.plant), str(cfg.pid_spec), spec.steps, spec.fast,
                            spec.requirements, key, spec.force, cfg if spec.steps == "full" else None))

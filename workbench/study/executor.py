@@ -30,7 +30,7 @@ import traceback
 from ..core.errors import ExternalToolMissing, ParameterError, WorkbenchError
 from ..core.validation import check_range
 
-__all__ = ["make_executor", "SerialExecutor", "ProcessExecutor", "DaskExecutor", "WorkerLost"]
+__all__ = ["make_executor", "check_scheduler", "SerialExecutor", "ProcessExecutor", "DaskExecutor", "WorkerLost"]
 
 
 class SerialExecutor:
@@ -272,6 +272,25 @@ class DaskExecutor:
 
     def close(self) -> None:
         self._client.close()
+
+
+def check_scheduler(address: str | None) -> None:
+    """Connect to the Dask scheduler at ``address`` and leave (None: nothing to check).
+
+    A command that hands its runs to a cluster calls this before it writes anything, so an
+    unreachable address (or a missing ``dask.distributed``) stops it with one line and nothing
+    written.
+
+    Raises
+    ------
+    ParameterError
+        The address is malformed or the scheduler does not answer.
+    ExternalToolMissing
+        ``dask.distributed`` is not installed.
+    """
+    if address is None:
+        return
+    DaskExecutor(address).close()
 
 
 def make_executor(workers: int = 1, scheduler: str | None = None):
