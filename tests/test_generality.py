@@ -158,6 +158,28 @@ def test_mismatched_converter_file_end_to_end(tmp_path, capsys):
     assert np.all(res.x[:, 3] >= -1e-6) and np.all(res.x[:, 4] >= -1e-6)
 
 
+def test_mismatched_operating_points_near_open_circuit(plant):
+    """L1 = L2 = 1 mH, L3 = 2 mH: every operating point of the envelope is found, also where the
+    duty-0 bound lies within a few tens of mV of open circuit (600 W/m2 at twice the load: the
+    averaged model has no steady state at strongly negative duty there, and the back-off from open
+    circuit in steps of 4 jumped over the 12 mV band between that and duty 0, SolverFailed).  Each
+    point is a steady state of the averaged equations (residual checked here) with v_out = v_ref
+    where feasible."""
+    p = plant.with_converter(L1=1e-3, L2=1e-3, L3=2e-3)
+    am = averaged_model(p)
+    for G, T in ((600.0, 25.0), (600.0, 7.5), (700.0, -10.0)):
+        for v_ref in (150.0, 225.0, 300.0):
+            op = operating_point(p, G, v_ref, temperature_C=T, R_load=2.0 * p.load.R_load)
+            xdot, v_out, v_pv = (np.asarray(a, dtype=float).ravel()
+                                 for a in am.f_conv(op.x, op.duty, op.i_pv_A, op.R_load))
+            assert np.max(np.abs(xdot)) < 1e-4 and v_pv[0] == pytest.approx(op.v_pv_V, abs=1e-6)
+            assert p.converter.d_min <= op.duty <= p.converter.d_max
+            if op.feasible:
+                assert v_out[0] == pytest.approx(v_ref, abs=1e-6)
+            else:
+                assert op.reason in ("power_limit", "duty_limit")
+
+
 def test_conduction_margins_mark_where_the_averaged_model_leaves_ccm(plant):
     """The sign of the margin predicts discontinuous conduction of the switched circuit."""
     from workbench.model.operating import conduction_margins

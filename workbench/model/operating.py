@@ -143,8 +143,12 @@ def _v_pv_at_duty(plant, duty, G, T, R, mx) -> float:
         return mx.v_pv_V
     v_oc = characteristic(plant.pv, G, T).v_oc_V
     span = v_oc - mx.v_pv_V
-    for k in range(12):  # back off from open circuit until the steady state exists below `duty`
-        hi = v_oc - span * 1e-6 * 4.0 ** k
+    # back off from open circuit until the steady state exists below `duty`; by factors of 2, not
+    # larger: with L2 != L3 the averaged model has no steady state at strongly negative duty, and
+    # the band of PV voltage between that and duty 0 can be a few tens of mV wide (L1 = L2 = 1 mH,
+    # L3 = 2 mH at 600 W/m2, 890 ohm: 12 mV), which steps of 4 jumped over
+    for k in range(24):
+        hi = v_oc - span * 1e-6 * 2.0 ** k
         try:
             if ss(hi) < duty:
                 break
