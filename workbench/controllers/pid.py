@@ -162,10 +162,14 @@ class PVGuard:
 
     In control (its cap is the smaller output) the guard is a PI on ``e_g = v_pv - v_pv_min``:
     ``cap = kp e_g + I_g``, ``I_g += ki dt e_g``.  Out of control its integrator tracks the applied
-    duty plus a headroom, ``cap -> u_applied + headroom_per_V * max(e_g, 0)``, with the time
-    constant ``tt_s``: the cap then stays out of the voltage loop's way while ``v_pv`` is well above
-    the floor and meets the applied duty as ``v_pv`` approaches it, whatever the guard's (slow,
-    resonance-limited) integral gain.
+    duty plus a headroom, ``cap -> u_applied + headroom_per_V * max(e_g, 0)``, down with the time
+    constant ``tt_s`` and up at once (the cap never lags below that target while out of control):
+    the cap then stays out of the voltage loop's way while ``v_pv`` is well above the floor and
+    meets the applied duty as ``v_pv`` approaches it, whatever the guard's (slow,
+    resonance-limited) integral gain.  (With a first-order lag upwards too, a duty rising faster
+    than ``headroom / tt_s`` after the passive part of a discharged start-up, 0.1 per ms on a
+    4 mH / 330 uF / 25 kHz converter, met the lagging cap with ``v_pv`` 6 V above the floor: the
+    guard took over and held the start-up for 25 ms, 1.7 times the physical bound.)
 
     The floor is either fixed, ``v_pv_min_V``, or follows the module's maximum-power voltage at
     the measured irradiance and temperature, ``v_pv_fraction * V_mp(G, T)`` (with
@@ -402,6 +406,8 @@ class DiscretePID:
         if not self._guard_active:
             target = self._u_applied + self._headroom(eg)
             self._ig += (dt / self._tt_g) * (target - self._ug)
+            if gd.kp * eg + self._ig < target:  # the cap never lags below its target while out of control
+                self._ig = target - gd.kp * eg
         self._ug = gd.kp * eg + self._ig
         return self._ug
 

@@ -181,12 +181,19 @@ static wb_real guard_step({p}_state_t *st, wb_real v_pv, wb_real floor)
     if (!st->guard_active) {{
         target = st->u_applied + headroom(eg);
         st->ig = two_sum(st->ig, G_DT_TT * (target - st->ug) + st->ig_lo, &st->ig_lo);
+        if (G_KP * eg + st->ig < target) {{ /* the cap never lags below its target while out of control */
+            st->ig = target - G_KP * eg;
+            st->ig_lo = {z};
+        }}
     }}
 #else
     st->ig += G_KI_DT * eg;
     if (!st->guard_active) {{
         target = st->u_applied + headroom(eg);
         st->ig += G_DT_TT * (target - st->ug);
+        if (G_KP * eg + st->ig < target) {{ /* the cap never lags below its target while out of control */
+            st->ig = target - G_KP * eg;
+        }}
     }}
 #endif
     st->ug = G_KP * eg + st->ig;

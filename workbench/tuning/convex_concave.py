@@ -148,7 +148,9 @@ def _solve_lp(M, b, x, cons_fixed, x_start, it, tf_s, *, batch: int = 300, max_r
     """
     slack = M @ x_start - b
     active = np.zeros(b.size, bool)
-    active[np.argsort(slack)[:batch]] = True
+    # the rows to start with: the `batch` smallest slacks (a partition, not a sort: the set is
+    # what counts, and sorting ~1e5 rows was a quarter of a trade-off design's time)
+    active[np.argpartition(slack, batch)[:batch] if slack.size > batch else slice(None)] = True
     box = [x <= 1e6]  # keeps a partial problem bounded; far above any useful gain
     for _ in range(max_rounds):
         prob = cp.Problem(cp.Maximize(x[1]), [M[active] @ x >= b[active]] + cons_fixed + box)
@@ -164,7 +166,7 @@ def _solve_lp(M, b, x, cons_fixed, x_start, it, tf_s, *, batch: int = 300, max_r
         viol[active] = -np.inf
         if viol.max() <= 1e-7:
             return np.maximum(xv, 0.0)
-        new = np.argsort(-viol)[:batch]
+        new = np.argpartition(-viol, batch)[:batch] if viol.size > batch else np.arange(viol.size)
         active[new[viol[new] > 1e-7]] = True
     raise SolverFailed(f"PID linear program: constraint generation did not settle at iteration {it} "
                        f"(Tf = {tf_s:.3g} s)")

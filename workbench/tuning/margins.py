@@ -172,13 +172,32 @@ def sampled_plant(lin: Linearisation, f_sw_hz: float, *, periods_per_sample: int
     f_sw = check_positive("f_sw_hz", f_sw_hz, "Hz")
     N = _int_param("periods_per_sample", periods_per_sample, 1)
     delay = _int_param("delay_periods", delay_periods, 0)
+    key = (id(lin), f_sw, N, delay)
+    hit = _SAMPLED.get(key)
+    if hit is not None and hit[0] is lin:  # the same linearisation object: its discretisation again
+        return hit[1]
+    sp = _sampled_plant(lin, f_sw, N, delay)
+    if len(_SAMPLED) >= _SAMPLED_MAX:
+        _SAMPLED.clear()
+    _SAMPLED[key] = (lin, sp)  # the entry holds `lin`, so its id is not reused while it is cached
+    return sp
+
+
+_SAMPLED: dict = {}
+_SAMPLED_MAX = 4096
+"""Discretisations by linearisation object: a design sweep (the margin table, the convex-concave
+responses, the step responses and every trade-off design on the same grid) discretises each
+grid point once."""
+
+
+def _sampled_plant(lin: Linearisation, f_sw: float, N: int, delay: int) -> SampledPlant:
     Tc, T = N / f_sw, 1.0 / f_sw
     q, r_per = divmod(delay, N)
     r = r_per * T
     A, B = lin.A, lin.B[:, [0]]
     C, D = lin.C[:2, :], lin.D[:2, [0]]
     n = A.shape[0]
-    Phi, _ = _int_expm(A, B, Tc)
+    Phi, G_full = _int_expm(A, B, Tc)
     if r > 0.0:
         E_rest, G0 = _int_expm(A, B, Tc - r)
         _, Gr = _int_expm(A, B, r)
@@ -186,8 +205,7 @@ def sampled_plant(lin: Linearisation, f_sw_hz: float, *, periods_per_sample: int
         taps = {q: G0, q + 1: G1}  # x[k+1] += taps[j] d[k-j]
         d_now = q + 1  # duty in effect at the sampling instant: d[k-q-1]
     else:
-        _, G0 = _int_expm(A, B, Tc)
-        taps = {q: G0}
+        taps = {q: G_full}
         d_now = q
     n_mem = max(taps)  # past duties d[k-1] .. d[k-n_mem] kept as states
     na = n + n_mem

@@ -445,7 +445,7 @@ def choose_setpoint_weight(plant: Plant, gains: PIDGains, grid=(), *, overshoot_
         lin = grid[0].lin
     scores = []
     for b in np.linspace(0.0, 1.0, 11):
-        t, y, _ = linear_step_response(lin, replace(gains, b=float(b)), plant.converter.f_sw, t_end=0.1)
+        t, y, _ = linear_step_response(lin, replace(gains, b=float(b)), plant.converter.f_sw, t_end=0.1, duty=False)
         v = lin.op.v_out_V
         m = segment_metrics(t, v + y, t_start=0.0, t_end=float(t[-1]), v_ref=v + 1.0, band=0.02 / (v + 1.0),
                             min_dwell_s=0.01)
@@ -549,11 +549,12 @@ def amigo_baseline(plant: Plant, *, irradiance: float = 1000.0, v_ref: float = 2
 
 
 def linear_step_response(lin, gains: PIDGains, f_sw_hz: float, *, step_V: float = 1.0, t_end: float = 0.05,
-                         delay_periods: int = 1):
+                         delay_periods: int = 1, duty: bool = True):
     """Reference step response of the linear sampled loop (averaged model, exact ZOH and delay).
 
     The reference enters through ``b kp + ki dt z/(z-1)``, the output through the whole PID.
-    Returns ``(t [s], v_out deviation [V], duty deviation [-])``.
+    Returns ``(t [s], v_out deviation [V], duty deviation [-])``; with ``duty=False`` the duty's
+    response is not simulated (None: half the time, for callers that judge the output only).
     """
     N = gains.periods_per_sample
     sp = sampled_plant(lin, f_sw_hz, periods_per_sample=N, delay_periods=delay_periods)
@@ -568,6 +569,8 @@ def linear_step_response(lin, gains: PIDGains, f_sw_hz: float, *, step_V: float 
     n = int(round(t_end / dt)) + 1
     t = np.arange(n) * dt
     y = np.asarray(control.forced_response(y_r, t, np.full(n, step_V)).outputs).ravel()
+    if not duty:
+        return t, y, None
     u = np.asarray(control.forced_response(u_r, t, np.full(n, step_V)).outputs).ravel()
     return t, y, u
 
@@ -593,7 +596,7 @@ def tradeoff(plant: Plant, spec: PIDSpec, specs, *, grid=None, progress=None) ->
             row.update({"infeasible": True, "reason": str(err)})
             out.append(row)
             continue
-        t, y, _ = linear_step_response(nominal, d.gains, plant.converter.f_sw, t_end=0.6)
+        t, y, _ = linear_step_response(nominal, d.gains, plant.converter.f_sw, t_end=0.6, duty=False)
         m = segment_metrics(t, 250.0 + y, t_start=0.0, t_end=float(t[-1]), v_ref=251.0, band=0.02 / 251.0,
                             min_dwell_s=0.02)
         w = d.table.worst()
