@@ -269,7 +269,7 @@ def _misses(rows):
     out = {}
     for level, t in TARGETS.items():
         bad = []
-        for g, d, R, label in POINTS:
+        for _g, _d, _R, label in POINTS:
             r = _find(rows, level, label)
             for q in ("v_out", "v_pv"):
                 if abs(r[f"rel_{q}"]) > t["v"]:

@@ -150,7 +150,8 @@ def tradeoff_study(plant, spec: PIDSpec, grid, out: Path, quick: bool) -> dict:
            "pid_vs_mt": (s1, [MarginSpec(m0.pm_min_deg, m0.gm_min_db, m0.ms_max, m) for m in mts], "mt_max"),
            "pi_vs_ms": (replace(spec, structure="pi"),
                         [MarginSpec(m0.pm_min_deg, m0.gm_min_db, m, m0.mt_max) for m in mss], "ms_max")}
-    res = {k: tradeoff(plant, s, specs, grid=grid, progress=log) for k, (s, specs, _) in fam.items()}
+    memo: dict = {}  # the nominal spec is in three families: designed once
+    res = {k: tradeoff(plant, s, specs, grid=grid, progress=log, memo=memo) for k, (s, specs, _) in fam.items()}
     atomic_write_json(out / "tradeoff.json", res)
     plt = _plt()
     fig, axs = plt.subplots(1, 3, figsize=(15, 4.5))

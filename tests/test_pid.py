@@ -160,6 +160,20 @@ def test_guard_loop_meets_the_margins(plant):
     assert {p["point"].split(",")[0] for p in worst["points"]} == {"-10 degC", "25 degC", "70 degC"}
 
 
+def test_guard_out_of_control_keeps_its_headroom_above_a_rising_duty():
+    """Out of control the guard's cap follows the applied duty plus the headroom up at once: a duty
+    rising by 0.01 per sample (faster than headroom / tt_s = 0.0033 per sample) with v_pv 20 V
+    above the floor is never capped.  With a first-order lag upwards too, the cap fell 0.3 behind
+    (rate x tt_s) and took over after about ten samples."""
+    guard = PVGuard(v_pv_min_V=30.0, kp=1e-5, ki=0.3, headroom=0.1, band_V=10.0, tt_s=1e-3)
+    c = DiscretePID(PIDGains(kp=0.02, ki=0.0, b=1.0), f_sw_hz=F_SW, d_min=0.0, d_max=0.95, guard=guard)
+    c.reset(meas(0.0, v_ref=100.0, v_out=100.0, v_pv=50.0), 0.0)
+    for k in range(1, 41):
+        u = c.step(meas(k * T, v_ref=100.0 + 0.5 * k, v_out=100.0, v_pv=50.0))
+        assert u == pytest.approx(min(0.02 * 0.5 * k, 0.95), abs=1e-12), k
+        assert not c._guard_active and c._ug >= u + 0.1 - 0.01 - 1e-12
+
+
 def test_guard_floor_follows_the_maximum_power_voltage(plant):
     """The designed PID's floor at the measured irradiance and temperature is 0.99 V_mp(G, T)."""
     from workbench.controllers.pid import designed_pid

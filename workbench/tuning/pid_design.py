@@ -13,6 +13,8 @@ limit) does not change the margins and is chosen on the closed-loop step respons
 
 from __future__ import annotations
 
+import copy
+import json
 import math
 import time
 import tomllib
@@ -575,12 +577,14 @@ def linear_step_response(lin, gains: PIDGains, f_sw_hz: float, *, step_V: float 
     return t, y, u
 
 
-def tradeoff(plant: Plant, spec: PIDSpec, specs, *, grid=None, progress=None) -> list[dict]:
+def tradeoff(plant: Plant, spec: PIDSpec, specs, *, grid=None, progress=None, memo: dict | None = None) -> list[dict]:
     """Design for each margin spec in ``specs`` and report the achievable speed.
 
     Returns one dict per spec: the margins asked, gains, slowest and nominal crossover [rad/s] and
     the 2 % settling time of a small reference step at the nominal point (linear loop) [s]; a
-    spec without a design gets ``"infeasible"`` and the reason.
+    spec without a design gets ``"infeasible"`` and the reason.  ``memo`` (a dict shared between
+    calls on the same plant and grid) keeps each row by structure, filter candidates and margins,
+    so the nominal spec that several trade-off families share is designed once.
     """
     from ..sim.metrics import segment_metrics
 
@@ -589,12 +593,18 @@ def tradeoff(plant: Plant, spec: PIDSpec, specs, *, grid=None, progress=None) ->
     out = []
     for ms in specs:
         s = replace(spec, margins=ms, validation_irradiances=(), max_refinements=2, min_crossover_hz=0.0)
+        key = (json.dumps(s.to_dict(), sort_keys=True), tuple((p.irradiance_W_m2, p.v_ref_V, p.load_factor) for p in grid))
+        if memo is not None and key in memo:
+            out.append(copy.deepcopy(memo[key]))
+            continue
         row = {"spec": ms.to_dict()}
         try:
             d = design_pid(plant, s, grid=grid)
         except SpecInfeasible as err:
             row.update({"infeasible": True, "reason": str(err)})
             out.append(row)
+            if memo is not None:
+                memo[key] = copy.deepcopy(row)
             continue
         t, y, _ = linear_step_response(nominal, d.gains, plant.converter.f_sw, t_end=0.6, duty=False)
         m = segment_metrics(t, 250.0 + y, t_start=0.0, t_end=float(t[-1]), v_ref=251.0, band=0.02 / 251.0,
@@ -607,4 +617,6 @@ def tradeoff(plant: Plant, spec: PIDSpec, specs, *, grid=None, progress=None) ->
         if progress:
             progress(f"tradeoff {ms}: ki = {d.gains.ki:.4g}, settling {m.settling_time_s}")
         out.append(row)
+        if memo is not None:
+            memo[key] = copy.deepcopy(row)
     return out
