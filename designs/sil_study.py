@@ -34,7 +34,7 @@ from workbench.core.io import atomic_write_text
 from workbench.export.ann_c import ScalarAnn
 from workbench.export.build import cross_compile
 from workbench.export.emit import EXPORTABLE, build_exportable, export_c
-from workbench.export.sil import CController, Lockstep
+from workbench.export.sil import CController, Float32Measurements, Lockstep
 from workbench.model.plant import load_plant
 from workbench.sim.quantise import Adc, Quantisation
 from workbench.study.verify import verify
@@ -89,6 +89,9 @@ def sil(plant, name: str, scenarios, work: Path) -> dict:
             row["fastann_vs_scalar_max_abs_diff"] = float(np.max(np.abs(a - a2))) if a.size == a2.size else None
         vf = verify(plant, scn, CController(df, plant), controller_name=f"c:{name}-float")
         row["float_max_abs_duty_diff"] = float(np.max(np.abs(vf.result.period.duty - ref.result.period.duty)))
+        # the floor of any float build: the Python controller itself on float32-rounded measurements
+        v32 = verify(plant, scn, Float32Measurements(build_exportable(name, plant)), controller_name=f"{name}-f32-inputs")
+        row["float32_inputs_max_abs_duty_diff"] = float(np.max(np.abs(v32.result.period.duty - ref.result.period.duty)))
         row["settling_python_s"] = _settling(ref)
         row["settling_float_s"] = _settling(vf)
         row["float_settling_abs_diff_s"] = _dsettle(_settling(ref), _settling(vf))
@@ -144,6 +147,38 @@ def _derivative_note(plant) -> list[str]:
     return out + ["", "A controller whose duty toggles between ADC codes shows it as the tail duty p-p below.", ""]
 
 
+def _floor_note(sil_rows, off, plant) -> list[str]:
+    """Why the rows beyond the bounds are: measured against the float32-measurement floor (computed)."""
+    runs = {(c["controller"], r["scenario"]): r for c in sil_rows for r in c["runs"]}
+    floored = [(c, s) for c, s in off if (runs[c, s].get("float32_inputs_max_abs_duty_diff") or 0.0) > 1e-5]
+    rest = [(c, s) for c, s in off if (c, s) not in floored]
+    out = []
+    if floored:
+        names = sorted({c for c, _ in floored})
+        gains = []
+        for name in names:
+            ctl = build_exportable(name, plant)
+            g = getattr(ctl, "gains", None)
+            if g is not None and g.kd > 0.0:
+                ulp = float(np.spacing(np.float32(250.0)))
+                k = g.kd / (g.tf_s + ctl.dt)
+                gains.append(f"{name}'s derivative, kd / (tf + dt) = {k:.3g} per V, turns one float32 ulp of a 250 V "
+                             f"output ({ulp:.2g} V) into {k * ulp:.1e} of duty")
+        out += ["", "On " + ", ".join(f"{c} on {s}" for c, s in floored) + " the Python controller alone, fed its "
+                "measurements rounded to float32, already moves that far from itself (last column: "
+                + ", ".join(f"{runs[c, s]['float32_inputs_max_abs_duty_diff']:.2e}" for c, s in floored)
+                + "), so no float build of that design can meet the bound: the rounding of the measurement, not the "
+                "C's arithmetic, sets it" + ("; " + "; ".join(gains) if gains else "") + ". Where the float run's "
+                "difference is far above 1e-5 the closed loops have drifted apart at the power limit of a start-up, "
+                "where the guard's hand-over (`ug < u`, which also switches the reference governor) then falls a "
+                "period apart; the double C, like the Python, decides it identically, and the settling times stay "
+                "within the bound."]
+    if rest:
+        out += ["", "On " + ", ".join(f"{c} on {s}" for c, s in rest) + " the float32 measurements alone stay within "
+                "1e-5 (last column): the excess is the float arithmetic of the controller itself."]
+    return out
+
+
 def markdown(sil_rows, quant_rows, sizes, plant) -> str:
     n = QUANT.counts(plant.converter.f_sw)
     L = ["# Controllers in C: software in the loop, float32, Cortex-M4F, quantisation", "",
@@ -164,13 +199,20 @@ def markdown(sil_rows, quant_rows, sizes, plant) -> str:
           "with the network evaluated in the C's fixed order (`ScalarAnn`, `math.tanh`) every duty of the whole "
           "controller (interlock, charge mode, caps, governor, integrator) is bit-identical.", "",
           "## Float precision: the float C alone in the loop against the Python controller", "",
-          "| controller | scenario | max abs duty diff | largest settling difference |", "|---|---|---|---|"]
+          "The last column is the Python controller itself with its measurements rounded to float32 (as a float "
+          "export's measurement struct holds them), against the same controller on the unrounded ones: what the "
+          "rounding of the measurement alone does to the duty in closed loop, a floor under any float build's "
+          "difference whatever its arithmetic.", "",
+          "| controller | scenario | max abs duty diff | largest settling difference | Python on float32 measurements |",
+          "|---|---|---|---|---|"]
     for c in sil_rows:
         for r in c["runs"]:
             ds = [x for x in r["float_settling_abs_diff_s"] if x is not None]
             mismatch = any(x is None for x in r["float_settling_abs_diff_s"])
+            floor = r.get("float32_inputs_max_abs_duty_diff")
             L.append(f"| {c['controller']} | {r['scenario']} | {r['float_max_abs_duty_diff']:.2e} | "
-                     f"{(max(ds) * 1e6 if ds else 0):.1f} us{' (settled in one run only)' if mismatch else ''} |")
+                     f"{(max(ds) * 1e6 if ds else 0):.1f} us{' (settled in one run only)' if mismatch else ''} | "
+                     f"{'-' if floor is None else f'{floor:.2e}'} |")
     t_sw = 1.0 / plant.converter.f_sw
     off = [(c["controller"], r["scenario"]) for c in sil_rows for r in c["runs"]
            if r["float_max_abs_duty_diff"] > 1e-5 or any(x is None or x > t_sw for x in r["float_settling_abs_diff_s"])]
@@ -178,11 +220,7 @@ def markdown(sil_rows, quant_rows, sizes, plant) -> str:
           "reference as compensated sums (TwoSum: in a plain float state of about 0.5, resolution 6e-8, much of the PI's "
           "increment ki dt e, 1.8e-6 per volt of error, would be lost every period)."]
     if off:
-        L += ["", "Beyond 1e-5 or one period: " + ", ".join(f"{c} on {s}" for c, s in off) + ". There the PV guard "
-              "holds the duty at the power limit during the start-up, its cap within about 1e-5 of the voltage "
-              "loop's duty, so the test `ug < u` (guard in control, which also switches the reference governor "
-              "`r = y + lead_V`) is a near-equality that float rounding decides one period apart; from there the "
-              "float run is shifted by a period or two. The double C, like the Python, decides it identically."]
+        L += ["", "Beyond 1e-5 or one period: " + ", ".join(f"{c} on {s}" for c, s in off) + "."] + _floor_note(sil_rows, off, plant)
     L += ["",
           "## Cortex-M4F build (`arm-none-eabi-gcc -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -O2`)", "",
           "| controller | precision | text [B] | data [B] | bss [B] | external symbols |", "|---|---|---|---|---|---|"]

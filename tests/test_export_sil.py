@@ -88,6 +88,36 @@ def test_float_pid_within_bounds(plant, exports):
         assert abs(s0.metrics.settling_time_s - s1.metrics.settling_time_s) <= 1.0 / plant.converter.f_sw
 
 
+def test_float32_measurements_floor_of_the_float_pid(plant):
+    """The Python PID fed its measurements rounded to float32 (what a float export's struct holds)
+    moves from itself by about what the float C does over paper-a, well above its arithmetic's
+    rounding: the measurement's representation, times the derivative's gain, is the floor of the
+    float bound.  The wrapper hands the controller exactly the rounded values."""
+    from workbench.export.sil import Float32Measurements
+
+    seen = []
+
+    class Rec:
+        initial_duty = 0.0
+
+        def reset(self, m, d0):
+            seen.append(m)
+
+        def step(self, m):
+            seen.append(m)
+            return 0.1
+
+    w = Float32Measurements(Rec())
+    verify(plant, "paper-a", w)
+    for m in seen:
+        for f in ("v_ref_V", "v_out_V", "v_pv_V", "irradiance_W_m2", "temperature_C"):
+            assert getattr(m, f) == float(np.float32(getattr(m, f)))
+    ref = verify(plant, "paper-a", "pid")
+    f32 = verify(plant, "paper-a", Float32Measurements(make_controller("pid", plant)))
+    floor = float(np.max(np.abs(f32.result.period.duty - ref.result.period.duty)))
+    assert 2e-6 < floor < 5e-5
+
+
 def test_c_dir_runs_through_the_registry(plant, exports):
     ctrl = make_controller(f"c:{exports['pid', 'double']}", plant)
     assert isinstance(ctrl, CController) and ctrl.precision == "double"
