@@ -124,6 +124,34 @@ def test_c_dir_runs_through_the_registry(plant, exports):
     assert ctrl.initial_duty == build_exportable("pid", plant).initial_duty
 
 
+def test_double_pid_guard_branches_are_bit_identical(plant, exports):
+    """Lockstep over measurements that walk the PV voltage from below the guard's floor to a band
+    above it and back while the reference rises and falls: the guard takes control, is released
+    (within half its band by its PI alone, beyond it also by the headroom tracking), and its cap
+    jumps up to the headroom when out of control; every duty of the double C equals the Python's."""
+    from workbench.sim.interface import Measurement
+
+    py = build_exportable("pid", plant)
+    lock = Lockstep(py, CController(exports["pid", "double"], plant))
+    rng = np.random.default_rng(7)
+    dt = 1.0 / plant.converter.f_sw
+    def m(k, v_pv, v_ref, v_out):
+        return Measurement(t_s=k * dt, v_ref_V=v_ref, v_out_V=v_out, v_pv_V=v_pv, i_L1_A=0.0, i_L2_A=0.0,
+                           i_L3_A=0.0, v_C1_V=0.0, v_Cin_V=v_pv, v_Co_V=v_out, irradiance_W_m2=600.0,
+                           duty_applied=0.0, temperature_C=25.0)
+    lock.reset(m(0, 30.0, 200.0, 150.0), 0.2)
+    floor = py.floor_V(m(0, 30.0, 200.0, 150.0))
+    active = released = 0
+    for k in range(1, 6000):
+        v_pv = floor + 12.0 * np.sin(2 * np.pi * k / 1500.0) + 0.3 * rng.standard_normal()
+        v_ref = 200.0 + 40.0 * np.sin(2 * np.pi * k / 2300.0)
+        lock.step(m(k, v_pv, v_ref, v_ref - 20.0 + 5.0 * rng.standard_normal()))
+        active += py._guard_active
+        released += py._guard_active and (v_pv - floor) > 0.5 * py.guard.band_V
+    assert active > 100 and released > 10  # the branches ran
+    assert np.array_equal(_bits(lock.duties_a), _bits(lock.duties_b))
+
+
 def test_non_finite_input_raises_like_python(plant, exports):
     from workbench.core.errors import ParameterError
     from workbench.sim.interface import Measurement

@@ -174,6 +174,26 @@ def test_guard_out_of_control_keeps_its_headroom_above_a_rising_duty():
         assert not c._guard_active and c._ug >= u + 0.1 - 0.01 - 1e-12
 
 
+def test_guard_in_control_is_released_beyond_half_its_band():
+    """The guard in control with v_pv 8 V above its floor (band 10 V) lets the duty follow the loop
+    within a few tracking times, instead of raising its cap by its PI alone (ki e_g = 2.4 per
+    second: 12 ms per 0.03 of duty); with v_pv 3 V above the floor (within half the band) it stays
+    its PI (the loop asks for 0.4 here)."""
+    guard = PVGuard(v_pv_min_V=30.0, kp=1e-5, ki=0.3, headroom=0.1, band_V=10.0, tt_s=1e-3)
+    for v_pv, released in ((38.0, True), (33.0, False)):
+        c = DiscretePID(PIDGains(kp=0.02, ki=0.0, b=1.0), f_sw_hz=F_SW, d_min=0.0, d_max=0.95, guard=guard)
+        c.reset(meas(0.0, v_ref=100.0, v_out=100.0, v_pv=25.0), 0.2)  # below the floor: the guard takes control
+        c.step(meas(T, v_ref=110.0, v_out=100.0, v_pv=25.0))
+        assert c._guard_active
+        for k in range(2, 2 + int(5e-3 / T)):  # 5 ms
+            u = c.step(meas(k * T, v_ref=110.0, v_out=100.0, v_pv=v_pv))
+        assert c._u == pytest.approx(0.4)
+        if released:
+            assert u == pytest.approx(0.4, abs=1e-9) and not c._guard_active
+        else:
+            assert u < 0.25 and c._guard_active
+
+
 def test_guard_floor_follows_the_maximum_power_voltage(plant):
     """The designed PID's floor at the measured irradiance and temperature is 0.99 V_mp(G, T)."""
     from workbench.controllers.pid import designed_pid

@@ -169,7 +169,12 @@ class PVGuard:
     resonance-limited) integral gain.  (With a first-order lag upwards too, a duty rising faster
     than ``headroom / tt_s`` after the passive part of a discharged start-up, 0.1 per ms on a
     4 mH / 330 uF / 25 kHz converter, met the lagging cap with ``v_pv`` 6 V above the floor: the
-    guard took over and held the start-up for 25 ms, 1.7 times the physical bound.)
+    guard took over and held the start-up for 25 ms, 1.7 times the physical bound.)  In control, the
+    cap is released by the same tracking, weighted from 0 at half the band above the floor to 1 at
+    the band: within half the band the guard is its PI alone, beyond it the module has the margin
+    and the cap follows the applied duty plus the headroom up within a few ``tt_s`` (its PI alone
+    raised it by ``ki e_g``, 2.6 per second at 8 V above the floor: after a PV dip at the end of
+    a discharged start-up's passive phase, a 25 ms hold with the module near open circuit).
 
     The floor is either fixed, ``v_pv_min_V``, or follows the module's maximum-power voltage at
     the measured irradiance and temperature, ``v_pv_fraction * V_mp(G, T)`` (with
@@ -403,11 +408,15 @@ class DiscretePID:
         gd, dt = self.guard, self.dt
         eg = check_real("v_pv_V", v_pv, "V") - floor
         self._ig += gd.ki * dt * eg
+        target = self._u_applied + self._headroom(eg)
         if not self._guard_active:
-            target = self._u_applied + self._headroom(eg)
             self._ig += (dt / self._tt_g) * (target - self._ug)
             if gd.kp * eg + self._ig < target:  # the cap never lags below its target while out of control
                 self._ig = target - gd.kp * eg
+        else:
+            w = min(max(2.0 * eg / gd.band_V - 1.0, 0.0), 1.0)  # release: 0 within half the band, 1 at the band
+            if w > 0.0:
+                self._ig += w * (dt / self._tt_g) * (target - self._ug)
         self._ug = gd.kp * eg + self._ig
         return self._ug
 

@@ -171,31 +171,38 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
 /* DiscretePID._guard_step */
 static wb_real guard_step({p}_state_t *st, wb_real v_pv, wb_real floor)
 {{
-    wb_real eg, target;
+    wb_real eg, target, w;
     if (!wb_finite(v_pv)) {{
         st->fault = 1u;
     }}
     eg = v_pv - floor;
 #if WB_TICKS /* float: the guard's integrator as a compensated sum too */
     st->ig = two_sum(st->ig, G_KI_DT * eg + st->ig_lo, &st->ig_lo);
+#else
+    st->ig += G_KI_DT * eg;
+#endif
+    target = st->u_applied + headroom(eg);
     if (!st->guard_active) {{
-        target = st->u_applied + headroom(eg);
+#if WB_TICKS
         st->ig = two_sum(st->ig, G_DT_TT * (target - st->ug) + st->ig_lo, &st->ig_lo);
+#else
+        st->ig += G_DT_TT * (target - st->ug);
+#endif
         if (G_KP * eg + st->ig < target) {{ /* the cap never lags below its target while out of control */
             st->ig = target - G_KP * eg;
             st->ig_lo = {z};
         }}
-    }}
+    }} else {{
+        /* release: 0 within half the band above the floor, 1 at the band */
+        w = wb_min(wb_max({lit(2.0)} * eg / G_BAND - {one}, {z}), {one});
+        if (w > {z}) {{
+#if WB_TICKS
+            st->ig = two_sum(st->ig, (w * G_DT_TT) * (target - st->ug) + st->ig_lo, &st->ig_lo);
 #else
-    st->ig += G_KI_DT * eg;
-    if (!st->guard_active) {{
-        target = st->u_applied + headroom(eg);
-        st->ig += G_DT_TT * (target - st->ug);
-        if (G_KP * eg + st->ig < target) {{ /* the cap never lags below its target while out of control */
-            st->ig = target - G_KP * eg;
+            st->ig += (w * G_DT_TT) * (target - st->ug);
+#endif
         }}
     }}
-#endif
     st->ug = G_KP * eg + st->ig;
     return st->ug;
 }}
