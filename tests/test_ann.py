@@ -47,7 +47,8 @@ def _measurement(t=0.0, v_ref=250.0, v_out=240.0, v_pv=36.0):
 # --- three forms ------------------------------------------------------------------------------
 
 def test_three_forms_agree(weights):
-    torch = pytest.importorskip("torch")
+    import torch
+
     from workbench.ann.train import torch_module
 
     sig, X = _inputs(2000)
@@ -194,7 +195,6 @@ def _tiny_data(seed=0):
 
 
 def test_training_repeatable_and_reduces_mse(tmp_path):
-    pytest.importorskip("torch")
     from workbench.ann.train import TrainConfig, mse, train
 
     data = _tiny_data()
@@ -211,7 +211,6 @@ def test_training_repeatable_and_reduces_mse(tmp_path):
 
 
 def test_training_resumes_bit_identically(tmp_path):
-    pytest.importorskip("torch")
     from workbench.ann.train import TrainConfig, train
 
     data = _tiny_data(1)
@@ -227,7 +226,6 @@ def test_training_resumes_bit_identically(tmp_path):
 
 
 def test_selection_reports_test_once():
-    pytest.importorskip("torch")
     from workbench.ann.train import TrainConfig, select_architecture
 
     data = _tiny_data(2)

@@ -2,12 +2,11 @@
 
 import numpy as np
 import pytest
+import torch
 
 from workbench.ann.anchors import Anchors, input_matrix, steady_anchors
 from workbench.ann.network import AnnArchitecture, FastAnn, random_weights
 from workbench.core.errors import ParameterError
-
-torch = pytest.importorskip("torch")
 
 SIGNALS = ("v_ref", "v_out", "v_pv")
 

@@ -110,10 +110,10 @@ def test_stamping_the_shipped_designs_again_changes_nothing(tmp_path):
 
     from workbench.core.paths import checkout_root
 
-    try:
-        script = checkout_root() / "designs" / "stamp_plant.py"
-    except Exception:  # an installed package without the checkout
-        pytest.skip("needs the checkout's designs/")
+    root = checkout_root()
+    if root is None:
+        pytest.skip("an installed package without its source checkout (designs/, reports/): run the tests from a clone")
+    script = root / "designs" / "stamp_plant.py"
     spec = importlib.util.spec_from_file_location("stamp_plant", script)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)

@@ -80,8 +80,6 @@ def test_api_reference_covers_every_module_and_public_name():
 
 @pytest.mark.slow
 def test_api_reference_builds_without_warnings(tmp_path):
-    pytest.importorskip("sphinx")
-    pytest.importorskip("numpydoc")
     out = tmp_path / "html"
     proc = subprocess.run(
         [sys.executable, "-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html",

@@ -17,9 +17,9 @@ from workbench.export.sil import CController
 from workbench.model.plant import load_plant
 from workbench.sim.interface import Measurement
 
-needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is not installed (apt-get install -y gcc; .ci/run installs it)")
 needs_arm = pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None,
-                               reason="needs arm-none-eabi-gcc (apt-get install -y gcc-arm-none-eabi)")
+                               reason="arm-none-eabi-gcc is not installed (apt-get install -y gcc-arm-none-eabi; .ci/run installs it)")
 MATH = {"double": {"tanh", "sqrt", "pow"}, "float": {"tanhf", "sqrtf", "powf"}}
 
 

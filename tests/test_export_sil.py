@@ -12,7 +12,7 @@ from workbench.model.plant import load_plant
 from workbench.study.registry import make_controller
 from workbench.study.verify import verify
 
-pytestmark = pytest.mark.skipif(__import__("shutil").which("gcc") is None, reason="needs gcc")
+pytestmark = pytest.mark.skipif(__import__("shutil").which("gcc") is None, reason="gcc is not installed (apt-get install -y gcc; .ci/run installs it)")
 
 
 @pytest.fixture(scope="module")

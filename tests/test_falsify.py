@@ -247,7 +247,7 @@ def test_a_store_line_cut_short_is_dropped_and_appends_start_on_a_new_line(tmp_p
 
 @pytest.mark.slow
 def test_dask_local_cluster_gives_the_serial_results(plant, tmp_path):
-    distributed = pytest.importorskip("dask.distributed")
+    from dask import distributed
     a = falsify(plant, "pi", out=tmp_path / "serial", budget=2, seed=11, progress=False, figures=False)
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
         b = falsify(plant, "pi", out=tmp_path / "dask", budget=2, seed=11, scheduler=cl.scheduler_address,

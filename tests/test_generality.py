@@ -224,7 +224,7 @@ def test_ocp_refuses_substeps_too_long_for_the_plant_and_names_the_fix(plant):
 
 @pytest.mark.parametrize("name", CEC_MODULES)
 def test_cec_module_equals_pvlib_row_and_singlediode(name):
-    pvsystem = pytest.importorskip("pvlib.pvsystem", reason="pvlib is needed to read its CEC table")
+    from pvlib import pvsystem
 
     row = pvsystem.retrieve_sam("CECMod")[CEC_MODULES[name]]
     m = load_pv_module(name)

@@ -71,7 +71,6 @@ def _tiny_data(seed=0):
 
 
 def test_checkpoints_are_verified(tmp_path):
-    pytest.importorskip("torch")
     from workbench.ann.train import TrainConfig, train
 
     data = _tiny_data()
@@ -97,7 +96,6 @@ def test_checkpoints_are_verified(tmp_path):
 
 
 def test_truncated_checkpoint_on_the_command_line(tmp_path, capsys):
-    pytest.importorskip("torch")
     cks = tmp_path / "cks"
     cks.mkdir()
     (cks / "ann_16x16.ckpt.npz").write_bytes(b"PK\x03\x04 truncated")

@@ -55,7 +55,7 @@ def test_fifo_socket_folder_refused(tmp_path, capsys):
         s.close()
 
 
-@pytest.mark.skipif(os.geteuid() != 0, reason="making a device file needs root")
+@pytest.mark.skipif(os.geteuid() != 0, reason="making a device file (os.mknod) needs root; CI runs as root")
 def test_fake_device_file_stays_a_device(tmp_path, capsys):
     dev = tmp_path / "fake-null"
     os.mknod(dev, stat.S_IFCHR | 0o666, os.makedev(1, 3))  # a character device in tmp_path

@@ -60,7 +60,7 @@ def test_ctrl_c_stops_cosim_inside_ngspice(tmp_path):
     try:
         find_libngspice()
     except Exception as err:  # noqa: BLE001 - not installed here
-        pytest.skip(f"libngspice not available: {err}")
+        pytest.skip(f"libngspice is not installed (apt-get install -y libngspice0; .ci/run installs it): {err}")
     p = _start(["cosim", "--scenario", "paper-b", "--controller", "pi", "--out", "co"], tmp_path)
     _wait_for(lambda: "libngspice" in _maps(p.pid), 120, p)
     time.sleep(1.5)  # the transient runs, calling back into Python every period

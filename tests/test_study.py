@@ -7,7 +7,6 @@ designs with that plant's fingerprint and leaves the repository as it was.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import re
 import subprocess
@@ -25,7 +24,7 @@ REPO = checkout_root()
 CONVERTER = designs_dir().parent / "models" / "converters" / "hgbc_paper.toml"
 LOAD = designs_dir().parent / "models" / "loads" / "paper_default.toml"
 
-pytestmark = pytest.mark.skipif(REPO is None, reason="workbench study needs the source checkout")
+pytestmark = pytest.mark.skipif(REPO is None, reason="an installed package without its source checkout (designs/, reports/): run the tests from a clone")
 
 
 def _edit(text: str, key: str, value: float) -> str:
@@ -120,9 +119,8 @@ def test_empty_plant_part_names_are_refused(tmp_path, capsys):
     out = tmp_path / "study"
     _refused(["--load", "", "--out", str(out), "--fast"], capsys, out, r"--load '' is empty")
     _refused(["--workers", "0", "--out", str(out), "--fast"], capsys, out, r"--workers 0 is out of range")
-    if importlib.util.find_spec("distributed") is not None:
-        _refused(["--scheduler", "tcp://127.0.0.1:9", "--out", str(out), "--fast"], capsys, out,
-                 r"scheduler tcp://127.0.0.1:9 is unreachable")
+    _refused(["--scheduler", "tcp://127.0.0.1:9", "--out", str(out), "--fast"], capsys, out,
+             r"scheduler tcp://127.0.0.1:9 is unreachable")
 
 
 @pytest.mark.slow

@@ -159,7 +159,7 @@ def test_bad_grid_is_refused_before_anything_is_written(name, text, pattern, tmp
     assert time.perf_counter() - t0 < 20
 
 
-@pytest.mark.skipif(REPO is None, reason="needs the source checkout")
+@pytest.mark.skipif(REPO is None, reason="an installed package without its source checkout (designs/, reports/): run the tests from a clone")
 @pytest.mark.parametrize("where", ["workbench/data/sweep-x", "reports/sweep-x", "designs/sweep-x", "."])
 def test_output_inside_the_repository_is_refused(where, tmp_path, capsys):
     target = REPO / where
@@ -194,7 +194,7 @@ def test_other_output_folders_and_options_are_refused(tmp_path, capsys):
     assert rc == 2 and "grid file not found" in err, err
 
 
-@pytest.mark.skipif(REPO is None, reason="the full steps need the source checkout")
+@pytest.mark.skipif(REPO is None, reason="an installed package without its source checkout (designs/, reports/): run the tests from a clone")
 @pytest.mark.parametrize("study_fails", [None, "pid", "ann-improved"])
 def test_full_steps_run_the_study_of_each_variant(study_fails, tmp_path, capsys, monkeypatch):
     """The ``full`` steps give the report pipeline the variant's study (checked here without running it),
@@ -240,7 +240,6 @@ def test_full_steps_run_the_study_of_each_variant(study_fails, tmp_path, capsys,
 
 
 def test_unreachable_scheduler_is_refused_before_anything_is_written(tmp_path, capsys):
-    pytest.importorskip("dask.distributed")
     out = tmp_path / "sweep"
     rc, _out, err = _sweep(["--converter-grid", str(_grid(tmp_path, GRID_2)), "--out", str(out),
                             "--scheduler", "tcp://127.0.0.1:9"], capsys)
@@ -253,8 +252,9 @@ def test_unreachable_scheduler_is_refused_before_anything_is_written(tmp_path, c
 def test_variants_run_on_a_dask_cluster(tmp_path, capsys):
     """A one-point grid run on a Dask ``LocalCluster``: the variant runs in the cluster's worker
     process (not here), and its row holds the numbers of the files it wrote there."""
-    distributed = pytest.importorskip("dask.distributed")
     import os
+
+    from dask import distributed
 
     grid, out = _grid(tmp_path, "[grid]\nCo_uF = [200]\n"), tmp_path / "dask"
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
