@@ -34,10 +34,11 @@ from workbench.model.plant import load_plant  # noqa: E402
 from workbench.sim.interface import ConstantDuty  # noqa: E402
 from workbench.sim.switched import periodic_steady_state, simulate  # noqa: E402
 from workbench.spice.fidelity import (  # noqa: E402
-    _start,
+    FIDELITY_POINTS,
     compare,
     linear_capacitance_netlist,
     model_power_budget,
+    model_start,
     ngspice_periodic_steady_state,
     power_budget,
 )
@@ -47,8 +48,7 @@ from workbench.spice.ngspice import run_transient  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 REPORTS = ROOT / "reports"
 FIG = REPORTS / "figures"
-POINTS = [(1000.0, 0.53, 445.0, "nominal, CCM"), (200.0, 0.30, 2000.0, "DCM (test point)"),
-          (1000.0, 0.30, 4450.0, "light-load DCM (test point)"), (600.0, 0.25, 3000.0, "light-load DCM (new)")]
+POINTS = list(FIDELITY_POINTS)
 BUDGET_POINT = (1000.0, 0.30, 4450.0)
 T_END = 0.004
 LEVELS = ("ideal", "capacitive", "full")
@@ -113,10 +113,10 @@ def budgets(plant, pss_of):
     g, d, R = BUDGET_POINT
     pl = plant.with_devices("full")
     own = power_budget(pl, irradiance=g, duty=d, R_load=R, x0=pss_of[("full", g, d, R)].x)
-    start = power_budget(pl, irradiance=g, duty=d, R_load=R, x0=_start(pl, d, g, R), t_end=T_END)
+    start = power_budget(pl, irradiance=g, duty=d, R_load=R, x0=model_start(pl, d, g, R), t_end=T_END)
     model = model_power_budget(pl, irradiance=g, duty=d, R_load=R)
     prev = previous_full(plant)
-    start_prev = power_budget(pl, irradiance=g, duty=d, R_load=R, x0=_start(prev, d, g, R), t_end=T_END)
+    start_prev = power_budget(pl, irradiance=g, duty=d, R_load=R, x0=model_start(prev, d, g, R), t_end=T_END)
     model_prev = model_power_budget(prev, irradiance=g, duty=d, R_load=R)
     return {"ngspice_from_previous_pss": start_prev.to_dict(), "previous_model": model_prev.to_dict(),
             "ngspice_from_model_pss": start.to_dict(), "ngspice_own_pss": own.to_dict(), "model": model.to_dict()}
@@ -132,7 +132,7 @@ def linear_capacitances(plant, pss_of):
         lin = ngspice_periodic_steady_state(pl, "full", irradiance=g, duty=d, R_load=R,
                                             transform=lambda t: linear_capacitance_netlist(t, pl))
         ng = pss_of[("full", g, d, R)]
-        xm, xp = _start(pl, d, g, R), _start(plain, d, g, R)
+        xm, xp = model_start(pl, d, g, R), model_start(plain, d, g, R)
         out.append({"label": label, "irradiance": g, "duty": d, "R_load": R,
                     "v_C1": {"ngspice": ng.x[2], "ngspice_linear": lin.x[2], "full": xm[2], "full_no_e_oss": xp[2]},
                     "v_Co": {"ngspice": ng.x[5], "ngspice_linear": lin.x[5], "full": xm[5], "full_no_e_oss": xp[5]}})
@@ -143,7 +143,7 @@ def linear_capacitances(plant, pss_of):
 def ring_figure(plant):
     g, d, R = 1000.0, 0.30, 4450.0
     pl = plant.with_devices("capacitive")
-    x0 = np.asarray(_start(pl, d, g, R), dtype=float)
+    x0 = np.asarray(model_start(pl, d, g, R), dtype=float)
     T = pl.converter.t_sw
     sw = simulate(pl, ConstantDuty(d), t_end=3 * T, irradiance=g, load=R, x0=x0, duty0=d, samples_per_period=100)
     ng = run_transient(netlist(pl, duty=d, irradiance=g, R_load=R, t_end=3 * T, x0=x0[:6], devices="capacitive",
@@ -176,7 +176,7 @@ def full_dcm_figure(plant, pss_of):
     for name, p in (("full level", pl),
                     ("full level, linear capacitances only", dataclasses.replace(pl, device_table=dict(
                         pl.device_table, e_oss=0.0)))):
-        x0 = _start(p, d, g, R)
+        x0 = model_start(p, d, g, R)
         runs[name] = simulate(p, ConstantDuty(d), t_end=T, irradiance=g, load=R, x0=x0, duty0=d,
                               samples_per_period=1000)
     fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
@@ -240,7 +240,7 @@ def controllers(plant):
 
 def edge_power(plant):
     pl = plant.with_devices("full")
-    x0 = _start(pl, 0.53, 1000.0, 445.0)
+    x0 = model_start(pl, 0.53, 1000.0, 445.0)
     r = simulate(pl, ConstantDuty(0.53), t_end=0.003, irradiance=1000.0, x0=x0, duty0=0.53, record_raw=False)
     return float(np.mean(r.edge_energy_J[-20:]) * pl.converter.f_sw)
 

@@ -18,17 +18,18 @@ import numpy as np
 import pytest
 
 from workbench.spice.fidelity import (
-    _start,
+    FIDELITY_POINTS,
     compare,
     linear_capacitance_netlist,
     model_power_budget,
+    model_start,
     ngspice_periodic_steady_state,
     power_budget,
 )
 
 pytestmark = pytest.mark.ngspice
 
-POINTS = [(1000.0, 0.53, 445.0), (200.0, 0.30, 2000.0), (1000.0, 0.30, 4450.0), (600.0, 0.25, 3000.0)]
+POINTS = [p[:3] for p in FIDELITY_POINTS]
 DCM = POINTS[1:]
 
 
@@ -85,7 +86,7 @@ def test_power_budget_at_a_light_load_point(plant):
     assert abs(model.efficiency - own.efficiency) < 0.003
     # the turn-on dump of the switch-node capacitances is the largest item of both
     assert model.sinks["S2S3_cap_dump"] == max(v for k, v in model.sinks.items() if k != "load")
-    start = power_budget(pl, irradiance=g, duty=d, R_load=R, x0=_start(pl, d, g, R), t_end=0.004)
+    start = power_budget(pl, irradiance=g, duty=d, R_load=R, x0=model_start(pl, d, g, R), t_end=0.004)
     assert abs(start.stored) > 10 * abs(own.stored)
     assert abs(start.efficiency - own.efficiency) > 0.01
 
@@ -100,7 +101,7 @@ def test_linear_capacitance_netlist_isolates_the_nonlinearity(plant):
                                         transform=lambda t: linear_capacitance_netlist(t, pl))
     table = dict(pl.device_table, e_oss=0.0)
     plain = dataclasses.replace(pl, device_table=table)
-    x = _start(plain, d, g, R)
+    x = model_start(plain, d, g, R)
     assert abs(x[5] / lin.x[5] - 1.0) < 0.004, (x[5], lin.x[5])
     assert abs(x[2] / lin.x[2] - 1.0) < 0.003, (x[2], lin.x[2])
     full = ngspice_periodic_steady_state(pl, "full", irradiance=g, duty=d, R_load=R)

@@ -13,7 +13,6 @@ float in a float export) and return the C's duty.  ``workbench verify --controll
 from __future__ import annotations
 
 import ctypes
-import dataclasses
 import math
 import shutil
 import sys
@@ -24,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import ParameterError
+from ..sim.quantise import Quantisation, QuantisedController
 from .build import build_shared, read_manifest
 
 __all__ = ["CController", "load_c_controller", "Lockstep", "Float32Measurements"]
@@ -173,14 +173,20 @@ class Lockstep:
         return da
 
 
-class Float32Measurements:
+def _float32(x: float) -> float:
+    return float(np.float32(x))
+
+
+class Float32Measurements(QuantisedController):
     """A controller fed its measurements rounded to float32, as a float export receives them.
 
     ``v_ref``, ``v_out``, ``v_pv``, the irradiance and the temperature are rounded to the nearest
     float32 (the fields of a float export's measurement struct); the time stays as it is (a float
-    export counts periods).  The Python controller behind it then shows what the float rounding of
-    the measurement alone does to the duty in closed loop: a floor under any float build's
-    difference from the double controller, whatever its arithmetic.
+    export counts periods), the duty passes unchanged.  The Python controller behind it then shows
+    what the float rounding of the measurement alone does to the duty in closed loop: a floor
+    under any float build's difference from the double controller, whatever its arithmetic.  It is
+    :class:`~workbench.sim.quantise.QuantisedController` with float32 rounding for the ADCs and no
+    PWM timer.
 
     Parameters
     ----------
@@ -188,21 +194,5 @@ class Float32Measurements:
     """
 
     def __init__(self, controller):
-        self.controller = controller
-
-    @property
-    def initial_duty(self) -> float:
-        """The controller's initial duty [-]."""
-        return self.controller.initial_duty
-
-    @staticmethod
-    def _round(m):
-        f = lambda x: float(np.float32(x))  # noqa: E731
-        return dataclasses.replace(m, v_ref_V=f(m.v_ref_V), v_out_V=f(m.v_out_V), v_pv_V=f(m.v_pv_V),
-                                   irradiance_W_m2=f(m.irradiance_W_m2), temperature_C=f(m.temperature_C))
-
-    def reset(self, measurement, duty0: float) -> None:
-        self.controller.reset(self._round(measurement), duty0)
-
-    def step(self, measurement) -> float:
-        return self.controller.step(self._round(measurement))
+        super().__init__(controller, Quantisation(), 1.0)
+        self._fields = [(f, _float32) for f in ("v_ref_V", "v_out_V", "v_pv_V", "irradiance_W_m2", "temperature_C")]

@@ -49,7 +49,7 @@ from ..sim.switched import simulate
 from .netlist import IRFP264_MODEL, MUR840_MODEL, R_FLOAT, R_GATE, netlist
 from .ngspice import run_transient
 
-__all__ = ["Agreement", "compare", "NETLIST_OF_LEVEL", "STARTS", "NgspiceSteadyState",
+__all__ = ["Agreement", "compare", "NETLIST_OF_LEVEL", "STARTS", "FIDELITY_POINTS", "model_start", "NgspiceSteadyState",
            "ngspice_periodic_steady_state", "PowerBudget", "power_budget", "model_power_budget",
            "linear_capacitance_netlist"]
 
@@ -57,6 +57,11 @@ __all__ = ["Agreement", "compare", "NETLIST_OF_LEVEL", "STARTS", "NgspiceSteadyS
 NETLIST_OF_LEVEL = {"ideal": "ideal", "capacitive": "capacitive", "full": "full"}
 #: Starting states of :func:`compare`.
 STARTS = ("pss", "model")
+#: The open-loop points the device levels are judged at against ngspice (``designs/fidelity_report.py``
+#: and ``tests/test_devices_ngspice.py``): irradiance [W/m2], duty [-], load [ohm], label; the
+#: first is the nominal CCM point, the others are in DCM.
+FIDELITY_POINTS = ((1000.0, 0.53, 445.0, "nominal, CCM"), (200.0, 0.30, 2000.0, "DCM (test point)"),
+                   (1000.0, 0.30, 4450.0, "light-load DCM (test point)"), (600.0, 0.25, 3000.0, "light-load DCM (new)"))
 
 
 @dataclass(frozen=True)
@@ -104,8 +109,11 @@ class Agreement:
                     rel_v_C1=self.rel("v_C1"), eff_points=self.eff_points)
 
 
-def _start(plant: Plant, duty, g, R):
-    """The level's periodic steady state (9 states), else the averaged ideal one, else discharged."""
+def model_start(plant: Plant, duty, g, R):
+    """The level's periodic steady state (9 states), else the averaged ideal one, else discharged.
+
+    ``duty`` [-], irradiance ``g`` [W/m2], load ``R`` [ohm].
+    """
     from ..sim.device_switched import device_periodic_steady_state
 
     try:
@@ -180,7 +188,7 @@ def ngspice_periodic_steady_state(plant: Plant, level: str, *, irradiance: float
     pl = plant.with_devices(level)
     T = pl.converter.t_sw
     t_step_max = T / 1000.0 if t_step_max is None else t_step_max
-    xm = np.asarray(_start(pl, duty, irradiance, R_load), dtype=float)
+    xm = np.asarray(model_start(pl, duty, irradiance, R_load), dtype=float)
     base = _model_map(pl, duty, irradiance, R_load, xm, n_periods)
     J = np.empty((6, 6))
     for j in range(6):
@@ -225,7 +233,7 @@ def compare(plant: Plant, level: str, *, irradiance: float, duty: float, R_load:
     if start not in STARTS:
         raise ParameterError(f"start = {start!r} is unknown; allowed: {', '.join(STARTS)}")
     pl = plant.with_devices(level)
-    x0 = np.asarray(_start(pl, duty, irradiance, R_load), dtype=float)
+    x0 = np.asarray(model_start(pl, duty, irradiance, R_load), dtype=float)
     t = time.perf_counter()
     sw = simulate(pl, ConstantDuty(duty), t_end=t_end, irradiance=irradiance, load=R_load, x0=x0, duty0=duty,
                   samples_per_period=samples_per_period, record_raw=False)

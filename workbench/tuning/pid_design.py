@@ -565,14 +565,14 @@ def linear_step_response(lin, gains: PIDGains, f_sw_hz: float, *, step_V: float 
     c_r = control.ss(gains.b * gains.kp + gains.ki * dt * z / (z - 1))
     c_y = control.ss(pid_feedback_tf(gains, dt))
     P = sp.ss[0, 0]
-    one = control.ss([], [], [], [[1.0]], dt)
     y_r = control.series(c_r, control.feedback(P, c_y))
-    u_r = control.series(c_r, control.feedback(one, control.series(P, c_y)))
     n = int(round(t_end / dt)) + 1
     t = np.arange(n) * dt
     y = np.asarray(control.forced_response(y_r, t, np.full(n, step_V)).outputs).ravel()
     if not duty:
         return t, y, None
+    one = control.ss([], [], [], [[1.0]], dt)
+    u_r = control.series(c_r, control.feedback(one, control.series(P, c_y)))
     u = np.asarray(control.forced_response(u_r, t, np.full(n, step_V)).outputs).ravel()
     return t, y, u
 
@@ -586,37 +586,37 @@ def tradeoff(plant: Plant, spec: PIDSpec, specs, *, grid=None, progress=None, me
     calls on the same plant and grid) keeps each row by structure, filter candidates and margins,
     so the nominal spec that several trade-off families share is designed once.
     """
-    from ..sim.metrics import segment_metrics
-
     grid = tuple(envelope_grid(plant, spec.irradiances, spec.v_refs, spec.load_factors) if grid is None else grid)
     nominal = linearise(plant, 1000.0, 250.0)
+    memo = {} if memo is None else memo
+    points = tuple((p.irradiance_W_m2, p.v_ref_V, p.load_factor) for p in grid)
     out = []
     for ms in specs:
         s = replace(spec, margins=ms, validation_irradiances=(), max_refinements=2, min_crossover_hz=0.0)
-        key = (json.dumps(s.to_dict(), sort_keys=True), tuple((p.irradiance_W_m2, p.v_ref_V, p.load_factor) for p in grid))
-        if memo is not None and key in memo:
-            out.append(copy.deepcopy(memo[key]))
-            continue
-        row = {"spec": ms.to_dict()}
-        try:
-            d = design_pid(plant, s, grid=grid)
-        except SpecInfeasible as err:
-            row.update({"infeasible": True, "reason": str(err)})
-            out.append(row)
-            if memo is not None:
-                memo[key] = copy.deepcopy(row)
-            continue
-        t, y, _ = linear_step_response(nominal, d.gains, plant.converter.f_sw, t_end=0.6, duty=False)
-        m = segment_metrics(t, 250.0 + y, t_start=0.0, t_end=float(t[-1]), v_ref=251.0, band=0.02 / 251.0,
-                            min_dwell_s=0.02)
-        w = d.table.worst()
-        row.update({"infeasible": False, "kp": d.gains.kp, "ki": d.gains.ki, "kd": d.gains.kd, "tf_s": d.gains.tf_s,
-                    "slowest_crossover_rad_s": w["slowest_crossover_rad_s"],
-                    "settling_time_nominal_s": m.settling_time_s, "overshoot_nominal_pct_of_step": 100 * m.overshoot_V,
-                    "worst": {k: w[k] for k in ("worst_phase_margin_deg", "worst_gain_margin_db", "worst_ms")}})
-        if progress:
-            progress(f"tradeoff {ms}: ki = {d.gains.ki:.4g}, settling {m.settling_time_s}")
-        out.append(row)
-        if memo is not None:
-            memo[key] = copy.deepcopy(row)
+        key = (json.dumps(s.to_dict(), sort_keys=True), points)
+        if key not in memo:
+            memo[key] = _tradeoff_row(plant, s, grid, nominal, progress)
+        out.append(copy.deepcopy(memo[key]))
     return out
+
+
+def _tradeoff_row(plant: Plant, s: PIDSpec, grid, nominal, progress) -> dict:
+    """One row of :func:`tradeoff`: the design for ``s`` on ``grid`` and its nominal reference step."""
+    from ..sim.metrics import segment_metrics
+
+    row = {"spec": s.margins.to_dict()}
+    try:
+        d = design_pid(plant, s, grid=grid)
+    except SpecInfeasible as err:
+        return dict(row, infeasible=True, reason=str(err))
+    t, y, _ = linear_step_response(nominal, d.gains, plant.converter.f_sw, t_end=0.6, duty=False)
+    m = segment_metrics(t, 250.0 + y, t_start=0.0, t_end=float(t[-1]), v_ref=251.0, band=0.02 / 251.0,
+                        min_dwell_s=0.02)
+    w = d.table.worst()
+    row.update({"infeasible": False, "kp": d.gains.kp, "ki": d.gains.ki, "kd": d.gains.kd, "tf_s": d.gains.tf_s,
+                "slowest_crossover_rad_s": w["slowest_crossover_rad_s"],
+                "settling_time_nominal_s": m.settling_time_s, "overshoot_nominal_pct_of_step": 100 * m.overshoot_V,
+                "worst": {k: w[k] for k in ("worst_phase_margin_deg", "worst_gain_margin_db", "worst_ms")}})
+    if progress:
+        progress(f"tradeoff {s.margins}: ki = {d.gains.ki:.4g}, settling {m.settling_time_s}")
+    return row
