@@ -152,6 +152,39 @@ def test_double_pid_guard_branches_are_bit_identical(plant, exports):
     assert np.array_equal(_bits(lock.duties_a), _bits(lock.duties_b))
 
 
+def test_double_pid_restart_and_discharge_stall_are_bit_identical(plant, exports):
+    """Lockstep over measurements of a discharged start whose output runs ahead of the rising ramp
+    (the loop restarts from it), then a 100 V step down whose output stops 9 V above the reference
+    (the discharge mode ends on the stall) and a second stall far above it (the mode starts again):
+    every duty of the double C equals the Python's."""
+    from workbench.sim.interface import Measurement
+
+    py = build_exportable("pid", plant)
+    lock = Lockstep(py, CController(exports["pid", "double"], plant))
+    dt = 1.0 / plant.converter.f_sw
+    def m(k, v_ref, v_out, v_pv=35.0):
+        return Measurement(t_s=k * dt, v_ref_V=v_ref, v_out_V=v_out, v_pv_V=v_pv, i_L1_A=0.0, i_L2_A=0.0,
+                           i_L3_A=0.0, v_C1_V=0.0, v_Cin_V=v_pv, v_Co_V=v_out, irradiance_W_m2=800.0,
+                           duty_applied=0.0, temperature_C=25.0)
+    lock.reset(m(0, 300.0, 0.0), 0.0)
+    segments = [(300.0, np.linspace(0.0, 70.0, 200)),      # 0.35 V per period on its own, the ramp 0.15
+                (300.0, np.linspace(70.0, 300.0, 3000)), (300.0, np.full(600, 300.0)),
+                (200.0, np.linspace(300.0, 209.0, 2000)),  # the discharge mode ...
+                (200.0, np.full(400, 209.0)),              # ... stalls 9 V above: the loop takes over
+                (200.0, np.full(300, 200.0)), (200.0, np.linspace(200.0, 225.0, 100)),
+                (200.0, np.full(400, 225.0))]              # 25 V above: the mode again, and its stall
+    refs = np.concatenate([np.full(y.size, r) for r, y in segments])
+    ys = np.concatenate([y for _, y in segments])
+    modes = []
+    for k, (r, y) in enumerate(zip(refs, ys), start=1):
+        lock.step(m(k, float(r), float(y)))
+        modes.append(py._discharging)
+    modes = np.array(modes)
+    ends = np.flatnonzero(np.diff(modes.astype(int)) == -1) + 1
+    assert ends.size >= 2 and all(ys[k] > 204.0 for k in ends)  # it ended on a stall, twice
+    assert np.array_equal(_bits(lock.duties_a), _bits(lock.duties_b))
+
+
 def test_non_finite_input_raises_like_python(plant, exports):
     from workbench.core.errors import ParameterError
     from workbench.sim.interface import Measurement

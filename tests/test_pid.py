@@ -94,6 +94,26 @@ def test_reference_slew_limit_starts_from_the_output():
     assert u[-1] == pytest.approx(sum(1.0 * T * 1500.0 * T * (k + 1) for k in range(30)), rel=1e-9)
 
 
+def test_output_charging_ahead_of_the_ramp_restarts_the_loop_from_it():
+    """A discharged start: the converter charges Co on its own faster than the rising ramp, the ramp
+    follows the output, and the set-point weight's term kp (b - 1) v_out would pull the duty to d_min
+    and hold it there until the integrator made it up (kp (1 - b) 65 V = 0.78 here).  The loop
+    instead restarts from the output while it is ahead, as at reset: each sample the duty moves by
+    the ramp's step only, (kp b + ki dt) x slew_up dt, by hand; after the output levels off the loop
+    integrates the ramp's lead as usual."""
+    g = PIDGains(kp=0.02, ki=6.5, kd=0.0, b=0.4, slew_V_per_s=1500.0, slew_up_V_per_s=4500.0)
+    pid = DiscretePID(g, f_sw_hz=F_SW, d_min=0.0, d_max=0.8)
+    pid.reset(meas(v_ref=250.0, v_out=0.0), 0.0)
+    up = 4500.0 * T
+    c = (0.02 * 0.4 + 6.5 * T) * up
+    for k in range(1, 66):  # the output rises 1 V per period on its own, ahead of the 0.15 V ramp steps
+        u = pid.step(meas(t=k * T, v_ref=250.0, v_out=float(k)))
+        assert u == pytest.approx(k * c, rel=1e-9), k
+        assert pid._r == float(k) + up
+    u66 = pid.step(meas(t=66 * T, v_ref=250.0, v_out=65.0))
+    assert u66 == pytest.approx(u + (0.02 * 0.4 + 2 * 6.5 * T) * up, rel=1e-9)
+
+
 def test_gains_validation():
     with pytest.raises(ParameterError, match="kp"):
         PIDGains(kp=-1.0, ki=0.0)
@@ -352,6 +372,36 @@ def test_discharge_mode_law_entry_and_exit():
                               + g.ki * T * e, abs=1e-12)
     with pytest.raises(ParameterError, match="discharge_V"):
         PIDGains(kp=0.02, ki=1.0, discharge_V=0.0)
+
+
+def test_discharge_mode_ends_when_the_output_stops_falling():
+    """The feedforward duty of the discharge mode carries the entry offset from the ideal duty (the
+    losses at the entry's current); where the losses at the new reference are smaller the output
+    stops above the exit threshold (a search on a 4 mH / 330 uF / 25 kHz converter found it holding
+    9 V above 199.5 V for good).  The mode ends once the output has not fallen to a new low for
+    DISCHARGE_STALL_S, and the loop takes over bumplessly; before that the mode holds."""
+    from workbench.controllers.pid import DISCHARGE_STALL_S
+
+    g = PIDGains(kp=0.02, ki=6.5, kd=0.0, tf_s=T, b=0.4, slew_V_per_s=1500.0, lead_V=4.0, discharge_V=10.0)
+    pid = DiscretePID(g, f_sw_hz=F_SW, d_min=0.0, d_max=0.8)
+    pid.reset(meas(v_ref=250.0, v_out=250.0, v_pv=30.0), 0.55)
+    pid.step(meas(t=0.0, v_ref=199.5, v_out=250.0, v_pv=30.0))
+    k = 1
+    for y in np.linspace(249.0, 209.0, 100):  # falling: the mode holds
+        pid.step(meas(t=k * T, v_ref=199.5, v_out=float(y), v_pv=36.0))
+        k += 1
+        assert pid._discharging
+    n = round(DISCHARGE_STALL_S * F_SW)
+    for j in range(n):  # stalled 9.5 V above the reference, 5.5 V above the exit: still the mode
+        y_last = 209.0 + 0.01 * (j % 2)
+        pid.step(meas(t=k * T, v_ref=199.5, v_out=y_last, v_pv=36.0))
+        k += 1
+        assert pid._discharging, j
+    u0 = pid._u_applied
+    u = pid.step(meas(t=k * T, v_ref=199.5, v_out=209.0, v_pv=36.0))
+    assert not pid._discharging and pid._r == 199.5
+    # bumpless: the integrator tracked u0, so only the output's last move and one integration step
+    assert u == pytest.approx(u0 + g.kp * (y_last - 209.0) + g.ki * T * (199.5 - 209.0), abs=1e-12)
 
 
 def test_discharge_mode_settles_a_large_down_step_near_the_physical_bound(plant):

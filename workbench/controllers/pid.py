@@ -26,7 +26,12 @@ the voltage loop is not), out of control it tracks the applied duty plus a headr
 loop winds up and the hand-over is bumpless.
 
 The start is bumpless: :meth:`DiscretePID.reset` sets the integrators so that the first output
-equals the ``duty0`` the simulator applied before.
+equals the ``duty0`` the simulator applied before.  While the output runs ahead of a rising
+rate-limited reference on its own (a discharged converter charges ``Co`` through its diodes and the
+inductors' resonance to above ``v_pv`` at zero duty), the ramp follows the output and the loop
+restarts from it the same way, its integrator set so that its output is the applied duty: the
+set-point weight's ``kp (b - 1) v_out`` would otherwise hold the duty at ``d_min`` until the
+integrator had made it up (14 ms of a start-up of a 4 mH / 330 uF converter).
 """
 
 from __future__ import annotations
@@ -44,9 +49,12 @@ from ..core.validation import check_duty, check_positive, check_range, check_rea
 from ..model.operating import ideal_duty
 
 __all__ = ["PIDGains", "PVGuard", "DiscretePID", "designed_pid", "baseline_pid", "gains_file", "guard_mpp",
-           "pid_feedback_tf", "ANTI_WINDUP"]
+           "pid_feedback_tf", "ANTI_WINDUP", "DISCHARGE_STALL_S"]
 
 ANTI_WINDUP = ("back-calculation", "clamping")
+
+#: The discharge mode ends when the output has not fallen to a new low for this long [s].
+DISCHARGE_STALL_S = 5e-3
 
 
 @dataclass(frozen=True)
@@ -103,7 +111,10 @@ class PIDGains:
         load at the physical rate ``v / (R Co)``; as the output reaches the reference the
         converter takes up the load at about the right duty instead of rebuilding its inductor
         currents from zero duty.  The mode ends when the output is within ``lead_V`` (or 1 %)
-        of the reference; the loop takes over bumplessly from the feedforward duty.  None: off.
+        of the reference, or when it has not fallen to a new low for ``DISCHARGE_STALL_S`` (the
+        entry's offset overstated the losses at the new reference and the output stopped above
+        it; still ``discharge_V`` above, the mode starts again and measures the offset anew); the
+        loop takes over bumplessly from the feedforward duty.  None: off.
     """
 
     kp: float
@@ -275,6 +286,7 @@ class DiscretePID:
         self.dt = gains.periods_per_sample / self.f_sw_hz
         self._tt = gains.tracking_time(self.dt)
         self._tt_g = max(guard.tt_s, self.dt) if guard is not None else math.inf
+        self._stall_n = max(1, round(DISCHARGE_STALL_S / self.dt))
         self._started = False
 
     # -- linear view -------------------------------------------------------------------------
@@ -309,6 +321,8 @@ class DiscretePID:
             self._guard_active = False
         self._discharging = False
         self._delta = 0.0
+        self._y_low = y
+        self._n_stall = 0
         self._t_next = measurement.t_s
         self._started = True
 
@@ -326,7 +340,10 @@ class DiscretePID:
         down = math.inf if g.slew_V_per_s is None else g.slew_V_per_s * dt
         up = down if g.slew_up_V_per_s is None else g.slew_up_V_per_s * dt
         if (r - self._r) * (y - self._r) > 0.0:  # the output is ahead of the ramp: catch up with it
-            self._r = min(max(y, min(self._r, r)), max(self._r, r))
+            r_new = min(max(y, min(self._r, r)), max(self._r, r))
+            if r > self._r:  # rising on its own: the loop restarts from the output, as at reset
+                self._i = self._u_applied - g.kp * (g.b * r_new - y)
+            self._r = r_new
         r = self._r + min(max(r - self._r, -down), up)
         if g.lead_V is not None and r < self._r and r < y - g.lead_V:  # a falling ramp waits for the output
             r = min(y - g.lead_V, self._r)
@@ -368,11 +385,19 @@ class DiscretePID:
             if y > r + g.discharge_V and v_pv > 0.0:
                 self._discharging = True
                 self._delta = min(max(self._u_applied - ideal_duty(y / v_pv), -0.05), 0.1)
+                self._y_low, self._n_stall = y, 0
             return self._discharging
+        if y < self._y_low:
+            self._y_low, self._n_stall = y, 0
+        else:
+            self._n_stall += 1
         exit_V = max(g.lead_V if g.lead_V is not None else 0.0, 0.01 * r)
-        if y <= r + exit_V or v_pv <= 0.0:
+        # the reference is reached, or the output stopped falling above it (the entry's offset overstates
+        # the losses here; if it is still discharge_V above, the mode starts again and measures the offset
+        # anew): the loop takes over bumplessly (its integrator tracked the duty) and sees r unlimited
+        if y <= r + exit_V or v_pv <= 0.0 or self._n_stall > self._stall_n:
             self._discharging = False
-            self._r = r  # the reference is reached: the loop sees it unlimited
+            self._r = r
         return self._discharging
 
     def _discharge_step(self, measurement, y: float, r: float) -> float:

@@ -68,7 +68,8 @@ def pid_source(ctrl, p: str, precision: str) -> tuple[str, dict, str]:
             f"#define HAS_GUARD {int(gd is not None)}", f"#define FOLLOW_VMP {int(follow)}",
             f"#define HAS_DISCHARGE {int(discharge is not None)}"]
     if discharge is not None:
-        defs += [f"#define DISCHARGE {lit(discharge)}", f"#define LEAD_OR_0 {lit(0.0 if g.lead_V is None else g.lead_V)}"]
+        defs += [f"#define DISCHARGE {lit(discharge)}", f"#define LEAD_OR_0 {lit(0.0 if g.lead_V is None else g.lead_V)}",
+                 f"#define STALL_N {ctrl._stall_n}u"]
     if math.isfinite(down):
         defs.append(f"#define NEG_DOWN {lit(-down)}")
     if math.isfinite(up):
@@ -163,6 +164,8 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
 #endif
     st->discharging = 0;
     st->delta = {z};
+    st->y_low = y;
+    st->n_stall = 0;
     st->t_next = WB_NOW(st, m);
     st->started = 1;
 }}
@@ -217,13 +220,21 @@ static int discharge_mode({p}_state_t *st, wb_real y, wb_real r, wb_real v_pv)
         if (y > r + DISCHARGE && v_pv > {z}) {{
             st->discharging = 1;
             st->delta = wb_min(wb_max(st->u_applied - wb_ideal_duty(y / v_pv), {lit(-0.05)}), {lit(0.1)});
+            st->y_low = y;
+            st->n_stall = 0;
         }}
         return st->discharging;
     }}
+    if (y < st->y_low) {{
+        st->y_low = y;
+        st->n_stall = 0;
+    }} else {{
+        st->n_stall++;
+    }}
     exit_v = wb_max(LEAD_OR_0, {lit(0.01)} * r);
-    if (y <= r + exit_v || v_pv <= {z}) {{
-        st->discharging = 0;
-        st->r = r; /* the reference is reached: the loop sees it unlimited */
+    if (y <= r + exit_v || v_pv <= {z} || st->n_stall > STALL_N) {{
+        st->discharging = 0; /* reached, or stopped falling above it: the loop sees the reference unlimited */
+        st->r = r;
         st->r_lo = {z};
     }}
     return st->discharging;
@@ -285,7 +296,12 @@ static wb_real discharge_step({p}_state_t *st, const {p}_measurement_t *m, wb_re
     }}
 #endif
     if ((r - st->r) * (y - st->r) > {z}) {{ /* the output is ahead of the ramp: catch up with it */
-        st->r = wb_min(wb_max(y, wb_min(st->r, r)), wb_max(st->r, r));
+        wb_real r_new = wb_min(wb_max(y, wb_min(st->r, r)), wb_max(st->r, r));
+        if (r > st->r) {{ /* rising on its own: the loop restarts from the output, as at reset */
+            st->i = st->u_applied - KP * (B * r_new - y);
+            st->i_lo = {z};
+        }}
+        st->r = r_new;
         st->r_lo = {z};
     }}
 #if WB_TICKS && HAS_SLEW /* float: the ramp as a compensated sum (r, r_lo); a step within the limits lands on r */
@@ -378,7 +394,7 @@ static wb_real discharge_step({p}_state_t *st, const {p}_measurement_t *m, wb_re
     src = prelude(p, precision, ctrl.f_sw_hz, discharge is not None) + (mpp_table(ctrl.mpp, precision) if follow else "") + body
     state = ["wb_time_t t_next;", "uint32_t tick;", "int started;", "unsigned fault;",
              "wb_real_t r;", "wb_real_t r_lo;", "wb_real_t i;", "wb_real_t i_lo;", "wb_real_t d;", "wb_real_t y;", "wb_real_t u;", "wb_real_t u_applied;",
-             "int discharging;", "wb_real_t delta;"]
+             "int discharging;", "wb_real_t delta;", "wb_real_t y_low;", "uint32_t n_stall;"]
     if gd is not None:
         state += ["wb_real_t ug;", "wb_real_t ig;", "wb_real_t ig_lo;", "int guard_active;"]
     limits = {"D_MIN": (ctrl.d_min, "-", "lowest duty"), "D_MAX": (ctrl.d_max, "-", "highest duty"),
