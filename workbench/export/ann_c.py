@@ -25,6 +25,7 @@ import math
 
 import numpy as np
 
+from ..ann.network import INPUT_SIGNALS
 from ..core.errors import ParameterError
 from .ctext import array, check_known, literal, mpp_table, prelude
 
@@ -74,14 +75,50 @@ class ScalarAnn:
         return self._lo + self._half * (1.0 + math.tanh(acc))
 
 
+def _normalised_inputs_c(net, precision: str) -> tuple[str, np.ndarray, int]:
+    """Float builds: the first layer on the normalised inputs ``(M s - mean) / scale``.
+
+    The folded first layer sums ``a_ref v_ref + a_out v_out + ...`` of terms some 250 V times its
+    weights that cancel to the small pre-activation of ``e = v_ref - v_out``: in float32 that
+    loses the digits the duty needs (about 2e-7 of duty per period, systematic, which the closed
+    loop integrates at a power limit into 1e-5).  Forming each input first (``v_ref - v_out`` is
+    exact in floating point within a factor of two, then the mean and the scale) keeps them.
+    Returns the C statements filling ``x0``, the first matrix ``0.5 [W1, b1]`` and its input count.
+    """
+    w = net.weights
+    lit = lambda x: literal(x, precision)  # noqa: E731
+    arch = w.architecture
+    names = {"v_ref": "v_ref", "v_out": "v_out", "v_pv": "v_pv"}
+    lines = []
+    for i, name in enumerate(arch.inputs):
+        terms = INPUT_SIGNALS[name]
+        if any(t not in names for t in terms):
+            raise ParameterError(f"input {name!r} is not a combination of v_ref, v_out and v_pv")
+        expr = ""
+        for sig, coef in terms.items():
+            if coef not in (1.0, -1.0):
+                raise ParameterError(f"input {name!r}: only sums and differences of signals are exported")
+            expr += (" - " if coef < 0 else (" + " if expr else "")) + names[sig]
+        lines.append(f"    x0[{i}] = (({expr.strip()}) - {lit(float(w.input_mean[i]))}) / {lit(float(w.input_scale[i]))};")
+    n = len(arch.inputs)
+    lines.append(f"    x0[{n}] = {lit(1.0)};")
+    W1, b1 = w.layers[0]
+    return "\n".join(lines) + "\n", 0.5 * np.column_stack([W1, b1]), n
+
+
 def _network_c(net, precision: str) -> str:
     mats, w_out, lo, half = folded_layers(net)
     lit = lambda x: literal(x, precision)  # noqa: E731
+    if precision == "float":
+        fill, mats[0], n_in0 = _normalised_inputs_c(net, precision)
+    else:
+        n_in0 = len(net.signals)
+        fill = "".join(f"    x0[{k}] = {s};\n" for k, s in enumerate(net.signals)) + f"    x0[{n_in0}] = {lit(1.0)};\n"
     out = []
     for k, W in enumerate(mats):
         out.append(array(f"W{k}", W, precision, "wb_real"))
     out.append(array("W_OUT", w_out, precision, "wb_real"))
-    widths = [len(net.signals)] + [W.shape[0] for W in mats]
+    widths = [n_in0] + [W.shape[0] for W in mats]
     bufs = "".join(f"    wb_real x{k}[{w + 1}];\n" for k, w in enumerate(widths))
     loop = ""
     for k, W in enumerate(mats):
@@ -97,8 +134,9 @@ def _network_c(net, precision: str) -> str:
     x{k + 1}[{W.shape[0]}] = {lit(1.0)};
 """
     last = len(mats)
+    order = ("the first layer on the normalised inputs (_normalised_inputs_c), then " if precision == "float" else "")
     out.append(f"""
-/* FastAnn.__call__ in a fixed order (see workbench.export.ann_c.ScalarAnn); 0 on non-finite inputs */
+/* FastAnn.__call__ in a fixed order ({order}see workbench.export.ann_c.ScalarAnn); 0 on non-finite inputs */
 static int network(wb_real v_ref, wb_real v_out, wb_real v_pv, wb_real *duty)
 {{
     int i, j;
@@ -106,11 +144,7 @@ static int network(wb_real v_ref, wb_real v_out, wb_real v_pv, wb_real *duty)
 {bufs}    if (!wb_finite(v_ref + v_out + v_pv)) {{
         return 0;
     }}
-    x0[0] = v_ref;
-    x0[1] = v_out;
-    x0[2] = v_pv;
-    x0[3] = {lit(1.0)};
-{loop}    acc = W_OUT[0] * x{last}[0];
+{fill}{loop}    acc = W_OUT[0] * x{last}[0];
     for (j = 1; j < {w_out.size}; j++) {{
         acc = acc + W_OUT[j] * x{last}[j];
     }}
