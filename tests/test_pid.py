@@ -114,6 +114,30 @@ def test_output_charging_ahead_of_the_ramp_restarts_the_loop_from_it():
     assert u66 == pytest.approx(u + (0.02 * 0.4 + 2 * 6.5 * T) * up, rel=1e-9)
 
 
+def test_leaving_the_lower_limit_starts_from_it():
+    """Duty at d_min, the ramp above the output (e > 0) while the output still rises on its own
+    (a start-up at low irradiance): each volt of its rise takes kp from the proportional term, and
+    below the limit that deficit would have to be integrated away before the duty moved.  The
+    integrator starts from the limit instead.  By hand: per sample the loop's output moves by
+    kp (b dr - dy) + ki dt e, and after a sample at d_min it starts from d_min (without it, it
+    keeps the deficit)."""
+    kp, ki, b = 0.02, 6.5, 0.4
+    g = PIDGains(kp=kp, ki=ki, kd=0.0, b=b, slew_V_per_s=1500.0, slew_up_V_per_s=4500.0)
+    pid = DiscretePID(g, f_sw_hz=F_SW, d_min=0.0, d_max=0.8)
+    pid.reset(meas(v_ref=250.0, v_out=30.0), 0.0)
+    up, dy = 4500.0 * T, 0.1  # the output rises 0.1 V per sample from the second, the ramp 0.15 V
+    raw = plain = 0.0
+    for k in range(1, 121):
+        y = 30.0 + (k - 1) * dy
+        step = kp * (b * up - (dy if k > 1 else 0.0)) + ki * T * (30.0 + k * up - y)
+        raw_new = raw + step
+        raw = max(raw_new, 0.0) if raw <= 0.0 else raw_new
+        plain += step
+        u = pid.step(meas(t=k * T, v_ref=250.0, v_out=y))
+        assert u == pytest.approx(max(raw, 0.0), abs=1e-12), k
+    assert plain < 0.0 < u  # without it the duty would still be at d_min
+
+
 def test_gains_validation():
     with pytest.raises(ParameterError, match="kp"):
         PIDGains(kp=-1.0, ki=0.0)

@@ -31,7 +31,11 @@ rate-limited reference on its own (a discharged converter charges ``Co`` through
 inductors' resonance to above ``v_pv`` at zero duty), the ramp follows the output and the loop
 restarts from it the same way, its integrator set so that its output is the applied duty: the
 set-point weight's ``kp (b - 1) v_out`` would otherwise hold the duty at ``d_min`` until the
-integrator had made it up (14 ms of a start-up of a 4 mH / 330 uF converter).
+integrator had made it up (14 ms of a start-up of a 4 mH / 330 uF converter).  For the same
+reason, after a sample at ``d_min`` with the reference above the output, the integrator starts
+from the limit (``I >= d_min - P``) instead of keeping the deficit the output's own rise took from
+the proportional term (a start-up at low irradiance, where the output rises slower than the
+ramp but faster than ``b`` times it).
 """
 
 from __future__ import annotations
@@ -360,6 +364,8 @@ class DiscretePID:
         self._d = (g.tf_s * self._d - g.kd * (y - self._y)) / (g.tf_s + dt)
         self._y = y
         p = g.kp * (g.b * r - y)
+        if e > 0.0 and self._u_applied <= self.d_min:  # leaving the lower limit: from the limit, not below it
+            i_new = max(i_new, self.d_min - p)
         u = p + i_new + self._d
         if g.anti_windup == "clamping":  # integrate only up to the limit, never further into it
             cap = self._cap()

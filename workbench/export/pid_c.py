@@ -362,6 +362,10 @@ static wb_real discharge_step({p}_state_t *st, const {p}_measurement_t *m, wb_re
     st->d = (TF * st->d - KD * (y - st->y)) / TF_DT;
     st->y = y;
     pr = KP * (B * r - y);
+    if (e > {z} && st->u_applied <= D_MIN && i_new < D_MIN - pr) {{ /* leaving the lower limit: from the limit */
+        i_new = D_MIN - pr;
+        i_lo = {z};
+    }}
     u = pr + i_new + st->d;
 #if CLAMPING /* integrate only up to the limit, never further into it */
 #if HAS_GUARD
