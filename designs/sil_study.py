@@ -92,6 +92,7 @@ def sil(plant, name: str, scenarios, work: Path) -> dict:
         # the floor of any float build: the Python controller itself on float32-rounded measurements
         v32 = verify(plant, scn, Float32Measurements(build_exportable(name, plant)), controller_name=f"{name}-f32-inputs")
         row["float32_inputs_max_abs_duty_diff"] = float(np.max(np.abs(v32.result.period.duty - ref.result.period.duty)))
+        row["float32_inputs_settling_abs_diff_s"] = _dsettle(_settling(ref), _settling(v32))
         row["settling_python_s"] = _settling(ref)
         row["settling_float_s"] = _settling(vf)
         row["float_settling_abs_diff_s"] = _dsettle(_settling(ref), _settling(vf))
@@ -170,9 +171,17 @@ def _floor_note(sil_rows, off, plant) -> list[str]:
                 + "), so no float build of that design can meet the bound: the rounding of the measurement, not the "
                 "C's arithmetic, sets it" + ("; " + "; ".join(gains) if gains else "") + ". Where the float run's "
                 "difference is far above 1e-5 the closed loops have drifted apart at the power limit of a start-up, "
-                "where the guard's hand-over (`ug < u`, which also switches the reference governor) then falls a "
-                "period apart; the double C, like the Python, decides it identically, and the settling times stay "
-                "within the bound."]
+                "where the guard's hand-over (`ug < u`, which also switches the reference governor and so steps the "
+                "duty) then falls a period apart; the double C, like the Python, decides it identically."]
+        t_sw = 1.0 / plant.converter.f_sw
+        for c, sc in floored:
+            fc = [x for x in runs[c, sc]["float_settling_abs_diff_s"] if x is not None]
+            fp = [x for x in runs[c, sc].get("float32_inputs_settling_abs_diff_s", []) if x is not None]
+            worst_c, worst_p = max(fc, default=0.0), max(fp, default=0.0)
+            verdict = "within" if worst_c <= t_sw else "beyond"
+            out += ["", f"{c} on {sc}: the largest settling difference is {worst_c * 1e6:.1f} us for the float C and "
+                    f"{worst_p * 1e6:.1f} us for the Python controller on float32 measurements, {verdict} one switching "
+                    f"period ({t_sw * 1e6:.1f} us)."]
     if rest:
         out += ["", "On " + ", ".join(f"{c} on {s}" for c, s in rest) + " the float32 measurements alone stay within "
                 "1e-5 (last column): the excess is the float arithmetic of the controller itself."]
