@@ -30,6 +30,7 @@ controller's update interval (``update_every`` switching periods, the plant samp
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -99,6 +100,25 @@ def steady_signals(net_or_signals, v_ref: float, v_out: float, v_pv: float, duty
     return [vals[s] for s in names]
 
 
+# The plant's steady states do not depend on the controller: every equilibrium search of a design
+# (the residual-PD rows, the integrator sweep, the memory study) scans the same duties at the same
+# irradiance, temperature and load, so they are computed once per process (plants are frozen, hashable).
+@functools.lru_cache(maxsize=1 << 16)
+def _steady_outputs(plant: Plant, duty: float, irradiance: float, T: float, R: float) -> tuple[float, float]:
+    _, v_pv, v_out = steady_state_at_duty(plant, duty, irradiance, T, R)
+    return v_out, v_pv
+
+
+@functools.lru_cache(maxsize=1 << 12)
+def _max_output(plant: Plant, irradiance: float, T: float, R: float):
+    return max_output(plant, irradiance, T, R)
+
+
+@functools.lru_cache(maxsize=1 << 12)
+def _operating_point(plant: Plant, irradiance: float, v_ref: float, T: float, R: float):
+    return operating_point(plant, irradiance, v_ref, T, R)
+
+
 def ann_equilibrium(plant: Plant, controller, irradiance: float, v_ref: float, *,
                     R_load: float | None = None, temperature_C: float | None = None,
                     n_scan: int = 40) -> AnnEquilibrium:
@@ -128,13 +148,13 @@ def ann_equilibrium(plant: Plant, controller, irradiance: float, v_ref: float, *
     R = plant.load.R_load if R_load is None else float(R_load)
     weights = controller.weights if isinstance(controller, AnnController) else controller
     net = FastAnn(weights)
-    mx = max_output(plant, irradiance, T, R)
+    mx = _max_output(plant, float(irradiance), T, R)
     feasible_ref = mx.v_out_V >= v_ref
     base = dict(irradiance_W_m2=float(irradiance), v_ref_V=float(v_ref), R_load_ohm=R,
                 reference_feasible=bool(feasible_ref), v_out_max_V=float(mx.v_out_V))
     z = 0.0
     if isinstance(controller, AnnController) and controller.ki > 0:
-        op = operating_point(plant, irradiance, v_ref, T, R)
+        op = _operating_point(plant, float(irradiance), float(v_ref), T, R)
         floor = _pv_floor(controller)
         if op.feasible and floor is not None and op.v_pv_V < floor[0]:
             return _held_equilibrium(plant, floor, irradiance, v_ref, T, R, base)
@@ -148,8 +168,7 @@ def ann_equilibrium(plant: Plant, controller, irradiance: float, v_ref: float, *
     d_hi = min(mx.duty, plant.converter.d_max)
 
     def state(d):
-        _, v_pv, v_out = steady_state_at_duty(plant, d, irradiance, T, R)
-        return v_out, v_pv
+        return _steady_outputs(plant, float(d), float(irradiance), T, R)
 
     def g(d):
         v_out, v_pv = state(d)
