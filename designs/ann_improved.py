@@ -79,6 +79,7 @@ from workbench.ann.improved_design import (
     choose_charge,
     choose_ki,
     choose_residual,
+    integrator_authority,
     integrator_sweep,
     local_law,
 )
@@ -127,17 +128,23 @@ def run(out=None, reports=None, plant_name: str = "default", dataset=None, candi
     mpp = mpp_map(plant.pv, plant.load.temperature_C)
     charge, charge_scan, ctable = choose_charge(plant, spec)
 
+    z_max = INTEGRATOR_AUTHORITY
+
     def make(ki_, kp_r=0.0, kd_r=0.0):
         return AnnController(w, d_min=plant.converter.d_min, d_max=plant.converter.d_max,
-                             precharge_fraction=INTERLOCK_FRACTION, mpp=mpp, ki=ki_, z_max=INTEGRATOR_AUTHORITY,
+                             precharge_fraction=INTERLOCK_FRACTION, mpp=mpp, ki=ki_, z_max=z_max,
                              e_band=INTEGRATOR_BAND_V, startup=charge, overvoltage_V=GOVERNOR_V,
                              voltage_scaling=VOLTAGE_SCALING, ramp_V_per_s=HANDOVER_RAMP_V_PER_S,
                              kp_residual=kp_r, kd_residual=kd_r, tf_residual_s=1.0 / plant.converter.f_sw)
 
-    # the residual PD on the network first, then the integrator around both
+    # the integrator's authority from the network's steady duty error, the residual PD on the network,
+    # then the integrator around both
+    z_max, authority = integrator_authority(plant, make(0.0))
+    sys.stderr.write(f"integrator authority z_max = {z_max:g} (largest steady duty error {authority['max_error']:+.4f} "
+                     f"at {authority['at']})\n")
     kp_r, kd_r, residual_scan = choose_residual(plant, lambda kp_, kd_: make(0.0, kp_, kd_), spec)
     tf_r = 1.0 / plant.converter.f_sw
-    sweep = integrator_sweep(plant, w, spec, kp_residual=kp_r, kd_residual=kd_r, tf_residual_s=tf_r)
+    sweep = integrator_sweep(plant, w, spec, kp_residual=kp_r, kd_residual=kd_r, tf_residual_s=tf_r, z_max=z_max)
     ki = choose_ki(sweep, plant, lambda ki_: make(ki_, kp_r, kd_r), spec)
     ctrl = make(ki, kp_r, kd_r)
     settings = ctrl.settings()
@@ -157,7 +164,8 @@ def run(out=None, reports=None, plant_name: str = "default", dataset=None, candi
     result = {"settings": settings, "spec": spec.to_dict(), "kp": kp, "kp_scan": kp_scan,
               "anchors": w.meta.get("anchors"), "architecture": rep["architecture"],
               "mse": {"train": sel.train_mse, "val": sel.val_mse, "test": sel.test_mse}, "training_s": train_s,
-              "integrator_sweep": sweep, "chosen_ki": ki, "ki_rule": KI_RULE, "memory": memory,
+              "integrator_sweep": sweep, "chosen_ki": ki, "ki_rule": KI_RULE, "integrator_authority": authority,
+              "memory": memory,
               "residual_scan": residual_scan, "residual_rule": RESIDUAL_RULE,
               "charge_scan": charge_scan, "charge_rule": CHARGE_RULE,
               "charge_margins": ctable.to_dict(), "elapsed_s": time.perf_counter() - t0}
@@ -213,7 +221,10 @@ def _markdown(r: dict) -> str:
               "which keeps the conversion ratio and brings a hot or cold module's PV voltage back into the range "
               "of the 25 degC data;" if s.get("voltage_scaling") else "* no voltage scaling;"),
              f"* residual integrator: ki = {s['ki']:g} 1/(V s)" + (" (none passed the rule, see the sweep);" if s["ki"] == 0
-                                                                     else " (chosen by the sweep);"),
+                                                                     else " (chosen by the sweep);")
+             + (f" authority |z| <= {s['z_max']:g} ({a_['rule']}; the largest steady duty error of the network "
+                f"{a_['max_error']:+.4f} at {a_['at']}, {a_['n_points']} reachable points);"
+                if (a_ := r.get("integrator_authority")) else ""),
              (f"* residual PD: kp = {s['kp_residual']:g} 1/V on the error (clipped to the integrator's band), "
               f"kd = {s['kd_residual']:g} s/V on the measured output (filtered over {s['tf_residual_s'] * 1e6:.1f} us, "
               "clipped to the integrator's authority): the network's own local gain is weak, see the residual-PD table."

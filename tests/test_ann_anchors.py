@@ -130,6 +130,70 @@ def test_integrator_rule_needs_margins_and_the_power_limit_check(monkeypatch):
     assert d.choose_ki(pm) == 0.5 and d.choose_ki(pm, spec=spec) == 0.2
 
 
+def test_residual_pd_rule_leaves_the_integrator_its_phase_reserve(monkeypatch):
+    """The PD is halved until its loop meets the spec with the integrator's 10 deg reserve; when no
+    pair reaches the reserve, the first pair that meets the spec; when none meets it, no PD."""
+    from workbench.tuning.margins import MarginSpec
+
+    d = _design_script()
+    spec = MarginSpec(pm_min_deg=45.0, gm_min_db=6.0, ms_max=1.7)
+
+    class _Table:
+        def __init__(self, pm):
+            self.pm, self.rows = pm, [object()]
+
+        def worst(self):
+            return {"worst_phase_margin_deg": self.pm, "worst_gain_margin_db": 20.0, "worst_ms": 1.2,
+                    "worst_mt": 1.1, "all_stable": True}
+
+        def violations(self, spec_):
+            return [] if self.pm >= spec_.pm_min_deg else ["pm"]
+
+    def run(pms):
+        by_kp = dict(zip([0.0] + [d.RESIDUAL_KP / 2 ** k for k in range(5)], pms))
+        monkeypatch.setattr(d, "ann_envelope", lambda plant, c: [])
+        monkeypatch.setattr(d, "ann_margin_table", lambda plant, c, eqs: (_Table(by_kp[c]), []))
+        return d.choose_residual(None, lambda kp, kd: kp, spec)
+
+    kp, kd, rows = run([80.0, 52.5, 56.0, 60.0, 61.0, 62.0])  # 52.5 meets 45 but leaves 7.5 deg of reserve
+    assert (kp, kd) == (d.RESIDUAL_KP / 2, d.RESIDUAL_KD / 2)
+    assert [r["integrator_reserve"] for r in rows] == [True, False, True]
+    kp, kd, rows = run([80.0, 52.5, 53.0, 54.0, 54.5, 54.9])  # none reaches 55 deg: the first meeting the spec
+    assert (kp, kd) == (d.RESIDUAL_KP, d.RESIDUAL_KD) and len(rows) == 6
+    assert run([80.0, 40.0, 41.0, 42.0, 43.0, 44.0])[:2] == (0.0, 0.0)  # none meets the spec: no PD
+    kp, kd, rows = run([80.0, 60.0, 0.0, 0.0, 0.0, 0.0])  # the shipped design: the full PD, 60 deg
+    assert (kp, kd) == (d.RESIDUAL_KP, d.RESIDUAL_KD) and len(rows) == 2
+
+
+@pytest.mark.slow
+def test_integrator_authority_covers_the_network_error():
+    """The shipped design keeps 0.05 (its network's largest steady duty error is 0.025); the shipped
+    network on a lossier converter than it was trained for gets 1.5 times its larger error, with
+    which the integrator holds every reachable reference of the grid (equilibrium v_out = v_ref)."""
+    from dataclasses import replace
+
+    from workbench.ann.analysis import ann_envelope
+    from workbench.ann.controller import improved_ann
+    from workbench.model.plant import load_plant
+
+    d = _design_script()
+    plant = load_plant()
+    z, info = d.integrator_authority(plant, improved_ann(plant))
+    assert z == d.INTEGRATOR_AUTHORITY and abs(info["max_error"]) * d.AUTHORITY_FACTOR < z  # the shipped design
+    # 1 ohm inductors and a 0.3 ohm switch: the steady duty the losses ask for is off the network's
+    other = replace(plant, converter=replace(plant.converter, r_L1=1.0, r_L2=1.0, r_L3=1.0, r_ds_on=0.3))
+    z, info = d.integrator_authority(other, improved_ann(other))
+    assert info["n_points"] > 0 and d.INTEGRATOR_AUTHORITY < z < d.AUTHORITY_MAX
+    assert z == pytest.approx(d.AUTHORITY_FACTOR * abs(info["max_error"]), rel=1e-12)
+    held = {}
+    for zm in (d.INTEGRATOR_AUTHORITY, z):
+        eqs = ann_envelope(other, improved_ann(other, ki=0.1, z_max=zm))
+        reachable = [e for e in eqs if e.reference_feasible]
+        held[zm] = sum(e.exists and abs(e.error_V) < 1e-6 for e in reachable)
+    assert held[z] == len(reachable) > 0  # at 25 degC 0.05 holds them too: the largest error is at -10 degC
+    assert held[d.INTEGRATOR_AUTHORITY] <= held[z]
+
+
 def test_anchored_training_resumes_bit_identically(tmp_path):
     """Anchors drawn per minibatch from a per-epoch seed: an interrupted run ends identically."""
     from test_ann import _tiny_data

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import sys
+from types import SimpleNamespace
 
 import control
 import numpy as np
@@ -32,7 +33,7 @@ from .analysis import ann_envelope, ann_margin_table
 from .controller import AnnController
 
 __all__ = ["KI_SWEEP", "POWER_LIMIT_CHECK_W_M2", "POWER_LIMIT_KEEP", "KI_RULE", "INTEGRATOR_BAND_V",
-           "INTEGRATOR_AUTHORITY", "KI_PM_RESERVE_DEG", "KP_SCAN", "ANCHOR_SETTINGS", "INTERLOCK_FRACTION", "CHARGE_KI_SCAN",
+           "INTEGRATOR_AUTHORITY", "AUTHORITY_FACTOR", "AUTHORITY_MAX", "integrator_authority", "KI_PM_RESERVE_DEG", "KP_SCAN", "ANCHOR_SETTINGS", "INTERLOCK_FRACTION", "CHARGE_KI_SCAN",
            "CHARGE_HANDOVER_V", "HANDOVER_RAMP_V_PER_S", "CHARGE_RULE", "CHARGE_V_PV_FRACTION", "GOVERNOR_V", "VOLTAGE_SCALING", "design_temperatures", "interlock_threshold", "charge_set_point", "choose_charge",
            "integrator_sweep", "power_limit_check", "choose_ki", "local_law", "RESIDUAL_KP", "RESIDUAL_KD",
            "RESIDUAL_RULE", "choose_residual"]
@@ -54,9 +55,15 @@ KI_RULE = ("the largest swept gain whose linearised loop (network, residual PD a
 KI_PM_RESERVE_DEG = 10.0
 # The integrator runs only within INTEGRATOR_BAND of the reference (no wind-up during start-ups and
 # large steps, which the network handles) with the authority INTEGRATOR_AUTHORITY (the duty error
-# the anchors leave is below 0.01).
+# the anchors leave on the paper's converter is below 0.01), or AUTHORITY_FACTOR times the largest
+# steady duty error of the network over the envelope at the design temperatures when that is more
+# (:func:`integrator_authority`; at most AUTHORITY_MAX).  On a 4 mH / 330 uF / 25 kHz converter the
+# network's error reached more than 0.05 at 9 of 47 equilibria: with 0.05 they had none at any
+# ki > 0, the rule chose ki = 0, and the search found steady-state errors of up to 2.6 V.
 INTEGRATOR_BAND_V = 10.0
 INTEGRATOR_AUTHORITY = 0.05
+AUTHORITY_FACTOR = 1.5
+AUTHORITY_MAX = 0.2
 KP_SCAN = (0.0005, 0.001, 0.0015, 0.002, 0.0025, 0.003)  # local proportional laws tried [1/V]
 # Anchor weights: the value term at 30x the data MSE; the slope term scaled by 1e-3 /V and weighted
 # 1e-3 (with 1 it dominates the data and the fit of the trajectories is lost, with 1e-4 the slopes
@@ -108,7 +115,8 @@ RESIDUAL_KD = 1e-5
 RESIDUAL_RULE = ("kp = 0.005 /V and kd = 1e-5 s/V (chosen by the closed-loop replays, see the design module), "
                  "both halved until the loop of the network with the PD (no integrator; the integrator is "
                  "chosen afterwards, around both) meets the PID's margin spec at every equilibrium of the "
-                 "envelope (at most 4 halvings, then none)")
+                 "envelope with a phase margin 10 deg above it (the integrator's reserve); at most 4 halvings, "
+                 "then the first pair that meets the spec without the reserve, then none")
 CHARGE_RULE = ("the largest trim gain whose loop meets the PID's margin spec at every equilibrium of the mode "
                "(the power-limited start: PV voltage at the set point V_mp(G, T), envelope irradiances x loads at "
                "the default temperature)")
@@ -179,14 +187,56 @@ def choose_charge(plant, spec: MarginSpec):
     return best[0], rows, best[1]
 
 
+def integrator_authority(plant, ctrl) -> tuple[float, dict]:
+    """The residual integrator's authority ``z_max`` [-] and how it was found.
+
+    The network's steady duty error ``d_ss - f(v_ref, v_out, v_pv)`` at every reachable operating
+    point of the envelope grid of :func:`~workbench.ann.analysis.ann_envelope` at each of
+    :func:`design_temperatures`, the network fed as ``ctrl`` feeds it (its voltage scaling):
+    ``z_max = min(max(INTEGRATOR_AUTHORITY, AUTHORITY_FACTOR * max |error|), AUTHORITY_MAX)``.
+
+    Parameters
+    ----------
+    plant : Plant
+    ctrl : AnnController
+        The controller whose network is measured (its own ``z_max`` is not used).
+
+    Returns
+    -------
+    z_max : float
+    info : dict
+        ``max_error``, where it was (``at``), the number of points and the rule.
+    """
+    env = plant.load
+    worst, at, n = 0.0, None, 0
+    for T in design_temperatures(plant):
+        for g in np.linspace(env.irradiance_min, env.irradiance_max, 5):  # the grid of ann_envelope
+            for v_ref in np.linspace(env.v_ref_min, env.v_ref_max, 4):
+                for f in sorted({env.load_factor_min, 1.0, env.load_factor_max}):
+                    R = env.R_load * f
+                    op = operating_point(plant, float(g), float(v_ref), T, R)
+                    if not op.feasible:
+                        continue
+                    m = SimpleNamespace(irradiance_W_m2=float(g), temperature_C=T)
+                    k = ctrl.voltage_scale(m)
+                    err = op.duty - ctrl.net(k * float(v_ref), k * op.v_out_V, k * op.v_pv_V)
+                    n += 1
+                    if abs(err) > abs(worst):
+                        worst, at = float(err), f"{g:g} W/m2, {v_ref:g} V, {R:.4g} ohm, {T:g} degC"
+    z = min(max(INTEGRATOR_AUTHORITY, AUTHORITY_FACTOR * abs(worst)), AUTHORITY_MAX)
+    return z, {"z_max": z, "max_error": worst, "at": at, "n_points": n,
+               "rule": f"max({INTEGRATOR_AUTHORITY:g}, {AUTHORITY_FACTOR:g} x the largest steady duty error), "
+                       f"at most {AUTHORITY_MAX:g}"}
+
+
 def integrator_sweep(plant, weights, spec: MarginSpec, kp_residual: float = 0.0, kd_residual: float = 0.0,
-                     tf_residual_s: float = 1e-4) -> list[dict]:
+                     tf_residual_s: float = 1e-4, z_max: float = INTEGRATOR_AUTHORITY) -> list[dict]:
     """Worst margins over the envelope for the network (with the residual PD given) and each
-    residual-integrator gain of :data:`KI_SWEEP`."""
+    residual-integrator gain of :data:`KI_SWEEP` (authority ``z_max``)."""
     out = []
     for ki in KI_SWEEP:
         c = AnnController(weights, d_min=plant.converter.d_min, d_max=plant.converter.d_max, ki=ki,
-                          z_max=INTEGRATOR_AUTHORITY, e_band=1e9, kp_residual=kp_residual,
+                          z_max=z_max, e_band=1e9, kp_residual=kp_residual,
                           kd_residual=kd_residual, tf_residual_s=tf_residual_s)
         eqs = ann_envelope(plant, c)
         table, skipped = ann_margin_table(plant, c, eqs)
@@ -273,8 +323,12 @@ def choose_residual(plant, make, spec: MarginSpec, halvings: int = 4) -> tuple[f
         sys.stderr.write(f"residual PD kp = {kp:g} /V, kd = {kd:g} s/V: worst PM {w['worst_phase_margin_deg']:.1f} deg, "
                          f"GM {w['worst_gain_margin_db']:.1f} dB, Ms {w['worst_ms']:.2f}, "
                          f"{rows[-1]['n_violations']} spec violations\n")
-        if i > 0 and w["all_stable"] and not rows[-1]["n_violations"]:
+        rows[-1]["integrator_reserve"] = bool(w["worst_phase_margin_deg"] >= spec.pm_min_deg + KI_PM_RESERVE_DEG)
+        if i > 0 and w["all_stable"] and not rows[-1]["n_violations"] and rows[-1]["integrator_reserve"]:
             return kp, kd, rows
+    for r in rows[1:]:  # none leaves the integrator its phase reserve: the first that meets the spec
+        if r["worst"]["all_stable"] and not r["n_violations"]:
+            return r["kp"], r["kd"], rows
     return 0.0, 0.0, rows
 
 
