@@ -57,9 +57,10 @@ KI_PM_RESERVE_DEG = 10.0
 # large steps, which the network handles) with the authority INTEGRATOR_AUTHORITY (the duty error
 # the anchors leave on the paper's converter is below 0.01), or AUTHORITY_FACTOR times the largest
 # steady duty error of the network over the envelope at the design temperatures when that is more
-# (:func:`integrator_authority`; at most AUTHORITY_MAX).  On a 4 mH / 330 uF / 25 kHz converter the
-# network's error reached more than 0.05 at 9 of 47 equilibria: with 0.05 they had none at any
-# ki > 0, the rule chose ki = 0, and the search found steady-state errors of up to 2.6 V.
+# (:func:`integrator_authority`; at most AUTHORITY_MAX): an integrator whose authority is below
+# the error cannot hold the reference at all.  Measured: 0.025 on the paper's converter and 0.025
+# on a 4 mH / 330 uF / 25 kHz one (full study), so 0.05 on both; 0.060 on that converter's fast
+# study (8x8 networks), so 0.089.
 INTEGRATOR_BAND_V = 10.0
 INTEGRATOR_AUTHORITY = 0.05
 AUTHORITY_FACTOR = 1.5
