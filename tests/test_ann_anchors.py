@@ -128,41 +128,16 @@ def test_integrator_rule_needs_margins_and_the_power_limit_check(monkeypatch):
     for r, p in zip(pm, (62.4, 58.9, 53.8)):
         r["worst"] = {"worst_phase_margin_deg": p}
     assert d.choose_ki(pm) == 0.5 and d.choose_ki(pm, spec=spec) == 0.2
-
-
-def test_residual_pd_rule_leaves_the_integrator_its_phase_reserve(monkeypatch):
-    """The PD is halved until its loop meets the spec with the integrator's 10 deg reserve; when no
-    pair reaches the reserve, the first pair that meets the spec; when none meets it, no PD."""
-    from workbench.tuning.margins import MarginSpec
-
-    d = _design_script()
-    spec = MarginSpec(pm_min_deg=45.0, gm_min_db=6.0, ms_max=1.7)
-
-    class _Table:
-        def __init__(self, pm):
-            self.pm, self.rows = pm, [object()]
-
-        def worst(self):
-            return {"worst_phase_margin_deg": self.pm, "worst_gain_margin_db": 20.0, "worst_ms": 1.2,
-                    "worst_mt": 1.1, "all_stable": True}
-
-        def violations(self, spec_):
-            return [] if self.pm >= spec_.pm_min_deg else ["pm"]
-
-    def run(pms):
-        by_kp = dict(zip([0.0] + [d.RESIDUAL_KP / 2 ** k for k in range(5)], pms))
-        monkeypatch.setattr(d, "ann_envelope", lambda plant, c: [])
-        monkeypatch.setattr(d, "ann_margin_table", lambda plant, c, eqs: (_Table(by_kp[c]), []))
-        return d.choose_residual(None, lambda kp, kd: kp, spec)
-
-    kp, kd, rows = run([80.0, 52.5, 56.0, 60.0, 61.0, 62.0])  # 52.5 meets 45 but leaves 7.5 deg of reserve
-    assert (kp, kd) == (d.RESIDUAL_KP / 2, d.RESIDUAL_KD / 2)
-    assert [r["integrator_reserve"] for r in rows] == [True, False, True]
-    kp, kd, rows = run([80.0, 52.5, 53.0, 54.0, 54.5, 54.9])  # none reaches 55 deg: the first meeting the spec
-    assert (kp, kd) == (d.RESIDUAL_KP, d.RESIDUAL_KD) and len(rows) == 6
-    assert run([80.0, 40.0, 41.0, 42.0, 43.0, 44.0])[:2] == (0.0, 0.0)  # none meets the spec: no PD
-    kp, kd, rows = run([80.0, 60.0, 0.0, 0.0, 0.0, 0.0])  # the shipped design: the full PD, 60 deg
-    assert (kp, kd) == (d.RESIDUAL_KP, d.RESIDUAL_KD) and len(rows) == 2
+    # no gain with the reserve (the 4 mH / 330 uF converter's 50.6 deg at 0.05, 46 at 0.1): the largest
+    # within the spec alone, still subject to the power-limit check
+    low = [row(0.0), row(0.05), row(0.1), row(0.2, violations=3)]
+    for r, p in zip(low, (52.5, 50.6, 46.0, 40.0)):
+        r["worst"] = {"worst_phase_margin_deg": p}
+    assert d.choose_ki(low, spec=spec) == 0.1
+    monkeypatch.setattr(d, "power_limit_check", lambda plant, ctrl: [{"ok": ctrl != 0.1}])
+    assert d.choose_ki(low, plant=None, make=lambda ki: ki, spec=spec) == 0.05
+    pm[1]["worst"]["worst_phase_margin_deg"] = 56.0  # with the reserve available it is preferred
+    assert d.choose_ki(pm, spec=spec) == 0.2
 
 
 @pytest.mark.slow

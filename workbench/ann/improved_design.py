@@ -46,12 +46,18 @@ KI_RULE = ("the largest swept gain whose linearised loop (network, residual PD a
            "taken at the default temperature, the controller runs from -10 to 70 degC), has no more "
            "reachable references without equilibrium than without the integrator (ki = 0), and which holds 97 % of "
            "the reachable output when the irradiance steps from 1000 W/m2 down to 400 or 700 W/m2 under a reference "
-           "3 % above it (averaged plant, the maximum-power cap in the loop)")
+           "3 % above it (averaged plant, the maximum-power cap in the loop); when no gain has the 10 deg reserve, "
+           "the largest that meets the rest with the spec alone (an integrator within the spec beats none)")
 #: Phase-margin reserve of the integrator rule [deg] (:data:`KI_RULE`).  With the residual PD the
 #: gains 0.2 and 0.5 both meet the spec (worst PM about 59 and 54 deg); 0.5 slowed paper-c #2 from
 #: 8 to 19 ms.  0.1 (the largest gain without the PD) left one case of the 2000-case search (seed 0):
 #: a steady-state error of 1.13 V (limit 0.99 V) 1 V below a reachable 198.9 V at 212 W/m2, 10 degC,
-#: the integrator too slow for the tail; 0.2 meets it (margin +0.10).
+#: the integrator too slow for the tail; 0.2 meets it (margin +0.10).  On a 4 mH / 330 uF / 25 kHz
+#: converter no gain had the reserve (52.5 deg with the PD at ki = 0, 50.6 at 0.05): with ki = 0 its
+#: 2000-case search found 1228 cases violating the steady-state error; the same design with
+#: ki = 0.05 (within the spec), 8 of 400.  Halving the PD until the integrator had its reserve
+#: (59.9 deg) left 49.3 deg at 0.05, so ki = 0 again, and 1535 of 2000 violating: hence the
+#: fallback to the spec alone rather than a weaker PD.
 KI_PM_RESERVE_DEG = 10.0
 # The integrator runs only within INTEGRATOR_BAND of the reference (no wind-up during start-ups and
 # large steps, which the network handles) with the authority INTEGRATOR_AUTHORITY (the duty error
@@ -116,8 +122,7 @@ RESIDUAL_KD = 1e-5
 RESIDUAL_RULE = ("kp = 0.005 /V and kd = 1e-5 s/V (chosen by the closed-loop replays, see the design module), "
                  "both halved until the loop of the network with the PD (no integrator; the integrator is "
                  "chosen afterwards, around both) meets the PID's margin spec at every equilibrium of the "
-                 "envelope with a phase margin 10 deg above it (the integrator's reserve); at most 4 halvings, "
-                 "then the first pair that meets the spec without the reserve, then none")
+                 "envelope (at most 4 halvings, then none)")
 CHARGE_RULE = ("the largest trim gain whose loop meets the PID's margin spec at every equilibrium of the mode "
                "(the power-limited start: PV voltage at the set point V_mp(G, T), envelope irradiances x loads at "
                "the default temperature)")
@@ -277,20 +282,23 @@ def power_limit_check(plant, ctrl, irradiances=POWER_LIMIT_CHECK_W_M2, over: flo
 def choose_ki(sweep: list[dict], plant=None, make=None, spec: MarginSpec | None = None) -> float:
     """The integrator gain of the sweep chosen by :data:`KI_RULE` (0 when none qualifies);
     ``make(ki)`` builds the controller for the power-limit check (skipped when None); ``spec``
-    gives the phase-margin floor (spec + :data:`KI_PM_RESERVE_DEG`; without it only the
-    violation counts of the rows count)."""
+    gives the phase-margin floor (spec + :data:`KI_PM_RESERVE_DEG`, then the spec itself when no
+    gain has that reserve; without it only the violation counts of the rows count)."""
     base = next(r for r in sweep if r["ki"] == 0.0)
-    pm_floor = -math.inf if spec is None else spec.pm_min_deg + KI_PM_RESERVE_DEG
     ok = [r for r in sweep if r["ki"] > 0 and r["n_unstable"] == 0
           and r["no_equilibrium_reachable"] <= base["no_equilibrium_reachable"]
-          and r["n_violations"] <= base["n_violations"]
-          and (spec is None or r["worst"]["worst_phase_margin_deg"] >= pm_floor)]
-    for r in sorted(ok, key=lambda r: -r["ki"]):
-        if make is None:
-            return r["ki"]
-        r["power_limit_check"] = power_limit_check(plant, make(r["ki"]))
-        if all(c["ok"] for c in r["power_limit_check"]):
-            return r["ki"]
+          and r["n_violations"] <= base["n_violations"]]
+    floors = [-math.inf] if spec is None else [spec.pm_min_deg + KI_PM_RESERVE_DEG, spec.pm_min_deg]
+    for pm_floor in floors:  # with the phase reserve; failing that, within the spec alone
+        for r in sorted(ok, key=lambda r: -r["ki"]):
+            if spec is not None and not r["worst"]["worst_phase_margin_deg"] >= pm_floor:
+                continue
+            if make is None:
+                return r["ki"]
+            if "power_limit_check" not in r:
+                r["power_limit_check"] = power_limit_check(plant, make(r["ki"]))
+            if all(c["ok"] for c in r["power_limit_check"]):
+                return r["ki"]
     return 0.0
 
 
@@ -324,12 +332,8 @@ def choose_residual(plant, make, spec: MarginSpec, halvings: int = 4) -> tuple[f
         sys.stderr.write(f"residual PD kp = {kp:g} /V, kd = {kd:g} s/V: worst PM {w['worst_phase_margin_deg']:.1f} deg, "
                          f"GM {w['worst_gain_margin_db']:.1f} dB, Ms {w['worst_ms']:.2f}, "
                          f"{rows[-1]['n_violations']} spec violations\n")
-        rows[-1]["integrator_reserve"] = bool(w["worst_phase_margin_deg"] >= spec.pm_min_deg + KI_PM_RESERVE_DEG)
-        if i > 0 and w["all_stable"] and not rows[-1]["n_violations"] and rows[-1]["integrator_reserve"]:
+        if i > 0 and w["all_stable"] and not rows[-1]["n_violations"]:
             return kp, kd, rows
-    for r in rows[1:]:  # none leaves the integrator its phase reserve: the first that meets the spec
-        if r["worst"]["all_stable"] and not r["n_violations"]:
-            return r["kp"], r["kd"], rows
     return 0.0, 0.0, rows
 
 
