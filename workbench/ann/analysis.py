@@ -47,7 +47,7 @@ from ..tuning.margin_table import EnvelopePoint, MarginTable, margin_table
 from .controller import AnnController
 from .network import MEMORY_SIGNALS, AnnWeights, FastAnn, casadi_function
 
-__all__ = ["AnnEquilibrium", "ann_equilibrium", "ann_sensitivities", "ann_loop_channels", "steady_signals",
+__all__ = ["envelope_axes", "AnnEquilibrium", "ann_equilibrium", "ann_sensitivities", "ann_loop_channels", "steady_signals",
            "ann_envelope", "ann_margin_table", "guard_margin_table"]
 
 
@@ -291,14 +291,23 @@ def ann_loop_channels(jac: ca.Function, v_ref: float, v_out: float, v_pv: float,
     return c_e, c_pv
 
 
+def envelope_axes(plant: Plant) -> tuple:
+    """The default grid of :func:`ann_envelope`: irradiances [W/m2] (5), references [V] (4) and load
+    factors [-] (min, 1, max) over the plant's envelope."""
+    env = plant.load
+    return (np.linspace(env.irradiance_min, env.irradiance_max, 5), np.linspace(env.v_ref_min, env.v_ref_max, 4),
+            sorted({env.load_factor_min, 1.0, env.load_factor_max}))
+
+
 def ann_envelope(plant: Plant, controller, irradiances=None, v_refs=None, load_factors=None,
                  *, progress=None) -> list[AnnEquilibrium]:
     """:func:`ann_equilibrium` over an irradiance x Vref x load grid (defaults as
     :func:`workbench.tuning.margins.envelope_grid`)."""
     env = plant.load
-    G = np.linspace(env.irradiance_min, env.irradiance_max, 5) if irradiances is None else irradiances
-    V = np.linspace(env.v_ref_min, env.v_ref_max, 4) if v_refs is None else v_refs
-    F = sorted({env.load_factor_min, 1.0, env.load_factor_max}) if load_factors is None else load_factors
+    G0, V0, F0 = envelope_axes(plant)
+    G = G0 if irradiances is None else irradiances
+    V = V0 if v_refs is None else v_refs
+    F = F0 if load_factors is None else load_factors
     out = []
     for g in G:
         for v in V:

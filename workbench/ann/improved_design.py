@@ -29,7 +29,7 @@ from ..sim.profiles import Profile
 from ..tuning.charge import charge_margin_table
 from ..tuning.margin_table import envelope_grid, margin_table
 from ..tuning.margins import MarginSpec
-from .analysis import ann_envelope, ann_margin_table
+from .analysis import ann_envelope, ann_margin_table, envelope_axes
 from .controller import AnnController
 
 __all__ = ["KI_SWEEP", "POWER_LIMIT_CHECK_W_M2", "POWER_LIMIT_KEEP", "KI_RULE", "INTEGRATOR_BAND_V",
@@ -213,13 +213,13 @@ def integrator_authority(plant, ctrl) -> tuple[float, dict]:
     info : dict
         ``max_error``, where it was (``at``), the number of points and the rule.
     """
-    env = plant.load
+    G, V, F = envelope_axes(plant)
     worst, at, n = 0.0, None, 0
     for T in design_temperatures(plant):
-        for g in np.linspace(env.irradiance_min, env.irradiance_max, 5):  # the grid of ann_envelope
-            for v_ref in np.linspace(env.v_ref_min, env.v_ref_max, 4):
-                for f in sorted({env.load_factor_min, 1.0, env.load_factor_max}):
-                    R = env.R_load * f
+        for g in G:
+            for v_ref in V:
+                for f in F:
+                    R = plant.load.R_load * f
                     op = operating_point(plant, float(g), float(v_ref), T, R)
                     if not op.feasible:
                         continue
