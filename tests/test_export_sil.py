@@ -64,9 +64,12 @@ def test_float_ann_improved_within_bounds(plant, exports):
         assert abs(s0.metrics.settling_time_s - s1.metrics.settling_time_s) <= 1.0 / plant.converter.f_sw
 
 
-def test_float_pid_within_bounds(plant, exports):
+@pytest.mark.parametrize("scenario", ["paper-a", "paper-d"])
+def test_float_pid_within_bounds(plant, exports, scenario):
     """The float PID (compensated integrators and ramp) against the Python duty over paper-a
-    (start-up, ramp, guard floor, discharge mode).  The filtered derivative on v_out,
+    (start-up, ramp, guard floor, discharge mode) and paper-d (a start-up held at the power limit by
+    the PV guard, whose in-control test once flipped on rounding and put the float build 0.033 of
+    duty and 203 us of settling away).  The filtered derivative on v_out,
     D[k] = (Tf D[k-1] - kd dy) / (Tf + dt), takes the float rounding of the measurement itself
     (half an ulp of 250 V is 7.6e-6 V) with a gain kd / (Tf + dt) of about 0.5 / V and a pole at
     Tf / (Tf + dt): that alone can move the duty by up to 2 kd ulp(v) / dt ~ 1.5e-5, so the 1e-5 of the
@@ -75,8 +78,8 @@ def test_float_pid_within_bounds(plant, exports):
     within one switching period."""
     from workbench.controllers.pid import designed_pid
 
-    ref = verify(plant, "paper-a", "pid")
-    c = verify(plant, "paper-a", CController(exports["pid", "float"], plant))
+    ref = verify(plant, scenario, "pid")
+    c = verify(plant, scenario, CController(exports["pid", "float"], plant))
     diff = np.abs(c.result.period.duty - ref.result.period.duty)
     g = designed_pid(plant).gains
     dt = 1.0 / plant.converter.f_sw

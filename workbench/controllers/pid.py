@@ -23,7 +23,14 @@ optional PV-voltage guard (:class:`PVGuard`) is an override loop whose output ca
 (duty -> v_pv is monotone on both sides of the maximum power point, so this loop is stable where
 the voltage loop is not), out of control it tracks the applied duty plus a headroom that closes as
 ``v_pv`` approaches the floor.  The voltage loop's clamping uses the cap as its limit, so neither
-loop winds up and the hand-over is bumpless.
+loop winds up and the hand-over is bumpless.  The guard is *in control* when its cap is below the
+voltage loop's demand before that clamping and before the power-limit reference clamp of
+``lead_V``, ``P + I + D`` plus ``(kp b + ki dt)`` times what that reference clamp took off.  (The
+duty after the clamping sits on the previous cap itself, so comparing the cap with it was decided
+by rounding, and the reference clamp it switched dropped the demand below the cap the next
+period: on the paper's scenario D the flag flipped 525 times in 447 periods of control, and the
+Python controller fed float32-rounded measurements ended 0.032 of duty from itself; measured
+with the demand as defined here, 1.1e-5, the floor its derivative sets.)
 
 The start is bumpless: :meth:`DiscretePID.reset` sets the integrators so that the first output
 equals the ``duty0`` the simulator applied before.  While the output runs ahead of a rising
@@ -351,6 +358,7 @@ class DiscretePID:
         r = self._r + min(max(r - self._r, -down), up)
         if g.lead_V is not None and r < self._r and r < y - g.lead_V:  # a falling ramp waits for the output
             r = min(y - g.lead_V, self._r)
+        r_free = r  # the reference before the power-limit clamp, for the guard's in-control test
         if g.lead_V is not None and self.guard is not None and self._guard_active and r > y + g.lead_V:
             r = y + g.lead_V  # at the power limit the reference the loop sees stays near the output
         self._r = r
@@ -367,6 +375,7 @@ class DiscretePID:
         if e > 0.0 and self._u_applied <= self.d_min:  # leaving the lower limit: from the limit, not below it
             i_new = max(i_new, self.d_min - p)
         u = p + i_new + self._d
+        u_ask = u  # the loop's demand before the clamping
         if g.anti_windup == "clamping":  # integrate only up to the limit, never further into it
             cap = self._cap()
             if u > cap and e > 0.0:
@@ -379,7 +388,8 @@ class DiscretePID:
         cap = self.d_max
         if self.guard is not None:
             cap = min(cap, self._guard_step(measurement.v_pv_V, self.floor_V(measurement)))
-            self._guard_active = self._ug < u
+            # in control: the cap is below the demand the loop would make without either clamp
+            self._guard_active = self._ug < u_ask + (g.kp * g.b + g.ki * dt) * (r_free - r)
         ua = min(max(min(u, cap), self.d_min), self.d_max)
         self._u_applied = ua
         return ua

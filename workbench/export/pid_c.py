@@ -268,7 +268,7 @@ static wb_real discharge_step({p}_state_t *st, const {p}_measurement_t *m, wb_re
 {p}_real_t {p}_step({p}_state_t *st, const {p}_measurement_t *m)
 {{
     wb_time_t now;
-    wb_real y, r, e, prev_sat, i_new, pr, u, cap, ua, i_lo = {z};
+    wb_real y, r, r_free, e, prev_sat, i_new, pr, u, u_ask, cap, ua, i_lo = {z};
     if (!st->started) {{
         {p}_reset(st, m, {p.upper()}_INITIAL_DUTY);
     }}
@@ -328,11 +328,13 @@ static wb_real discharge_step({p}_state_t *st, const {p}_measurement_t *m, wb_re
 #else
     r = st->r + (r - st->r);
 #endif
+    r_free = r;
 #if HAS_LEAD
     if (r < st->r && r < y - LEAD) {{ /* a falling ramp waits for the output */
         r = wb_min(y - LEAD, st->r);
         st->r_lo = {z};
     }}
+    r_free = r;
 #if HAS_GUARD
     if (st->guard_active && r > y + LEAD) {{ /* at the power limit the reference stays near the output */
         r = y + LEAD;
@@ -367,6 +369,7 @@ static wb_real discharge_step({p}_state_t *st, const {p}_measurement_t *m, wb_re
         i_lo = {z};
     }}
     u = pr + i_new + st->d;
+    u_ask = u;
 #if CLAMPING /* integrate only up to the limit, never further into it */
 #if HAS_GUARD
     cap = wb_min(D_MAX, st->ug);
@@ -388,7 +391,11 @@ static wb_real discharge_step({p}_state_t *st, const {p}_measurement_t *m, wb_re
     cap = D_MAX;
 #if HAS_GUARD
     cap = wb_min(cap, guard_step(st, m->v_pv_V, floor_v(m)));
-    st->guard_active = (st->ug < u) ? 1 : 0;
+    /* in control when the cap is below the loop's demand before the clamping and the reference clamp */
+    st->guard_active = (st->ug < u_ask + (KP * B + KI_DT) * (r_free - r)) ? 1 : 0;
+#else
+    (void)u_ask;
+    (void)r_free;
 #endif
     ua = wb_min(wb_max(wb_min(u, cap), D_MIN), D_MAX);
     st->u_applied = ua;
