@@ -164,15 +164,19 @@ def _floor_note(sil_rows, off, plant) -> list[str]:
                 ulp = float(np.spacing(np.float32(250.0)))
                 k = g.kd / (g.tf_s + ctl.dt)
                 gains.append(f"{name}'s derivative, kd / (tf + dt) = {k:.3g} per V, turns one float32 ulp of a 250 V "
-                             f"output ({ulp:.2g} V) into {k * ulp:.1e} of duty")
+                             f"output ({ulp:.2g} V) into {k * ulp:.1e} of duty, and through its filter's pole "
+                             f"tf / (tf + dt) a run of such roundings into up to kd ulp / dt = "
+                             f"{g.kd * ulp / ctl.dt:.1e}")
         out += ["", "On " + ", ".join(f"{c} on {s}" for c, s in floored) + " the Python controller alone, fed its "
                 "measurements rounded to float32, already moves that far from itself (last column: "
                 + ", ".join(f"{runs[c, s]['float32_inputs_max_abs_duty_diff']:.2e}" for c, s in floored)
                 + "), so no float build of that design can meet the bound: the rounding of the measurement, not the "
-                "C's arithmetic, sets it" + ("; " + "; ".join(gains) if gains else "") + ". Where the float run's "
-                "difference is far above 1e-5 the closed loops have drifted apart at the power limit of a start-up, "
-                "where the guard's hand-over (`ug < u`, which also switches the reference governor and so steps the "
-                "duty) then falls a period apart; the double C, like the Python, decides it identically."]
+                "C's arithmetic, sets it" + ("; " + "; ".join(gains) if gains else "") + "."]
+        far = [(c, s) for c, s in floored if runs[c, s]["float_max_abs_duty_diff"] > 1e-3]
+        if far:
+            out += ["", "On " + ", ".join(f"{c} on {s}" for c, s in far) + " the float run is far above that floor: "
+                    "the closed loops have drifted apart at a mode decision (a hand-over between loops) that the "
+                    "rounding decides differently; the double C, like the Python, decides it identically."]
         t_sw = 1.0 / plant.converter.f_sw
         for c, sc in floored:
             fc = [x for x in runs[c, sc]["float_settling_abs_diff_s"] if x is not None]
