@@ -68,34 +68,29 @@ def test_float_ann_improved_within_bounds(plant, exports):
 def test_float_pid_within_bounds(plant, exports, scenario):
     """The float PID (compensated integrators and ramp) against the Python duty over paper-a
     (start-up, ramp, guard floor, discharge mode) and paper-d (a start-up held at the power limit by
-    the PV guard, whose in-control test once flipped on rounding and put the float build 0.033 of
-    duty and 203 us of settling away).  The filtered derivative on v_out,
-    D[k] = (Tf D[k-1] - kd dy) / (Tf + dt), takes the float rounding of the measurement itself
-    (half an ulp of 250 V is 7.6e-6 V) with a gain kd / (Tf + dt) of about 0.5 / V and a pole at
-    Tf / (Tf + dt): that alone can move the duty by up to 2 kd ulp(v) / dt ~ 1.5e-5, so the 1e-5 of the
-    issue is met by all but a few samples (measured: 9.0e-6 at worst on one machine, 1.02e-5 at one
-    sample of 18000 on another) and the bound asserted is 1e-5 plus that derivative bound; settling
-    within one switching period."""
-    from workbench.controllers.pid import designed_pid
-
+    the PV guard): within the issue's 1e-5 of duty (measured 2.5e-6 and 2.8e-6) and one switching
+    period of settling.  Two things stood in the way and are gone: the guard's in-control test
+    compared the cap with the clamped duty, a rounding decision (0.033 of duty and 203 us apart on
+    paper-d), and the unbounded derivative (kd / (tf + dt) = 0.49 per V) made one float32 ulp of the
+    measured output 7.5e-6 of duty and up to 1.5e-5 through its filter (now |C(-1)| <= 0.15 per V:
+    kd ulp / dt = 9.6e-6 at worst, 2.1e-6 measured)."""
     ref = verify(plant, scenario, "pid")
     c = verify(plant, scenario, CController(exports["pid", "float"], plant))
     diff = np.abs(c.result.period.duty - ref.result.period.duty)
-    g = designed_pid(plant).gains
-    dt = 1.0 / plant.converter.f_sw
-    ulp = float(np.spacing(np.float32(np.max(np.abs(ref.result.period.v_out)))))
-    d_bound = g.kd / (g.tf_s + dt) * ulp / (1.0 - g.tf_s / (g.tf_s + dt))
-    assert np.max(diff) <= 1e-5 + d_bound
-    assert np.mean(diff > 1e-5) < 1e-3
+    assert np.max(diff) <= 1e-5
     for s0, s1 in zip(ref.segments, c.segments):
+        assert s0.metrics.settled and s1.metrics.settled
         assert abs(s0.metrics.settling_time_s - s1.metrics.settling_time_s) <= 1.0 / plant.converter.f_sw
 
 
-def test_float32_measurements_floor_of_the_float_pid(plant):
+@pytest.mark.parametrize("scenario", ["paper-a", "paper-d"])
+def test_float32_measurements_floor_of_the_float_pid(plant, scenario):
     """The Python PID fed its measurements rounded to float32 (what a float export's struct holds)
-    moves from itself by about what the float C does over paper-a, well above its arithmetic's
-    rounding: the measurement's representation, times the derivative's gain, is the floor of the
-    float bound.  The wrapper hands the controller exactly the rounded values."""
+    moves from itself by about what the float C does, well above its arithmetic's rounding and
+    within the 1e-5 of the issue: the measurement's representation, times the derivative's gain,
+    is the floor of the float bound.  On paper-d (a start-up held at the power limit by the PV
+    guard) this was 3.2e-2 while the guard's in-control test compared the cap with the clamped
+    duty, a rounding decision.  The wrapper hands the controller exactly the rounded values."""
     from workbench.export.sil import Float32Measurements
 
     seen = []
@@ -111,14 +106,14 @@ def test_float32_measurements_floor_of_the_float_pid(plant):
             return 0.1
 
     w = Float32Measurements(Rec())
-    verify(plant, "paper-a", w)
+    verify(plant, scenario, w)
     for m in seen:
         for f in ("v_ref_V", "v_out_V", "v_pv_V", "irradiance_W_m2", "temperature_C"):
             assert getattr(m, f) == float(np.float32(getattr(m, f)))
-    ref = verify(plant, "paper-a", "pid")
-    f32 = verify(plant, "paper-a", Float32Measurements(make_controller("pid", plant)))
+    ref = verify(plant, scenario, "pid")
+    f32 = verify(plant, scenario, Float32Measurements(make_controller("pid", plant)))
     floor = float(np.max(np.abs(f32.result.period.duty - ref.result.period.duty)))
-    assert 2e-6 < floor < 5e-5
+    assert 1e-7 < floor <= 1e-5
 
 
 def test_c_dir_runs_through_the_registry(plant, exports):

@@ -447,3 +447,20 @@ def test_discharge_mode_settles_a_large_down_step_near_the_physical_bound(plant)
         ts[dv] = m.settling_time_s
     assert ts[10.0] < 1.5 * bound
     assert ts[None] > ts[10.0] + 0.02
+
+
+def test_design_bounds_the_gain_at_the_nyquist_frequency(plant, small_design):
+    """``max_hf_gain_per_V`` bounds |C(z = -1)| (python-control's evaluation of the designed law);
+    the unbounded small design is above the bound, and the committed design meets its spec's."""
+    spec = PIDSpec(margins=MarginSpec(45.0, 6.0, 1.7, 1.3), irradiances=(600.0, 1000.0), v_refs=(200.0, 300.0),
+                   load_factors=(1.0,), derivative_filter_samples=(1.0, 4.0), n_frequencies=300,
+                   min_crossover_hz=5.0, max_hf_gain_per_V=0.15)
+    d = design_pid(plant, spec)
+
+    def nyquist_gain(gains):
+        return abs(complex(pid_feedback_tf(gains, T)(-1.0)))
+
+    assert nyquist_gain(small_design.gains) > 0.15
+    assert nyquist_gain(d.gains) <= 0.15 * (1 + 1e-6)
+    committed = load_spec("workbench/data/designs/pid_spec.toml").max_hf_gain_per_V
+    assert committed is not None and nyquist_gain(designed_pid(plant).gains) <= committed * (1 + 1e-6)
