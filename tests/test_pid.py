@@ -431,7 +431,8 @@ def test_discharge_mode_ends_when_the_output_stops_falling():
 def test_discharge_mode_settles_a_large_down_step_near_the_physical_bound(plant):
     """296 -> 152 V at 1000 W/m2, nominal load, on the switched simulation: with the discharge mode the
     output settles within 1.5x the discharge-through-the-load bound R Co ln(v1 / (1.02 v2)) and without
-    undershoot beyond 5 %; the rate-limited ramp alone (the previous law) takes far longer."""
+    undershoot beyond 5 %; the rate-limited ramp alone (the previous law) takes far longer (about
+    0.19 s with the PID bounded at the Nyquist frequency, 0.14 s before)."""
     from workbench.sim.switched import simulate
     from workbench.study.bounds import discharge_time_bound
 
@@ -440,9 +441,9 @@ def test_discharge_mode_settles_a_large_down_step_near_the_physical_bound(plant)
     ts = {}
     for dv in (10.0, None):
         ctrl = designed_pid(plant, discharge_V=dv, slew_up_V_per_s=4500.0)
-        p = simulate(plant, ctrl, t_end=0.2, irradiance=1000.0, v_ref=Profile.steps(296.0, [(0.01, 152.0)]),
+        p = simulate(plant, ctrl, t_end=0.3, irradiance=1000.0, v_ref=Profile.steps(296.0, [(0.01, 152.0)]),
                      x0="pss", duty0=op.duty, record_raw=False).period
-        m = segment_metrics(p.t_s, p.v_out, t_start=0.01, t_end=0.1999, v_ref=152.0, min_dwell_s=0.02)
+        m = segment_metrics(p.t_s, p.v_out, t_start=0.01, t_end=0.2999, v_ref=152.0, min_dwell_s=0.02)
         assert m.settled and m.overshoot_V < 0.05 * 152.0
         ts[dv] = m.settling_time_s
     assert ts[10.0] < 1.5 * bound
