@@ -184,3 +184,30 @@ def test_open_loop_chunks_are_bit_identical(plant, monkeypatch):
     for name, col in a.columns().items():
         assert np.array_equal(col, b.columns()[name], equal_nan=True), name
     assert np.array_equal(a.x_end, b.x_end)
+
+
+@pytest.mark.parametrize("terminated", [False, True])
+def test_interrupt_inside_a_compiled_import_is_one_line(monkeypatch, capsys, terminated):
+    """A signal while a lazily imported compiled extension initialises surfaces as
+    ``ImportError: initialization failed`` raised from the KeyboardInterrupt (seen once on a clean
+    clone: Ctrl-C 0.6 s into ``workbench simulate``, inside scipy's HiGHS module): the CLI still
+    prints one line and exits 130 (143 for SIGTERM); an ImportError of its own still propagates."""
+    import workbench.cli.main as cli
+    from workbench.cli import signals as sg
+
+    def interrupted_import(args):
+        try:
+            raise sg.Terminated() if terminated else KeyboardInterrupt()
+        except KeyboardInterrupt as stop:
+            raise ImportError("initialization failed") from stop
+
+    monkeypatch.setattr(cli, "_run", interrupted_import)
+    assert cli.main(["simulate", "--irradiance", "1000", "--duty", "0.5", "--t-end", "0.01", "--out", "s.csv"]) == (143 if terminated else 130)
+    assert capsys.readouterr().err == ("workbench: terminated\n" if terminated else "workbench: interrupted\n")
+
+    def broken_import(args):
+        raise ImportError("no module named nothing")
+
+    monkeypatch.setattr(cli, "_run", broken_import)
+    with pytest.raises(ImportError, match="nothing"):
+        cli.main(["simulate", "--irradiance", "1000", "--duty", "0.5", "--t-end", "0.01", "--out", "s.csv"])

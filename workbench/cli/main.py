@@ -248,6 +248,14 @@ def _run(args) -> None:
         follow_symlinks(False)
 
 
+def _interrupted(err: KeyboardInterrupt) -> int:
+    import signal
+
+    signum = signal.SIGTERM if isinstance(err, signals.Terminated) else signal.SIGINT
+    sys.stderr.write(signals.message(signum))
+    return signals.exit_status(signum)
+
+
 def main(argv=None) -> int:
     """Entry point of the ``workbench`` command."""
     return signals.leave(_main(argv))
@@ -267,11 +275,12 @@ def _main(argv) -> int:
                 pass
             return _error("the output pipe was closed before everything was written (broken pipe)")
         except KeyboardInterrupt as err:  # outputs are atomic: nothing half-written is left behind
-            import signal
-
-            signum = signal.SIGTERM if isinstance(err, signals.Terminated) else signal.SIGINT
-            sys.stderr.write(signals.message(signum))
-            return signals.exit_status(signum)
+            return _interrupted(err)
+        except ImportError as err:  # an interrupt inside a compiled module's initialisation (scipy's
+            stop = signals.interrupt_cause(err)  # pybind11 modules) surfaces as an ImportError caused by it
+            if stop is None:
+                raise
+            return _interrupted(stop)
         return 0
     finally:
         signals.restore(prev)

@@ -19,11 +19,26 @@ import sys
 from collections.abc import Iterator
 
 __all__ = ["Terminated", "install", "restore", "hard_exit", "early_handler", "exit_status", "message", "is_command",
-           "leave"]
+           "leave", "interrupt_cause"]
 
 
 class Terminated(KeyboardInterrupt):
     """The process received SIGTERM."""
+
+
+def interrupt_cause(err: BaseException) -> KeyboardInterrupt | None:
+    """The interrupt (SIGINT or SIGTERM) in ``err``'s chain of causes and contexts, or None.
+
+    A signal that arrives while a compiled extension initialises (scipy's pybind11 modules, imported
+    lazily by a command) surfaces as ``ImportError: initialization failed`` raised from it.
+    """
+    seen = set()
+    while err is not None and id(err) not in seen:
+        if isinstance(err, KeyboardInterrupt):
+            return err
+        seen.add(id(err))
+        err = err.__cause__ or err.__context__
+    return None
 
 
 def exit_status(signum: int) -> int:
