@@ -29,8 +29,8 @@ voltage loop's demand before that clamping and before the power-limit reference 
 duty after the clamping sits on the previous cap itself, so comparing the cap with it was decided
 by rounding, and the reference clamp it switched dropped the demand below the cap the next
 period: on the paper's scenario D the flag flipped 525 times in 447 periods of control, and the
-Python controller fed float32-rounded measurements ended 0.032 of duty from itself; measured
-with the demand as defined here, 1.1e-5, the floor its derivative sets.)
+Python controller fed float32-rounded measurements ended 0.032 of duty from itself; with the
+demand as defined here, 1.1e-5, the floor the then unbounded derivative set.)
 
 The start is bumpless: :meth:`DiscretePID.reset` sets the integrators so that the first output
 equals the ``duty0`` the simulator applied before.  While the output runs ahead of a rising

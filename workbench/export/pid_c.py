@@ -328,19 +328,18 @@ static wb_real discharge_step({p}_state_t *st, const {p}_measurement_t *m, wb_re
 #else
     r = st->r + (r - st->r);
 #endif
-    r_free = r;
 #if HAS_LEAD
     if (r < st->r && r < y - LEAD) {{ /* a falling ramp waits for the output */
         r = wb_min(y - LEAD, st->r);
         st->r_lo = {z};
     }}
-    r_free = r;
-#if HAS_GUARD
+#endif
+    r_free = r; /* the reference before the power-limit clamp, for the guard's in-control test */
+#if HAS_LEAD && HAS_GUARD
     if (st->guard_active && r > y + LEAD) {{ /* at the power limit the reference stays near the output */
         r = y + LEAD;
         st->r_lo = {z};
     }}
-#endif
 #endif
     st->r = r;
     e = r - y;
