@@ -70,6 +70,7 @@ from workbench.ann.improved_design import (
     CHARGE_RULE,
     GOVERNOR_V,
     HANDOVER_RAMP_V_PER_S,
+    INTEGRATOR_APPROACH_S,
     INTEGRATOR_AUTHORITY,
     INTEGRATOR_BAND_V,
     INTERLOCK_FRACTION,
@@ -135,7 +136,8 @@ def run(out=None, reports=None, plant_name: str = "default", dataset=None, candi
                              precharge_fraction=INTERLOCK_FRACTION, mpp=mpp, ki=ki_, z_max=z_max,
                              e_band=INTEGRATOR_BAND_V, startup=charge, overvoltage_V=GOVERNOR_V,
                              voltage_scaling=VOLTAGE_SCALING, ramp_V_per_s=HANDOVER_RAMP_V_PER_S,
-                             kp_residual=kp_r, kd_residual=kd_r, tf_residual_s=1.0 / plant.converter.f_sw)
+                             kp_residual=kp_r, kd_residual=kd_r, tf_residual_s=1.0 / plant.converter.f_sw,
+                             approach_s=INTEGRATOR_APPROACH_S)
 
     # the integrator's authority from the network's steady duty error, the residual PD on the network,
     # then the integrator around both
@@ -224,7 +226,9 @@ def _markdown(r: dict) -> str:
                                                                      else " (chosen by the sweep);")
              + (f" authority |z| <= {s['z_max']:g} ({a_['rule']}; the largest steady duty error of the network "
                 f"{a_['max_error']:+.4f} at {a_['at']}, {a_['n_points']} reachable points);"
-                if (a_ := r.get("integrator_authority")) else ""),
+                if (a_ := r.get("integrator_authority")) else "")
+             + (f" it rests while the output approaches the reference on its own faster than |e| / {s['approach_s'] * 1e3:g} ms;"
+                if s.get("approach_s") else ""),
              (f"* residual PD: kp = {s['kp_residual']:g} 1/V on the error (clipped to the integrator's band), "
               f"kd = {s['kd_residual']:g} s/V on the measured output (filtered over {s['tf_residual_s'] * 1e6:.1f} us, "
               "clipped to the integrator's authority): the network's own local gain is weak, see the residual-PD table."

@@ -8,7 +8,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from workbench.ann.controller import AnnController
+from workbench.ann.controller import APPROACH_NOISE_V, AnnController
 from workbench.ann.network import (
     AnnArchitecture,
     AnnWeights,
@@ -525,3 +525,38 @@ def test_residual_pd_enters_the_loop_margins(plant):
         z = np.exp(1j * w * dt)
         extra = 0.005 + 1e-5 * (a / dt) * (z - 1) / (z - (1 - a))
         assert complex(control.evalfr(c1, z)) - complex(control.evalfr(c0, z)) == pytest.approx(extra, rel=1e-9)
+
+
+def test_integrator_rests_while_the_output_approaches_on_its_own(weights):
+    """``approach_s``: the integrator steps by ki e dt, except while e dv/dt > 0 and
+    |dv/dt| approach_s > |e| + APPROACH_NOISE_V (dv/dt filtered over tf_residual_s); by hand, step by step, against the
+    same controller without the rule, which integrates at every step."""
+    dt, tf, ki, ta = 1e-4, 1e-4, 0.1, 0.02
+    kw = dict(d_min=0.05, d_max=0.8, ki=ki, z_max=0.5, e_band=20.0, tf_residual_s=tf)
+    plain = AnnController(weights, **kw)
+    rule = AnnController(weights, approach_s=ta, **kw)
+    # the output falls towards 250 V from 262 V at 40 V/s, stops at 250.2 V, then rises away from 250 V
+    v = [262.0 - 0.004 * k for k in range(2951)] + [250.2] * 300 + [250.2 + 0.002 * k for k in range(1, 300)]
+    for c in (plain, rule):
+        c.reset(_measurement(v_out=v[0]), 0.3)
+    z_plain, z_rule, dvf = plain.integrator, rule.integrator, 0.0
+    rested = moved = 0
+    for k in range(1, len(v)):
+        m = _measurement(t=k * dt, v_out=v[k])
+        plain.step(m)
+        rule.step(m)
+        dvf += dt / (tf + dt) * ((v[k] - v[k - 1]) / dt - dvf)
+        e = 250.0 - v[k]
+        z_plain = min(max(z_plain + ki * e * dt, -0.5), 0.5)
+        if not (e * dvf > 0.0 and abs(dvf) * ta > abs(e) + APPROACH_NOISE_V):
+            z_rule = min(max(z_rule + ki * e * dt, -0.5), 0.5)
+            moved += 1
+        else:
+            rested += 1
+        assert plain.integrator == pytest.approx(z_plain, abs=1e-12)
+        assert rule.integrator == pytest.approx(z_rule, abs=1e-12)
+    assert rested > 50 and moved > 2500  # both branches ran: within 0.7 V of 250 V at 40 V/s it rests
+    assert rule.integrator > plain.integrator + 1e-4  # it wound down less while the output fell on its own
+    assert rule.settings()["approach_s"] == ta
+    with pytest.raises(ParameterError, match="approach_s"):
+        AnnController(weights, approach_s=0.0, **kw)

@@ -69,7 +69,14 @@ from .network import (
     load_weights,
 )
 
-__all__ = ["AnnController", "trained_ann", "improved_ann", "memory_ann"]
+#: The approach test of ``approach_s`` asks the output to cover this much more than the error within
+#: ``approach_s`` [V]: a resting output's sampled noise and float32 rounding (one ulp of 250 V,
+#: 15 uV, is 0.46 V/s of derivative at 30 kHz, 9 mV over 20 ms) stay far below it, so the test
+#: does not flip on them in steady state (without it the float C export drifted 4.8e-5 of duty
+#: from the Python over paper-d).
+APPROACH_NOISE_V = 0.1
+
+__all__ = ["AnnController", "trained_ann", "improved_ann", "memory_ann", "APPROACH_NOISE_V"]
 
 
 class AnnController:
@@ -134,6 +141,13 @@ class AnnController:
         steps give no kick), its contribution clipped to ``z_max``; 0: off.
     tf_residual_s : float
         Time constant of the derivative's first-order filter [s].
+    approach_s : float or None
+        The integrator also rests while the output approaches the reference on its own, faster
+        than ``|e| / approach_s`` (``e dv_out/dt > 0`` and ``|dv_out/dt| approach_s > |e| +``
+        :data:`APPROACH_NOISE_V`, the derivative filtered as the residual PD's) [s]; None: off.  Within ``e_band`` of the
+        reference after a large step down the load alone discharges the output: an integrator
+        running there winds down while the duty has no say, the output undershoots and the slow
+        integrator takes the rest of the segment to recover.
     """
 
     def __init__(self, weights: AnnWeights, *, d_min: float, d_max: float, ki: float = 0.0,
@@ -141,7 +155,8 @@ class AnnController:
                  update_every: int = 1, startup=None, mpp=None, precharge_fraction: float | None = None,
                  overvoltage_V: float | None = None, voltage_scaling: bool = False,
                  ramp_V_per_s: float | None = None,
-                 kp_residual: float = 0.0, kd_residual: float = 0.0, tf_residual_s: float = 1e-4):
+                 kp_residual: float = 0.0, kd_residual: float = 0.0, tf_residual_s: float = 1e-4,
+                 approach_s: float | None = None):
         self.weights = weights
         self.net = FastAnn(weights)
         measured = tuple(s for s in self.net.signals if s not in MEMORY_SIGNALS)
@@ -184,6 +199,8 @@ class AnnController:
         self.kp_residual = check_range("kp_residual", kp_residual, 0.0, None, "1/V")
         self.kd_residual = check_range("kd_residual", kd_residual, 0.0, None, "s/V")
         self.tf_residual_s = check_range("tf_residual_s", tf_residual_s, 0.0, None, "s", low_inclusive=False)
+        self.approach_s = (None if approach_s is None else
+                           check_range("approach_s", approach_s, 0.0, None, "s", low_inclusive=False))
         self._dv = 0.0
         self._vprev = 0.0
         self._r = None
@@ -225,6 +242,7 @@ class AnnController:
                 "update_every": self.update_every, "voltage_scaling": self.voltage_scaling,
                 "ramp_V_per_s": self.ramp_V_per_s,
                 "kp_residual": self.kp_residual, "kd_residual": self.kd_residual, "tf_residual_s": self.tf_residual_s,
+                "approach_s": self.approach_s,
                 "startup": None if self.startup is None else self.startup.to_dict()}
 
     def reset(self, measurement, duty0: float) -> None:
@@ -255,6 +273,11 @@ class AnnController:
             self._charge.reset(measurement.t_s)
         self._remember(measurement, self._u)
         self._track_guard(self._u, measurement.v_pv_V)
+
+    def _approaching(self, e: float) -> bool:
+        """True while the output moves towards the reference faster than ``|e| / approach_s``."""
+        return (self.approach_s is not None and e * self._dv > 0.0
+                and abs(self._dv) * self.approach_s > abs(e) + APPROACH_NOISE_V)
 
     def voltage_scale(self, measurement) -> float:
         """The factor ``k`` of ``voltage_scaling`` at ``measurement`` [-] (1 without it)."""
@@ -347,17 +370,18 @@ class AnnController:
             self._ig += g.ki * dt * eg + (dt / max(g.tt_s, dt) if dt > 0 else 0.0) * (self._u - self._ug)
             self._ug = g.kp * eg + self._ig
             cap = min(cap, self._ug)
-        if self.kd_residual > 0.0 and dt > 0.0:
+        if (self.kd_residual > 0.0 or self.approach_s is not None) and dt > 0.0:
             # filtered derivative of the measured output, first order (tf_residual_s)
             a = dt / (self.tf_residual_s + dt)
             self._dv += a * ((v_out - self._vprev) / dt - self._dv)
+        if self.kd_residual > 0.0 and dt > 0.0:
             u -= min(max(self.kd_residual * self._dv, -self.z_max), self.z_max)
         if self.kp_residual > 0.0:
             u += self.kp_residual * min(max(r - v_out, -self.e_band), self.e_band)
         held = False  # the integrator held by the cap: the cap is what limits the duty
         if self.ki > 0.0:
             e = r - v_out
-            if abs(e) <= self.e_band:
+            if abs(e) <= self.e_band and not self._approaching(e):
                 z = min(max(self._z + self.ki * e * dt, -self.z_max), self.z_max)
                 d = u + z
                 held = d > cap and e > 0.0

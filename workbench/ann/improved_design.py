@@ -33,7 +33,7 @@ from .analysis import ann_envelope, ann_margin_table, envelope_axes
 from .controller import AnnController
 
 __all__ = ["KI_SWEEP", "POWER_LIMIT_CHECK_W_M2", "POWER_LIMIT_KEEP", "KI_RULE", "INTEGRATOR_BAND_V",
-           "INTEGRATOR_AUTHORITY", "AUTHORITY_FACTOR", "AUTHORITY_MAX", "integrator_authority", "KI_PM_RESERVE_DEG", "KP_SCAN", "ANCHOR_SETTINGS", "INTERLOCK_FRACTION", "CHARGE_KI_SCAN",
+           "INTEGRATOR_AUTHORITY", "INTEGRATOR_APPROACH_S", "AUTHORITY_FACTOR", "AUTHORITY_MAX", "integrator_authority", "KI_PM_RESERVE_DEG", "KP_SCAN", "ANCHOR_SETTINGS", "INTERLOCK_FRACTION", "CHARGE_KI_SCAN",
            "CHARGE_HANDOVER_V", "HANDOVER_RAMP_V_PER_S", "CHARGE_RULE", "CHARGE_V_PV_FRACTION", "GOVERNOR_V", "VOLTAGE_SCALING", "design_temperatures", "interlock_threshold", "charge_set_point", "choose_charge",
            "integrator_sweep", "power_limit_check", "choose_ki", "local_law", "RESIDUAL_KP", "RESIDUAL_KD",
            "RESIDUAL_RULE", "choose_residual"]
@@ -69,6 +69,13 @@ KI_PM_RESERVE_DEG = 10.0
 # study (8x8 networks), so 0.089.
 INTEGRATOR_BAND_V = 10.0
 INTEGRATOR_AUTHORITY = 0.05
+#: The integrator rests while the output approaches the reference on its own faster than |e| / this
+#: (``AnnController(approach_s=)``) [s].  After a step down from a power-limited 293 V to 196.5 V
+#: at 259 W/m2 (a 4 mH / 330 uF / 25 kHz converter, twice the load resistance) the load discharges
+#: Co for 100 ms; within the 10 V band the integrator wound down to -0.009 while the duty had no
+#: say, the output undershot by 2.3 V and the slow integrator (0.1 1/(V s)) left 1.14 V of error at
+#: the segment's end (limit 0.98 V).  With 20 ms: 1.16 V of undershoot and 0.51 V of error.
+INTEGRATOR_APPROACH_S = 0.02
 AUTHORITY_FACTOR = 1.5
 AUTHORITY_MAX = 0.2
 KP_SCAN = (0.0005, 0.001, 0.0015, 0.002, 0.0025, 0.003)  # local proportional laws tried [1/V]

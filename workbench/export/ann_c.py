@@ -25,6 +25,7 @@ import math
 
 import numpy as np
 
+from ..ann.controller import APPROACH_NOISE_V
 from ..ann.network import INPUT_SIGNALS
 from ..core.errors import ParameterError
 from .ctext import array, check_known, literal, mpp_table, prelude
@@ -172,7 +173,7 @@ def ann_source(ctrl, p: str, precision: str, f_sw_hz: float) -> tuple[str, dict,
     check_known("AnnController settings", ctrl.settings(), {"e_band", "guard", "ki", "overvoltage_V", "precharge_fraction",
                                                             "precharge_v", "startup", "update_every", "z_max",
                                                             "voltage_scaling", "ramp_V_per_s",
-                                                            "kp_residual", "kd_residual", "tf_residual_s"})
+                                                            "kp_residual", "kd_residual", "tf_residual_s", "approach_s"})
     if st is not None:
         check_known("StartupCharge", st, {"cap", "handover_V", "ki", "v_pv_fraction", "v_pv_set_V", "z_max"})
     if gd is not None:
@@ -194,11 +195,18 @@ def ann_source(ctrl, p: str, precision: str, f_sw_hz: float) -> tuple[str, dict,
     if getattr(ctrl, "ramp_V_per_s", None) is not None:
         defs.append(f"#define RAMP {lit(ctrl.ramp_V_per_s)}")
     kp_r, kd_r = float(getattr(ctrl, "kp_residual", 0.0)), float(getattr(ctrl, "kd_residual", 0.0))
-    defs += [f"#define HAS_KP {int(kp_r > 0.0)}", f"#define HAS_KD {int(kd_r > 0.0)}"]
+    approach = getattr(ctrl, "approach_s", None)
+    has_dv = kd_r > 0.0 or approach is not None
+    defs += [f"#define HAS_KP {int(kp_r > 0.0)}", f"#define HAS_KD {int(kd_r > 0.0)}",
+             f"#define HAS_APPROACH {int(approach is not None)}", f"#define HAS_DV {int(has_dv)}"]
     if kp_r > 0.0:
         defs += [f"#define KP_R {lit(kp_r)}", f"#define NEG_E_BAND {lit(-ctrl.e_band)}"]
     if kd_r > 0.0:
-        defs += [f"#define KD_R {lit(kd_r)}", f"#define TF_R {lit(ctrl.tf_residual_s)}"]
+        defs.append(f"#define KD_R {lit(kd_r)}")
+    if has_dv:
+        defs.append(f"#define TF_R {lit(ctrl.tf_residual_s)}")
+    if approach is not None:
+        defs += [f"#define APPROACH_S {lit(approach)}", f"#define APPROACH_NOISE {lit(APPROACH_NOISE_V)}"]
     if scaling:
         defs.append(f"#define T_DESIGN {lit(ctrl.mpp.t_default_C)}")
     if ctrl.precharge_v is not None:
@@ -352,7 +360,7 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
     st->r_valid = 0;
     st->ramped = 0;
 #endif
-#if HAS_KD
+#if HAS_DV
     st->dv = {z};
     st->vprev = m->v_out_V;
 #endif
@@ -383,7 +391,7 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
 #if HAS_KI
     wb_real e, zz, d;
 #endif
-#if HAS_KD
+#if HAS_DV
     wb_real a;
 #endif
     if (!st->started) {{
@@ -427,7 +435,7 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
 #if HAS_CHARGE
             st->c_t = now; /* ChargeLoop.hold */
 #endif
-#if HAS_KD
+#if HAS_DV
             st->vprev = v_out;
 #endif
             return st->u;
@@ -439,7 +447,7 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
         if (c_step(st, now, v_ref, v_out, v_pv, g_meas, t_meas, &dc)) {{
             st->u = dc;
             track_guard(st, dc, v_pv); /* the guard's cap meets the applied duty at the hand-over */
-#if HAS_KD
+#if HAS_DV
             st->vprev = v_out;
 #endif
             return st->u;
@@ -487,11 +495,13 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
     st->ug = G_KP * eg + st->ig;
     cap = wb_min(cap, st->ug);
 #endif
-#if HAS_KD /* the residual derivative on the measured output */
+#if HAS_DV /* the filtered derivative of the measured output: the residual derivative, the approach test */
     if (dt > {z}) {{
         a = dt / (TF_R + dt);
         st->dv += a * ((v_out - st->vprev) / dt - st->dv);
+#if HAS_KD
         u -= wb_min(wb_max(KD_R * st->dv, NEG_Z_MAX), Z_MAX);
+#endif
     }}
     st->vprev = v_out;
 #endif
@@ -501,7 +511,11 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
     held = 0; /* the integrator held by the cap */
 #if HAS_KI
     e = r - v_out;
-    if (WB_FABS(e) <= E_BAND) {{
+    if (WB_FABS(e) <= E_BAND
+#if HAS_APPROACH /* resting while the output approaches the reference on its own */
+        && !(e * st->dv > {z} && WB_FABS(st->dv) * APPROACH_S > WB_FABS(e) + APPROACH_NOISE)
+#endif
+        ) {{
         zz = wb_min(wb_max(st->z + KI * e * dt, NEG_Z_MAX), Z_MAX);
         d = u + zz;
         held = (d > cap && e > {z}) ? 1 : 0;
@@ -527,7 +541,7 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
         state += ["int c_active;", "wb_real_t c_z;", "wb_time_t c_t;"]
     if getattr(ctrl, "ramp_V_per_s", None) is not None:
         state += ["wb_real_t r;", "int r_valid;", "int ramped;"]
-    if kd_r > 0.0:
+    if has_dv:
         state += ["wb_real_t dv;", "wb_real_t vprev;"]
     if gd is not None:
         state += ["wb_real_t ig;", "wb_real_t ug;"]
@@ -542,6 +556,8 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
     if kd_r > 0.0:
         limits["KD_RESIDUAL"] = (kd_r, "s/V", "residual derivative gain on the output")
         limits["TF_RESIDUAL_S"] = (ctrl.tf_residual_s, "s", "filter time constant of the residual derivative")
+    if approach is not None:
+        limits["APPROACH_S"] = (approach, "s", "the integrator rests while the output approaches faster than |e| / this")
     if ctrl.overvoltage_V is not None:
         limits["OVERVOLTAGE_V"] = (ctrl.overvoltage_V, "V", "distance from the reference beyond which the governor acts")
     if st is not None:
