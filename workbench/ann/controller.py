@@ -144,10 +144,10 @@ class AnnController:
     approach_s : float or None
         The integrator also rests while the output approaches the reference on its own, faster
         than ``|e| / approach_s`` (``e dv_out/dt > 0`` and ``|dv_out/dt| approach_s > |e| +``
-        :data:`APPROACH_NOISE_V`, the derivative filtered as the residual PD's) [s]; None: off.  Within ``e_band`` of the
-        reference after a large step down the load alone discharges the output: an integrator
-        running there winds down while the duty has no say, the output undershoots and the slow
-        integrator takes the rest of the segment to recover.
+        :data:`APPROACH_NOISE_V`, the derivative filtered as the residual PD's) [s]; None: off.
+        Within ``e_band`` of the reference after a large step down the load alone discharges the
+        output: an integrator running there winds down while the duty has no say, the output
+        undershoots and the slow integrator takes the rest of the segment to recover.
     """
 
     def __init__(self, weights: AnnWeights, *, d_min: float, d_max: float, ki: float = 0.0,
