@@ -69,8 +69,8 @@ KI_PM_RESERVE_DEG = 10.0
 # study (8x8 networks), so 0.089.
 INTEGRATOR_BAND_V = 10.0
 INTEGRATOR_AUTHORITY = 0.05
-#: The integrator rests while the output approaches the reference on its own faster than |e| / this
-#: (``AnnController(approach_s=)``) [s].  After a step down from a power-limited 293 V to 196.5 V
+#: The integrator rests while the output approaches the reference on its own faster than the error
+#: over this time (``AnnController(approach_s=)``) [s].  After a step down from a power-limited 293 V to 196.5 V
 #: at 259 W/m2 (a 4 mH / 330 uF / 25 kHz converter, twice the load resistance) the load discharges
 #: Co for 100 ms; within the 10 V band the integrator wound down to -0.009 while the duty had no
 #: say, the output undershot by 2.3 V and the slow integrator (0.1 1/(V s)) left 1.14 V of error at
