@@ -374,8 +374,8 @@ class AnnController:
             # filtered derivative of the measured output, first order (tf_residual_s)
             a = dt / (self.tf_residual_s + dt)
             self._dv += a * ((v_out - self._vprev) / dt - self._dv)
-        if self.kd_residual > 0.0 and dt > 0.0:
-            u -= min(max(self.kd_residual * self._dv, -self.z_max), self.z_max)
+            if self.kd_residual > 0.0:
+                u -= min(max(self.kd_residual * self._dv, -self.z_max), self.z_max)
         if self.kp_residual > 0.0:
             u += self.kp_residual * min(max(r - v_out, -self.e_band), self.e_band)
         held = False  # the integrator held by the cap: the cap is what limits the duty
