@@ -217,13 +217,15 @@ def test_double_pid_discharge_mode_is_bit_identical(plant, tmp_path):
     d = export_controller(designed_pid(plant, discharge_V=20.0), "pid", plant, tmp_path / "dis")
     py = designed_pid(plant, discharge_V=20.0)
     entered = []
-    step = py._discharge_step
+    step = py.step
 
-    def spy(*a):
-        entered.append(1)
-        return step(*a)
+    def spy(m):
+        u = step(m)
+        if py._discharging:
+            entered.append(1)
+        return u
 
-    py._discharge_step = spy
+    py.step = spy
     lock = Lockstep(py, CController(d, plant))
     verify(plant, "paper-b", lock)
     assert len(entered) > 100

@@ -53,11 +53,13 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import control
+import numpy as np
 
 from ..core.errors import ModelFileError, ParameterError
 from ..core.paths import designs_dir
 from ..core.validation import check_duty, check_positive, check_range, check_real
-from ..model.operating import ideal_duty
+from ..sim.interface import CompiledLaw
+from .pid_law import S_D, S_DIS, S_GACT, S_I, S_R, S_U, S_UA, S_UG, new_state, pack, pid_reset, pid_step, run_loop
 
 __all__ = ["PIDGains", "PVGuard", "DiscretePID", "designed_pid", "baseline_pid", "gains_file", "guard_mpp",
            "pid_feedback_tf", "ANTI_WINDUP", "DISCHARGE_STALL_S"]
@@ -298,7 +300,9 @@ class DiscretePID:
         self._tt = gains.tracking_time(self.dt)
         self._tt_g = max(guard.tt_s, self.dt) if guard is not None else math.inf
         self._stall_n = max(1, round(DISCHARGE_STALL_S / self.dt))
-        self._started = False
+        self._p = pack(gains, guard, dt=self.dt, tt=self._tt, tt_g=self._tt_g, stall_n=self._stall_n,
+                       d_min=self.d_min, d_max=self.d_max, duty0=self.initial_duty)
+        self._s = new_state()
 
     # -- linear view -------------------------------------------------------------------------
     def loop_transfer_functions(self):
@@ -316,150 +320,74 @@ class DiscretePID:
     # -- controller interface ----------------------------------------------------------------
     def reset(self, measurement, duty0: float) -> None:
         """Start a run at ``measurement`` with ``duty0`` applied (bumpless start)."""
-        d0 = min(max(check_real("duty0", duty0), self.d_min), self.d_max)
+        d0 = check_real("duty0", duty0)
         y, r = self._read(measurement)
-        g = self.gains
-        self._r = y if (g.slew_V_per_s is not None or g.slew_up_V_per_s is not None) else r
-        r = self._r
-        self._i = d0 - g.kp * (g.b * r - y)
-        self._d = 0.0
-        self._y = y
-        self._u = self._u_applied = d0
-        if self.guard is not None:
-            floor = self.floor_V(measurement)
-            self._ug = d0 + self._headroom(measurement.v_pv_V - floor)
-            self._ig = self._ug - self.guard.kp * (measurement.v_pv_V - floor)
-            self._guard_active = False
-        self._discharging = False
-        self._delta = 0.0
-        self._y_low = y
-        self._n_stall = 0
-        self._t_next = measurement.t_s
-        self._started = True
+        v_pv, floor = self._pv(measurement)
+        pid_reset(self._p, self._s, float(measurement.t_s), y, r, v_pv, floor, d0)
 
     def step(self, measurement) -> float:
         """Duty for the next period [-] (held between samples when ``N > 1``)."""
-        if not self._started:
-            self.reset(measurement, self.initial_duty)
-        if measurement.t_s < self._t_next - 1e-3 * self.dt:
-            return self._u_applied
-        self._t_next = measurement.t_s + self.dt
-        g, dt = self.gains, self.dt
         y, r = self._read(measurement)
-        if g.discharge_V is not None and self._discharge_mode(y, r, measurement.v_pv_V):
-            return self._discharge_step(measurement, y, r)
-        down = math.inf if g.slew_V_per_s is None else g.slew_V_per_s * dt
-        up = down if g.slew_up_V_per_s is None else g.slew_up_V_per_s * dt
-        if (r - self._r) * (y - self._r) > 0.0:  # the output is ahead of the ramp: catch up with it
-            r_new = min(max(y, min(self._r, r)), max(self._r, r))
-            if r > self._r:  # rising on its own: the loop restarts from the output, as at reset
-                self._i = self._u_applied - g.kp * (g.b * r_new - y)
-            self._r = r_new
-        r = self._r + min(max(r - self._r, -down), up)
-        if g.lead_V is not None and r < self._r and r < y - g.lead_V:  # a falling ramp waits for the output
-            r = min(y - g.lead_V, self._r)
-        r_free = r  # the reference before the power-limit clamp, for the guard's in-control test
-        if g.lead_V is not None and self.guard is not None and self._guard_active and r > y + g.lead_V:
-            r = y + g.lead_V  # at the power limit the reference the loop sees stays near the output
-        self._r = r
-        e = r - y
-        prev_sat = self._u_applied
-        if g.anti_windup == "back-calculation":
-            track = (dt / self._tt) * (prev_sat - self._u) if math.isfinite(self._tt) else 0.0
-            i_new = self._i + g.ki * dt * e + track
-        else:
-            i_new = self._i + g.ki * dt * e
-        self._d = (g.tf_s * self._d - g.kd * (y - self._y)) / (g.tf_s + dt)
-        self._y = y
-        p = g.kp * (g.b * r - y)
-        if e > 0.0 and self._u_applied <= self.d_min:  # leaving the lower limit: from the limit, not below it
-            i_new = max(i_new, self.d_min - p)
-        u = p + i_new + self._d
-        u_ask = u  # the loop's demand before the clamping
-        if g.anti_windup == "clamping":  # integrate only up to the limit, never further into it
-            cap = self._cap()
-            if u > cap and e > 0.0:
-                i_new = max(self._i, cap - p - self._d)
-            elif u < self.d_min and e < 0.0:
-                i_new = min(self._i, self.d_min - p - self._d)
-            u = p + i_new + self._d
-        self._i = i_new
-        self._u = u
-        cap = self.d_max
-        if self.guard is not None:
-            cap = min(cap, self._guard_step(measurement.v_pv_V, self.floor_V(measurement)))
-            # in control: the cap is below the demand the loop would make without either clamp
-            self._guard_active = self._ug < u_ask + (g.kp * g.b + g.ki * dt) * (r_free - r)
-        ua = min(max(min(u, cap), self.d_min), self.d_max)
-        self._u_applied = ua
-        return ua
+        v_pv, floor = self._pv(measurement)
+        return pid_step(self._p, self._s, float(measurement.t_s), y, r, v_pv, floor)
 
-    def _discharge_mode(self, y: float, r: float, v_pv: float) -> bool:
-        """Enter or leave the discharge mode of ``discharge_V``; True while in it."""
-        g = self.gains
-        if not self._discharging:
-            if y > r + g.discharge_V and v_pv > 0.0:
-                self._discharging = True
-                self._delta = min(max(self._u_applied - ideal_duty(y / v_pv), -0.05), 0.1)
-                self._y_low, self._n_stall = y, 0
-            return self._discharging
-        if y < self._y_low:
-            self._y_low, self._n_stall = y, 0
-        else:
-            self._n_stall += 1
-        exit_V = max(g.lead_V if g.lead_V is not None else 0.0, 0.01 * r)
-        # the reference is reached, or the output stopped falling above it (the entry's offset overstates
-        # the losses here; if it is still discharge_V above, the mode starts again and measures the offset
-        # anew): the loop takes over bumplessly (its integrator tracked the duty) and sees r unlimited
-        if y <= r + exit_V or v_pv <= 0.0 or self._n_stall > self._stall_n:
-            self._discharging = False
-            self._r = r
-        return self._discharging
-
-    def _discharge_step(self, measurement, y: float, r: float) -> float:
-        g, dt = self.gains, self.dt
-        self._r = r
-        u = ideal_duty(r / measurement.v_pv_V) + self._delta
-        cap = self.d_max
-        if self.guard is not None:
-            cap = min(cap, self._guard_step(measurement.v_pv_V, self.floor_V(measurement)))
-        u = min(max(u, self.d_min), cap)
-        self._d = (g.tf_s * self._d - g.kd * (y - self._y)) / (g.tf_s + dt)
-        self._y = y
-        self._i = u - g.kp * (g.b * r - y) - self._d  # the integrator tracks the feedforward duty
-        self._u = self._u_applied = u
-        if self.guard is not None:
-            self._guard_active = self._ug < u
-        return u
-
-    def _cap(self) -> float:
-        return min(self.d_max, self._ug) if self.guard is not None else self.d_max
-
-    def _headroom(self, eg: float) -> float:
-        return self.guard.headroom * min(max(eg / self.guard.band_V, 0.0), 1.0)
+    def _pv(self, measurement) -> tuple[float, float]:
+        """PV voltage and the guard's floor [V] (0 without a guard: the law does not read them)."""
+        if self.guard is None:
+            return float(measurement.v_pv_V), 0.0
+        return check_real("v_pv_V", measurement.v_pv_V, "V"), self.floor_V(measurement)
 
     def floor_V(self, measurement) -> float:
         """The guard's PV-voltage floor at ``measurement`` [V]."""
+        return self._floor(measurement.irradiance_W_m2, getattr(measurement, "temperature_C", math.nan))
+
+    def _floor(self, irradiance: float, temperature_C: float) -> float:
         gd = self.guard
         if gd.v_pv_fraction is None:
             return gd.v_pv_min_V
-        return gd.v_pv_fraction * self.mpp(measurement.irradiance_W_m2, getattr(measurement, "temperature_C", math.nan))
+        return gd.v_pv_fraction * self.mpp(irradiance, temperature_C)
 
-    def _guard_step(self, v_pv: float, floor: float) -> float:
-        gd, dt = self.guard, self.dt
-        eg = check_real("v_pv_V", v_pv, "V") - floor
-        self._ig += gd.ki * dt * eg
-        target = self._u_applied + self._headroom(eg)
-        if not self._guard_active:
-            self._ig += (dt / self._tt_g) * (target - self._ug)
-            if gd.kp * eg + self._ig < target:  # the cap never lags below its target while out of control
-                self._ig = target - gd.kp * eg
-        else:
-            w = min(max(2.0 * eg / gd.band_V - 1.0, 0.0), 1.0)  # release: 0 within half the band, 1 at the band
-            if w > 0.0:
-                self._ig += w * (dt / self._tt_g) * (target - self._ug)
-        self._ug = gd.kp * eg + self._ig
-        return self._ug
+    def compiled_law(self, irradiance, temperature_C: float) -> CompiledLaw | None:
+        """The law for the compiled closed loop (:mod:`workbench.sim.closed_loop`).
+
+        Parameters
+        ----------
+        irradiance : array
+            Irradiance of each period of the run [W/m2] (the guard's floor follows it).
+        temperature_C : float
+            The run's cell temperature [degC].
+
+        Returns
+        -------
+        CompiledLaw or None
+            None when ``step`` or ``reset`` was replaced (a subclass or an instance attribute):
+            then the simulator calls them from Python.
+        """
+        cls = type(self)
+        if (cls.step is not DiscretePID.step or cls.reset is not DiscretePID.reset
+                or cls._floor is not DiscretePID._floor or {"step", "reset"} & set(vars(self))):
+            return None
+        g = np.asarray(irradiance, dtype=float)
+        floor = np.zeros(g.shape)
+        if self.guard is not None:
+            vals, inv = np.unique(g, return_inverse=True)
+            floor = np.array([self._floor(float(v), float(temperature_C)) for v in vals])[inv].reshape(g.shape)
+        return CompiledLaw(run_loop, self._p, self._s, floor.reshape(-1, 1))
+
+    # -- state, read-only (for tests and reports) ----------------------------------------------
+    @property
+    def state(self) -> dict:
+        """The law's state by name (reference, integrator, derivative, duties, guard, discharge mode)."""
+        return {"r_V": self._r, "integrator": float(self._s[S_I]), "derivative": float(self._s[S_D]),
+                "u": float(self._s[S_U]), "u_applied": self._u_applied, "guard_cap": self._ug,
+                "guard_active": self._guard_active, "discharging": self._discharging}
+
+    _r = property(lambda self: float(self._s[S_R]))
+    _u = property(lambda self: float(self._s[S_U]))
+    _u_applied = property(lambda self: float(self._s[S_UA]))
+    _ug = property(lambda self: float(self._s[S_UG]))
+    _guard_active = property(lambda self: bool(self._s[S_GACT]))
+    _discharging = property(lambda self: bool(self._s[S_DIS]))
 
     @staticmethod
     def _read(measurement) -> tuple[float, float]:

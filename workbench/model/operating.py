@@ -136,8 +136,9 @@ def max_output(plant: Plant, irradiance: float, temperature_C: float, R_load: fl
     return MaxOutput(v_out, d, float(res.x))
 
 
+@functools.lru_cache(maxsize=4096)
 def _v_pv_at_duty(plant, duty, G, T, R, mx) -> float:
-    """PV voltage on the stable branch where the steady duty equals ``duty``."""
+    """PV voltage on the stable branch where the steady duty equals ``duty`` (cached: a pure function)."""
     ss = lambda v: steady_state_at_pv_voltage(plant, v, G, T, R)[1]  # noqa: E731
     if duty >= mx.duty:
         return mx.v_pv_V
@@ -274,13 +275,20 @@ def operating_point(plant: Plant, irradiance: float, v_ref: float,
     check_range("irradiance", irradiance, 0.0, 1500.0, "W/m2")
     check_range("v_ref", v_ref, 0.0, None, "V", low_inclusive=False)
     T, R = _defaults(plant, temperature_C, R_load)
-    G = float(irradiance)
+    return _operating_point(plant, float(irradiance), float(v_ref), float(T), float(R))
+
+
+@functools.lru_cache(maxsize=4096)
+def _operating_point(plant: Plant, G: float, v_ref: float, T: float, R: float) -> OperatingPoint:
+    # a pure function of its (hashable) inputs, cached: a closed-loop case judges each segment at
+    # its operating point, and a steady start and the settling bound ask for the same ones
     mx = max_output(plant, G, T, R)
     d_min, d_max = plant.converter.d_min, plant.converter.d_max
     ss = lambda v: steady_state_at_pv_voltage(plant, v, G, T, R)  # noqa: E731
     reason = None
     if mx.v_out_V <= 0.0:  # no light: nothing to convert
         zero = np.zeros(N_STATES)
+        zero.setflags(write=False)
         return OperatingPoint(G, T, R, float(v_ref), False, "power_limit", 0.0, zero, 0.0, 0.0, 0.0,
                               0.0, 0.0, 0.0, 0.0, 0.0)
     if mx.v_out_V < v_ref:
@@ -303,9 +311,11 @@ def operating_point(plant: Plant, irradiance: float, v_ref: float,
         v_best, d_best, vpv_best = mx.v_out_V, mx.duty, mx.v_pv_V
     else:
         v_best, d_best, vpv_best = v_out, d, v_pv
+    x = np.array(x, dtype=float)
+    x.setflags(write=False)  # shared by every caller of the cache
     return OperatingPoint(
         irradiance_W_m2=G, temperature_C=T, R_load=R, v_ref_V=float(v_ref),
-        feasible=reason is None, reason=reason, duty=float(d), x=np.asarray(x),
+        feasible=reason is None, reason=reason, duty=float(d), x=x,
         v_out_V=float(v_out), v_pv_V=float(v_pv), i_pv_A=float(i_pv), p_pv_W=float(v_pv * i_pv),
         p_out_W=float(v_out ** 2 / R), v_out_max_V=float(v_best), duty_at_v_out_max=float(d_best),
         v_pv_at_v_out_max_V=float(vpv_best),

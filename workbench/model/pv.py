@@ -356,6 +356,13 @@ def characteristic(module: PVModule, irradiance: float, temperature_C: float) ->
         raise ParameterError(f"irradiance = {g:g} W/m2 is out of range: allowed 0 (dark) or "
                              f"[{G_MIN_POSITIVE:g}, {G_MAX:g}] W/m2")
     t = check_range("temperature_C", temperature_C, T_MIN_C, T_MAX_C, "degC")
+    return _characteristic(module, float(g), float(t))
+
+
+@functools.lru_cache(maxsize=4096)
+def _characteristic(module: PVModule, g: float, t: float) -> PVCharacteristic:
+    # a pure function of its (hashable) inputs; a closed-loop case asks the same few points many
+    # times (each a Newton solve of V_oc and a bracketed root of dP/dV: 3 ms)
     return characteristic_of(module.at(g, t))
 
 

@@ -6,6 +6,12 @@ hands it a :class:`Measurement` and applies the returned duty after the configur
 delay, saturated to the converter's limits.  PID, ANN and any later controller plug in the same
 way (the do-mpc pattern ``u = controller.step(measurement)``).
 
+A controller whose law is compiled may also offer ``compiled_law(irradiance, temperature_C)``
+returning a :class:`CompiledLaw` (or None when it cannot, for example because a subclass changed
+``step``): the switched simulator then runs the whole closed loop in compiled code
+(:mod:`workbench.sim.closed_loop`), with the same law on the same state, so the result is the one
+of the Python loop.
+
 Examples
 --------
 >>> c = ConstantDuty(0.5)
@@ -23,9 +29,11 @@ import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
+import numpy as np
+
 from ..core.validation import check_duty
 
-__all__ = ["Measurement", "Controller", "ConstantDuty"]
+__all__ = ["Measurement", "Controller", "ConstantDuty", "CompiledLaw"]
 
 
 @dataclass(frozen=True)
@@ -80,6 +88,31 @@ class Controller(Protocol):
 
     def step(self, measurement: Measurement) -> float:
         """Next duty ratio [-] from a measurement (saturated by the simulator)."""
+
+
+@dataclass(frozen=True)
+class CompiledLaw:
+    """A controller's law as the compiled closed loop runs it (:mod:`workbench.sim.closed_loop`).
+
+    Attributes
+    ----------
+    driver : numba function
+        The law's closed-loop driver (arguments in :mod:`workbench.sim.closed_loop`), for example
+        :func:`workbench.controllers.pid_law.run_loop`.
+    params : ndarray
+        The law's parameter vector.
+    state : ndarray
+        The controller's own state vector (updated in place: after the run the controller is
+        where the Python loop would have left it).
+    aux : ndarray (n_periods, m)
+        The law's inputs per period that the controller computes from the run's irradiance and
+        temperature beforehand (the PID: its guard's PV-voltage floor [V]).
+    """
+
+    driver: object
+    params: np.ndarray
+    state: np.ndarray
+    aux: np.ndarray
 
 
 class ConstantDuty:

@@ -58,6 +58,7 @@ from ..core.errors import InfeasibleOperatingPoint, ParameterError, SimulationDi
 from ..core.validation import check_duty, check_range
 from ..model.plant import ConverterParams, Plant
 from ..model.topology import I_L1, I_L2, I_L3, MODES, N_STATES, STATE_NAMES, mode_functions, off_entry_projection
+from . import closed_loop
 from . import kernel as K
 from .device_switched import DeviceRun, device_initial_state
 from .device_switched import pv_rows as _pv_rows
@@ -373,24 +374,31 @@ class _Run:
                                  self.carry, self.full_from, self.rec, self.raw_f, self.raw_i,
                                  self.cnt, self.per[k:end], self.status)
             self.k += done
-            code = int(self.status[0])
-            if code == K.ST_OK:
-                continue
-            if code == K.ST_BUFFER:
-                self._grow()
-                continue
-            t = self.status[1]
-            if code == K.ST_DIVERGED:
-                i = int(self.status[2])
-                raise SimulationDiverged(
-                    f"switched simulation diverged at t = {t:.9g} s: state {STATE_NAMES[i]} = "
-                    f"{self.status[3]:g} (limit {K.X_LIMIT:g}); duty {self.duty[self.k]:g}")
-            if code == K.ST_PV_FAILED:
-                raise SolverFailed(f"PV current did not converge at t = {t:.9g} s "
-                                   f"(state {self._state_text()})")
-            raise SolverFailed(f"more than {K.MAX_EVENTS_PER_PERIOD} diode events in the period "
-                               f"starting at {self.t0 + self.k * self.T:.9g} s (chattering near "
-                               f"t = {t:.9g} s)")
+            self._handle_status()
+
+    def _handle_status(self) -> bool:
+        """After a kernel call: True to go on (fine, or the raw buffer grown), else raise its error."""
+        code = int(self.status[0])
+        if code == K.ST_OK:
+            return True
+        if code == K.ST_BUFFER:
+            self._grow()
+            return True
+        t = self.status[1]
+        if code == closed_loop.ST_CONTROLLER:
+            raise SimulationDiverged(f"controller returned duty = {self.status[3]} at t = {t:.9g} s; state "
+                                     f"{self._state_text()}, v_out = {self.carry[K.C_VOUT]:.6g} V")
+        if code == K.ST_DIVERGED:
+            i = int(self.status[2])
+            raise SimulationDiverged(
+                f"switched simulation diverged at t = {t:.9g} s: state {STATE_NAMES[i]} = "
+                f"{self.status[3]:g} (limit {K.X_LIMIT:g}); duty {self.duty[self.k]:g}")
+        if code == K.ST_PV_FAILED:
+            raise SolverFailed(f"PV current did not converge at t = {t:.9g} s "
+                               f"(state {self._state_text()})")
+        raise SolverFailed(f"more than {K.MAX_EVENTS_PER_PERIOD} diode events in the period "
+                           f"starting at {self.t0 + self.k * self.T:.9g} s (chattering near "
+                           f"t = {t:.9g} s)")
 
     def _state_text(self) -> str:
         return ", ".join(f"{n} = {v:.6g}" for n, v in zip(STATE_NAMES, self.carry[:6]))
@@ -564,6 +572,11 @@ def _measurement(run: _Run, k: int, G, VR, sample: str, duty_prev: float) -> Mea
 
 
 def _closed_loop(run, controller, conv, duty0, duty, G, VR, sample, every, delay):
+    offer = getattr(controller, "compiled_law", None)
+    if offer is not None and type(run) is _Run and np.all(np.isfinite(VR)):
+        law = offer(G, run.T_C)
+        if law is not None:
+            return _closed_loop_compiled(run, controller, law, conv, duty0, duty, G, VR, sample, every, delay)
     n = run.n
     d_lo, d_hi = conv.d_min, conv.d_max
     pending: deque = deque()
@@ -591,6 +604,21 @@ def _closed_loop(run, controller, conv, duty0, duty, G, VR, sample, every, delay
         duty[k:nxt] = current
         run.advance(nxt - k)
         k = nxt
+
+
+def _closed_loop_compiled(run, controller, law, conv, duty0, duty, G, VR, sample, every, delay):
+    """The loop of :func:`_closed_loop` in compiled code (:mod:`workbench.sim.closed_loop`)."""
+    controller.reset(_measurement(run, 0, G, VR, sample, duty0), duty0)
+    pos = closed_loop.LoopState(duty0, every, delay)
+    avg = sample == "average"
+    while pos.k < run.n:
+        _sets, _idx, hi = run._sets_at(pos.k)
+        law.driver(hi, run.n, pos.pos, pos.pend_k, pos.pend_d, law.params, law.state, VR, law.aux, avg,
+                   every, delay, conv.d_min, conv.d_max, run.t0, run.T, run.n_grid, duty, run._idx, run._lo,
+                   run._sets, run.proj, run.pvp, run.carry, run.full_from, run.rec, run.raw_f, run.raw_i,
+                   run.cnt, run.per, run.status)
+        run.k = pos.k
+        run._handle_status()
 
 
 def _result(run: _Run, G, VR, R, n_grid) -> SwitchedResult:

@@ -1,0 +1,125 @@
+"""The switched simulator's closed loop in compiled code: the sampling, delay and kernel steps.
+
+:func:`workbench.sim.switched.simulate` samples a controller from Python once per switching
+period: for the few microseconds of a PID's arithmetic that costs the measurement object, the
+call and the kernel's entry, three quarters of a closed-loop run.  A controller that offers a
+:class:`~workbench.sim.interface.CompiledLaw` brings a compiled *driver*, a short loop written in
+its own module (numba cannot cache a function that takes another as an argument, so the law
+cannot be handed to a loop here): per period it calls :func:`sample_inputs`, its law,
+:func:`schedule` and :func:`advance_span` of this module, which are the Python loop
+(``_closed_loop`` of :mod:`workbench.sim.switched`) step by step: the same sampling, computation
+delay and saturation, and the same kernel calls (:func:`workbench.sim.kernel.run_periods` over the
+same spans of periods), so with the same law on the same state the duty sequence and the
+waveforms are those of the Python loop (the tests compare both).  The discrete PID's driver is
+:func:`workbench.controllers.pid_law.run_loop`.
+
+A driver takes ``(k_stop, n, pos, pend_k, pend_d, p, s, v_ref, aux, average, every, delay, d_lo,
+d_hi, t0, T, n_grid, duty, set_idx, set_lo, sets, proj, pvp, carry, full_from, rec_raw, raw_f,
+raw_i, cnt, per, status)``: run up to period ``k_stop`` of ``n``; ``pos``, ``pend_k``, ``pend_d``
+are the :class:`LoopState` arrays; ``p``, ``s`` the law's parameter and state vectors; ``v_ref``
+(n,) the reference [V]; ``aux`` (n, m) the law's per-period inputs
+(:attr:`~workbench.sim.interface.CompiledLaw.aux`); ``average``: the law sees the previous
+period's averages (else the period-start values); ``every``, ``delay``: the control period and
+computation delay [periods]; ``d_lo``, ``d_hi``: the duty limits; ``set_idx`` is indexed from
+period ``set_lo``; the rest are the arguments of :func:`workbench.sim.kernel.run_periods` over the
+whole run.  It returns to Python when a kernel call
+stops (the raw buffer is full, or an error), when the law returns a non-finite duty
+(``ST_CONTROLLER``) and at ``k_stop`` (the end of the current block of mode-record sets); its
+position (period, duty in force, pending duties) is kept in the arrays of :class:`LoopState`, so
+the caller handles the stop and calls it again where it left off.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+from . import kernel as K
+
+__all__ = ["LoopState", "sample_inputs", "schedule", "advance_span", "controller_failed", "ST_CONTROLLER"]
+
+# position vector: next period, duty in force, phase (0: sample period k next, 1: its span is set),
+# end of the span, pending queue head and count
+L_K, L_CURRENT, L_PHASE, L_NEXT, L_HEAD, L_COUNT = range(6)
+N_LOOP = 6
+ST_CONTROLLER = 16  # status code: the law returned a non-finite duty
+
+_JIT = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
+
+
+class LoopState:
+    """Position of a compiled closed loop between driver calls.
+
+    Parameters
+    ----------
+    duty0 : float
+        Duty in force before the first output takes effect [-].
+    every, delay : int
+        Control period [switching periods] and computation delay [switching periods].
+    """
+
+    def __init__(self, duty0: float, every: int, delay: int):
+        self.pos = np.zeros(N_LOOP)
+        self.pos[L_CURRENT] = duty0
+        size = delay // every + 2  # duties computed and not yet applied, at most
+        self.pend_k = np.zeros(size, dtype=np.int64)
+        self.pend_d = np.zeros(size)
+
+    @property
+    def k(self) -> int:
+        """Next period to simulate."""
+        return int(self.pos[L_K])
+
+
+@nb.njit(**_JIT)
+def sample_inputs(k, average, per, carry):
+    """``(v_out, v_pv)`` [V] the law sees at period ``k``: the previous period's averages or the
+    values at the period start."""
+    if average and k > 0:
+        return per[k - 1, 6], per[k - 1, 7]
+    return carry[K.C_VOUT], carry[K.C_VPV]
+
+
+@nb.njit(**_JIT)
+def controller_failed(status, t, d):
+    """Record a non-finite duty ``d`` of the law at time ``t`` [s] in ``status``."""
+    status[0] = ST_CONTROLLER
+    status[1] = t
+    status[3] = d
+
+
+@nb.njit(**_JIT)
+def schedule(k, sampled, d, n, pos, pend_k, pend_d, every, delay, d_lo, d_hi, duty):
+    """After period ``k``'s sample (``sampled``: the law ran and returned ``d``): queue its duty for
+    period ``k + delay``, take the duties due, and set the duty of the span up to the next sample
+    or the next duty due (its end in ``pos[L_NEXT]``)."""
+    size = pend_k.shape[0]
+    head, count = int(pos[L_HEAD]), int(pos[L_COUNT])
+    if sampled:
+        slot = (head + count) % size
+        pend_k[slot] = k + delay
+        pend_d[slot] = min(max(d, d_lo), d_hi)
+        count += 1
+    while count > 0 and pend_k[head] <= k:
+        pos[L_CURRENT] = pend_d[head]
+        head = (head + 1) % size
+        count -= 1
+    nxt = min(n, (k // every + 1) * every)
+    if count > 0:
+        nxt = min(nxt, pend_k[head])
+    for j in range(k, nxt):
+        duty[j] = pos[L_CURRENT]
+    pos[L_HEAD], pos[L_COUNT], pos[L_NEXT], pos[L_PHASE] = head, count, nxt, 1.0
+
+
+@nb.njit(**_JIT)
+def advance_span(k, k_stop, pos, t0, T, n_grid, duty, set_idx, set_lo, sets, proj, pvp, carry, full_from, rec_raw,
+                 raw_f, raw_i, cnt, per, status):
+    """Simulate from period ``k`` to the end of the span (or ``k_stop``); returns the next period."""
+    end = min(int(pos[L_NEXT]), k_stop)
+    done = K.run_periods(k, end - k, t0, T, n_grid, duty[k:end], set_idx[k - set_lo:end - set_lo], sets, proj,
+                         pvp[k:end], carry, full_from, rec_raw, raw_f, raw_i, cnt, per[k:end], status)
+    k += done
+    if k == int(pos[L_NEXT]):
+        pos[L_PHASE] = 0.0
+    return k
