@@ -4,9 +4,8 @@ For each exportable controller (pid, baseline-pid, ann, ann-improved) and each p
 
 * **double, lockstep**: the Python controller and the double-precision C (compiled by the host gcc,
   loaded by ctypes) fed the same measurements every period; the duty sequences compared bit for
-  bit.  For the ANN controllers twice: against the Python controller as it runs (its network by
-  ``FastAnn``: OpenBLAS ``dot`` and numpy's SIMD ``tanh``) and against the same controller with its
-  network evaluated in the C's order (``ScalarAnn``);
+  bit (the ANN controllers' network is evaluated in the same fixed order in both: ``FastAnn``'s
+  compiled evaluator and the C);
 * **float, closed loop**: the float C in the loop on its own against the Python controller's run:
   the largest duty difference and every segment's settling-time difference;
 * **quantised, closed loop**: the Python controller with a 12-bit ADC on v_out (0-400 V), v_pv
@@ -31,7 +30,6 @@ from pathlib import Path
 import numpy as np
 
 from workbench.core.io import atomic_write_text
-from workbench.export.ann_c import ScalarAnn
 from workbench.export.build import cross_compile
 from workbench.export.emit import EXPORTABLE, build_exportable, export_c
 from workbench.export.sil import CController, Float32Measurements, Lockstep
@@ -79,14 +77,6 @@ def sil(plant, name: str, scenarios, work: Path) -> dict:
         row["steps"] = int(a.size)
         row["double_identical"] = bool(np.array_equal(a.view(np.int64), b.view(np.int64)))
         row["double_max_abs_diff"] = float(np.max(np.abs(a - b)))
-        if name.startswith("ann"):
-            py = build_exportable(name, plant)
-            py.net = ScalarAnn(py.net)
-            lock2 = Lockstep(py, CController(dd, plant))
-            verify(plant, scn, lock2, controller_name=name)
-            a2, b2 = np.array(lock2.duties_a), np.array(lock2.duties_b)
-            row["double_identical_scalar_network"] = bool(np.array_equal(a2.view(np.int64), b2.view(np.int64)))
-            row["fastann_vs_scalar_max_abs_diff"] = float(np.max(np.abs(a - a2))) if a.size == a2.size else None
         vf = verify(plant, scn, CController(df, plant), controller_name=f"c:{name}-float")
         row["float_max_abs_duty_diff"] = float(np.max(np.abs(vf.result.period.duty - ref.result.period.duty)))
         # the floor of any float build: the Python controller itself on float32-rounded measurements
@@ -199,18 +189,15 @@ def markdown(sil_rows, quant_rows, sizes, plant) -> str:
          "the host gcc with `-std=c99 -O2 -Wall -Wextra -Werror -pedantic -ffp-contract=off -fno-fast-math` and run "
          "through ctypes in the switched simulation.", "",
          "## Double precision: the duty sequence against the Python controller (lockstep, same measurements)", "",
-         "| controller | scenario | steps | bit-identical | max abs diff | bit-identical (network in the C's order) |",
-         "|---|---|---|---|---|---|"]
+         "| controller | scenario | steps | bit-identical | max abs diff |",
+         "|---|---|---|---|---|"]
     for c in sil_rows:
         for r in c["runs"]:
-            sc = r.get("double_identical_scalar_network")
             L.append(f"| {c['controller']} | {r['scenario']} | {r['steps']} | {'yes' if r['double_identical'] else 'no'} "
-                     f"| {r['double_max_abs_diff']:.2e} | {'-' if sc is None else ('yes' if sc else 'no')} |")
-    L += ["", "The ANN controllers' Python network runs on numpy (`FastAnn`: OpenBLAS `dot`, whose kernel and "
-          "summation order depend on the CPU, and numpy's AVX2 `tanh`, which differs from the C library's in about "
-          "28 % of results by an ulp), so its duties differ from the C's by rounding only (the max abs diff column); "
-          "with the network evaluated in the C's fixed order (`ScalarAnn`, `math.tanh`) every duty of the whole "
-          "controller (interlock, charge mode, caps, governor, integrator) is bit-identical.", "",
+                     f"| {r['double_max_abs_diff']:.2e} |")
+    L += ["", "The ANN controllers' Python network (`FastAnn`, the compiled `workbench.ann.law.net_eval`) sums each "
+          "neuron's products left to right with the bias last and calls the C library's `tanh`, as the C does, so "
+          "the whole controller (interlock, charge mode, caps, governor, integrator) is bit-identical too.", "",
           "## Float precision: the float C alone in the loop against the Python controller", "",
           "The last column is the Python controller itself with its measurements rounded to float32 (as a float "
           "export's measurement struct holds them), against the same controller on the unrounded ones: what the "

@@ -399,7 +399,10 @@ def test_voltage_scaling_keeps_the_conversion_ratio_and_fixes_a_hot_module(plant
     scaled = make_controller("ann-improved", plant, voltage_scaling=True)
     m = Measurement(0.0, 250.0, 240.0, 30.0, 1.0, 1.0, 1.0, 90.0, 30.0, 240.0, 800.0, 0.5,
                     temperature_C=plant.load.temperature_C)
-    assert scaled.voltage_scale(m) == 1.0 and scaled._network(m) == plain._network(m)
+    assert scaled.voltage_scale(m) == 1.0
+    for c in (plain, scaled):
+        c.reset(m, 0.5)
+    assert scaled.step(m) == plain.step(m)  # k = 1 at the design temperature: the same arithmetic
     hot = replace(m, temperature_C=68.7)
     assert scaled.voltage_scale(hot) == pytest.approx(mpp(800.0, 25.0) / mpp(800.0, 68.7), rel=1e-12)
     assert scaled.voltage_scale(hot) > 1.15
@@ -422,25 +425,24 @@ def test_handover_ramp_law_by_hand(plant):
     """Without charge mode or interlock the ramp starts at the first step: the network sees
     r = v_out(0) + ramp t until r reaches v_ref, then the reference as it is (a later step too)."""
     ctrl = make_controller("ann-improved", plant, startup=None, precharge_fraction=None, ki=0.0,
-                           overvoltage_V=None, ramp_V_per_s=2000.0)
-    seen = []
-    net = ctrl.net
-    ctrl.net = lambda v_ref, v_out, v_pv: (seen.append(v_ref), net(v_ref, v_out, v_pv))[1]
+                           overvoltage_V=None, ramp_V_per_s=2000.0, kp_residual=0.0, kd_residual=0.0, guard=None)
+    net = ctrl.net  # with nothing else on, the duty is the network's at the ramped reference
     k = ctrl.voltage_scale(Measurement(0.0, 250.0, 100.0, 30.0, 1.0, 1.0, 1.0, 90.0, 30.0, 100.0, 800.0, 0.5,
                                        temperature_C=plant.load.temperature_C))
     assert k == 1.0
     ctrl.reset(Measurement(0.0, 250.0, 100.0, 30.0, 1.0, 1.0, 1.0, 90.0, 30.0, 100.0, 800.0, 0.5,
                            temperature_C=plant.load.temperature_C), 0.0)
-    r_seen = []
+    duties = []
     for t in np.arange(0.0, 0.1, 1e-3):
         v_ref = 250.0 if t < 0.09 else 260.0
-        seen.clear()
-        ctrl.step(Measurement(t, v_ref, 100.0 + 1000.0 * t, 30.0, 1.0, 1.0, 1.0, 90.0, 30.0, 100.0, 800.0, 0.5,
-                              temperature_C=plant.load.temperature_C))
-        r_seen.append(seen[-1])
+        duties.append(ctrl.step(Measurement(t, v_ref, 100.0 + 1000.0 * t, 30.0, 1.0, 1.0, 1.0, 90.0, 30.0, 100.0,
+                                            800.0, 0.5, temperature_C=plant.load.temperature_C)))
     t = np.arange(0.0, 0.1, 1e-3)
     expect = np.where(t < 0.09, np.minimum(100.0 + 2000.0 * t, 250.0), 260.0)
-    assert np.allclose(r_seen, expect, rtol=0, atol=1e-9)
+    lo, hi = plant.converter.d_min, plant.converter.d_max
+    want = [min(max(net(r, 100.0 + 1000.0 * tk, 30.0), lo), hi) for r, tk in zip(expect, t)]
+    assert np.allclose(duties, want, rtol=0, atol=1e-12)
+    assert np.ptp(duties) > 0.01  # the network saw a moving reference
     with pytest.raises(ParameterError, match="ramp_V_per_s"):
         make_controller("ann-improved", plant, ramp_V_per_s=-1.0)
 

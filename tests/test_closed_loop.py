@@ -107,3 +107,33 @@ def test_a_replaced_step_runs_in_python(plant):
 def test_a_run_without_reference_raises_as_in_python(plant):
     with pytest.raises(ParameterError, match="finite reference"):
         simulate(plant, designed_pid(plant), t_end=1e-3, irradiance=1000.0)
+
+
+@pytest.mark.parametrize("name, options, every", [
+    ("ann-improved", {}, 1),  # interlock, charge mode, hand-over, caps, governor, residual PD, integrator
+    ("ann-improved", {"voltage_scaling": True, "ramp_V_per_s": 2000.0}, 2),
+    ("ann", {}, 1),
+])
+def test_compiled_ann_matches_the_python_loop(plant, name, options, every):
+    """A discharged start-up at 45 degC to 230 V, then a step down to 170 V and a load change."""
+    from workbench.study.cases import Case, Change
+    from workbench.study.registry import make_controller
+
+    case = Case(45.0, "discharged", 700.0, 230.0, 1.0, (Change("reference", 170.0),))
+    scn = case.scenario(plant)
+    prof = scn.profiles(plant)
+    make = lambda: make_controller(name, plant, **options)  # noqa: E731
+    a, b, ra, rb = _both(plant, make, t_end=scn.t_end_s, irradiance=prof["irradiance"], v_ref=prof["v_ref"],
+                         load=prof["load"], temperature_C=45.0, control_every=every, record_raw=False)
+    _same(ra, rb, a, b)
+    assert abs(ra.period.v_out[-1] - 170.0) < 10.0
+
+
+def test_compiled_memory_network_matches_the_python_loop(plant):
+    """The network with memory inputs at its update interval (the duty held in between)."""
+    from workbench.study.registry import make_controller
+
+    make = lambda: make_controller("ann-memory", plant)  # noqa: E731
+    a, b, ra, rb = _both(plant, make, t_end=0.05, irradiance=900.0, v_ref=240.0, record_raw=False)
+    _same(ra, rb, a, b)
+    assert a.update_every > 1 and np.unique(ra.period.duty).size > 10

@@ -40,19 +40,17 @@ def test_double_pid_is_bit_identical_over_paper_b(plant, exports):
 
 def test_double_ann_improved_is_bit_identical_with_the_network_in_c_order(plant, exports):
     """Interlock, charge mode, hand-over, cap, governor and integrator all run in paper-a; the network
-    evaluated in the C's order (ScalarAnn) makes the whole duty sequence bit-identical, and numpy's
-    FastAnn differs from it by rounding only."""
+    is evaluated in the C's order (FastAnn's compiled evaluator, and ScalarAnn, that order in plain
+    Python, agree with it exactly), so the whole duty sequence is bit-identical."""
     py = build_exportable("ann-improved", plant)
-    fast = py.net
-    py.net = ScalarAnn(fast)
+    fast, scalar = py.net, ScalarAnn(py.net)
     lock = Lockstep(py, CController(exports["ann-improved", "double"], plant))
     verify(plant, "paper-a", lock)
     a = np.array(lock.duties_a)
     assert np.array_equal(_bits(a), _bits(lock.duties_b))
     assert np.unique(a).size > 1000 and a.min() == 0.0  # the interlock's d_min and a real trajectory
     x = np.random.default_rng(0).uniform([150, 0, 20], [300, 300, 40], (2000, 3))
-    diff = max(abs(fast(*r) - py.net(*r)) for r in x)
-    assert diff < 1e-13
+    assert all(fast(*r) == scalar(*r) for r in x)
 
 
 def test_float_ann_improved_within_bounds(plant, exports):
@@ -241,7 +239,6 @@ def test_double_ann_improved_voltage_scaling_is_bit_identical_hot(plant, tmp_pat
     ctrl = make_controller("ann-improved", plant, voltage_scaling=True)
     d = export_controller(ctrl, "ann-improved", plant, tmp_path / "scaled")
     py = make_controller("ann-improved", plant, voltage_scaling=True)
-    py.net = ScalarAnn(py.net)
     case = Case(68.7, "steady", 658.0, 287.4, 1.12, (Change("irradiance", 845.0),))
     lock = Lockstep(py, CController(d, plant))
     verify(plant, case.scenario(plant), lock)
@@ -259,7 +256,6 @@ def test_double_ann_improved_handover_ramp_is_bit_identical(plant, tmp_path):
     d = export_controller(make_controller("ann-improved", plant, **opts), "ann-improved", plant, tmp_path / "ramp")
     assert "#define HAS_RAMP 1" in (d / "ann_improved.c").read_text()
     py = make_controller("ann-improved", plant, **opts)
-    py.net = ScalarAnn(py.net)
     lock = Lockstep(py, CController(d, plant))
     verify(plant, Case(-2.9, "discharged", 985.0, 158.6, 1.63, (Change("irradiance", 662.0),)).scenario(plant), lock)
     assert np.array_equal(_bits(lock.duties_a), _bits(lock.duties_b))
@@ -277,7 +273,6 @@ def test_double_ann_improved_residual_pd_is_bit_identical(plant, tmp_path):
     src = (d / "ann_improved.c").read_text()
     assert "#define HAS_KP 1" in src and "#define HAS_KD 1" in src
     py = make_controller("ann-improved", plant, **opts)
-    py.net = ScalarAnn(py.net)
     lock = Lockstep(py, CController(d, plant))
     verify(plant, Case(64.7, "discharged", 228.0, 172.7, 1.3, (Change("irradiance", 986.0),)).scenario(plant), lock)
     assert np.array_equal(_bits(lock.duties_a), _bits(lock.duties_b))

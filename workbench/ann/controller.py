@@ -55,10 +55,14 @@ import math
 import os
 from pathlib import Path
 
-from ..controllers.startup import ChargeLoop, StartupCharge
+import numpy as np
+
+from ..controllers import startup_law as SL
+from ..controllers.startup import StartupCharge
 from ..core.errors import DatasetMismatch, ParameterError
 from ..core.validation import check_range
-from ..model.operating import ideal_duty
+from ..sim.interface import CompiledLaw
+from . import law
 from .network import (
     DEFAULT_WEIGHTS,
     IMPROVED_WEIGHTS,
@@ -158,7 +162,7 @@ class AnnController:
                  kp_residual: float = 0.0, kd_residual: float = 0.0, tf_residual_s: float = 1e-4,
                  approach_s: float | None = None):
         self.weights = weights
-        self.net = FastAnn(weights)
+        self._net = FastAnn(weights)
         measured = tuple(s for s in self.net.signals if s not in MEMORY_SIGNALS)
         if measured != ("v_ref", "v_out", "v_pv"):
             raise ParameterError(f"AnnController needs a network on v_ref, v_out, v_pv (and e, and optionally "
@@ -201,23 +205,18 @@ class AnnController:
         self.tf_residual_s = check_range("tf_residual_s", tf_residual_s, 0.0, None, "s", low_inclusive=False)
         self.approach_s = (None if approach_s is None else
                            check_range("approach_s", approach_s, 0.0, None, "s", low_inclusive=False))
-        self._dv = 0.0
-        self._vprev = 0.0
-        self._r = None
-        self._ramped = False
         self.startup = StartupCharge.coerce(startup)
         if self.startup is not None and self.startup.v_pv_fraction is not None and mpp is None:
             raise ParameterError("a start-up set point that follows V_mp(G, T) needs the module's MppMap (mpp=)")
-        self._charge = None if self.startup is None else ChargeLoop(self.startup, self.d_min, self.d_max, mpp)
-        self._armed = True
-        self._capped = False
-        self._z = 0.0
-        self._t = None
-        self._ig = 0.0
-        self._ug = self.d_max
-        self._u = self.d_min
-        self._calls = 0
-        self._mem = {"d_prev": self.d_min, "v_out_prev": 0.0, "v_pv_prev": 0.0}
+        self._p = law.pack(self, self._net.block)
+        self._s = law.new_state(self._net.work_size)
+        s = self._s  # the state of a controller constructed and not yet reset
+        s[law.S_UG], s[law.S_U], s[law.S_ARMED], s[law.S_MEM_D] = self.d_max, self.d_min, 1.0, self.d_min
+
+    @property
+    def net(self) -> FastAnn:
+        """The network's evaluator (read-only: the law runs on the weights packed at construction)."""
+        return self._net
 
     @property
     def initial_duty(self) -> float:
@@ -227,12 +226,13 @@ class AnnController:
     @property
     def charging(self) -> bool:
         """Whether the start-up charge mode is in control."""
-        return self._charge is not None and self._charge.active and self._armed
+        s = self._s
+        return self.startup is not None and bool(s[law.S_CHARGE + SL.C_ACTIVE]) and bool(s[law.S_ARMED])
 
     @property
     def integrator(self) -> float:
         """Present integrator state [-]."""
-        return self._z
+        return float(self._s[law.S_Z])
 
     def settings(self) -> dict:
         """JSON-ready controller settings (what ``meta["controller"]`` of a weights file holds)."""
@@ -256,55 +256,31 @@ class AnnController:
         start-up interlock or charge mode: the interlock arms and the charge mode hands over at the
         first step, as their conditions (PV voltage up, output near the reference) already hold.
         """
-        self._z = 0.0
-        self._t = measurement.t_s
-        self._r = None
-        self._ramped = False
-        self._u = min(max(float(duty0), self.d_min), self.d_max)
-        self._dv = 0.0
-        if (self.ki > 0.0 and self._u > self.d_min and self.update_every == 1 and not self._mem_names
-                and abs(measurement.v_ref_V - measurement.v_out_V) <= self.e_band):
-            net = self._network(measurement)
-            self._z = min(max(self._u - net, -self.z_max), self.z_max)
-        self._armed = self.precharge_v is None and self.precharge_fraction is None
-        self._calls = 0
-        self._capped = False
-        if self._charge is not None:
-            self._charge.reset(measurement.t_s)
-        self._remember(measurement, self._u)
-        self._track_guard(self._u, measurement.v_pv_V)
-
-    def _approaching(self, e: float) -> bool:
-        """True while the output moves towards the reference faster than ``|e| / approach_s``."""
-        return (self.approach_s is not None and e * self._dv > 0.0
-                and abs(self._dv) * self.approach_s > abs(e) + APPROACH_NOISE_V)
+        m = measurement
+        law.ann_reset(self._p, self._s, float(m.t_s), float(m.v_ref_V), float(m.v_out_V), float(m.v_pv_V),
+                      float(duty0), self.voltage_scale(m))
 
     def voltage_scale(self, measurement) -> float:
         """The factor ``k`` of ``voltage_scaling`` at ``measurement`` [-] (1 without it)."""
+        return self._scale(measurement.irradiance_W_m2, getattr(measurement, "temperature_C", math.nan))
+
+    def _scale(self, g: float, t: float) -> float:
         if not self.voltage_scaling:
             return 1.0
-        g = measurement.irradiance_W_m2
-        return self.mpp(g, self.mpp.t_default_C) / self.mpp(g, getattr(measurement, "temperature_C", math.nan))
+        return self.mpp(g, self.mpp.t_default_C) / self.mpp(g, t)
 
-    def _network(self, measurement, v_ref: float | None = None) -> float:
-        """The network's duty at ``measurement`` (its voltages scaled by :meth:`voltage_scale`), at the
-        reference ``v_ref`` [V] when given (the hand-over ramp's) instead of the measured one."""
-        v_out, v_pv = measurement.v_out_V, measurement.v_pv_V
-        v_ref = measurement.v_ref_V if v_ref is None else v_ref
-        if not self.voltage_scaling:
-            return self.net(v_ref, v_out, v_pv)
-        k = self.voltage_scale(measurement)
-        return self.net(k * v_ref, k * v_out, k * v_pv)
+    def _set_point(self, g: float, t: float) -> float:
+        """The charge mode's PV-voltage set point [V] (0 without the mode)."""
+        st = self.startup
+        if st is None:
+            return 0.0
+        return st.v_pv_set_V if st.v_pv_fraction is None else st.v_pv_fraction * self.mpp(g, t)
 
-    def _track_guard(self, duty: float, v_pv: float) -> None:
-        """Set the guard's integrator so that its cap equals ``duty`` at ``v_pv`` (bumpless)."""
-        if self.guard is not None:
-            self._ig = duty - self.guard.kp * (v_pv - self.guard.v_pv_min_V)
-            self._ug = duty
-
-    def _remember(self, m, duty: float) -> None:
-        self._mem["d_prev"], self._mem["v_out_prev"], self._mem["v_pv_prev"] = duty, m.v_out_V, m.v_pv_V
-        self._vprev = m.v_out_V  # the residual derivative's previous sample
+    def _threshold(self, g: float, t: float) -> float:
+        """The start-up interlock's PV-voltage threshold [V] (0 without it)."""
+        if self.precharge_fraction is not None:
+            return self.precharge_fraction * self.mpp(g, t)
+        return 0.0 if self.precharge_v is None else self.precharge_v
 
     def step(self, measurement) -> float:
         """Duty for the next period [-]; raises :class:`ParameterError` on non-finite inputs.
@@ -312,90 +288,43 @@ class AnnController:
         Every ``update_every``-th call (the first after :meth:`reset` included) computes a new
         duty; the calls in between return the held one.
         """
-        k, self._calls = self._calls, self._calls + 1
-        if k % self.update_every:
-            return self._u
-        v_ref, v_out, v_pv = measurement.v_ref_V, measurement.v_out_V, measurement.v_pv_V
-        try:
-            if self._mem_names:
-                u = self.net.from_measurement(measurement, **self._mem)
-            else:
-                u = self._network(measurement)
-        except ParameterError as err:
-            raise ParameterError(f"ANN controller at t = {measurement.t_s:g} s: {err}") from None
-        dt = 0.0 if self._t is None else measurement.t_s - self._t
-        self._t = measurement.t_s
-        g_meas, t_meas = measurement.irradiance_W_m2, getattr(measurement, "temperature_C", math.nan)
-        if not self._armed:
-            if self.precharge_fraction is not None:
-                threshold = self.precharge_fraction * self.mpp(g_meas, t_meas)
-            else:
-                threshold = self.precharge_v
-            if v_pv >= threshold and v_out >= 0.9 * v_pv:
-                self._armed = True
-            else:
-                self._u = self.d_min
-                if self._charge is not None:
-                    self._charge.hold(measurement.t_s)
-                self._remember(measurement, self._u)
-                return self._u
-        if self._charge is not None and self._charge.active:
-            d = self._charge.step(measurement.t_s, v_ref, v_out, v_pv, g_meas, t_meas)
-            if d is not None:
-                self._u = d
-                self._track_guard(d, v_pv)  # the guard's cap meets the applied duty at the hand-over
-                self._remember(measurement, self._u)
-                return self._u
-        r = v_ref
-        if self.ramp_V_per_s is not None and not self._ramped:
-            # the hand-over ramp: starts at the output at the first step the network is in control
-            self._r = min(v_out, v_ref) if self._r is None else min(v_ref, self._r + self.ramp_V_per_s * dt)
-            if self._r >= v_ref:
-                self._ramped = True
-            else:
-                r = self._r
-                u = self._network(measurement, r)
-        cap = self.d_max
-        floor = self.d_min
-        if self.overvoltage_V is not None and v_pv > 0.0 and abs(v_out - v_ref) > self.overvoltage_V:
-            if v_out > v_ref:
-                cap = min(cap, ideal_duty(v_ref / v_pv))
-            else:
-                floor = ideal_duty(v_ref / v_pv)
-        if self._charge is not None and self.startup.cap:
-            cap = min(cap, self._charge.cap(measurement.t_s, v_out, v_pv, self._capped, g_meas, t_meas))
-        if self.guard is not None:
-            g = self.guard
-            eg = v_pv - g.v_pv_min_V
-            self._ig += g.ki * dt * eg + (dt / max(g.tt_s, dt) if dt > 0 else 0.0) * (self._u - self._ug)
-            self._ug = g.kp * eg + self._ig
-            cap = min(cap, self._ug)
-        if (self.kd_residual > 0.0 or self.approach_s is not None) and dt > 0.0:
-            # filtered derivative of the measured output, first order (tf_residual_s)
-            a = dt / (self.tf_residual_s + dt)
-            self._dv += a * ((v_out - self._vprev) / dt - self._dv)
-            if self.kd_residual > 0.0:
-                u -= min(max(self.kd_residual * self._dv, -self.z_max), self.z_max)
-        if self.kp_residual > 0.0:
-            u += self.kp_residual * min(max(r - v_out, -self.e_band), self.e_band)
-        held = False  # the integrator held by the cap: the cap is what limits the duty
-        if self.ki > 0.0:
-            e = r - v_out
-            if abs(e) <= self.e_band and not self._approaching(e):
-                z = min(max(self._z + self.ki * e * dt, -self.z_max), self.z_max)
-                d = u + z
-                held = d > cap and e > 0.0
-                if not (held or (d < self.d_min and e < 0.0)):
-                    self._z = z
-            u += self._z
-        u = max(u, min(floor, cap))  # the governor's floor, never above the caps
-        # binding (the maximum-power cap's trim runs): the duty at the cap, or the integrator held
-        # against it (its step would cross the cap while the duty sits just below it; without this
-        # the two waited for each other and the output stayed 2 V under a reachable reference)
-        self._capped = u >= cap or held
-        self._u = min(max(min(u, cap), self.d_min), self.d_max)
-        self._remember(measurement, self._u)
-        return self._u
+        m = measurement
+        v_ref, v_out, v_pv = float(m.v_ref_V), float(m.v_out_V), float(m.v_pv_V)
+        s = self._s
+        if s[law.S_CALLS] % self.update_every == 0 and not math.isfinite(v_ref + v_out + v_pv):
+            raise ParameterError(f"ANN controller at t = {m.t_s:g} s: ANN inputs must be finite: "
+                                 f"{dict(zip(('v_ref', 'v_out', 'v_pv'), (v_ref, v_out, v_pv)))}")
+        g, t = m.irradiance_W_m2, getattr(m, "temperature_C", math.nan)
+        return law.ann_step(self._p, s, float(m.t_s), v_ref, v_out, v_pv, self._set_point(g, t),
+                            self._threshold(g, t), self._scale(g, t))
+
+    def compiled_law(self, irradiance, temperature_C: float) -> CompiledLaw | None:
+        """The law for the compiled closed loop (:mod:`workbench.sim.closed_loop`).
+
+        Parameters
+        ----------
+        irradiance : array
+            Irradiance of each period of the run [W/m2] (the ``V_mp(G, T)`` terms follow it).
+        temperature_C : float
+            The run's cell temperature [degC].
+
+        Returns
+        -------
+        CompiledLaw or None
+            None when a method of the law was replaced (a subclass or an instance attribute): then
+            the simulator calls ``step`` from Python.
+        """
+        cls = type(self)
+        if (any(getattr(cls, n) is not getattr(AnnController, n) for n in ("step", "reset", "_scale", "_set_point",
+                                                                          "_threshold"))
+                or {"step", "reset"} & set(vars(self))):
+            return None
+        g = np.asarray(irradiance, dtype=float)
+        vals, inv = np.unique(g, return_inverse=True)
+        t = float(temperature_C)
+        rows = np.array([[self._set_point(float(v), t), self._threshold(float(v), t), self._scale(float(v), t)]
+                         for v in vals])
+        return CompiledLaw(law.run_loop, self._p, self._s, np.ascontiguousarray(rows[inv.reshape(-1)]))
 
     def __repr__(self) -> str:
         return (f"AnnController({self.weights.architecture.label}, ki={self.ki:g}, "

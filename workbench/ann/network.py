@@ -44,6 +44,8 @@ import numpy as np
 from ..core.errors import DatasetMismatch, ModelFileError, ParameterError
 from ..core.io import atomic_write_text
 from ..core.paths import designs_dir
+from .law import net_eval as _net_eval
+from .law import network_width, pack_network
 
 __all__ = [
     "INPUT_SIGNALS", "PAPER_INPUTS", "MEMORY_INPUTS", "MEMORY_SIGNALS", "WEIGHTS_FORMAT", "WEIGHTS_VERSION", "AnnArchitecture",
@@ -232,7 +234,7 @@ def random_weights(arch: AnnArchitecture, seed: int = 0, *, input_mean=None, inp
 # numpy forms
 # ---------------------------------------------------------------------------------------------
 
-_dot, _tanh, _mtanh, _isfinite = np.dot, np.tanh, math.tanh, math.isfinite
+_isfinite = math.isfinite
 
 
 def _sigmoid(a):
@@ -271,13 +273,16 @@ def forward(weights: AnnWeights, X) -> np.ndarray:
 
 
 class FastAnn:
-    """Per-sample numpy evaluator of a network, for the once-per-period controller call.
+    """Per-sample evaluator of a network, for the once-per-period controller call.
 
     The input normalisation and the combination ``e = v_ref - v_out`` are folded into the first
     layer, every sigmoid is written ``s(a) = 0.5 + 0.5 tanh(a / 2)`` with the constants folded
-    into the next layer, and the biases are a last column of each matrix, so a call is one
-    ``dot`` and one ``tanh`` per hidden layer on preallocated buffers.  Mathematically identical
-    to :func:`forward` (they agree to rounding).
+    into the next layer, and the biases are a last column of each matrix.  A call is the compiled
+    :func:`workbench.ann.law.net_eval` on those matrices: each neuron's products summed left to
+    right with the bias last, and the C library's ``tanh``, a fixed sequence of IEEE operations
+    on every machine (the exported C's order; ``numpy.dot`` and ``numpy.tanh`` are not: their
+    kernels depend on the CPU).  Mathematically identical to :func:`forward` (they agree to
+    rounding).
 
     Parameters
     ----------
@@ -305,8 +310,7 @@ class FastAnn:
             biases.append(0.5 * c)
             A, c = 0.5 * W, b + 0.5 * W.sum(axis=1)
         # tanh(a/2) is taken on each hidden pre-activation, so the hidden matrices carry the 1/2;
-        # each matrix gets its bias as a last column and each buffer a constant 1 as last entry
-        self._x = np.ones(len(self.signals) + 1)
+        # each matrix gets its bias as a last column
         self._layers = []
         for Wk, bk in zip(mats, biases):
             buf = np.ones(Wk.shape[0] + 1)
@@ -315,19 +319,19 @@ class FastAnn:
         self._n = len(self.signals)
         self._lo = arch.d_min
         self._half_span = 0.5 * (arch.d_max - arch.d_min)
+        self.block = pack_network(self)
+        self.work_size = network_width(self)
+        self._work = np.zeros(self.work_size)
+        self._sig = np.zeros(self._n)
 
     def __call__(self, *signals: float) -> float:
         if len(signals) != self._n:
             raise ParameterError(f"FastAnn takes {self._n} signals ({', '.join(self.signals)}), got {len(signals)}")
         if not _isfinite(sum(signals)):
             raise ParameterError(f"ANN inputs must be finite: {dict(zip(self.signals, signals))}")
-        x = self._x
-        x[:-1] = signals
-        for W, view, buf in self._layers:
-            _dot(W, x, out=view)
-            _tanh(view, out=view)
-            x = buf
-        return self._lo + self._half_span * (1.0 + _mtanh(_dot(self._w_out, x)))
+        x = self._sig
+        x[:] = signals
+        return _net_eval(self.block, 0, x, self._work)
 
     @property
     def memory(self) -> tuple:

@@ -30,6 +30,7 @@ import numpy as np
 
 from ..sim import closed_loop as CL
 from ..sim import kernel as K
+from .startup_law import ideal_duty
 
 __all__ = ["pack", "new_state", "pid_reset", "pid_step", "run_loop", "N_PARAMS", "N_STATE"]
 
@@ -41,17 +42,6 @@ N_PARAMS = 26
 N_STATE = 15
 
 _JIT = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
-
-
-@nb.njit(**_JIT)
-def _ideal_duty(p, gain):
-    """:func:`workbench.model.operating.ideal_duty` as Python computes it: ``(2 g + 1) ** 2`` is the C
-    library's ``pow`` there; with the exponent a literal, LLVM would fold it to ``a * a``, which can
-    round one unit of the last place away, so the exponent comes from the parameter vector."""
-    if gain <= 1.0:
-        return 0.0
-    a = 2 * gain + 1
-    return (a - math.sqrt(math.pow(a, p[P_TWO]) - 4 * gain * (gain - 1))) / (2 * gain)
 
 
 def pack(gains, guard, *, dt: float, tt: float, tt_g: float, stall_n: int, d_min: float, d_max: float,
@@ -135,7 +125,7 @@ def _discharge_mode(p, s, y, r, v_pv):
     if s[S_DIS] == 0.0:
         if y > r + p[P_DIS] and v_pv > 0.0:
             s[S_DIS] = 1.0
-            s[S_DELTA] = min(max(s[S_UA] - _ideal_duty(p, y / v_pv), -0.05), 0.1)
+            s[S_DELTA] = min(max(s[S_UA] - ideal_duty(y / v_pv, p[P_TWO]), -0.05), 0.1)
             s[S_YLOW] = y
             s[S_NSTALL] = 0.0
         return s[S_DIS] != 0.0
@@ -155,7 +145,7 @@ def _discharge_mode(p, s, y, r, v_pv):
 def _discharge_step(p, s, y, r, v_pv, floor):
     dt = p[P_DT]
     s[S_R] = r
-    u = _ideal_duty(p, r / v_pv) + s[S_DELTA]
+    u = ideal_duty(r / v_pv, p[P_TWO]) + s[S_DELTA]
     cap = p[P_DMAX]
     if p[P_GUARD] != 0.0:
         cap = min(cap, _guard_step(p, s, v_pv, floor))

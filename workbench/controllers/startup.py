@@ -45,6 +45,7 @@ import control
 from ..core.errors import ParameterError
 from ..core.validation import check_positive, check_range
 from ..model.operating import ideal_duty
+from . import startup_law as law
 
 __all__ = ["StartupCharge", "ChargeLoop"]
 
@@ -136,6 +137,9 @@ class StartupCharge:
 class ChargeLoop:
     """The stateful start-up charge mode (see the module docstring).
 
+    The law is :mod:`workbench.controllers.startup_law` (compiled); this class holds its parameter
+    and state vectors.
+
     Parameters
     ----------
     spec : StartupCharge
@@ -153,35 +157,26 @@ class ChargeLoop:
             raise ParameterError("a start-up set point that follows V_mp(G, T) needs the module's MppMap (mpp=)")
         self.mpp = mpp
         self.d_min, self.d_max = float(d_min), float(d_max)
-        self.active = True
-        self._z = 0.0
-        self._t = None
+        self.params = law.pack(self.spec, self.d_min, self.d_max)
+        self.state = law.new_state()
+
+    @property
+    def active(self) -> bool:
+        """Whether the mode is (still) in control."""
+        return bool(self.state[law.C_ACTIVE])
 
     def reset(self, t_s: float) -> None:
         """Start a run at ``t_s`` [s]: the mode active, the trim at 0."""
-        self.active = True
-        self._z = 0.0
-        self._t = float(t_s)
+        law.charge_reset(self.state, float(t_s))
 
     def hold(self, t_s: float) -> None:
         """Note a step in which another part (an interlock) set the duty [s]."""
-        self._t = float(t_s)
-
-    def _tick(self, t_s: float) -> float:
-        """Time since the previous call [s] (0 on the first), and note this one."""
-        dt = 0.0 if self._t is None else max(t_s - self._t, 0.0)
-        self._t = float(t_s)
-        return dt
-
-    def _trimmed(self, e: float, dt: float) -> float:
-        """The trim after ``dt`` [s] of PV-voltage error ``e`` [V], within its authority."""
-        s = self.spec
-        return min(max(self._z + s.ki * e * dt, -s.z_max), s.z_max)
+        self.state[law.C_T] = float(t_s)
 
     @property
     def trim(self) -> float:
         """Present trim ``z`` [-]."""
-        return self._z
+        return float(self.state[law.C_Z])
 
     def set_point(self, irradiance: float = math.nan, temperature_C: float = math.nan) -> float:
         """The PV-voltage set point [V] at the measured irradiance [W/m2] and temperature [degC]."""
@@ -195,19 +190,9 @@ class ChargeLoop:
         """Duty of the mode [-], or None once it has handed over (for good, until :meth:`reset`)."""
         if not self.active:
             return None
-        s = self.spec
-        if v_ref - v_out <= s.handover_V:
-            self.active = False
-            return None
-        dt = self._tick(t_s)
-        v_set = self.set_point(irradiance, temperature_C)
-        e = v_pv - v_set
-        ff = s.feedforward(v_out, v_set)
-        z = self._trimmed(e, dt)
-        d = ff + z
-        if not ((d > self.d_max and e > 0.0) or (d < self.d_min and e < 0.0)):
-            self._z = z
-        return min(max(ff + self._z, self.d_min), self.d_max)
+        d = law.charge_step(self.params, self.state, float(t_s), float(v_ref), float(v_out), float(v_pv),
+                            self.set_point(irradiance, temperature_C))
+        return None if math.isnan(d) else d
 
     def cap(self, t_s: float, v_out: float, v_pv: float, binding: bool, irradiance: float = math.nan,
             temperature_C: float = math.nan) -> float:
@@ -217,8 +202,5 @@ class ChargeLoop:
         PV voltage is right of the set point; frozen, it leaves the cap at the duty that puts the
         PV voltage at or right of the set point (the real gain is below the ideal one).
         """
-        dt = self._tick(t_s)
-        v_set = self.set_point(irradiance, temperature_C)
-        if binding:
-            self._z = self._trimmed(v_pv - v_set, dt)
-        return self.spec.feedforward(v_out, v_set) + self._z
+        return law.charge_cap(self.params, self.state, float(t_s), float(v_out), float(v_pv), bool(binding),
+                              self.set_point(irradiance, temperature_C))

@@ -5,18 +5,14 @@ network (the folded weights of :class:`~workbench.ann.network.FastAnn`), the sta
 (fixed or following ``V_mp(G, T)``), the start-up charge mode and the maximum-power cap of
 :class:`~workbench.controllers.startup.ChargeLoop`, the conversion-ratio governor
 (``overvoltage_V``), the PV-voltage guard, the bounded residual integrator with its clamping, the
-duty limits, the bumpless steady start, ``update_every``.  When the Python step changes, this is
-the one place to change.
+duty limits, the bumpless steady start, ``update_every``.  When the law (:mod:`workbench.ann.law`)
+changes, this is the one place to change.
 
-The network's arithmetic: :class:`FastAnn` evaluates each layer with ``numpy.dot`` (OpenBLAS,
-whose kernel and summation order depend on the CPU) and ``numpy.tanh`` (numpy's own SIMD
-``tanh`` where the CPU has AVX2, about 28 % of results one ulp from the C library's).  Neither is
-a fixed sequence of IEEE operations, so no C code equals it bit for bit on every machine.  The C
-therefore evaluates the same folded weights in a fixed order (products summed left to right,
-the bias last, the C library's ``tanh``), and :class:`ScalarAnn` is that order in Python: the
-Python controller with its network evaluated by :class:`ScalarAnn` is what the double-precision
-C equals bit for bit; against ``FastAnn`` the duty differs by rounding (measured in the tests
-and ``reports/sil``).
+The network's arithmetic: :class:`FastAnn` evaluates the folded weights with the compiled
+:func:`workbench.ann.law.net_eval`, in a fixed order (each neuron's products summed left to right,
+the bias last, the C library's ``tanh``), and the C does the same, so in double precision the C
+equals the Python controller bit for bit on every machine.  :class:`ScalarAnn` is that order in
+plain Python, an independent check of the compiled evaluator (the tests compare all three).
 """
 
 from __future__ import annotations

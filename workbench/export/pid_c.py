@@ -8,7 +8,7 @@ discharge mode of a large downward step (``discharge_V``: conversion-ratio feedf
 bumpless reset.  Parameters come from the controller object (built by the registry's factory from
 the committed design); every constant the Python code forms from them (``ki dt``, ``tf + dt``,
 ``dt / Tt``) is computed here in Python, once, so the C uses the identical double.  When the
-Python step changes, this is the one place to change.
+law (:mod:`workbench.controllers.pid_law`) changes, this is the one place to change.
 
 In float precision the integrator is kept as a compensated sum (Knuth's TwoSum: the state ``i`` and
 the rounding error ``i_lo`` of its last update, added to the next increment).  A float integrator of
