@@ -63,6 +63,7 @@ from ..core.errors import DatasetMismatch, ParameterError
 from ..core.validation import check_range
 from ..sim.interface import CompiledLaw
 from . import law
+from .law import APPROACH_NOISE_V
 from .network import (
     DEFAULT_WEIGHTS,
     IMPROVED_WEIGHTS,
@@ -73,12 +74,6 @@ from .network import (
     load_weights,
 )
 
-#: The approach test of ``approach_s`` asks the output to cover this much more than the error within
-#: ``approach_s`` [V]: a resting output's sampled noise and float32 rounding (one ulp of 250 V,
-#: 15 uV, is 0.46 V/s of derivative at 30 kHz, 9 mV over 20 ms) stay far below it, so the test
-#: does not flip on them in steady state (without it the float C export drifted 4.8e-5 of duty
-#: from the Python over paper-d).
-APPROACH_NOISE_V = 0.1
 
 __all__ = ["AnnController", "trained_ann", "improved_ann", "memory_ann", "APPROACH_NOISE_V"]
 

@@ -32,7 +32,14 @@ from ..sim import closed_loop as CL
 from ..sim import kernel as K
 
 __all__ = ["pack", "pack_network", "network_width", "new_state", "net_eval", "ann_reset", "ann_step", "run_loop",
-           "SIG_SOURCES"]
+           "SIG_SOURCES", "APPROACH_NOISE_V"]
+
+#: The approach test of ``approach_s`` asks the output to cover this much more than the error within
+#: ``approach_s`` [V]: a resting output's sampled noise and float32 rounding (one ulp of 250 V,
+#: 15 uV, is 0.46 V/s of derivative at 30 kHz, 9 mV over 20 ms) stay far below it, so the test
+#: does not flip on them in steady state (without it the float C export drifted 4.8e-5 of duty
+#: from the Python over paper-d).
+APPROACH_NOISE_V = 0.1
 
 #: The signal names a network may read, in the code order of the parameter vector's source map.
 SIG_SOURCES = ("v_ref", "v_out", "v_pv", "d_prev", "v_out_prev", "v_pv_prev")
@@ -70,8 +77,6 @@ def network_width(fast) -> int:
 
 def pack(ctrl, net_block: np.ndarray) -> np.ndarray:
     """Parameter vector of an :class:`~workbench.ann.controller.AnnController`."""
-    from .controller import APPROACH_NOISE_V
-
     p = np.zeros(P_NET)
     p[[P_DMIN, P_DMAX, P_KI, P_ZMAX, P_EBAND]] = ctrl.d_min, ctrl.d_max, ctrl.ki, ctrl.z_max, ctrl.e_band
     if ctrl.guard is not None:

@@ -354,11 +354,15 @@ def run_report(cfg: ReportConfig = ReportConfig()) -> Path:
     with ThreadPoolExecutor(max_workers=len(chains)) as pool:
         for done in pool.map(run_chain, chains):
             steps.update(done)
+    t_step = time.perf_counter()
     _run_scenarios(cfg, cache)
+    steps["scenarios"] = {"elapsed_s": time.perf_counter() - t_step}
     for ctrl, rec in _run_falsification(cfg, cache).items():
         steps[f"falsify-{ctrl}"] = rec
     _log("figures and report.md ...")
+    t_step = time.perf_counter()
     path = write_report(cfg)
+    steps["figures-and-report"] = {"elapsed_s": time.perf_counter() - t_step}
     if cfg.out.resolve() == (REPO / "reports").resolve():
         _update_readme(cfg.out / "headline.md")
     elapsed = time.perf_counter() - t0
