@@ -10,8 +10,9 @@ cannot be handed to a loop here): per period it calls :func:`sample_inputs`, its
 (``_closed_loop`` of :mod:`workbench.sim.switched`) step by step: the same sampling, computation
 delay and saturation, and the same kernel calls (:func:`workbench.sim.kernel.run_periods` over the
 same spans of periods), so with the same law on the same state the duty sequence and the
-waveforms are those of the Python loop (the tests compare both).  The discrete PID's driver is
-:func:`workbench.controllers.pid_law.run_loop`.
+waveforms are those of the Python loop (the tests compare both).  The drivers:
+:func:`workbench.controllers.pid_law.run_loop` (the discrete PID) and
+:func:`workbench.ann.law.run_loop` (the ANN controller).
 
 A driver takes ``(k_stop, n, pos, pend_k, pend_d, p, s, v_ref, aux, average, every, delay, d_lo,
 d_hi, t0, T, n_grid, duty, set_idx, set_lo, sets, proj, pvp, carry, full_from, rec_raw, raw_f,
