@@ -6,7 +6,11 @@ Cases:
      averaged steady state (the start state of ``bench_ngspice_ref.py``);
 (ii) closed loop, 1.5 s, :class:`~workbench.controllers.pi.SimplePI` on v_out
      (kp = 1e-4 1/V, ki = 0.05 1/(V s), clamping anti-windup), start-up from discharged capacitors,
-     v_ref 250 V then 200 V from 0.75 s, the controller called from Python every period.
+     v_ref 250 V then 200 V from 0.75 s, the controller called from Python every period;
+(iii) the paper's scenario B (1.8 s) with the designed ``pid`` and with ``ann-improved``, each
+     twice: its closed loop in compiled code (the controller's ``compiled_law``) and the same
+     controller behind a plain Python object (called from Python every period); printed: both
+     times, their ratio, and that the duty sequences agree.
 
 The JIT compile time is measured in a child process with an empty numba cache (``--no-compile``
 skips it); the cases run after a warm-up in this process and report the best and the median of
@@ -71,6 +75,33 @@ def _timed(fn, repeat):
             "cpu_min_s": min(cpu), "cpu_median_s": statistics.median(cpu)}, res
 
 
+class _PythonLoop:
+    """A controller behind a plain object: the simulator calls it from Python every period."""
+
+    def __init__(self, ctrl):
+        self.ctrl, self.initial_duty = ctrl, ctrl.initial_duty
+
+    def reset(self, m, duty0):
+        self.ctrl.reset(m, duty0)
+
+    def step(self, m):
+        return self.ctrl.step(m)
+
+
+def compiled_vs_python(plant, name: str, repeat: int) -> dict:
+    """Paper scenario B with controller ``name``: compiled closed loop against the Python loop."""
+    from workbench.study.registry import make_controller
+    from workbench.study.verify import verify
+
+    verify(plant, "paper-b", name)  # warm-up: the drivers' cache
+    t_c, v_c = _timed(lambda: verify(plant, "paper-b", make_controller(name, plant)), repeat)
+    t_p, v_p = _timed(lambda: verify(plant, "paper-b", _PythonLoop(make_controller(name, plant))), repeat)
+    da, db = v_c.result.period.duty, v_p.result.period.duty
+    return {"compiled": t_c, "python": t_p, "ratio": t_p["wall_min_s"] / t_c["wall_min_s"],
+            "periods": int(da.size), "duties_equal": bool(np.array_equal(da, db)),
+            "max_abs_duty_diff": float(np.max(np.abs(da - db)))}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5)
@@ -122,6 +153,13 @@ def main(argv=None) -> int:
     print(f"(ii) closed loop 1.5 s, SimplePI every period, {p.t_s.size} controller calls: "
           f"wall {t_ii['wall_min_s']:.2f} s (median {t_ii['wall_median_s']:.2f} s), cpu {t_ii['cpu_min_s']:.2f} s; "
           f"v_out {p.v_out[k1]:.2f} V at 0.74 s, {p.v_out[k2]:.2f} V at the end")
+
+    out["compiled_loop"] = {}
+    for name in ("pid", "ann-improved"):
+        rec = compiled_vs_python(plant, name, max(1, min(args.repeat, 3)))
+        out["compiled_loop"][name] = rec
+        print(f"(iii) paper-b with {name}, {rec['periods']} periods: compiled loop {rec['compiled']['wall_min_s']:.2f} s, "
+              f"Python loop {rec['python']['wall_min_s']:.2f} s: {rec['ratio']:.1f}x; duties equal: {rec['duties_equal']}")
 
     if args.ngspice:
         sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
