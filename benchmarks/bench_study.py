@@ -15,6 +15,8 @@ Run from the checkout::
 
     python benchmarks/bench_study.py [--size fast|full] [--study] [--json out.json]
     python benchmarks/bench_study.py --converter my_conv.toml [--workers 1 2] [--fast] [--json out.json]
+"""
+
 from __future__ import annotations
 
 import argparse
