@@ -96,3 +96,12 @@ def test_example(script, check, tmp_path):
     assert proc.returncode == 0, f"{script} failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}"
     check(out, proc.stdout)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # nothing written beside --out
+
+
+@pytest.mark.parametrize("folder", ["benchmarks", "designs", "examples"])
+def test_every_script_compiles(folder):
+    """Scripts no test runs (the benchmarks) at least parse: a broken one is found here, not by its user."""
+    scripts = sorted((Path(__file__).resolve().parent.parent / folder).glob("*.py"))
+    assert scripts
+    for s in scripts:
+        compile(s.read_text(), str(s), "exec")  # raises SyntaxError naming the file and line

@@ -87,3 +87,16 @@ def test_fast_pipeline_end_to_end(tmp_path):
         assert (cfg.out / "designs" / f).exists(), f
     assert json.loads((cfg.out / "report_run.json").read_text())["elapsed_s"] > 0
     assert not (REPO / "reports" / "rep").exists()
+
+
+def test_config_goes_to_the_search_process_and_back_unchanged(tmp_path):
+    """The PID's search runs in its own process beside the ANN chain; its configuration travels as
+    JSON (no pickle) and comes back equal, paths, tuples and the search budgets included."""
+    from workbench.report.pipeline import ReportConfig, _config_from_json, _config_json
+
+    cfg = ReportConfig(out=tmp_path / "r", plant="x.toml", controllers=("pid",), scenarios=("paper-a", "s.toml"),
+                       force=True, fast=True, pid_spec=tmp_path / "spec.toml", falsify=(("pid", 8), ("ann", 2)),
+                       designs=tmp_path / "d", plan="smoke", workers=2, scheduler="tcp://h:1", heading="h")
+    back = _config_from_json(_config_json(cfg))
+    assert back == cfg and isinstance(back.out, type(cfg.out))
+    assert _config_from_json(_config_json(ReportConfig())) == ReportConfig()

@@ -1,7 +1,9 @@
 """The full study as one command: ``workbench report``.
 
 Runs the pipeline on the default plant (the PID design and the dataset -> ANN chain side by side
-on the two cores), reusing every step whose inputs are unchanged
+on the two cores, each chain followed by its controllers' scenario runs, and the PID's envelope
+search beside the ANN chain once the PID's chain is done), reusing every step whose inputs are
+unchanged
 (:mod:`workbench.report.cache`): the linearisation study, the PID design, the optimal-control dataset,
 the ANN training, the switched-model frequency-response check, the paper's four scenarios for
 every controller on the switched simulation, the figures, and ``reports/report.md`` with the
@@ -10,9 +12,12 @@ paper's tables beside ours (every number read from the JSON the steps wrote).
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import os
 import subprocess
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -247,56 +252,111 @@ def _controller_inputs(name: str, options: dict) -> list[Path]:
     return [REPO / p for p in cands.get(name, []) if (REPO / p).exists()]
 
 
-def _run_falsification(cfg: ReportConfig, cache: StepCache) -> dict:
-    """The envelope-wide search of every controller of ``cfg.searches`` (cached; an interrupted
-    search resumes from its ``cases.jsonl``; a design that changed starts afresh)."""
+def _search_workers(cfg: ReportConfig) -> int:
+    return cfg.workers or (1 if cfg.fast else max(1, min(2, os.cpu_count() or 1)))
+
+
+def _search_key(cfg: ReportConfig, ctrl: str, budget: int) -> str:
+    from ..study.registry import design_files
+    from ..study.requirements import default_requirements_path
+
+    opts = _controller_options(cfg)
+    files = [p for p in design_files(ctrl, opts.get(ctrl)) if p.exists()] + [default_requirements_path()]
+    return step_key(f"falsify/{ctrl}", {"plant": _plant_key(cfg), "budget": budget, "seed": FALSIFY_SEED,
+                                        "files": files_fingerprint(files)})
+
+
+def _search(cfg: ReportConfig, ctrl: str, budget: int, workers: int) -> dict:
+    """The envelope-wide search of ``ctrl`` (cached; an interrupted search resumes from its
+    ``cases.jsonl``; a design that changed starts afresh)."""
     import shutil
 
     from ..model.plant import load_plant
     from ..study.falsify import falsify, identity, identity_matches
-    from ..study.registry import design_files
-    from ..study.requirements import default_requirements_path, load_requirements
+    from ..study.requirements import load_requirements
 
+    cache = StepCache(cfg.cache_folder)
     plant = load_plant(cfg.plant)
     opts = _controller_options(cfg)
-    items = cfg.searches
-    workers = cfg.workers or (1 if cfg.fast else max(1, min(2, os.cpu_count() or 1)))
-    done = {}
-    for ctrl, budget in items:
-        out = cfg.out / "falsify" / ctrl
-        files = [p for p in design_files(ctrl, opts.get(ctrl)) if p.exists()] + [default_requirements_path()]
-        key = step_key(f"falsify/{ctrl}", {"plant": _plant_key(cfg), "budget": budget, "seed": FALSIFY_SEED,
-                                           "files": files_fingerprint(files)})
-        rec = cache.get(f"falsify/{ctrl}", key)
-        if rec is not None and not cfg.force and (out / "summary.json").exists():
-            _log(f"falsify {ctrl}: unchanged, reused")
-            done[ctrl] = rec
-            continue
-        if (out / "identity.json").exists() and not identity_matches(
-                out, identity(plant, ctrl, opts.get(ctrl), load_requirements())):
-            shutil.rmtree(out)  # the search of an earlier design: start again
-        _log(f"falsify {ctrl}: {budget} cases ...")
-        t0 = time.perf_counter()
-        res = falsify(plant, ctrl, out=out, budget=budget, seed=FALSIFY_SEED, workers=workers,
-                      scheduler=cfg.scheduler, controller_options=opts.get(ctrl))
-        rec = {"elapsed_s": time.perf_counter() - t0, "cases": len(res.order)}
-        cache.put(f"falsify/{ctrl}", key, rec)
-        _log(f"falsify {ctrl}: done in {rec['elapsed_s']:.0f} s")
-        done[ctrl] = rec
-    return done
+    out = cfg.out / "falsify" / ctrl
+    key = _search_key(cfg, ctrl, budget)
+    rec = cache.get(f"falsify/{ctrl}", key)
+    if rec is not None and not cfg.force and (out / "summary.json").exists():
+        _log(f"falsify {ctrl}: unchanged, reused")
+        return rec
+    if (out / "identity.json").exists() and not identity_matches(
+            out, identity(plant, ctrl, opts.get(ctrl), load_requirements())):
+        shutil.rmtree(out)  # the search of an earlier design: start again
+    _log(f"falsify {ctrl}: {budget} cases, {workers} worker(s) ...")
+    t0 = time.perf_counter()
+    res = falsify(plant, ctrl, out=out, budget=budget, seed=FALSIFY_SEED, workers=workers,
+                  scheduler=cfg.scheduler, controller_options=opts.get(ctrl))
+    rec = {"elapsed_s": time.perf_counter() - t0, "cases": len(res.order)}
+    cache.put(f"falsify/{ctrl}", key, rec)
+    _log(f"falsify {ctrl}: done in {rec['elapsed_s']:.0f} s")
+    return rec
 
 
-def _run_scenarios(cfg: ReportConfig, cache: StepCache) -> dict:
+_PATH_FIELDS = ("out", "pid_spec", "designs")
+
+
+def _config_json(cfg: ReportConfig) -> str:
+    """``cfg`` as JSON (for a child process; no pickle)."""
+    d = dataclasses.asdict(cfg)
+    return json.dumps({k: (str(v) if k in _PATH_FIELDS and v is not None else v) for k, v in d.items()})
+
+
+def _config_from_json(text: str) -> ReportConfig:
+    d = json.loads(text)
+    for k in _PATH_FIELDS:
+        if d[k] is not None:
+            d[k] = Path(d[k])
+    d["controllers"], d["scenarios"] = tuple(d["controllers"]), tuple(d["scenarios"])
+    if d["falsify"] is not None:
+        d["falsify"] = tuple(tuple(x) for x in d["falsify"])
+    return ReportConfig(**d)
+
+
+def search_child_main(argv) -> int:
+    """Entry of :func:`_search_in_child`'s process: ``argv = [config JSON, controller, budget, workers]``."""
+    cfg = _config_from_json(argv[0])
+    _search(cfg, argv[1], int(argv[2]), int(argv[3]))
+    return 0
+
+
+def _search_in_child(cfg: ReportConfig, ctrl: str, budget: int, workers: int) -> dict:
+    """:func:`_search` in a new Python process (a thread must not fork), for a search that runs
+    beside the other chain of design steps; its record comes back through the step cache."""
+    code = "import sys; from workbench.report.pipeline import search_child_main; raise SystemExit(search_child_main(sys.argv[1:]))"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.run([sys.executable, "-c", code, _config_json(cfg), ctrl, str(budget), str(workers)], env=env)
+    if proc.returncode != 0:
+        raise WorkbenchError(f"report step 'falsify {ctrl}' failed (its process exited {proc.returncode})")
+    rec = StepCache(cfg.cache_folder).get(f"falsify/{ctrl}", _search_key(cfg, ctrl, budget))
+    if rec is None:
+        raise WorkbenchError(f"report step 'falsify {ctrl}' left no record in {cfg.cache_folder}")
+    return rec
+
+
+def _run_falsification(cfg: ReportConfig, cache: StepCache, skip=()) -> dict:
+    """The searches of ``cfg.searches`` not in ``skip``, one after the other, with every worker."""
+    return {ctrl: _search(cfg, ctrl, budget, _search_workers(cfg)) for ctrl, budget in cfg.searches
+            if ctrl not in skip}
+
+
+def _run_scenarios(cfg: ReportConfig, cache: StepCache, controllers=None) -> dict:
+    """The paper's scenarios for ``controllers`` (default all of ``cfg.controllers``), cached."""
     from ..model.plant import load_plant
     from ..study.verify import verify
 
     plant = load_plant(cfg.plant)
     opts = _controller_options(cfg)
     results = {}
-    n = len(cfg.scenarios) * len(cfg.controllers)
+    names = cfg.controllers if controllers is None else tuple(c for c in cfg.controllers if c in controllers)
+    n = len(cfg.scenarios) * len(names)
     k = 0
     for scn in cfg.scenarios:
-        for ctrl in cfg.controllers:
+        for ctrl in names:
             k += 1
             out = cfg.out / "scenarios" / Path(scn).stem / ctrl
             key = step_key(f"verify/{scn}/{ctrl}", {"plant": _plant_key(cfg), "scenario": str(scn),
@@ -344,20 +404,37 @@ def run_report(cfg: ReportConfig = ReportConfig()) -> Path:
     _log(f"code/model fingerprint {fingerprint()[:12]}")
     steps = {}
     scripts = {s.name: s for s in _scripts(cfg)}
-    # two independent chains on the two cores: the PID design, and dataset -> ANN -> improved ANN
-    chains = [[n for n in ("linearisation", "pid", "frequency-response") if n in scripts],
-              [n for n in ("dataset", "ann", "ann-improved", "ann-study") if n in scripts]]
+    # two independent chains on the two cores: the PID design, and dataset -> ANN -> improved ANN,
+    # each followed by the scenario runs of its controllers; the PID's search starts as soon as its
+    # chain is done, with one worker beside the other chain (after the dataset that chain trains
+    # on one core), and the other searches follow with every worker
+    chains = [([n for n in ("linearisation", "pid", "frequency-response") if n in scripts], ("pid", "baseline-pid")),
+              ([n for n in ("dataset", "ann", "ann-improved", "ann-study") if n in scripts], ("ann", "ann-improved"))]
+    early = {ctrl: budget for ctrl, budget in cfg.searches if ctrl == "pid"}
+    running = [len(chains)]
+    lock = threading.Lock()
 
-    def run_chain(names):
-        return {n: _run_script(scripts[n], cache, cfg.force, plant_key) for n in names}
+    def run_chain(i):
+        names, ctrls = chains[i]
+        done = {n: _run_script(scripts[n], cache, cfg.force, plant_key) for n in names}
+        t_step = time.perf_counter()
+        _run_scenarios(cfg, cache, ctrls)
+        done[f"scenarios-{i + 1}"] = {"elapsed_s": time.perf_counter() - t_step}
+        with lock:
+            running[0] -= 1
+            alone = running[0] == 0  # the other chain is done: a search of this one may take every worker
+        for ctrl, budget in early.items():
+            if ctrl in ctrls:
+                done[f"falsify-{ctrl}"] = _search_in_child(cfg, ctrl, budget, _search_workers(cfg) if alone else 1)
+        return done
 
     with ThreadPoolExecutor(max_workers=len(chains)) as pool:
-        for done in pool.map(run_chain, chains):
+        for done in pool.map(run_chain, range(len(chains))):
             steps.update(done)
     t_step = time.perf_counter()
-    _run_scenarios(cfg, cache)
+    _run_scenarios(cfg, cache)  # the rest of cfg.controllers (the chains' are reused)
     steps["scenarios"] = {"elapsed_s": time.perf_counter() - t_step}
-    for ctrl, rec in _run_falsification(cfg, cache).items():
+    for ctrl, rec in _run_falsification(cfg, cache, skip=early).items():
         steps[f"falsify-{ctrl}"] = rec
     _log("figures and report.md ...")
     t_step = time.perf_counter()
