@@ -13,7 +13,7 @@ The values that come from the module's ``V_mp(G, T)`` table are inputs (the call
 from the measured irradiance and temperature): the charge mode's set point, the interlock's
 threshold and the network's voltage scale.
 
-Network block (from offset ``net`` of the parameter vector): the number of signals, of hidden
+Network block (from offset ``P_NET`` of the parameter vector): the number of signals, of hidden
 layers, the output's ``d_min`` and half span, each hidden layer's rows and columns (inputs + 1),
 then each hidden matrix row-major with its bias as the last column and the output row with its
 bias last, as :class:`~workbench.ann.network.FastAnn` folds them (every sigmoid written with
