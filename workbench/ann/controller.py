@@ -55,13 +55,11 @@ import math
 import os
 from pathlib import Path
 
-import numpy as np
-
 from ..controllers import startup_law as SL
 from ..controllers.startup import StartupCharge
 from ..core.errors import DatasetMismatch, ParameterError
 from ..core.validation import check_range
-from ..sim.interface import CompiledLaw
+from ..sim.interface import CompiledLaw, law_replaced, per_irradiance
 from . import law
 from .law import APPROACH_NOISE_V
 from .network import (
@@ -266,10 +264,7 @@ class AnnController:
 
     def _set_point(self, g: float, t: float) -> float:
         """The charge mode's PV-voltage set point [V] (0 without the mode)."""
-        st = self.startup
-        if st is None:
-            return 0.0
-        return st.v_pv_set_V if st.v_pv_fraction is None else st.v_pv_fraction * self.mpp(g, t)
+        return 0.0 if self.startup is None else self.startup.set_point_V(self.mpp, g, t)
 
     def _threshold(self, g: float, t: float) -> float:
         """The start-up interlock's PV-voltage threshold [V] (0 without it)."""
@@ -309,17 +304,11 @@ class AnnController:
             None when a method of the law was replaced (a subclass or an instance attribute): then
             the simulator calls ``step`` from Python.
         """
-        cls = type(self)
-        if (any(getattr(cls, n) is not getattr(AnnController, n) for n in ("step", "reset", "_scale", "_set_point",
-                                                                          "_threshold"))
-                or {"step", "reset"} & set(vars(self))):
+        if law_replaced(self, AnnController, ("step", "reset", "_scale", "_set_point", "_threshold")):
             return None
-        g = np.asarray(irradiance, dtype=float)
-        vals, inv = np.unique(g, return_inverse=True)
         t = float(temperature_C)
-        rows = np.array([[self._set_point(float(v), t), self._threshold(float(v), t), self._scale(float(v), t)]
-                         for v in vals])
-        return CompiledLaw(law.run_loop, self._p, self._s, np.ascontiguousarray(rows[inv.reshape(-1)]))
+        aux = per_irradiance(irradiance, lambda g: (self._set_point(g, t), self._threshold(g, t), self._scale(g, t)))
+        return CompiledLaw(law.run_loop, self._p, self._s, aux)
 
     def __repr__(self) -> str:
         return (f"AnnController({self.weights.architecture.label}, ki={self.ki:g}, "

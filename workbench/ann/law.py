@@ -46,8 +46,8 @@ SIG_SOURCES = ("v_ref", "v_out", "v_pv", "d_prev", "v_out_prev", "v_pv_prev")
 
 (P_DMIN, P_DMAX, P_KI, P_ZMAX, P_EBAND, P_GUARD, P_GKP, P_GKI, P_GTT, P_GVMIN, P_INTERLOCK, P_HAS_OV, P_OV,
  P_HAS_RAMP, P_RAMP, P_KPR, P_KDR, P_TFR, P_HAS_APP, P_APP, P_APP_NOISE, P_EVERY, P_CHARGE, P_CHARGE_CAP,
- P_TWO, P_MEMNET, P_SCALED, P_NSIG) = range(28)
-P_SRC = 28  # source codes of the network's signals (up to 6)
+ P_TWO, P_MEMNET, P_NSIG) = range(27)
+P_SRC = 27  # source codes of the network's signals (up to 6)
 P_Q = P_SRC + 6  # the charge mode's parameter vector (startup_law.pack)
 P_NET = P_Q + SL.N_PARAMS  # the network block
 (S_Z, S_T, S_R, S_RAMPED, S_U, S_DV, S_VPREV, S_ARMED, S_CALLS, S_CAPPED, S_IG, S_UG, S_MEM_D, S_MEM_VO,
@@ -92,7 +92,6 @@ def pack(ctrl, net_block: np.ndarray) -> np.ndarray:
     p[P_CHARGE_CAP] = ctrl.startup is not None and ctrl.startup.cap
     p[P_TWO] = 2.0
     p[P_MEMNET] = bool(ctrl.net.memory)
-    p[P_SCALED] = ctrl.voltage_scaling
     signals = ctrl.net.signals
     p[P_NSIG] = len(signals)
     p[P_SRC:P_SRC + len(signals)] = [SIG_SOURCES.index(s) for s in signals]

@@ -53,13 +53,12 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import control
-import numpy as np
 
 from ..core.errors import ModelFileError, ParameterError
 from ..core.paths import designs_dir
 from ..core.validation import check_duty, check_positive, check_range, check_real
-from ..sim.interface import CompiledLaw
-from .pid_law import S_D, S_DIS, S_GACT, S_I, S_R, S_U, S_UA, S_UG, new_state, pack, pid_reset, pid_step, run_loop
+from ..sim.interface import CompiledLaw, law_replaced, per_irradiance
+from .pid_law import S_DIS, S_GACT, S_R, S_U, S_UA, S_UG, new_state, pack, pid_reset, pid_step, run_loop
 
 __all__ = ["PIDGains", "PVGuard", "DiscretePID", "designed_pid", "baseline_pid", "gains_file", "guard_mpp",
            "pid_feedback_tf", "ANTI_WINDUP", "DISCHARGE_STALL_S"]
@@ -363,25 +362,13 @@ class DiscretePID:
             None when ``step`` or ``reset`` was replaced (a subclass or an instance attribute):
             then the simulator calls them from Python.
         """
-        cls = type(self)
-        if (cls.step is not DiscretePID.step or cls.reset is not DiscretePID.reset
-                or cls._floor is not DiscretePID._floor or {"step", "reset"} & set(vars(self))):
+        if law_replaced(self, DiscretePID, ("step", "reset", "_floor")):
             return None
-        g = np.asarray(irradiance, dtype=float)
-        floor = np.zeros(g.shape)
-        if self.guard is not None:
-            vals, inv = np.unique(g, return_inverse=True)
-            floor = np.array([self._floor(float(v), float(temperature_C)) for v in vals])[inv].reshape(g.shape)
-        return CompiledLaw(run_loop, self._p, self._s, floor.reshape(-1, 1))
+        t = float(temperature_C)
+        floor = per_irradiance(irradiance, lambda g: (0.0 if self.guard is None else self._floor(g, t),))
+        return CompiledLaw(run_loop, self._p, self._s, floor)
 
-    # -- state, read-only (for tests and reports) ----------------------------------------------
-    @property
-    def state(self) -> dict:
-        """The law's state by name (reference, integrator, derivative, duties, guard, discharge mode)."""
-        return {"r_V": self._r, "integrator": float(self._s[S_I]), "derivative": float(self._s[S_D]),
-                "u": float(self._s[S_U]), "u_applied": self._u_applied, "guard_cap": self._ug,
-                "guard_active": self._guard_active, "discharging": self._discharging}
-
+    # -- the law's state, read-only (for tests) -------------------------------------------------
     _r = property(lambda self: float(self._s[S_R]))
     _u = property(lambda self: float(self._s[S_U]))
     _u_applied = property(lambda self: float(self._s[S_UA]))

@@ -182,7 +182,6 @@ def pid_step(p, s, t, y, r, v_pv, floor):
         if r > rr:  # rising on its own: the loop restarts from the output, as at reset
             s[S_I] = s[S_UA] - kp * (b * r_new - y)
         rr = r_new
-        s[S_R] = rr
     r = rr + min(max(r - rr, -down), up)
     if has_lead and r < rr and r < y - lead:  # a falling ramp waits for the output
         r = min(y - lead, rr)

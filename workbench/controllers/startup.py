@@ -108,6 +108,14 @@ class StartupCharge:
             return cls(**value)
         raise ParameterError(f"startup must be a StartupCharge, a dict of its fields or None, got {type(value).__name__}")
 
+    def set_point_V(self, mpp, irradiance: float, temperature_C: float) -> float:
+        """The PV-voltage set point [V] at the measured irradiance [W/m2] and temperature [degC]
+        (``mpp``: the module's :class:`~workbench.controllers.mpp.MppMap`, read only when it follows
+        ``V_mp``)."""
+        if self.v_pv_fraction is None:
+            return self.v_pv_set_V
+        return self.v_pv_fraction * mpp(irradiance, temperature_C)
+
     def feedforward(self, v_out: float, v_set: float | None = None) -> float:
         """Feedforward duty ``ideal_duty(v_out / v_pv_set)`` [-] (unclipped); ``v_set`` [V] overrides
         the fixed set point."""
@@ -180,10 +188,7 @@ class ChargeLoop:
 
     def set_point(self, irradiance: float = math.nan, temperature_C: float = math.nan) -> float:
         """The PV-voltage set point [V] at the measured irradiance [W/m2] and temperature [degC]."""
-        s = self.spec
-        if s.v_pv_fraction is None:
-            return s.v_pv_set_V
-        return s.v_pv_fraction * self.mpp(irradiance, temperature_C)
+        return self.spec.set_point_V(self.mpp, irradiance, temperature_C)
 
     def step(self, t_s: float, v_ref: float, v_out: float, v_pv: float, irradiance: float = math.nan,
              temperature_C: float = math.nan) -> float | None:

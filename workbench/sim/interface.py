@@ -33,7 +33,7 @@ import numpy as np
 
 from ..core.validation import check_duty
 
-__all__ = ["Measurement", "Controller", "ConstantDuty", "CompiledLaw"]
+__all__ = ["Measurement", "Controller", "ConstantDuty", "CompiledLaw", "law_replaced", "per_irradiance"]
 
 
 @dataclass(frozen=True)
@@ -113,6 +113,27 @@ class CompiledLaw:
     params: np.ndarray
     state: np.ndarray
     aux: np.ndarray
+
+
+def law_replaced(ctrl, base: type, names) -> bool:
+    """Whether any of the methods ``names`` of ``ctrl`` is not ``base``'s own (a subclass, or an
+    instance attribute, replaced it): then its compiled law is not the controller and the simulator
+    must call it from Python."""
+    cls = type(ctrl)
+    return any(getattr(cls, n) is not getattr(base, n) for n in names) or bool(set(names) & set(vars(ctrl)))
+
+
+def per_irradiance(irradiance, fn) -> np.ndarray:
+    """``fn(G)`` (a sequence of floats) for every period's irradiance, evaluated once per distinct value.
+
+    Returns
+    -------
+    ndarray (n_periods, m)
+        Contiguous, for :attr:`CompiledLaw.aux`.
+    """
+    vals, inv = np.unique(np.asarray(irradiance, dtype=float), return_inverse=True)
+    rows = np.array([list(fn(float(v))) for v in vals], dtype=float).reshape(vals.size, -1)
+    return np.ascontiguousarray(rows[inv.reshape(-1)])
 
 
 class ConstantDuty:

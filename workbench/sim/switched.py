@@ -376,14 +376,14 @@ class _Run:
             self.k += done
             self._handle_status()
 
-    def _handle_status(self) -> bool:
-        """After a kernel call: True to go on (fine, or the raw buffer grown), else raise its error."""
+    def _handle_status(self) -> None:
+        """After a kernel call: go on (fine, or the raw buffer grown), else raise its error."""
         code = int(self.status[0])
         if code == K.ST_OK:
-            return True
+            return
         if code == K.ST_BUFFER:
             self._grow()
-            return True
+            return
         t = self.status[1]
         if code == closed_loop.ST_CONTROLLER:
             raise SimulationDiverged(f"controller returned duty = {self.status[3]} at t = {t:.9g} s; state "
