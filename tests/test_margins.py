@@ -141,6 +141,42 @@ def test_second_channel_from_v_pv(nominal):
     assert np.array([Lss(np.exp(1j * x * T)) for x in w]).ravel() == pytest.approx(both.return_ratio(w), rel=1e-9)
 
 
+def test_return_ratio_realisation_against_python_control(nominal):
+    """The one-system realisation of L (dynamic channels on both signals, with direct terms), its
+    scalar path and python-control's own series/parallel evaluation agree."""
+    c_e = pid_feedback_tf(PIDGains(kp=2.65e-4, ki=0.0534, kd=1e-7, tf_s=2 * T), T)
+    c_pv = control.tf([3e-4, -2e-4], [1.0, -0.6], T)
+    loop = loop_model(nominal, c_e, c_pv, f_sw_hz=F_SW)
+    w = frequency_grid(T)[::37]
+    L = loop.return_ratio(w)
+    ref = np.array(control.frd(loop.return_ratio_ss, w).complex).ravel()
+    assert L == pytest.approx(ref, rel=1e-9)
+    assert np.array([loop.return_ratio_at(x) for x in w]) == pytest.approx(L, rel=1e-12)
+    A, B, C, D = loop.realisation
+    assert A.shape == (loop.plant.ss.nstates + 2 + 1,) * 2 and B.shape == C.shape == (A.shape[0],)
+
+
+def test_discrete_response_against_forced_response(nominal):
+    """The compiled recursion of the PID's linear step response against python-control's
+    forced_response (scipy's dlsim) on the sampled loop, and a first-order case in closed form."""
+    from workbench.tuning.lsim import discrete_response
+
+    sp = sampled_plant(nominal, F_SW)
+    cl = control.feedback(control.series(pid_feedback_tf(PIDGains(kp=2.65e-4, ki=0.0534), T), sp.ss[0, 0]), 1)
+    n = 3000
+    u = np.sin(np.arange(n) * 0.01) + 1.0
+    ref = np.asarray(control.forced_response(cl, np.arange(n) * T, u).outputs).ravel()
+    got = discrete_response(cl, u)
+    assert got.shape == (n,) and np.max(np.abs(got - ref)) < 1e-12 * np.max(np.abs(ref)) * n
+    a = 0.9  # y[k+1] = a y[k] + (1 - a) u: unit step from rest -> 1 - a^k
+    step = discrete_response(control.ss([[a]], [[1.0 - a]], [[1.0]], [[0.0]], T), np.ones(50))
+    assert step == pytest.approx(1.0 - a ** np.arange(50), abs=1e-15)
+    with pytest.raises(ParameterError, match="u must be finite"):
+        discrete_response(cl, np.full(5, np.nan))
+    with pytest.raises(ParameterError, match="discrete-time"):
+        discrete_response(control.tf([1.0], [1.0, 1.0]), np.ones(3))
+
+
 def test_margin_table_and_callable_controller(corner_grid):
     c = pid_feedback_tf(PIDGains(kp=2.65e-4, ki=0.0534), T)
     t1 = margin_table(corner_grid, c, f_sw_hz=F_SW)

@@ -52,7 +52,7 @@ def test_bounds_respected(plant, down_step):
     assert np.all(res.v_pv >= cfg.v_pv_min_V - tol) and np.all(res.v_out <= c.v_out_max + tol)
 
 
-def test_dynamics_residual_against_solve_ivp(plant, down_step):
+def test_dynamics_residual_against_the_check_integration(plant, down_step):
     _, res = down_step
     assert res.residual_v_out_V < 0.01
     assert res.residual_state < 1e-3
@@ -61,6 +61,34 @@ def test_dynamics_residual_against_solve_ivp(plant, down_step):
     x = integrate_duty(plant, res.x[0], res.duty, res.irradiance, res.R_load, res.temperature_C, dt,
                        rtol=1e-7, atol=1e-7)
     assert np.max(np.abs(x - res.x) / STATE_SCALE) < 1e-3
+
+
+def test_check_integration_against_solve_ivp(plant):
+    """The CVODES check (integrate_duty) against a second solver: scipy's DOP853 at 1e-12 on the same
+    averaged model, a random duty sequence from the idle precharged state, irradiance and load steps."""
+    from scipy.integrate import solve_ivp
+
+    from workbench.model.averaged import averaged_model
+
+    rng = np.random.default_rng(3)
+    n, dt, T = 40, 6e-4, 25.0
+    duty = 0.35 + 0.3 * rng.random(n)
+    G = np.where(np.arange(n) < 20, 900.0, 500.0)
+    R = np.where(np.arange(n) < 30, plant.load.R_load, 0.6 * plant.load.R_load)
+    x0 = precharged_state(plant, 900.0, T, plant.load.R_load)
+    got = integrate_duty(plant, x0, duty, G, R, T, dt)
+    f = averaged_model(plant).f
+    x, ref = np.array(x0, dtype=float), [np.array(x0, dtype=float)]
+    for k in range(n):
+        sol = solve_ivp(lambda _t, y, k=k: np.asarray(f(y, duty[k], G[k], T, R[k])).ravel(), (0.0, dt), x,
+                        method="DOP853", rtol=1e-12, atol=1e-12 * STATE_SCALE)
+        x = sol.y[:, -1]
+        ref.append(x)
+    ref = np.array(ref)
+    assert got.shape == (n + 1, 6)
+    assert np.max(np.abs(got - ref) / STATE_SCALE) < 1e-7
+    assert np.max(np.abs(got[:, 5] - ref[:, 5])) < 1e-5  # V
+    assert integrate_duty(plant, x0, [], [], [], T, dt).shape == (1, 6)
 
 
 def test_startup_from_precharged_state_with_active_current_limit(plant):

@@ -92,6 +92,7 @@ class Anchors:
         object.__setattr__(self, "S", S)
         object.__setattr__(self, "duty", d)
         object.__setattr__(self, "slopes", {k: float(v) for k, v in self.slopes.items()})
+        object.__setattr__(self, "_tensors", {})  # torch forms per (inputs, dtype), see torch_terms
 
     @property
     def n(self) -> int:
@@ -116,19 +117,22 @@ class Anchors:
         :attr:`per_batch` of them drawn with ``generator`` when both are given, else on all."""
         import torch
 
-        M = torch.as_tensor(input_matrix(inputs, self.signals), dtype=dtype)
-        S, duty = torch.as_tensor(self.S, dtype=dtype), torch.as_tensor(self.duty, dtype=dtype)
+        key = (tuple(inputs), dtype)
+        if key not in self._tensors:  # converted once per training, not once per minibatch
+            self._tensors[key] = (torch.as_tensor(input_matrix(inputs, self.signals), dtype=dtype).T,
+                                  torch.as_tensor(self.S, dtype=dtype), torch.as_tensor(self.duty, dtype=dtype),
+                                  [self.signals.index(k) for k in self.slopes],
+                                  torch.as_tensor([self.slopes[k] for k in self.slopes], dtype=dtype))
+        MT, S, duty, cols, target = self._tensors[key]
         if generator is not None and self.per_batch is not None and self.per_batch < self.n:
             idx = torch.randperm(self.n, generator=generator)[:self.per_batch]
             S, duty = S[idx], duty[idx]
         S = S.clone().requires_grad_(True)
-        d = net(S @ M.T)
+        d = net(S @ MT)
         value = torch.mean((d - duty) ** 2)
         if not self.slopes or self.w_slope == 0.0:
             return value, torch.zeros((), dtype=dtype)
         (g,) = torch.autograd.grad(d.sum(), S, create_graph=True)
-        cols = [self.signals.index(k) for k in self.slopes]
-        target = torch.as_tensor([self.slopes[k] for k in self.slopes], dtype=dtype)
         slope = torch.mean(((g[:, cols] - target) / self.slope_scale) ** 2)
         return value, slope
 

@@ -72,7 +72,6 @@ from .network import (
     load_weights,
 )
 
-
 __all__ = ["AnnController", "trained_ann", "improved_ann", "memory_ann", "APPROACH_NOISE_V"]
 
 

@@ -7,8 +7,10 @@
   ``MSE = 1/n sum (D_i - D^_i)^2``, the learning rate decaying exponentially per epoch, the
   validation MSE evaluated after every epoch; the weights of the best validation epoch are kept
   and training stops after ``patience`` epochs without improvement.  A checkpoint is written
-  atomically after every epoch (NumPy ``.npz``, no pickle), so an interrupted run resumes where it
-  stopped and ends with bit-identical weights.
+  atomically (NumPy ``.npz``, no pickle) at the end of an epoch once :data:`CHECKPOINT_EVERY_S`
+  have passed since the last one, and at the last epoch, so an interrupted run resumes at most
+  that much earlier and ends with bit-identical weights (every epoch's minibatch order is seeded
+  by its number, the optimiser's state is in the checkpoint).
 * Repeatability on CPU: the initial weights come from ``torch.manual_seed(seed)``, the minibatch
   order of epoch ``k`` from a generator seeded with ``(seed, k)``, deterministic algorithms are
   enforced and the thread count is fixed (``TrainConfig.threads``).
@@ -38,7 +40,7 @@ from ..core.errors import DatasetMismatch, ParameterError
 from ..core.io import atomic_path
 from .network import MEMORY_INPUTS, PAPER_INPUTS, AnnArchitecture, AnnWeights, forward
 
-__all__ = ["TrainingData", "TrainConfig", "TrainResult", "Selection", "load_training_data", "train",
+__all__ = ["CHECKPOINT_EVERY_S", "TrainingData", "TrainConfig", "TrainResult", "Selection", "load_training_data", "train",
            "select_architecture", "torch_module", "mse", "memory_columns"]
 
 
@@ -107,6 +109,9 @@ class TrainingData:
                             source=f"{self.source} + {label}", inputs=self.inputs)
 
 
+#: Least time between two training checkpoints [s] (written at an epoch's end; one per epoch cost
+#: about 6 % of a training's time).
+CHECKPOINT_EVERY_S = 5.0
 TRIM_UNSETTLED_S = 0.010  #: horizon tail dropped from trajectories that end unsettled [s]
 SETTLED_BAND = 0.02       #: relative band of "settled at the end of the horizon" [-]
 
@@ -324,12 +329,15 @@ class _Net(torch.nn.Module):
         self.register_buffer("mean", torch.tensor(np.array(mean, dtype=np.float64), dtype=dtype))
         self.register_buffer("scale", torch.tensor(np.array(scale, dtype=np.float64), dtype=dtype))
         self.d_min, self.span = float(arch.d_min), float(arch.d_max - arch.d_min)
+        # the layers as a plain tuple too: slicing the ModuleList built a new one on every call
+        # (a tenth of a training's time)
+        self._layers = tuple(self.linears)
 
     def forward(self, x):  # noqa: D401  (torch API)
         h = (x - self.mean) / self.scale
-        for lin in self.linears[:-1]:
+        for lin in self._layers[:-1]:
             h = torch.sigmoid(lin(h))
-        return self.d_min + self.span * torch.sigmoid(self.linears[-1](h))[..., 0]
+        return self.d_min + self.span * torch.sigmoid(self._layers[-1](h))[..., 0]
 
     def export(self, arch: AnnArchitecture, meta: dict) -> AnnWeights:
         layers = tuple((lin.weight.detach().to(torch.float64).numpy().copy(),
@@ -454,8 +462,9 @@ def train(data: TrainingData, config: TrainConfig = TrainConfig(), *, checkpoint
         to the validation objective that picks the kept epoch (the reported validation MSE stays
         the data's).
     checkpoint : path-like, optional
-        Checkpoint file (``.npz``), written atomically after every epoch and resumed from when it
-        belongs to the same data and configuration (otherwise ignored and overwritten).
+        Checkpoint file (``.npz``), written atomically every :data:`CHECKPOINT_EVERY_S` (at an
+        epoch's end) and when the run stops, and resumed from when it belongs to the same data and
+        configuration (otherwise ignored and overwritten).
     progress : bool
         Show one updating line per epoch on stderr.
     stop_after : int, optional
@@ -482,7 +491,8 @@ def train(data: TrainingData, config: TrainConfig = TrainConfig(), *, checkpoint
     scale = X_train.std(axis=0)
     scale = np.where(scale > 1e-12, scale, 1.0)
     net = _Net(arch, mean, scale, dtype)
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    # foreach: the same arithmetic as the per-tensor loop (bit-identical weights), in fewer calls
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, foreach=True)
     Xtr, ytr = torch.as_tensor(X_train, dtype=dtype), torch.as_tensor(data.y_train, dtype=dtype)
     Xva, yva = torch.as_tensor(X_val, dtype=dtype), torch.as_tensor(data.y_val, dtype=dtype)
     key = _run_key(data, cfg, anchors)
@@ -503,7 +513,7 @@ def train(data: TrainingData, config: TrainConfig = TrainConfig(), *, checkpoint
         best_state = {k: v.clone() for k, v in net.state_dict().items()}
     n = Xtr.shape[0]
     gen = torch.Generator()
-    t0 = time.perf_counter()
+    t0 = t_saved = time.perf_counter()
     stopped = "max_epochs"
     epoch = start
     while epoch < cfg.epochs and bad < cfg.patience:
@@ -536,7 +546,11 @@ def train(data: TrainingData, config: TrainConfig = TrainConfig(), *, checkpoint
         else:
             bad += 1
         if ck is not None:
-            _save_checkpoint(ck, key, epoch, net, opt, best_state, best_val, bad, hist_tr, hist_va, hist_obj)
+            ends = (epoch >= cfg.epochs or bad >= cfg.patience
+                    or (stop_after is not None and epoch - resumed >= stop_after))
+            if ends or time.perf_counter() - t_saved >= CHECKPOINT_EVERY_S:
+                _save_checkpoint(ck, key, epoch, net, opt, best_state, best_val, bad, hist_tr, hist_va, hist_obj)
+                t_saved = time.perf_counter()
         if progress:
             best_name = "best" if anchors is None else "best val + anchors"
             sys.stderr.write(f"\r{label}epoch {epoch}/{cfg.epochs}  train MSE {tr:.3e}  val MSE {va:.3e}  "

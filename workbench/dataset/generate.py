@@ -49,7 +49,7 @@ Per-trajectory arrays (``m`` accepted trajectories, in scenario-id order): ``tra
 ``traj_kind``, ``traj_group`` (index into manifest ``groups``), ``traj_split``, ``traj_offset``
 and ``traj_length`` (its rows), ``traj_power_limited`` (any sample), ``traj_x_final`` (m, 6),
 ``traj_v_out_final`` [V] (both at the end of the trajectory), ``traj_iterations`` (summed over chunks), ``traj_objective``, ``traj_residual_v_out_V`` [V]
-(against the independent ``solve_ivp`` integration) and ``traj_residual_state`` [-].
+(against the independent CVODES integration, :func:`workbench.dataset.ocp.integrate_duty`) and ``traj_residual_state`` [-].
 
 Solved trajectories are cached in ``<out>/.cache/ocp/<sha256 of their inputs>.npz`` (plant, OCP
 settings, formulation version, profiles, CasADi version), so an interrupted run resumes and a
@@ -131,8 +131,8 @@ ARRAYS = {
     "traj_v_out_final": ("float64", "V", "output voltage at the end of the trajectory"),
     "traj_iterations": ("int32", "1", "IPOPT iterations, summed over the chunks"),
     "traj_objective": ("float64", "1", "optimal costs, summed over the chunks"),
-    "traj_residual_v_out_V": ("float64", "V", "max |v_out(OCP) - v_out(solve_ivp)|"),
-    "traj_residual_state": ("float64", "1", "max scaled state difference to solve_ivp"),
+    "traj_residual_v_out_V": ("float64", "V", "max |v_out(OCP) - v_out(CVODES check)|"),
+    "traj_residual_state": ("float64", "1", "max scaled state difference to the CVODES check"),
 }
 _PER_SAMPLE = [k for k in ARRAYS if not k.startswith("traj_")]
 _CACHE_KEYS = ("x", "duty", "duty_prev", "v_out", "v_pv", "i_pv", "v_out_max", "power_limited",

@@ -14,7 +14,7 @@ therefore records two hashes:
   with the names, dtypes and shapes.  It is the same on every CPU unless a value differs by more
   than the tolerance (or, very rarely, sits on a rounding boundary).
 
-The solver's diagnostics (iteration counts, residuals against ``solve_ivp`` of order 1e-9) differ
+The solver's diagnostics (iteration counts, residuals against the check integration of order 1e-9) differ
 between CPUs by more than any tolerance relative to their own scale and are not part of the data,
 so they are left out (:data:`EXCLUDED`).
 """

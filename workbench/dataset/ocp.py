@@ -49,8 +49,8 @@ cached per ``(plant, N, config)``.  IPOPT runs with its adaptive barrier update 
 default needed hundreds of iterations on start-ups whose inductor-current limit is active).
 
 Every solution is checked: the IPOPT status must be a success, and the optimal duty, applied
-piecewise constant to ``f`` integrated independently by :func:`scipy.integrate.solve_ivp`
-(DOP853, tight tolerances, one continuous run from ``x0``), must reproduce the OCP's states
+piecewise constant to ``f`` integrated independently by CVODES (:func:`integrate_duty`, error-controlled
+BDF steps, tight tolerances, from ``x0``), must reproduce the OCP's states
 (:attr:`OCPResult.residual_v_out_V`).  Otherwise :class:`~workbench.core.errors.SolverFailed` is raised.
 
 Examples
@@ -79,7 +79,6 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 import scipy.sparse as sps
-from scipy.integrate import solve_ivp
 
 from ..core.errors import ParameterError, SolverFailed, WorkbenchError
 from ..core.validation import check_array_finite, check_range
@@ -139,7 +138,7 @@ class OCPConfig:
     max_iter : int
         IPOPT iteration limit [-].
     residual_tol_V : float
-        Largest admissible ``|v_out(OCP) - v_out(solve_ivp)|`` at the nodes [V].
+        Largest admissible ``|v_out(OCP) - v_out(check)|`` at the nodes [V] (:func:`integrate_duty`).
     """
 
     control_periods: int = 15
@@ -471,12 +470,29 @@ def precharged_state(plant: Plant, irradiance: float, temperature_C: float | Non
                                            R_load)[0], dtype=float)
 
 
-def integrate_duty(plant: Plant, x0, duty, irradiance, R_load, temperature_C: float, dt: float,
-                   *, rtol: float = 1e-9, atol: float = 1e-9) -> np.ndarray:
-    """States at the interval boundaries under a piecewise-constant duty, by ``solve_ivp``.
+@functools.lru_cache(maxsize=64)
+def _check_integrator(plant: Plant, dt: float, n: int, rtol: float, atol: float) -> ca.Function:
+    """CVODES over ``n`` intervals of ``dt`` (``mapaccum`` of one interval), in the scaled states
+    ``x / STATE_SCALE``; parameters per interval ``(duty, G, T, R)``."""
+    f = averaged_model(plant).f
+    z, q = ca.SX.sym("z", N_STATES), ca.SX.sym("q", 4)
+    S = ca.DM(STATE_SCALE)
+    ode = f(z * S, q[0], q[1], q[2], q[3]) / S
+    one = ca.integrator("duty_check", "cvodes", {"x": z, "p": q, "ode": ode}, 0.0, float(dt),
+                        {"abstol": float(atol), "reltol": float(rtol), "max_num_steps": 100000})
+    return one.mapaccum("duty_check_n", int(n))
 
-    One continuous DOP853 integration of :attr:`AveragedModel.f` from ``x0`` (restarted at each
-    interval boundary only because the duty jumps there).
+
+def integrate_duty(plant: Plant, x0, duty, irradiance, R_load, temperature_C: float, dt: float,
+                   *, rtol: float = 1e-11, atol: float = 1e-11) -> np.ndarray:
+    """States at the interval boundaries under a piecewise-constant duty, by CVODES.
+
+    An integration of :attr:`AveragedModel.f` from ``x0`` independent of the OCP's fixed-step RK4:
+    SUNDIALS CVODES (variable-order BDF, error-controlled steps) restarted at each interval
+    boundary because the duty jumps there, all intervals in one compiled call.  ``atol`` applies to
+    the states scaled by :data:`STATE_SCALE` (300 V of output: 3e-9 V).  Measured on an 80-interval
+    random duty sequence against DOP853 at 1e-13: 2e-8 V (DOP853 at 1e-9, which this replaced: 4e-8
+    V, six times slower, in Python).
 
     Parameters
     ----------
@@ -489,23 +505,34 @@ def integrate_duty(plant: Plant, x0, duty, irradiance, R_load, temperature_C: fl
         Cell temperature [degC].
     dt : float
         Control interval [s].
+    rtol, atol : float
+        CVODES tolerances (``atol`` on the scaled states).
 
     Returns
     -------
     ndarray (N+1, 6)
+
+    Raises
+    ------
+    SolverFailed
+        CVODES failed or the states are not finite.
     """
-    f = averaged_model(plant).f
-    x = np.asarray(x0, dtype=float).copy()
-    out = [x.copy()]
-    atol_v = atol * STATE_SCALE
-    for k, (d, g, r) in enumerate(zip(duty, irradiance, R_load)):
-        rhs = lambda _t, xx, d=d, g=g, r=r: np.asarray(f(xx, d, g, temperature_C, r)).ravel()  # noqa: E731
-        sol = solve_ivp(rhs, (k * dt, (k + 1) * dt), x, method="DOP853", rtol=rtol, atol=atol_v)
-        if not sol.success or not np.all(np.isfinite(sol.y[:, -1])):
-            raise SolverFailed(f"solve_ivp failed in interval {k}: {sol.message}")
-        x = sol.y[:, -1]
-        out.append(x.copy())
-    return np.array(out)
+    duty = np.asarray(duty, dtype=float).ravel()
+    n = duty.size
+    x0 = np.asarray(x0, dtype=float).ravel()
+    if n == 0:
+        return x0[None, :].copy()
+    q = np.vstack([duty, np.broadcast_to(np.asarray(irradiance, dtype=float).ravel(), (n,)),
+                   np.full(n, float(temperature_C)), np.broadcast_to(np.asarray(R_load, dtype=float).ravel(), (n,))])
+    F = _check_integrator(plant, float(dt), n, float(rtol), float(atol))
+    try:
+        zs = np.array(F(x0=x0 / STATE_SCALE, p=q)["xf"], dtype=float).T
+    except RuntimeError as err:  # CVODES reports its failures as exceptions
+        raise SolverFailed(f"the CVODES check integration failed: {str(err).splitlines()[0]}") from None
+    xs = zs * STATE_SCALE
+    if not np.all(np.isfinite(xs)):
+        raise SolverFailed("the CVODES check integration gave non-finite states")
+    return np.vstack([x0, xs])
 
 
 def _pad(a: np.ndarray, n: int) -> np.ndarray:

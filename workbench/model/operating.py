@@ -52,13 +52,21 @@ def _ss_solver(plant: Plant):
     z = ca.MX.sym("z", N_STATES + 1)  # states, duty
     prm = ca.MX.sym("p", 3)  # i_pv, v_pv, R
     x, d = z[:N_STATES], z[N_STATES]
-    xdot, _vout, vpv = am.f_conv(x, d, prm[0], prm[2])
+    xdot, vout, vpv = am.f_conv(x, d, prm[0], prm[2])
     scale = ca.DM([1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3])  # derivatives are O(1e3..1e4)
     res = ca.vertcat(xdot * scale, vpv - prm[1])
-    g = ca.Function("ss_res", [z, prm], [res])
+    # the output voltage as an auxiliary output: evaluated at the solution within the same call
+    g = ca.Function("ss_res", [z, prm], [res, vout])
     rf = ca.rootfinder("ss", "newton", g, {"abstol": 1e-10, "max_iter": 60, "error_on_fail": False,
                                                "show_eval_warnings": False})
     return rf, am
+
+
+@functools.lru_cache(maxsize=4096)
+def _pv_params(pv, irradiance: float, temperature_C: float):
+    """``pv.at(G, T)`` for scalars (cached: the steady states of one operating point ask for it
+    dozens of times)."""
+    return pv.at(irradiance, temperature_C)
 
 
 def _ideal_guess(plant: Plant, v_pv: float, i_pv: float, R: float) -> np.ndarray:
@@ -87,17 +95,17 @@ def steady_state_at_pv_voltage(plant: Plant, v_pv: float, irradiance: float,
     """
     T = plant.load.temperature_C if temperature_C is None else temperature_C
     R = plant.load.R_load if R_load is None else R_load
-    pvp = plant.pv.at(irradiance, T)
+    pvp = _pv_params(plant.pv, float(irradiance), float(T))
     i_pv = float(current(v_pv, pvp))
-    rf, am = _ss_solver(plant)
+    rf, _am = _ss_solver(plant)
     z0 = _ideal_guess(plant, v_pv, i_pv, R)
-    z = np.array(rf(z0, [i_pv, v_pv, R])).ravel()
+    zz, vo = rf(z0, [i_pv, v_pv, R])
+    z = zz.full().ravel()
     if not rf.stats()["success"] or not np.all(np.isfinite(z)) or not (-5.0 < z[-1] < 1.0):
         raise SolverFailed(f"averaged steady state did not converge at v_pv = {v_pv:g} V, "
                            f"G = {irradiance:g} W/m2, R = {R:g} ohm")
     x, d = z[:N_STATES], float(z[N_STATES])
-    v_out = float(am.f_conv(x, d, i_pv, R)[1])
-    return x, d, v_out, i_pv
+    return x, d, float(vo), i_pv
 
 
 @dataclass(frozen=True)

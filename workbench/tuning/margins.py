@@ -24,6 +24,8 @@ other linear controller are analysed by the same functions.
 
 from __future__ import annotations
 
+import cmath
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -282,14 +284,48 @@ class LoopModel:
         """Control sample time [s]."""
         return self.plant.dt
 
+    @functools.cached_property
+    def realisation(self) -> tuple:
+        """``(A, B, C, D)`` of the return ratio ``L = C_e P_vout - C_pv P_vpv`` as one SISO system
+        (the plant's states, then each channel's; ``B`` and ``C`` as 1-D arrays, ``D`` a float)."""
+        P = self.plant.ss
+        Ap, Bp, Cp, Dp = (np.asarray(m, float) for m in (P.A, P.B, P.C, P.D))
+        chans = [(self.c_e, 1.0, 0)] + ([(self.c_pv, -1.0, 1)] if self.c_pv is not None else [])
+        n = Ap.shape[0] + sum(c.nstates for c, _, _ in chans)
+        A, B, C = np.zeros((n, n)), np.zeros(n), np.zeros(n)
+        np_ = Ap.shape[0]
+        A[:np_, :np_], B[:np_] = Ap, Bp[:, 0]
+        D = 0.0
+        i = np_
+        for c, sign, row in chans:  # channel input: plant output `row`; its output adds with `sign`
+            Ac, Bc, Cc, Dc = (np.asarray(m, float) for m in (c.A, c.B, c.C, c.D))
+            k = Ac.shape[0]
+            A[i:i + k, i:i + k] = Ac
+            A[i:i + k, :np_] = np.outer(Bc[:, 0], Cp[row])
+            B[i:i + k] = Bc[:, 0] * Dp[row, 0]
+            C[:np_] += sign * Dc[0, 0] * Cp[row]
+            C[i:i + k] = sign * Cc[0]
+            D += sign * Dc[0, 0] * Dp[row, 0]
+            i += k
+        return A, B, C, float(D)
+
     def return_ratio(self, omega) -> np.ndarray:
-        """``L(e^{j omega dt}) = C_e P_vout - C_pv P_vpv`` at ``omega`` [rad/s]."""
+        """``L(e^{j omega dt}) = C_e P_vout - C_pv P_vpv`` at ``omega`` [rad/s] (:attr:`realisation`)."""
+        A, B, C, D = self.realisation
         z = np.exp(1j * np.asarray(omega, float) * self.dt)
-        P = _ss_response(self.plant.ss, z)[:, 0, :]
-        L = _ss_response(self.c_e, z)[0, 0] * P[0]
-        if self.c_pv is not None:
-            L = L - _ss_response(self.c_pv, z)[0, 0] * P[1]
-        return L
+        if A.shape[0] == 0:
+            return np.full(z.shape, complex(D))
+        M = z[:, None, None] * np.eye(A.shape[0])[None] - A[None]
+        X = np.linalg.solve(M, np.broadcast_to(B[:, None], (z.size, B.size, 1)))[..., 0]
+        return X @ C + D
+
+    def return_ratio_at(self, omega: float) -> complex:
+        """:meth:`return_ratio` at one frequency [rad/s] (the scalar path of the root finders)."""
+        A, B, C, D = self.realisation
+        if A.shape[0] == 0:
+            return complex(D)
+        z = cmath.exp(1j * float(omega) * self.dt)
+        return complex(C @ np.linalg.solve(z * np.eye(A.shape[0]) - A, B) + D)
 
     @property
     def return_ratio_ss(self) -> control.StateSpace:
@@ -518,7 +554,7 @@ def margins(loop: LoopModel, omega=None) -> Margins:
     if w.ndim != 1 or w.size < 10 or np.any(np.diff(w) <= 0) or w[0] <= 0 or w[-1] > math.pi / dt * (1 + 1e-12):
         raise ParameterError("omega must be >= 10 increasing frequencies in (0, pi/dt] rad/s")
     L = loop.return_ratio(w)
-    Lf = lambda x: complex(loop.return_ratio(np.array([x]))[0])  # noqa: E731
+    Lf = loop.return_ratio_at
 
     # gain crossovers |L| = 1
     lm = np.log(np.abs(L))

@@ -31,6 +31,7 @@ from ..model.operating import operating_point, steady_state_at_pv_voltage
 from ..model.plant import Plant
 from ..model.pv import characteristic
 from .convex_concave import convex_concave
+from .lsim import discrete_response
 from .margin_table import MarginTable, envelope_grid, margin_table
 from .margins import MarginSpec, loop_margins, sampled_plant
 
@@ -568,12 +569,12 @@ def linear_step_response(lin, gains: PIDGains, f_sw_hz: float, *, step_V: float 
     y_r = control.series(c_r, control.feedback(P, c_y))
     n = int(round(t_end / dt)) + 1
     t = np.arange(n) * dt
-    y = np.asarray(control.forced_response(y_r, t, np.full(n, step_V)).outputs).ravel()
+    y = discrete_response(y_r, np.full(n, step_V))
     if not duty:
         return t, y, None
     one = control.ss([], [], [], [[1.0]], dt)
     u_r = control.series(c_r, control.feedback(one, control.series(P, c_y)))
-    u = np.asarray(control.forced_response(u_r, t, np.full(n, step_V)).outputs).ravel()
+    u = discrete_response(u_r, np.full(n, step_V))
     return t, y, u
 
 
