@@ -13,7 +13,7 @@ from workbench.cli.main import main
 from workbench.core.errors import ModelFileError, OutputError, ParameterError
 from workbench.study.bounds import charge_time_bound, discharge_time_bound, settling_bound
 from workbench.study.cases import N_DIMS, Case, Change, case_margins, decode
-from workbench.study.falsify import falsify
+from workbench.study.falsify import SAMPLES_PER_PERIOD, falsify
 from workbench.study.requirements import Requirements, load_requirements
 from workbench.study.scenarios import load_scenario, scenario_to_toml
 from workbench.study.verify import verify
@@ -179,7 +179,8 @@ def test_counterexample_replays_to_the_same_metrics(detuned, plant, tmp_path):
     case = Case.from_dict(ki["case"])
     from workbench.controllers.pid import _load_entry, gains_file
 
-    v = verify(plant, str(path), "pid", controller_options={"kp": 5 * _load_entry(gains_file(), "pid")["gains"]["kp"]})
+    v = verify(plant, str(path), "pid", controller_options={"kp": 5 * _load_entry(gains_file(), "pid")["gains"]["kp"]},
+               samples_per_period=SAMPLES_PER_PERIOD)
     again = case_margins(plant, case, v, res.requirements)
     assert again["margins"][name] == pytest.approx(s["worst"][name]["margin"], rel=1e-9, abs=1e-12)
 
@@ -361,3 +362,25 @@ def test_summary_marks_a_finished_set(plant, tmp_path, monkeypatch):
     falsify(plant, "pi", out=out, budget=8, seed=7, progress=False, figures=False)
     assert (out / "summary.json").is_file()
     assert not (out / "counterexamples" / "no_such_requirement.toml").exists()
+
+
+def test_search_sub_steps_against_a_fine_integration(plant):
+    """SAMPLES_PER_PERIOD (the sub-steps of the search's runs): the requirement margins of
+    envelope cases (a discharged start and a steady start with two changes, PID and improved ANN)
+    agree with a run at 80 sub-steps per period, the integrator's error second order in the sub-step."""
+    from workbench.study.cases import case_margins, decode
+    from workbench.study.requirements import load_requirements
+
+    req = load_requirements()
+    cases = [decode(np.array(u), plant) for u in ([0.3, 0.1, 0.6, 0.4, 0.5, 0.9, 0.1, 0.7, 0.0, 0.5, 0.3, 0.0],
+                                                   [0.8, 0.9, 0.3, 0.7, 0.3, 0.2, 0.5, 0.2, 0.5, 0.9, 0.8, 0.5])]
+    assert {c.start for c in cases} == {"discharged", "steady"}
+    for case, ctrl in zip(cases, ("pid", "ann-improved")):
+        scn = case.scenario(plant)
+        coarse = case_margins(plant, case, verify(plant, scn, ctrl, samples_per_period=SAMPLES_PER_PERIOD), req)["margins"]
+        fine = case_margins(plant, case, verify(plant, scn, ctrl, samples_per_period=80), req)["margins"]
+        assert coarse.keys() == fine.keys() and any(v is not None for v in coarse.values())
+        for k in coarse:
+            assert (coarse[k] is None) == (fine[k] is None)
+            if coarse[k] is not None:
+                assert coarse[k] == pytest.approx(fine[k], abs=1e-5), (case, ctrl, k)

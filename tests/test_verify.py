@@ -124,24 +124,3 @@ def test_steady_start_at_a_power_limited_reference_starts_at_the_reachable_volta
     assert not seg.metrics.feasible
     assert v.result.period.v_out[0] == pytest.approx(seg.v_reachable_V, rel=0.01)
 
-
-def test_verification_sub_steps_against_a_fine_integration(plant):
-    """SAMPLES_PER_PERIOD (the sub-steps of every verification run): the requirement margins of
-    envelope cases (a discharged start and a steady start with two changes, PID and improved ANN)
-    agree with a run at 80 sub-steps per period, the integrator's error second order in the sub-step."""
-    from workbench.study.cases import case_margins, decode
-    from workbench.study.requirements import load_requirements
-
-    req = load_requirements()
-    cases = [decode(np.array(u), plant) for u in ([0.3, 0.1, 0.6, 0.4, 0.5, 0.9, 0.1, 0.7, 0.0, 0.5, 0.3, 0.0],
-                                                   [0.8, 0.9, 0.3, 0.7, 0.3, 0.2, 0.5, 0.2, 0.5, 0.9, 0.8, 0.5])]
-    assert {c.start for c in cases} == {"discharged", "steady"}
-    for case, ctrl in zip(cases, ("pid", "ann-improved")):
-        scn = case.scenario(plant)
-        coarse = case_margins(plant, case, verify(plant, scn, ctrl), req)["margins"]
-        fine = case_margins(plant, case, verify(plant, scn, ctrl, samples_per_period=80), req)["margins"]
-        assert coarse.keys() == fine.keys() and any(v is not None for v in coarse.values())
-        for k in coarse:
-            assert (coarse[k] is None) == (fine[k] is None)
-            if coarse[k] is not None:
-                assert coarse[k] == pytest.approx(fine[k], abs=1e-5), (case, ctrl, k)

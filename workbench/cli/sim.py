@@ -98,7 +98,7 @@ def cmd_verify(args) -> None:
 
         quant = Quantisation(adc=dict(parse_adc(a) for a in args.adc), timer_hz=args.pwm_timer_hz)
     v = verify(plant, scn, args.controller, control_every=args.control_every, quantisation=quant,
-               controller_options=design)
+               controller_options=design, samples_per_period=args.samples_per_period)
     wf, mj = write_folder(args.out, VERIFY_FILES, v.write)[:2]
     lines = [f"{v.scenario.name} with {v.controller}: {len(v.segments)} segments, simulated in {v.wall_s:.2f} s",
              f"  wrote {wf} and {mj}"]
@@ -138,6 +138,8 @@ def register(sub, common) -> None:
     sp.add_argument("--controller", required=True, help="controller name (see the registry), or c:DIR (an export-c folder)")
     sp.add_argument("--out", type=Path, required=True, help="output folder")
     sp.add_argument("--control-every", type=int, default=1, help="controller sampled every N periods")
+    sp.add_argument("--samples-per-period", type=int, default=20,
+                    help="integrator sub-steps per switching period, 1-1000 (the envelope search runs at 10)")
     sp.add_argument("--devices", choices=("ideal", "capacitive", "full"), default=None,
                     help="device level of the switched model (default: the plant file's, else ideal)")
     sp.add_argument("--adc", action="append", default=[], metavar="SIGNAL=BITS:FULL_SCALE[:LOW]",

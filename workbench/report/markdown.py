@@ -16,6 +16,7 @@ import numpy as np
 
 from ..core.io import atomic_savefig, atomic_write_text
 from ..core.paths import checkout_root, paper_tables_path
+from ..study.falsify import SAMPLES_PER_PERIOD
 
 __all__ = ["write_report", "load_metrics", "paper_segments", "scenario_table", "discussion", "headline_table"]
 
@@ -255,8 +256,8 @@ def robustness_section(out: Path) -> list[str]:
             cells.append("not judged" if w is None else f"{w['margin']:+.3f} ({s['violations'][n]})")
         lines.append(f"| {s['controller']} | {s['cases']} | {s['cases_with_violation']} | " + " | ".join(cells) + " |")
     lines += ["", "Each cell: the worst margin and, in brackets, the number of cases violating the requirement. "
-              "The worst cases, as scenario files that `workbench verify --scenario FILE` replays, and their "
-              "waveforms:", ""]
+              "The worst cases, as scenario files that `workbench verify --scenario FILE --samples-per-period "
+              f"{SAMPLES_PER_PERIOD}` replays (the search's sub-steps per period), and their waveforms:", ""]
     for run in runs:
         s = json.loads((run / "summary.json").read_text())
         rel = run.relative_to(out)

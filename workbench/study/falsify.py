@@ -19,8 +19,8 @@ with a larger budget) reads it and runs only the cases it does not hold.
 
 Outputs under ``<out>``: ``summary.json`` (runs, violations, the worst margin per requirement),
 ``worst.md`` (the worst case per requirement), ``counterexamples/<requirement>.toml`` (the worst
-case per requirement as a scenario file; ``workbench verify --scenario FILE`` replays it to the same
-metrics) and ``figures/<requirement>.png`` (its waveforms).  ``summary.json`` is written last and
+case per requirement as a scenario file; ``workbench verify --scenario FILE --samples-per-period 10``
+replays it to the same metrics, see :data:`SAMPLES_PER_PERIOD`) and ``figures/<requirement>.png`` (its waveforms).  ``summary.json`` is written last and
 removed when a run starts on the folder, so a folder with it holds one finished, consistent set; without
 it, only the resumable state (``identity.json``, ``cases.jsonl``) counts.
 """
@@ -48,12 +48,23 @@ from .requirements import REQUIREMENT_NAMES, Requirements, load_requirements
 from .scenarios import scenario_to_toml
 from .verify import verify
 
-__all__ = ["FalsificationResult", "falsify", "run_case", "check_output_folder", "identity", "identity_matches", "MAX_BUDGET"]
+__all__ = ["FalsificationResult", "falsify", "run_case", "check_output_folder", "identity", "identity_matches", "MAX_BUDGET",
+           "SAMPLES_PER_PERIOD"]
 
 #: Largest budget accepted (a guard against typos: 10^6 cases would run for days).
 MAX_BUDGET = 200_000
 #: Population of the differential evolution.
 POPULATION = 24
+#: Sub-steps per switching period of the search's runs and their replays (``simulate(
+#: samples_per_period=)``; a run records no raw samples, so they only set the PV-current
+#: interpolation of the integrator, whose error is second order in the sub-step).  Measured on 40
+#: cases of the PID's search against 100 sub-steps: requirement margins within 6.3e-7 at 10 (1.5e-7
+#: at 20, the simulator's default; 2.5e-6 at 5), the simulation 30 % faster than at 20.  The
+#: scenario runs of the report keep 20: on paper-d the PID's guard held at the power limit makes
+#: period-to-period decisions that a perturbation of 1e-5 V can flip (a float32-rounded
+#: measurement at 10 sub-steps moved its duty by 0.026 for a few milliseconds), and the export's
+#: floating-point check compares runs there.
+SAMPLES_PER_PERIOD = 10
 
 
 @dataclass(frozen=True)
@@ -71,7 +82,8 @@ def run_case(task: _Task) -> dict:
     t0 = time.perf_counter()
     ctrl = make_controller(task.controller, task.plant, **task.options)
     try:
-        v = verify(task.plant, case.scenario(task.plant), ctrl, controller_name=task.controller)
+        v = verify(task.plant, case.scenario(task.plant), ctrl, controller_name=task.controller,
+                   samples_per_period=SAMPLES_PER_PERIOD)
     except Exception as err:  # a run that fails (diverges, a controller error) violates everything
         return {"key": case.key(), "case": task.case, "error": f"{type(err).__name__}: {err}",
                 "margins": {k: -1e3 for k in REQUIREMENT_NAMES}, "worst": -1e3, "detail": {}, "segments": [],
@@ -427,7 +439,8 @@ def _markdown(res: FalsificationResult, summary: dict) -> str:
         lines.append(f"| {name} | {summary['violations'][name]} | {w['margin']:+.3f} | "
                      f"{Case.from_dict(w['case']).describe()} | {vals} |")
     lines += ["", "A margin is (limit - value) / limit: negative means violated. Each worst case is a scenario "
-              "file in `counterexamples/` that `workbench verify --scenario FILE` replays."]
+              f"file in `counterexamples/` that `workbench verify --scenario FILE --samples-per-period {SAMPLES_PER_PERIOD}` "
+              "replays to these figures."]
     return "\n".join(lines) + "\n"
 
 
@@ -439,7 +452,8 @@ def _figure(plant, res: FalsificationResult, name: str, scenario_path: Path, png
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    v = verify(plant, str(scenario_path), res.controller, controller_options=options or {})
+    v = verify(plant, str(scenario_path), res.controller, controller_options=options or {},
+               samples_per_period=SAMPLES_PER_PERIOD)
     p = v.result.period
     fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
     ax[0].plot(p.t_s * 1e3, p.v_out, label="v_out")

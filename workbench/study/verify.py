@@ -28,17 +28,10 @@ from .registry import make_controller
 from .scenarios import Scenario, load_scenario
 
 __all__ = ["SegmentVerdict", "Verification", "verify", "steady_start", "WAVEFORM_COLUMNS", "PV_COLLAPSE_FRACTION",
-           "VERIFY_FILES", "SAMPLES_PER_PERIOD"]
+           "VERIFY_FILES"]
 
 #: The files :meth:`Verification.write` writes (a folder output holds exactly these).
 VERIFY_FILES = ("waveform.csv", "metrics.json", "run.json")
-
-#: Sub-steps per switching period of a verification run (``simulate(samples_per_period=)``; a run
-#: records no raw samples, so they only set the PV-current interpolation of the integrator, whose
-#: error is second order in the sub-step).  Measured on 40 cases of the PID's envelope search
-#: against 100 sub-steps: requirement margins within 6.3e-7 at 10 (1.5e-7 at 20, 2.5e-6 at 5),
-#: the simulation 30 % faster than at 20.
-SAMPLES_PER_PERIOD = 10
 
 #: A segment's PV voltage is "collapsed" when its tail mean falls below this fraction of V_mp.
 PV_COLLAPSE_FRACTION = 0.7
@@ -195,8 +188,7 @@ def verify(plant: Plant, scenario, controller, *, controller_name: str | None = 
         measurements and its duty is rounded to timer counts in the switched simulation
         (:class:`~workbench.sim.quantise.QuantisedController`).
     **sim_options
-        Passed to :func:`workbench.sim.switched.simulate` (for example ``control_every``);
-        ``samples_per_period`` defaults to :data:`SAMPLES_PER_PERIOD`.
+        Passed to :func:`workbench.sim.switched.simulate` (for example ``control_every``).
     """
     scn = load_scenario(scenario) if isinstance(scenario, str) else scenario
     scn.check_plant(plant)
@@ -209,7 +201,6 @@ def verify(plant: Plant, scenario, controller, *, controller_name: str | None = 
 
         ctrl = QuantisedController(ctrl, quantisation, plant.converter.f_sw)
     prof = scn.profiles(plant)
-    sim_options.setdefault("samples_per_period", SAMPLES_PER_PERIOD)
     x0 = sim_options.pop("x0", None)
     if scn.start == "steady" and x0 is None:
         x0, duty0 = steady_start(plant, scn)
