@@ -185,3 +185,33 @@ def test_reference_model_tracking_follows_the_model(plant):
     assert dev < 2.0
     assert dev < 0.5 * np.max(np.abs(step.v_out[:90] - r.v_track))
     assert abs(r.v_out[-1] - 220.0) < 0.5 and r.residual_v_out_V < 0.01
+
+
+def test_compiled_blocks_give_the_same_solution(plant, tmp_path, monkeypatch):
+    """The derivative blocks compiled to C (workbench.dataset.compiled) against CasADi's virtual
+    machine: the same OCP solution (the same operations in the same order), and a library is only
+    taken for the blocks whose source it was compiled from."""
+    from workbench.dataset import compiled, ocp
+
+    if compiled.compiler() is None:
+        pytest.skip("no C compiler")
+    op = operating_point(plant, 1000.0, 250.0)
+    cfg = OCPConfig()
+    ocp._transcription.cache_clear()
+    ref = solve_ocp(plant, op.x, 230.0, 1000.0, n_intervals=12, d_prev=op.duty)
+    lib = compiled.compile_blocks(ocp.nlp_blocks(plant, cfg), tmp_path, progress=False)
+    assert lib is not None and lib.is_file()
+    monkeypatch.setenv(compiled.BUILD_DIR_ENV, str(tmp_path))
+    blocks = compiled.with_compiled(ocp.nlp_blocks(plant, cfg))
+    assert {blocks[k].class_name() for k in compiled.DERIVATIVE_BLOCKS} == {"External"}
+    assert blocks["g"].class_name() == "SXFunction"
+    other = OCPConfig(v_scale_V=2 * cfg.v_scale_V)  # a cost of the blocks: another source
+    assert compiled.with_compiled(ocp.nlp_blocks(plant, other))["h"].class_name() == "SXFunction"
+    try:
+        ocp._transcription.cache_clear()
+        got = solve_ocp(plant, op.x, 230.0, 1000.0, n_intervals=12, d_prev=op.duty)
+    finally:
+        ocp._transcription.cache_clear()
+    assert got.iterations == ref.iterations
+    np.testing.assert_allclose(got.duty, ref.duty, rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(got.x, ref.x, rtol=1e-12, atol=1e-12)

@@ -65,8 +65,10 @@ import json
 import multiprocessing as mp
 import os
 import platform
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 import zipfile
 from dataclasses import asdict, dataclass, field
@@ -88,8 +90,9 @@ from ..model.fingerprint import (
 )
 from ..model.operating import max_output, operating_point
 from ..model.plant import Plant, load_plant
+from . import compiled
 from .identity import identity_record, values_identity
-from .ocp import OCP_FORMULATION_VERSION, OCPConfig, precharged_state, solve_ocp
+from .ocp import OCP_FORMULATION_VERSION, OCPConfig, nlp_blocks, precharged_state, solve_ocp
 from .plan import KINDS, SPLITS, Plan, PlanScenario, load_plan, sample_scenarios
 
 __all__ = ["DATASET_FORMAT", "DATASET_FORMAT_VERSION", "DATA_FILE", "MANIFEST_FILE", "ARRAYS",
@@ -342,6 +345,34 @@ def _solve_all(plan, plant, scenarios, out: Path, workers: int, use_cache: bool,
             todo.append((plan.plant_name, plan.ocp, sc, None if cf is None else str(cf)))
     prog.update(solved, cached, rejected)
     todo.sort(key=lambda t: (-t[2].n_intervals, t[2].scenario_id))  # longest first
+    with _compiled_blocks(plant, plan.ocp, len(todo), progress):
+        return _run_todo(todo, results, workers, prog, (solved, cached, rejected), len(scenarios))
+
+
+@contextlib.contextmanager
+def _compiled_blocks(plant, cfg, n_todo: int, progress: bool):
+    """For at least ``compiled.MIN_SCENARIOS`` OCPs: the derivative blocks compiled into a
+    temporary folder named in the environment of this process and of the workers it starts
+    (:mod:`workbench.dataset.compiled`; the solutions are the same, the solves faster)."""
+    if n_todo < compiled.MIN_SCENARIOS or compiled.compiler() is None:
+        yield
+        return
+    old = os.environ.get(compiled.BUILD_DIR_ENV)
+    folder = Path(tempfile.mkdtemp(prefix="workbench-ocp-"))
+    try:
+        if compiled.compile_blocks(nlp_blocks(plant, cfg), folder, progress=progress) is not None:
+            os.environ[compiled.BUILD_DIR_ENV] = str(folder)
+        yield
+    finally:
+        if old is None:
+            os.environ.pop(compiled.BUILD_DIR_ENV, None)
+        else:
+            os.environ[compiled.BUILD_DIR_ENV] = old
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def _run_todo(todo, results, workers, prog, counts, n_scenarios):
+    solved, cached, rejected = counts
     n_proc = max(1, min(workers, len(todo)))
     if n_proc == 1:
         it, pool = map(_worker, todo), None
@@ -369,8 +400,7 @@ def _solve_all(plan, plant, scenarios, out: Path, workers: int, use_cache: bool,
             pool.join()
         raise
     prog.update(solved, cached, rejected)
-    return results, GenerationStats(len(scenarios), solved, cached, rejected,
-                                    time.perf_counter() - prog.t0, n_proc)
+    return results, GenerationStats(n_scenarios, solved, cached, rejected, time.perf_counter() - prog.t0, n_proc)
 
 
 def _assemble(plan: Plan, scenarios, results, dt: float):

@@ -86,8 +86,9 @@ from ..model.averaged import averaged_model, matched_inductors
 from ..model.operating import operating_point
 from ..model.plant import Plant
 from ..model.topology import N_STATES, STATE_NAMES
+from .compiled import with_compiled
 
-__all__ = ["OCPConfig", "OCPResult", "solve_ocp", "integrate_duty", "interval_function", "precharged_state",
+__all__ = ["OCPConfig", "OCPResult", "solve_ocp", "integrate_duty", "interval_function", "precharged_state", "nlp_blocks",
            "STATE_SCALE", "OCP_FORMULATION_VERSION", "reference_model"]
 
 #: Bumped whenever the transcription or the objective changes (part of the dataset cache key).
@@ -275,7 +276,7 @@ def interval_function(plant: Plant, config: OCPConfig = OCPConfig()) -> ca.Funct
 
 
 @functools.lru_cache(maxsize=8)
-def _blocks(plant: Plant, cfg: OCPConfig) -> dict:
+def nlp_blocks(plant: Plant, cfg: OCPConfig) -> dict:
     """Per-interval SX functions of the NLP and their exact derivatives (independent of ``N``).
 
     ``z = (x / S, d)`` (7), ``q = (G, T_C, R, v_ref)``.  Interval block: constraints ``g`` (next
@@ -324,7 +325,7 @@ class _Transcription:
 
     def __init__(self, plant: Plant, n: int, cfg: OCPConfig):
         self.n, self.cfg = n, cfg
-        b = _blocks(plant, cfg)
+        b = with_compiled(nlp_blocks(plant, cfg))  # the derivative blocks compiled, when a library is there
         m = cfg.substeps
         cur = [_I_L1, _I_L2, _I_L3]
         self.ng = ng = b["ng"]

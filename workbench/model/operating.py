@@ -26,7 +26,7 @@ from ..core.errors import SolverFailed
 from ..core.validation import check_duty, check_positive, check_range
 from .averaged import averaged_model
 from .plant import Plant
-from .pv import casadi_current_function, characteristic
+from .pv import characteristic, current
 from .topology import I_L1, I_L2, I_L3, N_STATES, ON, STATE_NAMES, mode_functions
 
 __all__ = ["OperatingPoint", "operating_point", "steady_state_at_pv_voltage", "steady_state_at_duty",
@@ -49,20 +49,16 @@ def ideal_duty(gain: float) -> float:
 @functools.lru_cache(maxsize=32)
 def _ss_solver(plant: Plant):
     """``(rf, F)``: the Newton root finder of the averaged steady state at a given PV voltage and
-    current, ``rf(z0, (i_pv, v_pv, R)) -> (z, v_out)`` with ``z = (x, duty)``, and ``F`` doing a
-    whole steady state in one call.
-
-    ``F(q) -> (z, v_out, i_pv, max |residual|, z0)`` for ``q = (v_pv, R, i_l, i_o, r_s, r_sh,
-    nNsVth)``: the module current at ``v_pv`` (:func:`workbench.model.pv.casadi_current_function`,
-    the expression of :func:`~workbench.model.pv.current`), Newton's start ``z0`` (the lossless
-    converter at that power, :func:`ideal_duty` clamped to [0.05, 0.95]) and the solution (the
-    root finder's own statistics would take a second call).
+    current, ``rf(z0, (i_pv, v_pv, R)) -> (z, v_out)`` with ``z = (x, duty)``, and
+    ``F(z0, p) -> (z, v_out, max |residual|)``: the same and its convergence in one call (the
+    root finder's own statistics take a second call).
     """
     am = averaged_model(plant)
-    # SX: the residual and its Jacobian expanded to one expression graph (an MX graph calling the
-    # model function took 2.5 times as long per steady state)
-    z = ca.SX.sym("z", N_STATES + 1)  # states, duty
-    prm = ca.SX.sym("p", 3)  # i_pv, v_pv, R
+    # MX: an SX residual is 2.5 times as fast per steady state, but its Jacobian is another
+    # expression graph: the same roots, not the same last digits (1e-10 after the brentq searches
+    # on top), and those move float32-rounded training data of the ANN by an ulp
+    z = ca.MX.sym("z", N_STATES + 1)  # states, duty
+    prm = ca.MX.sym("p", 3)  # i_pv, v_pv, R
     x, d = z[:N_STATES], z[N_STATES]
     xdot, vout, vpv = am.f_conv(x, d, prm[0], prm[2])
     scale = ca.DM([1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3])  # derivatives are O(1e3..1e4)
@@ -71,24 +67,24 @@ def _ss_solver(plant: Plant):
     g = ca.Function("ss_res", [z, prm], [res, vout])
     rf = ca.rootfinder("ss", "newton", g, {"abstol": SS_ABSTOL, "max_iter": 60, "error_on_fail": False,
                                                "show_eval_warnings": False})
-    q = ca.MX.sym("q", 7)  # v_pv, R and the module's (i_l, i_o, r_s, r_sh, nNsVth)
-    v, R = q[0], q[1]
-    i_pv = casadi_current_function()(v, q[2], q[3], q[4], q[5], q[6])
-    v_out = ca.sqrt(ca.fmax(v * i_pv, 1e-9) * R)
-    gain = v_out / ca.fmax(v, 1e-9)
-    d0 = ca.if_else(gain <= 1.0, 0.0,
-                    ((2 * gain + 1) - ca.sqrt((2 * gain + 1) ** 2 - 4 * gain * (gain - 1))) / (2 * gain))
-    d0 = ca.fmin(ca.fmax(d0, 0.05), 0.95)
-    i_loop = v_out / (R * (1 - d0))
-    z0 = ca.vertcat(v, i_pv, v / (1 - d0), i_loop, i_loop, v_out, d0)
-    p3 = ca.vertcat(i_pv, v, R)
+    z0, p3 = ca.MX.sym("z0", N_STATES + 1), ca.MX.sym("q", 3)
     zs, vs = rf(z0, p3)
-    F = ca.Function("ss_at_v_pv", [q], [zs, vs, i_pv, ca.norm_inf(g(zs, p3)[0]), z0])
+    F = ca.Function("ss_at_v_pv", [z0, p3], [zs, vs, ca.norm_inf(g(zs, p3)[0])])
     return rf, F
 
 
 #: Residual tolerance of the steady-state Newton (scaled derivatives, V).
 SS_ABSTOL = 1e-10
+
+
+def _ideal_guess(v_pv: float, i_pv: float, R: float) -> np.ndarray:
+    """Newton's start: the lossless converter at the module's power, :func:`ideal_duty` clamped to [0.05, 0.95]."""
+    p = max(v_pv * i_pv, 1e-9)
+    v_out = math.sqrt(p * R)
+    d = ideal_duty(v_out / max(v_pv, 1e-9))
+    d = min(max(d, 0.05), 0.95)
+    i_loop = v_out / (R * (1 - d))
+    return np.array([v_pv, i_pv, v_pv / (1 - d), i_loop, i_loop, v_out, d])
 
 
 @functools.lru_cache(maxsize=4096)
@@ -122,12 +118,14 @@ def steady_state_at_pv_voltage(plant: Plant, v_pv: float, irradiance: float,
     R = plant.load.R_load if R_load is None else R_load
     pvp = _pv_params(plant.pv, float(irradiance), float(T))
     rf, F = _ss_solver(plant)
-    zz, vo, ip, rn, z0 = F(np.array([v_pv, R, *pvp], dtype=float))
-    z, i_pv = zz.full().ravel(), float(ip)
+    i_pv = float(current(v_pv, pvp))
+    z0, prm = _ideal_guess(v_pv, i_pv, R), np.array([i_pv, v_pv, R])
+    zz, vo, rn = F(z0, prm)
+    z = zz.full().ravel()
     ok = float(rn) <= SS_ABSTOL
     if not ok:  # not within the residual tolerance: ask the root finder itself (it also stops on
         # a step below its step tolerance), from the same guess
-        zz, vo = rf(z0, [i_pv, v_pv, R])
+        zz, vo = rf(z0, prm)
         z, ok = zz.full().ravel(), rf.stats()["success"]
     if not ok or not np.all(np.isfinite(z)) or not (-5.0 < z[-1] < 1.0):
         raise SolverFailed(f"averaged steady state did not converge at v_pv = {v_pv:g} V, "
