@@ -166,8 +166,9 @@ def _markdown(s: dict, data_dir: str) -> str:
 
 
 def run(plan: str = "default", out: Path = designs_dir() / "dataset",
-        report: Path = ROOT / "reports" / "dataset", workers: int | None = None) -> dict:
-    data, stats = generate_dataset(plan, out, workers=workers)
+        report: Path = ROOT / "reports" / "dataset", workers: int | None = None,
+        scheduler: str | None = None) -> dict:
+    data, stats = generate_dataset(plan, out, workers=workers, scheduler=scheduler)
     summary = summarise(data, stats)
     report.mkdir(parents=True, exist_ok=True)
     atomic_write_json(report / "summary.json", summary)
@@ -186,9 +187,11 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=designs_dir() / "dataset", type=Path)
     ap.add_argument("--report", default=ROOT / "reports" / "dataset", type=Path)
     ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="Dask scheduler tcp://host:port: the OCPs are solved on that cluster")
     args = ap.parse_args(argv)
     try:
-        s = run(args.plan, args.out, args.report, args.workers)
+        s = run(args.plan, args.out, args.report, args.workers, args.scheduler)
     except WorkbenchError as err:
         sys.stderr.write(f"make_dataset: error: {err}\n")
         return 2

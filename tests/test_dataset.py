@@ -158,6 +158,31 @@ def test_deterministic_bytes_serial_and_parallel(tiny, tmp_path):
     assert same_manifest(first, tmp_path / "b")
 
 
+@pytest.mark.slow
+def test_dask_cluster_gives_the_serial_bytes(tiny, tmp_path):
+    """The OCPs through the executor of the envelope search on a Dask cluster (a local one):
+    the same dataset, byte for byte, the cache written by this process."""
+    from dask import distributed
+
+    plan, first, _ = tiny
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
+        data, stats = ds.generate_dataset(str(plan), tmp_path / "k", progress=False, scheduler=cl.scheduler_address)
+    assert stats.solved == 4
+    assert (first / ds.DATA_FILE).read_bytes() == (tmp_path / "k" / ds.DATA_FILE).read_bytes()
+    assert len(list((tmp_path / "k" / ".cache" / "ocp").glob("*.npz"))) == 4
+
+
+def test_unreachable_scheduler_writes_nothing(tiny, tmp_path, capsys):
+    from workbench.cli.main import main
+
+    plan, _, _ = tiny
+    out = tmp_path / "never"
+    assert main(["dataset", "--plan", str(plan), "--out", str(out), "--scheduler", "tcp://127.0.0.1:9"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "scheduler tcp://127.0.0.1:9 is unreachable" in err[0]
+    assert not out.exists()
+
+
 def same_manifest(a: Path, b: Path) -> bool:
     """Manifests equal but for the source tree's git describe (others commit while tests run)."""
     ma, mb = (json.loads((p / ds.MANIFEST_FILE).read_text()) for p in (a, b))

@@ -23,8 +23,12 @@ def cmd_dataset(args) -> None:
         raise ParameterError(f"--workers = {args.workers} is out of range: allowed [1, 256]")
     check_dataset_dir(args.out)
     plan = load_plan(args.plan)
+    if args.scheduler:
+        from ..study.executor import check_scheduler
+
+        check_scheduler(args.scheduler)  # an unreachable cluster stops here, before any output
     ds, stats = generate_dataset(plan, args.out, workers=args.workers, progress=not args.quiet,
-                                 use_cache=not args.no_cache)
+                                 use_cache=not args.no_cache, scheduler=args.scheduler or None)
     sizes = ds.manifest["sizes"]
     d = {"out": str(args.out), "plan": plan.name, "seed": plan.seed, "sha256": ds.sha256, "identity": ds.identity, "sizes": sizes,
          "run": stats.to_dict()}
@@ -43,6 +47,8 @@ def register(subparsers, common) -> None:
     sp.add_argument("--plan", required=True, help="plan name (default, smoke) or path to a plan TOML file")
     sp.add_argument("--out", required=True, help="output folder (dataset.npz, manifest.json, .cache/)")
     sp.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    sp.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="Dask scheduler tcp://host:port: the OCPs are solved on that cluster (instead of workers)")
     sp.add_argument("--no-cache", action="store_true", help="neither read nor write the trajectory cache")
     sp.add_argument("--quiet", action="store_true", help="no progress on stderr")
     sp.add_argument("--json", action="store_true", help="print one JSON object")

@@ -53,6 +53,6 @@ def register(sub, common) -> None:
     sp.add_argument("--fast", action="store_true", help="toy sizes (smoke dataset, one 8x8 network, small searches)")
     sp.add_argument("--workers", default=None, help="worker processes of the dataset and the searches")
     sp.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                    help="Dask scheduler tcp://host:port: the envelope searches run their cases on that cluster")
+                    help="Dask scheduler tcp://host:port: the envelope searches and the dataset's OCPs run on that cluster")
     sp.add_argument("--force", action="store_true", help="ignore the study's cached steps")
     sp.set_defaults(func=cmd_study)

@@ -62,7 +62,6 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
-import multiprocessing as mp
 import os
 import platform
 import shutil
@@ -89,7 +88,7 @@ from ..model.fingerprint import (
     record_fingerprint,
 )
 from ..model.operating import max_output, operating_point
-from ..model.plant import Plant, load_plant
+from ..model.plant import Plant
 from . import compiled
 from .identity import identity_record, values_identity
 from .ocp import OCP_FORMULATION_VERSION, OCPConfig, nlp_blocks, precharged_state, solve_ocp
@@ -239,30 +238,14 @@ def solve_scenario(plant: Plant, cfg: OCPConfig, sc: PlanScenario) -> dict:
             "residual_state": np.float64(res_x)}
 
 
-_WORKER_PLANTS: dict = {}
-
-
-def _worker_signals() -> None:
-    """Workers leave Ctrl-C to the parent (which terminates the pool); SIGTERM ends them quietly."""
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-
-
 def _worker(task):
-    """Solve one scenario in a worker process and cache the outcome (spawn-safe, module level)."""
-    plant_name, cfg, sc, cache_file = task
-    plant = _WORKER_PLANTS.get(plant_name)
-    if plant is None:
-        plant = _WORKER_PLANTS[plant_name] = load_plant(plant_name)
+    """Solve one scenario (a module-level function of plain data: any executor's worker can run it)."""
+    plant, cfg, sc = task
     try:
         rec = solve_scenario(plant, cfg, sc)
         status = ""
     except SolverFailed as err:
         rec, status = None, str(err).splitlines()[0] or "solver failed"
-    if cache_file is not None:
-        _write_cache(Path(cache_file), rec, status)
     return sc.scenario_id, rec, status
 
 
@@ -329,7 +312,8 @@ class _Progress:
         sys.stderr.flush()
 
 
-def _solve_all(plan, plant, scenarios, out: Path, workers: int, use_cache: bool, progress: bool):
+def _solve_all(plan, plant, scenarios, out: Path, workers: int, use_cache: bool, progress: bool,
+               scheduler: str | None = None):
     cache_dir = out / ".cache" / "ocp"
     results, todo = {}, []
     solved = cached = rejected = 0
@@ -342,11 +326,11 @@ def _solve_all(plan, plant, scenarios, out: Path, workers: int, use_cache: bool,
             rejected += bool(hit[1])
             cached += not hit[1]
         else:
-            todo.append((plan.plant_name, plan.ocp, sc, None if cf is None else str(cf)))
+            todo.append((plant, plan.ocp, sc, cf))
     prog.update(solved, cached, rejected)
     todo.sort(key=lambda t: (-t[2].n_intervals, t[2].scenario_id))  # longest first
     with _compiled_blocks(plant, plan.ocp, len(todo), progress):
-        return _run_todo(todo, results, workers, prog, (solved, cached, rejected), len(scenarios))
+        return _run_todo(todo, results, workers, scheduler, prog, (solved, cached, rejected), len(scenarios))
 
 
 @contextlib.contextmanager
@@ -371,36 +355,29 @@ def _compiled_blocks(plant, cfg, n_todo: int, progress: bool):
         shutil.rmtree(folder, ignore_errors=True)
 
 
-def _run_todo(todo, results, workers, prog, counts, n_scenarios):
-    solved, cached, rejected = counts
-    n_proc = max(1, min(workers, len(todo)))
-    if n_proc == 1:
-        it, pool = map(_worker, todo), None
-    else:
-        import signal
+def _run_todo(todo, results, workers, scheduler, prog, counts, n_scenarios):
+    """Solve ``todo`` through :func:`workbench.study.executor.make_executor` (this process, local
+    worker processes or a Dask cluster), caching each result as it arrives."""
+    from ..study.executor import make_executor
 
-        prev = signal.signal(signal.SIGINT, signal.SIG_IGN)  # inherited: a worker still starting ignores Ctrl-C
-        try:
-            pool = mp.get_context("spawn").Pool(n_proc, initializer=_worker_signals)
-        finally:
-            signal.signal(signal.SIGINT, prev)
-        it = pool.imap_unordered(_worker, todo, chunksize=1)
+    n = [*counts]  # solved, cached, rejected
+
+    def on_result(k, r):
+        sid, rec, status = r
+        results[sid] = (rec, status)
+        if todo[k][3] is not None:
+            _write_cache(todo[k][3], rec, status)
+        n[0] += not status
+        n[2] += bool(status)
+        prog.update(*n)
+
+    ex = make_executor(max(1, min(workers, len(todo))), scheduler)
     try:
-        for sid, rec, status in it:
-            results[sid] = (rec, status)
-            solved += not status
-            rejected += bool(status)
-            prog.update(solved, cached, rejected)
-        if pool is not None:
-            pool.close()
-            pool.join()
-    except BaseException:
-        if pool is not None:
-            pool.terminate()
-            pool.join()
-        raise
-    prog.update(solved, cached, rejected)
-    return results, GenerationStats(n_scenarios, solved, cached, rejected, time.perf_counter() - prog.t0, n_proc)
+        ex.map(_worker, [t[:3] for t in todo], on_result=on_result)
+    finally:
+        ex.close()
+    prog.update(*n)
+    return results, GenerationStats(n_scenarios, n[0], n[1], n[2], time.perf_counter() - prog.t0, ex.workers)
 
 
 def _assemble(plan: Plan, scenarios, results, dt: float):
@@ -494,7 +471,8 @@ def _manifest(plan, plant, scenarios, arrays, rejected, dt, data_path) -> dict:
 
 
 def generate_dataset(plan: Plan | str, out_dir: str | os.PathLike, *, workers: int | None = None,
-                     progress: bool = True, use_cache: bool = True) -> tuple[Dataset, GenerationStats]:
+                     progress: bool = True, use_cache: bool = True,
+                     scheduler: str | None = None) -> tuple[Dataset, GenerationStats]:
     """Solve every scenario of ``plan`` and write ``dataset.npz`` + ``manifest.json`` to ``out_dir``.
 
     Parameters
@@ -504,11 +482,14 @@ def generate_dataset(plan: Plan | str, out_dir: str | os.PathLike, *, workers: i
     out_dir : path
         Output folder (created); the cache lives in ``out_dir/.cache/ocp``.
     workers : int, optional
-        Worker processes (spawned); default the number of cores.
+        Local worker processes; default the number of cores.
     progress : bool
         Progress bar on stderr.
     use_cache : bool
         Read and write the per-trajectory cache.
+    scheduler : str, optional
+        Dask scheduler ``tcp://host:port``: the OCPs are solved on that cluster (the executor of
+        the envelope search, :mod:`workbench.study.executor`).
 
     Returns
     -------
@@ -525,7 +506,7 @@ def generate_dataset(plan: Plan | str, out_dir: str | os.PathLike, *, workers: i
     out.mkdir(parents=True, exist_ok=True)
     try:
         with folder_lock(out):
-            results, stats = _solve_all(plan, plant, scenarios, out, max(1, workers), use_cache, progress)
+            results, stats = _solve_all(plan, plant, scenarios, out, max(1, workers), use_cache, progress, scheduler)
             dt = plan.ocp.interval_s(plant)
             arrays, rejected = _assemble(plan, scenarios, results, dt)
             data_path = out / DATA_FILE

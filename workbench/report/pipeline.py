@@ -85,7 +85,8 @@ class ReportConfig:
         Worker processes of the dataset and the searches (default: up to 2; the fast pipeline 1).
     scheduler : str, optional
         Address of a Dask distributed scheduler (``tcp://host:port``): the envelope searches run
-        their cases on that cluster instead of local workers.
+        their cases, and a study's dataset its optimal-control problems, on that cluster instead
+        of local workers.
     heading : str, optional
         A paragraph put under the report's title (the study names its plant there).
     """
@@ -158,6 +159,7 @@ def _scripts(cfg: ReportConfig) -> list[_Script]:
     plan = cfg.plan or ("smoke" if cfg.fast else "default")
     plant = ("--plant", cfg.plant)
     workers = ("--workers", str(cfg.workers or 1)) if cfg.fast or cfg.workers else ()
+    sched = ("--scheduler", cfg.scheduler) if cfg.scheduler else ()  # the OCPs on the search's cluster
     ann = ("--candidates", "8x8") if cfg.fast else ()
     memory = ("--memory-candidates", "8x8") if cfg.fast else ()
     steps = [
@@ -167,7 +169,7 @@ def _scripts(cfg: ReportConfig) -> list[_Script]:
                 + ("--out", str(w / "pid"), "--gains", str(d / "pid_gains.json")), (spec,),
                 (str(d / "pid_gains.json"), str(w / "pid" / "margins.json"))),
         _Script("dataset", "designs/make_dataset.py", ("--plan", plan, "--out", str(d / "dataset"),
-                                                       "--report", str(w / "dataset")) + workers,
+                                                       "--report", str(w / "dataset")) + workers + sched,
                 (str(find_plan(plan)),), (str(d / "dataset" / "dataset.npz"),)),
         _Script("ann", "designs/train_ann.py", ("--dataset", str(d / "dataset")) + ann + plant
                 + ("--out", str(d / "ann_weights.json"), "--reports", str(w / "ann"),
