@@ -100,3 +100,16 @@ def test_config_goes_to_the_search_process_and_back_unchanged(tmp_path):
     back = _config_from_json(_config_json(cfg))
     assert back == cfg and isinstance(back.out, type(cfg.out))
     assert _config_from_json(_config_json(ReportConfig())) == ReportConfig()
+
+
+def test_step_processes_run_one_thread_per_library(monkeypatch):
+    """The report's step processes get one thread per numerical library unless the user set a
+    number (their chains and the search workers already occupy the cores)."""
+    from workbench.report.pipeline import THREAD_VARIABLES, _child_env
+
+    for name in THREAD_VARIABLES:
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "3")
+    env = _child_env()
+    assert env["OPENBLAS_NUM_THREADS"] == "3" and env["PYTHONUNBUFFERED"] == "1"
+    assert all(env[n] == "1" for n in THREAD_VARIABLES if n != "OPENBLAS_NUM_THREADS")

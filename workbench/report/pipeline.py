@@ -222,6 +222,22 @@ def _log(msg: str) -> None:
     print(f"[report {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
+#: Thread pools of the numerical libraries in each step's process (unless set by the user): one.
+#: The two chains of steps and the search's workers already occupy the cores; a step that also
+#: threads its linear algebra only competes with them (the PID design beside the ANN design: 105 s
+#: with the libraries' default threads, 75 s with one, the same gains and margins to the last bit;
+#: the improved ANN's weights identical).
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _child_env() -> dict:
+    """Environment of a step's process: unbuffered output, one thread per numerical library."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    for name in THREAD_VARIABLES:
+        env.setdefault(name, "1")
+    return env
+
+
 def _run_script(s: _Script, cache: StepCache, force: bool, plant_key: str) -> dict:
     path = REPO / s.script
     if not path.exists():
@@ -234,7 +250,7 @@ def _run_script(s: _Script, cache: StepCache, force: bool, plant_key: str) -> di
         return done
     _log(f"{s.name}: running {s.script} ...")
     t0 = time.perf_counter()
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env = _child_env()
     proc = subprocess.run([sys.executable, str(path), *s.args], cwd=REPO, env=env)
     if proc.returncode != 0:
         raise WorkbenchError(f"report step '{s.name}' failed ({s.script} exited {proc.returncode})")
@@ -330,7 +346,7 @@ def _search_in_child(cfg: ReportConfig, ctrl: str, budget: int, workers: int) ->
     """:func:`_search` in a new Python process (a thread must not fork), for a search that runs
     beside the other chain of design steps; its record comes back through the step cache."""
     code = "import sys; from workbench.report.pipeline import search_child_main; raise SystemExit(search_child_main(sys.argv[1:]))"
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env = _child_env()
     proc = subprocess.run([sys.executable, "-c", code, _config_json(cfg), ctrl, str(budget), str(workers)], env=env)
     if proc.returncode != 0:
         raise WorkbenchError(f"report step 'falsify {ctrl}' failed (its process exited {proc.returncode})")
