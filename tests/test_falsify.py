@@ -217,7 +217,7 @@ def _twice(x):
 def test_process_executor_orders_results_raises_errors_and_recovers():
     import os
 
-    from workbench.study.executor import ProcessExecutor, WorkerLost
+    from workbench.core.executor import ProcessExecutor, WorkerLost
 
     ex = ProcessExecutor(2)
     try:

@@ -24,7 +24,7 @@ def cmd_dataset(args) -> None:
     check_dataset_dir(args.out)
     plan = load_plan(args.plan)
     if args.scheduler:
-        from ..study.executor import check_scheduler
+        from ..core.executor import check_scheduler
 
         check_scheduler(args.scheduler)  # an unreachable cluster stops here, before any output
     ds, stats = generate_dataset(plan, args.out, workers=args.workers, progress=not args.quiet,

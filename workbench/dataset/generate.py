@@ -356,9 +356,9 @@ def _compiled_blocks(plant, cfg, n_todo: int, progress: bool):
 
 
 def _run_todo(todo, results, workers, scheduler, prog, counts, n_scenarios):
-    """Solve ``todo`` through :func:`workbench.study.executor.make_executor` (this process, local
+    """Solve ``todo`` through :func:`workbench.core.executor.make_executor` (this process, local
     worker processes or a Dask cluster), caching each result as it arrives."""
-    from ..study.executor import make_executor
+    from ..core.executor import make_executor
 
     n = [*counts]  # solved, cached, rejected
 
@@ -489,7 +489,7 @@ def generate_dataset(plan: Plan | str, out_dir: str | os.PathLike, *, workers: i
         Read and write the per-trajectory cache.
     scheduler : str, optional
         Dask scheduler ``tcp://host:port``: the OCPs are solved on that cluster (the executor of
-        the envelope search, :mod:`workbench.study.executor`).
+        the envelope search, :mod:`workbench.core.executor`).
 
     Returns
     -------

@@ -122,7 +122,7 @@ def check_study(spec: StudySpec, plant, *, checkout: bool = True) -> Path:
                      if out.is_dir() else ())
     _check_earlier(Path(spec.out), plant_fingerprint(plant), plant_description(plant))
     check_envelope(plant)
-    from ..study.executor import check_scheduler
+    from ..core.executor import check_scheduler
 
     check_scheduler(spec.scheduler)
     return out

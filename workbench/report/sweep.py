@@ -28,7 +28,7 @@ Each variant is the base converter with the grid's values: its converter file is
 ``DIR/converters/NAME.toml`` and it runs as an independent study whose folder is
 ``DIR/variants/NAME/`` (:mod:`workbench.report.study`: ``study.json``, ``plant/`` with the
 converter file, ``designs/pid_spec.toml`` mapped onto the plant's envelope).  The variants go
-through the executor (:func:`workbench.study.executor.make_executor`: in this process,
+through the executor (:func:`workbench.core.executor.make_executor`: in this process,
 ``workers`` local processes, or the workers of a Dask cluster at ``scheduler``, which must see
 ``DIR`` at the same path); a finished variant records its result in
 ``DIR/variants/NAME/sweep/result.json`` with the key of everything it depends on (plant, steps,
@@ -442,7 +442,7 @@ def check_sweep(spec: SweepSpec) -> _Checked:
         except WorkbenchError as err:
             raise _prefixed(err, f"{where} variant {var.name}") from None
         plants[var.name] = plant
-    from ..study.executor import check_scheduler
+    from ..core.executor import check_scheduler
 
     check_scheduler(spec.scheduler)
     return _Checked(grid, base, variants, plants, out, req)
@@ -789,9 +789,9 @@ def run_sweep(spec: SweepSpec) -> Path:
     Path
         ``DIR/sweep.md``; ``DIR/sweep.json`` and ``DIR/sweep.png`` beside it.
     """
+    from ..core.executor import make_executor
     from ..model.files import find_model_file
     from ..model.fingerprint import plant_description
-    from ..study.executor import make_executor
 
     t0 = time.perf_counter()
     chk = check_sweep(spec)  # every check before anything is written

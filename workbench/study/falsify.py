@@ -39,10 +39,10 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import OutputError, ParameterError
+from ..core.executor import make_executor
 from ..core.io import atomic_savefig, atomic_write_json, atomic_write_text
 from ..model.plant import Plant
 from .cases import N_DIMS, Case, case_margins, decode
-from .executor import make_executor
 from .registry import design_files, make_controller
 from .requirements import REQUIREMENT_NAMES, Requirements, load_requirements
 from .scenarios import scenario_to_toml

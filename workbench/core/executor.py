@@ -1,4 +1,5 @@
-"""One executor for independent closed-loop runs: in this process, local worker processes, or Dask.
+"""One executor for independent runs (closed-loop cases, optimal-control problems, sweep variants):
+in this process, local worker processes, or Dask.
 
 :func:`make_executor` gives an object with ``map(fn, items, on_result=None)`` that returns the
 results in the order of ``items`` and calls ``on_result(index, result)`` as each one arrives (for
@@ -27,8 +28,8 @@ import sys
 import time
 import traceback
 
-from ..core.errors import ExternalToolMissing, ParameterError, WorkbenchError
-from ..core.validation import check_range
+from .errors import ExternalToolMissing, ParameterError, WorkbenchError
+from .validation import check_range
 
 __all__ = ["make_executor", "check_scheduler", "SerialExecutor", "ProcessExecutor", "DaskExecutor", "WorkerLost"]
 
