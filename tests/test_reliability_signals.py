@@ -17,9 +17,9 @@ import pytest
 CLI = [sys.executable, "-m", "workbench.cli.main"]
 
 
-def _start(args, cwd):
+def _start(args, cwd, env=None):
     return subprocess.Popen([*CLI, *args], cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True, env=None if env is None else dict(os.environ, **env))
 
 
 def _stop(p, sig, *, group=False, limit_s=1.0):
@@ -71,7 +71,10 @@ def test_ctrl_c_stops_cosim_inside_ngspice(tmp_path):
 
 
 def _dataset_running(tmp_path):
-    p = _start(["dataset", "--plan", "smoke", "--out", "ds", "--workers", "2", "--quiet", "--no-cache"], tmp_path)
+    # the default plan (196 problems: the smoke plan's 8 are done within the wait now), without a C
+    # compiler (CC names none), so the signal lands while the workers solve, not while cc compiles
+    p = _start(["dataset", "--plan", "default", "--out", "ds", "--workers", "2", "--quiet", "--no-cache"], tmp_path,
+               env={"CC": "no-such-compiler"})
     _wait_for(lambda: (tmp_path / "ds" / ".lock").exists(), 120, p)
     time.sleep(2.0)  # the workers are solving
     return p
