@@ -143,7 +143,7 @@ def _markdown(s: dict, data_dir: str) -> str:
         f"- `dataset.npz` {s['size_bytes'] / 1e6:.2f} MB, SHA-256 `{s['sha256']}`.",
         f"- {100 * s['power_limited_share']:.1f} % of the samples are power-limited (v_ref above the highest "
         "reachable output; the target there is the best reachable voltage).",
-        f"- OCP checks: largest |v_out(OCP) - v_out(solve_ivp)| {s['ocp']['residual_v_out_V_max']:.2e} V "
+        f"- OCP checks: largest |v_out(OCP) - v_out(CVODES check)| {s['ocp']['residual_v_out_V_max']:.2e} V "
         f"(median {s['ocp']['residual_v_out_V_median']:.1e} V), largest scaled state difference "
         f"{s['ocp']['residual_state_max']:.1e}; IPOPT iterations median {s['ocp']['iterations_median']:.0f}, "
         f"max {s['ocp']['iterations_max']}.",
