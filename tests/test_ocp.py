@@ -194,7 +194,7 @@ def test_compiled_blocks_give_the_same_solution(plant, tmp_path, monkeypatch):
     from workbench.dataset import compiled, ocp
 
     if compiled.compiler() is None:
-        pytest.skip("no C compiler")
+        pytest.skip("no C compiler (apt-get install -y gcc; .ci/run installs it)")
     op = operating_point(plant, 1000.0, 250.0)
     cfg = OCPConfig()
     ocp._transcription.cache_clear()

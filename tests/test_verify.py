@@ -123,4 +123,3 @@ def test_steady_start_at_a_power_limited_reference_starts_at_the_reachable_volta
     seg = v.segments[0]
     assert not seg.metrics.feasible
     assert v.result.period.v_out[0] == pytest.approx(seg.v_reachable_V, rel=0.01)
-

@@ -46,7 +46,7 @@ def compiler() -> str | None:
 
 
 def source(blocks: dict) -> tuple[str, str]:
-    """``(C source, its SHA-256)`` of the :data:`DERIVATIVE_BLOCKS` of ``blocks`` (from ``ocp._blocks``)."""
+    """``(C source, its SHA-256)`` of the :data:`DERIVATIVE_BLOCKS` of ``blocks`` (from :func:`workbench.dataset.ocp.nlp_blocks`)."""
     cg = ca.CodeGenerator("ocp_blocks.c", {"with_header": False, "verbose": False})
     for name in DERIVATIVE_BLOCKS:
         cg.add(blocks[name])
@@ -111,7 +111,7 @@ _SHA: dict = {}
 
 
 def _sha_of(blocks: dict) -> str:
-    """SHA-256 of the blocks' C source, once per blocks object (``ocp._blocks`` caches them)."""
+    """SHA-256 of the blocks' C source, once per blocks object (``nlp_blocks`` caches them)."""
     key = id(blocks)
     if key not in _SHA:
         _SHA[key] = (blocks, source(blocks)[1])  # the object kept alive with its id

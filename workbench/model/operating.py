@@ -48,11 +48,8 @@ def ideal_duty(gain: float) -> float:
 
 @functools.lru_cache(maxsize=32)
 def _ss_solver(plant: Plant):
-    """``(rf, F)``: the Newton root finder of the averaged steady state at a given PV voltage and
-    current, ``rf(z0, (i_pv, v_pv, R)) -> (z, v_out)`` with ``z = (x, duty)``, and
-    ``F(z0, p) -> (z, v_out, max |residual|)``: the same and its convergence in one call (the
-    root finder's own statistics take a second call).
-    """
+    """The Newton root finder of the averaged steady state at a given PV voltage and current:
+    ``rf(z0, (i_pv, v_pv, R)) -> (z, v_out)`` with ``z = (x, duty)``."""
     am = averaged_model(plant)
     # MX: an SX residual is 2.5 times as fast per steady state, but its Jacobian is another
     # expression graph: the same roots, not the same last digits (1e-10 after the brentq searches
@@ -67,10 +64,7 @@ def _ss_solver(plant: Plant):
     g = ca.Function("ss_res", [z, prm], [res, vout])
     rf = ca.rootfinder("ss", "newton", g, {"abstol": SS_ABSTOL, "max_iter": 60, "error_on_fail": False,
                                                "show_eval_warnings": False})
-    z0, p3 = ca.MX.sym("z0", N_STATES + 1), ca.MX.sym("q", 3)
-    zs, vs = rf(z0, p3)
-    F = ca.Function("ss_at_v_pv", [z0, p3], [zs, vs, ca.norm_inf(g(zs, p3)[0])])
-    return rf, F
+    return rf
 
 
 #: Residual tolerance of the steady-state Newton (scaled derivatives, V).
@@ -117,17 +111,11 @@ def steady_state_at_pv_voltage(plant: Plant, v_pv: float, irradiance: float,
     T = plant.load.temperature_C if temperature_C is None else temperature_C
     R = plant.load.R_load if R_load is None else R_load
     pvp = _pv_params(plant.pv, float(irradiance), float(T))
-    rf, F = _ss_solver(plant)
+    rf = _ss_solver(plant)
     i_pv = float(current(v_pv, pvp))
-    z0, prm = _ideal_guess(v_pv, i_pv, R), np.array([i_pv, v_pv, R])
-    zz, vo, rn = F(z0, prm)
+    zz, vo = rf(_ideal_guess(v_pv, i_pv, R), [i_pv, v_pv, R])
     z = zz.full().ravel()
-    ok = float(rn) <= SS_ABSTOL
-    if not ok:  # not within the residual tolerance: ask the root finder itself (it also stops on
-        # a step below its step tolerance), from the same guess
-        zz, vo = rf(z0, prm)
-        z, ok = zz.full().ravel(), rf.stats()["success"]
-    if not ok or not np.all(np.isfinite(z)) or not (-5.0 < z[-1] < 1.0):
+    if not rf.stats()["success"] or not np.all(np.isfinite(z)) or not (-5.0 < z[-1] < 1.0):
         raise SolverFailed(f"averaged steady state did not converge at v_pv = {v_pv:g} V, "
                            f"G = {irradiance:g} W/m2, R = {R:g} ohm")
     x, d = z[:N_STATES], float(z[N_STATES])

@@ -17,29 +17,29 @@ from ..core.errors import ParameterError
 __all__ = ["discrete_response"]
 
 
-@nb.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
+_JIT = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
+
+
+@nb.njit(**_JIT)
+def _affine(M, N, x, u, out):  # pragma: no cover  (compiled)
+    """``out = M x + N u``, each row summed left to right."""
+    for i in range(M.shape[0]):
+        s = 0.0
+        for j in range(M.shape[1]):
+            s += M[i, j] * x[j]
+        for j in range(N.shape[1]):
+            s += N[i, j] * u[j]
+        out[i] = s
+
+
+@nb.njit(**_JIT)
 def _run(A, B, C, D, u, y):  # pragma: no cover  (compiled)
-    n, m = B.shape
-    p = C.shape[0]
-    x = np.zeros(n)
-    xn = np.zeros(n)
+    x = np.zeros(A.shape[0])
+    xn = np.zeros(A.shape[0])
     for k in range(u.shape[0]):
-        for i in range(p):
-            s = 0.0
-            for j in range(n):
-                s += C[i, j] * x[j]
-            for j in range(m):
-                s += D[i, j] * u[k, j]
-            y[k, i] = s
-        for i in range(n):
-            s = 0.0
-            for j in range(n):
-                s += A[i, j] * x[j]
-            for j in range(m):
-                s += B[i, j] * u[k, j]
-            xn[i] = s
-        for i in range(n):
-            x[i] = xn[i]
+        _affine(C, D, x, u[k], y[k])
+        _affine(A, B, x, u[k], xn)
+        x, xn = xn, x
 
 
 def discrete_response(sys, u) -> np.ndarray:
