@@ -57,6 +57,7 @@ S_SIG = S_CHARGE + SL.N_STATE  # signal vector (6)
 S_WORK = S_SIG + 6  # network scratch
 
 _JIT = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
+_JIT_BORROW = dict(_JIT, _nrt=False)  # per-sample functions: no reference counting (see workbench.sim.kernel)
 
 
 def pack_network(fast) -> np.ndarray:
@@ -108,7 +109,7 @@ def new_state(width: int) -> np.ndarray:
     return s
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def net_eval(p, off, sig, work):
     """The network's duty [-] for the signal vector ``sig`` (block at ``p[off:]``; scratch ``work``)."""
     n_sig = int(p[off])
@@ -161,7 +162,7 @@ def net_eval(p, off, sig, work):
     return lo + half * (1.0 + math.tanh(acc))
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def _network(p, s, v_ref, v_out, v_pv, k):
     """The network's duty at the signals (the first three scaled by ``k``) and the memory in ``s``."""
     n_sig = int(p[P_NSIG])
@@ -179,7 +180,7 @@ def _network(p, s, v_ref, v_out, v_pv, k):
     return net_eval(p, P_NET, sig, s[S_WORK:])
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def _remember(s, duty, v_out, v_pv):
     s[S_MEM_D] = duty
     s[S_MEM_VO] = v_out
@@ -187,7 +188,7 @@ def _remember(s, duty, v_out, v_pv):
     s[S_VPREV] = v_out  # the residual derivative's previous sample
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def _track_guard(p, s, duty, v_pv):
     """Set the guard's integrator so that its cap equals ``duty`` at ``v_pv`` (bumpless)."""
     if p[P_GUARD] != 0.0:
@@ -195,7 +196,7 @@ def _track_guard(p, s, duty, v_pv):
         s[S_UG] = duty
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def ann_reset(p, s, t, v_ref, v_out, v_pv, duty0, k):
     """Start a run at time ``t`` [s] with ``duty0`` applied (``k``: the network's voltage scale)."""
     d_min, d_max = p[P_DMIN], p[P_DMAX]
@@ -219,7 +220,7 @@ def ann_reset(p, s, t, v_ref, v_out, v_pv, duty0, k):
     _track_guard(p, s, u, v_pv)
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def ann_step(p, s, t, v_ref, v_out, v_pv, v_set, threshold, k):
     """Duty [-] for the next period from the measurement at ``t`` [s] (``v_set``: the charge mode's
     set point, ``threshold``: the interlock's, ``k``: the network's voltage scale)."""
@@ -313,6 +314,7 @@ def run_loop(k_stop, n, pos, pend_k, pend_d, p, s, v_ref, aux, average, every, d
     interlock's threshold [V] and the network's voltage scale [-] at period ``k``."""
     k = int(pos[CL.L_K])
     status[0] = K.ST_OK
+    scratch = K.new_scratch()
     while k < k_stop:
         if pos[CL.L_PHASE] == 0.0:
             d = 0.0
@@ -325,7 +327,7 @@ def run_loop(k_stop, n, pos, pend_k, pend_d, p, s, v_ref, aux, average, every, d
                     break
             CL.schedule(k, sampled, d, n, pos, pend_k, pend_d, every, delay, d_lo, d_hi, duty)
         k = CL.advance_span(k, k_stop, pos, t0, T, n_grid, duty, set_idx, set_lo, sets, proj, pvp, carry,
-                            full_from, rec_raw, raw_f, raw_i, cnt, per, status)
+                            full_from, rec_raw, raw_f, raw_i, cnt, per, status, scratch)
         if status[0] != K.ST_OK:
             break
     pos[CL.L_K] = k

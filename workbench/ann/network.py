@@ -415,6 +415,11 @@ def save_weights(weights: AnnWeights, path: str | os.PathLike) -> Path:
     return atomic_write_text(path, json.dumps(doc, indent=1, allow_nan=False) + "\n")
 
 
+#: SHA-256 of the bytes of weights files whose payload checksum was verified (the canonical JSON
+#: of a payload costs more than its parsing: a falsification search loads the file once per case).
+_VERIFIED: set = set()
+
+
 def load_weights(path: str | os.PathLike, *, expect: AnnArchitecture | None = None) -> AnnWeights:
     """Read a weights file written by :func:`save_weights` (plain JSON, no pickle).
 
@@ -434,7 +439,8 @@ def load_weights(path: str | os.PathLike, *, expect: AnnArchitecture | None = No
     """
     path = Path(path)
     try:
-        doc = json.loads(path.read_text())
+        raw = path.read_bytes()
+        doc = json.loads(raw.decode("utf-8"))
     except FileNotFoundError as err:
         raise ModelFileError(f"weights file {path} does not exist (train one: workbench train-ann)") from err
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
@@ -447,13 +453,18 @@ def load_weights(path: str | os.PathLike, *, expect: AnnArchitecture | None = No
     payload = doc.get("payload")
     if not isinstance(payload, dict):
         raise DatasetMismatch(f"{path}: no payload")
-    try:
-        digest = _digest(payload)
-    except (TypeError, ValueError) as err:
-        raise DatasetMismatch(f"{path}: payload is not canonical JSON ({err})") from err
-    if digest != doc.get("sha256"):
-        raise DatasetMismatch(f"{path}: SHA-256 mismatch (file {str(doc.get('sha256'))[:12]}..., "
-                              f"content {digest[:12]}...): the weights were edited or corrupted")
+    file_digest = hashlib.sha256(raw).digest()
+    if file_digest not in _VERIFIED:  # the payload's checksum, once per distinct file content
+        try:
+            digest = _digest(payload)
+        except (TypeError, ValueError) as err:
+            raise DatasetMismatch(f"{path}: payload is not canonical JSON ({err})") from err
+        if digest != doc.get("sha256"):
+            raise DatasetMismatch(f"{path}: SHA-256 mismatch (file {str(doc.get('sha256'))[:12]}..., "
+                                  f"content {digest[:12]}...): the weights were edited or corrupted")
+        if len(_VERIFIED) >= 64:
+            _VERIFIED.clear()
+        _VERIFIED.add(file_digest)
     try:
         a = payload["architecture"]
         arch = AnnArchitecture(hidden=tuple(a["hidden"]), inputs=tuple(a["inputs"]), d_min=float(a["d_min"]),

@@ -42,6 +42,7 @@ N_PARAMS = 26
 N_STATE = 15
 
 _JIT = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
+_JIT_BORROW = dict(_JIT, _nrt=False)  # per-sample functions: no reference counting (see workbench.sim.kernel)
 
 
 def pack(gains, guard, *, dt: float, tt: float, tt_g: float, stall_n: int, d_min: float, d_max: float,
@@ -72,12 +73,12 @@ def new_state() -> np.ndarray:
     return np.zeros(N_STATE)
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def _headroom(p, eg):
     return p[P_GHEAD] * min(max(eg / p[P_GBAND], 0.0), 1.0)
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def pid_reset(p, s, t, y, r, v_pv, floor, duty0):
     """Start at time ``t`` [s] with output ``y``, reference ``r``, PV voltage ``v_pv`` [V], guard floor
     ``floor`` [V] and ``duty0`` applied (bumpless)."""
@@ -101,7 +102,7 @@ def pid_reset(p, s, t, y, r, v_pv, floor, duty0):
     s[S_STARTED] = 1.0
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def _guard_step(p, s, v_pv, floor):
     dt = p[P_DT]
     eg = v_pv - floor
@@ -119,7 +120,7 @@ def _guard_step(p, s, v_pv, floor):
     return s[S_UG]
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def _discharge_mode(p, s, y, r, v_pv):
     """Enter or leave the discharge mode; True while in it."""
     if s[S_DIS] == 0.0:
@@ -141,7 +142,7 @@ def _discharge_mode(p, s, y, r, v_pv):
     return s[S_DIS] != 0.0
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def _discharge_step(p, s, y, r, v_pv, floor):
     dt = p[P_DT]
     s[S_R] = r
@@ -160,7 +161,7 @@ def _discharge_step(p, s, y, r, v_pv, floor):
     return u
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def pid_step(p, s, t, y, r, v_pv, floor):
     """Duty [-] for the next period from the measurement at time ``t`` [s]: output ``y``, reference
     ``r``, PV voltage ``v_pv`` [V] and the guard's floor ``floor`` [V] (held between samples)."""
@@ -230,6 +231,7 @@ def run_loop(k_stop, n, pos, pend_k, pend_d, p, s, v_ref, aux, average, every, d
     docstring lists the arguments); ``aux[k, 0]`` is the guard's floor at period ``k`` [V]."""
     k = int(pos[CL.L_K])
     status[0] = K.ST_OK
+    scratch = K.new_scratch()
     while k < k_stop:
         if pos[CL.L_PHASE] == 0.0:
             d = 0.0
@@ -242,7 +244,7 @@ def run_loop(k_stop, n, pos, pend_k, pend_d, p, s, v_ref, aux, average, every, d
                     break
             CL.schedule(k, sampled, d, n, pos, pend_k, pend_d, every, delay, d_lo, d_hi, duty)
         k = CL.advance_span(k, k_stop, pos, t0, T, n_grid, duty, set_idx, set_lo, sets, proj, pvp, carry,
-                            full_from, rec_raw, raw_f, raw_i, cnt, per, status)
+                            full_from, rec_raw, raw_f, raw_i, cnt, per, status, scratch)
         if status[0] != K.ST_OK:
             break
     pos[CL.L_K] = k

@@ -26,6 +26,7 @@ C_ACTIVE, C_Z, C_T = range(3)
 N_STATE = 3
 
 _JIT = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
+_JIT_BORROW = dict(_JIT, _nrt=False)  # per-sample functions: no reference counting (see workbench.sim.kernel)
 
 
 def pack(spec, d_min: float, d_max: float) -> np.ndarray:
@@ -38,7 +39,7 @@ def new_state() -> np.ndarray:
     return np.array([1.0, 0.0, np.nan])
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def ideal_duty(gain, two):
     """:func:`workbench.model.operating.ideal_duty` as Python computes it.
 
@@ -52,13 +53,13 @@ def ideal_duty(gain, two):
     return (a - math.sqrt(math.pow(a, two) - 4 * gain * (gain - 1))) / (2 * gain)
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def feedforward(q, v_out, v_set):
     """Feedforward duty ``ideal_duty(max(v_out, 0) / v_set)`` [-] (unclipped)."""
     return ideal_duty(max(v_out, 0.0) / v_set, q[Q_TWO])
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def charge_reset(c, t):
     """Start a run at ``t`` [s]: the mode active, the trim at 0."""
     c[C_ACTIVE] = 1.0
@@ -66,19 +67,19 @@ def charge_reset(c, t):
     c[C_T] = t
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def _tick(c, t):
     dt = 0.0 if math.isnan(c[C_T]) else max(t - c[C_T], 0.0)
     c[C_T] = t
     return dt
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def _trimmed(q, c, e, dt):
     return min(max(c[C_Z] + q[Q_KI] * e * dt, -q[Q_ZMAX]), q[Q_ZMAX])
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def charge_step(q, c, t, v_ref, v_out, v_pv, v_set):
     """Duty of the mode [-], or NaN once it has handed over (for good, until :func:`charge_reset`)."""
     if c[C_ACTIVE] == 0.0:
@@ -96,7 +97,7 @@ def charge_step(q, c, t, v_ref, v_out, v_pv, v_set):
     return min(max(ff + c[C_Z], q[Q_DMIN]), q[Q_DMAX])
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def charge_cap(q, c, t, v_out, v_pv, binding, v_set):
     """The maximum-power cap after the hand-over [-] (the trim integrates only while ``binding``)."""
     dt = _tick(c, t)

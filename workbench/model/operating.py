@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -44,6 +45,38 @@ def ideal_duty(gain: float) -> float:
     if gain <= 1.0:
         return 0.0
     return ((2 * gain + 1) - math.sqrt((2 * gain + 1) ** 2 - 4 * gain * (gain - 1))) / (2 * gain)
+
+
+class _BufferedSolver:
+    """A CasADi function evaluated through its buffer (:meth:`casadi.Function.buffer`): the inputs and
+    outputs are numpy arrays bound once, so a call costs the evaluation and not the conversion of
+    its arguments to ``DM`` and back (a third of the time of a steady state by the plain call; the
+    same evaluation, so the same numbers).  One call at a time (a lock), the statistics of the last."""
+
+    def __init__(self, fn: ca.Function):
+        self.fn = fn
+        self._buf, self._trigger = fn.buffer()
+        self._args = [np.zeros(fn.nnz_in(k)) for k in range(fn.n_in())]
+        self._res = [np.zeros(fn.nnz_out(k)) for k in range(fn.n_out())]
+        for k, a in enumerate(self._args):
+            self._buf.set_arg(k, memoryview(a))
+        for k, r in enumerate(self._res):
+            self._buf.set_res(k, memoryview(r))
+        self._lock = threading.Lock()
+
+    def __call__(self, *args) -> tuple[list[np.ndarray], dict]:
+        """The outputs (fresh arrays) and the solver's statistics for the inputs ``args``."""
+        with self._lock:
+            for a, v in zip(self._args, args):
+                a[:] = v
+            self._trigger()
+            return [r.copy() for r in self._res], self._buf.stats()
+
+
+@functools.lru_cache(maxsize=32)
+def _ss_buffered(plant: Plant) -> _BufferedSolver:
+    """:func:`_ss_solver` through its buffer."""
+    return _BufferedSolver(_ss_solver(plant))
 
 
 @functools.lru_cache(maxsize=32)
@@ -111,15 +144,14 @@ def steady_state_at_pv_voltage(plant: Plant, v_pv: float, irradiance: float,
     T = plant.load.temperature_C if temperature_C is None else temperature_C
     R = plant.load.R_load if R_load is None else R_load
     pvp = _pv_params(plant.pv, float(irradiance), float(T))
-    rf = _ss_solver(plant)
+    rf = _ss_buffered(plant)
     i_pv = float(current(v_pv, pvp))
-    zz, vo = rf(_ideal_guess(v_pv, i_pv, R), [i_pv, v_pv, R])
-    z = zz.full().ravel()
-    if not rf.stats()["success"] or not np.all(np.isfinite(z)) or not (-5.0 < z[-1] < 1.0):
+    (z, vo), stats = rf(_ideal_guess(v_pv, i_pv, R), (i_pv, v_pv, R))
+    if not stats["success"] or not np.all(np.isfinite(z)) or not (-5.0 < z[-1] < 1.0):
         raise SolverFailed(f"averaged steady state did not converge at v_pv = {v_pv:g} V, "
                            f"G = {irradiance:g} W/m2, R = {R:g} ohm")
     x, d = z[:N_STATES], float(z[N_STATES])
-    return x, d, float(vo), i_pv
+    return x, d, float(vo[0]), i_pv
 
 
 @dataclass(frozen=True)

@@ -273,6 +273,8 @@ def current(v, params: DiodeParams, r_series_extra: float = 0.0):
     float or numpy.ndarray
     """
     r_x = check_range("r_series_extra", r_series_extra, 0.0, None, "ohm")
+    if isinstance(v, float) and all(isinstance(x, float) for x in params):
+        return _current_scalar(v, params, r_x)
     i_l, i_o, r_s, r_sh, a = (np.asarray(x, dtype=float) for x in params)
     v = np.asarray(v, dtype=float)
     r_s = r_s + r_x
@@ -281,6 +283,20 @@ def current(v, params: DiodeParams, r_series_extra: float = 0.0):
         i = _current_expr(v, i_l, i_o, rs_pos, r_sh, a)
         i = np.where(r_s > 0, i, i_l - i_o * np.expm1(v / a) - v / r_sh)
     return float(i) if i.ndim == 0 else i
+
+
+def _current_scalar(v: float, params: DiodeParams, r_x: float) -> float:
+    """:func:`current` for a float voltage and float parameters: the same numpy functions on numpy
+    scalars (the same numbers) without the array wrapping, four times as fast (the steady states
+    of an operating point ask for it dozens of times)."""
+    f64 = np.float64
+    i_l, i_o, r_s, r_sh, a = (f64(x) for x in params)
+    v = f64(v)
+    r_s = r_s + r_x
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        if r_s > 0:
+            return float(_current_expr(v, i_l, i_o, r_s, r_sh, a))
+        return float(i_l - i_o * np.expm1(v / a) - v / r_sh)
 
 
 def current_derivative(v, params: DiodeParams, r_series_extra: float = 0.0):

@@ -46,6 +46,7 @@ N_LOOP = 6
 ST_CONTROLLER = 16  # status code: the law returned a non-finite duty
 
 _JIT = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
+_JIT_BORROW = K._JIT_BORROW  # per-period functions: no reference counting (see workbench.sim.kernel)
 
 
 class LoopState:
@@ -72,7 +73,7 @@ class LoopState:
         return int(self.pos[L_K])
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def sample_inputs(k, average, per, carry):
     """``(v_out, v_pv)`` [V] the law sees at period ``k``: the previous period's averages or the
     values at the period start."""
@@ -81,7 +82,7 @@ def sample_inputs(k, average, per, carry):
     return carry[K.C_VOUT], carry[K.C_VPV]
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def controller_failed(status, t, d):
     """Record a non-finite duty ``d`` of the law at time ``t`` [s] in ``status``."""
     status[0] = ST_CONTROLLER
@@ -89,7 +90,7 @@ def controller_failed(status, t, d):
     status[3] = d
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def schedule(k, sampled, d, n, pos, pend_k, pend_d, every, delay, d_lo, d_hi, duty):
     """After period ``k``'s sample (``sampled``: the law ran and returned ``d``): queue its duty for
     period ``k + delay``, take the duties due, and set the duty of the span up to the next sample
@@ -113,13 +114,14 @@ def schedule(k, sampled, d, n, pos, pend_k, pend_d, every, delay, d_lo, d_hi, du
     pos[L_HEAD], pos[L_COUNT], pos[L_NEXT], pos[L_PHASE] = head, count, nxt, 1.0
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def advance_span(k, k_stop, pos, t0, T, n_grid, duty, set_idx, set_lo, sets, proj, pvp, carry, full_from, rec_raw,
-                 raw_f, raw_i, cnt, per, status):
-    """Simulate from period ``k`` to the end of the span (or ``k_stop``); returns the next period."""
+                 raw_f, raw_i, cnt, per, status, scratch):
+    """Simulate from period ``k`` to the end of the span (or ``k_stop``) in the kernel's work space
+    ``scratch`` (:func:`workbench.sim.kernel.new_scratch`, one per driver call); returns the next period."""
     end = min(int(pos[L_NEXT]), k_stop)
-    done = K.run_periods(k, end - k, t0, T, n_grid, duty[k:end], set_idx[k - set_lo:end - set_lo], sets, proj,
-                         pvp[k:end], carry, full_from, rec_raw, raw_f, raw_i, cnt, per[k:end], status)
+    done = K.run_periods_in(k, end - k, t0, T, n_grid, duty[k:end], set_idx[k - set_lo:end - set_lo], sets, proj,
+                            pvp[k:end], carry, full_from, rec_raw, raw_f, raw_i, cnt, per[k:end], status, scratch)
     k += done
     if k == int(pos[L_NEXT]):
         pos[L_PHASE] = 0.0

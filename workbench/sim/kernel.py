@@ -72,9 +72,19 @@ MAX_EVENTS_PER_PERIOD = 200
 N_CORRECT = 1  # corrector passes (PV solves after the predictor's) per sub-step
 
 _JIT = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
+#: The per-sub-step functions: no reference counting (numba's ``_nrt=False``).  They never allocate
+#: (numba refuses to compile an allocation without the runtime) and only borrow the arrays and views
+#: their callers hold; with the runtime, the atomic reference counts of those views and arguments
+#: took 27 % of a switching period (5.8 -> 4.2 us per period at 10 sub-steps, results bit for bit).
+_JIT_BORROW = dict(_JIT, _nrt=False)
+
+# scratch rows (:func:`new_scratch`): the work vectors of :func:`_advance` and :func:`taylor` (0-16),
+# the state, its projection, the period's accumulators (9) and the PV current and event count
+SCR_WORK, SCR_X, SCR_XT, SCR_ACC, SCR_MISC = 0, 17, 18, 19, 20
+N_SCRATCH, SCRATCH_WIDTH = 21, 10
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def _matvec(md, off, x, out):
     for i in range(N_X):
         acc = 0.0
@@ -84,7 +94,7 @@ def _matvec(md, off, x, out):
         out[i] = acc
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def _dot(md, off, x):
     acc = 0.0
     for j in range(N_X):
@@ -92,13 +102,13 @@ def _dot(md, off, x):
     return acc
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def _y(md, row, x, u):
     """Output row ``row`` at state ``x`` and PV current ``u``."""
     return _dot(md, O_CY + N_X * row, x) + md[O_DY + row] * u + md[O_EY + row]
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def _taylor_order(theta, tol):
     term = 1.0
     k = 0
@@ -109,7 +119,7 @@ def _taylor_order(theta, tol):
             return k
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def _taylor_piece(md, x0, r0, r1, s, xo, io, w, aw, order):
     """Exact solution of ``x' = A x + r0 + r1 tau`` over ``[0, s]`` from ``x0`` and its integral."""
     for i in range(N_X):
@@ -134,7 +144,7 @@ def _taylor_piece(md, x0, r0, r1, s, xo, io, w, aw, order):
             io[i] += w[i] * g
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def taylor(md, x0, r0, r1, s, xo, io, work, tol):
     """``x(s)`` and ``int_0^s x`` for ``x' = A x + r0 + r1 tau``, ``x(0) = x0`` (subdivided if needed)."""
     theta = s * md[O_NORM]
@@ -221,7 +231,7 @@ def prepare_sets(affine, h):
     return sets
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def pv_solve(v, r_s, i_l, i_o, g_sh, a, guess):
     """PV current [A] at the voltage ``v`` behind the series resistance ``r_s`` (Newton).
 
@@ -247,14 +257,14 @@ def pv_solve(v, r_s, i_l, i_o, g_sh, a, guess):
     return math.nan
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def pv_at(md, x, pvrow, guess):
     """PV current at state ``x`` in the mode ``md`` (Cin ESR folded into the series resistance)."""
     v = _dot(md, O_CY + N_X * Y_VPV, x) + md[O_EY + Y_VPV]
     return pv_solve(v, pvrow[2] + md[O_DY + Y_VPV], pvrow[0], pvrow[1], pvrow[3], pvrow[4], guess)
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def mode_of(d1, do):
     if d1 and do:
         return M_OFF
@@ -265,7 +275,7 @@ def mode_of(d1, do):
     return M_OFF_BB
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def select_off_mode(sd, x, u):
     """OFF sub-mode for state ``x``: a diode conducts if its current is > 0 or, at zero current,
     if its drive is positive.  Non-positive currents of blocked diodes are set to 0."""
@@ -288,7 +298,7 @@ def select_off_mode(sd, x, u):
     return mode_of(d1, do)
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def _record(raw_f, raw_i, cnt, t, x, md, u, mode, period):
     n = cnt[0]
     raw_f[n, R_T] = t
@@ -302,7 +312,7 @@ def _record(raw_f, raw_i, cnt, t, x, md, u, mode, period):
     cnt[0] = n + 1
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def _accumulate(md, ix, iu, s, acc):
     for i in range(N_X):
         acc[i] += ix[i]
@@ -311,7 +321,7 @@ def _accumulate(md, ix, iu, s, acc):
     acc[8] += iu
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def _guard_value(md, row, x0, r0, r1, tau, u0, du_ds, work, xs, xi, der):
     """Guard row at ``tau`` along the exact solution, and its time derivative."""
     taylor(md, x0, r0, r1, tau, xs, xi, work, TAYLOR_TOL)
@@ -325,7 +335,7 @@ def _guard_value(md, row, x0, r0, r1, tau, u0, du_ds, work, xs, xi, der):
     return g, gd
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def _find_root(md, row, direction, x0, r0, r1, s, u0, du_ds, g0, g1, work, xs, xi, der):
     """Time in ``[0, s]`` where guard ``row`` crosses 0 (safeguarded Newton on the exact solution).
 
@@ -368,7 +378,7 @@ def _find_root(md, row, direction, x0, r0, r1, s, u0, du_ds, g0, g1, work, xs, x
     return tau
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def _advance(sd, mode, x, uv, a, b, use_cache, pvrow, acc, rec, raw_f, raw_i, cnt, t_k, period,
              work, status, n_ev):
     """Integrate from offset ``a`` to ``b`` of the period in ``mode`` with diode events.
@@ -491,7 +501,7 @@ def _advance(sd, mode, x, uv, a, b, use_cache, pvrow, acc, rec, raw_f, raw_i, cn
     return mode
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def _switch_off(proj, x, xt):
     """Gate edge ON -> OFF: L2 and L3 come in series (off_entry_projection)."""
     _matvec(proj, 0, x, xt)
@@ -499,7 +509,7 @@ def _switch_off(proj, x, xt):
         x[i] = xt[i]
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_BORROW)
 def _diverged(x, t, status):
     for i in range(N_X):
         if not (abs(x[i]) < X_LIMIT):  # also catches NaN
@@ -509,6 +519,12 @@ def _diverged(x, t, status):
             status[3] = x[i]
             return True
     return False
+
+
+@nb.njit(**_JIT)
+def new_scratch():
+    """Work space of :func:`run_periods_in` (rows ``SCR_*``), allocated once per run by its callers."""
+    return np.zeros((N_SCRATCH, SCRATCH_WIDTH))
 
 
 @nb.njit(**_JIT)
@@ -539,16 +555,25 @@ def run_periods(k0, n_per, t0, T, n_grid, duty, set_idx, sets, proj, pvp, carry,
     -------
     int : number of periods completed (less than ``n_per`` on error or full raw buffer)
     """
-    x = np.empty(N_X)
-    xt = np.empty(N_X)
+    return run_periods_in(k0, n_per, t0, T, n_grid, duty, set_idx, sets, proj, pvp, carry, full_from, rec_raw,
+                          raw_f, raw_i, cnt, per, status, new_scratch())
+
+
+@nb.njit(**_JIT_BORROW)
+def run_periods_in(k0, n_per, t0, T, n_grid, duty, set_idx, sets, proj, pvp, carry, full_from,
+                   rec_raw, raw_f, raw_i, cnt, per, status, scratch):
+    """:func:`run_periods` in the work space ``scratch`` (:func:`new_scratch`): no allocation, no
+    reference counting (the closed-loop drivers call it once per control period)."""
+    work = scratch[SCR_WORK:SCR_X]
+    x = scratch[SCR_X]
+    xt = scratch[SCR_XT]
+    acc = scratch[SCR_ACC]
+    uv = scratch[SCR_MISC, 0:1]
+    n_ev = scratch[SCR_MISC, 1:2]
     for i in range(N_X):
         x[i] = carry[i]
-    uv = np.empty(1)
     uv[0] = carry[C_U]
     mode = int(carry[C_MODE])
-    work = np.zeros((17, N_X))
-    acc = np.zeros(N_AVG)
-    n_ev = np.zeros(1, dtype=np.int64)
     h = T / n_grid
     cap = raw_f.shape[0]
     status[0] = ST_OK
