@@ -176,6 +176,68 @@ def taylor(md, x0, r0, r1, s, xo, io, work, tol):
         xo[i] = xc[i]
 
 
+@nb.njit(**_JIT_BORROW)
+def _matvec2(md, off, x1, out1, x2, out2):
+    """:func:`_matvec` of two vectors in one pass over the matrix (each sum in the same order)."""
+    for i in range(N_X):
+        acc1 = 0.0
+        acc2 = 0.0
+        base = off + N_X * i
+        for j in range(N_X):
+            a = md[base + j]
+            acc1 += a * x1[j]
+            acc2 += a * x2[j]
+        out1[i] = acc1
+        out2[i] = acc2
+
+
+@nb.njit(**_JIT_BORROW)
+def _taylor_piece2(md, xa, ra0, ra1, xb, rb0, rb1, s, xoa, ioa, xob, iob, wa, awa, wb, awb, order):
+    """Two :func:`_taylor_piece` series of the same matrix, step and order side by side."""
+    for i in range(N_X):
+        wa[i] = xa[i]
+        xoa[i] = xa[i]
+        ioa[i] = xa[i] * s
+        wb[i] = xb[i]
+        xob[i] = xb[i]
+        iob[i] = xb[i] * s
+    for k in range(1, order + 1):
+        _matvec2(md, O_A, wa, awa, wb, awb)
+        f = s / k
+        if k == 1:
+            for i in range(N_X):
+                wa[i] = f * (awa[i] + ra0[i])
+                wb[i] = f * (awb[i] + rb0[i])
+        elif k == 2:
+            for i in range(N_X):
+                wa[i] = f * (awa[i] + ra1[i] * s)
+                wb[i] = f * (awb[i] + rb1[i] * s)
+        else:
+            for i in range(N_X):
+                wa[i] = f * awa[i]
+                wb[i] = f * awb[i]
+        g = s / (k + 1)
+        for i in range(N_X):
+            xoa[i] += wa[i]
+            ioa[i] += wa[i] * g
+            xob[i] += wb[i]
+            iob[i] += wb[i] * g
+
+
+@nb.njit(**_JIT_BORROW)
+def taylor_pair(md, xa, ra0, ra1, xb, rb0, rb1, s, xoa, ioa, xob, iob, work, tol):
+    """Two :func:`taylor` solutions over the same ``[0, s]`` in mode ``md`` (the same numbers as two
+    calls; one pass over ``A`` per term for both when the interval needs no subdivision)."""
+    theta = s * md[O_NORM]
+    if theta > THETA_MAX:
+        taylor(md, xa, ra0, ra1, s, xoa, ioa, work, tol)
+        taylor(md, xb, rb0, rb1, s, xob, iob, work, tol)
+        return
+    order = _taylor_order(theta, tol)
+    _taylor_piece2(md, xa, ra0, ra1, xb, rb0, rb1, s, xoa, ioa, xob, iob, work[0], work[1], work[2], work[3],
+                   order)
+
+
 @nb.njit(**_JIT)
 def prepare_sets(affine, h):
     """Mode records (n_sets, 5, MODE_SIZE) from affine data (n_sets, 5, N_AFFINE) for grid step ``h``."""
@@ -417,10 +479,9 @@ def _advance(sd, mode, x, uv, a, b, use_cache, pvrow, acc, rec, raw_f, raw_i, cn
         else:
             for i in range(N_X):
                 r0[i] = md[O_B + i] * u0 + md[O_C + i]
-            taylor(md, x, r0, zero, s, xp, ip, work, TAYLOR_TOL)
-            for i in range(N_X):
                 r1[i] = md[O_B + i] / s
-            taylor(md, zero, zero, r1, s, gr, jr, work, TAYLOR_TOL)
+            # from x under the constant input, and from 0 under the unit PV-current ramp
+            taylor_pair(md, x, r0, zero, zero, zero, r1, s, xp, ip, gr, jr, work, TAYLOR_TOL)
         # predictor-corrector on the PV current (linear in time over the sub-step): predict with
         # i_pv(start), correct with the ramp to i_pv(predicted end) N_CORRECT times, then move
         # the ramp's end to i_pv at the corrected end state (no further solve)
