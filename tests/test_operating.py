@@ -102,3 +102,26 @@ def test_voltage_limit(plant):
     op = operating_point(plant, 1500.0, 420.0, temperature_C=-20.0, R_load=890.0)
     assert not op.feasible and op.reason == "voltage_limit"
     assert op.v_out_V == pytest.approx(420.0) and op.v_out_max_V > 420.0
+
+
+def test_steady_states_from_threads_equal_sequential_ones(plant):
+    """The steady-state Newton runs through one shared CasADi buffer (a lock) and a cache: threads
+    get the numbers of a sequential run, and each caller its own copy of the states."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    import numpy as np
+
+    from workbench.model import operating as O
+
+    v0 = operating_point(plant, 1000.0, 250.0).v_pv_V
+    pts = [(v0 - 0.05 * k, 1000.0 - 5.0 * (k % 5)) for k in range(40)]
+    O._steady_state.cache_clear()
+    seq = [O.steady_state_at_pv_voltage(plant, v, g) for v, g in pts]
+    O._steady_state.cache_clear()
+    with ThreadPoolExecutor(4) as ex:
+        par = list(ex.map(lambda a: O.steady_state_at_pv_voltage(plant, *a), pts))
+    for a, b in zip(seq, par):
+        assert np.array_equal(a[0], b[0]) and a[1:] == b[1:]
+    x = O.steady_state_at_pv_voltage(plant, *pts[0])[0]
+    x[:] = 0.0  # the caller's copy
+    assert np.array_equal(O.steady_state_at_pv_voltage(plant, *pts[0])[0], seq[0][0])

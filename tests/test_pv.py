@@ -163,6 +163,20 @@ def test_current_solves_the_residual(g, t, v, r_x, name):
     assert abs(single_diode_residual(i, v, p.i_l, p.i_o, p.r_s + r_x, p.r_sh, p.n_ns_vth)) < 1e-12 * scale
 
 
+@settings(max_examples=60, deadline=None)
+@given(g=st.floats(0.0, 1500.0), t=st.floats(-40.0, 100.0), v=st.floats(-5.0, 55.0),
+       r_x=st.sampled_from([0.0, 0.03]), no_rs=st.booleans(), name=st.sampled_from(MODULES))
+def test_scalar_current_equals_the_array_path(g, t, v, r_x, no_rs, name):
+    """current() of a float voltage and float parameters takes its scalar path: the same numbers."""
+    p = load_pv_module(name).at(g, t)
+    if no_rs:
+        p = dataclasses.replace(p, r_s=0.0)
+    i = current(v, p, r_x)
+    assert isinstance(i, float)
+    i_array = current(np.array([v, v]), p, r_x)[0]  # the vectorised path
+    assert abs(i - i_array) <= 4e-16 * max(1.0, abs(i_array))
+
+
 @settings(max_examples=25, deadline=None)
 @given(g=st.floats(1e-6, 1500.0), t=st.floats(-40.0, 100.0), name=st.sampled_from(MODULES))
 def test_open_circuit_and_mpp_solve_their_equations(g, t, name):

@@ -143,7 +143,16 @@ def steady_state_at_pv_voltage(plant: Plant, v_pv: float, irradiance: float,
     """
     T = plant.load.temperature_C if temperature_C is None else temperature_C
     R = plant.load.R_load if R_load is None else R_load
-    pvp = _pv_params(plant.pv, float(irradiance), float(T))
+    x, d, v_out, i_pv = _steady_state(plant, float(v_pv), float(irradiance), float(T), float(R))
+    return x.copy(), d, v_out, i_pv
+
+
+@functools.lru_cache(maxsize=1024)
+def _steady_state(plant: Plant, v_pv: float, irradiance: float, T: float, R: float):
+    """:func:`steady_state_at_pv_voltage` (cached, a pure function: the searches of an operating
+    point come back to the points before them, a root search to its brackets and a maximum to its
+    best point, a sixth of the calls)."""
+    pvp = _pv_params(plant.pv, irradiance, T)
     rf = _ss_buffered(plant)
     i_pv = float(current(v_pv, pvp))
     (z, vo), stats = rf(_ideal_guess(v_pv, i_pv, R), (i_pv, v_pv, R))
@@ -151,6 +160,7 @@ def steady_state_at_pv_voltage(plant: Plant, v_pv: float, irradiance: float,
         raise SolverFailed(f"averaged steady state did not converge at v_pv = {v_pv:g} V, "
                            f"G = {irradiance:g} W/m2, R = {R:g} ohm")
     x, d = z[:N_STATES], float(z[N_STATES])
+    x.setflags(write=False)  # shared by the cache's callers (each gets a copy)
     return x, d, float(vo[0]), i_pv
 
 
