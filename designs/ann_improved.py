@@ -44,14 +44,13 @@ What the paper's network does wrong on the switched simulation, and the remedy o
   network with one control interval of memory (NARX) and judges it the same way.
 
 Writes ``workbench/data/designs/ann_improved.json`` (weights with the controller settings in ``meta.controller``),
-``reports/ann/improved/`` (its training report), ``workbench/data/designs/ann_memory.json`` and
-``reports/ann/memory/``, ``reports/ann/improved.json`` / ``improved.md``; the report pipeline then runs
-``designs/ann_study.py`` (closed loop on the paper's scenarios, steady-state error and margins over
-the envelope for both controllers) and ``reports/ann/summary.md``.  Training checkpoints per epoch
-in ``.cache/ann_improved/`` and ``.cache/ann_memory/`` (an interrupted run resumes).
+``reports/ann/improved/`` (its training report), ``reports/ann/improved.json`` / ``improved.md``; the
+report pipeline then runs ``designs/ann_study.py`` (closed loop on the paper's scenarios,
+steady-state error and margins over the envelope for both controllers) and
+``reports/ann/summary.md``.  Training checkpoints in ``.cache/ann_improved/`` (an interrupted run
+resumes).
 
-Run: ``python designs/ann_improved.py [--dataset DIR] [--candidates 8x8 16x16 32x32]
-[--memory-candidates ...]``.
+Run: ``python designs/ann_improved.py [--dataset DIR] [--candidates 8x8 16x16 32x32]``.
 """
 
 from __future__ import annotations
@@ -84,7 +83,6 @@ from workbench.ann.improved_design import (
     integrator_sweep,
     local_law,
 )
-from workbench.ann.memory import memory_markdown, memory_study
 from workbench.ann.network import IMPROVED_WEIGHTS, AnnWeights, save_weights
 from workbench.ann.train import select_architecture
 from workbench.ann.workflow import (
@@ -101,14 +99,13 @@ from workbench.core.errors import WorkbenchError
 from workbench.core.io import atomic_write_json, atomic_write_text
 from workbench.core.paths import cache_dir, designs_dir
 from workbench.model.plant import load_plant
-from workbench.study.acceptance import closed_loop
 from workbench.tuning.pid_design import load_spec
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def run(out=None, reports=None, plant_name: str = "default", dataset=None, candidates=None,
-        checkpoints=None, memory_candidates=None, memory_out=None, memory_checkpoints=None) -> dict:
+        checkpoints=None) -> dict:
     out = Path(out) if out else IMPROVED_WEIGHTS
     reports = Path(reports) if reports else ROOT / "reports" / "ann"
     checkpoints = Path(checkpoints) if checkpoints else cache_dir() / "ann_improved"
@@ -160,14 +157,10 @@ def run(out=None, reports=None, plant_name: str = "default", dataset=None, candi
     shown = display_path(out)
     rep = write_training_report(sel, data, reports / "improved", weights_path=shown, elapsed_s=train_s,
                                 title="the improved network: the paper's, trained with steady-state anchors")
-    memory = memory_study(
-        plant, TRAINING_CONFIG, tuple(memory_candidates or DEFAULT_CANDIDATES), closed_loop, dataset, memory_out, reports / "memory", memory_checkpoints,
-        precharge_fraction=INTERLOCK_FRACTION, mpp=mpp, spec=spec, startup=charge)
     result = {"settings": settings, "spec": spec.to_dict(), "kp": kp, "kp_scan": kp_scan,
               "anchors": w.meta.get("anchors"), "architecture": rep["architecture"],
               "mse": {"train": sel.train_mse, "val": sel.val_mse, "test": sel.test_mse}, "training_s": train_s,
               "integrator_sweep": sweep, "chosen_ki": ki, "ki_rule": KI_RULE, "integrator_authority": authority,
-              "memory": memory,
               "residual_scan": residual_scan, "residual_rule": RESIDUAL_RULE,
               "charge_scan": charge_scan, "charge_rule": CHARGE_RULE,
               "charge_margins": ctable.to_dict(), "elapsed_s": time.perf_counter() - t0}
@@ -289,7 +282,8 @@ def _markdown(r: dict) -> str:
     lines += ["", f"Chosen: ki = {s['startup']['ki']:g} 1/(V s); worst over {cw['n_points']} points GM "
               f"{cw['worst_gain_margin_db']:.1f} dB, PM {cw['worst_phase_margin_deg']:.1f} deg, Ms {cw['worst_ms']:.2f}. "
               "Table: [charge_margins.md](charge_margins.md).", ""]
-    lines += memory_markdown(r["memory"])
+    lines += ["The network with one control interval of memory, with this charge mode and interlock (tried, not "
+              "adopted): [memory.md](memory.md) (`designs/ann_memory.py`).", ""]
     return "\n".join(lines) + "\n"
 
 
@@ -301,14 +295,10 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help=f"improved weights file (default {IMPROVED_WEIGHTS})")
     ap.add_argument("--reports", default=None)
     ap.add_argument("--plant", default="default")
-    ap.add_argument("--memory-candidates", nargs="+", default=None, help="hidden shapes of the memory network")
-    ap.add_argument("--memory-out", default=None, help="memory network weights (default: the shipped ann_memory.json)")
-    ap.add_argument("--memory-checkpoints", default=None, help="its checkpoints (default .cache/ann_memory)")
     args = ap.parse_args(argv)
     try:
         run(args.out, args.reports, args.plant, dataset=args.dataset,
-            candidates=args.candidates, checkpoints=args.checkpoints, memory_candidates=args.memory_candidates,
-            memory_out=args.memory_out, memory_checkpoints=args.memory_checkpoints)
+            candidates=args.candidates, checkpoints=args.checkpoints)
     except WorkbenchError as err:
         sys.stderr.write(f"ann_improved: error: {err}\n")
         return 2

@@ -369,5 +369,5 @@ def improved_ann(plant, *, weights: str | os.PathLike | None = None, **options):
 
 def memory_ann(plant, *, weights: str | os.PathLike | None = None, **options):
     """The network with one control interval of memory (``workbench/data/designs/ann_memory.json``, tried and not
-    adopted: see ``reports/ann/improved.md``) with its stored controller settings."""
+    adopted: see ``reports/ann/memory.md``) with its stored controller settings."""
     return improved_ann(plant, weights=MEMORY_WEIGHTS if weights is None else weights, **options)

@@ -12,9 +12,10 @@ loop over the envelope (:func:`workbench.ann.analysis.ann_margin_table`, memory 
 the nominal equilibrium (does it return, or sit in a limit cycle?) and the paper's scenarios on
 the switched simulation.
 
-Used by ``designs/ann_improved.py`` (which reports it as tried and not adopted when its loop is
-unstable or misses the margin spec); writes ``workbench/data/designs/ann_memory.json`` (registry ``ann-memory``) and
-``reports/ann/memory/`` (training report, margin table).  Checkpoints in ``.cache/ann_memory/``.
+Used by ``designs/ann_memory.py`` (which reports it as tried and not adopted when its loop is
+unstable or misses the margin spec, ``reports/ann/memory.md``); writes ``workbench/data/designs/ann_memory.json``
+(registry ``ann-memory``) and ``reports/ann/memory/`` (training report, margin table).  Checkpoints in
+``.cache/ann_memory/``.
 """
 
 from __future__ import annotations

@@ -147,8 +147,8 @@ def _scripts(cfg: ReportConfig) -> list[_Script]:
             _Script("pid", "designs/pid_design.py", ("--spec", spec), (spec,), ("workbench/data/designs/pid_gains.json",)),
             _Script("dataset", "designs/make_dataset.py", (), ("workbench/data/designs/dataset_plan_default.toml",)),
             _Script("ann", "designs/train_ann.py", ()),
-            _Script("ann-improved", "designs/ann_improved.py", (), outputs=("workbench/data/designs/ann_improved.json",
-                                                                            "workbench/data/designs/ann_memory.json")),
+            _Script("ann-improved", "designs/ann_improved.py", (), outputs=("workbench/data/designs/ann_improved.json",)),
+            _Script("ann-memory", "designs/ann_memory.py", (), outputs=("workbench/data/designs/ann_memory.json",)),
             _Script("ann-study", "designs/ann_study.py", (), outputs=("reports/ann/study.json",)),
             _Script("frequency-response", "designs/frequency_response.py", ("--plant", cfg.plant),
                     outputs=("reports/frequency_response/sweep.json",)),
@@ -161,7 +161,6 @@ def _scripts(cfg: ReportConfig) -> list[_Script]:
     workers = ("--workers", str(cfg.workers or 1)) if cfg.fast or cfg.workers else ()
     sched = ("--scheduler", cfg.scheduler) if cfg.scheduler else ()  # the OCPs on the search's cluster
     ann = ("--candidates", "8x8") if cfg.fast else ()
-    memory = ("--memory-candidates", "8x8") if cfg.fast else ()
     steps = [
         _Script("linearisation", "designs/linearisation_study.py", plant + ("--out", str(w / "linearisation")),
                 outputs=(str(w / "linearisation" / "points.json"),)),
@@ -176,9 +175,10 @@ def _scripts(cfg: ReportConfig) -> list[_Script]:
                    "--checkpoints", str(ck / "ann_checkpoints")), outputs=(str(d / "ann_weights.json"),)),
         _Script("ann-improved", "designs/ann_improved.py", ann + plant + (
             "--checkpoints", str(ck / "ann_improved_checkpoints"), "--out", str(d / "ann_improved.json"),
-            "--reports", str(w / "ann"), "--dataset", str(d / "dataset")) + memory + (
-            "--memory-out", str(d / "ann_memory.json"), "--memory-checkpoints", str(ck / "ann_memory_checkpoints")),
-                outputs=(str(d / "ann_improved.json"), str(d / "ann_memory.json"))),
+            "--reports", str(w / "ann"), "--dataset", str(d / "dataset")), outputs=(str(d / "ann_improved.json"),)),
+        _Script("ann-memory", "designs/ann_memory.py", ann + plant + (
+            "--checkpoints", str(ck / "ann_memory_checkpoints"), "--out", str(d / "ann_memory.json"),
+            "--reports", str(w / "ann"), "--dataset", str(d / "dataset")), outputs=(str(d / "ann_memory.json"),)),
     ]
     # designs/ann_study.py evaluates the shipped designs only: it runs with them (workbench report)
     if not cfg.fast:
@@ -423,27 +423,50 @@ def run_report(cfg: ReportConfig = ReportConfig()) -> Path:
     steps = {}
     scripts = {s.name: s for s in _scripts(cfg)}
     # two independent chains on the two cores: the PID design, and dataset -> ANN -> improved ANN,
-    # each followed by the scenario runs of its controllers; the PID's search starts as soon as its
-    # chain is done, with one worker beside the other chain (after the dataset that chain trains
-    # on one core), and the other searches follow with every worker
-    chains = [([n for n in ("linearisation", "pid", "frequency-response") if n in scripts], ("pid", "baseline-pid")),
-              ([n for n in ("dataset", "ann", "ann-improved", "ann-study") if n in scripts], ("ann", "ann-improved"))]
-    early = {ctrl: budget for ctrl, budget in cfg.searches if ctrl == "pid"}
+    # each followed by the scenario runs of its controllers and their searches as soon as it is done.
+    # The PID's search runs with one worker beside the other chain's design steps (every worker
+    # when that chain is done); the ANN chain's searches, the last work of a run, take every worker
+    # (beside a running PID search the processes share the cores for a while, no work is lost).
+    # Steps that need the dataset but no network (the memory network's study) end the PID chain,
+    # beside the ANN searches.
+    chains = [([n for n in ("linearisation", "pid", "frequency-response") if n in scripts], ("pid", "baseline-pid"),
+               [n for n in ("ann-memory",) if n in scripts]),
+              ([n for n in ("dataset", "ann", "ann-improved", "ann-study") if n in scripts], ("ann", "ann-improved"),
+               [])]
+    in_chains = {c for _names, ctrls, _tail in chains for c in ctrls}
+    early = {ctrl: budget for ctrl, budget in cfg.searches if ctrl in in_chains}
     running = [len(chains)]
     lock = threading.Lock()
+    dataset = {"done": threading.Event(), "ok": "dataset" not in scripts}
+    if dataset["ok"]:
+        dataset["done"].set()
 
     def run_chain(i):
-        names, ctrls = chains[i]
-        done = {n: _run_script(scripts[n], cache, cfg.force, plant_key) for n in names}
+        names, ctrls, tail = chains[i]
+        done = {}
+        try:
+            for n in names:
+                done[n] = _run_script(scripts[n], cache, cfg.force, plant_key)
+                if n == "dataset":
+                    dataset["ok"] = True
+                    dataset["done"].set()
+        finally:
+            if "dataset" in names:
+                dataset["done"].set()  # also when it failed: the other chain must not wait forever
         t_step = time.perf_counter()
         _run_scenarios(cfg, cache, ctrls)
         done[f"scenarios-{i + 1}"] = {"elapsed_s": time.perf_counter() - t_step}
         with lock:
             running[0] -= 1
-            alone = running[0] == 0  # the other chain is done: a search of this one may take every worker
+            alone = running[0] == 0  # the other chain's design steps are done
         for ctrl, budget in early.items():
             if ctrl in ctrls:
-                done[f"falsify-{ctrl}"] = _search_in_child(cfg, ctrl, budget, _search_workers(cfg) if alone else 1)
+                workers = _search_workers(cfg) if alone or i > 0 else 1
+                done[f"falsify-{ctrl}"] = _search_in_child(cfg, ctrl, budget, workers)
+        if tail:
+            dataset["done"].wait()
+            for n in tail if dataset["ok"] else ():
+                done[n] = _run_script(scripts[n], cache, cfg.force, plant_key)
         return done
 
     with ThreadPoolExecutor(max_workers=len(chains)) as pool:

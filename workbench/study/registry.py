@@ -25,7 +25,7 @@ CONTROLLERS: dict[str, tuple[str, str]] = {
     "ann": ("workbench.ann.controller:trained_ann", "the paper's ANN (v_ref, v_out, v_pv, e; two sigmoid layers), no integrator"),
     "ann-improved": ("workbench.ann.controller:improved_ann", "the paper's network trained with steady-state anchors, with a start-up interlock, start-up charge at the maximum-power voltage, maximum-power cap and residual integrator (see reports/ann)"),
     "ann-memory": ("workbench.ann.controller:memory_ann", "a network with one control interval of memory (tried, not adopted; "
-                   "reports/ann/improved.md)"),
+                   "reports/ann/memory.md)"),
     "pid": ("workbench.controllers.pid:designed_pid", "PID optimised over the envelope (workbench/data/designs/pid_gains.json), PV-voltage guard"),
     "baseline-pid": ("workbench.controllers.pid:baseline_pid", "AMIGO PI tuned at 1000 W/m2, 250 V only (workbench/data/designs/pid_gains.json)"),
 }
