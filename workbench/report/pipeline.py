@@ -1,9 +1,9 @@
 """The full study as one command: ``workbench report``.
 
 Runs the pipeline on the default plant (the PID design and the dataset -> ANN chain side by side
-on the two cores, each chain followed by its controllers' scenario runs, and the PID's envelope
-search beside the ANN chain once the PID's chain is done), reusing every step whose inputs are
-unchanged
+on the two cores, each chain followed by its controllers' scenario runs and envelope searches: the
+PID's beside the ANN chain once the PID's chain is done, then the memory network's study beside
+the ANN searches), reusing every step whose inputs are unchanged
 (:mod:`workbench.report.cache`): the linearisation study, the PID design, the optimal-control dataset,
 the ANN training, the switched-model frequency-response check, the paper's four scenarios for
 every controller on the switched simulation, the figures, and ``reports/report.md`` with the
