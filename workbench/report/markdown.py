@@ -316,6 +316,7 @@ def write_report(cfg) -> Path:
     parts += ["## What the numbers say", "", discussion(out, cfg.scenarios, cfg.controllers), ""]
     parts += _section(out, "pid/summary.md", "PID design and margins over the envelope")
     parts += _section(out, "ann/summary.md", "ANN training and margins")
+    parts += _section(out, "ann/memory.md", "ANN with one control interval of memory")
     parts += _section(out, "dataset/summary.md", "Optimal-control dataset")
     parts += _section(out, "linearisation/summary.md", "Linearisation over the envelope")
     parts += robustness_section(out)
