@@ -105,7 +105,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def run(out=None, reports=None, plant_name: str = "default", dataset=None, candidates=None,
-        checkpoints=None) -> dict:
+        checkpoints=None, workers: int = 1, scheduler: str | None = None) -> dict:
     out = Path(out) if out else IMPROVED_WEIGHTS
     reports = Path(reports) if reports else ROOT / "reports" / "ann"
     checkpoints = Path(checkpoints) if checkpoints else cache_dir() / "ann_improved"
@@ -120,7 +120,7 @@ def run(out=None, reports=None, plant_name: str = "default", dataset=None, candi
     data = dataset_for_training(plant, dataset)
     cfg = replace(TRAINING_CONFIG, d_min=plant.converter.d_min, d_max=plant.converter.d_max)
     sel = select_architecture(data, [parse_hidden(c) for c in candidates], cfg, checkpoint_dir=checkpoints,
-                              anchors=anchors)
+                              anchors=anchors, workers=workers, scheduler=scheduler)
     w = finish_weights(sel, data, plant)
     train_s = time.perf_counter() - t0
     mpp = mpp_map(plant.pv, plant.load.temperature_C)
@@ -295,10 +295,12 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help=f"improved weights file (default {IMPROVED_WEIGHTS})")
     ap.add_argument("--reports", default=None)
     ap.add_argument("--plant", default="default")
+    ap.add_argument("--workers", type=int, default=1, help="local worker processes for the candidates' runs")
+    ap.add_argument("--scheduler", default=None, help="Dask scheduler address for the candidates' runs")
     args = ap.parse_args(argv)
     try:
         run(args.out, args.reports, args.plant, dataset=args.dataset,
-            candidates=args.candidates, checkpoints=args.checkpoints)
+            candidates=args.candidates, checkpoints=args.checkpoints, workers=args.workers, scheduler=args.scheduler)
     except WorkbenchError as err:
         sys.stderr.write(f"ann_improved: error: {err}\n")
         return 2

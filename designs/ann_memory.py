@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def run(out=None, reports=None, plant_name: str = "default", dataset=None, candidates=None,
-        checkpoints=None) -> dict:
+        checkpoints=None, workers: int = 1, scheduler: str | None = None) -> dict:
     reports = Path(reports) if reports else ROOT / "reports" / "ann"
     plant = load_plant(plant_name)
     t0 = time.perf_counter()
@@ -45,7 +45,7 @@ def run(out=None, reports=None, plant_name: str = "default", dataset=None, candi
     mpp = mpp_map(plant.pv, plant.load.temperature_C)
     result = memory_study(plant, TRAINING_CONFIG, tuple(candidates or DEFAULT_CANDIDATES), closed_loop, dataset, out,
                           reports / "memory", checkpoints, precharge_fraction=INTERLOCK_FRACTION, mpp=mpp, spec=spec,
-                          startup=charge)
+                          startup=charge, workers=workers, scheduler=scheduler)
     result["elapsed_s"] = time.perf_counter() - t0
     reports.mkdir(parents=True, exist_ok=True)
     atomic_write_json(reports / "memory.json", result)
@@ -61,10 +61,12 @@ def main(argv=None) -> int:
     ap.add_argument("--checkpoints", default=None, help="checkpoint folder (default .cache/ann_memory)")
     ap.add_argument("--reports", default=None, help="report folder (default reports/ann)")
     ap.add_argument("--plant", default="default")
+    ap.add_argument("--workers", type=int, default=1, help="local worker processes for the candidates' runs")
+    ap.add_argument("--scheduler", default=None, help="Dask scheduler address for the candidates' runs")
     args = ap.parse_args(argv)
     try:
         run(args.out, args.reports, args.plant, dataset=args.dataset, candidates=args.candidates,
-            checkpoints=args.checkpoints)
+            checkpoints=args.checkpoints, workers=args.workers, scheduler=args.scheduler)
     except WorkbenchError as err:
         sys.stderr.write(f"ann_memory: error: {err}\n")
         return 2

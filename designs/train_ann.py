@@ -45,7 +45,8 @@ CONFIG = TRAINING_CONFIG
 
 
 def run(dataset=None, plan: str = "default", candidates=CANDIDATES, weights_out=None, reports=None,
-        checkpoints=None, plant_name: str = "default", config: TrainConfig = CONFIG) -> dict:
+        checkpoints=None, plant_name: str = "default", config: TrainConfig = CONFIG, workers: int = 1,
+        scheduler: str | None = None) -> dict:
     weights_out = Path(weights_out) if weights_out else DEFAULT_WEIGHTS
     reports = Path(reports) if reports else ROOT / "reports" / "ann"
     checkpoints = Path(checkpoints) if checkpoints else cache_dir() / "ann"
@@ -53,7 +54,8 @@ def run(dataset=None, plan: str = "default", candidates=CANDIDATES, weights_out=
     t0 = time.perf_counter()
     data = dataset_for_training(plant, dataset, plan=plan)
     cfg = replace(config, d_min=plant.converter.d_min, d_max=plant.converter.d_max)
-    sel = select_architecture(data, [parse_hidden(c) for c in candidates], cfg, checkpoint_dir=checkpoints)
+    sel = select_architecture(data, [parse_hidden(c) for c in candidates], cfg, checkpoint_dir=checkpoints,
+                              workers=workers, scheduler=scheduler)
     weights = finish_weights(sel, data, plant)
     save_weights(weights, weights_out)
     shown = display_path(weights_out)
@@ -72,9 +74,12 @@ def main(argv=None) -> int:
     ap.add_argument("--reports", default=None, help="report folder (default reports/ann)")
     ap.add_argument("--checkpoints", default=None, help="checkpoint folder (default .cache/ann)")
     ap.add_argument("--plant", default="default")
+    ap.add_argument("--workers", type=int, default=1, help="local worker processes for the candidates' runs")
+    ap.add_argument("--scheduler", default=None, help="Dask scheduler address for the candidates' runs")
     args = ap.parse_args(argv)
     try:
-        run(args.dataset, args.plan, args.candidates, args.out, args.reports, args.checkpoints, args.plant)
+        run(args.dataset, args.plan, args.candidates, args.out, args.reports, args.checkpoints, args.plant,
+            workers=args.workers, scheduler=args.scheduler)
     except WorkbenchError as err:
         sys.stderr.write(f"train_ann: error: {err}\n")
         return 2

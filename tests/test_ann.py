@@ -234,6 +234,46 @@ def test_selection_reports_test_once():
     assert sel.test_mse > 0 and sel.val_mse == pytest.approx(sel.result.best_val_mse, rel=1e-6)
 
 
+def test_selection_on_worker_processes_equals_serial(tmp_path, capsys):
+    """The candidates' runs through the executor (two local worker processes): the same weights,
+    histories and choice as one after the other here; a bad worker count is refused before any work."""
+    from workbench.ann.train import TrainConfig, select_architecture
+
+    data = _tiny_data(3)
+    cfg = TrainConfig(epochs=5, batch_size=128, seed=4)
+    serial = select_architecture(data, [(3, 3), (6, 6), (4, 4)], cfg, progress=False)
+    par = select_architecture(data, [(3, 3), (6, 6), (4, 4)], cfg, checkpoint_dir=tmp_path, workers=2)
+    assert par.chosen == serial.chosen and list(par.runs) == list(serial.runs)
+    for lab, r in serial.runs.items():
+        q = par.runs[lab]
+        assert q.val_mse == r.val_mse and q.train_mse == r.train_mse
+        for (W, b), (W2, b2) in zip(r.weights.layers, q.weights.layers):
+            assert np.array_equal(W, W2) and np.array_equal(b, b2)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ann_3x3.ckpt.npz", "ann_4x4.ckpt.npz", "ann_6x6.ckpt.npz"]
+    assert capsys.readouterr().err.count("best validation MSE") == 3  # one line per finished candidate
+    with pytest.raises(ParameterError, match="workers"):
+        select_architecture(data, [(3, 3)], cfg, progress=False, workers=0)
+
+
+@pytest.mark.slow
+def test_selection_on_a_dask_cluster_equals_serial(tmp_path):
+    """The candidates' runs on a Dask cluster (a local one): the same weights, no checkpoints."""
+    from dask import distributed
+
+    from workbench.ann.train import TrainConfig, select_architecture
+
+    data = _tiny_data(4)
+    cfg = TrainConfig(epochs=4, batch_size=128, seed=5)
+    serial = select_architecture(data, [(3, 3), (5, 5)], cfg, progress=False)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
+        par = select_architecture(data, [(3, 3), (5, 5)], cfg, checkpoint_dir=tmp_path, progress=False,
+                                  scheduler=cl.scheduler_address)
+    assert par.chosen == serial.chosen and not any(tmp_path.iterdir())
+    for lab, r in serial.runs.items():
+        for (W, b), (W2, b2) in zip(r.weights.layers, par.runs[lab].weights.layers):
+            assert np.array_equal(W, W2) and np.array_equal(b, b2)
+
+
 def test_dataset_mismatch_shapes():
     from workbench.ann.train import TrainingData
 

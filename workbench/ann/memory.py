@@ -59,12 +59,13 @@ def _limit_cycle(plant, ctrl, irradiance=1000.0, v_ref=250.0, t_end=0.3, tail=0.
 
 def memory_study(plant, config, candidates, closed_loop, dataset=None, out=None, reports=None, checkpoints=None,
                  guard=None, precharge_v=None, spec: MarginSpec | None = None, startup=None,
-                 precharge_fraction=None, mpp=None) -> dict:
+                 precharge_fraction=None, mpp=None, workers: int = 1, scheduler: str | None = None) -> dict:
     """Train, store and judge the network with one control interval of memory (module docstring).
 
     ``config`` and ``candidates`` are the paper network's training settings and hidden shapes
     (:data:`workbench.ann.workflow.TRAINING_CONFIG`, :data:`~workbench.ann.workflow.DEFAULT_CANDIDATES`); ``closed_loop(plant, name, **options)`` is
-    :func:`workbench.study.acceptance.closed_loop`, the verification of a registered controller on the paper scenarios.
+    :func:`workbench.study.acceptance.closed_loop`, the verification of a registered controller on the paper scenarios;
+    ``workers``, ``scheduler``: where the candidates' runs go (:func:`workbench.ann.train.select_architecture`).
     """
     out = Path(out) if out else MEMORY_WEIGHTS
     reports = Path(reports) if reports else require_checkout("the memory-network study") / "reports" / "ann" / "memory"
@@ -73,7 +74,8 @@ def memory_study(plant, config, candidates, closed_loop, dataset=None, out=None,
     t0 = time.perf_counter()
     data = dataset_for_training(plant, dataset)
     cfg = replace(config, d_min=plant.converter.d_min, d_max=plant.converter.d_max, inputs=MEMORY_INPUTS)
-    sel = select_architecture(data, [parse_hidden(c) for c in candidates], cfg, checkpoint_dir=checkpoints)
+    sel = select_architecture(data, [parse_hidden(c) for c in candidates], cfg, checkpoint_dir=checkpoints,
+                              workers=workers, scheduler=scheduler)
     w = finish_weights(sel, data, plant)
     train_s = time.perf_counter() - t0
     interval = float(json.loads((Path(data.source) / "manifest.json").read_text())["control_interval_s"])

@@ -623,9 +623,16 @@ def _shape_label(hidden) -> str:
     return "x".join(str(h) for h in hidden)
 
 
+def _train_candidate(task) -> TrainResult:
+    """One candidate's run (a module-level function: the executor's worker processes take it)."""
+    data, cfg, ck, progress, anchors, label = task
+    return train(data, cfg, checkpoint=ck, progress=progress, anchors=anchors, label=label)
+
+
 def select_architecture(data: TrainingData, candidates, config: TrainConfig = TrainConfig(), *,
                         tolerance: float = 0.05, checkpoint_dir: str | os.PathLike | None = None,
-                        progress: bool = True, anchors=None) -> Selection:
+                        progress: bool = True, anchors=None, workers: int = 1,
+                        scheduler: str | None = None) -> Selection:
     """Train every candidate shape, choose by validation MSE, report the test MSE once.
 
     Parameters
@@ -644,16 +651,36 @@ def select_architecture(data: TrainingData, candidates, config: TrainConfig = Tr
         Progress on stderr.
     anchors : workbench.ann.anchors.Anchors, optional
         Passed to every run (:func:`train`).
+    workers, scheduler
+        The candidates' runs through :func:`workbench.core.executor.make_executor`: one after the
+        other in this process (``workers = 1``, the default), on local worker processes or on a
+        Dask cluster.  Each run is seeded and single-threaded on its own, so the weights are the
+        same wherever it runs; in worker processes a run shows no epoch line, this process one
+        line per finished candidate.  On a cluster the runs keep no checkpoints (its machines
+        need not see ``checkpoint_dir``): an interrupted run starts again.
     """
+    from ..core.executor import make_executor
+
     candidates = [tuple(int(h) for h in c) for c in candidates]
     if not candidates:
         raise ParameterError("no candidate architecture given")
-    runs = {}
-    for k, hidden in enumerate(candidates):
-        lab = _shape_label(hidden)
-        ck = None if checkpoint_dir is None else Path(checkpoint_dir) / f"ann_{lab}.ckpt.npz"
-        runs[lab] = train(data, replace(config, hidden=hidden), checkpoint=ck, progress=progress, anchors=anchors,
-                          label=f"[{k + 1}/{len(candidates)} {lab}] ")
+    ex = make_executor(workers, scheduler)  # checks the arguments before any work
+    local = ex.workers == 1 and scheduler is None
+    labels = [_shape_label(h) for h in candidates]
+    tasks = [(data, replace(config, hidden=hidden),
+              None if checkpoint_dir is None or scheduler else Path(checkpoint_dir) / f"ann_{lab}.ckpt.npz",
+              progress and local, anchors, f"[{k + 1}/{len(candidates)} {lab}] ")
+             for k, (hidden, lab) in enumerate(zip(candidates, labels))]
+
+    def done(k, r):
+        if progress and not local:
+            sys.stderr.write(f"{tasks[k][5]}{r.stopped} after {len(r.train_mse)} epochs, best validation MSE "
+                             f"{r.best_val_mse:.3e} ({r.elapsed_s:.0f} s)\n")
+    try:
+        results = ex.map(_train_candidate, tasks, on_result=done)
+    finally:
+        ex.close()
+    runs = dict(zip(labels, results))
     best = min(r.best_val_mse for r in runs.values())
     ok = [lab for lab, r in runs.items() if r.best_val_mse <= best * (1.0 + tolerance)]
     chosen = min(ok, key=lambda lab: (runs[lab].weights.architecture.n_parameters, runs[lab].best_val_mse))

@@ -159,7 +159,7 @@ def _scripts(cfg: ReportConfig) -> list[_Script]:
     plan = cfg.plan or ("smoke" if cfg.fast else "default")
     plant = ("--plant", cfg.plant)
     workers = ("--workers", str(cfg.workers or 1)) if cfg.fast or cfg.workers else ()
-    sched = ("--scheduler", cfg.scheduler) if cfg.scheduler else ()  # the OCPs on the search's cluster
+    sched = ("--scheduler", cfg.scheduler) if cfg.scheduler else ()  # the OCPs and trainings on the search's cluster
     ann = ("--candidates", "8x8") if cfg.fast else ()
     steps = [
         _Script("linearisation", "designs/linearisation_study.py", plant + ("--out", str(w / "linearisation")),
@@ -172,13 +172,13 @@ def _scripts(cfg: ReportConfig) -> list[_Script]:
                 (str(find_plan(plan)),), (str(d / "dataset" / "dataset.npz"),)),
         _Script("ann", "designs/train_ann.py", ("--dataset", str(d / "dataset")) + ann + plant
                 + ("--out", str(d / "ann_weights.json"), "--reports", str(w / "ann"),
-                   "--checkpoints", str(ck / "ann_checkpoints")), outputs=(str(d / "ann_weights.json"),)),
+                   "--checkpoints", str(ck / "ann_checkpoints")) + sched, outputs=(str(d / "ann_weights.json"),)),
         _Script("ann-improved", "designs/ann_improved.py", ann + plant + (
             "--checkpoints", str(ck / "ann_improved_checkpoints"), "--out", str(d / "ann_improved.json"),
-            "--reports", str(w / "ann"), "--dataset", str(d / "dataset")), outputs=(str(d / "ann_improved.json"),)),
+            "--reports", str(w / "ann"), "--dataset", str(d / "dataset")) + sched, outputs=(str(d / "ann_improved.json"),)),
         _Script("ann-memory", "designs/ann_memory.py", ann + plant + (
             "--checkpoints", str(ck / "ann_memory_checkpoints"), "--out", str(d / "ann_memory.json"),
-            "--reports", str(w / "ann"), "--dataset", str(d / "dataset")), outputs=(str(d / "ann_memory.json"),)),
+            "--reports", str(w / "ann"), "--dataset", str(d / "dataset")) + sched, outputs=(str(d / "ann_memory.json"),)),
     ]
     # designs/ann_study.py evaluates the shipped designs only: it runs with them (workbench report)
     if not cfg.fast:
