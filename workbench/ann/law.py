@@ -126,8 +126,8 @@ def net_eval(p, off, sig, work):
         rows = int(p[off + 4 + 2 * layer])
         cols = int(p[off + 5 + 2 * layer])
         nxt = half_w - cur
-        # eight, then four rows at a time, each summed left to right with the bias (times 1) last, as
-        # one row alone (the same sums, bit for bit): independent chains of additions instead of one
+        # eight rows at a time, each summed left to right with the bias (times 1) last, as one row
+        # alone (the same sums, bit for bit): independent chains of additions instead of one
         i = 0
         while i + 8 <= rows:
             b0 = mat + i * cols
@@ -155,22 +155,6 @@ def net_eval(p, off, sig, work):
             work[nxt + i + 6] = math.tanh(a6)
             work[nxt + i + 7] = math.tanh(a7)
             i += 8
-        while i + 4 <= rows:
-            b0 = mat + i * cols
-            b1, b2, b3 = b0 + cols, b0 + 2 * cols, b0 + 3 * cols
-            w = work[cur]
-            a0, a1, a2, a3 = p[b0] * w, p[b1] * w, p[b2] * w, p[b3] * w
-            for j in range(1, cols):
-                w = work[cur + j]
-                a0 = a0 + p[b0 + j] * w
-                a1 = a1 + p[b1 + j] * w
-                a2 = a2 + p[b2 + j] * w
-                a3 = a3 + p[b3 + j] * w
-            work[nxt + i] = math.tanh(a0)
-            work[nxt + i + 1] = math.tanh(a1)
-            work[nxt + i + 2] = math.tanh(a2)
-            work[nxt + i + 3] = math.tanh(a3)
-            i += 4
         while i < rows:
             base = mat + i * cols
             acc = p[base] * work[cur]
