@@ -221,6 +221,9 @@ def test_training_resumes_bit_identically(tmp_path):
     assert len(part.val_mse) == 3 and ck.exists()
     rest = train(data, cfg, checkpoint=ck, progress=False)
     assert rest.resumed_from == 3 and rest.val_mse == full.val_mse
+    assert rest.elapsed_s > part.elapsed_s  # the epochs before the interruption count
+    again = train(data, cfg, checkpoint=ck, progress=False)  # finished: nothing left to run
+    assert again.resumed_from == 8 and again.elapsed_s > part.elapsed_s  # the time of the checkpoint's epochs
     for (W, b), (W2, b2) in zip(full.weights.layers, rest.weights.layers):
         assert np.array_equal(W, W2) and np.array_equal(b, b2)
 

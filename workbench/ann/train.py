@@ -277,7 +277,8 @@ class TrainResult:
     stopped : str
         ``"early_stopping"`` or ``"max_epochs"``.
     elapsed_s : float
-        Wall time of the epochs run in this process [s].
+        Training time of all its epochs [s]: those run in this call plus, after a resume, those
+        the checkpoint holds (NaN for a checkpoint that did not record it).
     resumed_from : int
         Epochs read from a checkpoint (0: a fresh run).
     """
@@ -370,8 +371,9 @@ def _run_key(data: TrainingData, cfg: TrainConfig, anchors=None) -> str:
 
 
 def _save_checkpoint(path: Path, key: str, epoch: int, net, opt, best_state, best_val, bad,
-                     hist_tr, hist_va, hist_obj) -> None:
+                     hist_tr, hist_va, hist_obj, elapsed_s: float) -> None:
     arrays = {"key": np.frombuffer(key.encode(), dtype=np.uint8), "epoch": np.array(epoch),
+              "elapsed_s": np.array(float(elapsed_s)),
               "best_val": np.array(best_val), "bad": np.array(bad),
               "hist_train": np.array(hist_tr, dtype=np.float64), "hist_val": np.array(hist_va, dtype=np.float64),
               "hist_obj": np.array(hist_obj, dtype=np.float64)}
@@ -433,8 +435,10 @@ def _load_checkpoint(path: Path, key: str, net, opt):
         opt.load_state_dict(st)
         hist_val = list(z["hist_val"])
         hist_obj = list(z["hist_obj"]) if "hist_obj" in z else list(hist_val)
+        # the training time of the epochs it holds (NaN: written before checkpoints recorded it)
+        spent = float(z["elapsed_s"]) if "elapsed_s" in z else math.nan
         return (int(z["epoch"]), best, float(z["best_val"]), int(z["bad"]),
-                list(z["hist_train"]), hist_val, hist_obj)
+                list(z["hist_train"]), hist_val, hist_obj, spent)
     except (KeyError, ValueError, RuntimeError) as err:
         raise DatasetMismatch(f"checkpoint {path} does not match this network ({type(err).__name__}: {err}); "
                               "delete it to train afresh") from None
@@ -497,11 +501,11 @@ def train(data: TrainingData, config: TrainConfig = TrainConfig(), *, checkpoint
     Xva, yva = torch.as_tensor(X_val, dtype=dtype), torch.as_tensor(data.y_val, dtype=dtype)
     key = _run_key(data, cfg, anchors)
     ck = None if checkpoint is None else Path(checkpoint)
-    start, best_state, best_val, bad, hist_tr, hist_va, hist_obj = 0, None, math.inf, 0, [], [], []
+    start, best_state, best_val, bad, hist_tr, hist_va, hist_obj, spent = 0, None, math.inf, 0, [], [], [], 0.0
     if ck is not None and ck.exists():
         got = _load_checkpoint(ck, key, net, opt)
         if got is not None:
-            start, best_state, best_val, bad, hist_tr, hist_va, hist_obj = got
+            start, best_state, best_val, bad, hist_tr, hist_va, hist_obj, spent = got
 
     agen = torch.Generator()
 
@@ -549,7 +553,8 @@ def train(data: TrainingData, config: TrainConfig = TrainConfig(), *, checkpoint
             ends = (epoch >= cfg.epochs or bad >= cfg.patience
                     or (stop_after is not None and epoch - resumed >= stop_after))
             if ends or time.perf_counter() - t_saved >= CHECKPOINT_EVERY_S:
-                _save_checkpoint(ck, key, epoch, net, opt, best_state, best_val, bad, hist_tr, hist_va, hist_obj)
+                _save_checkpoint(ck, key, epoch, net, opt, best_state, best_val, bad, hist_tr, hist_va, hist_obj,
+                                 spent + time.perf_counter() - t0)
                 t_saved = time.perf_counter()
         if progress:
             best_name = "best" if anchors is None else "best val + anchors"
@@ -573,7 +578,7 @@ def train(data: TrainingData, config: TrainConfig = TrainConfig(), *, checkpoint
                                slope_rms=math.sqrt(float(sl.detach())) * anchors.slope_scale)
     weights = net.export(arch, meta)
     return TrainResult(weights, tuple(hist_tr), tuple(hist_va), best_epoch, stopped,
-                       time.perf_counter() - t0, resumed)
+                       spent + time.perf_counter() - t0, resumed)
 
 
 # ---------------------------------------------------------------------------------------------
