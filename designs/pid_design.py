@@ -139,7 +139,7 @@ def step_study(plant, rows, gains: PIDGains, baseline: PIDGains, path_png: Path)
     return out
 
 
-def tradeoff_study(plant, spec: PIDSpec, grid, out: Path, quick: bool) -> dict:
+def tradeoff_study(plant, spec: PIDSpec, grid, out: Path, quick: bool, workers: int = 1, scheduler=None) -> dict:
     m0 = spec.margins
     pms = [35.0, 45.0, 55.0, 65.0] if quick else [30.0, 35.0, 40.0, 45.0, 50.0, 55.0, 60.0, 65.0, 70.0]
     mss = [1.4, 1.7, 2.0] if quick else [1.3, 1.4, 1.5, 1.6, 1.7, 1.8, 2.0]
@@ -151,7 +151,8 @@ def tradeoff_study(plant, spec: PIDSpec, grid, out: Path, quick: bool) -> dict:
            "pi_vs_ms": (replace(spec, structure="pi"),
                         [MarginSpec(m0.pm_min_deg, m0.gm_min_db, m, m0.mt_max) for m in mss], "ms_max")}
     memo: dict = {}  # the nominal spec is in three families: designed once
-    res = {k: tradeoff(plant, s, specs, grid=grid, progress=log, memo=memo) for k, (s, specs, _) in fam.items()}
+    res = {k: tradeoff(plant, s, specs, grid=grid, progress=log, memo=memo, workers=workers, scheduler=scheduler)
+           for k, (s, specs, _) in fam.items()}
     atomic_write_json(out / "tradeoff.json", res)
     plt = _plt()
     fig, axs = plt.subplots(1, 3, figsize=(15, 4.5))
@@ -280,6 +281,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(HERE.parent / "reports" / "pid"))
     ap.add_argument("--gains", default=str(gains_file()))
     ap.add_argument("--quick", action="store_true", help="fewer trade-off points, no switched runs")
+    ap.add_argument("--workers", type=int, default=1, help="local worker processes for the trade-off designs")
+    ap.add_argument("--scheduler", default=None, help="Dask scheduler address for the trade-off designs")
     args = ap.parse_args(argv)
     out = Path(args.out)
     t0 = time.perf_counter()
@@ -322,7 +325,7 @@ def main(argv=None) -> int:
         log("step responses on the averaged model ...")
         atomic_write_json(out / "steps.json", step_study(plant, corners, design.gains, base, out / "step_responses.png"))
         log("trade-off ...")
-        tradeoff_study(plant, spec, [r.point for r in design.table.rows], out, args.quick)
+        tradeoff_study(plant, spec, [r.point for r in design.table.rows], out, args.quick, args.workers, args.scheduler)
         if not args.quick:
             switched_study(plant, Path(args.gains), out, ["paper-a", "paper-b", "paper-c", "paper-d"])
         atomic_write_text(out / "summary.md", summary_md(out))

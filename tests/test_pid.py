@@ -465,3 +465,21 @@ def test_design_bounds_the_gain_at_the_nyquist_frequency(plant, small_design):
     assert nyquist_gain(d.gains) <= 0.15 * (1 + 1e-6)
     committed = load_spec("workbench/data/designs/pid_spec.toml").max_hf_gain_per_V
     assert committed is not None and nyquist_gain(designed_pid(plant).gains) <= committed * (1 + 1e-6)
+
+
+def test_tradeoff_rows_on_worker_processes_equal_serial(plant):
+    """The trade-off designs through the executor (two local worker processes): the same rows as
+    one after the other here, a shared spec designed once; a bad worker count is refused first."""
+    from workbench.tuning.pid_design import tradeoff
+
+    spec = PIDSpec(margins=MarginSpec(45.0, 6.0, 1.7, 1.3), irradiances=(600.0, 1000.0), v_refs=(200.0, 300.0),
+                   load_factors=(1.0,), derivative_filter_samples=(1.0,), n_frequencies=200)
+    specs = [MarginSpec(40.0, 6.0, 1.7, 1.3), MarginSpec(50.0, 6.0, 1.7, 1.3), MarginSpec(60.0, 6.0, 1.7, 1.3),
+             MarginSpec(40.0, 6.0, 1.7, 1.3)]
+    serial = tradeoff(plant, spec, specs)
+    memo: dict = {}
+    par = tradeoff(plant, spec, specs, workers=2, memo=memo)
+    assert par == serial and len(memo) == 3  # the repeated spec once
+    assert not any(r["infeasible"] for r in serial) and serial[0]["ki"] != serial[1]["ki"] != serial[2]["ki"]
+    with pytest.raises(ParameterError, match="workers"):
+        tradeoff(plant, spec, specs, workers=0)

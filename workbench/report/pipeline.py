@@ -159,13 +159,14 @@ def _scripts(cfg: ReportConfig) -> list[_Script]:
     plan = cfg.plan or ("smoke" if cfg.fast else "default")
     plant = ("--plant", cfg.plant)
     workers = ("--workers", str(cfg.workers or 1)) if cfg.fast or cfg.workers else ()
-    sched = ("--scheduler", cfg.scheduler) if cfg.scheduler else ()  # the OCPs and trainings on the search's cluster
+    # the trade-off designs, the OCPs and the trainings on the search's cluster
+    sched = ("--scheduler", cfg.scheduler) if cfg.scheduler else ()
     ann = ("--candidates", "8x8") if cfg.fast else ()
     steps = [
         _Script("linearisation", "designs/linearisation_study.py", plant + ("--out", str(w / "linearisation")),
                 outputs=(str(w / "linearisation" / "points.json"),)),
         _Script("pid", "designs/pid_design.py", ("--spec", spec) + plant + (("--quick",) if cfg.fast else ())
-                + ("--out", str(w / "pid"), "--gains", str(d / "pid_gains.json")), (spec,),
+                + ("--out", str(w / "pid"), "--gains", str(d / "pid_gains.json")) + sched, (spec,),
                 (str(d / "pid_gains.json"), str(w / "pid" / "margins.json"))),
         _Script("dataset", "designs/make_dataset.py", ("--plan", plan, "--out", str(d / "dataset"),
                                                        "--report", str(w / "dataset")) + workers + sched,

@@ -578,27 +578,52 @@ def linear_step_response(lin, gains: PIDGains, f_sw_hz: float, *, step_V: float 
     return t, y, u
 
 
-def tradeoff(plant: Plant, spec: PIDSpec, specs, *, grid=None, progress=None, memo: dict | None = None) -> list[dict]:
+def tradeoff(plant: Plant, spec: PIDSpec, specs, *, grid=None, progress=None, memo: dict | None = None,
+             workers: int = 1, scheduler: str | None = None) -> list[dict]:
     """Design for each margin spec in ``specs`` and report the achievable speed.
 
     Returns one dict per spec: the margins asked, gains, slowest and nominal crossover [rad/s] and
     the 2 % settling time of a small reference step at the nominal point (linear loop) [s]; a
     spec without a design gets ``"infeasible"`` and the reason.  ``memo`` (a dict shared between
     calls on the same plant and grid) keeps each row by structure, filter candidates and margins,
-    so the nominal spec that several trade-off families share is designed once.
+    so the nominal spec that several trade-off families share is designed once.  ``workers``,
+    ``scheduler``: the rows' designs through :func:`workbench.core.executor.make_executor` (in
+    this process by default; each design is deterministic, so the rows are the same wherever
+    they run).
     """
+    from ..core.executor import make_executor
+
     grid = tuple(envelope_grid(plant, spec.irradiances, spec.v_refs, spec.load_factors) if grid is None else grid)
-    nominal = linearise(plant, 1000.0, 250.0)
+    ex = make_executor(workers, scheduler)  # checks the arguments before any work
     memo = {} if memo is None else memo
     points = tuple((p.irradiance_W_m2, p.v_ref_V, p.load_factor) for p in grid)
-    out = []
+    keys, todo = [], {}
     for ms in specs:
         s = replace(spec, margins=ms, validation_irradiances=(), max_refinements=2, min_crossover_hz=0.0)
         key = (json.dumps(s.to_dict(), sort_keys=True), points)
+        keys.append(key)
         if key not in memo:
-            memo[key] = _tradeoff_row(plant, s, grid, nominal, progress)
-        out.append(copy.deepcopy(memo[key]))
-    return out
+            todo.setdefault(key, s)
+    try:
+        if todo and ex.workers == 1 and scheduler is None:
+            nominal = linearise(plant, 1000.0, 250.0)
+            for key, s in todo.items():
+                memo[key] = _tradeoff_row(plant, s, grid, nominal, progress)
+        elif todo:
+            def done(k, row):
+                if progress and not row["infeasible"]:
+                    progress(f"tradeoff {row['spec']}: ki = {row['ki']:.4g}, settling {row['settling_time_nominal_s']}")
+            rows = ex.map(_tradeoff_task, [(plant, s, grid) for s in todo.values()], on_result=done)
+            memo.update(zip(todo, rows))
+    finally:
+        ex.close()
+    return [copy.deepcopy(memo[key]) for key in keys]
+
+
+def _tradeoff_task(task) -> dict:
+    """One row of :func:`tradeoff` in a worker (a module-level function the executor can send)."""
+    plant, s, grid = task
+    return _tradeoff_row(plant, s, grid, linearise(plant, 1000.0, 250.0), None)
 
 
 def _tradeoff_row(plant: Plant, s: PIDSpec, grid, nominal, progress) -> dict:
