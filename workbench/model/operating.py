@@ -54,7 +54,7 @@ class _BufferedSolver:
     same evaluation, so the same numbers).  One call at a time (a lock), the statistics of the last."""
 
     def __init__(self, fn: ca.Function):
-        self.fn = fn
+        self.fn = fn  # the buffer evaluates it: kept alive with it
         self._buf, self._trigger = fn.buffer()
         self._args = [np.zeros(fn.nnz_in(k)) for k in range(fn.n_in())]
         self._res = [np.zeros(fn.nnz_out(k)) for k in range(fn.n_out())]
@@ -74,15 +74,9 @@ class _BufferedSolver:
 
 
 @functools.lru_cache(maxsize=32)
-def _ss_buffered(plant: Plant) -> _BufferedSolver:
-    """:func:`_ss_solver` through its buffer."""
-    return _BufferedSolver(_ss_solver(plant))
-
-
-@functools.lru_cache(maxsize=32)
-def _ss_solver(plant: Plant):
-    """The Newton root finder of the averaged steady state at a given PV voltage and current:
-    ``rf(z0, (i_pv, v_pv, R)) -> (z, v_out)`` with ``z = (x, duty)``."""
+def _ss_solver(plant: Plant) -> _BufferedSolver:
+    """The Newton root finder of the averaged steady state at a given PV voltage and current,
+    through its buffer: ``rf(z0, (i_pv, v_pv, R)) -> ([z, v_out], stats)`` with ``z = (x, duty)``."""
     am = averaged_model(plant)
     # MX: an SX residual is 2.5 times as fast per steady state, but its Jacobian is another
     # expression graph: the same roots, not the same last digits (1e-10 after the brentq searches
@@ -97,7 +91,7 @@ def _ss_solver(plant: Plant):
     g = ca.Function("ss_res", [z, prm], [res, vout])
     rf = ca.rootfinder("ss", "newton", g, {"abstol": SS_ABSTOL, "max_iter": 60, "error_on_fail": False,
                                                "show_eval_warnings": False})
-    return rf
+    return _BufferedSolver(rf)
 
 
 #: Residual tolerance of the steady-state Newton (scaled derivatives, V).
@@ -153,7 +147,7 @@ def _steady_state(plant: Plant, v_pv: float, irradiance: float, T: float, R: flo
     point come back to the points before them, a root search to its brackets and a maximum to its
     best point, a sixth of the calls)."""
     pvp = _pv_params(plant.pv, irradiance, T)
-    rf = _ss_buffered(plant)
+    rf = _ss_solver(plant)
     i_pv = float(current(v_pv, pvp))
     (z, vo), stats = rf(_ideal_guess(v_pv, i_pv, R), (i_pv, v_pv, R))
     if not stats["success"] or not np.all(np.isfinite(z)) or not (-5.0 < z[-1] < 1.0):

@@ -610,10 +610,12 @@ def tradeoff(plant: Plant, spec: PIDSpec, specs, *, grid=None, progress=None, me
             for key, s in todo.items():
                 memo[key] = _tradeoff_row(plant, s, grid, nominal, progress)
         elif todo:
+            specs_todo = list(todo.values())
+
             def done(k, row):
                 if progress and not row["infeasible"]:
-                    progress(f"tradeoff {row['spec']}: ki = {row['ki']:.4g}, settling {row['settling_time_nominal_s']}")
-            rows = ex.map(_tradeoff_task, [(plant, s, grid) for s in todo.values()], on_result=done)
+                    progress(_tradeoff_line(specs_todo[k], row))
+            rows = ex.map(_tradeoff_task, [(plant, s, grid) for s in specs_todo], on_result=done)
             memo.update(zip(todo, rows))
     finally:
         ex.close()
@@ -644,5 +646,10 @@ def _tradeoff_row(plant: Plant, s: PIDSpec, grid, nominal, progress) -> dict:
                 "settling_time_nominal_s": m.settling_time_s, "overshoot_nominal_pct_of_step": 100 * m.overshoot_V,
                 "worst": {k: w[k] for k in ("worst_phase_margin_deg", "worst_gain_margin_db", "worst_ms")}})
     if progress:
-        progress(f"tradeoff {s.margins}: ki = {d.gains.ki:.4g}, settling {m.settling_time_s}")
+        progress(_tradeoff_line(s, row))
     return row
+
+
+def _tradeoff_line(s: PIDSpec, row: dict) -> str:
+    """The progress line of a designed trade-off row."""
+    return f"tradeoff {s.margins}: ki = {row['ki']:.4g}, settling {row['settling_time_nominal_s']}"
