@@ -112,9 +112,29 @@ class Anchors:
                 "w_value": self.w_value, "w_slope": self.w_slope, "per_batch": self.per_batch,
                 "sha256": self.sha256()}
 
-    def torch_terms(self, net, inputs, dtype, generator=None):
-        """``(value_mse, slope_loss)`` of a torch module on these anchors (differentiable); on
-        :attr:`per_batch` of them drawn with ``generator`` when both are given, else on all."""
+    def batch(self, inputs, dtype, generator=None):
+        """The anchors of one minibatch as a :class:`workbench.ann.gradients.AnchorBatch` (in the
+        network's ``inputs``): :attr:`per_batch` of them drawn with ``generator`` when both are
+        given (the same draw as :meth:`torch_terms`), else all."""
+        import torch
+
+        from .gradients import AnchorBatch
+
+        key = ("batch", tuple(inputs), dtype)
+        if key not in self._tensors:  # the network's inputs at every anchor, and the slopes' directions
+            M = input_matrix(inputs, self.signals)
+            cols = [self.signals.index(k) for k in self.slopes]
+            self._tensors[key] = (torch.as_tensor(self.S @ M.T, dtype=dtype), torch.as_tensor(self.duty, dtype=dtype),
+                                  torch.as_tensor(M.T[cols], dtype=dtype),
+                                  torch.as_tensor([self.slopes[k] for k in self.slopes], dtype=dtype))
+        X, duty, U, target = self._tensors[key]
+        if generator is not None and self.per_batch is not None and self.per_batch < self.n:
+            idx = torch.randperm(self.n, generator=generator)[:self.per_batch]
+            X, duty = X[idx], duty[idx]
+        w_slope = self.w_slope if self.slopes else 0.0
+        return AnchorBatch(X, duty, U, target, self.w_value, w_slope, self.slope_scale)
+
+    def _torch(self, inputs, dtype):
         import torch
 
         key = (tuple(inputs), dtype)
@@ -123,7 +143,14 @@ class Anchors:
                                   torch.as_tensor(self.S, dtype=dtype), torch.as_tensor(self.duty, dtype=dtype),
                                   [self.signals.index(k) for k in self.slopes],
                                   torch.as_tensor([self.slopes[k] for k in self.slopes], dtype=dtype))
-        MT, S, duty, cols, target = self._tensors[key]
+        return self._tensors[key]
+
+    def torch_terms(self, net, inputs, dtype, generator=None):
+        """``(value_mse, slope_loss)`` of a torch module on these anchors (differentiable); on
+        :attr:`per_batch` of them drawn with ``generator`` when both are given, else on all."""
+        import torch
+
+        MT, S, duty, cols, target = self._torch(inputs, dtype)
         if generator is not None and self.per_batch is not None and self.per_batch < self.n:
             idx = torch.randperm(self.n, generator=generator)[:self.per_batch]
             S, duty = S[idx], duty[idx]

@@ -11,6 +11,8 @@
   have passed since the last one, and at the last epoch, so an interrupted run resumes at most
   that much earlier and ends with bit-identical weights (every epoch's minibatch order is seeded
   by its number, the optimiser's state is in the checkpoint).
+* A step's gradient is written out by hand (:mod:`workbench.ann.gradients`, the same as
+  autograd's to rounding, in a quarter of the torch calls) and Adam is torch's fused one.
 * Repeatability on CPU: the initial weights come from ``torch.manual_seed(seed)``, the minibatch
   order of epoch ``k`` from a generator seeded with ``(seed, k)``, deterministic algorithms are
   enforced and the thread count is fixed (``TrainConfig.threads``).
@@ -38,6 +40,7 @@ import torch
 
 from ..core.errors import DatasetMismatch, ParameterError
 from ..core.io import atomic_path
+from .gradients import loss_and_gradients
 from .network import MEMORY_INPUTS, PAPER_INPUTS, AnnArchitecture, AnnWeights, forward
 
 __all__ = ["CHECKPOINT_EVERY_S", "TrainingData", "TrainConfig", "TrainResult", "Selection", "load_training_data", "train",
@@ -362,8 +365,12 @@ def torch_module(weights: AnnWeights, dtype=torch.float64) -> torch.nn.Module:
 # one training run
 # ---------------------------------------------------------------------------------------------
 
+#: How a step computes (part of a run's key: a checkpoint of other arithmetic is not resumed).
+ARITHMETIC = "gradient by hand (workbench.ann.gradients), fused Adam"
+
+
 def _run_key(data: TrainingData, cfg: TrainConfig, anchors=None) -> str:
-    d = {"data": data.sha256, "config": cfg.to_dict()}
+    d = {"data": data.sha256, "config": cfg.to_dict(), "arithmetic": ARITHMETIC}
     if anchors is not None:
         d["anchors"] = anchors.sha256()
     blob = json.dumps(d, sort_keys=True).encode()
@@ -495,8 +502,11 @@ def train(data: TrainingData, config: TrainConfig = TrainConfig(), *, checkpoint
     scale = X_train.std(axis=0)
     scale = np.where(scale > 1e-12, scale, 1.0)
     net = _Net(arch, mean, scale, dtype)
-    # foreach: the same arithmetic as the per-tensor loop (bit-identical weights), in fewer calls
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, foreach=True)
+    # fused: Adam's update of every parameter in one call
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
+    params = list(net.parameters())  # W_1, b_1, W_2, ...: the order of loss_and_gradients
+    Ws = [lin.weight for lin in net._layers]
+    bs = [lin.bias for lin in net._layers]
     Xtr, ytr = torch.as_tensor(X_train, dtype=dtype), torch.as_tensor(data.y_train, dtype=dtype)
     Xva, yva = torch.as_tensor(X_val, dtype=dtype), torch.as_tensor(data.y_val, dtype=dtype)
     key = _run_key(data, cfg, anchors)
@@ -509,8 +519,8 @@ def train(data: TrainingData, config: TrainConfig = TrainConfig(), *, checkpoint
 
     agen = torch.Generator()
 
-    def anchor_loss(batch: bool = False):
-        v, sl = anchors.torch_terms(net, cfg.inputs, dtype, generator=agen if batch else None)
+    def anchor_loss():  # on all anchors, by autograd (the definition the hand-written gradient follows)
+        v, sl = anchors.torch_terms(net, cfg.inputs, dtype)
         return anchors.w_value * v + anchors.w_slope * sl
     resumed = start
     if best_state is None:
@@ -529,14 +539,15 @@ def train(data: TrainingData, config: TrainConfig = TrainConfig(), *, checkpoint
         agen.manual_seed(cfg.seed * 1_000_033 + epoch)
         perm = torch.randperm(n, generator=gen)
         net.train()
-        for i in range(0, n, cfg.batch_size):
-            idx = perm[i:i + cfg.batch_size]
-            opt.zero_grad(set_to_none=True)
-            loss = torch.mean((net(Xtr[idx]) - ytr[idx]) ** 2)
-            if anchors is not None:
-                loss = loss + anchor_loss(batch=True)
-            loss.backward()
-            opt.step()
+        with torch.no_grad():  # the gradient by hand (workbench.ann.gradients), not by autograd
+            for i in range(0, n, cfg.batch_size):
+                idx = perm[i:i + cfg.batch_size]
+                batch = None if anchors is None else anchors.batch(cfg.inputs, dtype, generator=agen)
+                _terms, grads = loss_and_gradients(Ws, bs, net.mean, net.scale, net.d_min, net.span, Xtr[idx],
+                                                   ytr[idx], batch)
+                for p, g in zip(params, grads):
+                    p.grad = g
+                opt.step()
         net.eval()
         tr, va = _eval_mse(net, Xtr, ytr), _eval_mse(net, Xva, yva)
         obj = va if anchors is None else va + float(anchor_loss().detach())

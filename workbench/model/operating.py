@@ -78,11 +78,10 @@ def _ss_solver(plant: Plant) -> _BufferedSolver:
     """The Newton root finder of the averaged steady state at a given PV voltage and current,
     through its buffer: ``rf(z0, (i_pv, v_pv, R)) -> ([z, v_out], stats)`` with ``z = (x, duty)``."""
     am = averaged_model(plant)
-    # MX: an SX residual is 2.5 times as fast per steady state, but its Jacobian is another
-    # expression graph: the same roots, not the same last digits (1e-10 after the brentq searches
-    # on top), and those move float32-rounded training data of the ANN by an ulp
-    z = ca.MX.sym("z", N_STATES + 1)  # states, duty
-    prm = ca.MX.sym("p", 3)  # i_pv, v_pv, R
+    # SX: scalar expression graphs, two and a half times as fast per steady state as MX (the same
+    # roots; the last digits of the Newton iterates differ from MX's at 1e-10 after the searches on top)
+    z = ca.SX.sym("z", N_STATES + 1)  # states, duty
+    prm = ca.SX.sym("p", 3)  # i_pv, v_pv, R
     x, d = z[:N_STATES], z[N_STATES]
     xdot, vout, vpv = am.f_conv(x, d, prm[0], prm[2])
     scale = ca.DM([1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3])  # derivatives are O(1e3..1e4)
