@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch.optim.adam import adam as _adam
 
 from ..core.errors import DatasetMismatch, ParameterError
 from ..core.io import atomic_path
@@ -451,6 +452,36 @@ def _load_checkpoint(path: Path, key: str, net, opt):
                               "delete it to train afresh") from None
 
 
+class _AdamStep:
+    """``opt.step()`` of a fused :class:`torch.optim.Adam` for given gradients, by the functional
+    :func:`torch.optim.adam.adam` on the optimiser's own state (the same kernel, the same numbers;
+    without the bookkeeping of ``Optimizer.step``, which cost twice the update of these small
+    networks).  The first call goes through ``opt.step()``, which creates the state."""
+
+    def __init__(self, opt: torch.optim.Adam):
+        self.opt = opt
+        self.params = list(opt.param_groups[0]["params"])
+        self.state = None
+
+    def __call__(self, grads) -> None:
+        g = self.opt.param_groups[0]  # looked up each time: loading a checkpoint replaces the group
+        if self.state is None:
+            if not all(p in self.opt.state for p in self.params):
+                for p, d in zip(self.params, grads):
+                    p.grad = d
+                self.opt.step()
+                for p in self.params:
+                    p.grad = None
+                return
+            st = [self.opt.state[p] for p in self.params]
+            self.state = ([s["exp_avg"] for s in st], [s["exp_avg_sq"] for s in st], [s["step"] for s in st])
+        exp_avg, exp_avg_sq, steps = self.state
+        beta1, beta2 = g["betas"]
+        _adam(self.params, list(grads), exp_avg, exp_avg_sq, [], steps, foreach=False, capturable=False,
+              differentiable=False, fused=True, grad_scale=None, found_inf=None, has_complex=False, amsgrad=False,
+              beta1=beta1, beta2=beta2, lr=g["lr"], weight_decay=g["weight_decay"], eps=g["eps"], maximize=False)
+
+
 def _eval_mse(net, X, y, chunk: int = 65536) -> float:
     with torch.no_grad():
         s = 0.0
@@ -505,6 +536,7 @@ def train(data: TrainingData, config: TrainConfig = TrainConfig(), *, checkpoint
     # fused: Adam's update of every parameter in one call
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
     params = list(net.parameters())  # W_1, b_1, W_2, ...: the order of loss_and_gradients
+    step = _AdamStep(opt)
     Ws = [lin.weight for lin in net._layers]
     bs = [lin.bias for lin in net._layers]
     Xtr, ytr = torch.as_tensor(X_train, dtype=dtype), torch.as_tensor(data.y_train, dtype=dtype)
@@ -545,9 +577,7 @@ def train(data: TrainingData, config: TrainConfig = TrainConfig(), *, checkpoint
                 batch = None if anchors is None else anchors.batch(cfg.inputs, dtype, generator=agen)
                 _terms, grads = loss_and_gradients(Ws, bs, net.mean, net.scale, net.d_min, net.span, Xtr[idx],
                                                    ytr[idx], batch)
-                for p, g in zip(params, grads):
-                    p.grad = g
-                opt.step()
+                step(grads)
         net.eval()
         tr, va = _eval_mse(net, Xtr, ytr), _eval_mse(net, Xva, yva)
         obj = va if anchors is None else va + float(anchor_loss().detach())

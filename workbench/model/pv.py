@@ -63,6 +63,11 @@ _CA = SimpleNamespace(exp=ca.exp, expm1=ca.expm1, log=ca.log, log1p=ca.log1p,
                       fmax=ca.fmax, fabs=ca.fabs)
 
 
+#: The same functions from :mod:`math`, for Python floats (a tenth of the cost of numpy's on scalars;
+#: they raise on a domain error or an overflow where numpy returns nan or inf).
+_MATH = SimpleNamespace(exp=math.exp, expm1=math.expm1, log=math.log, log1p=math.log1p, fmax=max, fabs=abs)
+
+
 def _ops(*args) -> SimpleNamespace:
     """Elementary functions matching the argument types: casadi for SX/MX/DM, else numpy."""
     return _CA if any(isinstance(a, (ca.SX, ca.MX, ca.DM)) for a in args) else _NP
@@ -242,15 +247,17 @@ def _lambertw_log(log_x, ops):
     return w
 
 
-def _current_expr(v, i_l, i_o, r_s, r_sh, a):
-    """Lambert-W current plus one Newton step on the residual (numpy or casadi); needs r_s > 0."""
-    ops = _ops(v, i_l, i_o, r_s, r_sh, a)
+def _current_expr(v, i_l, i_o, r_s, r_sh, a, ops=None):
+    """Lambert-W current plus one Newton step on the residual (numpy, casadi or ``ops``); needs r_s > 0."""
+    ops = _ops(v, i_l, i_o, r_s, r_sh, a) if ops is None else ops
     g_sh = 1.0 / r_sh
     k = 1.0 + r_s * g_sh
     log_theta = ops.log(r_s * i_o / (a * k)) + (r_s * (i_l + i_o) + v) / (a * k)
     i0 = (i_l + i_o - v * g_sh) / k - (a / r_s) * _lambertw_log(log_theta, ops)
-    d_i = -(i_o * r_s / a) * ops.exp((v + i0 * r_s) / a) - r_s * g_sh - 1.0
-    return i0 - single_diode_residual(i0, v, i_l, i_o, r_s, r_sh, a) / d_i
+    v_d = v + i0 * r_s
+    d_i = -(i_o * r_s / a) * ops.exp(v_d / a) - r_s * g_sh - 1.0
+    residual = i_l - i_o * ops.expm1(v_d / a) - v_d / r_sh - i0  # single_diode_residual(i0, ...)
+    return i0 - residual / d_i
 
 
 def current(v, params: DiodeParams, r_series_extra: float = 0.0):
@@ -286,9 +293,15 @@ def current(v, params: DiodeParams, r_series_extra: float = 0.0):
 
 
 def _current_scalar(v: float, params: DiodeParams, r_x: float) -> float:
-    """:func:`current` for a float voltage and float parameters: the same numpy functions on numpy
-    scalars (the same numbers) without the array wrapping, four times as fast (the steady states
-    of an operating point ask for it dozens of times)."""
+    """:func:`current` for a float voltage and float parameters by :mod:`math` on Python floats (the
+    same formula; the libm functions agree with numpy's to an ulp), ten times as fast as the array
+    path: the steady states of an operating point ask for it dozens of times.  Where a function
+    leaves its domain or overflows (math raises) it takes numpy's scalars, as the array path."""
+    if r_x == 0.0 and params.r_s > 0:
+        try:
+            return float(_current_expr(v, params.i_l, params.i_o, params.r_s, params.r_sh, params.n_ns_vth, _MATH))
+        except (ValueError, OverflowError, ZeroDivisionError):
+            pass
     f64 = np.float64
     i_l, i_o, r_s, r_sh, a = (f64(x) for x in params)
     v = f64(v)

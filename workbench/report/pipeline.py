@@ -2,8 +2,8 @@
 
 Runs the pipeline on the default plant (the PID design and the dataset -> ANN chain side by side
 on the two cores, each chain followed by its controllers' scenario runs and envelope searches: the
-PID's beside the ANN chain once the PID's chain is done, then the memory network's study beside
-the ANN searches), reusing every step whose inputs are unchanged
+PID's beside the ANN chain once the PID's chain is done; the memory network's study, which needs
+the dataset and no other design, runs beside both from the moment the dataset is there), reusing every step whose inputs are unchanged
 (:mod:`workbench.report.cache`): the linearisation study, the PID design, the optimal-control dataset,
 the ANN training, the switched-model frequency-response check, the paper's four scenarios for
 every controller on the switched simulation, the figures, and ``reports/report.md`` with the
@@ -428,13 +428,14 @@ def run_report(cfg: ReportConfig = ReportConfig()) -> Path:
     # The PID's search runs with one worker beside the other chain's design steps (every worker
     # when that chain is done); the ANN chain's searches, the last work of a run, take every worker
     # (beside a running PID search the processes share the cores for a while, no work is lost).
-    # Steps that need the dataset but no network (the memory network's study) end the PID chain,
-    # beside the ANN searches.
-    chains = [([n for n in ("linearisation", "pid", "frequency-response") if n in scripts], ("pid", "baseline-pid"),
-               [n for n in ("ann-memory",) if n in scripts]),
-              ([n for n in ("dataset", "ann", "ann-improved", "ann-study") if n in scripts], ("ann", "ann-improved"),
-               [])]
-    in_chains = {c for _names, ctrls, _tail in chains for c in ctrls}
+    # Steps that need the dataset but no network (the memory network's study) run on a third track
+    # from the moment the dataset is written: beside the design chains the processes share the
+    # cores, and the run does not end with that study alone on one core (at the tail of the PID
+    # chain it left the other core idle for a quarter of its time).
+    chains = [([n for n in ("linearisation", "pid", "frequency-response") if n in scripts], ("pid", "baseline-pid")),
+              ([n for n in ("dataset", "ann", "ann-improved", "ann-study") if n in scripts], ("ann", "ann-improved"))]
+    side = [n for n in ("ann-memory",) if n in scripts]
+    in_chains = {c for _names, ctrls in chains for c in ctrls}
     early = {ctrl: budget for ctrl, budget in cfg.searches if ctrl in in_chains}
     running = [len(chains)]
     lock = threading.Lock()
@@ -443,7 +444,7 @@ def run_report(cfg: ReportConfig = ReportConfig()) -> Path:
         dataset["done"].set()
 
     def run_chain(i):
-        names, ctrls, tail = chains[i]
+        names, ctrls = chains[i]
         done = {}
         try:
             for n in names:
@@ -464,15 +465,16 @@ def run_report(cfg: ReportConfig = ReportConfig()) -> Path:
             if ctrl in ctrls:
                 workers = _search_workers(cfg) if alone or i > 0 else 1
                 done[f"falsify-{ctrl}"] = _search_in_child(cfg, ctrl, budget, workers)
-        if tail:
-            dataset["done"].wait()
-            for n in tail if dataset["ok"] else ():
-                done[n] = _run_script(scripts[n], cache, cfg.force, plant_key)
         return done
 
-    with ThreadPoolExecutor(max_workers=len(chains)) as pool:
-        for done in pool.map(run_chain, range(len(chains))):
-            steps.update(done)
+    def run_side():
+        dataset["done"].wait()
+        return {n: _run_script(scripts[n], cache, cfg.force, plant_key) for n in side if dataset["ok"]}
+
+    with ThreadPoolExecutor(max_workers=len(chains) + 1) as pool:
+        jobs = [pool.submit(run_chain, i) for i in range(len(chains))] + [pool.submit(run_side)]
+        for job in jobs:
+            steps.update(job.result())
     t_step = time.perf_counter()
     _run_scenarios(cfg, cache)  # the rest of cfg.controllers (the chains' are reused)
     steps["scenarios"] = {"elapsed_s": time.perf_counter() - t_step}
