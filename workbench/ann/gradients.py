@@ -142,15 +142,15 @@ def loss_and_gradients(Ws, bs, mean, scale, d_min: float, span: float, X, y, anc
     ps = [h - h * h for h in hs[1:]]  # sigma' of each hidden layer
     po = so - so * so
     if slopes:
-        # forward-mode tangents along each signal's input direction: zt[l] is the tangent of layer
-        # l's pre-activation, (K, 1, n) for the first layer (the same for every anchor), then (K, Na, n)
+        # forward-mode tangents along each signal's input direction: zt[k] is the tangent of layer
+        # k's pre-activation, (K, 1, n) for the first layer (the same for every anchor), then (K, Na, n)
         U = anchors.U / scale
         zt = [(U @ Ws[0].T)[:, None, :]]
         hts = []
-        for l in range(L):
-            ht = ps[l][nb:] * zt[l]
+        for k in range(L):
+            ht = ps[k][nb:] * zt[k]
             hts.append(ht)
-            zt.append(ht @ Ws[l + 1].T)
+            zt.append(ht @ Ws[k + 1].T)
         zto = zt[L][..., 0]  # (K, Na)
         poa = po[nb:]
         g = (c_span * poa) * zto
@@ -183,25 +183,25 @@ def loss_and_gradients(Ws, bs, mean, scale, d_min: float, span: float, X, y, anc
         gW = torch.addmm(gW, ztbar.reshape(1, -1), hts[L - 1].reshape(-1, n_L))
         htbar = ztbar[..., None] * Wo  # (K, Na, n_L)
     grads[2 * L] = gW
-    for l in range(L - 1, -1, -1):
-        s, W = hs[l + 1], Ws[l]
+    for k in range(L - 1, -1, -1):
+        s, W = hs[k + 1], Ws[k]
         sbar = hbar
         if slopes:
             sa = s[nb:]
-            pbar = (htbar * zt[l]).sum(0)  # (Na, n)
-            ztbar_l = ps[l][nb:] * htbar  # (K, Na, n)
+            pbar = (htbar * zt[k]).sum(0)  # (Na, n)
+            ztbar_l = ps[k][nb:] * htbar  # (K, Na, n)
             sbar[nb:].add_(torch.addcmul(pbar, pbar, sa, value=-2.0))  # sigma'' = sigma' (1 - 2 sigma)
-        zbar = sbar * ps[l]
-        gW = zbar.T @ hs[l]
-        grads[2 * l + 1] = zbar.sum(0)
-        if l > 0:
+        zbar = sbar * ps[k]
+        gW = zbar.T @ hs[k]
+        grads[2 * k + 1] = zbar.sum(0)
+        if k > 0:
             hbar = zbar @ W
         if slopes:
             n_l = ztbar_l.shape[-1]
-            if l > 0:
-                gW = torch.addmm(gW, ztbar_l.reshape(-1, n_l).T, hts[l - 1].reshape(-1, hts[l - 1].shape[-1]))
+            if k > 0:
+                gW = torch.addmm(gW, ztbar_l.reshape(-1, n_l).T, hts[k - 1].reshape(-1, hts[k - 1].shape[-1]))
                 htbar = ztbar_l @ W
             else:
                 gW = torch.addmm(gW, ztbar_l.sum(1).T, U)
-        grads[2 * l] = gW
+        grads[2 * k] = gW
     return terms, grads

@@ -535,8 +535,7 @@ def train(data: TrainingData, config: TrainConfig = TrainConfig(), *, checkpoint
     net = _Net(arch, mean, scale, dtype)
     # fused: Adam's update of every parameter in one call
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
-    params = list(net.parameters())  # W_1, b_1, W_2, ...: the order of loss_and_gradients
-    step = _AdamStep(opt)
+    step = _AdamStep(opt)  # its parameters W_1, b_1, W_2, ...: the order of loss_and_gradients
     Ws = [lin.weight for lin in net._layers]
     bs = [lin.bias for lin in net._layers]
     Xtr, ytr = torch.as_tensor(X_train, dtype=dtype), torch.as_tensor(data.y_train, dtype=dtype)
