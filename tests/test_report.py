@@ -105,11 +105,42 @@ def test_config_goes_to_the_search_process_and_back_unchanged(tmp_path):
 def test_step_processes_run_one_thread_per_library(monkeypatch):
     """The report's step processes get one thread per numerical library unless the user set a
     number (their chains and the search workers already occupy the cores)."""
-    from workbench.report.pipeline import THREAD_VARIABLES, _child_env
+    from workbench.report.launcher import THREAD_VARIABLES, step_environment
 
     for name in THREAD_VARIABLES:
         monkeypatch.delenv(name, raising=False)
     monkeypatch.setenv("OPENBLAS_NUM_THREADS", "3")
-    env = _child_env()
+    env = step_environment()
     assert env["OPENBLAS_NUM_THREADS"] == "3" and env["PYTHONUNBUFFERED"] == "1"
     assert all(env[n] == "1" for n in THREAD_VARIABLES if n != "OPENBLAS_NUM_THREADS")
+
+
+def _launched(code):  # a module-level function: the launcher's processes import it by name
+    import os
+    import sys
+
+    sys.stdout.write(f"{os.environ.get('OMP_NUM_THREADS')} {'torch' in sys.modules}\n")
+    sys.stdout.flush()
+    return code
+
+
+def test_launcher_runs_scripts_and_functions_in_warm_processes(tmp_path, capfd):
+    """Steps start from the fork server with the step environment, its libraries already loaded,
+    and report their exit codes: a script's ``SystemExit``, an exception, a function's return."""
+    from workbench.report.launcher import Launcher
+
+    script = tmp_path / "step.py"
+    script.write_text("import os, sys\n"
+                      "print(os.getcwd(), sys.argv[1:], os.environ['OMP_NUM_THREADS'], 'control' in sys.modules, flush=True)\n"
+                      "if sys.argv[1] == 'boom':\n    raise RuntimeError('boom')\n"
+                      "raise SystemExit(int(sys.argv[1]))\n")
+    run = Launcher()
+    assert run.run_script(script, ["0"], tmp_path) == 0
+    assert run.run_script(script, ["3"], tmp_path) == 3
+    assert run.run_script(script, ["boom"], tmp_path) == 1
+    out = capfd.readouterr()
+    assert f"{tmp_path} ['0'] 1 True" in out.out and f"{tmp_path} ['3'] 1 True" in out.out
+    assert "RuntimeError: boom" in out.err
+    assert run.run_function(_launched, (0,)) == 0
+    assert run.run_function(_launched, (5,)) == 5
+    assert capfd.readouterr().out.count("1 True") == 2

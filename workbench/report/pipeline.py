@@ -15,7 +15,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import subprocess
 import sys
 import threading
 import time
@@ -27,6 +26,7 @@ from ..core.errors import WorkbenchError
 from ..core.io import atomic_write_json
 from ..core.paths import checkout_root, designs_dir
 from .cache import StepCache, files_fingerprint, fingerprint, step_key
+from .launcher import Launcher
 
 __all__ = ["ReportConfig", "run_report", "REPORT_CONTROLLERS", "REPORT_SCENARIOS", "REPO", "FALSIFY", "FAST_FALSIFY"]
 
@@ -223,20 +223,8 @@ def _log(msg: str) -> None:
     print(f"[report {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
-#: Thread pools of the numerical libraries in each step's process (unless set by the user): one.
-#: The two chains of steps and the search's workers already occupy the cores; a step that also
-#: threads its linear algebra only competes with them (the PID design beside the ANN design: 105 s
-#: with the libraries' default threads, 75 s with one, the same gains and margins to the last bit;
-#: the improved ANN's weights identical).
-THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-def _child_env() -> dict:
-    """Environment of a step's process: unbuffered output, one thread per numerical library."""
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    for name in THREAD_VARIABLES:
-        env.setdefault(name, "1")
-    return env
+#: Starts the steps' processes (from a warm fork server, :mod:`workbench.report.launcher`).
+LAUNCHER = Launcher()
 
 
 def _run_script(s: _Script, cache: StepCache, force: bool, plant_key: str) -> dict:
@@ -251,10 +239,9 @@ def _run_script(s: _Script, cache: StepCache, force: bool, plant_key: str) -> di
         return done
     _log(f"{s.name}: running {s.script} ...")
     t0 = time.perf_counter()
-    env = _child_env()
-    proc = subprocess.run([sys.executable, str(path), *s.args], cwd=REPO, env=env)
-    if proc.returncode != 0:
-        raise WorkbenchError(f"report step '{s.name}' failed ({s.script} exited {proc.returncode})")
+    code = LAUNCHER.run_script(path, s.args, REPO)
+    if code != 0:
+        raise WorkbenchError(f"report step '{s.name}' failed ({s.script} exited {code})")
     rec = {"elapsed_s": time.perf_counter() - t0, "script": s.script}
     cache.put(s.name, key, rec)
     _log(f"{s.name}: done in {rec['elapsed_s']:.1f} s")
@@ -346,11 +333,9 @@ def search_child_main(argv) -> int:
 def _search_in_child(cfg: ReportConfig, ctrl: str, budget: int, workers: int) -> dict:
     """:func:`_search` in a new Python process (a thread must not fork), for a search that runs
     beside the other chain of design steps; its record comes back through the step cache."""
-    code = "import sys; from workbench.report.pipeline import search_child_main; raise SystemExit(search_child_main(sys.argv[1:]))"
-    env = _child_env()
-    proc = subprocess.run([sys.executable, "-c", code, _config_json(cfg), ctrl, str(budget), str(workers)], env=env)
-    if proc.returncode != 0:
-        raise WorkbenchError(f"report step 'falsify {ctrl}' failed (its process exited {proc.returncode})")
+    code = LAUNCHER.run_function(search_child_main, ([_config_json(cfg), ctrl, str(budget), str(workers)],))
+    if code != 0:
+        raise WorkbenchError(f"report step 'falsify {ctrl}' failed (its process exited {code})")
     rec = StepCache(cfg.cache_folder).get(f"falsify/{ctrl}", _search_key(cfg, ctrl, budget))
     if rec is None:
         raise WorkbenchError(f"report step 'falsify {ctrl}' left no record in {cfg.cache_folder}")
