@@ -331,8 +331,9 @@ def search_child_main(argv) -> int:
 
 
 def _search_in_child(cfg: ReportConfig, ctrl: str, budget: int, workers: int) -> dict:
-    """:func:`_search` in a new Python process (a thread must not fork), for a search that runs
-    beside the other chain of design steps; its record comes back through the step cache."""
+    """:func:`_search` in a process of its own (forked from the launcher's single-threaded fork
+    server: this thread must not fork the run's process), for a search that runs beside the other
+    chain of design steps; its record comes back through the step cache."""
     code = LAUNCHER.run_function(search_child_main, ([_config_json(cfg), ctrl, str(budget), str(workers)],))
     if code != 0:
         raise WorkbenchError(f"report step 'falsify {ctrl}' failed (its process exited {code})")
