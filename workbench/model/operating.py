@@ -78,8 +78,8 @@ def _ss_solver(plant: Plant) -> _BufferedSolver:
     """The Newton root finder of the averaged steady state at a given PV voltage and current,
     through its buffer: ``rf(z0, (i_pv, v_pv, R)) -> ([z, v_out], stats)`` with ``z = (x, duty)``."""
     am = averaged_model(plant)
-    # SX: scalar expression graphs, two and a half times as fast per steady state as MX (the same
-    # roots; the last digits of the Newton iterates differ from MX's at 1e-10 after the searches on top)
+    # SX: scalar expression graphs, 1.7 times as fast per solve as MX through the buffer (37-44
+    # against 63-73 us; the same roots, operating points within 3e-11 of MX's)
     z = ca.SX.sym("z", N_STATES + 1)  # states, duty
     prm = ca.SX.sym("p", 3)  # i_pv, v_pv, R
     x, d = z[:N_STATES], z[N_STATES]
