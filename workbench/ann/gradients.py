@@ -19,8 +19,9 @@ direction ``u_k``; the inputs are linear in the signals).
 bias in one pass: the slopes by forward-mode tangents (one per signal, a batched matrix product
 per layer), then the reverse pass through both the values and the tangents.  It is what torch's
 autograd computes (a double backward for the slope term), to rounding (see the tests), in about
-a quarter of the operations: a minibatch step of this small network is dominated by the number
-of torch calls, not by arithmetic.
+a third of the operations (253 against 737 aten calls a step of the anchored 32x32 network): a
+minibatch step of this small network is dominated by the number of torch calls, not by
+arithmetic.
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@
   that much earlier and ends with bit-identical weights (every epoch's minibatch order is seeded
   by its number, the optimiser's state is in the checkpoint).
 * A step's gradient is written out by hand (:mod:`workbench.ann.gradients`, the same as
-  autograd's to rounding, in a quarter of the torch calls) and Adam is torch's fused one.
+  autograd's to rounding, in a third of the operations) and Adam is torch's fused one.
 * Repeatability on CPU: the initial weights come from ``torch.manual_seed(seed)``, the minibatch
   order of epoch ``k`` from a generator seeded with ``(seed, k)``, deterministic algorithms are
   enforced and the thread count is fixed (``TrainConfig.threads``).
