@@ -144,3 +144,68 @@ def test_launcher_runs_scripts_and_functions_in_warm_processes(tmp_path, capfd):
     assert run.run_function(_launched, (0,)) == 0
     assert run.run_function(_launched, (5,)) == 5
     assert capfd.readouterr().out.count("1 True") == 2
+
+
+def _fake_steps(monkeypatch, fail=()):
+    """run_report with every step replaced by a recorder (no work): the order of the design steps."""
+    import threading
+    import time
+
+    import workbench.report.markdown as markdown
+    from workbench.core.errors import WorkbenchError
+    from workbench.report import pipeline
+
+    log, lock = [], threading.Lock()
+
+    def run_script(s, cache, force, plant_key):
+        with lock:
+            log.append(("start", s.name))
+        time.sleep(0.3 if s.name == "pid" else 0.02)  # the PID design ends after the ANN chain's designs
+        if s.name in fail:
+            raise WorkbenchError(f"report step '{s.name}' failed")
+        with lock:
+            log.append(("end", s.name))
+        return {"elapsed_s": 0.0}
+
+    monkeypatch.setattr(pipeline, "_run_script", run_script)
+    monkeypatch.setattr(pipeline, "_run_scenarios", lambda *a, **k: {})
+    monkeypatch.setattr(pipeline, "_search_in_child", lambda *a, **k: {"elapsed_s": 0.0})
+    monkeypatch.setattr(pipeline, "_run_falsification", lambda *a, **k: {})
+    monkeypatch.setattr(markdown, "write_report", lambda cfg: cfg.out / "report.md")
+    return log
+
+
+def test_side_steps_wait_for_their_inputs_and_only_for_them(tmp_path, monkeypatch):
+    """The memory network's study starts once the dataset is made, the ANN study once the PID and
+    both networks are (it runs start-ups of all three); a failed input skips the step instead of
+    leaving it waiting, and the run fails with the step's error."""
+    from workbench.core.errors import WorkbenchError
+    from workbench.report.pipeline import ReportConfig, _scripts, run_report
+
+    log = _fake_steps(monkeypatch)
+    run_report(ReportConfig(out=tmp_path / "rep"))
+    at = {e: log.index(e) for e in log}
+    assert at[("start", "ann-memory")] > at[("end", "dataset")]
+    assert at[("start", "ann-study")] > max(at[("end", "pid")], at[("end", "ann-improved")], at[("end", "ann")])
+    assert {n for _, n in log} == {s.name for s in _scripts(ReportConfig())}
+
+    log = _fake_steps(monkeypatch, fail=("pid",))
+    with pytest.raises(WorkbenchError, match="'pid' failed"):
+        run_report(ReportConfig(out=tmp_path / "rep2"))
+    assert ("start", "ann-study") not in log and ("end", "ann-memory") in log
+
+
+def test_steps_key_on_the_files_they_read(tmp_path):
+    """A network is trained again when its dataset was made again, the ANN study run again on new
+    designs: the files are part of each step's cache key."""
+    from workbench.report.pipeline import ReportConfig, _scripts
+
+    by = {s.name: s for s in _scripts(ReportConfig())}
+    for n in ("ann", "ann-improved", "ann-memory"):
+        assert "workbench/data/designs/dataset/manifest.json" in by[n].inputs, n
+    assert {f"workbench/data/designs/{f}" for f in ("pid_gains.json", "ann_weights.json", "ann_improved.json")} \
+        <= set(by["ann-study"].inputs)
+    d = tmp_path / "designs"
+    by = {s.name: s for s in _scripts(ReportConfig(out=tmp_path / "study", designs=d))}
+    for n in ("ann", "ann-improved", "ann-memory"):
+        assert str(d / "dataset" / "manifest.json") in by[n].inputs, n

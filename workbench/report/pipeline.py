@@ -2,8 +2,8 @@
 
 Runs the pipeline on the default plant (the PID design and the dataset -> ANN chain side by side
 on the two cores, each chain followed by its controllers' scenario runs and envelope searches: the
-PID's beside the ANN chain once the PID's chain is done; the memory network's study, which needs
-the dataset and no other design, runs beside both from the moment the dataset is there), reusing every step whose inputs are unchanged
+PID's beside the ANN chain once the PID's chain is done; the memory network's study and the
+study of the shipped ANN designs run beside them from the moment their inputs are made), reusing every step whose inputs are unchanged
 (:mod:`workbench.report.cache`): the linearisation study, the PID design, the optimal-control dataset,
 the ANN training, the switched-model frequency-response check, the paper's four scenarios for
 every controller on the switched simulation, the figures, and ``reports/report.md`` with the
@@ -140,16 +140,22 @@ def _scripts(cfg: ReportConfig) -> list[_Script]:
     ``design_dir``, and which plant to design for."""
     spec = str(cfg.pid_spec or designs_dir() / "pid_spec.toml")
     d = cfg.design_dir
+    # a step's inputs are part of its cache key: a network is trained again when its dataset was
+    # made again (the manifest records each generation), the ANN study run again on new designs
+    manifest = "workbench/data/designs/dataset/manifest.json" if d is None else str(d / "dataset" / "manifest.json")
     if d is None:
         return [
             _Script("linearisation", "designs/linearisation_study.py", ("--plant", cfg.plant),
                     outputs=("reports/linearisation/points.json",)),
             _Script("pid", "designs/pid_design.py", ("--spec", spec), (spec,), ("workbench/data/designs/pid_gains.json",)),
             _Script("dataset", "designs/make_dataset.py", (), ("workbench/data/designs/dataset_plan_default.toml",)),
-            _Script("ann", "designs/train_ann.py", ()),
-            _Script("ann-improved", "designs/ann_improved.py", (), outputs=("workbench/data/designs/ann_improved.json",)),
-            _Script("ann-memory", "designs/ann_memory.py", (), outputs=("workbench/data/designs/ann_memory.json",)),
-            _Script("ann-study", "designs/ann_study.py", (), outputs=("reports/ann/study.json",)),
+            _Script("ann", "designs/train_ann.py", (), (manifest,)),
+            _Script("ann-improved", "designs/ann_improved.py", (), (manifest,),
+                    outputs=("workbench/data/designs/ann_improved.json",)),
+            _Script("ann-memory", "designs/ann_memory.py", (), (manifest,),
+                    outputs=("workbench/data/designs/ann_memory.json",)),
+            _Script("ann-study", "designs/ann_study.py", (), tuple(f"workbench/data/designs/{f}" for f in (
+                "pid_gains.json", "ann_weights.json", "ann_improved.json")), outputs=("reports/ann/study.json",)),
             _Script("frequency-response", "designs/frequency_response.py", ("--plant", cfg.plant),
                     outputs=("reports/frequency_response/sweep.json",)),
         ]
@@ -173,13 +179,15 @@ def _scripts(cfg: ReportConfig) -> list[_Script]:
                 (str(find_plan(plan)),), (str(d / "dataset" / "dataset.npz"),)),
         _Script("ann", "designs/train_ann.py", ("--dataset", str(d / "dataset")) + ann + plant
                 + ("--out", str(d / "ann_weights.json"), "--reports", str(w / "ann"),
-                   "--checkpoints", str(ck / "ann_checkpoints")) + sched, outputs=(str(d / "ann_weights.json"),)),
+                   "--checkpoints", str(ck / "ann_checkpoints")) + sched, (manifest,), (str(d / "ann_weights.json"),)),
         _Script("ann-improved", "designs/ann_improved.py", ann + plant + (
             "--checkpoints", str(ck / "ann_improved_checkpoints"), "--out", str(d / "ann_improved.json"),
-            "--reports", str(w / "ann"), "--dataset", str(d / "dataset")) + sched, outputs=(str(d / "ann_improved.json"),)),
+            "--reports", str(w / "ann"), "--dataset", str(d / "dataset")) + sched, (manifest,),
+            (str(d / "ann_improved.json"),)),
         _Script("ann-memory", "designs/ann_memory.py", ann + plant + (
             "--checkpoints", str(ck / "ann_memory_checkpoints"), "--out", str(d / "ann_memory.json"),
-            "--reports", str(w / "ann"), "--dataset", str(d / "dataset")) + sched, outputs=(str(d / "ann_memory.json"),)),
+            "--reports", str(w / "ann"), "--dataset", str(d / "dataset")) + sched, (manifest,),
+            (str(d / "ann_memory.json"),)),
     ]
     # designs/ann_study.py evaluates the shipped designs only: it runs with them (workbench report)
     if not cfg.fast:
@@ -414,20 +422,21 @@ def run_report(cfg: ReportConfig = ReportConfig()) -> Path:
     # The PID's search runs with one worker beside the other chain's design steps (every worker
     # when that chain is done); the ANN chain's searches, the last work of a run, take every worker
     # (beside a running PID search the processes share the cores for a while, no work is lost).
-    # Steps that need the dataset but no network (the memory network's study) run on a third track
-    # from the moment the dataset is written: beside the design chains the processes share the
-    # cores, and the run does not end with that study alone on one core (at the tail of the PID
-    # chain it left the other core idle for a quarter of its time).
+    # Steps that no chain waits for run on tracks of their own from the moment their inputs are made:
+    # the memory network's study once the dataset is written, the study of the shipped ANN designs
+    # once the PID and both networks are (it runs start-ups of all three).  Beside the chains the
+    # processes share the cores; at the end of a chain they ran alone on one core (the memory study
+    # for a quarter of its time) or lengthened the ANN chain, the run's longest (the ANN study).
     chains = [([n for n in ("linearisation", "pid", "frequency-response") if n in scripts], ("pid", "baseline-pid")),
-              ([n for n in ("dataset", "ann", "ann-improved", "ann-study") if n in scripts], ("ann", "ann-improved"))]
-    side = [n for n in ("ann-memory",) if n in scripts]
+              ([n for n in ("dataset", "ann", "ann-improved") if n in scripts], ("ann", "ann-improved"))]
+    side = [(n, deps) for n, deps in (("ann-memory", ("dataset",)), ("ann-study", ("pid", "ann", "ann-improved")))
+            if n in scripts]
     in_chains = {c for _names, ctrls in chains for c in ctrls}
     early = {ctrl: budget for ctrl, budget in cfg.searches if ctrl in in_chains}
     running = [len(chains)]
     lock = threading.Lock()
-    dataset = {"done": threading.Event(), "ok": "dataset" not in scripts}
-    if dataset["ok"]:
-        dataset["done"].set()
+    made = {n: threading.Event() for n in scripts}  # set when the step has ended, made or failed
+    good = set()  # the steps that were made
 
     def run_chain(i):
         names, ctrls = chains[i]
@@ -435,12 +444,11 @@ def run_report(cfg: ReportConfig = ReportConfig()) -> Path:
         try:
             for n in names:
                 done[n] = _run_script(scripts[n], cache, cfg.force, plant_key)
-                if n == "dataset":
-                    dataset["ok"] = True
-                    dataset["done"].set()
+                good.add(n)
+                made[n].set()
         finally:
-            if "dataset" in names:
-                dataset["done"].set()  # also when it failed: the other chain must not wait forever
+            for n in names:
+                made[n].set()  # also when a step failed: no track may wait for it forever
         t_step = time.perf_counter()
         _run_scenarios(cfg, cache, ctrls)
         done[f"scenarios-{i + 1}"] = {"elapsed_s": time.perf_counter() - t_step}
@@ -453,12 +461,16 @@ def run_report(cfg: ReportConfig = ReportConfig()) -> Path:
                 done[f"falsify-{ctrl}"] = _search_in_child(cfg, ctrl, budget, workers)
         return done
 
-    def run_side():
-        dataset["done"].wait()
-        return {n: _run_script(scripts[n], cache, cfg.force, plant_key) for n in side if dataset["ok"]}
+    def run_side(name, deps):
+        deps = [d for d in deps if d in scripts]  # a step not in this run is there already
+        for d in deps:
+            made[d].wait()
+        if not all(d in good for d in deps):
+            return {}
+        return {name: _run_script(scripts[name], cache, cfg.force, plant_key)}
 
-    with ThreadPoolExecutor(max_workers=len(chains) + 1) as pool:
-        jobs = [pool.submit(run_chain, i) for i in range(len(chains))] + [pool.submit(run_side)]
+    with ThreadPoolExecutor(max_workers=len(chains) + len(side)) as pool:
+        jobs = [pool.submit(run_chain, i) for i in range(len(chains))] + [pool.submit(run_side, *s) for s in side]
         for job in jobs:
             steps.update(job.result())
     t_step = time.perf_counter()
