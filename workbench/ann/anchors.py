@@ -120,14 +120,11 @@ class Anchors:
 
         from .gradients import AnchorBatch
 
+        MT, _S, duty, cols, target = self._torch(inputs, dtype)
         key = ("batch", tuple(inputs), dtype)
         if key not in self._tensors:  # the network's inputs at every anchor, and the slopes' directions
-            M = input_matrix(inputs, self.signals)
-            cols = [self.signals.index(k) for k in self.slopes]
-            self._tensors[key] = (torch.as_tensor(self.S @ M.T, dtype=dtype), torch.as_tensor(self.duty, dtype=dtype),
-                                  torch.as_tensor(M.T[cols], dtype=dtype),
-                                  torch.as_tensor([self.slopes[k] for k in self.slopes], dtype=dtype))
-        X, duty, U, target = self._tensors[key]
+            self._tensors[key] = (torch.as_tensor(self.S @ input_matrix(inputs, self.signals).T, dtype=dtype), MT[cols])
+        X, U = self._tensors[key]
         if generator is not None and self.per_batch is not None and self.per_batch < self.n:
             idx = torch.randperm(self.n, generator=generator)[:self.per_batch]
             X, duty = X[idx], duty[idx]

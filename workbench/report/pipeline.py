@@ -3,11 +3,12 @@
 Runs the pipeline on the default plant (the PID design and the dataset -> ANN chain side by side
 on the two cores, each chain followed by its controllers' scenario runs and envelope searches: the
 PID's beside the ANN chain once the PID's chain is done; the memory network's study and the
-study of the shipped ANN designs run beside them from the moment their inputs are made), reusing every step whose inputs are unchanged
-(:mod:`workbench.report.cache`): the linearisation study, the PID design, the optimal-control dataset,
-the ANN training, the switched-model frequency-response check, the paper's four scenarios for
-every controller on the switched simulation, the figures, and ``reports/report.md`` with the
-paper's tables beside ours (every number read from the JSON the steps wrote).
+study of the shipped ANN designs run beside them from the moment their inputs are made), reusing
+every step whose inputs are unchanged (:mod:`workbench.report.cache`): the linearisation study,
+the PID design, the optimal-control dataset, the ANN training, the switched-model
+frequency-response check, the paper's four scenarios for every controller on the switched
+simulation, the figures, and ``reports/report.md`` with the paper's tables beside ours (every
+number read from the JSON the steps wrote).
 """
 
 from __future__ import annotations
