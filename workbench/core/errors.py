@@ -11,6 +11,7 @@ from __future__ import annotations
 __all__ = [
     "WorkbenchError",
     "ParameterError",
+    "ParameterTypeError",
     "ModelFileError",
     "InfeasibleOperatingPoint",
     "SolverFailed",
@@ -28,6 +29,10 @@ class WorkbenchError(Exception):
 
 class ParameterError(WorkbenchError, ValueError):
     """A parameter value is out of its allowed range, of the wrong type, or not finite."""
+
+
+class ParameterTypeError(ParameterError, TypeError):
+    """An argument of a public function has the wrong type (so ``except TypeError`` catches it too)."""
 
 
 class ModelFileError(WorkbenchError, ValueError):

@@ -2,18 +2,121 @@
 
 All messages name the parameter, its value and the allowed range, so a user can fix the input
 without reading the code.
+
+:func:`check_args` is the entry check of the public functions (``workbench.__all__``): each
+argument against what it may be (an :class:`ArgType`, a class, ``None``, or a tuple of these).
+A wrong type raises :class:`~workbench.core.errors.ParameterTypeError` naming the function, the
+argument, the type it got (its name only: the repr of a plant or an array would fill the screen)
+and what is allowed.
+
+Examples
+--------
+>>> check_args("operating_point", irradiance=(1000, REAL), v_ref=(np.float32(250.0), REAL),
+...            R_load=(None, (REAL, None)))
+>>> check_args("load_scenario", name=(3.0, PATH))
+Traceback (most recent call last):
+...
+workbench.core.errors.ParameterTypeError: load_scenario: name must be a name or a path (str or os.PathLike), got float
 """
 
 from __future__ import annotations
 
 import math
-from numbers import Real
+import os
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from numbers import Integral, Real
 
 import numpy as np
 
-from .errors import ParameterError
+from .errors import ParameterError, ParameterTypeError
 
-__all__ = ["check_real", "check_positive", "check_range", "check_duty", "check_array_finite"]
+__all__ = ["check_real", "check_positive", "check_range", "check_duty", "check_array_finite",
+           "ArgType", "check_args", "REAL", "INTEGER", "BOOL", "PATH", "ARRAY", "NUMBERS", "ITERABLE", "CALLABLE",
+           "MAPPING", "CONTROLLER"]
+
+
+@dataclass(frozen=True)
+class ArgType:
+    """What an argument may be: a test and the words that say it after "must".
+
+    Parameters
+    ----------
+    need : str
+        What follows "must" in the message, e.g. ``"be a real number"``.
+    test : callable
+        ``test(value) -> bool``, True if ``value`` is allowed.
+    """
+
+    need: str
+    test: Callable[[object], bool]
+
+
+def _is_real(v) -> bool:  # numpy scalars count; bool is a flag, never a number
+    return isinstance(v, (Real, np.floating, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
+def _is_array(v) -> bool:  # anything numpy turns into an array of numbers, not a scalar or text
+    if isinstance(v, (str, bytes, Mapping)):
+        return False
+    return isinstance(v, (np.ndarray, Sequence)) or hasattr(v, "__array__")
+
+
+def _has_controller_methods(v) -> bool:
+    return callable(getattr(v, "step", None)) and callable(getattr(v, "reset", None))
+
+
+REAL = ArgType("be a real number", _is_real)
+INTEGER = ArgType("be an integer", lambda v: isinstance(v, (Integral, np.integer)) and not isinstance(v, (bool, np.bool_)))
+BOOL = ArgType("be True or False", lambda v: isinstance(v, (bool, np.bool_)))
+PATH = ArgType("be a name or a path (str or os.PathLike)", lambda v: isinstance(v, (str, os.PathLike)))
+ARRAY = ArgType("be an array of numbers", _is_array)
+NUMBERS = ArgType("be a number or an array of numbers", lambda v: _is_real(v) or _is_array(v))
+ITERABLE = ArgType("be a sequence", lambda v: isinstance(v, Iterable) and not isinstance(v, (str, bytes, Mapping)))
+CALLABLE = ArgType("be callable", callable)
+MAPPING = ArgType("be a dict", lambda v: isinstance(v, Mapping))
+#: the closed-loop interface (:class:`workbench.sim.interface.Controller`), by its methods
+CONTROLLER = ArgType("have reset(measurement, duty0) and step(measurement)", _has_controller_methods)
+_NONE = ArgType("be None", lambda v: v is None)
+
+
+def _as_arg_type(allowed) -> ArgType:
+    if isinstance(allowed, ArgType):
+        return allowed
+    if allowed is None:
+        return _NONE
+    if isinstance(allowed, type):
+        name = allowed.__name__
+        article = "an" if name[:1].upper() in "AEIOU" else "a"
+        return ArgType(f"be {article} {name}", lambda v: isinstance(v, allowed))
+    if isinstance(allowed, tuple) and allowed:
+        kinds = [_as_arg_type(a) for a in allowed]
+        words = [k.need.removeprefix("be ") if i else k.need for i, k in enumerate(kinds)]
+        need = words[0] if len(words) == 1 else f"{', '.join(words[:-1])} or {words[-1]}"
+        return ArgType(need, lambda v: any(k.test(v) for k in kinds))
+    raise TypeError(f"check_args: {allowed!r} is not an ArgType, a class, None or a tuple of these")
+
+
+def check_args(func: str, **args) -> None:
+    """Raise :class:`ParameterTypeError` unless every argument is of an allowed type.
+
+    Parameters
+    ----------
+    func : str
+        The public function checked, named first in the message.
+    **args : (value, allowed)
+        Per argument name its value and what it may be: an :class:`ArgType`, a class, ``None``,
+        or a tuple of these (any of them).
+
+    Raises
+    ------
+    ParameterTypeError
+        One line: ``"<func>: <argument> must <need>, got <type name>"``.
+    """
+    for name, (value, allowed) in args.items():
+        kind = _as_arg_type(allowed)
+        if not kind.test(value):
+            raise ParameterTypeError(f"{func}: {name} must {kind.need}, got {type(value).__name__}")
 
 
 def _as_float(name: str, value, unit: str) -> float:
