@@ -31,7 +31,7 @@ GRID = '[meta]\ndescription = "two output capacitors"\n\n[grid]\nCo = { values =
 
 
 def bench_sweep(size: str, workers: int) -> dict:
-    from workbench.report.sweep import SweepSpec, run_sweep
+    from workbench.sweep.run import SweepSpec, run_sweep
 
     with tempfile.TemporaryDirectory() as tmp:
         grid = Path(tmp) / "grid.toml"
@@ -50,7 +50,7 @@ def bench_sweep(size: str, workers: int) -> dict:
 
 def bench_study() -> dict:
     from workbench.model.plant import load_plant
-    from workbench.report.study import StudySpec, run_study
+    from workbench.pipeline.study import StudySpec, run_study
 
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
@@ -61,7 +61,7 @@ def bench_study() -> dict:
 def bench_converter_study(converter: str, workers: int, fast: bool) -> dict:
     """A fresh study of the default plant with ``converter``: wall time and each step's [s]."""
     from workbench.model.plant import load_plant
-    from workbench.report.study import StudySpec, run_study
+    from workbench.pipeline.study import StudySpec, run_study
 
     with tempfile.TemporaryDirectory() as tmp:
         spec = StudySpec(out=Path(tmp) / "study", converter=converter, fast=fast, workers=workers)

@@ -106,17 +106,8 @@ def test_shipped_designs_carry_the_default_plant_and_pass(default_fp):
 
 def test_stamping_the_shipped_designs_again_changes_nothing(tmp_path):
     """The committed files are what their writers produce with the default plant's fingerprint."""
-    import importlib.util
+    from workbench.pipeline.steps import stamp_plant as mod
 
-    from workbench.core.paths import checkout_root
-
-    root = checkout_root()
-    if root is None:
-        pytest.skip("an installed package without its source checkout (designs/, reports/): run the tests from a clone")
-    script = root / "designs" / "stamp_plant.py"
-    spec = importlib.util.spec_from_file_location("stamp_plant", script)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
     shutil.copytree(data_path("designs"), tmp_path / "d", ignore=shutil.ignore_patterns("dataset.npz"))
     shutil.copy(data_path("designs", "dataset", "dataset.npz"), tmp_path / "d" / "dataset")
     assert mod.main(["--designs", str(tmp_path / "d")]) == 0

@@ -2,7 +2,7 @@
 
 The stages, lowest first::
 
-    core < model < sim < spice < controllers < {tuning, dataset} < ann < export < study < report < cli
+    core < model < sim < spice < controllers < {tuning, dataset} < ann < export < study < report < pipeline < sweep < cli
 
 A module may import from its own subpackage and from lower layers only (``tuning`` and ``dataset``
 are peers and may not import each other).  The graph is read from the source with :mod:`ast`
@@ -18,7 +18,7 @@ import importlib
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parent.parent / "workbench"
-LAYERS = ["core", "model", "sim", "spice", "controllers", ("tuning", "dataset"), "ann", "export", "study", "report", "cli"]
+LAYERS = ["core", "model", "sim", "spice", "controllers", ("tuning", "dataset"), "ann", "export", "study", "report", "pipeline", "sweep", "cli"]
 RANK = {}
 for _rank, _layer in enumerate(LAYERS):
     for _name in (_layer if isinstance(_layer, tuple) else (_layer,)):

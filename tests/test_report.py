@@ -4,17 +4,16 @@ import json
 
 import pytest
 
-from workbench.report.cache import StepCache, step_key
+from workbench.pipeline.cache import StepCache, step_key
+from workbench.pipeline.run import ReportConfig, _run_scenarios
 from workbench.report.markdown import headline_table, paper_segments, write_report
-from workbench.report.pipeline import ReportConfig, _run_scenarios
 
 
 @pytest.fixture(scope="module")
 def small_report(tmp_path_factory):
     out = tmp_path_factory.mktemp("rep")
     cfg = ReportConfig(out=out, controllers=("pi",), scenarios=("paper-a", "paper-c"))
-    cache = StepCache(out / ".cache")
-    _run_scenarios(cfg, cache)
+    _run_scenarios(cfg)
     return cfg, write_report(cfg)
 
 
@@ -37,10 +36,11 @@ def test_report_tables_show_ours_and_the_papers(small_report):
     assert head.count("\n") == 1 + 1 + 3  # header, rule, 1 + 3 segments
 
 
-def test_cached_scenarios_are_reused(small_report, capsys):
+def test_cached_scenarios_are_reused(small_report, caplog):
     cfg, _ = small_report
-    _run_scenarios(cfg, StepCache(cfg.out / ".cache"))
-    assert capsys.readouterr().err.count("unchanged, reused") == 2
+    with caplog.at_level("INFO", logger="workbench"):
+        _run_scenarios(cfg)
+    assert sum("unchanged, reused" in r.getMessage() for r in caplog.records) == 2
 
 
 def test_step_cache_key_mismatch(tmp_path):
@@ -55,9 +55,13 @@ def test_step_cache_key_mismatch(tmp_path):
 
 def test_committed_report_is_what_the_code_makes_of_the_committed_json():
     """Every table of reports/report.md (and the README's headline) regenerates from reports/**.json."""
+    from workbench.core.paths import checkout_root
+    from workbench.pipeline.run import REPORT_CONTROLLERS, REPORT_SCENARIOS
     from workbench.report.markdown import scenario_table
-    from workbench.report.pipeline import REPO, REPORT_CONTROLLERS, REPORT_SCENARIOS
 
+    REPO = checkout_root()
+    if REPO is None:
+        pytest.skip("an installed package without its source checkout (reports/): run the tests from a clone")
     out = REPO / "reports"
     text = (out / "report.md").read_text()
     for scn in REPORT_SCENARIOS:
@@ -73,7 +77,8 @@ def test_fast_pipeline_end_to_end(tmp_path):
     every output under tmp_path: design steps, scenarios for all four controllers, report.md."""
     from pathlib import Path
 
-    from workbench.report.pipeline import REPO, ReportConfig, run_report
+    from workbench.core.paths import reports_dir
+    from workbench.pipeline.run import ReportConfig, run_report
 
     cfg = ReportConfig(out=tmp_path / "rep", fast=True, scenarios=("paper-a",),
                        pid_spec=Path(__file__).parent / "data" / "pid_spec_fast.toml")
@@ -86,13 +91,13 @@ def test_fast_pipeline_end_to_end(tmp_path):
     for f in ("pid_gains.json", "ann_weights.json", "ann_improved.json", "dataset/dataset.npz"):
         assert (cfg.out / "designs" / f).exists(), f
     assert json.loads((cfg.out / "report_run.json").read_text())["elapsed_s"] > 0
-    assert not (REPO / "reports" / "rep").exists()
+    assert not (reports_dir() / "rep").exists()
 
 
 def test_config_goes_to_the_search_process_and_back_unchanged(tmp_path):
     """The PID's search runs in its own process beside the ANN chain; its configuration travels as
     JSON (no pickle) and comes back equal, paths, tuples and the search budgets included."""
-    from workbench.report.pipeline import ReportConfig, _config_from_json, _config_json
+    from workbench.pipeline.run import ReportConfig, _config_from_json, _config_json
 
     cfg = ReportConfig(out=tmp_path / "r", plant="x.toml", controllers=("pid",), scenarios=("paper-a", "s.toml"),
                        force=True, fast=True, pid_spec=tmp_path / "spec.toml", falsify=(("pid", 8), ("ann", 2)),
@@ -105,7 +110,7 @@ def test_config_goes_to_the_search_process_and_back_unchanged(tmp_path):
 def test_step_processes_run_one_thread_per_library(monkeypatch):
     """The report's step processes get one thread per numerical library unless the user set a
     number (their chains and the search workers already occupy the cores)."""
-    from workbench.report.launcher import THREAD_VARIABLES, step_environment
+    from workbench.pipeline.launcher import THREAD_VARIABLES, step_environment
 
     for name in THREAD_VARIABLES:
         monkeypatch.delenv(name, raising=False)
@@ -127,7 +132,7 @@ def _launched(code):  # a module-level function: the launcher's processes import
 def test_launcher_runs_scripts_and_functions_in_warm_processes(tmp_path, capfd):
     """Steps start from the fork server with the step environment, its libraries already loaded,
     and report their exit codes: a script's ``SystemExit``, an exception, a function's return."""
-    from workbench.report.launcher import Launcher
+    from workbench.pipeline.launcher import Launcher
 
     script = tmp_path / "step.py"
     script.write_text("import os, sys\n"
@@ -147,65 +152,79 @@ def test_launcher_runs_scripts_and_functions_in_warm_processes(tmp_path, capfd):
 
 
 def _fake_steps(monkeypatch, fail=()):
-    """run_report with every step replaced by a recorder (no work): the order of the design steps."""
+    """run_report with every step replaced by a recorder (no work): the order of the steps."""
     import threading
     import time
 
     import workbench.report.markdown as markdown
     from workbench.core.errors import WorkbenchError
-    from workbench.report import pipeline
+    from workbench.pipeline import run as pipeline
 
     log, lock = [], threading.Lock()
 
-    def run_script(s, cache, force, plant_key):
+    def run_design(cfg, s):
         with lock:
             log.append(("start", s.name))
-        time.sleep(0.3 if s.name == "pid" else 0.02)  # the PID design ends after the ANN chain's designs
+        time.sleep(0.3 if s.name == "pid" else 0.02)  # the PID design ends after the ANN designs
         if s.name in fail:
             raise WorkbenchError(f"report step '{s.name}' failed")
         with lock:
             log.append(("end", s.name))
         return {"elapsed_s": 0.0}
 
-    monkeypatch.setattr(pipeline, "_run_script", run_script)
-    monkeypatch.setattr(pipeline, "_run_scenarios", lambda *a, **k: {})
-    monkeypatch.setattr(pipeline, "_search_in_child", lambda *a, **k: {"elapsed_s": 0.0})
-    monkeypatch.setattr(pipeline, "_run_falsification", lambda *a, **k: {})
+    class Launcher:
+        def run_function(self, fn, args):
+            name = f"{fn.__name__}:{args[0][1]}"
+            with lock:
+                log.append(("start", name))
+                log.append(("end", name))
+            return 0
+
+    monkeypatch.setattr(pipeline, "_run_design", run_design)
+    monkeypatch.setattr(pipeline, "LAUNCHER", Launcher())
     monkeypatch.setattr(markdown, "write_report", lambda cfg: cfg.out / "report.md")
     return log
 
 
-def test_side_steps_wait_for_their_inputs_and_only_for_them(tmp_path, monkeypatch):
+def test_steps_wait_for_their_inputs_and_only_for_them(tmp_path, monkeypatch):
     """The memory network's study starts once the dataset is made, the ANN study once the PID and
-    both networks are (it runs start-ups of all three); a failed input skips the step instead of
-    leaving it waiting, and the run fails with the step's error."""
+    both networks are; each controller's scenarios after its design, its search after its
+    scenarios; a failed input skips the steps that need it (they are not waited for), the others
+    run, and the run fails with the step's error."""
     from workbench.core.errors import WorkbenchError
-    from workbench.report.pipeline import ReportConfig, _scripts, run_report
+    from workbench.pipeline.run import ReportConfig, design_steps, run_report
 
+    cfg = ReportConfig(out=tmp_path / "rep", designs=tmp_path / "d")
     log = _fake_steps(monkeypatch)
-    run_report(ReportConfig(out=tmp_path / "rep"))
+    run_report(cfg)
     at = {e: log.index(e) for e in log}
     assert at[("start", "ann-memory")] > at[("end", "dataset")]
     assert at[("start", "ann-study")] > max(at[("end", "pid")], at[("end", "ann-improved")], at[("end", "ann")])
-    assert {n for _, n in log} == {s.name for s in _scripts(ReportConfig())}
+    assert at[("start", "scenarios_child_main:pid")] > at[("end", "pid")]
+    assert at[("start", "search_child_main:pid")] > at[("end", "scenarios_child_main:pid")]
+    assert at[("start", "search_child_main:ann-improved")] > at[("end", "ann-improved")]
+    assert {n for _, n in log if ":" not in n} == {s.name for s in design_steps(cfg)}
 
     log = _fake_steps(monkeypatch, fail=("pid",))
     with pytest.raises(WorkbenchError, match="'pid' failed"):
-        run_report(ReportConfig(out=tmp_path / "rep2"))
-    assert ("start", "ann-study") not in log and ("end", "ann-memory") in log
+        run_report(ReportConfig(out=tmp_path / "rep2", designs=tmp_path / "d2"))
+    started = {n for e, n in log if e == "start"}
+    assert "ann-study" not in started and "scenarios_child_main:pid" not in started
+    assert ("end", "ann-memory") in log and ("end", "search_child_main:ann-improved") in log
 
 
 def test_steps_key_on_the_files_they_read(tmp_path):
     """A network is trained again when its dataset was made again, the ANN study run again on new
     designs: the files are part of each step's cache key."""
-    from workbench.report.pipeline import ReportConfig, _scripts
+    from workbench.core.paths import designs_dir
+    from workbench.pipeline.run import ReportConfig, design_steps
 
-    by = {s.name: s for s in _scripts(ReportConfig())}
+    by = {s.name: s for s in design_steps(ReportConfig())}
     for n in ("ann", "ann-improved", "ann-memory"):
-        assert "workbench/data/designs/dataset/manifest.json" in by[n].inputs, n
-    assert {f"workbench/data/designs/{f}" for f in ("pid_gains.json", "ann_weights.json", "ann_improved.json")} \
+        assert str(designs_dir() / "dataset" / "manifest.json") in by[n].inputs, n
+    assert {str(designs_dir() / f) for f in ("pid_gains.json", "ann_weights.json", "ann_improved.json")} \
         <= set(by["ann-study"].inputs)
     d = tmp_path / "designs"
-    by = {s.name: s for s in _scripts(ReportConfig(out=tmp_path / "study", designs=d))}
+    by = {s.name: s for s in design_steps(ReportConfig(out=tmp_path / "study", designs=d))}
     for n in ("ann", "ann-improved", "ann-memory"):
         assert str(d / "dataset" / "manifest.json") in by[n].inputs, n

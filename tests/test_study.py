@@ -24,7 +24,7 @@ REPO = checkout_root()
 CONVERTER = designs_dir().parent / "models" / "converters" / "hgbc_paper.toml"
 LOAD = designs_dir().parent / "models" / "loads" / "paper_default.toml"
 
-pytestmark = pytest.mark.skipif(REPO is None, reason="an installed package without its source checkout (designs/, reports/): run the tests from a clone")
+pytestmark = pytest.mark.skipif(REPO is None, reason="an installed package without its source checkout (reports/): run the tests from a clone")
 
 
 def _edit(text: str, key: str, value: float) -> str:
@@ -71,7 +71,7 @@ def _refused(args, capsys, out: Path | None, pattern: str) -> None:
     assert time.perf_counter() - t0 < 30  # refused before the work (the design steps take minutes)
 
 
-@pytest.mark.parametrize("where", ["reports/study-x", "designs/study-x", "workbench/data/study-x", "."])
+@pytest.mark.parametrize("where", ["reports/study-x", "workbench/data/study-x", "."])
 def test_output_inside_the_repository_is_refused(where, capsys):
     out = REPO / where
     _refused(["--out", str(out), "--fast"], capsys, None, r"is inside|holds")
@@ -192,7 +192,7 @@ def test_plan_and_spec_follow_the_plant_envelope(tmp_path):
     import tomllib
 
     from workbench.dataset.plan import load_plan
-    from workbench.report.study_inputs import plan_for_plant, spec_for_plant, write_plant_files
+    from workbench.pipeline.study_inputs import plan_for_plant, spec_for_plant, write_plant_files
     from workbench.tuning.pid_design import load_spec
 
     text = LOAD.read_text()
@@ -224,7 +224,7 @@ def test_plan_and_spec_follow_the_plant_envelope(tmp_path):
 
 
 def test_an_earlier_study_of_the_same_plant_and_an_empty_folder_are_taken(tmp_path):
-    from workbench.report.study import StudySpec, check_study
+    from workbench.pipeline.study import StudySpec, check_study
 
     conv = _converter(tmp_path, Co=330.0)
     plant = load_plant("default", converter=str(conv))

@@ -22,7 +22,7 @@ from workbench.core.errors import WorkbenchError
 from workbench.core.paths import checkout_root, designs_dir
 from workbench.model.fingerprint import plant_fingerprint
 from workbench.model.plant import load_converter, load_plant
-from workbench.report import sweep as sweep_mod
+from workbench.sweep import run as sweep_mod
 
 REPO = checkout_root()
 CONVERTER = designs_dir().parent / "models" / "converters" / "hgbc_paper.toml"
@@ -159,8 +159,8 @@ def test_bad_grid_is_refused_before_anything_is_written(name, text, pattern, tmp
     assert time.perf_counter() - t0 < 20
 
 
-@pytest.mark.skipif(REPO is None, reason="an installed package without its source checkout (designs/, reports/): run the tests from a clone")
-@pytest.mark.parametrize("where", ["workbench/data/sweep-x", "reports/sweep-x", "designs/sweep-x", "."])
+@pytest.mark.skipif(REPO is None, reason="an installed package without its source checkout (reports/): run the tests from a clone")
+@pytest.mark.parametrize("where", ["workbench/data/sweep-x", "reports/sweep-x", "."])
 def test_output_inside_the_repository_is_refused(where, tmp_path, capsys):
     target = REPO / where
     existed = target.exists()
@@ -194,13 +194,13 @@ def test_other_output_folders_and_options_are_refused(tmp_path, capsys):
     assert rc == 2 and "grid file not found" in err, err
 
 
-@pytest.mark.skipif(REPO is None, reason="an installed package without its source checkout (designs/, reports/): run the tests from a clone")
+@pytest.mark.skipif(REPO is None, reason="an installed package without its source checkout (reports/): run the tests from a clone")
 @pytest.mark.parametrize("study_fails", [None, "pid", "ann-improved"])
 def test_full_steps_run_the_study_of_each_variant(study_fails, tmp_path, capsys, monkeypatch):
     """The ``full`` steps give the report pipeline the variant's study (checked here without running it),
     then read that study's PID, also when a step after the PID's failed; an error is recorded in the
     variant's row, not raised."""
-    import workbench.report.pipeline as pipeline
+    import workbench.pipeline.run as pipeline
 
     seen = {}
 

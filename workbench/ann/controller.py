@@ -2,7 +2,7 @@
 
 ``ann`` (the paper's controller) applies the network's duty as it is.  ``ann-improved`` adds
 classical parts around the same kind of network, each switchable and documented with its reason
-(which ones it uses: ``designs/ann_improved.py``):
+(which ones it uses: ``workbench/pipeline/steps/ann_improved.py``):
 
 * a **start-up interlock** (``precharge_v``): ``d_min`` until the module has charged the
   capacitors through the diodes, the state the dataset's start-ups begin in;
@@ -31,9 +31,9 @@ classical parts around the same kind of network, each switchable and documented 
   - clip(kd dv_out/dt, -z_max, z_max)``, the derivative of the measured output filtered over
   ``tf_residual_s``.  The network's own local gain is weak (about 0.0015 duty per volt, the
   PID's is 0.018): after an irradiance step up under a power-limited output the PV voltage jumps
-  at the old duty and the output overshot by 10-12 V before the network and the slow integrator
-  pulled the duty down; the residual PD adds loop gain (and the phase lead that keeps the
-  margins) around the same equilibria;
+  at the old duty, and the network and the slow integrator alone pull the duty down too late to
+  keep the output from overshooting; the residual PD adds loop gain (and the phase lead that
+  keeps the margins) around the same equilibria (:data:`workbench.ann.improved_design.RESIDUAL_KP`);
 * a **PV-voltage guard** (the override loop of :class:`workbench.controllers.pid.PVGuard`, optional): a PI on
   ``v_pv - v_pv_min`` whose output caps the duty, with back-calculation tracking of the applied
   duty.
@@ -124,9 +124,10 @@ class AnnController:
         temperature; needs ``mpp``).  The converter's ideal gain depends on the conversion ratio
         only, so scaling every voltage by ``k`` keeps the duty the operating point needs, while
         it brings the PV voltage of a hot or cold module (25-26 V at 70 degC, 36-42 V at
-        -10 degC) back to the range of the 25 degC data the network learnt.  Without it the
-        network's steady duty was 0.03 off at 65-70 degC and at -10 degC: volts of steady-state
-        error the bounded integrator could not remove, and start-up overshoots of 10-20 V.
+        -10 degC) back to the range of the 25 degC data the network learnt.  Outside that range
+        the network's steady duty is about 0.03 off (at 65-70 degC and at -10 degC), volts of
+        steady-state error beyond what the bounded integrator can remove (docs/design.md,
+        "Temperature, power and the fastest possible settling").
     ramp_V_per_s : float or None
         Hand-over ramp rate [V/s]; None: off.
     kp_residual : float

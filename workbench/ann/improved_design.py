@@ -8,13 +8,13 @@
   (:func:`integrator_sweep`, :func:`power_limit_check`, :func:`choose_ki`);
 * the residual PD's gains checked against the margin spec (:func:`choose_residual`).
 
-``designs/ann_improved.py`` orchestrates them (training, files, report).
+``workbench/pipeline/steps/ann_improved.py`` orchestrates them (training, files, report).
 """
 
 from __future__ import annotations
 
+import logging
 import math
-import sys
 from types import SimpleNamespace
 
 import control
@@ -32,13 +32,15 @@ from ..tuning.margins import MarginSpec
 from .analysis import ann_envelope, ann_margin_table, envelope_axes
 from .controller import AnnController
 
+log = logging.getLogger(__name__)
+
 __all__ = ["KI_SWEEP", "POWER_LIMIT_CHECK_W_M2", "POWER_LIMIT_KEEP", "KI_RULE", "INTEGRATOR_BAND_V",
            "INTEGRATOR_AUTHORITY", "INTEGRATOR_APPROACH_S", "AUTHORITY_FACTOR", "AUTHORITY_MAX", "integrator_authority", "KI_PM_RESERVE_DEG", "KP_SCAN", "ANCHOR_SETTINGS", "INTERLOCK_FRACTION", "CHARGE_KI_SCAN",
            "CHARGE_HANDOVER_V", "HANDOVER_RAMP_V_PER_S", "CHARGE_RULE", "CHARGE_V_PV_FRACTION", "GOVERNOR_V", "VOLTAGE_SCALING", "design_temperatures", "interlock_threshold", "charge_set_point", "choose_charge",
            "integrator_sweep", "power_limit_check", "choose_ki", "local_law", "RESIDUAL_KP", "RESIDUAL_KD",
            "RESIDUAL_RULE", "choose_residual"]
 
-KI_SWEEP = (0.0, 0.05, 0.1, 0.2, 0.5, 1.0)  # residual-integrator gains tried [1/(V s)]
+KI_SWEEP = (0.0, 0.05, 0.1, 0.2, 0.5, 1.0)  # residual-integrator gains swept [1/(V s)]
 POWER_LIMIT_CHECK_W_M2 = (400.0, 700.0)  # irradiances of the large-signal check at the power limit
 POWER_LIMIT_KEEP = 0.97  # fraction of the reachable output it must hold there
 KI_RULE = ("the largest swept gain whose linearised loop (network, residual PD and integrator) is stable at every "
@@ -48,43 +50,42 @@ KI_RULE = ("the largest swept gain whose linearised loop (network, residual PD a
            "the reachable output when the irradiance steps from 1000 W/m2 down to 400 or 700 W/m2 under a reference "
            "3 % above it (averaged plant, the maximum-power cap in the loop); when no gain has the 10 deg reserve, "
            "the largest that meets the rest with the spec alone (an integrator within the spec beats none)")
-#: Phase-margin reserve of the integrator rule [deg] (:data:`KI_RULE`).  With the residual PD the
-#: gains 0.2 and 0.5 both meet the spec (worst PM about 59 and 54 deg); 0.5 slowed paper-c #2 from
-#: 8 to 19 ms.  0.1 (the largest gain without the PD) left one case of the 2000-case search (seed 0):
-#: a steady-state error of 1.13 V (limit 0.99 V) 1 V below a reachable 198.9 V at 212 W/m2, 10 degC,
-#: the integrator too slow for the tail; 0.2 meets it (margin +0.10).  On a 4 mH / 330 uF / 25 kHz
-#: converter no gain had the reserve (52.5 deg with the PD at ki = 0, 50.6 at 0.05): with ki = 0 its
-#: 2000-case search found 1228 cases violating the steady-state error; the same design with
-#: ki = 0.05 (within the spec), 8 of 400.  Halving the PD until the integrator had its reserve
-#: (59.9 deg) left 49.3 deg at 0.05, so ki = 0 again, and 1535 of 2000 violating: hence the
-#: fallback to the spec alone rather than a weaker PD.
+#: Phase-margin reserve of the integrator rule [deg] (:data:`KI_RULE`).  The margins are taken at
+#: 25 degC on the averaged model, and a gain that meets the spec by only a few degrees slows the
+#: power-limited segments (paper-c #2); of the gains with the reserve the largest is taken, because
+#: a slower integrator leaves steady-state error at the end of segments near the power limit.  When
+#: no gain has the reserve (another plant), the largest gain within the spec alone is taken, not a
+#: weaker residual PD: an integrator within the spec leaves far fewer steady-state errors than
+#: none, and halving the PD to make room for it loses what the PD does without giving the
+#: integrator its reserve.  Evidence: ``reports/ann/improved.md`` ("Residual-integrator sweep"),
+#: ``reports/falsify/ann-improved/``; the measurements that set the rule are in CHANGELOG.md.
 KI_PM_RESERVE_DEG = 10.0
 # The integrator runs only within INTEGRATOR_BAND of the reference (no wind-up during start-ups and
 # large steps, which the network handles) with the authority INTEGRATOR_AUTHORITY (the duty error
 # the anchors leave on the paper's converter is below 0.01), or AUTHORITY_FACTOR times the largest
 # steady duty error of the network over the envelope at the design temperatures when that is more
 # (:func:`integrator_authority`; at most AUTHORITY_MAX): an integrator whose authority is below
-# the error cannot hold the reference at all.  Measured: 0.025 on the paper's converter and 0.025
-# on a 4 mH / 330 uF / 25 kHz one (full study), so 0.05 on both; 0.060 on that converter's fast
-# study (8x8 networks), so 0.089.
+# the error cannot hold the reference at all.  The largest error and where it lies are in the
+# design report (``reports/ann/improved.md``, the residual integrator's line).
 INTEGRATOR_BAND_V = 10.0
 INTEGRATOR_AUTHORITY = 0.05
 #: The integrator rests while the output approaches the reference on its own faster than the error
-#: over this time (``AnnController(approach_s=)``) [s].  After a step down from a power-limited 293 V to 196.5 V
-#: at 259 W/m2 (a 4 mH / 330 uF / 25 kHz converter, twice the load resistance) the load discharges
-#: Co for 100 ms; within the 10 V band the integrator wound down to -0.009 while the duty had no
-#: say, the output undershot by 2.3 V and the slow integrator (0.1 1/(V s)) left 1.14 V of error at
-#: the segment's end (limit 0.98 V).  With 20 ms: 1.16 V of undershoot and 0.51 V of error.
+#: over this time (``AnnController(approach_s=)``) [s].  After a step down out of the power limit the
+#: load alone discharges Co, for up to 100 ms at light load; an integrator running within its band
+#: meanwhile winds down while the duty has no say, the output undershoots and the slow integrator
+#: leaves the error for the rest of the segment (docs/design.md, "Temperature, power and the
+#: fastest possible settling").  With 20 ms the measured case (CHANGELOG.md) ends within its limit
+#: and the default plant's search finds no violation (``reports/falsify/ann-improved/``).
 INTEGRATOR_APPROACH_S = 0.02
 AUTHORITY_FACTOR = 1.5
 AUTHORITY_MAX = 0.2
-KP_SCAN = (0.0005, 0.001, 0.0015, 0.002, 0.0025, 0.003)  # local proportional laws tried [1/V]
+KP_SCAN = (0.0005, 0.001, 0.0015, 0.002, 0.0025, 0.003)  # local proportional laws scanned [1/V]
 # Anchor weights: the value term at 30x the data MSE; the slope term scaled by 1e-3 /V and weighted
 # 1e-3 (with 1 it dominates the data and the fit of the trajectories is lost, with 1e-4 the slopes
 # are missed by about their own size); 128 anchors per minibatch.  dd/dv_pv = 0 is a target: left
 # free, the values make the network copy the steady duty's fall with v_pv (about -0.01 1/V), which
-# is positive feedback on the PV voltage (tried: steady duty met to 0.001, but 5 equilibria of
-# the envelope unstable).  Held at 0 it conflicts with the values (the steady duty is met to about
+# is positive feedback on the PV voltage (the steady duty is then met to 0.001, but equilibria of
+# the envelope become unstable).  Held at 0 it conflicts with the values (the steady duty is met to about
 # 0.007, volts of steady-state error), which the residual integrator then removes.
 ANCHOR_SETTINGS = {"v_pv_slope": 0.0, "w_value": 30.0, "w_slope": 1e-3, "slope_scale": 1e-3, "per_batch": 128}
 #: The start-up interlock releases at this fraction of the maximum-power voltage at the measured
@@ -94,36 +95,36 @@ INTERLOCK_FRACTION = 0.95
 #: The charge mode's set point and the maximum-power cap follow ``V_mp(G, T)`` at this fraction.
 CHARGE_V_PV_FRACTION = 1.0
 #: The conversion-ratio governor acts beyond this distance from the reference [V] (the residual
-#: integrator's band): chosen by the closed-loop search (256 cases, seed 0): without it the
-#: network held a cold module's output up to 160 V off the reference after start-ups to low
-#: references; with it the worst steady-state error was 5.7 V.
+#: integrator's band): a static network has equilibria off its training data (a cold module after
+#: a start-up to a low reference) tens of volts off the reference, which the governor removes; the
+#: envelope-wide search checks it (``reports/falsify/ann-improved/``).
 GOVERNOR_V = 10.0
 #: Voltage scaling of the network's inputs by V_mp(G, 25 degC) / V_mp(G, T)
-#: (:class:`workbench.ann.controller.AnnController`): the network learnt at 25 degC; without the
-#: scaling its steady duty was about 0.03 off at 65-70 degC and at -10 degC, and the envelope-wide
-#: search (2000 cases, seed 0) found 465 cases violating a requirement, 353 of them above 55 degC.
-#: Replaying those 465 and 250 that passed, with the scaling: 52 violate (41 of them start-up overshoots).
+#: (:class:`workbench.ann.controller.AnnController`): the network learnt at 25 degC, and a hot or
+#: cold module's PV voltage lies outside its data, where its steady duty is off by volts of
+#: steady-state error; the scaling keeps the conversion ratio and brings that voltage back into the
+#: data's range (docs/design.md, "Temperature, power and the fastest possible settling").
 VOLTAGE_SCALING = True
-# Start-up charge mode: integral trims tried [1/(V s)] (no proportional term: it excites the input
+# Start-up charge mode: integral trims scanned [1/(V s)] (no proportional term: it excites the input
 # resonance, see workbench.controllers.startup) and the hand-over distance below the reference [V].
 CHARGE_KI_SCAN = (0.25, 0.5, 1.0, 2.0)
 #: Hand-over distance [V] and the hand-over ramp [V/s] (``AnnController(ramp_V_per_s=...)``): at the
-#: hand-over the converter draws the module's maximum power; handed over 10 V below the reference with the
-#: whole error, the network overshot start-ups to low references by 8-14 V (41 of the 52 violations left by
-#: the voltage scaling).  Handed over 30 V below with the reference ramped at 2 kV/s, replaying 465 cases
-#: that violated with the unscaled network plus 200 that passed: 10 violate, no start-up overshoot among
-#: them (ramping every rising reference, not only the hand-over, gave 11 and slowed paper-b #3 by 6 ms).
+#: hand-over the converter draws the module's maximum power and its inductors and C1 carry that energy,
+#: so a network that sees the whole remaining error keeps the duty up and overshoots start-ups to low
+#: references.  Handed over 30 V below the reference, the network sees a reference ramped from the
+#: output at 2 kV/s, and so a small error; the ramp applies once, after the hand-over, because a ramp
+#: on every rising reference slows later steps up (paper-b #3).  See docs/design.md, "Temperature,
+#: power and the fastest possible settling"; the replays that chose 30 V and 2 kV/s are in CHANGELOG.md.
 CHARGE_HANDOVER_V = 30.0
 HANDOVER_RAMP_V_PER_S = 2000.0
 #: Residual PD around the network (``AnnController(kp_residual=, kd_residual=)``) [1/V], [s/V]; the
-#: derivative filtered over one switching period.  The network's own local gain is about 0.0015 /V:
-#: the 2000-case search (seed 0) with the voltage scaling and the hand-over ramp left 17 violating
-#: cases, 11 of them overshoots of 10-12 V after irradiance steps up from 205-345 W/m2 under a
-#: power-limited output (the PV voltage jumps at the old duty) and 4 steady-state errors of 1.1-1.3 V
-#: at 60-68 degC.  Replaying those 17 and 400 that passed: with kp = 0.005 alone none violates, but the
-#: worst phase margin over the envelope falls from 47 to 12 deg (Ms 5.2, 1000 W/m2, 300 V, 2x load);
-#: with kd = 1e-5 added the worst is PM 60 deg, GM 20 dB, Ms 1.18 and none of the 17 violates.
-#: kp = 0.01 with kd = 2e-5 also met the spec (PM 64 deg, Ms 1.32) but slowed paper-c #2 from 4 to 24 ms.
+#: derivative filtered over one switching period.  The network's own local gain is about 0.0015 /V,
+#: too weak to pull the duty down after an irradiance step up under a power-limited output (the PV
+#: voltage jumps at the old duty and the output overshoots).  kp = 0.005 /V is the proportional gain
+#: that removes those overshoots in closed-loop replays of the envelope search's cases; alone it takes
+#: most of the phase margin, and kd = 1e-5 s/V on the measured output gives it back.  The pair
+#: 0.01 /V, 2e-5 s/V meets the margin spec too but slows the power-limited paper-c #2.  The margins:
+#: ``reports/ann/improved.md`` ("Residual PD"); the replays that chose the pair are in CHANGELOG.md.
 RESIDUAL_KP = 0.005
 RESIDUAL_KD = 1e-5
 RESIDUAL_RULE = ("kp = 0.005 /V and kd = 1e-5 s/V (chosen by the closed-loop replays, see the design module), "
@@ -190,9 +191,9 @@ def choose_charge(plant, spec: MarginSpec):
             raise WorkbenchError(f"no start-up trim gain of {CHARGE_KI_SCAN} gives a stable charge-mode loop "
                                  f"at every equilibrium (spec {spec})")
         pick = min(stable, key=lambda r: (r["n_violations"], -r["worst"]["worst_phase_margin_deg"]))
-        sys.stderr.write(f"ann-improved: no start-up trim gain of {CHARGE_KI_SCAN} meets the margin spec; taking "
-                         f"ki = {pick['ki']:g} 1/(V s) ({pick['n_violations']} violations, worst PM "
-                         f"{pick['worst']['worst_phase_margin_deg']:.1f} deg)\n")
+        log.warning("ann-improved: no start-up trim gain of %s meets the margin spec; taking ki = %g 1/(V s) "
+                    "(%d violations, worst PM %.1f deg)", CHARGE_KI_SCAN, pick["ki"], pick["n_violations"],
+                    pick["worst"]["worst_phase_margin_deg"])
         best = (pick["_st"], pick["_table"])
     for r in rows:
         r.pop("_st", None)
@@ -257,9 +258,9 @@ def integrator_sweep(plant, weights, spec: MarginSpec, kp_residual: float = 0.0,
         out.append({"ki": ki, "worst": w, "n_violations": len(table.violations(spec)), "no_equilibrium": len(skipped),
                     "no_equilibrium_reachable": sum(e.reference_feasible for e in skipped),
                     "n_unstable": sum(not r.margins.stable for r in table.rows), "n_points": len(table.rows)})
-        sys.stderr.write(f"ki = {ki:g} 1/(V s): worst GM {w['worst_gain_margin_db']:.1f} dB, PM "
-                         f"{w['worst_phase_margin_deg']:.1f} deg, Ms {w['worst_ms']:.2f}, "
-                         f"{out[-1]['n_unstable']} unstable of {w['n_points']}\n")
+        log.info("ki = %g 1/(V s): worst GM %.1f dB, PM %.1f deg, Ms %.2f, %d unstable of %d", ki,
+                 w["worst_gain_margin_db"], w["worst_phase_margin_deg"], w["worst_ms"], out[-1]["n_unstable"],
+                 w["n_points"])
     return out
 
 
@@ -336,9 +337,9 @@ def choose_residual(plant, make, spec: MarginSpec, halvings: int = 4) -> tuple[f
         w = table.worst()
         rows.append({"kp": kp, "kd": kd, "worst": w, "n_violations": len(table.violations(spec)),
                      "n_points": len(table.rows), "no_equilibrium": len(skipped)})
-        sys.stderr.write(f"residual PD kp = {kp:g} /V, kd = {kd:g} s/V: worst PM {w['worst_phase_margin_deg']:.1f} deg, "
-                         f"GM {w['worst_gain_margin_db']:.1f} dB, Ms {w['worst_ms']:.2f}, "
-                         f"{rows[-1]['n_violations']} spec violations\n")
+        log.info("residual PD kp = %g /V, kd = %g s/V: worst PM %.1f deg, GM %.1f dB, Ms %.2f, %d spec violations",
+                 kp, kd, w["worst_phase_margin_deg"], w["worst_gain_margin_db"], w["worst_ms"],
+                 rows[-1]["n_violations"])
         if i > 0 and w["all_stable"] and not rows[-1]["n_violations"]:
             return kp, kd, rows
     return 0.0, 0.0, rows

@@ -12,7 +12,7 @@ loop over the envelope (:func:`workbench.ann.analysis.ann_margin_table`, memory 
 the nominal equilibrium (does it return, or sit in a limit cycle?) and the paper's scenarios on
 the switched simulation.
 
-Used by ``designs/ann_memory.py`` (which reports it as tried and not adopted when its loop is
+Used by ``workbench/pipeline/steps/ann_memory.py`` (which reports it as tried and not adopted when its loop is
 unstable or misses the margin spec, ``reports/ann/memory.md``); writes ``workbench/data/designs/ann_memory.json``
 (registry ``ann-memory``) and ``reports/ann/memory/`` (training report, margin table).  Checkpoints in
 ``.cache/ann_memory/``.
@@ -21,8 +21,8 @@ unstable or misses the margin spec, ``reports/ann/memory.md``); writes ``workben
 from __future__ import annotations
 
 import json
+import logging
 import math
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -37,6 +37,8 @@ from .controller import AnnController
 from .network import MEMORY_INPUTS, MEMORY_WEIGHTS, AnnWeights, save_weights
 from .train import select_architecture
 from .workflow import dataset_for_training, display_path, finish_weights, parse_hidden, write_training_report
+
+log = logging.getLogger(__name__)
 
 __all__ = ["memory_study", "memory_markdown"]
 
@@ -105,8 +107,8 @@ def memory_study(plant, config, candidates, closed_loop, dataset=None, out=None,
               "segments": [dict(seg, scenario=scn, segment=k + 1)
                            for scn, c in closed_loop(plant, "ann-memory", weights=out)[0].items()
                            for k, seg in enumerate(c["segments"])]}
-    sys.stderr.write(f"ann-memory: {rep['architecture']}, test RMS {math.sqrt(sel.test_mse):.4f}, "
-                     f"{result['n_unstable']} of {result['n_equilibria']} equilibria unstable\n")
+    log.info("ann-memory: %s, test RMS %.4f, %d of %d equilibria unstable", rep["architecture"],
+             math.sqrt(sel.test_mse), result["n_unstable"], result["n_equilibria"])
     return result
 
 

@@ -1,15 +1,15 @@
 """Glue of the ANN design: where the dataset comes from, the weights' metadata, the training report.
 
-Used by ``designs/train_ann.py`` and ``workbench train-ann``.  Figures follow the paper: Fig. 4
+Used by ``workbench/pipeline/steps/ann_paper.py`` and ``workbench train-ann``.  Figures follow the paper: Fig. 4
 (MSE per epoch, training and validation) and Fig. 5 (MSE of the training, validation and test
 sets).
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import os
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -20,6 +20,8 @@ from ..core.io import atomic_savefig, atomic_write_json, atomic_write_text
 from ..core.paths import cache_dir, checkout_root, designs_dir
 from .network import AnnWeights
 from .train import TrainConfig
+
+log = logging.getLogger(__name__)
 
 __all__ = ["DEFAULT_CANDIDATES", "TRAINING_CONFIG", "parse_hidden", "display_path", "default_dataset_dir", "dataset_for_training", "finish_weights", "plot_training_curves",
            "plot_split_mse", "write_training_report"]
@@ -46,7 +48,7 @@ def parse_hidden(text: str) -> tuple:
 
 def default_dataset_dir(plan: str = "default") -> Path:
     """Folder of a built-in plan's dataset: the shipped ``workbench/data/designs/dataset`` for the
-    ``default`` plan (where ``designs/make_dataset.py`` writes it), else ``<cache>/dataset/<plan>`` (ignored by git; a
+    ``default`` plan (where ``workbench/pipeline/steps/dataset.py`` writes it), else ``<cache>/dataset/<plan>`` (ignored by git; a
     dataset is regenerated bit for bit from its plan)."""
     if plan == "default":
         return designs_dir() / "dataset"
@@ -110,7 +112,7 @@ def dataset_for_training(plant, path: str | os.PathLike | None = None, *, plan: 
         plan = load_plan(plan)
         check_design_plant(f"'{plan.name}'", plant_stamp(plan.plant()), plant, what="dataset plan",
                            remedy="give a plan naming this plant (--plan FILE)")
-        sys.stderr.write(f"ann: no dataset in {folder}; generating plan '{plan.name}' (workbench dataset)\n")
+        log.info("ann: no dataset in %s; generating plan '%s' (workbench dataset)", folder, plan.name)
         ds.generate_dataset(plan, folder, workers=workers)
     _check_dataset_plant(folder, plant)
     data = load_training_data(folder)

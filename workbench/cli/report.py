@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from .main import emit
 
 __all__ = ["register"]
@@ -10,7 +12,7 @@ __all__ = ["register"]
 def cmd_report(args) -> None:
     from ..core.errors import ParameterError
     from ..model.plant import load_plant
-    from ..report.pipeline import REPORT_CONTROLLERS, REPORT_SCENARIOS, ReportConfig, run_report
+    from ..pipeline.run import REPORT_CONTROLLERS, REPORT_SCENARIOS, ReportConfig, run_report
     from ..study.registry import known_controllers
     from ..study.scenarios import load_scenario
 
@@ -26,7 +28,10 @@ def cmd_report(args) -> None:
     scenarios = tuple(args.scenarios.split(",")) if args.scenarios else REPORT_SCENARIOS
     for s in scenarios:
         load_scenario(s)
-    cfg = ReportConfig(plant=args.plant, controllers=controllers, scenarios=scenarios, force=args.force)
+    extra = {"out": Path(args.out)} if args.out is not None else {}
+    if args.out is not None and not str(args.out).strip():
+        raise ParameterError("--out '' is empty: give the report's folder")
+    cfg = ReportConfig(plant=args.plant, controllers=controllers, scenarios=scenarios, force=args.force, **extra)
     path = run_report(cfg)
     emit(args, {"report": str(path)}, f"wrote {path}")
 
@@ -37,5 +42,7 @@ def register(sub, common) -> None:
     common(sp)
     sp.add_argument("--controllers", default=None, help="comma-separated registry names (default: all four)")
     sp.add_argument("--scenarios", default=None, help="comma-separated scenario names (default: paper-a..d)")
+    sp.add_argument("--out", default=None, help="report folder (default: the checkout's reports/, with the shipped "
+                                                "designs; any other folder gets its own designs in OUT/designs)")
     sp.add_argument("--force", action="store_true", help="ignore cached steps")
     sp.set_defaults(func=cmd_report)

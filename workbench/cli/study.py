@@ -26,8 +26,8 @@ def _workers(text: str | None) -> int | None:
 
 
 def cmd_study(args) -> None:
-    from ..report.pipeline import run_report
-    from ..report.study import StudySpec, check_study, prepare_study
+    from ..pipeline.run import run_report
+    from ..pipeline.study import StudySpec, check_study, prepare_study
 
     workers = _workers(args.workers)
     if not str(args.out).strip():

@@ -25,12 +25,12 @@ the voltage loop is not), out of control it tracks the applied duty plus a headr
 ``v_pv`` approaches the floor.  The voltage loop's clamping uses the cap as its limit, so neither
 loop winds up and the hand-over is bumpless.  The guard is *in control* when its cap is below the
 voltage loop's demand before that clamping and before the power-limit reference clamp of
-``lead_V``, ``P + I + D`` plus ``(kp b + ki dt)`` times what that reference clamp took off.  (The
-duty after the clamping sits on the previous cap itself, so comparing the cap with it was decided
-by rounding, and the reference clamp it switched dropped the demand below the cap the next
-period: on the paper's scenario D the flag flipped 525 times in 447 periods of control, and the
-Python controller fed float32-rounded measurements ended 0.032 of duty from itself; with the
-demand as defined here, 1.1e-5, the floor the then unbounded derivative set.)
+``lead_V``, ``P + I + D`` plus ``(kp b + ki dt)`` times what that reference clamp took off.  (Not
+the duty after the clamping: that duty sits on the previous cap itself, so a comparison with it is
+decided by rounding, and the reference clamp it switches drops the demand below the cap the next
+period; the flag then alternates from period to period, and a run on float32-rounded measurements,
+as a float export sees them, departs from the double one by about 0.03 of duty.  The SIL figures:
+``reports/sil/``; the measurements behind the rule: CHANGELOG.md.)
 
 The start is bumpless: :meth:`DiscretePID.reset` sets the integrators so that the first output
 equals the ``duty0`` the simulator applied before.  While the output runs ahead of a rising
@@ -189,15 +189,15 @@ class PVGuard:
     constant ``tt_s`` and up at once (the cap never lags below that target while out of control):
     the cap then stays out of the voltage loop's way while ``v_pv`` is well above the floor and
     meets the applied duty as ``v_pv`` approaches it, whatever the guard's (slow,
-    resonance-limited) integral gain.  (With a first-order lag upwards too, a duty rising faster
-    than ``headroom / tt_s`` after the passive part of a discharged start-up, 0.1 per ms on a
-    4 mH / 330 uF / 25 kHz converter, met the lagging cap with ``v_pv`` 6 V above the floor: the
-    guard took over and held the start-up for 25 ms, 1.7 times the physical bound.)  In control, the
+    resonance-limited) integral gain.  (A cap lagging upwards too would meet a duty that rises faster
+    than ``headroom / tt_s``, as after the passive part of a discharged start-up, while ``v_pv`` is
+    still volts above the floor: the guard would take over and hold the start-up.)  In control, the
     cap is released by the same tracking, weighted from 0 at half the band above the floor to 1 at
     the band: within half the band the guard is its PI alone, beyond it the module has the margin
     and the cap follows the applied duty plus the headroom up within a few ``tt_s`` (its PI alone
-    raised it by ``ki e_g``, 2.6 per second at 8 V above the floor: after a PV dip at the end of
-    a discharged start-up's passive phase, a 25 ms hold with the module near open circuit).
+    raises it by ``ki e_g`` only, 2.6 per second at 8 V above the floor: after a PV dip at the end
+    of a discharged start-up's passive phase it holds the module near open circuit for tens of
+    milliseconds).  The cases that set both rules are in CHANGELOG.md.
 
     The floor is either fixed, ``v_pv_min_V``, or follows the module's maximum-power voltage at
     the measured irradiance and temperature, ``v_pv_fraction * V_mp(G, T)`` (with
@@ -395,7 +395,7 @@ class DiscretePID:
 
 
 def gains_file() -> Path:
-    """Default gains file, ``workbench/data/designs/pid_gains.json`` (written by ``designs/pid_design.py``)."""
+    """Default gains file, ``workbench/data/designs/pid_gains.json`` (written by ``workbench/pipeline/steps/pid.py``)."""
     return designs_dir() / "pid_gains.json"
 
 
@@ -404,7 +404,7 @@ def _load_entry(path, key: str) -> dict:
     try:
         data = json.loads(path.read_text())
     except FileNotFoundError as err:
-        raise ModelFileError(f"{path}: gains file not found; run designs/pid_design.py") from err
+        raise ModelFileError(f"{path}: gains file not found; run workbench/pipeline/steps/pid.py") from err
     except json.JSONDecodeError as err:
         raise ModelFileError(f"{path}: not valid JSON ({err})") from err
     if key not in data or "gains" not in data[key]:

@@ -15,7 +15,7 @@ from pathlib import Path
 from .errors import WorkbenchError
 
 __all__ = ["DATA_DIR", "data_path", "models_dir", "designs_dir", "paper_tables_path", "checkout_root",
-           "require_checkout", "cache_dir"]
+           "require_checkout", "cache_dir", "reports_dir"]
 
 #: The package's data folder.
 DATA_DIR = Path(__file__).resolve().parent.parent / "data"
@@ -56,12 +56,18 @@ def paper_tables_path() -> Path:
 def checkout_root() -> Path | None:
     """The source checkout the package runs from, or None for an installed package.
 
-    A checkout is recognised by ``pyproject.toml`` and the ``designs/`` scripts beside the package.
+    A checkout is recognised by ``pyproject.toml`` and the committed ``reports/`` beside the package.
     """
     root = Path(__file__).resolve().parent.parent.parent
-    if (root / "pyproject.toml").is_file() and (root / "designs").is_dir():
+    if (root / "pyproject.toml").is_file() and (root / "reports").is_dir():
         return root
     return None
+
+
+def reports_dir() -> Path:
+    """Default folder of the generated reports: the checkout's ``reports/``, else ``./reports``."""
+    root = checkout_root()
+    return root / "reports" if root is not None else Path.cwd() / "reports"
 
 
 def require_checkout(what: str) -> Path:
@@ -75,7 +81,7 @@ def require_checkout(what: str) -> Path:
     """
     root = checkout_root()
     if root is None:
-        raise WorkbenchError(f"{what} needs the workbench's source checkout (the design scripts in designs/); "
+        raise WorkbenchError(f"{what} needs the workbench's source checkout (its reports/); "
                              "clone the repository and install it with pip install -e .")
     return root
 

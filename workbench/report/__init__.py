@@ -1,1 +1,1 @@
-"""The full report: pipeline, Markdown and figures, step cache."""
+"""Rendering of the report: Markdown tables and figures read from the JSON the pipeline steps wrote."""

@@ -216,7 +216,7 @@ def cosim_section(out: Path) -> list[str]:
     if eff.exists():
         e = json.loads(eff.read_text())
         lines += ["", f"Efficiency at {e['irradiance_W_m2']:g} W/m2, {e['v_ref_V']:g} V (D = {e['duty']:.4f}, "
-                  f"open loop, `designs/device_efficiency.py`): averaged model {e['averaged']['efficiency'] * 100:.2f} % "
+                  f"open loop, `workbench/pipeline/steps/device_efficiency.py`): averaged model {e['averaged']['efficiency'] * 100:.2f} % "
                   "(conduction losses of the model file only); "
                   + "; ".join(f"ngspice `{r['devices']}` {r['efficiency'] * 100:.2f} % (v_out {r['v_out_V']:.2f} V)"
                               for r in e["circuit"])
@@ -321,8 +321,8 @@ def write_report(cfg) -> Path:
     parts += _section(out, "linearisation/summary.md", "Linearisation over the envelope")
     parts += robustness_section(out)
     parts += cosim_section(out)
-    parts += _section(out, "fidelity.md", "Model fidelity per device level (`python designs/fidelity_report.py`)")
-    parts += _section(out, "sil/README.md", "Controllers in C (`python designs/sil_study.py`)")
+    parts += _section(out, "fidelity.md", "Model fidelity per device level (`python -m workbench.pipeline.steps.fidelity`)")
+    parts += _section(out, "sil/README.md", "Controllers in C (`python -m workbench.pipeline.steps.sil`)")
     fr = out / "frequency_response" / "sweep.json"
     if fr.exists():
         d = json.loads(fr.read_text())

@@ -29,7 +29,7 @@ turns the ``full`` netlist's nonlinear device capacitances into the linear ones 
 level, to show how much of a difference is that nonlinearity.
 
 Used by ``tests/test_devices_ngspice.py``, ``benchmarks/bench_devices.py`` and
-``designs/fidelity_report.py``.
+``workbench/pipeline/steps/fidelity.py``.
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ __all__ = ["Agreement", "compare", "NETLIST_OF_LEVEL", "STARTS", "FIDELITY_POINT
 NETLIST_OF_LEVEL = {"ideal": "ideal", "capacitive": "capacitive", "full": "full"}
 #: Starting states of :func:`compare`.
 STARTS = ("pss", "model")
-#: The open-loop points the device levels are judged at against ngspice (``designs/fidelity_report.py``
+#: The open-loop points the device levels are judged at against ngspice (``workbench/pipeline/steps/fidelity.py``
 #: and ``tests/test_devices_ngspice.py``): irradiance [W/m2], duty [-], load [ohm], label; the
 #: first is the nominal CCM point, the others are in DCM.
 FIDELITY_POINTS = ((1000.0, 0.53, 445.0, "nominal, CCM"), (200.0, 0.30, 2000.0, "DCM (test point)"),

@@ -1,7 +1,7 @@
 """The PID gains file (``workbench/data/designs/pid_gains.json``) with its SHA-256: written once, verified on load.
 
 The file holds the designed PID (key ``"pid"``: gains, PV guard, worst margins) and the classical
-baseline (``"baseline-pid"``), written by ``designs/pid_design.py``.  A gains file edited by hand
+baseline (``"baseline-pid"``), written by ``workbench/pipeline/steps/pid.py``.  A gains file edited by hand
 (``kp`` times 100) would otherwise be run as if it were the design, so the writer adds ``sha256``:
 the SHA-256 of the canonical JSON of everything else (keys sorted, no spaces, floats in their
 shortest round-trip form), and every controller built by name from a gains file
@@ -81,7 +81,7 @@ def verify_gains_file(path: str | os.PathLike) -> dict:
     try:
         doc = json.loads(path.read_bytes().decode("utf-8"))
     except FileNotFoundError as err:
-        raise ModelFileError(f"{path}: gains file not found; run designs/pid_design.py") from err
+        raise ModelFileError(f"{path}: gains file not found; run workbench/pipeline/steps/pid.py") from err
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise ModelFileError(f"{path}: not a readable JSON gains file ({type(err).__name__}: {err})") from err
     if not isinstance(doc, dict):
@@ -89,8 +89,8 @@ def verify_gains_file(path: str | os.PathLike) -> dict:
     stored = doc.get(CHECKSUM_KEY)
     if not isinstance(stored, str):
         raise DatasetMismatch(f"{path}: gains file has no sha256; write it with "
-                              "workbench.tuning.gains_file.write_gains_file (designs/pid_design.py does)")
+                              "workbench.tuning.gains_file.write_gains_file (workbench/pipeline/steps/pid.py does)")
     if stored != gains_digest(doc):
         raise DatasetMismatch(f"{path}: gains file fails its SHA-256 (edited after it was written); "
-                              "regenerate it with designs/pid_design.py or write_gains_file")
+                              "regenerate it with workbench/pipeline/steps/pid.py or write_gains_file")
     return doc

@@ -7,7 +7,7 @@ and iterations, all read from the dataset), ``summary.md`` (every number read fr
 ``coverage.png`` (the samples in the (v_ref, v_pv, v_out) space), ``trajectories.png`` (one optimal
 trajectory per scenario kind against time) and ``duty_hist.png`` (the target duty distribution).
 
-Run: ``python designs/make_dataset.py [--plan default] [--out workbench/data/designs/dataset] [--report reports/dataset]
+Run: ``python -m workbench.pipeline.steps.dataset [--plan default] [--out workbench/data/designs/dataset] [--report reports/dataset]
 [--workers N]``.
 """
 
@@ -21,11 +21,9 @@ import numpy as np
 
 from workbench.core.errors import WorkbenchError
 from workbench.core.io import atomic_savefig, atomic_write_json, atomic_write_text
-from workbench.core.paths import designs_dir
+from workbench.core.paths import checkout_root, designs_dir, reports_dir
 from workbench.dataset.generate import generate_dataset
 from workbench.dataset.plan import KINDS, SPLITS
-
-ROOT = Path(__file__).resolve().parent.parent
 
 
 def summarise(data, stats) -> dict:
@@ -134,7 +132,7 @@ def _markdown(s: dict, data_dir: str) -> str:
     lines = [
         "# The optimal-trajectory dataset (ANN training set)",
         "",
-        f"Plan `{s['plan']}` (seed {s['seed']}), written to `{data_dir}` by `designs/make_dataset.py`; "
+        f"Plan `{s['plan']}` (seed {s['seed']}), written to `{data_dir}` by `workbench/pipeline/steps/dataset.py`; "
         "every number below is read from `summary.json`.",
         "",
         f"- {sz['samples']} samples from {sz['trajectories']} optimal trajectories "
@@ -166,7 +164,7 @@ def _markdown(s: dict, data_dir: str) -> str:
 
 
 def run(plan: str = "default", out: Path = designs_dir() / "dataset",
-        report: Path = ROOT / "reports" / "dataset", workers: int | None = None,
+        report: Path = reports_dir() / "dataset", workers: int | None = None,
         scheduler: str | None = None) -> dict:
     data, stats = generate_dataset(plan, out, workers=workers, scheduler=scheduler)
     summary = summarise(data, stats)
@@ -174,7 +172,7 @@ def run(plan: str = "default", out: Path = designs_dir() / "dataset",
     atomic_write_json(report / "summary.json", summary)
     _plots(data, report)
     try:
-        shown = str(Path(out).resolve().relative_to(ROOT))
+        shown = str(Path(out).resolve().relative_to(checkout_root() or Path.cwd()))
     except ValueError:
         shown = str(out)
     atomic_write_text(report / "summary.md", _markdown(summary, shown))
@@ -185,7 +183,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--plan", default="default")
     ap.add_argument("--out", default=designs_dir() / "dataset", type=Path)
-    ap.add_argument("--report", default=ROOT / "reports" / "dataset", type=Path)
+    ap.add_argument("--report", default=reports_dir() / "dataset", type=Path)
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="Dask scheduler tcp://host:port: the OCPs are solved on that cluster")

@@ -12,7 +12,7 @@ chosen one once on the test set and writes:
 Each epoch is checkpointed in ``.cache/ann/`` (atomic ``.npz``): run the script again after an
 interruption and it resumes where it stopped, ending with the same weights.
 
-Run: ``python designs/train_ann.py [--dataset DIR] [--plan default] [--candidates 8x8 16x16 24x24]``.
+Run: ``python -m workbench.pipeline.steps.ann_paper [--dataset DIR] [--plan default] [--candidates 8x8 16x16 24x24]``.
 """
 
 from __future__ import annotations
@@ -35,10 +35,9 @@ from workbench.ann.workflow import (
     write_training_report,
 )
 from workbench.core.errors import WorkbenchError
-from workbench.core.paths import cache_dir
+from workbench.core.paths import cache_dir, reports_dir
 from workbench.model.plant import load_plant
 
-ROOT = Path(__file__).resolve().parent.parent
 CANDIDATES = DEFAULT_CANDIDATES
 CONFIG = TRAINING_CONFIG
 
@@ -48,7 +47,7 @@ def run(dataset=None, plan: str = "default", candidates=CANDIDATES, weights_out=
         checkpoints=None, plant_name: str = "default", config: TrainConfig = CONFIG, workers: int = 1,
         scheduler: str | None = None) -> dict:
     weights_out = Path(weights_out) if weights_out else DEFAULT_WEIGHTS
-    reports = Path(reports) if reports else ROOT / "reports" / "ann"
+    reports = Path(reports) if reports else reports_dir() / "ann"
     checkpoints = Path(checkpoints) if checkpoints else cache_dir() / "ann"
     plant = load_plant(plant_name)
     t0 = time.perf_counter()

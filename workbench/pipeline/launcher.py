@@ -1,6 +1,6 @@
 """Step processes of a report run, started from a warm interpreter.
 
-Every step of :mod:`workbench.report.pipeline` runs in its own process (a design script, or an
+Every step of :mod:`workbench.pipeline.run` runs in its own process (a design script, or an
 envelope search beside the other chain of steps).  A fresh ``python designs/X.py`` spends 2-4.5 s
 of one core importing numpy, scipy, CasADi, python-control, cvxpy, matplotlib and torch before it
 computes anything, a dozen times per run.  A :class:`Launcher` starts one *fork server*

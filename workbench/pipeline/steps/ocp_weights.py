@@ -12,17 +12,17 @@ function of what the network measures, at the price of slower optimal transients
 For each variant of :data:`VARIANTS` this script regenerates the default plan's dataset with
 those two OCP settings (``.cache/ocp_weight_study/<label>/``, per-trajectory cache, resumable),
 trains the paper's network on it with the paper network's settings and selection rule
-(``designs/train_ann.py``), and measures:
+(``workbench/pipeline/steps/ann_paper.py``), and measures:
 
 * the test-set RMS duty error (target < 0.005), per scenario group;
 * how much slower the optimum itself becomes: the mean time the start-up trajectories take to
   enter the 2 % band;
 * the paper's network in closed loop on the paper's scenarios (switched simulation, the targets of
-  ``designs/ann_study.py``).
+  ``workbench/pipeline/steps/ann_study.py``).
 
 Writes ``reports/dataset/ocp_weights.json`` and ``ocp_weights.md``.  Not part of
 ``workbench report`` (six datasets take about 15 minutes on 2 cores); run it after a change of
-the OCP or of the plan: ``python designs/ocp_weight_study.py [--variants LABEL ...]``.
+the OCP or of the plan: ``python -m workbench.pipeline.steps.ocp_weights [--variants LABEL ...]``.
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ from workbench.ann.workflow import (
 )
 from workbench.core.errors import WorkbenchError
 from workbench.core.io import atomic_write_json, atomic_write_text
-from workbench.core.paths import cache_dir
+from workbench.core.paths import cache_dir, reports_dir
 from workbench.dataset.generate import generate_dataset
 from workbench.dataset.plan import load_plan
 from workbench.model.plant import load_plant
@@ -121,7 +121,7 @@ def run_variant(label: str, w_rate: float, v_pv_min: float, plant, workers: int 
 
 
 def run(labels=None, out=None, workers: int | None = None) -> dict:
-    out = Path(out) if out else Path(__file__).resolve().parent.parent / "reports" / "dataset"
+    out = Path(out) if out else reports_dir() / "dataset"
     plant = load_plant("default")
     chosen = [v for v in VARIANTS if labels is None or v[0] in labels]
     if not chosen:

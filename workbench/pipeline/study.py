@@ -1,6 +1,6 @@
 """``workbench study``: the whole pipeline of ``workbench report`` for the user's own plant.
 
-The study is :func:`workbench.report.pipeline.run_report` with its own folders: the design files
+The study is :func:`workbench.pipeline.run.run_report` with its own folders: the design files
 go to ``DIR/designs/``, the reports to ``DIR/``, the step cache to ``DIR/.cache`` (a rerun reuses
 every finished step, an interrupted one resumes), and the scenario runs and envelope searches use
 the study's own designs, which carry the study plant's fingerprint.  Before any work (and before
@@ -14,7 +14,7 @@ anything is written) the inputs are checked (:func:`check_study`):
 * an existing output is an empty folder or the folder of an earlier study of the same plant
   (its ``study.json`` records the plant's fingerprint).
 
-Then the study's inputs are written (:mod:`workbench.report.study_inputs`): ``DIR/plant/`` (the
+Then the study's inputs are written (:mod:`workbench.pipeline.study_inputs`): ``DIR/plant/`` (the
 plant's files), ``DIR/designs/dataset_plan.toml`` and ``DIR/designs/pid_spec.toml`` (mapped onto the
 plant's envelope) and ``DIR/study.json``.
 """
@@ -28,8 +28,8 @@ from pathlib import Path
 
 from ..core.errors import OutputError
 from ..core.io import atomic_write_json
-from .pipeline import REPORT_CONTROLLERS, REPORT_SCENARIOS, ReportConfig, run_report
 from .places import check_outside_repository
+from .run import REPORT_CONTROLLERS, REPORT_SCENARIOS, ReportConfig, run_report
 
 __all__ = ["StudySpec", "STUDY_FALSIFY", "STUDY_FAST_FALSIFY", "check_outside_repository", "check_study",
            "prepare_study", "run_study"]
@@ -99,24 +99,18 @@ def _check_earlier(out: Path, fingerprint: str, description: str) -> None:
                           "allowed a new folder, an empty one or the folder of an earlier study of the same plant")
 
 
-def check_study(spec: StudySpec, plant, *, checkout: bool = True) -> Path:
+def check_study(spec: StudySpec, plant) -> Path:
     """All the checks of a study before any work (see the module docstring); returns ``DIR`` resolved.
-
-    ``checkout=False`` leaves out the need for the source checkout, for a caller that runs none of
-    the design scripts (the ``pid`` steps of :mod:`workbench.report.sweep`).
 
     Raises
     ------
     workbench.core.errors.WorkbenchError
         One line naming what is wrong (the folder, or the parameter with its value and allowed range).
     """
-    from ..core.paths import require_checkout
     from ..core.targets import check_output_dir
     from ..model.envelope import check_envelope
     from ..model.fingerprint import plant_description, plant_fingerprint
 
-    if checkout:
-        require_checkout("workbench study")
     out = check_outside_repository(spec.out)
     check_output_dir(spec.out, {e.name: ("folder" if e.is_dir() else "file") for e in os.scandir(out)}
                      if out.is_dir() else ())
@@ -157,7 +151,8 @@ def prepare_study(spec: StudySpec, plant) -> ReportConfig:
     return ReportConfig(out=out, plant=str(plant_file), controllers=REPORT_CONTROLLERS, scenarios=REPORT_SCENARIOS,
                         force=spec.force, fast=spec.fast, pid_spec=pid_spec,
                         falsify=STUDY_FAST_FALSIFY if spec.fast else STUDY_FALSIFY, designs=designs,
-                        plan=str(plan), workers=spec.workers, scheduler=spec.scheduler, heading=heading)
+                        plan=str(plan), workers=spec.workers, scheduler=spec.scheduler, heading=heading,
+                        ann_study=False)
 
 
 def run_study(spec: StudySpec, plant) -> Path:

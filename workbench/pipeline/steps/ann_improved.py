@@ -40,17 +40,17 @@ What the paper's network does wrong on the switched simulation, and the remedy o
   swept (network + integrator linearised over the envelope) and kept if it passes :data:`KI_RULE`.
   On the paper's network every gain destabilised the loop; on the anchored one small gains keep
   the margins, and with the maximum-power cap they also hold the power limit.
-* **No memory** (tried, not adopted unless its loop meets the margin spec): ``designs/ann_memory.py`` trains a
+* **No memory** (tried, not adopted unless its loop meets the margin spec): ``workbench/pipeline/steps/ann_memory.py`` trains a
   network with one control interval of memory (NARX) and judges it the same way.
 
 Writes ``workbench/data/designs/ann_improved.json`` (weights with the controller settings in ``meta.controller``),
 ``reports/ann/improved/`` (its training report), ``reports/ann/improved.json`` / ``improved.md``; the
-report pipeline then runs ``designs/ann_study.py`` (closed loop on the paper's scenarios,
+report pipeline then runs ``workbench/pipeline/steps/ann_study.py`` (closed loop on the paper's scenarios,
 steady-state error and margins over the envelope for both controllers) and
 ``reports/ann/summary.md``.  Training checkpoints in ``.cache/ann_improved/`` (an interrupted run
 resumes).
 
-Run: ``python designs/ann_improved.py [--dataset DIR] [--candidates 8x8 16x16 32x32]``.
+Run: ``python -m workbench.pipeline.steps.ann_improved [--dataset DIR] [--candidates 8x8 16x16 32x32]``.
 """
 
 from __future__ import annotations
@@ -97,17 +97,15 @@ from workbench.ann.workflow import (
 from workbench.controllers.mpp import mpp_map
 from workbench.core.errors import WorkbenchError
 from workbench.core.io import atomic_write_json, atomic_write_text
-from workbench.core.paths import cache_dir, designs_dir
+from workbench.core.paths import cache_dir, designs_dir, reports_dir
 from workbench.model.plant import load_plant
 from workbench.tuning.pid_design import load_spec
-
-ROOT = Path(__file__).resolve().parent.parent
 
 
 def run(out=None, reports=None, plant_name: str = "default", dataset=None, candidates=None,
         checkpoints=None, workers: int = 1, scheduler: str | None = None) -> dict:
     out = Path(out) if out else IMPROVED_WEIGHTS
-    reports = Path(reports) if reports else ROOT / "reports" / "ann"
+    reports = Path(reports) if reports else reports_dir() / "ann"
     checkpoints = Path(checkpoints) if checkpoints else cache_dir() / "ann_improved"
     candidates = tuple(candidates or DEFAULT_CANDIDATES)
     plant = load_plant(plant_name)
@@ -283,7 +281,7 @@ def _markdown(r: dict) -> str:
               f"{cw['worst_gain_margin_db']:.1f} dB, PM {cw['worst_phase_margin_deg']:.1f} deg, Ms {cw['worst_ms']:.2f}. "
               "Table: [charge_margins.md](charge_margins.md).", ""]
     lines += ["The network with one control interval of memory, with this charge mode and interlock (tried, not "
-              "adopted): [memory.md](memory.md) (`designs/ann_memory.py`).", ""]
+              "adopted): [memory.md](memory.md) (`workbench/pipeline/steps/ann_memory.py`).", ""]
     return "\n".join(lines) + "\n"
 
 

@@ -16,7 +16,7 @@ Writes ``reports/ann/study.json``, ``study.md``, ``margins_<variant>.md``,
 ``closed_loop_<scenario>.png`` and ``summary.md`` (``training.md`` + ``improved.md`` + ``study.md``).
 Every number in the Markdown is read from the JSON data.
 
-Run: ``python designs/ann_study.py [--variants ann ann-improved] [--out reports/ann]``.
+Run: ``python -m workbench.pipeline.steps.ann_study [--variants ann ann-improved] [--out reports/ann]``.
 """
 
 from __future__ import annotations
@@ -32,9 +32,10 @@ import numpy as np
 from workbench.ann.analysis import ann_envelope, ann_margin_table
 from workbench.core.errors import WorkbenchError
 from workbench.core.io import atomic_savefig, atomic_write_json, atomic_write_text
+from workbench.core.paths import reports_dir
 from workbench.model.plant import load_plant
 from workbench.study.acceptance import OVERSHOOT_TARGET_PCT, SETTLE_TARGET_S, closed_loop, meets_targets
-from workbench.study.registry import make_controller
+from workbench.study.registry import design_options, make_controller
 from workbench.study.verify import verify
 from workbench.tuning.margins import MarginSpec
 
@@ -80,9 +81,14 @@ def _plot_scenario(scn, waves_by_variant, path):
     plt.close(fig)
 
 
-def envelope_and_margins(plant, name: str) -> tuple[dict, str]:
+def _options(name: str, design) -> dict:
+    """The factory options that build ``name`` from the design folder ``design`` (None: the shipped designs)."""
+    return design_options(name, design) if design is not None else {}
+
+
+def envelope_and_margins(plant, name: str, design=None) -> tuple[dict, str]:
     """Steady-state error and margins over the envelope for one controller."""
-    ctrl = make_controller(name, plant)
+    ctrl = make_controller(name, plant, **_options(name, design))
     eqs = ann_envelope(plant, ctrl, progress=_progress(f"{name} equilibria"))
     table, skipped = ann_margin_table(plant, ctrl, eqs)
     spec = MarginSpec()
@@ -148,7 +154,7 @@ STARTUP_GRID_V = (150.0, 200.0, 250.0, 300.0)
 STARTUP_CONTROLLERS = ("ann", "ann-improved", "pid")
 
 
-def startup_sweep(plant, names=STARTUP_CONTROLLERS, irradiances=STARTUP_GRID_W_M2, v_refs=STARTUP_GRID_V,
+def startup_sweep(plant, names=STARTUP_CONTROLLERS, design=None, irradiances=STARTUP_GRID_W_M2, v_refs=STARTUP_GRID_V,
                   t_end_s: float = 0.3) -> list[dict]:
     """Start-ups from discharged capacitors over an irradiance x reference grid (nominal load) on
     the switched simulation, for each controller, beside the optimal start-up of the reachable
@@ -162,7 +168,7 @@ def startup_sweep(plant, names=STARTUP_CONTROLLERS, irradiances=STARTUP_GRID_W_M
                            (Segment(0.0, float(v), float(G)),))
             row = {"irradiance_W_m2": float(G), "v_ref_V": float(v), "controllers": {}}
             for name in names:
-                ver = verify(plant, scn, make_controller(name, plant), controller_name=name)
+                ver = verify(plant, scn, make_controller(name, plant, **_options(name, design)), controller_name=name)
                 sv, p = ver.segments[0], ver.result.period
                 m = sv.metrics
                 row["feasible"] = bool(m.feasible)
@@ -179,8 +185,8 @@ def startup_sweep(plant, names=STARTUP_CONTROLLERS, irradiances=STARTUP_GRID_W_M
     return rows
 
 
-def run(variants=VARIANTS, out=None, plant_name: str = "default") -> dict:
-    out = Path(out) if out else Path(__file__).resolve().parent.parent / "reports" / "ann"
+def run(variants=VARIANTS, out=None, plant_name: str = "default", design=None) -> dict:
+    out = Path(out) if out else reports_dir() / "ann"
     out.mkdir(parents=True, exist_ok=True)
     plant = load_plant(plant_name)
     t0 = time.perf_counter()
@@ -188,8 +194,8 @@ def run(variants=VARIANTS, out=None, plant_name: str = "default") -> dict:
                                                                "overshoot_pct": OVERSHOOT_TARGET_PCT}}
     waves = {}
     for name in variants:
-        cl, w = closed_loop(plant, name)
-        env, md = envelope_and_margins(plant, name)
+        cl, w = closed_loop(plant, name, **_options(name, design))
+        env, md = envelope_and_margins(plant, name, design)
         result["variants"][name] = {"closed_loop": cl, "envelope": env}
         atomic_write_text(out / f"margins_{name}.md", md)
         for scn, wv in w.items():
@@ -197,7 +203,7 @@ def run(variants=VARIANTS, out=None, plant_name: str = "default") -> dict:
     for scn, wv in waves.items():
         _plot_scenario(scn, wv, out / f"closed_loop_{scn}.png")
     result["startup_bounds"] = startup_bounds(plant)
-    result["startup_sweep"] = startup_sweep(plant)
+    result["startup_sweep"] = startup_sweep(plant, design=design)
     result["elapsed_s"] = time.perf_counter() - t0
     atomic_write_json(out / "study.json", result)
     study_md = _markdown(result)
@@ -315,9 +321,10 @@ def main(argv=None) -> int:
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS))
     ap.add_argument("--out", default=None)
     ap.add_argument("--plant", default="default")
+    ap.add_argument("--design", default=None, help="folder of the designs to study (default: the shipped ones)")
     args = ap.parse_args(argv)
     try:
-        run(args.variants, args.out, args.plant)
+        run(args.variants, args.out, args.plant, args.design)
     except WorkbenchError as err:
         sys.stderr.write(f"ann_study: error: {err}\n")
         return 2

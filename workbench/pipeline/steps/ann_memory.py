@@ -11,7 +11,7 @@ Writes ``workbench/data/designs/ann_memory.json`` (weights with the controller s
 ``reports/ann/memory/`` (training report, margin table) and ``reports/ann/memory.json`` /
 ``memory.md``; training checkpoints in ``.cache/ann_memory/`` (an interrupted run resumes).
 
-Run: ``python designs/ann_memory.py [--dataset DIR] [--candidates 8x8 16x16 32x32] [--plant FILE]``.
+Run: ``python -m workbench.pipeline.steps.ann_memory [--dataset DIR] [--candidates 8x8 16x16 32x32] [--plant FILE]``.
 """
 
 from __future__ import annotations
@@ -27,17 +27,15 @@ from workbench.ann.workflow import DEFAULT_CANDIDATES, TRAINING_CONFIG
 from workbench.controllers.mpp import mpp_map
 from workbench.core.errors import WorkbenchError
 from workbench.core.io import atomic_write_json, atomic_write_text
-from workbench.core.paths import designs_dir
+from workbench.core.paths import designs_dir, reports_dir
 from workbench.model.plant import load_plant
 from workbench.study.acceptance import closed_loop
 from workbench.tuning.pid_design import load_spec
 
-ROOT = Path(__file__).resolve().parent.parent
-
 
 def run(out=None, reports=None, plant_name: str = "default", dataset=None, candidates=None,
         checkpoints=None, workers: int = 1, scheduler: str | None = None) -> dict:
-    reports = Path(reports) if reports else ROOT / "reports" / "ann"
+    reports = Path(reports) if reports else reports_dir() / "ann"
     plant = load_plant(plant_name)
     t0 = time.perf_counter()
     spec = load_spec(designs_dir() / "pid_spec.toml").margins  # the PID's margin spec

@@ -1,5 +1,5 @@
 """Where a run with its own designs may not write: the installed package and the checkout's
-``designs/`` and ``reports/`` (what ``workbench report`` and the design scripts regenerate)."""
+``reports/`` (what ``workbench report`` regenerates, with the shipped designs in the package)."""
 
 from __future__ import annotations
 
@@ -16,12 +16,12 @@ def _protected() -> list[tuple[Path, str]]:
     places = [(Path(__file__).resolve().parent.parent, "the installed workbench package")]
     root = checkout_root()
     if root is not None:
-        places += [(root / "designs", "the repository's designs/"), (root / "reports", "the repository's reports/")]
+        places.append((root / "reports", "the repository's reports/"))
     return places
 
 
 def check_outside_repository(path, what: str = "out") -> Path:
-    """Refuse an output folder inside (or holding) the package or the checkout's ``designs/``/``reports/``.
+    """Refuse an output folder inside (or holding) the package or the checkout's ``reports/``.
 
     Parameters
     ----------

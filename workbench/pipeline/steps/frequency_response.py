@@ -3,7 +3,7 @@
 Writes ``reports/frequency_response/``: ``sweep.json`` (switched, averaged and averaged x ZOH
 responses with the errors) and ``overlay.png``.
 
-Run: ``python designs/frequency_response.py [--irradiance 1000] [--vref 250]``.
+Run: ``python -m workbench.pipeline.steps.frequency_response [--irradiance 1000] [--vref 250]``.
 """
 
 from __future__ import annotations

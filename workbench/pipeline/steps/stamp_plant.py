@@ -16,7 +16,7 @@ writer, so the checksums are recomputed exactly as a regeneration would compute 
 A file is verified before it is stamped (checksum, dataset against its manifest) and is refused if
 it names another plant, or already records another fingerprint.  Stamping twice changes nothing.
 
-Run: ``python designs/stamp_plant.py [--plant default] [--designs DIR]``.
+Run: ``python -m workbench.pipeline.steps.stamp_plant [--plant default] [--designs DIR]``.
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ def _check(path: Path, doc: dict, plant, name_key: str = "plant") -> None:
 
 
 def stamp_gains(path: Path, plant) -> Path:
-    """Re-write a gains file with ``plant``'s fingerprint (:func:`write_gains_file`, as ``designs/pid_design.py``)."""
+    """Re-write a gains file with ``plant``'s fingerprint (:func:`write_gains_file`, as ``workbench/pipeline/steps/pid.py``)."""
     doc = verify_gains_file(path)
     _check(path, doc, plant)
     return write_gains_file(path, doc, plant=plant)

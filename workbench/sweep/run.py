@@ -26,7 +26,7 @@ allowed range.
 
 Each variant is the base converter with the grid's values: its converter file is written to
 ``DIR/converters/NAME.toml`` and it runs as an independent study whose folder is
-``DIR/variants/NAME/`` (:mod:`workbench.report.study`: ``study.json``, ``plant/`` with the
+``DIR/variants/NAME/`` (:mod:`workbench.pipeline.study`: ``study.json``, ``plant/`` with the
 converter file, ``designs/pid_spec.toml`` mapped onto the plant's envelope).  The variants go
 through the executor (:func:`workbench.core.executor.make_executor`: in this process,
 ``workers`` local processes, or the workers of a Dask cluster at ``scheduler``, which must see
@@ -40,7 +40,7 @@ requirements, code), and a rerun skips it.  The steps (:data:`STEPS`):
     design and validation grids, then :func:`variant_metrics`.  A few minutes per variant at full
     size (the full design grid: about 90 s), about 15 s with ``fast`` (the fast study's 2 x 2 grid).
 ``full``
-    The whole study (:func:`workbench.report.pipeline.run_report`: designs, dataset, networks,
+    The whole study (:func:`workbench.pipeline.run.run_report`: designs, dataset, networks,
     scenarios, envelope searches and the study's report in the variant's folder; an hour per
     variant, a few minutes with ``fast``), then :func:`variant_metrics` on the study's PID.
 
@@ -70,7 +70,7 @@ import numpy as np
 from ..core.errors import ModelFileError, OutputError, ParameterError, WorkbenchError
 from ..core.io import atomic_savefig, atomic_write_json, atomic_write_text
 from ..model.plant import ConverterParams
-from .cache import files_fingerprint, step_key
+from ..pipeline.cache import files_fingerprint, step_key
 
 __all__ = ["MAX_VARIANTS", "STEPS", "PAPER_SCENARIOS", "GridParameter", "Variant", "SweepGrid", "SweepSpec",
            "load_grid", "check_sweep", "converter_text", "run_sweep", "run_variant", "variant_metrics",
@@ -370,7 +370,7 @@ class _Checked:
 
 def _check_folder(out: Path) -> Path:
     from ..core.targets import check_output_dir
-    from .places import check_outside_repository
+    from ..pipeline.places import check_outside_repository
 
     real = check_outside_repository(out)
     entries = {}
@@ -407,8 +407,8 @@ def check_sweep(spec: SweepSpec) -> _Checked:
         the output folder.
     """
     from ..model.plant import load_plant
+    from ..pipeline.study import StudySpec, check_study
     from ..study.requirements import load_requirements
-    from .study import StudySpec, check_study
 
     if spec.steps not in STEPS:
         raise ParameterError(f"--steps {spec.steps!r} is unknown; allowed: {', '.join(STEPS)}")
@@ -438,7 +438,7 @@ def check_sweep(spec: SweepSpec) -> _Checked:
             raise ParameterError(f"{where} variant {var.name}: {err}") from None
         plant = dataclasses.replace(base, converter=c)
         try:
-            check_study(StudySpec(out=out / "variants" / var.name), plant, checkout=spec.steps == "full")
+            check_study(StudySpec(out=out / "variants" / var.name), plant)
         except WorkbenchError as err:
             raise _prefixed(err, f"{where} variant {var.name}") from None
         plants[var.name] = plant
@@ -516,9 +516,9 @@ def _design(plant, spec_path: Path, folder: Path, force: bool) -> tuple[Path, Pa
     """The PID over the plant's envelope with its guard: ``sweep/pid_gains.json`` and ``sweep/pid_margins.json``
     (the keys of the study's ``pid/margins.json`` the metrics read), cached in the variant's step cache."""
     from ..model.fingerprint import plant_fingerprint
+    from ..pipeline.cache import StepCache
     from ..tuning.gains_file import write_gains_file
     from ..tuning.pid_design import design_guard, design_pid, load_spec
-    from .cache import StepCache
 
     gains, margins = folder / "sweep" / "pid_gains.json", folder / "sweep" / "pid_margins.json"
     cache = StepCache(folder / ".cache")
@@ -730,7 +730,7 @@ def run_variant(task: _Task) -> dict:
     try:
         plant = load_plant(task.plant_file)
         if task.steps == "full":
-            from .pipeline import run_report
+            from ..pipeline.run import run_report
 
             gains, margins = folder / "designs" / "pid_gains.json", folder / "pid" / "margins.json"
             try:
@@ -837,7 +837,7 @@ def run_sweep(spec: SweepSpec) -> Path:
 
 def _prepare(spec: SweepSpec, chk: _Checked, base_conv_file: Path, rows: dict, inner: int | None) -> list:
     """Each variant's converter file and study folder; the finished variants' rows go to ``rows``."""
-    from .study import StudySpec, prepare_study
+    from ..pipeline.study import StudySpec, prepare_study
 
     out, grid = chk.out, chk.grid
     tasks = []

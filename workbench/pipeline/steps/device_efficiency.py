@@ -11,19 +11,19 @@ Writes ``reports/cosim/efficiency.json``.
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 import numpy as np
 
 from workbench.core.errors import WorkbenchError
 from workbench.core.io import atomic_write_json
+from workbench.core.paths import reports_dir
 from workbench.model.operating import operating_point
 from workbench.model.plant import load_plant
 from workbench.model.pv import current
 from workbench.spice.netlist import netlist
 from workbench.spice.ngspice import run_transient
 
-OUT = Path(__file__).resolve().parent.parent / "reports" / "cosim" / "efficiency.json"
+OUT = reports_dir() / "cosim" / "efficiency.json"
 
 
 def measure(plant, op, devices: str, t_end: float = 0.06, last_s: float = 0.02) -> dict:
