@@ -13,7 +13,7 @@ Examples
 --------
 >>> check_args("operating_point", irradiance=(1000, REAL), v_ref=(np.float32(250.0), REAL),
 ...            R_load=(None, (REAL, None)))
->>> check_args("load_scenario", name=(3.0, PATH))
+>>> check_args("load_scenario", name=(3.0, NAME_OR_PATH))
 Traceback (most recent call last):
 ...
 workbench.core.errors.ParameterTypeError: load_scenario: name must be a name or a path (str or os.PathLike), got float
@@ -32,7 +32,7 @@ import numpy as np
 from .errors import ParameterError, ParameterTypeError
 
 __all__ = ["check_real", "check_positive", "check_range", "check_duty", "check_array_finite",
-           "ArgType", "check_args", "REAL", "INTEGER", "BOOL", "PATH", "ARRAY", "NUMBERS", "ITERABLE", "CALLABLE",
+           "ArgType", "check_args", "REAL", "INTEGER", "BOOL", "PATH", "NAME_OR_PATH", "ARRAY", "NUMBERS", "ITERABLE", "CALLABLE",
            "MAPPING", "CONTROLLER"]
 
 
@@ -53,6 +53,8 @@ class ArgType:
 
 
 def _is_real(v) -> bool:  # numpy scalars count; bool is a flag, never a number
+    if type(v) is float or type(v) is int:  # the common case without the ABC check
+        return True
     return isinstance(v, (Real, np.floating, np.integer)) and not isinstance(v, (bool, np.bool_))
 
 
@@ -69,7 +71,9 @@ def _has_controller_methods(v) -> bool:
 REAL = ArgType("be a real number", _is_real)
 INTEGER = ArgType("be an integer", lambda v: isinstance(v, (Integral, np.integer)) and not isinstance(v, (bool, np.bool_)))
 BOOL = ArgType("be True or False", lambda v: isinstance(v, (bool, np.bool_)))
-PATH = ArgType("be a name or a path (str or os.PathLike)", lambda v: isinstance(v, (str, os.PathLike)))
+PATH = ArgType("be a path (str or os.PathLike)", lambda v: isinstance(v, (str, os.PathLike)))
+#: a bundled model's name (``default``) or the path of a file of the user's own
+NAME_OR_PATH = ArgType("be a name or a path (str or os.PathLike)", PATH.test)
 ARRAY = ArgType("be an array of numbers", _is_array)
 NUMBERS = ArgType("be a number or an array of numbers", lambda v: _is_real(v) or _is_array(v))
 ITERABLE = ArgType("be a sequence", lambda v: isinstance(v, Iterable) and not isinstance(v, (str, bytes, Mapping)))
@@ -80,7 +84,19 @@ CONTROLLER = ArgType("have reset(measurement, duty0) and step(measurement)", _ha
 _NONE = ArgType("be None", lambda v: v is None)
 
 
+_ARG_TYPES: dict = {}  # allowed (a class, None or a tuple) -> its ArgType, built once
+
+
 def _as_arg_type(allowed) -> ArgType:
+    if isinstance(allowed, ArgType):
+        return allowed
+    kind = _ARG_TYPES.get(allowed)
+    if kind is None:
+        kind = _ARG_TYPES[allowed] = _build_arg_type(allowed)
+    return kind
+
+
+def _build_arg_type(allowed) -> ArgType:
     if isinstance(allowed, ArgType):
         return allowed
     if allowed is None:
@@ -90,7 +106,7 @@ def _as_arg_type(allowed) -> ArgType:
         article = "an" if name[:1].upper() in "AEIOU" else "a"
         return ArgType(f"be {article} {name}", lambda v: isinstance(v, allowed))
     if isinstance(allowed, tuple) and allowed:
-        kinds = [_as_arg_type(a) for a in allowed]
+        kinds = [_build_arg_type(a) for a in allowed]
         words = [k.need.removeprefix("be ") if i else k.need for i, k in enumerate(kinds)]
         need = words[0] if len(words) == 1 else f"{', '.join(words[:-1])} or {words[-1]}"
         return ArgType(need, lambda v: any(k.test(v) for k in kinds))

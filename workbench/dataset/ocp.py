@@ -81,7 +81,7 @@ import numpy as np
 import scipy.sparse as sps
 
 from ..core.errors import ParameterError, SolverFailed, WorkbenchError
-from ..core.validation import check_array_finite, check_range
+from ..core.validation import ARRAY, BOOL, INTEGER, NUMBERS, REAL, check_args, check_array_finite, check_range
 from ..model.averaged import averaged_model, matched_inductors
 from ..model.operating import operating_point
 from ..model.plant import Plant
@@ -660,6 +660,10 @@ def solve_ocp(plant: Plant, x0, v_ref, irradiance, R_load=None, *, d_prev: float
     SolverFailed
         IPOPT did not succeed, or the solution's dynamics residual exceeds the tolerance.
     """
+    check_args("solve_ocp", plant=(plant, Plant), x0=(x0, ARRAY), v_ref=(v_ref, NUMBERS),
+               irradiance=(irradiance, NUMBERS), R_load=(R_load, (NUMBERS, None)), d_prev=(d_prev, (REAL, None)),
+               temperature_C=(temperature_C, (REAL, None)), config=(config, (OCPConfig, None)),
+               n_intervals=(n_intervals, (INTEGER, None)), guess=(guess, (tuple, list, None)), check=(check, BOOL))
     cfg = config or OCPConfig()
     T = plant.load.temperature_C if temperature_C is None else check_range("temperature", temperature_C, -40, 100, "degC")
     lens = [np.size(v) for v in (v_ref, irradiance, R_load) if v is not None and np.size(v) > 1]

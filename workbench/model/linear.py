@@ -15,6 +15,7 @@ import casadi as ca
 import control
 import numpy as np
 
+from ..core.validation import REAL, check_args
 from .averaged import OUTPUT_NAMES, averaged_model
 from .operating import OperatingPoint, operating_point
 from .plant import Plant
@@ -140,6 +141,8 @@ def linearise(plant: Plant, irradiance: float, v_ref: float, temperature_C: floa
     temperature_C, R_load : float, optional
         Cell temperature [degC] and load [ohm]; default the plant's.
     """
+    check_args("linearise", plant=(plant, Plant), irradiance=(irradiance, REAL), v_ref=(v_ref, REAL),
+               temperature_C=(temperature_C, (REAL, None)), R_load=(R_load, (REAL, None)))
     return linearise_at(plant, operating_point(plant, irradiance, v_ref, temperature_C, R_load))
 
 

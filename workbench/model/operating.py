@@ -24,7 +24,7 @@ import numpy as np
 from scipy import optimize
 
 from ..core.errors import SolverFailed
-from ..core.validation import check_duty, check_positive, check_range
+from ..core.validation import REAL, check_args, check_duty, check_positive, check_range
 from .averaged import averaged_model
 from .plant import Plant
 from .pv import characteristic, current
@@ -329,6 +329,8 @@ def operating_point(plant: Plant, irradiance: float, v_ref: float,
     >>> op.feasible, round(op.duty, 2), round(op.v_pv_V, 1), round(op.p_pv_W), round(op.p_out_W)
     (True, 0.53, 36.9, 145, 140)
     """
+    check_args("operating_point", plant=(plant, Plant), irradiance=(irradiance, REAL), v_ref=(v_ref, REAL),
+               temperature_C=(temperature_C, (REAL, None)), R_load=(R_load, (REAL, None)))
     check_range("irradiance", irradiance, 0.0, 1500.0, "W/m2")
     check_range("v_ref", v_ref, 0.0, None, "V", low_inclusive=False)
     T, R = _defaults(plant, temperature_C, R_load)

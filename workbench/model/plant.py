@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..core.errors import ModelFileError, ParameterError
-from ..core.validation import check_positive, check_range
+from ..core.validation import NAME_OR_PATH, check_args, check_positive, check_range
 from .files import find_model_file, read_quantities, read_toml
 
 __all__ = ["ConverterParams", "LoadParams", "Plant", "load_converter", "load_load", "load_plant"]
@@ -287,6 +287,8 @@ def load_plant(name: str = "default", *, pv_module: str | None = None,
     pv_module, converter, load : str, optional
         Override the module, converter or load named in the plant file.
     """
+    check_args("load_plant", name=(name, NAME_OR_PATH), pv_module=(pv_module, (NAME_OR_PATH, None)),
+               converter=(converter, (NAME_OR_PATH, None)), load=(load, (NAME_OR_PATH, None)))
     from .devices import DEVICE_LEVELS, read_device_table
     from .pv import load_pv_module
 

@@ -41,7 +41,7 @@ import numpy as np
 from scipy import constants, optimize
 
 from ..core.errors import ModelFileError, ParameterError, SolverFailed
-from ..core.validation import check_array_finite, check_range
+from ..core.validation import REAL, check_args, check_array_finite, check_range
 from .files import find_model_file, read_quantities, read_toml
 
 __all__ = [
@@ -380,6 +380,8 @@ def characteristic(module: PVModule, irradiance: float, temperature_C: float) ->
     >>> round(c.v_oc_V, 3), round(c.i_sc_A, 3)
     (38.7, 9.38)
     """
+    check_args("characteristic", module=(module, PVModule), irradiance=(irradiance, REAL),
+               temperature_C=(temperature_C, REAL))
     g = check_range("irradiance", irradiance, 0.0, G_MAX, "W/m2")
     if 0.0 < g < G_MIN_POSITIVE:
         raise ParameterError(f"irradiance = {g:g} W/m2 is out of range: allowed 0 (dark) or "

@@ -21,12 +21,13 @@ import casadi as ca
 import numpy as np
 
 from ..core.errors import ParameterError, SimulationDiverged
-from ..core.validation import check_range
+from ..core.validation import ARRAY, CONTROLLER, INTEGER, REAL, check_args, check_range
 from ..model.averaged import averaged_model
 from ..model.operating import steady_state_at_duty
 from ..model.plant import Plant
 from ..model.topology import N_STATES, STATE_NAMES
 from .interface import Measurement
+from .profiles import Profile
 from .run_inputs import check_run_inputs
 
 __all__ = ["AveragedRun", "simulate_averaged"]
@@ -111,12 +112,17 @@ def simulate_averaged(plant: Plant, controller, *, t_end: float, irradiance, v_r
     SimulationDiverged
         Non-finite states or duty (time named).
     """
+    check_args("simulate_averaged", plant=(plant, Plant), controller=(controller, CONTROLLER), t_end=(t_end, REAL),
+               irradiance=(irradiance, (REAL, Profile)), v_ref=(v_ref, (REAL, Profile)),
+               load=(load, (REAL, Profile, None)), temperature_C=(temperature_C, (REAL, None)),
+               x0=(x0, (ARRAY, None)), duty0=(duty0, (REAL, None)), control_every=(control_every, INTEGER),
+               delay_periods=(delay_periods, INTEGER), substeps=(substeps, INTEGER))
     conv = plant.converter
     T_sw = conv.t_sw
     t_end = check_range("t_end", t_end, 0.0, None, "s", low_inclusive=False)
     for name, v, lo in (("control_every", control_every, 1), ("delay_periods", delay_periods, 0),
                         ("substeps", substeps, 1)):
-        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
             raise ParameterError(f"{name} must be an integer >= {lo}, got {v!r}")
     run_in = check_run_inputs(plant, controller, irradiance=irradiance, load=load, v_ref=v_ref,
                               temperature_C=temperature_C, duty0=duty0, v_ref_required=True)

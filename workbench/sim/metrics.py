@@ -96,7 +96,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from ..core.errors import ParameterError
-from ..core.validation import check_array_finite, check_positive, check_range
+from ..core.validation import ARRAY, BOOL, REAL, check_args, check_array_finite, check_positive, check_range
 
 __all__ = [
     "DEFAULT_BAND",
@@ -379,6 +379,10 @@ def segment_metrics(
     >>> m.settled, m.settling_time_s, m.steady_state_error_V
     (True, 0.0, 3.0)
     """
+    check_args("segment_metrics", t=(t, ARRAY), v=(v, ARRAY), t_start=(t_start, REAL), t_end=(t_end, REAL),
+               v_ref=(v_ref, REAL), irradiance=(irradiance, REAL), v_target=(v_target, (REAL, None)),
+               feasible=(feasible, BOOL), band=(band, REAL), tail_fraction=(tail_fraction, REAL),
+               min_dwell_s=(min_dwell_s, (REAL, None)))
     t = _check_grid(t)
     v = _check_samples("v", v, t.size)
     t_start = check_range("t_start", t_start, t[0], t[-1], "s")

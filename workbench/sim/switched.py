@@ -55,7 +55,7 @@ import casadi as ca
 import numpy as np
 
 from ..core.errors import InfeasibleOperatingPoint, ParameterError, SimulationDiverged, SolverFailed
-from ..core.validation import check_duty, check_range
+from ..core.validation import ARRAY, BOOL, CONTROLLER, INTEGER, REAL, check_args, check_duty, check_range
 from ..model.plant import ConverterParams, Plant
 from ..model.topology import I_L1, I_L2, I_L3, MODES, N_STATES, STATE_NAMES, mode_functions, off_entry_projection
 from . import closed_loop
@@ -63,6 +63,7 @@ from . import kernel as K
 from .device_switched import DeviceRun, device_initial_state
 from .device_switched import pv_rows as _pv_rows
 from .interface import ConstantDuty, Controller, Measurement
+from .profiles import Profile
 from .run_inputs import check_controller, check_run_inputs
 
 __all__ = ["AffineMode", "affine_modes", "PeriodAverages", "SwitchedResult", "simulate",
@@ -503,6 +504,13 @@ def simulate(plant: Plant, controller: Controller, *, t_end: float, irradiance, 
     SimulationDiverged
         Non-finite or runaway states, or a non-finite controller output (time and state named).
     """
+    check_args("simulate", plant=(plant, Plant), controller=(controller, CONTROLLER), t_end=(t_end, REAL),
+               irradiance=(irradiance, (REAL, Profile)), v_ref=(v_ref, (REAL, Profile, None)),
+               load=(load, (REAL, Profile, None)), temperature_C=(temperature_C, (REAL, None)),
+               x0=(x0, (ARRAY, str, None)), t0=(t0, REAL), samples_per_period=(samples_per_period, INTEGER),
+               sample=(sample, str), control_every=(control_every, INTEGER), delay_periods=(delay_periods, INTEGER),
+               record_raw=(record_raw, BOOL), thin_raw_before=(thin_raw_before, (REAL, None)),
+               duty0=(duty0, (REAL, None)))
     check_controller(controller)
     conv = plant.converter
     T = conv.t_sw

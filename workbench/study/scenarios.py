@@ -16,6 +16,7 @@ from pathlib import Path
 
 from ..core.errors import ModelFileError, ParameterError
 from ..core.paths import models_dir
+from ..core.validation import NAME_OR_PATH, check_args
 from ..model.files import find_model_file, read_toml
 
 __all__ = ["scenario_to_toml", "Segment", "Scenario", "load_scenario", "known_scenarios"]
@@ -186,6 +187,7 @@ def known_scenarios() -> list[str]:
 
 def load_scenario(name: str) -> Scenario:
     """Load a bundled scenario by name (``paper-a`` ...) or a scenario file by path."""
+    check_args("load_scenario", name=(name, NAME_OR_PATH))
     try:
         path = find_model_file("scenarios", name)
     except ModelFileError as err:

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.io import atomic_path, atomic_write_json
+from ..core.validation import CONTROLLER, MAPPING, NAME_OR_PATH, check_args
 from ..model.operating import operating_point
 from ..model.plant import Plant
 from ..model.pv import characteristic
@@ -174,7 +175,7 @@ def verify(plant: Plant, scenario, controller, *, controller_name: str | None = 
     Parameters
     ----------
     plant : Plant
-    scenario : Scenario or str
+    scenario : Scenario, str or path-like
         A scenario or the name/path of a scenario file.
     controller : str or Controller
         A registered controller name (see :mod:`workbench.study.registry`) or a controller object.
@@ -190,7 +191,12 @@ def verify(plant: Plant, scenario, controller, *, controller_name: str | None = 
     **sim_options
         Passed to :func:`workbench.sim.switched.simulate` (for example ``control_every``).
     """
-    scn = load_scenario(scenario) if isinstance(scenario, str) else scenario
+    from ..sim.quantise import Quantisation
+
+    check_args("verify", plant=(plant, Plant), scenario=(scenario, (Scenario, NAME_OR_PATH)),
+               controller=(controller, (str, CONTROLLER)), controller_name=(controller_name, (str, None)),
+               controller_options=(controller_options, (MAPPING, None)), quantisation=(quantisation, (Quantisation, None)))
+    scn = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     scn.check_plant(plant)
     if isinstance(controller, str):
         name, ctrl = controller, make_controller(controller, plant, **(controller_options or {}))

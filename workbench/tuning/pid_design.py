@@ -26,6 +26,7 @@ import numpy as np
 
 from ..controllers.pid import PIDGains, PVGuard, pid_feedback_tf
 from ..core.errors import ModelFileError, ParameterError
+from ..core.validation import CALLABLE, ITERABLE, check_args
 from ..model.linear import linearise, linearise_at
 from ..model.operating import operating_point, steady_state_at_pv_voltage
 from ..model.plant import Plant
@@ -373,6 +374,8 @@ def design_pid(plant: Plant, spec: PIDSpec | None = None, *, grid=None, progress
     SolverFailed
         If a linear program fails.
     """
+    check_args("design_pid", plant=(plant, Plant), spec=(spec, (PIDSpec, None)), grid=(grid, (ITERABLE, None)),
+               progress=(progress, (CALLABLE, None)))
     spec = PIDSpec() if spec is None else spec
     t0 = time.perf_counter()
     f_sw = plant.converter.f_sw
