@@ -98,7 +98,7 @@ def test_example(script, check, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # nothing written beside --out
 
 
-@pytest.mark.parametrize("folder", ["benchmarks", "designs", "examples"])
+@pytest.mark.parametrize("folder", ["benchmarks", "examples"])
 def test_every_script_compiles(folder):
     """Scripts no test runs (the benchmarks) at least parse: a broken one is found here, not by its user."""
     scripts = sorted((Path(__file__).resolve().parent.parent / folder).glob("*.py"))

@@ -183,3 +183,17 @@ def test_editing_the_report_wording_reruns_no_design_step():
     dataset = {str(p) for p in module_closure([f"{STEPS}.dataset"])}
     assert any(f.endswith("workbench/model/pv.py") for f in dataset)
     assert code_fingerprint(["workbench.pipeline.steps.dataset"]) != code_fingerprint(["workbench.pipeline.steps.pid"])
+
+
+@pytest.mark.parametrize("name", ["linearisation", "pid", "dataset", "ann_paper", "ann_improved", "ann_memory",
+                                  "ann_study", "frequency_response", "fidelity", "sil", "ocp_weights",
+                                  "stamp_plant"])
+def test_every_step_module_runs_as_a_command(name):
+    """``python -m workbench.pipeline.steps.NAME --help`` answers (the step's command line) from any folder."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", f"workbench.pipeline.steps.{name}", "--help"], capture_output=True,
+                       text=True, timeout=120, cwd="/")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "usage:" in r.stdout
