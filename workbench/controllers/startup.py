@@ -15,7 +15,7 @@ itself: the static networks let the module drift to 34-36 V (a third of its powe
   stays near the set point whatever the irradiance;
 * **integral trim on the PV voltage**: ``z <- clip(z + ki (v_pv - v_pv_set) dt, -z_max, z_max)``
   for the losses and the charging currents the ideal gain ignores.  There is no proportional
-  term: ``dd/dv_pv`` feedback excites the input resonance (tried: kp = 0.005 1/V with ki = 2
+  term: ``dd/dv_pv`` feedback excites the input resonance (kp = 0.005 1/V with ki = 2
   grows a 200 Hz oscillation of +-5 V during the charge), and the integral gain is chosen by the
   margins of this loop (:func:`workbench.tuning.charge.charge_margin_table`);
 * **hand-over**: when ``v_ref - v_out <= handover_V`` the mode ends for good (until the next

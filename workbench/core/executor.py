@@ -118,10 +118,12 @@ class ProcessExecutor:
     the following ones.  An interrupt (:class:`KeyboardInterrupt`, which the command's SIGTERM
     handler raises too) or any error inside :meth:`map` ends the workers at once
     (:meth:`terminate`): the item each was running is lost, the results already handed to
-    ``on_result`` are kept, and a later :meth:`map` starts new workers.  (A ``ProcessPoolExecutor``
-    was used before: its workers inherited the command's handlers, so SIGTERM became an exception
-    inside a case that the pool caught and sent back, the workers lived on, and the exit joined them:
-    an interrupted ``falsify`` waited for the running and queued cases, or for ever.)
+    ``on_result`` are kept, and a later :meth:`map` starts new workers.  (Not
+    :class:`concurrent.futures.ProcessPoolExecutor`: its workers keep the command's signal
+    handlers, so a SIGTERM becomes an exception inside an item that the pool catches and sends
+    back, the workers live on, and the exit joins them: an interrupted command would wait for the
+    running and queued items, or for ever.  The interrupt tests: ``tests/test_falsify.py``,
+    ``tests/test_reliability_signals.py``.)
 
     Parameters
     ----------

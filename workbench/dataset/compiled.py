@@ -10,7 +10,7 @@ two OCPs, the solve 3.4 times faster.  Compiling takes about 15 s, so dataset ge
 only for a plan of at least :data:`MIN_SCENARIOS` problems, once, before its workers start; they
 find the library through the environment variable :data:`BUILD_DIR_ENV` and check it by the
 SHA-256 of the C source their own blocks generate (another plant or configuration has another
-source and uses the virtual machine).  Without a C compiler everything runs as before.
+source and uses the virtual machine).  Without a C compiler every block runs on the virtual machine.
 """
 
 from __future__ import annotations

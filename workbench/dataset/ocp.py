@@ -492,8 +492,8 @@ def integrate_duty(plant: Plant, x0, duty, irradiance, R_load, temperature_C: fl
     SUNDIALS CVODES (variable-order BDF, error-controlled steps) restarted at each interval
     boundary because the duty jumps there, all intervals in one compiled call.  ``atol`` applies to
     the states scaled by :data:`STATE_SCALE` (300 V of output: 3e-9 V).  Measured on an 80-interval
-    random duty sequence against DOP853 at 1e-13: 2e-8 V (DOP853 at 1e-9, which this replaced: 4e-8
-    V, six times slower, in Python).
+    random duty sequence against DOP853 at 1e-13: 2e-8 V (DOP853 at 1e-9 in Python: 4e-8 V, and
+    six times the time).
 
     Parameters
     ----------

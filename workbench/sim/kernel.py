@@ -75,7 +75,8 @@ _JIT = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
 #: The per-sub-step functions: no reference counting (numba's ``_nrt=False``).  They never allocate
 #: (numba refuses to compile an allocation without the runtime) and only borrow the arrays and views
 #: their callers hold; with the runtime, the atomic reference counts of those views and arguments
-#: took 27 % of a switching period (5.8 -> 4.2 us per period at 10 sub-steps, results bit for bit).
+#: cost 27 % of a switching period (5.8 against 4.2 us per period at 10 sub-steps; the results are
+#: the same bit for bit).
 _JIT_BORROW = dict(_JIT, _nrt=False)
 
 # scratch rows (:func:`new_scratch`): the work vectors of :func:`_advance` and :func:`taylor` (0-16),

@@ -27,7 +27,7 @@ What works with the Debian build of ngspice 39 and what does not (measured here)
 Examples
 --------
 A voltage ramp set from Python across a 1 kohm resistor.  It needs ``libngspice``, so it is not
-run as a doctest; here it took 0.2 s and ``client.points`` ended at ``(1e-05, 1.0)`` after 61
+run as a doctest; it takes about 0.2 s and ``client.points`` ends at ``(1e-05, 1.0)`` after 61
 accepted points:
 
 .. code-block:: python

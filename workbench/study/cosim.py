@@ -21,9 +21,10 @@ Per-period averages are integrals of ngspice's piecewise-linear waveform over ``
 so the result has the :class:`~workbench.sim.switched.PeriodAverages` interface that
 :func:`workbench.study.verify.judge_segments` and :meth:`workbench.study.verify.Verification.write` use.
 
-What did not work (ngspice 39, Debian): ``V... dc 0 external`` crashes libngspice before the first
-callback (the cause of the crash noted in docs/design.md, "Co-simulation"; ``V... external`` works); callbacks
-from the background thread (``bg_run``) cost about 20 us each against 1 us in the calling thread.
+Limits of libngspice (ngspice 39, Debian) the driver keeps clear of: ``V... dc 0 external``
+crashes it before the first callback (the cause of the crash noted in docs/design.md,
+"Co-simulation"; ``V... external`` works); callbacks from the background thread (``bg_run``) cost
+about 20 us each against 1 us in the calling thread.
 
 Measured here (``benchmarks/bench_cosim.py``, CPU time on a shared 2-core machine): a constant
 duty through the external gate reproduces the batch run with the PULSE gate to 3e-10; the
@@ -37,8 +38,8 @@ rise and settling times within 20 us.
 Examples
 --------
 The first 50 ms of a start-up under the harness PI.  It needs ``libngspice`` and takes several
-seconds, so it is not run as a doctest; here it took 6.5 s for 1500 periods and ended with
-``res.period.v_out[-1]`` at 144.0 V (:func:`workbench.sim.switched.simulate` gives the same to
+seconds, so it is not run as a doctest; on a 2-core machine it takes about 6.5 s for 1500
+periods and ends with ``res.period.v_out[-1]`` at 144.0 V (:func:`workbench.sim.switched.simulate` gives the same to
 1e-4 V) and ``res.speed`` at 0.009 simulated seconds per second:
 
 .. code-block:: python

@@ -62,7 +62,7 @@ POPULATION = 24
 #: at 20, the simulator's default; 2.5e-6 at 5), the simulation 30 % faster than at 20.  The
 #: scenario runs of the report keep 20: on paper-d the PID's guard held at the power limit makes
 #: period-to-period decisions that a perturbation of 1e-5 V can flip (a float32-rounded
-#: measurement at 10 sub-steps moved its duty by 0.026 for a few milliseconds), and the export's
+#: measurement at 10 sub-steps moves its duty by 0.026 for a few milliseconds), and the export's
 #: floating-point check compares runs there.
 SAMPLES_PER_PERIOD = 10
 

@@ -149,7 +149,7 @@ def _solve_lp(M, b, x, cons_fixed, x_start, it, tf_s, *, batch: int = 300, max_r
     slack = M @ x_start - b
     active = np.zeros(b.size, bool)
     # the rows to start with: the `batch` smallest slacks (a partition, not a sort: the set is
-    # what counts, and sorting ~1e5 rows was a quarter of a trade-off design's time)
+    # what counts, and sorting ~1e5 rows costs a quarter of a trade-off design's time)
     active[np.argpartition(slack, batch)[:batch] if slack.size > batch else slice(None)] = True
     box = [x <= 1e6]  # keeps a partial problem bounded; far above any useful gain
     for _ in range(max_rounds):

@@ -3,8 +3,8 @@
 ``x[k+1] = A x[k] + B u[k]``, ``y[k] = C x[k] + D u[k]`` from ``x[0] = 0``: the recursion of
 :func:`scipy.signal.dlsim` (which python-control's ``forced_response`` runs for a discrete system),
 in a numba loop instead of a Python one.  The trade-off study of the PID design simulates 0.6 s of
-its loop at the switching frequency (15 000 samples at 25 kHz) for every margin spec; there the
-Python loop took about a tenth of the design step.
+its loop at the switching frequency (15 000 samples at 25 kHz) for every margin spec; there a
+Python loop costs about a tenth of the design step.
 """
 
 from __future__ import annotations
