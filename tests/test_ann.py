@@ -237,7 +237,7 @@ def test_selection_reports_test_once():
     assert sel.test_mse > 0 and sel.val_mse == pytest.approx(sel.result.best_val_mse, rel=1e-6)
 
 
-def test_selection_on_worker_processes_equals_serial(tmp_path, capsys):
+def test_selection_on_worker_processes_equals_serial(tmp_path, caplog):
     """The candidates' runs through the executor (two local worker processes): the same weights,
     histories and choice as one after the other here; a bad worker count is refused before any work."""
     from workbench.ann.train import TrainConfig, select_architecture
@@ -245,6 +245,7 @@ def test_selection_on_worker_processes_equals_serial(tmp_path, capsys):
     data = _tiny_data(3)
     cfg = TrainConfig(epochs=5, batch_size=128, seed=4)
     serial = select_architecture(data, [(3, 3), (6, 6), (4, 4)], cfg, progress=False)
+    caplog.set_level("INFO", logger="workbench")
     par = select_architecture(data, [(3, 3), (6, 6), (4, 4)], cfg, checkpoint_dir=tmp_path, workers=2)
     assert par.chosen == serial.chosen and list(par.runs) == list(serial.runs)
     for lab, r in serial.runs.items():
@@ -253,7 +254,7 @@ def test_selection_on_worker_processes_equals_serial(tmp_path, capsys):
         for (W, b), (W2, b2) in zip(r.weights.layers, q.weights.layers):
             assert np.array_equal(W, W2) and np.array_equal(b, b2)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ann_3x3.ckpt.npz", "ann_4x4.ckpt.npz", "ann_6x6.ckpt.npz"]
-    assert capsys.readouterr().err.count("best validation MSE") == 3  # one line per finished candidate
+    assert sum("best validation MSE" in m for m in caplog.messages) == 3  # one line per finished candidate
     with pytest.raises(ParameterError, match="workers"):
         select_architecture(data, [(3, 3)], cfg, progress=False, workers=0)
 

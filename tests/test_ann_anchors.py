@@ -191,7 +191,7 @@ def test_anchored_training_resumes_bit_identically(tmp_path):
         assert np.array_equal(W, W2) and np.array_equal(b, b2)
 
 
-def test_charge_rule_falls_back_to_the_fewest_violations(monkeypatch, capsys):
+def test_charge_rule_falls_back_to_the_fewest_violations(monkeypatch, caplog):
     """On a plant where no trim gain meets the spec the stable gain with the fewest violations is
     taken (said on stderr) instead of stopping the study; no stable gain at all is an error."""
     from workbench.core.errors import WorkbenchError
@@ -216,7 +216,7 @@ def test_charge_rule_falls_back_to_the_fewest_violations(monkeypatch, capsys):
     spec = MarginSpec(pm_min_deg=45.0, gm_min_db=6.0, ms_max=1.7)
     st, rows, table = d.choose_charge(load_plant(), spec)
     assert st.ki == 1.0 and table.ki == 1.0        # 1 violation, PM 41 beats 0.5's 38; 2.0 is unstable
-    assert "no start-up trim gain" in capsys.readouterr().err
+    assert any(r.levelname == "WARNING" and "no start-up trim gain" in r.getMessage() for r in caplog.records)
     assert all("_st" not in r and "_table" not in r for r in rows)
     plan.update({k: (False, 0, 0.0) for k in plan})
     with pytest.raises(WorkbenchError, match="stable"):

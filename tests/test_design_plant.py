@@ -139,7 +139,7 @@ def test_an_edited_fingerprint_breaks_the_checksum(tmp_path):
         load_dataset(tmp_path / "ds")
 
 
-def test_a_design_recording_no_plant_is_refused_unless_chosen(tmp_path, capsys):
+def test_a_design_recording_no_plant_is_refused_unless_chosen(tmp_path, caplog):
     from workbench.study.registry import make_controller
     from workbench.tuning.gains_file import write_gains_file
 
@@ -151,9 +151,9 @@ def test_a_design_recording_no_plant_is_refused_unless_chosen(tmp_path, capsys):
     write_gains_file(old, doc)  # an older writer: no plant
     with pytest.raises(DesignMismatch, match=r"records no plant .*regenerate it"):
         make_controller("pid", plant, path=old)
-    capsys.readouterr()
+    caplog.clear()
     assert make_controller("pid", plant, design=tmp_path).gains.kp == doc["pid"]["gains"]["kp"]
-    assert "warning" in capsys.readouterr().err
+    assert [r.levelname for r in caplog.records] == ["WARNING"]
     write_gains_file(old, doc, plant=plant)
     assert json.loads(old.read_text())[FINGERPRINT_KEY] == plant_fingerprint(plant)
     make_controller("pid", plant, path=old)
@@ -223,7 +223,7 @@ def test_train_ann_refuses_a_dataset_of_another_plant(tmp_path, capsys, default_
     assert "this run's plant is" in line and not out.exists()
 
 
-def test_export_records_and_checks_the_designs_plant(tmp_path, capsys, default_fp):
+def test_export_records_and_checks_the_designs_plant(tmp_path, caplog, default_fp):
     from workbench.export.emit import export_c
 
     plant = load_plant("default")
@@ -234,9 +234,9 @@ def test_export_records_and_checks_the_designs_plant(tmp_path, capsys, default_f
     with pytest.raises(DesignMismatch, match=r"pass --design FILE"):
         export_c("pid", other, tmp_path / "c2")
     assert not (tmp_path / "c2").exists()
-    capsys.readouterr()
+    caplog.clear()
     export_c("pid", other, tmp_path / "c3", design=data_path("designs", "pid_gains.json"))
-    assert "warning" in capsys.readouterr().err
+    assert [r.levelname for r in caplog.records] == ["WARNING"]
 
 
 def test_an_older_dataset_manifest_is_judged_by_its_plant_record(tmp_path):

@@ -278,17 +278,18 @@ def test_double_ann_improved_residual_pd_is_bit_identical(plant, tmp_path):
     assert np.array_equal(_bits(lock.duties_a), _bits(lock.duties_b))
 
 
-def test_c_export_on_another_plant_warns_naming_both(plant, exports, capsys):
+def test_c_export_on_another_plant_warns_naming_both(plant, exports, caplog):
     """A C export run on a plant it was not made for (here Co + 20 %: same f_sw and duty limits)
     runs, with a one-line warning naming both plants' fingerprints; on its own plant, no warning."""
     from workbench.model.fingerprint import plant_fingerprint
 
     d = exports[("pid", "double")]
     assert CController(d, plant).plant_matches is True
-    assert capsys.readouterr().err == ""
+    assert caplog.records == []
     other = plant.with_converter(Co=plant.converter.Co * 1.2)
     c = CController(d, other)
-    err = capsys.readouterr().err
     assert c.plant_matches is False
-    assert err.count("\n") == 1 and err.startswith("workbench: warning: C export")
+    assert [r.levelname for r in caplog.records] == ["WARNING"]
+    err = caplog.messages[0]
+    assert "\n" not in err and err.startswith("C export")
     assert plant_fingerprint(plant)[:8] in err and plant_fingerprint(other)[:8] in err

@@ -27,9 +27,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import math
 import os
-import sys
 import time
 import zipfile
 from dataclasses import asdict, dataclass, replace
@@ -41,8 +41,11 @@ from torch.optim.adam import adam as _adam
 
 from ..core.errors import DatasetMismatch, ParameterError
 from ..core.io import atomic_path
+from ..core.progress import progress_bar
 from .gradients import loss_and_gradients
 from .network import MEMORY_INPUTS, PAPER_INPUTS, AnnArchitecture, AnnWeights, forward
+
+log = logging.getLogger(__name__)
 
 __all__ = ["CHECKPOINT_EVERY_S", "TrainingData", "TrainConfig", "TrainResult", "Selection", "load_training_data", "train",
            "select_architecture", "torch_module", "mse", "memory_columns"]
@@ -427,7 +430,7 @@ def _load_checkpoint(path: Path, key: str, net, opt):
         raise DatasetMismatch(f"checkpoint {path} is unreadable ({type(err).__name__}: {err}); "
                               "delete it to train afresh") from None
     if "sha256" not in members:  # written before checkpoints carried one: not trusted, not resumed
-        sys.stderr.write(f"ann: checkpoint {path} has no SHA-256 (an older workbench wrote it); training afresh\n")
+        log.warning("ann: checkpoint %s has no SHA-256 (an older workbench wrote it); training afresh", path)
         return None
     if bytes(members["sha256"]).decode(errors="replace") != _checkpoint_digest(members):
         raise DatasetMismatch(f"checkpoint {path} fails its SHA-256 (edited or corrupted); delete it to train afresh")
@@ -508,7 +511,7 @@ def train(data: TrainingData, config: TrainConfig = TrainConfig(), *, checkpoint
         epoch's end) and when the run stops, and resumed from when it belongs to the same data and
         configuration (otherwise ignored and overwritten).
     progress : bool
-        Show one updating line per epoch on stderr.
+        Show the epochs' progress bar on stderr (:func:`workbench.core.progress.progress_bar`).
     stop_after : int, optional
         Stop after this many epochs in this call, as an interruption would (for tests of resume).
     label : str
@@ -561,50 +564,47 @@ def train(data: TrainingData, config: TrainConfig = TrainConfig(), *, checkpoint
     t0 = t_saved = time.perf_counter()
     stopped = "max_epochs"
     epoch = start
-    while epoch < cfg.epochs and bad < cfg.patience:
-        if stop_after is not None and epoch - resumed >= stop_after:
-            break
-        for g in opt.param_groups:
-            g["lr"] = cfg.lr * cfg.lr_decay ** epoch
-        gen.manual_seed(cfg.seed * 1_000_003 + epoch)
-        agen.manual_seed(cfg.seed * 1_000_033 + epoch)
-        perm = torch.randperm(n, generator=gen)
-        net.train()
-        with torch.no_grad():  # the gradient by hand (workbench.ann.gradients), not by autograd
-            for i in range(0, n, cfg.batch_size):
-                idx = perm[i:i + cfg.batch_size]
-                batch = None if anchors is None else anchors.batch(cfg.inputs, dtype, generator=agen)
-                _terms, grads = loss_and_gradients(Ws, bs, net.mean, net.scale, net.d_min, net.span, Xtr[idx],
-                                                   ytr[idx], batch)
-                step(grads)
-        net.eval()
-        tr, va = _eval_mse(net, Xtr, ytr), _eval_mse(net, Xva, yva)
-        obj = va if anchors is None else va + float(anchor_loss().detach())
-        hist_tr.append(tr)
-        hist_va.append(va)
-        hist_obj.append(obj)
-        epoch += 1
-        if obj < best_val * (1.0 - cfg.min_delta):
-            best_val, bad = obj, 0
-            best_state = {k: v.clone() for k, v in net.state_dict().items()}
-        else:
-            bad += 1
-        if ck is not None:
-            ends = (epoch >= cfg.epochs or bad >= cfg.patience
-                    or (stop_after is not None and epoch - resumed >= stop_after))
-            if ends or time.perf_counter() - t_saved >= CHECKPOINT_EVERY_S:
-                _save_checkpoint(ck, key, epoch, net, opt, best_state, best_val, bad, hist_tr, hist_va, hist_obj,
-                                 spent + time.perf_counter() - t0)
-                t_saved = time.perf_counter()
-        if progress:
-            best_name = "best" if anchors is None else "best val + anchors"
-            sys.stderr.write(f"\r{label}epoch {epoch}/{cfg.epochs}  train MSE {tr:.3e}  val MSE {va:.3e}  "
-                             f"{best_name} {best_val:.3e}  ({time.perf_counter() - t0:.0f} s)   ")
-            sys.stderr.flush()
+    best_name = "best" if anchors is None else "best val + anchors"
+    with progress_bar(cfg.epochs, f"{label}training", enabled=progress, unit="epoch", initial=start) as bar:
+        while epoch < cfg.epochs and bad < cfg.patience:
+            if stop_after is not None and epoch - resumed >= stop_after:
+                break
+            for g in opt.param_groups:
+                g["lr"] = cfg.lr * cfg.lr_decay ** epoch
+            gen.manual_seed(cfg.seed * 1_000_003 + epoch)
+            agen.manual_seed(cfg.seed * 1_000_033 + epoch)
+            perm = torch.randperm(n, generator=gen)
+            net.train()
+            with torch.no_grad():  # the gradient by hand (workbench.ann.gradients), not by autograd
+                for i in range(0, n, cfg.batch_size):
+                    idx = perm[i:i + cfg.batch_size]
+                    batch = None if anchors is None else anchors.batch(cfg.inputs, dtype, generator=agen)
+                    _terms, grads = loss_and_gradients(Ws, bs, net.mean, net.scale, net.d_min, net.span, Xtr[idx],
+                                                       ytr[idx], batch)
+                    step(grads)
+            net.eval()
+            tr, va = _eval_mse(net, Xtr, ytr), _eval_mse(net, Xva, yva)
+            obj = va if anchors is None else va + float(anchor_loss().detach())
+            hist_tr.append(tr)
+            hist_va.append(va)
+            hist_obj.append(obj)
+            epoch += 1
+            if obj < best_val * (1.0 - cfg.min_delta):
+                best_val, bad = obj, 0
+                best_state = {k: v.clone() for k, v in net.state_dict().items()}
+            else:
+                bad += 1
+            if ck is not None:
+                ends = (epoch >= cfg.epochs or bad >= cfg.patience
+                        or (stop_after is not None and epoch - resumed >= stop_after))
+                if ends or time.perf_counter() - t_saved >= CHECKPOINT_EVERY_S:
+                    _save_checkpoint(ck, key, epoch, net, opt, best_state, best_val, bad, hist_tr, hist_va, hist_obj,
+                                     spent + time.perf_counter() - t0)
+                    t_saved = time.perf_counter()
+            bar.set_postfix_str(f"train MSE {tr:.3e}, val MSE {va:.3e}, {best_name} {best_val:.3e}", refresh=False)
+            bar.update(1)
     if bad >= cfg.patience:
         stopped = "early_stopping"
-    if progress:
-        sys.stderr.write("\n")
     net.load_state_dict(best_state)
     best_epoch = int(np.argmin(hist_obj)) + 1 if hist_obj else 0
     # the kept state is the first epoch reaching best_val (improvements below min_delta do not count)
@@ -719,8 +719,8 @@ def select_architecture(data: TrainingData, candidates, config: TrainConfig = Tr
 
     def done(k, r):
         if progress and not local:
-            sys.stderr.write(f"{tasks[k][5]}{r.stopped} after {len(r.train_mse)} epochs, best validation MSE "
-                             f"{r.best_val_mse:.3e} ({r.elapsed_s:.0f} s)\n")
+            log.info("%s%s after %d epochs, best validation MSE %.3e (%.0f s)", tasks[k][5], r.stopped,
+                     len(r.train_mse), r.best_val_mse, r.elapsed_s)
     try:
         results = ex.map(_train_candidate, tasks, on_result=done)
     finally:

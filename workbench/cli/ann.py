@@ -32,7 +32,7 @@ def cmd_train_ann(args) -> None:
     data = dataset_for_training(plant, args.dataset, plan=args.plan)
     if args.dataset:
         note_input(args.dataset, folder=True)
-    sel = select_architecture(data, shapes, cfg, checkpoint_dir=args.checkpoints, progress=not args.quiet)
+    sel = select_architecture(data, shapes, cfg, checkpoint_dir=args.checkpoints)
     weights = finish_weights(sel, data, plant)
     save_weights(weights, args.out)
     d = sel.to_dict()
@@ -54,7 +54,6 @@ def register(subparsers, common) -> None:
     sp.add_argument("--epochs", type=int, default=TrainDefaults.epochs, help="largest number of epochs")
     sp.add_argument("--seed", type=int, default=0, help="seed of the initial weights and minibatch order")
     sp.add_argument("--checkpoints", default=None, help="folder of per-epoch checkpoints (resume)")
-    sp.add_argument("--quiet", action="store_true", help="no progress on stderr")
     sp.set_defaults(func=cmd_train_ann)
 
 

@@ -2,7 +2,7 @@
 
 ``workbench dataset --plan NAME-or-FILE --out DIR [--workers N]`` solves every scenario of the plan
 (:mod:`workbench.dataset.plan`; built-in names ``default`` and ``smoke``), with a progress bar on
-stderr, and writes ``DIR/dataset.npz`` and ``DIR/manifest.json`` (:mod:`workbench.dataset.generate`).
+stderr (none with ``--quiet``), and writes ``DIR/dataset.npz`` and ``DIR/manifest.json`` (:mod:`workbench.dataset.generate`).
 Solved trajectories are cached in ``DIR/.cache/ocp``: an interrupted run resumes.
 """
 
@@ -27,7 +27,7 @@ def cmd_dataset(args) -> None:
         from ..core.executor import check_scheduler
 
         check_scheduler(args.scheduler)  # an unreachable cluster stops here, before any output
-    ds, stats = generate_dataset(plan, args.out, workers=args.workers, progress=not args.quiet,
+    ds, stats = generate_dataset(plan, args.out, workers=args.workers,
                                  use_cache=not args.no_cache, scheduler=args.scheduler or None)
     sizes = ds.manifest["sizes"]
     d = {"out": str(args.out), "plan": plan.name, "seed": plan.seed, "sha256": ds.sha256, "identity": ds.identity, "sizes": sizes,
@@ -50,6 +50,5 @@ def register(subparsers, common) -> None:
     sp.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="Dask scheduler tcp://host:port: the OCPs are solved on that cluster (instead of workers)")
     sp.add_argument("--no-cache", action="store_true", help="neither read nor write the trajectory cache")
-    sp.add_argument("--quiet", action="store_true", help="no progress on stderr")
     sp.add_argument("--json", action="store_true", help="print one JSON object")
     sp.set_defaults(func=cmd_dataset)

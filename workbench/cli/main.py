@@ -1,6 +1,9 @@
 """Command-line interface: a thin layer over the library functions.
 
-Every sub-command prints a human-readable summary, or one JSON object with ``--json``.  Errors the
+Every sub-command prints a human-readable summary, or one JSON object with ``--json``.  The
+library's log records (progress, warnings) go to stderr in the format of
+:func:`workbench.core.progress.configure_logging`; ``--quiet`` keeps only the warnings and errors,
+``--verbose`` adds the debug records (either before or after the sub-command's name).  Errors the
 user can fix (``WorkbenchError``, a closed output pipe) print one line and exit with status 2;
 Ctrl-C prints one line and exits with 130, SIGTERM with 143 (:mod:`workbench.cli.signals`); bugs keep
 their traceback.  Every input a command reads is recorded and no output may replace it, nor
@@ -11,12 +14,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import sys
 
 from ..core.errors import ParameterError, WorkbenchError
 from ..core.io import to_jsonable
 from . import signals
+
+# named, not __name__: ``python -m workbench.cli.main`` runs this file as ``__main__``
+log = logging.getLogger("workbench.cli")
 
 __all__ = ["main", "build_parser", "plant_from_args", "emit", "add_design_option", "design_from_args"]
 
@@ -178,11 +185,29 @@ def cmd_model(args) -> None:
     emit(args, data, "\n".join(lines))
 
 
+def _add_log_options(parser, default) -> None:
+    """``--quiet`` / ``--verbose`` (one or the other) on ``parser``."""
+    g = parser.add_mutually_exclusive_group()
+    g.add_argument("--quiet", action="store_true", default=default,
+                   help="print only warnings and errors on stderr (no progress, no info lines)")
+    g.add_argument("--verbose", action="store_true", default=default, help="also print the debug records on stderr")
+
+
+def log_level(args) -> int:
+    """The lowest level printed on stderr: WARNING with ``--quiet``, DEBUG with ``--verbose``, else INFO."""
+    if getattr(args, "quiet", False):
+        return logging.WARNING
+    if getattr(args, "verbose", False):
+        return logging.DEBUG
+    return logging.INFO
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``workbench`` argument parser."""
     p = _Parser(prog="workbench", description="Model-based control design of a PV-fed high-gain boost converter")
     p.add_argument("--follow-symlinks", action="store_true",
                    help="an output that is a symbolic link writes the link's target (default: refused)")
+    _add_log_options(p, False)
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     def common(sp, *, op=False):
@@ -215,19 +240,30 @@ def build_parser() -> argparse.ArgumentParser:
 
     for mod in _EXTENSIONS:
         importlib.import_module(mod).register(sub, common)
+    # every sub-command takes --quiet / --verbose after its name too; SUPPRESS leaves the value
+    # given before the name in place when they are not repeated after it
+    for sp in {id(sp): sp for sp in sub.choices.values()}.values():
+        _add_log_options(sp, argparse.SUPPRESS)
     return p
 
 
 # Feature modules that add sub-commands: each has ``register(subparsers, common)`` where
 # ``common(sp, op=False)`` adds the shared --plant/--module/--converter/--json (and, with
 # ``op=True``, --irradiance/--temperature) options; handlers are ``set_defaults(func=...)``
-# taking the parsed args and raising WorkbenchError for user errors.
+# taking the parsed args and raising WorkbenchError for user errors.  --quiet / --verbose are
+# added to every sub-command by build_parser (a sub-command must not define them).
 _EXTENSIONS: list[str] = ["workbench.cli.sim", "workbench.cli.falsify", "workbench.cli.ann", "workbench.cli.report", "workbench.cli.dataset", "workbench.cli.cosim", "workbench.cli.pid", "workbench.cli.export", "workbench.cli.study", "workbench.cli.sweep"]
 
 
 def _error(msg: str) -> int:
     sys.stderr.write(f"workbench: error: {msg}\n")
     return 2
+
+
+def _version() -> str:
+    from .. import __version__
+
+    return __version__
 
 
 def _run(args) -> None:
@@ -242,6 +278,8 @@ def _run(args) -> None:
                 value = getattr(args, opt, None)
                 if isinstance(value, str) and value.strip() and os.path.exists(value):
                     note_input(value)
+                    log.debug("--%s %s: an input, no output may replace it", opt.replace("_file", ""), value)
+            log.debug("workbench %s: %s", _version(), args.command)
             args.func(args)
             sys.stdout.flush()  # a closed pipe shows here, inside the handler, not at interpreter exit
     finally:
@@ -261,11 +299,23 @@ def main(argv=None) -> int:
     return signals.leave(_main(argv))
 
 
+def _parse(argv):
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.quiet and args.verbose:  # one before the sub-command's name, the other after it
+        parser.error("argument --verbose: not allowed with argument --quiet")
+    return args
+
+
 def _main(argv) -> int:
+    from ..core.progress import logging_configured
+
     prev = signals.install()
     try:
         try:
-            _run(build_parser().parse_args(argv))
+            args = _parse(argv)
+            with logging_configured(log_level(args)):
+                _run(args)
         except WorkbenchError as err:
             return _error(str(err).splitlines()[0] if str(err) else type(err).__name__)
         except BrokenPipeError:

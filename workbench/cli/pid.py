@@ -8,7 +8,7 @@ __all__ = ["register"]
 
 
 def cmd_tune_pid(args) -> None:
-    import sys
+    import logging
     from dataclasses import replace
 
     from ..tuning.pid_design import PIDSpec, design_pid, load_spec
@@ -17,7 +17,7 @@ def cmd_tune_pid(args) -> None:
     spec = PIDSpec() if args.spec is None else load_spec(args.spec)
     if args.no_validation:
         spec = replace(spec, validation_irradiances=(), validation_v_refs=(), validation_load_factors=())
-    progress = None if args.json else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    progress = None if args.json else logging.getLogger(__name__).info
     d = design_pid(plant, spec, progress=progress)
     data = d.summary()
     data["elapsed_s"] = d.elapsed_s

@@ -17,13 +17,15 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import logging
 import os
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import casadi as ca
+
+log = logging.getLogger(__name__)
 
 __all__ = ["DERIVATIVE_BLOCKS", "MIN_SCENARIOS", "BUILD_DIR_ENV", "compiler", "source", "compile_blocks",
            "with_compiled"]
@@ -73,14 +75,14 @@ def compile_blocks(blocks: dict, folder: Path, *, progress: bool = True) -> Path
     src.write_text(text)
     tmp = folder / f"ocp_{sha}.so.part"
     if progress:
-        sys.stderr.write(f"dataset: compiling the OCP's derivative blocks ({Path(cc).name} {_FLAGS[0]}) ...\n")
+        log.info("dataset: compiling the OCP's derivative blocks (%s %s) ...", Path(cc).name, _FLAGS[0])
     try:
         subprocess.run([cc, *_FLAGS, str(src), "-o", str(tmp), "-lm"], check=True, capture_output=True,
                        timeout=600)
         os.replace(tmp, lib)
     except (OSError, subprocess.SubprocessError) as err:
-        sys.stderr.write(f"dataset: compiling the OCP blocks failed ({type(err).__name__}); using CasADi's "
-                         "virtual machine\n")
+        log.warning("dataset: compiling the OCP blocks failed (%s); using CasADi's virtual machine",
+                    type(err).__name__)
         return None
     finally:
         src.unlink(missing_ok=True)

@@ -62,11 +62,11 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import logging
 import os
 import platform
 import shutil
 import subprocess
-import sys
 import tempfile
 import time
 import zipfile
@@ -79,6 +79,7 @@ import numpy as np
 from ..core.errors import DatasetMismatch, SolverFailed, WorkbenchError
 from ..core.io import atomic_path, atomic_write_json
 from ..core.lock import LOCK_FILE, folder_lock
+from ..core.progress import progress_bar
 from ..model.averaged import averaged_model
 from ..model.fingerprint import (
     DESCRIPTION_KEY,
@@ -93,6 +94,8 @@ from . import compiled
 from .identity import identity_record, values_identity
 from .ocp import OCP_FORMULATION_VERSION, OCPConfig, nlp_blocks, precharged_state, solve_ocp
 from .plan import KINDS, SPLITS, Plan, PlanScenario, load_plan, sample_scenarios
+
+log = logging.getLogger(__name__)
 
 __all__ = ["DATASET_FORMAT", "DATASET_FORMAT_VERSION", "DATA_FILE", "MANIFEST_FILE", "ARRAYS",
            "Dataset", "GenerationStats", "generate_dataset", "load_dataset", "solve_scenario",
@@ -287,29 +290,25 @@ class GenerationStats:
 
 
 class _Progress:
+    """The scenarios' progress bar (:func:`workbench.core.progress.progress_bar`) and the run's start time."""
+
     def __init__(self, total: int, enabled: bool):
-        self.total, self.enabled, self.t0, self.done, self.last = total, enabled, time.perf_counter(), 0, -1.0
-        self.tty = enabled and sys.stderr.isatty()
-        self.finished = False
+        self.total, self.enabled, self.t0, self.bar = total, enabled, time.perf_counter(), None
 
     def update(self, solved: int, cached: int, rejected: int) -> None:
-        self.done = solved + cached + rejected
-        if not self.enabled or self.finished:
+        if self.bar is None:  # made at the first count (after the cache is read)
+            self.bar = progress_bar(self.total, "dataset", enabled=self.enabled, unit="OCP")
+        bar = self.bar
+        if bar.disable:
             return
-        self.finished = self.done >= self.total
-        el = time.perf_counter() - self.t0
-        if not self.tty and self.done < self.total and el - self.last < 5.0:
-            return
-        self.last = el
-        eta = el / max(solved, 1) * (self.total - self.done) if solved else 0.0
-        width = 24
-        fill = int(width * self.done / max(self.total, 1))
-        msg = (f"dataset [{'#' * fill}{'.' * (width - fill)}] {self.done}/{self.total}  solved {solved}  "
-               f"cached {cached}  rejected {rejected}  {el:.0f} s  eta {eta:.0f} s")
-        sys.stderr.write(("\r" + msg) if self.tty else (msg + "\n"))
-        if self.tty and self.done >= self.total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
+        bar.set_postfix_str(f"solved {solved}, cached {cached}, rejected {rejected}", refresh=False)
+        bar.update(solved + cached + rejected - bar.n)
+        if bar.n >= bar.total:
+            bar.close()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 def _solve_all(plan, plant, scenarios, out: Path, workers: int, use_cache: bool, progress: bool,
@@ -329,8 +328,11 @@ def _solve_all(plan, plant, scenarios, out: Path, workers: int, use_cache: bool,
             todo.append((plant, plan.ocp, sc, cf))
     prog.update(solved, cached, rejected)
     todo.sort(key=lambda t: (-t[2].n_intervals, t[2].scenario_id))  # longest first
-    with _compiled_blocks(plant, plan.ocp, len(todo), progress):
-        return _run_todo(todo, results, workers, scheduler, prog, (solved, cached, rejected), len(scenarios))
+    try:
+        with _compiled_blocks(plant, plan.ocp, len(todo), progress):
+            return _run_todo(todo, results, workers, scheduler, prog, (solved, cached, rejected), len(scenarios))
+    finally:
+        prog.close()
 
 
 @contextlib.contextmanager

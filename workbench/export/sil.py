@@ -13,9 +13,9 @@ float in a float export) and return the C's duty.  ``workbench verify --controll
 from __future__ import annotations
 
 import ctypes
+import logging
 import math
 import shutil
-import sys
 import tempfile
 import weakref
 from pathlib import Path
@@ -25,6 +25,8 @@ import numpy as np
 from ..core.errors import ParameterError
 from ..sim.quantise import Quantisation, QuantisedController
 from .build import build_shared, read_manifest
+
+log = logging.getLogger(__name__)
 
 __all__ = ["CController", "load_c_controller", "Lockstep", "Float32Measurements"]
 
@@ -129,8 +131,8 @@ def _check_export_plant(folder, manifest: dict, plant) -> bool:
         return True
     made = (f"plant {have[:8]} ({manifest.get('plant', 'unnamed')})" if isinstance(have, str)
             else "no recorded plant")
-    sys.stderr.write(f"workbench: warning: C export {folder} was made for {made}, this run's plant is "
-                     f"{fp[:8]} ({plant_description(plant)}); running it on this plant\n")
+    log.warning("C export %s was made for %s, this run's plant is %s (%s); running it on this plant",
+                folder, made, fp[:8], plant_description(plant))
     return False
 
 

@@ -42,9 +42,11 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import sys
+import logging
 
 from ..core.errors import DesignMismatch
+
+log = logging.getLogger(__name__)
 
 __all__ = ["FINGERPRINT_KEY", "DESCRIPTION_KEY", "SIGNIFICANT_DIGITS", "EXCLUDED_CONVERTER", "plant_record", "record_fingerprint",
            "plant_fingerprint", "plant_description", "plant_stamp", "stamped", "check_design_plant"]
@@ -192,5 +194,5 @@ def check_design_plant(source, recorded: dict, plant, *, explicit: bool = False,
         msg = f"{what} {source} was made for plant {_short(have)} ({desc}), {here}; {remedy}"
     if not explicit:
         raise DesignMismatch(msg)
-    sys.stderr.write(f"workbench: warning: {msg.split('; ')[0]}; used anyway (--design)\n")
+    log.warning("%s; used anyway (--design)", msg.split("; ")[0])
     return False

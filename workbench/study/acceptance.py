@@ -8,10 +8,12 @@ serves the paper's scenarios and the start-up sweep of the ANN study.
 
 from __future__ import annotations
 
-import sys
+import logging
 
 from .registry import make_controller
 from .verify import verify
+
+log = logging.getLogger(__name__)
 
 __all__ = ["SETTLE_TARGET_S", "OVERSHOOT_TARGET_PCT", "PAPER_SCENARIOS", "meets_targets", "closed_loop"]
 
@@ -50,5 +52,5 @@ def closed_loop(plant, name: str, scenarios=PAPER_SCENARIOS, **options) -> tuple
         out[scn] = {"wall_s": v.wall_s, "segments": segs}
         p = v.result.period
         waves[scn] = (p.t_s.copy(), p.v_out.copy(), p.v_ref.copy(), p.duty.copy(), p.v_pv.copy())
-        sys.stderr.write(f"{name} {scn}: {v.wall_s:.1f} s\n")
+        log.info("%s %s: %.1f s", name, scn, v.wall_s)
     return out, waves

@@ -28,9 +28,9 @@ it, only the resumable state (``identity.json``, ``cases.jsonl``) counts.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
-import sys
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -41,12 +41,15 @@ import numpy as np
 from ..core.errors import OutputError, ParameterError
 from ..core.executor import make_executor
 from ..core.io import atomic_savefig, atomic_write_json, atomic_write_text
+from ..core.progress import progress_bar
 from ..model.plant import Plant
 from .cases import N_DIMS, Case, case_margins, decode
 from .registry import design_files, make_controller
 from .requirements import REQUIREMENT_NAMES, Requirements, load_requirements
 from .scenarios import scenario_to_toml
 from .verify import verify
+
+log = logging.getLogger(__name__)
 
 __all__ = ["FalsificationResult", "falsify", "run_case", "check_output_folder", "identity", "identity_matches", "MAX_BUDGET",
            "SAMPLES_PER_PERIOD"]
@@ -192,7 +195,8 @@ def _load_store(path: Path) -> dict:
 class _Search:
     def __init__(self, plant, controller, options, req, budget, executor, store_path, progress):
         self.plant, self.controller, self.options, self.req = plant, controller, options, req
-        self.budget, self.executor, self.store_path, self.progress = budget, executor, store_path, progress
+        self.budget, self.executor, self.store_path = budget, executor, store_path
+        self.bar = progress_bar(budget, f"falsify {controller}", enabled=progress, unit="case")
         self.stored = _load_store(store_path)
         self.records: dict = {}
         self.order: list = []
@@ -200,16 +204,14 @@ class _Search:
         self.t0 = time.perf_counter()
 
     def _report(self):
-        if not self.progress:
+        if self.bar.disable:
             return
-        n = len(self.order)
         worst = min((self.records[k]["worst"] for k in self.order if self.records[k]["worst"] is not None),
                     default=None)
         rate = self.ran / max(time.perf_counter() - self.t0, 1e-9) * 60.0
         w = "-" if worst is None else f"{worst:+.3f}"
-        sys.stderr.write(f"\rfalsify {self.controller}: {n}/{self.budget} cases, worst margin {w}, "
-                         f"{rate:.0f} cases/min")
-        sys.stderr.flush()
+        self.bar.set_postfix_str(f"worst margin {w}, {rate:.0f} run/min", refresh=False)
+        self.bar.update(len(self.order) - self.bar.n)
 
     def evaluate(self, points) -> list[float]:
         """Worst margin of each point (cases beyond the budget are not run: +inf)."""
@@ -349,6 +351,7 @@ def falsify(plant: Plant, controller: str, *, out, requirements: Requirements | 
     _check_identity(out, ident)
     executor = make_executor(workers, scheduler)  # an unreachable scheduler fails here, before any output
     t0 = time.perf_counter()
+    search = None
     try:
         out.mkdir(parents=True, exist_ok=True)
         if not (out / "identity.json").exists():
@@ -390,8 +393,8 @@ def falsify(plant: Plant, controller: str, *, out, requirements: Requirements | 
                 pass
     finally:
         executor.close()
-        if progress:
-            sys.stderr.write("\n")
+        if search is not None:
+            search.bar.close()
     res = FalsificationResult(controller, req, int(budget), int(seed), search.records, search.order,
                               time.perf_counter() - t0, search.ran, getattr(executor, "workers", workers))
     _write_outputs(plant, res, out, figures, controller_options)
