@@ -565,7 +565,8 @@ def train(data: TrainingData, config: TrainConfig = TrainConfig(), *, checkpoint
     stopped = "max_epochs"
     epoch = start
     best_name = "best" if anchors is None else "best val + anchors"
-    with progress_bar(cfg.epochs, f"{label}training", enabled=progress, unit="epoch", initial=start) as bar:
+    with progress_bar(cfg.epochs, f"{label}training", enabled=progress, unit="epoch", initial=start,
+                      logger=log) as bar:
         while epoch < cfg.epochs and bad < cfg.patience:
             if stop_after is not None and epoch - resumed >= stop_after:
                 break

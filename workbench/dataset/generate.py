@@ -297,7 +297,7 @@ class _Progress:
 
     def update(self, solved: int, cached: int, rejected: int) -> None:
         if self.bar is None:  # made at the first count (after the cache is read)
-            self.bar = progress_bar(self.total, "dataset", enabled=self.enabled, unit="OCP")
+            self.bar = progress_bar(self.total, "dataset", enabled=self.enabled, unit="OCP", logger=log)
         bar = self.bar
         if bar.disable:
             return

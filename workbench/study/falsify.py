@@ -196,7 +196,7 @@ class _Search:
     def __init__(self, plant, controller, options, req, budget, executor, store_path, progress):
         self.plant, self.controller, self.options, self.req = plant, controller, options, req
         self.budget, self.executor, self.store_path = budget, executor, store_path
-        self.bar = progress_bar(budget, f"falsify {controller}", enabled=progress, unit="case")
+        self.bar = progress_bar(budget, f"falsify {controller}", enabled=progress, unit="case", logger=log)
         self.stored = _load_store(store_path)
         self.records: dict = {}
         self.order: list = []
