@@ -15,9 +15,12 @@ from workbench.core.errors import ParameterError
 from workbench.sim.metrics import (
     REASONS,
     SegmentMetrics,
+    band_entry_time,
+    default_min_dwell,
     find_segments,
     scenario_metrics,
     segment_metrics,
+    tail_window,
 )
 
 LN9 = math.log(9.0)
@@ -451,3 +454,156 @@ def test_find_segments_and_scenario_reject_bad_input():
         scenario_metrics(T, V, V, 1000.0, bnad=0.02)
     with pytest.raises(ValueError):  # ParameterError is a ValueError
         call(band=1.0)
+
+
+# ------------------------------------------------------------------------------------------
+# the shared pieces: tail window, default dwell, band entry of a sampled trajectory
+
+
+def inline_tail_mask(t, t_start, t_end, include_end):
+    """The tail as the scripts wrote it before tail_window: sil (half-open), cases and sweep (closed)."""
+    lo = t_end - 0.1 * (t_end - t_start)
+    return (t >= lo) & ((t <= t_end) if include_end else (t < t_end))
+
+
+@st.composite
+def tail_cases(draw):
+    """A strictly increasing grid and a segment, the grid holding samples on and one ulp either
+    side of the tail's start and of the segment's end (where a rounding decides membership)."""
+    n = draw(st.integers(1, 60))
+    t0 = draw(st.floats(-1.0, 1.0))
+    dt = np.array(draw(st.lists(st.floats(1e-6, 1e-2), min_size=n, max_size=n)))
+    t = t0 + np.cumsum(dt)
+    if draw(st.booleans()):  # segment ends on the grid, as the verification's segments do
+        i = draw(st.integers(0, n - 1))
+        j = draw(st.integers(0, n - 1))
+        a, b = float(min(t[i], t[j])), float(max(t[i], t[j]))
+        if a == b:
+            b = a + float(dt[0])
+    else:
+        a = draw(st.floats(-1.5, 1.5))
+        b = a + draw(st.floats(1e-6, 0.5))
+    lo = b - 0.1 * (b - a)
+    edges = [lo, b] if draw(st.booleans()) else []
+    extra = [x for e in edges for x in (np.nextafter(e, -np.inf), e, np.nextafter(e, np.inf))]
+    return np.unique(np.concatenate([t, extra])), a, b
+
+
+@settings(max_examples=300, deadline=None)
+@given(case=tail_cases(), include_end=st.booleans())
+def test_tail_window_selects_the_samples_of_the_inline_formulas(case, include_end):
+    t, a, b = case
+    sl = tail_window(t, a, b, include_end=include_end)
+    mask = inline_tail_mask(t, a, b, include_end)
+    assert np.array_equal(np.arange(t.size)[sl], np.flatnonzero(mask))
+    # the averages the callers take (a column of a 2-D array, as PeriodAverages.v_out) are the same floats
+    per = np.random.default_rng(t.size).normal(200.0, 5.0, (t.size, 3))
+    if mask.any():
+        assert np.mean(per[:, 1][sl]) == np.mean(per[:, 1][mask])
+        assert np.ptp(per[:, 1][sl]) == np.ptp(per[:, 1][mask])
+
+
+def test_tail_window_boundary_samples():
+    t = np.array([0.0, 0.5, 0.9, 0.95, 1.0, 1.1])
+    assert tail_window(t, 0.0, 1.0) == slice(2, 5)  # 0.9 = 1 - 0.1 * 1 on the grid: in
+    assert tail_window(t, 0.0, 1.0, include_end=False) == slice(2, 4)  # the sample on t_end: out
+    assert tail_window(t, 0.0, 1.0, fraction=0.04) == slice(4, 5)
+    assert tail_window(t, 0.0, 1.0, fraction=0.04, include_end=False) == slice(4, 4)  # empty
+    assert tail_window(t, 0.0, 1.0, fraction=1.0) == slice(0, 5)
+    t2 = np.array([np.nextafter(0.9, 0.0), 0.95, 1.0])  # one ulp before the start: out
+    assert tail_window(t2, 0.0, 1.0) == slice(1, 3)
+
+
+def test_segment_metrics_tail_is_the_tail_window():
+    """Segment on the grid, tail start on a sample: the steady-state error is the exact mean of
+    |e| over the samples tail_window selects (trapezoid of a one-signed linear signal)."""
+    t = np.linspace(0.0, 1.0, 101)
+    v = 240.0 + 5.0 * t
+    m = segment_metrics(t, v, t_start=0.2, t_end=1.0, v_ref=250.0)
+    sl = tail_window(t, 0.2, 1.0)
+    tt, e = t[sl], 250.0 - v[sl]
+    assert (tt[0], tt[-1]) == (t[92], 1.0)
+    ref = float(np.sum(0.5 * (e[1:] + e[:-1]) * np.diff(tt)) / (tt[-1] - tt[0]))
+    assert m.steady_state_error_V == pytest.approx(ref, rel=1e-12)
+    assert m.tail_ripple_V == pytest.approx(np.ptp(v[sl]), rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    "args, kw, match",
+    [
+        ((np.array([0.0, 0.2, 0.1]), 0.0, 0.2), {}, "t must be strictly increasing"),
+        ((np.zeros((2, 2)), 0.0, 0.2), {}, "t must be one-dimensional"),
+        ((np.array([]), 0.0, 0.2), {}, "t has 0 samples; at least 1"),
+        ((T, 0.5, 0.5), {}, r"t_end = 0.5 s is out of range: it must be > t_start = 0.5 s"),
+        ((T, 0.0, float("nan")), {}, "t_end must be finite"),
+        ((T, 0.0, 1.0), {"fraction": 0.0}, r"fraction = 0 is out of range: allowed \(0, 1\]"),
+        ((T, 0.0, 1.0), {"fraction": 1.5}, "fraction = 1.5 is out of range"),
+        ((T, 0.0, 1.0), {"include_end": 1}, "include_end"),
+    ],
+)
+def test_tail_window_rejects_bad_input(args, kw, match):
+    with pytest.raises(ParameterError, match=match):
+        tail_window(*args, **kw)
+
+
+@settings(max_examples=200, deadline=None)
+@given(length=st.floats(1e-6, 100.0))
+def test_default_min_dwell_is_the_inline_rule(length):
+    """max(50 ms, 10 %) capped at the length; uncapped (as cases.py wrote it) from 50 ms on."""
+    d = default_min_dwell(length)
+    assert d == min(max(0.05, 0.1 * length), length)
+    if length >= 0.05:
+        assert d == max(0.05, 0.1 * length)
+    assert 0.0 < d <= length
+
+
+def test_default_min_dwell_is_what_segment_metrics_asks():
+    """Inside the band for exactly the default dwell: settled; entered a little later: not."""
+    t = np.linspace(0.0, 1.0, 100_001)
+    for t_in, settled in ((0.9, True), (0.9001, False)):
+        v = np.where(t < t_in, 200.0, 250.0)
+        m = segment_metrics(t, v, t_start=0.0, t_end=1.0, v_ref=250.0)
+        assert 1.0 - (m.settling_time_s or t_in) == pytest.approx(default_min_dwell(1.0), abs=2e-4)
+        assert m.settled is settled
+    with pytest.raises(ParameterError, match=r"length_s = 0 s is out of range: it must be > 0"):
+        default_min_dwell(0.0)
+
+
+def brute_entry(t, v, vt, band):
+    """Independent band entry: scan back from the end while inside; the first inside sample of
+    that run, if something before it was outside."""
+    vt = np.broadcast_to(vt, v.shape)
+    inside = [abs(x - r) <= band * r for x, r in zip(v, vt)]
+    k = len(inside)
+    while k > 0 and inside[k - 1]:
+        k -= 1
+    return None if k == len(inside) or k == 0 else float(t[k])
+
+
+@settings(max_examples=200, deadline=None)
+@given(v=st.lists(st.floats(150.0, 350.0), min_size=1, max_size=30), vt=st.floats(200.0, 300.0),
+       band=st.floats(0.001, 0.4), per_sample=st.booleans())
+def test_band_entry_time_against_brute_force_and_the_inline_formula(v, vt, band, per_sample):
+    v = np.array(v)
+    t = 0.5e-3 * np.arange(v.size)
+    target = vt * (1.0 + 0.01 * np.sin(np.arange(v.size))) if per_sample else vt
+    got = band_entry_time(t, v, target, band)
+    assert got == brute_entry(t, v, target, band)
+    # the formula ann_study.py and ocp_weights.py wrote before
+    outside = np.flatnonzero(np.abs(v - target) > band * target)
+    old = float(t[outside[-1] + 1]) if outside.size and outside[-1] + 1 < t.size else None
+    assert got == old
+
+
+def test_band_entry_time_cases_and_bad_input():
+    t = np.array([0.0, 1.0, 2.0, 3.0])
+    assert band_entry_time(t, [0.0, 245.0, 260.0, 250.0], 250.0) == 3.0  # 260 V is outside 2 %
+    assert band_entry_time(t, [250.0] * 4, 250.0) is None  # never outside: no entry
+    assert band_entry_time(t, [250.0, 250.0, 250.0, 0.0], 250.0) is None  # ends outside
+    assert band_entry_time(t, [0.0, 240.0, 240.0, 240.0], 250.0, band=0.05) == 1.0
+    with pytest.raises(ParameterError, match=r"v must have the shape of t \(4,\)"):
+        band_entry_time(t, [1.0, 2.0], 250.0)
+    with pytest.raises(ParameterError, match=r"v_target = 0 V at sample 2 is out of range"):
+        band_entry_time(t, [1.0] * 4, [1.0, 1.0, 0.0, 1.0])
+    with pytest.raises(ParameterError, match=r"band = 0.5 is out of range"):
+        band_entry_time(t, [1.0] * 4, 250.0, band=0.5)

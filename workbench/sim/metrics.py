@@ -49,8 +49,9 @@ settling time
     ``max(0.05 s, 10 % of the segment length)`` by default, capped at the segment length.
     ``settling_time_s`` is ``None`` when the segment is not settled.
 tail
-    The last ``tail_fraction`` (0.1) of the segment, ``[t_end - tail_fraction * L, t_end]``; when it
-    holds fewer than 3 samples it is extended back to the third-last sample.
+    The last ``tail_fraction`` (0.1) of the segment, ``[t_end - tail_fraction * L, t_end]``
+    (:func:`tail_window`); when it holds fewer than 3 samples it is extended back to the
+    third-last sample.
 steady_state_error_V
     Time average over the tail of ``|v_ref - v|`` (the paper's quantity, always against the
     reference), integrated exactly for the piecewise-linear signal.
@@ -96,7 +97,16 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from ..core.errors import ParameterError
-from ..core.validation import ARRAY, BOOL, REAL, check_args, check_array_finite, check_positive, check_range
+from ..core.validation import (
+    ARRAY,
+    BOOL,
+    REAL,
+    check_args,
+    check_array_finite,
+    check_positive,
+    check_range,
+    check_real,
+)
 
 __all__ = [
     "DEFAULT_BAND",
@@ -111,6 +121,9 @@ __all__ = [
     "segment_metrics",
     "find_segments",
     "scenario_metrics",
+    "tail_window",
+    "default_min_dwell",
+    "band_entry_time",
 ]
 
 DEFAULT_BAND = 0.02
@@ -211,13 +224,13 @@ class SegmentMetrics:
 # validation
 
 
-def _check_grid(t, name: str = "t") -> np.ndarray:
+def _check_grid(t, name: str = "t", min_samples: int = MIN_TAIL_SAMPLES) -> np.ndarray:
     arr = check_array_finite(name, t)
     if arr.ndim != 1:
         raise ParameterError(f"{name} must be one-dimensional, got shape {arr.shape}")
-    if arr.size < MIN_TAIL_SAMPLES:
+    if arr.size < min_samples:
         raise ParameterError(
-            f"{name} has {arr.size} samples; at least {MIN_TAIL_SAMPLES} are needed"
+            f"{name} has {arr.size} samples; at least {min_samples} are needed"
         )
     steps = np.diff(arr)
     if np.any(steps <= 0.0):
@@ -298,9 +311,38 @@ def _crossings(e: np.ndarray) -> int:
     return int(np.count_nonzero(sgn[1:] != sgn[:-1]))
 
 
+def _check_tail_args(t_start, t_end, fraction) -> tuple[float, float, float]:
+    t_start = check_real("t_start", t_start, "s")
+    t_end = check_real("t_end", t_end, "s")
+    if not t_end > t_start:
+        raise ParameterError(
+            f"t_end = {t_end:g} s is out of range: it must be > t_start = {t_start:g} s"
+        )
+    fraction = check_range("fraction", fraction, 0.0, 1.0, low_inclusive=False)
+    return t_start, t_end, fraction
+
+
+def _default_min_dwell(length: float) -> float:
+    return min(max(MIN_DWELL_S, MIN_DWELL_FRACTION * length), length)
+
+
+def _tail_start(t_start: float, t_end: float, fraction: float) -> float:
+    # the one formula of the tail's first instant: every caller gets the same float
+    return t_end - fraction * (t_end - t_start)
+
+
+def _tail_slice(t: np.ndarray, t_start: float, t_end: float, fraction: float, include_end: bool) -> slice:
+    # searchsorted "left" at the start is the first sample >= the tail's start; at the end "right"
+    # keeps a sample on t_end, "left" drops it: the same comparisons as the masks
+    # (t >= start) & (t <= t_end) and (t >= start) & (t < t_end) on an increasing grid
+    i0 = int(np.searchsorted(t, _tail_start(t_start, t_end, fraction), side="left"))
+    i1 = int(np.searchsorted(t, t_end, side="right" if include_end else "left"))
+    return slice(i0, max(i0, i1))
+
+
 def _tail(ts: np.ndarray, vs: np.ndarray, tail_fraction: float):
-    t_tail = ts[-1] - tail_fraction * (ts[-1] - ts[0])
-    j = int(np.searchsorted(ts, t_tail, side="left"))
+    t_tail = _tail_start(ts[0], ts[-1], tail_fraction)
+    j = _tail_slice(ts, ts[0], ts[-1], tail_fraction, True).start
     if ts.size - j < MIN_TAIL_SAMPLES:
         j = ts.size - MIN_TAIL_SAMPLES
         return ts[j:], vs[j:]
@@ -313,6 +355,92 @@ def _tail(ts: np.ndarray, vs: np.ndarray, tail_fraction: float):
 
 # --------------------------------------------------------------------------------------------
 # public functions
+
+
+def default_min_dwell(length_s: float) -> float:
+    """Default minimum dwell inside the band for a segment of ``length_s`` to count as settled [s].
+
+    ``max(MIN_DWELL_S, MIN_DWELL_FRACTION * length_s)`` = ``max(0.05 s, 10 %)``, capped at the
+    segment length: what :func:`segment_metrics` asks when ``min_dwell_s`` is ``None``, and what
+    a requirement judged on a segment must leave after its settling limit.
+
+    Parameters
+    ----------
+    length_s : float
+        Segment length [s], > 0.
+
+    Returns
+    -------
+    float
+        The minimum dwell [s], in (0, ``length_s``].
+
+    Raises
+    ------
+    ParameterError
+        If ``length_s`` is not a finite positive number.
+
+    Examples
+    --------
+    >>> default_min_dwell(0.19), default_min_dwell(1.0), default_min_dwell(0.02)
+    (0.05, 0.1, 0.02)
+    """
+    return _default_min_dwell(check_positive("length_s", length_s, "s"))
+
+
+def tail_window(
+    t,
+    t_start: float,
+    t_end: float,
+    *,
+    fraction: float = DEFAULT_TAIL_FRACTION,
+    include_end: bool = True,
+) -> slice:
+    """Index slice of the samples of ``t`` in the steady-state tail of a segment.
+
+    The tail is the last ``fraction`` of the segment ``[t_start, t_end]``: the samples with
+    ``t_end - fraction * (t_end - t_start) <= t <= t_end`` (``include_end``), or ``< t_end``
+    without the sample on ``t_end``; every tail of the workbench starts at that one float.
+    :func:`segment_metrics` takes its steady-state error and ripple over this window (there on
+    the segment's samples with its interpolated ends, extended to 3 samples); code that averages
+    other signals over "the tail" of a segment takes the window from here.
+
+    Parameters
+    ----------
+    t : array_like, shape (n,)
+        Strictly increasing sample times [s], n >= 1.
+    t_start, t_end : float
+        Segment interval [s], ``t_end > t_start``; it need not lie on the grid.
+    fraction : float, optional
+        Length of the tail as a fraction of the segment, in (0, 1]; default 0.1.
+    include_end : bool, optional
+        Whether a sample on ``t_end`` belongs to the tail (default True).  ``False`` suits samples
+        that stand for the interval after their time stamp, such as per-period averages stamped
+        at the period's start: the one on ``t_end`` belongs to the next segment.
+
+    Returns
+    -------
+    slice
+        ``slice(i0, i1)`` with ``t[i0:i1]`` the tail's samples (empty, ``i0 == i1``, when none
+        falls in it).
+
+    Raises
+    ------
+    ParameterError
+        If ``t`` is not a finite, strictly increasing 1-D array, ``t_end <= t_start`` or
+        ``fraction`` is out of (0, 1].
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> t = np.linspace(0.0, 1.0, 11)
+    >>> tail_window(t, 0.0, 1.0, fraction=0.3), tail_window(t, 0.0, 1.0, fraction=0.3, include_end=False)
+    (slice(7, 11, None), slice(7, 10, None))
+    """
+    check_args("tail_window", t=(t, ARRAY), t_start=(t_start, REAL), t_end=(t_end, REAL),
+               fraction=(fraction, REAL), include_end=(include_end, BOOL))
+    t = _check_grid(t, min_samples=1)
+    t_start, t_end, fraction = _check_tail_args(t_start, t_end, fraction)
+    return _tail_slice(t, t_start, t_end, fraction, bool(include_end))
 
 
 def segment_metrics(
@@ -399,7 +527,7 @@ def segment_metrics(
     tail_fraction = check_range("tail_fraction", tail_fraction, 0.0, 1.0, low_inclusive=False)
     length = t_end - t_start
     if min_dwell_s is None:
-        min_dwell_s = min(max(MIN_DWELL_S, MIN_DWELL_FRACTION * length), length)
+        min_dwell_s = _default_min_dwell(length)
     else:
         min_dwell_s = check_range("min_dwell_s", min_dwell_s, 0.0, None, "s")
 
@@ -477,6 +605,71 @@ def segment_metrics(
         steady_state_error_target_V=sse_target,
         tail_ripple_V=ripple,
     )
+
+
+def band_entry_time(t, v, v_target, band: float = DEFAULT_BAND) -> float | None:
+    """Time stamp of the sample at which a sampled trajectory enters the band for good [s].
+
+    The sample after the last one outside ``|v - v_target| <= band * v_target``: ``t[k + 1]``
+    with ``k`` the last index where ``|v[k] - v_target[k]| > band * v_target[k]``.  ``None`` when
+    the trajectory ends outside the band, or never leaves it (then it has no entry).
+
+    This is not the settling time of :func:`segment_metrics`, and is for trajectories that are a
+    sequence of node states rather than samples of a continuous waveform, such as the optimal
+    trajectories of :mod:`workbench.dataset.ocp` (one node per control interval, the duty held
+    between nodes):
+
+    * the entry is a node, not the interpolated band crossing, because between nodes the
+      trajectory is not linear and the nodes are where the optimiser fixes it (the continuous
+      crossing lies in the interval before the returned node);
+    * no minimum dwell is asked: an optimal trajectory ends with its horizon, where its terminal
+      cost holds it near steady state, so "inside up to the last node" is the whole rule and a
+      caller that wants a margin before the horizon's end asks for it itself;
+    * the result is the time stamp ``t[k + 1]`` on the trajectory's own clock, not a duration from
+      ``t[0]``, and ``None`` (not 0) for a trajectory that starts and stays inside: the quantity
+      is how long a transient takes to arrive.
+
+    Parameters
+    ----------
+    t : array_like, shape (n,)
+        Strictly increasing node times [s], n >= 1.
+    v : array_like, shape (n,)
+        Output voltage at the nodes [V].
+    v_target : float or array_like, shape (n,)
+        Target voltage [V], > 0: one value, or one per node (a trajectory's reference).
+    band : float, optional
+        Band as a fraction of ``v_target``, in (0, 0.5); default 0.02.
+
+    Returns
+    -------
+    float or None
+        ``t[k + 1]`` [s], or ``None``.
+
+    Raises
+    ------
+    ParameterError
+        If an input is not finite, has the wrong shape or lies out of its range.
+
+    Examples
+    --------
+    >>> band_entry_time([0.0, 1.0, 2.0, 3.0], [0.0, 240.0, 249.0, 251.0], 250.0)
+    2.0
+    >>> band_entry_time([0.0, 1.0, 2.0], [0.0, 240.0, 200.0], 250.0) is None
+    True
+    """
+    check_args("band_entry_time", t=(t, ARRAY), v=(v, ARRAY), v_target=(v_target, (REAL, ARRAY)),
+               band=(band, REAL))
+    t = _check_grid(t, min_samples=1)
+    v = _check_samples("v", v, t.size)
+    target = _check_samples("v_target", v_target, t.size, allow_scalar=True)
+    if np.any(target <= 0.0):
+        k = int(np.flatnonzero(target <= 0.0)[0])
+        raise ParameterError(f"v_target = {target[k]:g} V at sample {k} is out of range: allowed (0, inf) V")
+    band = check_range("band", band, 0.0, 0.5, low_inclusive=False, high_inclusive=False)
+    outside = np.flatnonzero(np.abs(v - target) > band * target)
+    if outside.size == 0 or outside[-1] + 1 >= t.size:
+        return None
+    return float(t[outside[-1] + 1])
 
 
 def find_segments(

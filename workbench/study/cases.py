@@ -33,6 +33,7 @@ import numpy as np
 
 from ..core.errors import ParameterError
 from ..model.plant import Plant
+from ..sim.metrics import default_min_dwell, tail_window
 from .bounds import settling_bound
 from .requirements import REQUIREMENT_NAMES, Requirements
 from .scenarios import Scenario, Segment
@@ -207,7 +208,7 @@ def segment_margins(plant: Plant, verdict, v_out_tail: float, req: Requirements,
     out["pv_collapse"] = ((verdict.v_pv_tail_V - frac * verdict.v_mp_V) / (frac * verdict.v_mp_V),
                           {"v_pv_tail_V": verdict.v_pv_tail_V, "limit_V": frac * verdict.v_mp_V})
     seg_len = m.t_end_s - m.t_start_s
-    dwell = max(0.05, 0.1 * seg_len)
+    dwell = default_min_dwell(seg_len)
     if not m.feasible:
         hold = req.power_limit_hold * verdict.v_reachable_V
         # judged where the module can bring the output there within the segment at all
@@ -266,8 +267,7 @@ def case_margins(plant: Plant, case: Case, verification, req: Requirements) -> d
         if case.start == "steady" and k == 0:
             continue
         m = verdict.metrics
-        tail = (t >= m.t_end_s - 0.1 * (m.t_end_s - m.t_start_s)) & (t <= m.t_end_s)
-        v_tail = float(np.mean(p.v_out[tail]))
+        v_tail = float(np.mean(p.v_out[tail_window(t, m.t_start_s, m.t_end_s)]))
         R = verification.scenario.segments[k].load_ohm or plant.load.R_load
         sm = segment_margins(plant, verdict, v_tail, req, case.temperature_C, R)
         segs.append({"segment": k, **{name: val[0] for name, val in sm.items()}})
