@@ -1,7 +1,7 @@
 """Step processes of a report run, started from a warm interpreter.
 
-Every step of :mod:`workbench.pipeline.run` runs in its own process (a design script, or an
-envelope search beside the other chain of steps).  A fresh ``python designs/X.py`` spends 2-4.5 s
+Every step of :mod:`workbench.pipeline.run` runs in its own process (a design step's
+``main(argv)``, a controller's scenarios, an envelope search).  A fresh interpreter spends 2-4.5 s
 of one core importing numpy, scipy, CasADi, python-control, cvxpy, matplotlib and torch before it
 computes anything, a dozen times per run.  A :class:`Launcher` starts one *fork server*
 (:mod:`multiprocessing`'s ``forkserver``: a single-threaded process that imports those libraries
@@ -10,7 +10,7 @@ own (its own memory, its exit code, its output on the run's terminal).
 
 The fork server is started with the step environment (:func:`step_environment`: one thread per
 numerical library, unbuffered output), since the libraries read it when they load.  Where the
-platform has no fork server, :meth:`Launcher.run_script` runs ``python SCRIPT`` as before.
+platform has no fork server, :meth:`Launcher.run_script` runs ``python SCRIPT`` in a fresh process.
 """
 
 from __future__ import annotations
@@ -25,10 +25,9 @@ from pathlib import Path
 __all__ = ["Launcher", "PRELOAD", "THREAD_VARIABLES", "step_environment"]
 
 #: Thread pools of the numerical libraries in each step's process (unless set by the user): one.
-#: The two chains of steps and the search's workers already occupy the cores; a step that also
-#: threads its linear algebra only competes with them (the PID design beside the ANN design: 105 s
-#: with the libraries' default threads, 75 s with one, the same gains and margins to the last bit;
-#: the improved ANN's weights identical).
+#: The steps running side by side and the searches' workers already occupy the cores; a step that
+#: also threads its linear algebra only competes with them (slower, with the same results: see
+#: CHANGELOG.md).
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 #: Modules the fork server imports once (each step imports what it needs of them at no cost).
