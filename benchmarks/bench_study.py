@@ -31,7 +31,7 @@ GRID = '[meta]\ndescription = "two output capacitors"\n\n[grid]\nCo = { values =
 
 
 def bench_sweep(size: str, workers: int) -> dict:
-    from workbench.sweep.run import SweepSpec, run_sweep
+    from workbench.sweep import SweepSpec, run_sweep
 
     with tempfile.TemporaryDirectory() as tmp:
         grid = Path(tmp) / "grid.toml"

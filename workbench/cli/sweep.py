@@ -11,7 +11,7 @@ __all__ = ["register"]
 
 
 def cmd_sweep(args) -> None:
-    from ..sweep.run import STEPS, SweepSpec, run_sweep
+    from ..sweep import STEPS, SweepSpec, run_sweep
     from .study import _workers
 
     workers = _workers(args.workers)
