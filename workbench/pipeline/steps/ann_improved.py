@@ -30,11 +30,10 @@ What the paper's network does wrong on the switched simulation, and the remedy o
   a cap of the duty (the maximum-power cap, :meth:`workbench.controllers.startup.ChargeLoop.cap`): the duty
   that holds the PV voltage at the set point, so the module is never pulled left of its
   maximum-power point.  Its loop at the power limit is the one the trim gain was chosen on
-  (:func:`workbench.tuning.charge.charge_margin_table`).  It replaces the PID's PV guard
-  (:class:`workbench.controllers.pid.PVGuard`, a PI on ``v_pv - v_pv_min``) that this controller used before:
-  with the gains that kept its start-ups fast, that guard's own loop at the power limit was
-  linearly unstable (a limit cycle), and it did not stop a residual integrator from collapsing
-  the output at the power limit.
+  (:func:`workbench.tuning.charge.charge_margin_table`).  It is used instead of the PID's PV guard
+  (:class:`workbench.controllers.pid.PVGuard`, a PI on ``v_pv - v_pv_min``): with gains that keep
+  start-ups fast, that guard's loop at the power limit is linearly unstable (a limit cycle), and it
+  does not stop a residual integrator from collapsing the output (CHANGELOG.md).
 * **Steady-state error** (a static network settles where its duty equals the steady duty): a
   bounded residual integrator, running within :data:`INTEGRATOR_BAND_V` of the reference, is
   swept (network + integrator linearised over the envelope) and kept if it passes :data:`KI_RULE`.
@@ -56,8 +55,8 @@ Run: ``python -m workbench.pipeline.steps.ann_improved [--dataset DIR] [--candid
 from __future__ import annotations
 
 import argparse
+import logging
 import math
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -95,11 +94,13 @@ from workbench.ann.workflow import (
     write_training_report,
 )
 from workbench.controllers.mpp import mpp_map
-from workbench.core.errors import WorkbenchError
 from workbench.core.io import atomic_write_json, atomic_write_text
 from workbench.core.paths import cache_dir, designs_dir, reports_dir
 from workbench.model.plant import load_plant
+from workbench.pipeline.steps._command import run_command
 from workbench.tuning.pid_design import load_spec
+
+log = logging.getLogger(__name__)
 
 
 def run(out=None, reports=None, plant_name: str = "default", dataset=None, candidates=None,
@@ -112,8 +113,8 @@ def run(out=None, reports=None, plant_name: str = "default", dataset=None, candi
     t0 = time.perf_counter()
     spec = load_spec(designs_dir() / "pid_spec.toml").margins  # the PID's margin spec
     kp, kp_scan = local_law(plant, spec)
-    # anchors at the default temperature: over -10/25/70 degC the anchored network came out unstable at
-    # most equilibria (tried; 32 of 38 in the integrator sweep), the interlock and charge mode follow V_mp(G, T)
+    # anchors at the default temperature only: anchored over -10/25/70 degC the network is unstable at
+    # most equilibria (CHANGELOG.md); the interlock and charge mode follow V_mp(G, T)
     anchors = steady_anchors(plant, kp=kp, **ANCHOR_SETTINGS)
     data = dataset_for_training(plant, dataset)
     cfg = replace(TRAINING_CONFIG, d_min=plant.converter.d_min, d_max=plant.converter.d_max)
@@ -137,7 +138,7 @@ def run(out=None, reports=None, plant_name: str = "default", dataset=None, candi
     # the integrator's authority from the network's steady duty error, the residual PD on the network,
     # then the integrator around both
     z_max, authority = integrator_authority(plant, make(0.0))
-    sys.stderr.write(f"integrator authority z_max = {z_max:g} (largest steady duty error {authority['max_error']:+.4f} "
+    log.info(f"integrator authority z_max = {z_max:g} (largest steady duty error {authority['max_error']:+.4f} "
                      f"at {authority['at']})\n")
     kp_r, kd_r, residual_scan = choose_residual(plant, lambda kp_, kd_: make(0.0, kp_, kd_), spec)
     tf_r = 1.0 / plant.converter.f_sw
@@ -166,7 +167,7 @@ def run(out=None, reports=None, plant_name: str = "default", dataset=None, candi
     atomic_write_json(reports / "improved.json", result)
     atomic_write_text(reports / "charge_margins.md", ctable.to_markdown(spec))
     atomic_write_text(reports / "improved.md", _markdown(result))
-    sys.stderr.write(f"ann-improved: {rep['architecture']} with anchors (kp = {kp:g} /V), test RMS "
+    log.info(f"ann-improved: {rep['architecture']} with anchors (kp = {kp:g} /V), test RMS "
                      f"{math.sqrt(sel.test_mse):.4f}, ki = {ki:g}; wrote {shown}\n")
     return result
 
@@ -296,13 +297,9 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=1, help="local worker processes for the candidates' runs")
     ap.add_argument("--scheduler", default=None, help="Dask scheduler address for the candidates' runs")
     args = ap.parse_args(argv)
-    try:
-        run(args.out, args.reports, args.plant, dataset=args.dataset,
-            candidates=args.candidates, checkpoints=args.checkpoints, workers=args.workers, scheduler=args.scheduler)
-    except WorkbenchError as err:
-        sys.stderr.write(f"ann_improved: error: {err}\n")
-        return 2
-    return 0
+    return run_command("ann-improved", lambda: run(
+        args.out, args.reports, args.plant, dataset=args.dataset, candidates=args.candidates,
+        checkpoints=args.checkpoints, workers=args.workers, scheduler=args.scheduler), log)
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ Run: ``python -m workbench.pipeline.steps.ann_memory [--dataset DIR] [--candidat
 from __future__ import annotations
 
 import argparse
-import sys
+import logging
 import time
 from pathlib import Path
 
@@ -25,12 +25,14 @@ from workbench.ann.improved_design import INTERLOCK_FRACTION, choose_charge
 from workbench.ann.memory import memory_markdown, memory_study
 from workbench.ann.workflow import DEFAULT_CANDIDATES, TRAINING_CONFIG
 from workbench.controllers.mpp import mpp_map
-from workbench.core.errors import WorkbenchError
 from workbench.core.io import atomic_write_json, atomic_write_text
 from workbench.core.paths import designs_dir, reports_dir
 from workbench.model.plant import load_plant
+from workbench.pipeline.steps._command import run_command
 from workbench.study.acceptance import closed_loop
 from workbench.tuning.pid_design import load_spec
+
+log = logging.getLogger(__name__)
 
 
 def run(out=None, reports=None, plant_name: str = "default", dataset=None, candidates=None,
@@ -62,13 +64,9 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=1, help="local worker processes for the candidates' runs")
     ap.add_argument("--scheduler", default=None, help="Dask scheduler address for the candidates' runs")
     args = ap.parse_args(argv)
-    try:
-        run(args.out, args.reports, args.plant, dataset=args.dataset, candidates=args.candidates,
-            checkpoints=args.checkpoints, workers=args.workers, scheduler=args.scheduler)
-    except WorkbenchError as err:
-        sys.stderr.write(f"ann_memory: error: {err}\n")
-        return 2
-    return 0
+    return run_command("ann-memory", lambda: run(
+        args.out, args.reports, args.plant, dataset=args.dataset, candidates=args.candidates,
+        checkpoints=args.checkpoints, workers=args.workers, scheduler=args.scheduler), log)
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ Run: ``python -m workbench.pipeline.steps.ann_paper [--dataset DIR] [--plan defa
 from __future__ import annotations
 
 import argparse
-import sys
+import logging
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -34,9 +34,11 @@ from workbench.ann.workflow import (
     parse_hidden,
     write_training_report,
 )
-from workbench.core.errors import WorkbenchError
 from workbench.core.paths import cache_dir, reports_dir
 from workbench.model.plant import load_plant
+from workbench.pipeline.steps._command import run_command
+
+log = logging.getLogger(__name__)
 
 CANDIDATES = DEFAULT_CANDIDATES
 CONFIG = TRAINING_CONFIG
@@ -59,7 +61,7 @@ def run(dataset=None, plan: str = "default", candidates=CANDIDATES, weights_out=
     save_weights(weights, weights_out)
     shown = display_path(weights_out)
     rep = write_training_report(sel, data, reports, weights_path=shown, elapsed_s=time.perf_counter() - t0)
-    sys.stderr.write(f"ann: chose {rep['architecture']}; MSE train {rep['train_mse']:.3e}, validation "
+    log.info(f"ann: chose {rep['architecture']}; MSE train {rep['train_mse']:.3e}, validation "
                      f"{rep['val_mse']:.3e}, test {rep['test_mse']:.3e}; wrote {shown} and {reports}\n")
     return rep
 
@@ -76,13 +78,9 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=1, help="local worker processes for the candidates' runs")
     ap.add_argument("--scheduler", default=None, help="Dask scheduler address for the candidates' runs")
     args = ap.parse_args(argv)
-    try:
-        run(args.dataset, args.plan, args.candidates, args.out, args.reports, args.checkpoints, args.plant,
-            workers=args.workers, scheduler=args.scheduler)
-    except WorkbenchError as err:
-        sys.stderr.write(f"train_ann: error: {err}\n")
-        return 2
-    return 0
+    return run_command("ann", lambda: run(args.dataset, args.plan, args.candidates, args.out, args.reports,
+                                          args.checkpoints, args.plant, workers=args.workers,
+                                          scheduler=args.scheduler), log)
 
 
 if __name__ == "__main__":

@@ -14,16 +14,18 @@ Run: ``python -m workbench.pipeline.steps.dataset [--plan default] [--out workbe
 from __future__ import annotations
 
 import argparse
-import sys
+import logging
 from pathlib import Path
 
 import numpy as np
 
-from workbench.core.errors import WorkbenchError
 from workbench.core.io import atomic_savefig, atomic_write_json, atomic_write_text
 from workbench.core.paths import checkout_root, designs_dir, reports_dir
 from workbench.dataset.generate import generate_dataset
 from workbench.dataset.plan import KINDS, SPLITS
+from workbench.pipeline.steps._command import run_command
+
+log = logging.getLogger(__name__)
 
 
 def summarise(data, stats) -> dict:
@@ -188,14 +190,12 @@ def main(argv=None) -> int:
     ap.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="Dask scheduler tcp://host:port: the OCPs are solved on that cluster")
     args = ap.parse_args(argv)
-    try:
+    def work():
         s = run(args.plan, args.out, args.report, args.workers, args.scheduler)
-    except WorkbenchError as err:
-        sys.stderr.write(f"make_dataset: error: {err}\n")
-        return 2
-    print(f"{s['sizes']['samples']} samples, {s['sizes']['trajectories']} trajectories, "
-          f"{s['run']['elapsed_s']:.0f} s; report in {args.report}")
-    return 0
+        log.info("%d samples, %d trajectories, %.0f s; report in %s", s["sizes"]["samples"],
+                 s["sizes"]["trajectories"], s["run"]["elapsed_s"], args.report)
+
+    return run_command("dataset", work, log)
 
 
 if __name__ == "__main__":

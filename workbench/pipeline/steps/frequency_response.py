@@ -9,13 +9,15 @@ Run: ``python -m workbench.pipeline.steps.frequency_response [--irradiance 1000]
 from __future__ import annotations
 
 import argparse
-import sys
+import logging
 from pathlib import Path
 
-from workbench.core.errors import WorkbenchError
 from workbench.core.io import atomic_write_json
 from workbench.model.plant import load_plant
+from workbench.pipeline.steps._command import run_command
 from workbench.sim.frequency_response import switched_frequency_response
+
+log = logging.getLogger(__name__)
 
 
 def main(argv=None) -> int:
@@ -25,18 +27,16 @@ def main(argv=None) -> int:
     ap.add_argument("--vref", type=float, default=250.0)
     ap.add_argument("--out", type=Path, default=Path("reports/frequency_response"))
     args = ap.parse_args(argv)
-    try:
+    def work():
         sweep = switched_frequency_response(load_plant(args.plant), args.irradiance, args.vref)
-    except WorkbenchError as err:
-        print(f"frequency_response: error: {err}", file=sys.stderr)
-        return 2
-    args.out.mkdir(parents=True, exist_ok=True)
-    d = sweep.to_dict()
-    atomic_write_json(args.out / "sweep.json", d)
-    sweep.plot(args.out / "overlay.png")
-    print(f"wrote {args.out}/: {len(sweep.f_hz)} frequencies {sweep.f_hz[0]:.0f}-{sweep.f_hz[-1]:.0f} Hz, "
-          f"max error vs averaged x ZOH {d['max_error_db']:.3f} dB, {d['max_error_deg']:.2f} deg")
-    return 0
+        args.out.mkdir(parents=True, exist_ok=True)
+        d = sweep.to_dict()
+        atomic_write_json(args.out / "sweep.json", d)
+        sweep.plot(args.out / "overlay.png")
+        log.info(f"wrote {args.out}/: {len(sweep.f_hz)} frequencies {sweep.f_hz[0]:.0f}-{sweep.f_hz[-1]:.0f} Hz, "
+                 f"max error vs averaged x ZOH {d['max_error_db']:.3f} dB, {d['max_error_deg']:.2f} deg")
+
+    return run_command("frequency-response", work, log)
 
 
 if __name__ == "__main__":

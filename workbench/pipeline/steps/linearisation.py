@@ -10,16 +10,19 @@ Run: ``python -m workbench.pipeline.steps.linearisation [--plant default] [--out
 from __future__ import annotations
 
 import argparse
-import sys
+import logging
 import time
 from pathlib import Path
 
 import numpy as np
 
-from workbench.core.errors import WorkbenchError
 from workbench.core.io import atomic_savefig, atomic_write_json, atomic_write_text
+from workbench.core.progress import progress_bar
 from workbench.model.linear import bode_plot, linearise
 from workbench.model.plant import load_plant
+from workbench.pipeline.steps._command import run_command
+
+log = logging.getLogger(__name__)
 
 IRRADIANCES = [200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0, 900.0, 1000.0]
 V_REFS = [150.0, 175.0, 200.0, 225.0, 250.0, 275.0, 300.0]
@@ -39,7 +42,8 @@ def run(plant_name: str = "default", out: Path = Path("reports/linearisation")) 
     points, systems, labels = [], [], []
     t0 = time.perf_counter()
     n = len(IRRADIANCES) * len(V_REFS)
-    for k, (g, v) in enumerate((g, v) for g in IRRADIANCES for v in V_REFS):
+    bar = progress_bar(n, "linearisation", logger=log)
+    for g, v in ((g, v) for g in IRRADIANCES for v in V_REFS):
         lin = linearise(plant, g, v)
         d = lin.to_dict()
         f_res, zeta = resonance(lin.poles)
@@ -50,8 +54,8 @@ def run(plant_name: str = "default", out: Path = Path("reports/linearisation")) 
         if lin.op.feasible:
             systems.append(lin.duty_to_vout)
             labels.append(f"{g:g} W/m2, {v:g} V")
-        print(f"\r[{k + 1}/{n}] G = {g:g} W/m2, Vref = {v:g} V", end="", file=sys.stderr, flush=True)
-    print(file=sys.stderr)
+        bar.update()
+    bar.close()
     elapsed = time.perf_counter() - t0
     result = {"plant": plant.name, "pv_module": plant.pv.name, "converter": plant.converter.name,
               "R_load_ohm": plant.load.R_load, "temperature_C": plant.load.temperature_C,
@@ -135,13 +139,11 @@ def main(argv=None) -> int:
     ap.add_argument("--plant", default="default")
     ap.add_argument("--out", default="reports/linearisation", type=Path)
     args = ap.parse_args(argv)
-    try:
+    def work():
         r = run(args.plant, args.out)
-    except WorkbenchError as err:
-        print(f"linearisation_study: error: {err}", file=sys.stderr)
-        return 2
-    print(f"wrote {args.out}/ ({len(r['points'])} points in {r['elapsed_s']:.1f} s)")
-    return 0
+        log.info("wrote %s/ (%d points in %.1f s)", args.out, len(r["points"]), r["elapsed_s"])
+
+    return run_command("linearisation", work, log)
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
+import logging
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -24,10 +24,10 @@ from pathlib import Path
 import numpy as np
 
 from workbench.controllers.pid import DiscretePID, PIDGains, designed_pid, gains_file, pid_feedback_tf
-from workbench.core.errors import WorkbenchError
 from workbench.core.io import atomic_savefig, atomic_write_json, atomic_write_text
 from workbench.core.paths import designs_dir, reports_dir
 from workbench.model.plant import load_plant
+from workbench.pipeline.steps._command import run_command
 from workbench.sim.averaged_loop import simulate_averaged
 from workbench.sim.metrics import segment_metrics
 from workbench.sim.profiles import Profile
@@ -44,11 +44,13 @@ from workbench.tuning.pid_design import (
     tradeoff,
 )
 
+log = logging.getLogger(__name__)
+
 STEP_V = 5.0  # reference step of the averaged-model responses [V]
 
 
-def log(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
+def _info(msg: str) -> None:
+    log.info("%s", msg)
 
 
 def _plt():
@@ -210,7 +212,7 @@ def switched_study(plant, gains_path: Path, out: Path, scenarios) -> list[dict]:
             axs[0].plot(p.t_s, p.v_out, lw=1, label=name)
             axs[1].plot(p.t_s, p.duty, lw=0.8)
             axs[2].plot(p.t_s, p.v_pv, lw=0.8)
-            log(f"switched {scn} {name}: {v.wall_s:.1f} s")
+            _info(f"switched {scn} {name}: {v.wall_s:.1f} s")
         axs[0].plot(p.t_s, p.v_ref, "k:", lw=0.8, label="v_ref")
         for a, lab in zip(axs, ("v_out [V]", "duty [-]", "v_pv [V]")):
             a.set_ylabel(lab)
@@ -286,12 +288,13 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     out = Path(args.out)
     t0 = time.perf_counter()
-    try:
+
+    def work():
         plant = load_plant(args.plant)
         spec = load_spec(args.spec)
-        log("designing the PID over the envelope ...")
-        design = design_pid(plant, spec, progress=log)
-        log(f"... {design.elapsed_s:.1f} s; designing the PV-voltage guard ...")
+        _info("designing the PID over the envelope ...")
+        design = design_pid(plant, spec, progress=_info)
+        _info(f"... {design.elapsed_s:.1f} s; designing the PV-voltage guard ...")
         guard, guard_worst = design_guard(plant, spec)
         base, fit = amigo_baseline(plant)
         base = replace(base, anti_windup="clamping")
@@ -322,18 +325,16 @@ def main(argv=None) -> int:
         atomic_write_text(out / "margins.md", "\n".join(md))
         corners = corner_points(design.table.rows)
         bode_figure(corners, design.gains, base, plant.converter.f_sw, out / "bode_corners.png")
-        log("step responses on the averaged model ...")
+        _info("step responses on the averaged model ...")
         atomic_write_json(out / "steps.json", step_study(plant, corners, design.gains, base, out / "step_responses.png"))
-        log("trade-off ...")
+        _info("trade-off ...")
         tradeoff_study(plant, spec, [r.point for r in design.table.rows], out, args.quick, args.workers, args.scheduler)
         if not args.quick:
             switched_study(plant, Path(args.gains), out, ["paper-a", "paper-b", "paper-c", "paper-d"])
         atomic_write_text(out / "summary.md", summary_md(out))
-    except WorkbenchError as err:
-        log(f"pid_design: error: {err}")
-        return 2
-    log(f"done in {time.perf_counter() - t0:.0f} s: {args.gains}, {out}")
-    return 0
+        _info(f"done in {time.perf_counter() - t0:.0f} s: {args.gains}, {out}")
+
+    return run_command("pid", work, log)
 
 
 if __name__ == "__main__":

@@ -1,10 +1,10 @@
-"""Stamp design files written before designs knew their plant with the plant's fingerprint.
+"""Stamp design files that record no plant with the default plant's fingerprint.
 
-The gains file, the weights files and the dataset manifest now record the fingerprint of the plant
-they were made for (:mod:`workbench.model.fingerprint`).  The committed designs were made for the
-``default`` plant before that; this script adds ``plant_fingerprint`` and ``plant_description``
-where their writers now put them (after the ``plant`` entry) and rewrites each file with its own
-writer, so the checksums are recomputed exactly as a regeneration would compute them:
+The gains file, the weights files and the dataset manifest record the fingerprint of the plant
+they were made for (:mod:`workbench.model.fingerprint`).  For a file that records none, this
+step adds ``plant_fingerprint`` and ``plant_description`` where their writers put them (after the
+``plant`` entry) and rewrites each file with its own writer, so the checksums are recomputed
+exactly as a regeneration would compute them:
 
 * ``pid_gains.json``: :func:`workbench.tuning.gains_file.write_gains_file` (``sha256`` of the document);
 * ``ann_weights.json``, ``ann_improved.json``, ``ann_memory.json``: :func:`workbench.ann.network.save_weights`
