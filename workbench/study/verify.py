@@ -23,7 +23,7 @@ from ..core.validation import CONTROLLER, MAPPING, NAME_OR_PATH, check_args
 from ..model.operating import operating_point
 from ..model.plant import Plant
 from ..model.pv import characteristic
-from ..sim.metrics import SegmentMetrics, segment_metrics
+from ..sim.metrics import SegmentMetrics, segment_metrics, tail_window
 from ..sim.switched import SwitchedResult, simulate
 from .registry import make_controller
 from .scenarios import Scenario, load_scenario
@@ -134,8 +134,7 @@ def judge_segments(plant: Plant, scenario: Scenario, result: SwitchedResult) -> 
         t0 = max(t0, t[0])
         m = segment_metrics(t, v, t_start=t0, t_end=t1, v_ref=seg.v_ref_V, irradiance=seg.irradiance_W_m2,
                             v_target=target, feasible=op.feasible)
-        tail = (t >= t1 - 0.1 * (t1 - t0)) & (t <= t1)
-        v_pv_tail = float(np.mean(v_pv[tail]))
+        v_pv_tail = float(np.mean(v_pv[tail_window(t, t0, t1)]))
         v_mp = characteristic(plant.pv, seg.irradiance_W_m2, scenario.temperature_C).v_mp_V
         out.append(SegmentVerdict(m, op.reason, op.v_out_max_V, v_pv_tail, v_mp,
                                   bool(v_pv_tail < PV_COLLAPSE_FRACTION * v_mp)))
