@@ -59,6 +59,13 @@ steady_state_error_V
 tail_ripple_V
     ``max(v) - min(v)`` over the tail (peak-to-peak).
 
+Trajectories of node states
+---------------------------
+An optimal-control trajectory is a sequence of states at the nodes of its control intervals, not
+samples of a waveform that is linear between them, and it ends with its horizon.  Its settling is
+:func:`band_entry_time`: the first node after the last one outside the band, with no dwell (its
+docstring gives the differences and why).
+
 Not-settled reason (``reason``; ``None`` when settled)
 ------------------------------------------------------
 The rules are tried in this order; the first that holds gives the reason.
