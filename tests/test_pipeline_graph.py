@@ -197,3 +197,97 @@ def test_every_step_module_runs_as_a_command(name):
                        text=True, timeout=120, cwd="/")
     assert r.returncode == 0, r.stderr[-2000:]
     assert "usage:" in r.stdout
+
+
+def test_an_interrupt_stops_the_run_at_once_and_starts_nothing_more():
+    """Ctrl-C (a KeyboardInterrupt in the scheduling thread) calls the hook that ends the running
+    steps' processes and starts no further step."""
+    import _thread
+
+    stop = threading.Event()
+    started = []
+
+    def long_step(_cores):
+        started.append("long")
+        stop.wait(30)
+        return {"elapsed_s": 0.0}
+
+    def interrupter(_cores):
+        started.append("interrupter")
+        time.sleep(0.1)
+        _thread.interrupt_main()
+        return {"elapsed_s": 0.0}
+
+    def later(_cores):
+        started.append("later")
+        return {"elapsed_s": 0.0}
+
+    steps = [Step("long", long_step, estimate_s=10), Step("interrupter", interrupter, estimate_s=5),
+             Step("later", later, ("interrupter",))]
+    t0 = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt):
+        run_graph(steps, capacity=2, on_interrupt=stop.set)
+    assert time.perf_counter() - t0 < 5
+    assert stop.is_set() and "later" not in started
+
+
+def test_a_failed_design_step_leaves_no_design(tmp_path, monkeypatch):
+    """A step that wrote its design file and then failed leaves none behind (a later verify must not
+    take it for a design); a file from before the attempt is not touched."""
+    import os
+
+    from workbench.pipeline import run as pipeline
+
+    cfg = pipeline.ReportConfig(out=tmp_path / "rep", designs=tmp_path / "d")
+    made, older = tmp_path / "d" / "pid_gains.json", tmp_path / "rep" / "pid" / "margins.json"
+    older.parent.mkdir(parents=True)
+    older.write_text("{}")
+    os.utime(older, ns=(1_000_000_000, 1_000_000_000))
+    step = pipeline.DesignStep("pid", "pid", outputs=(str(made), str(older)))
+
+    class Fails:
+        def run_function(self, fn, args):
+            made.parent.mkdir(parents=True, exist_ok=True)
+            made.write_text("{half}")
+            return 2
+
+    monkeypatch.setattr(pipeline, "LAUNCHER", Fails())
+    with pytest.raises(WorkbenchError, match=r"'pid' failed .*removed what it wrote of pid_gains.json"):
+        pipeline._run_design(cfg, step)
+    assert not made.exists() and older.exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_a_signalled_study_stops_within_seconds_with_its_steps(sig, tmp_path):
+    """SIGTERM or SIGINT to ``workbench study`` (its own PID) while its steps run: it ends within a few
+    seconds with one line, and every step process it started has ended with it."""
+    import signal
+    import subprocess
+    import sys
+
+    import psutil
+
+    proc = subprocess.Popen([sys.executable, "-m", "workbench", "study", "--out", str(tmp_path / "s"), "--fast"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    me = psutil.Process(proc.pid)
+    deadline = time.monotonic() + 120
+    steps = []
+    while time.monotonic() < deadline and proc.poll() is None:
+        steps = [c for c in me.children(recursive=True) if c.is_running()]
+        if len(steps) >= 3:  # the fork server and at least two steps
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None and len(steps) >= 3, "the study ended or started no steps"
+    time.sleep(1.0)
+    steps = me.children(recursive=True)
+    t0 = time.monotonic()
+    proc.send_signal(getattr(signal, sig))
+    _out, err = proc.communicate(timeout=60)
+    assert time.monotonic() - t0 < 10
+    assert proc.returncode == (143 if sig == "SIGTERM" else 130), err[-2000:]
+    lines = [ln for ln in err.splitlines() if ln.startswith("workbench: ")]
+    assert lines[-1] in ("workbench: terminated", "workbench: interrupted"), err[-2000:]
+    assert sum(ln in ("workbench: terminated", "workbench: interrupted") for ln in err.splitlines()) == 1, err[-2000:]
+    _gone, alive = psutil.wait_procs(steps, timeout=5)
+    assert not alive, [p.cmdline() for p in alive]

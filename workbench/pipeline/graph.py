@@ -136,7 +136,7 @@ def critical_paths(steps: Sequence[Step]) -> dict:
     return memo
 
 
-def run_graph(steps: Sequence[Step], capacity: int) -> GraphRun:
+def run_graph(steps: Sequence[Step], capacity: int, on_interrupt: Callable[[], object] | None = None) -> GraphRun:
     """Run ``steps`` as their ``after`` allow, within ``capacity`` cores (see the module docstring).
 
     Parameters
@@ -145,6 +145,10 @@ def run_graph(steps: Sequence[Step], capacity: int) -> GraphRun:
     capacity : int
         Cores the running steps may occupy together.  A step that needs more than ``capacity``
         runs alone.
+    on_interrupt : callable, optional
+        Called when the run is interrupted (Ctrl-C, SIGTERM: a :class:`KeyboardInterrupt` in the
+        calling thread): it must end the running steps' work (their processes), so the run stops
+        at once; no step is started after it.
 
     Returns
     -------
@@ -189,7 +193,8 @@ def run_graph(steps: Sequence[Step], capacity: int) -> GraphRun:
             used += cores
             running[pool.submit(s.run, cores)] = (n, cores, time.perf_counter() - t0)
 
-    with ThreadPoolExecutor(max_workers=max(1, len(by))) as pool:
+    pool = ThreadPoolExecutor(max_workers=max(1, len(by)))
+    try:
         while True:
             with lock:
                 before = len(pending) + 1
@@ -214,6 +219,13 @@ def run_graph(steps: Sequence[Step], capacity: int) -> GraphRun:
                 else:
                     status[n] = "done"
                     outcomes.append(StepOutcome(n, "done", dict(rec or {}), cores, started, ended))
+    except KeyboardInterrupt:
+        pending.clear()
+        if on_interrupt is not None:
+            on_interrupt()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
     for n in pending:  # only when every remaining step waits on a failure
         outcomes.append(StepOutcome(n, "skipped", error="an input was not made"))
     result = GraphRun(tuple(outcomes))

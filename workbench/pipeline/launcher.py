@@ -20,6 +20,7 @@ import os
 import runpy
 import sys
 import threading
+import time
 from pathlib import Path
 
 __all__ = ["Launcher", "PRELOAD", "THREAD_VARIABLES", "step_environment"]
@@ -92,6 +93,7 @@ class Launcher:
     def __init__(self):
         self._lock = threading.Lock()
         self._ctx = None
+        self._live: set = set()
 
     def _context(self):
         with self._lock:
@@ -116,9 +118,36 @@ class Launcher:
     def _start(self, target, args) -> int:
         ctx = self._context()
         proc = ctx.Process(target=target, args=(*args, _StdStreams()), daemon=False)
-        proc.start()
-        proc.join()
+        with self._lock:
+            proc.start()
+            self._live.add(proc)
+        try:
+            proc.join()
+        finally:
+            with self._lock:
+                self._live.discard(proc)
         return int(proc.exitcode if proc.exitcode is not None else 1)
+
+    def stop_all(self, grace_s: float = 1.0) -> int:
+        """End every step process still running: SIGTERM, then SIGKILL after ``grace_s`` [s].
+
+        Returns
+        -------
+        int
+            How many processes were running.
+        """
+        with self._lock:
+            procs = list(self._live)
+        for proc in procs:
+            if proc.is_alive():
+                proc.terminate()
+        deadline = time.monotonic() + grace_s
+        for proc in procs:
+            proc.join(max(0.0, deadline - time.monotonic()))
+            if proc.is_alive():
+                proc.kill()
+                proc.join(1.0)
+        return len(procs)
 
     def run_script(self, path: Path, args, cwd: Path) -> int:
         """Exit code of ``python path args`` run in ``cwd`` with :func:`step_environment`."""

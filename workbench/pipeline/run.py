@@ -302,13 +302,33 @@ def step_main(module: str, args) -> int:
     return importlib.import_module(module).main(list(args))
 
 
+def _remove_written(outputs, since_ns: int) -> list[Path]:
+    """Remove the files of ``outputs`` written at or after ``since_ns`` (a failed step's half-made
+    design must not be taken for a design); returns those removed."""
+    removed = []
+    for o in map(Path, outputs):
+        try:
+            if o.is_file() and o.stat().st_mtime_ns >= since_ns:
+                o.unlink()
+                removed.append(o)
+        except OSError:  # pragma: no cover - a file removed meanwhile
+            pass
+    return removed
+
+
 def _run_design(cfg: ReportConfig, s: DesignStep) -> dict:
     def make():
-        # a design file of an earlier, failed attempt must not be taken for this step's result
         log.info("%s: running %s ...", s.name, s.module_name)
-        code = LAUNCHER.run_function(step_main, (s.module_name, [str(a) for a in s.args]))
+        since = time.time_ns() - 1_000_000  # file systems keep mtimes coarser than the clock
+        try:
+            code = LAUNCHER.run_function(step_main, (s.module_name, [str(a) for a in s.args]))
+        except BaseException:
+            _remove_written(s.outputs, since)
+            raise
         if code != 0:
-            raise WorkbenchError(f"report step '{s.name}' failed ({s.module_name} exited {code})")
+            removed = _remove_written(s.outputs, since)
+            gone = f"; removed what it wrote of {', '.join(p.name for p in removed)}" if removed else ""
+            raise WorkbenchError(f"report step '{s.name}' failed ({s.module_name} exited {code}){gone}")
         return {"module": s.module_name}
 
     inputs = {"args": list(s.args), "files": files_fingerprint([p for p in s.inputs if Path(p).exists()]),
@@ -483,7 +503,7 @@ def run_report(cfg: ReportConfig | None = None) -> Path:
     t0 = time.perf_counter()
     check_report_config(cfg)
     Path(cfg.out).mkdir(parents=True, exist_ok=True)
-    graph = run_graph(pipeline_steps(cfg), capacity(cfg))
+    graph = run_graph(pipeline_steps(cfg), capacity(cfg), on_interrupt=LAUNCHER.stop_all)
     steps = {o.name: o.record.get("elapsed_s", o.ended_s - o.started_s) for o in graph.outcomes}
     log.info("figures and report.md ...")
     t_step = time.perf_counter()
