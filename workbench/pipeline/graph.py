@@ -9,6 +9,14 @@ step whose input failed is skipped (never waited for), the others go on, and the
 naming the first failure.  Resumption is the steps' own: each one reuses what it made before
 (:class:`workbench.pipeline.cache.StepCache`), so a run after an interruption redoes only what
 had not finished.
+
+Why not an existing engine: Dask's task graph starts a task when its inputs are computed, but its
+schedulers know no cores per task nor a task that takes the cores left free (the envelope
+searches run their own worker pools, local or on a Dask cluster), and the values pass through the
+scheduler, where these steps exchange files; doit and make key tasks on files and timestamps with
+their own database and command line, where a step's key here is its code and inputs.  What the
+pipeline needs (order, a core budget, skip-on-failure, interrupt) is this module's hundred lines,
+tested on their own (``tests/test_pipeline_graph.py``).
 """
 
 from __future__ import annotations

@@ -153,7 +153,7 @@ def tradeoff_study(plant, spec: PIDSpec, grid, out: Path, quick: bool, workers: 
            "pi_vs_ms": (replace(spec, structure="pi"),
                         [MarginSpec(m0.pm_min_deg, m0.gm_min_db, m, m0.mt_max) for m in mss], "ms_max")}
     memo: dict = {}  # the nominal spec is in three families: designed once
-    res = {k: tradeoff(plant, s, specs, grid=grid, progress=log, memo=memo, workers=workers, scheduler=scheduler)
+    res = {k: tradeoff(plant, s, specs, grid=grid, progress=_info, memo=memo, workers=workers, scheduler=scheduler)
            for k, (s, specs, _) in fam.items()}
     atomic_write_json(out / "tradeoff.json", res)
     plt = _plt()
