@@ -102,12 +102,13 @@ def test_steady_start_begins_at_the_reference(tmp_path, plant, controller):
     """``start = "steady"``: the periodic steady state at the first segment's operating point, the
     controller reset bumplessly there: no start-up, the output stays at the reference."""
     from workbench.model.operating import operating_point
-    from workbench.study.verify import steady_start
+    from workbench.study.scenarios import scenario_start
 
     scn = _steady_scenario(tmp_path)
-    x0, duty0 = steady_start(plant, scn)
+    start = scenario_start(plant, scn)
+    duty0 = start.duty0
     op = operating_point(plant, 1000.0, 250.0)
-    assert x0 == "pss" and duty0 == pytest.approx(op.duty, abs=1e-12)
+    assert start.x0 == "pss" and duty0 == pytest.approx(op.duty, abs=1e-12)
     v = verify(plant, scn, controller)
     p = v.result.period
     assert p.v_out[0] == pytest.approx(250.0, rel=0.01)      # the first period is already at the reference

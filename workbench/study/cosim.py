@@ -72,7 +72,7 @@ from ..sim.switched import PeriodAverages, periodic_steady_state
 from ..spice.libngspice import Client, shared
 from ..spice.netlist import GATE_EDGE_S, GATE_HIGH_V, R_MIN, netlist
 from ..spice.ngspice import TransientResult
-from .scenarios import Scenario, load_scenario
+from .scenarios import Scenario, load_scenario, scenario_start
 
 __all__ = ["CosimResult", "cosimulate", "cosim_scenario", "SAVE_VECTORS", "truncate_scenario"]
 
@@ -439,7 +439,8 @@ def cosim_scenario(plant: Plant, scenario, controller, *, controller_name: str |
         Passed to :func:`workbench.study.registry.make_controller` with a controller name (for
         example ``design=DIR``).
     **options
-        Passed to :func:`cosimulate` (``devices``, ``t_step_max``, ``library``, ...).
+        Passed to :func:`cosimulate` (``devices``, ``t_step_max``, ``library``, ...; ``x0`` or
+        ``duty0`` replace the scenario's start, :func:`~workbench.study.scenarios.scenario_start`).
 
     Returns
     -------
@@ -459,9 +460,11 @@ def cosim_scenario(plant: Plant, scenario, controller, *, controller_name: str |
     else:
         name, ctrl = controller_name or type(controller).__name__, controller
     prof = scn.profiles(plant)
-    x0 = None if scn.start == "discharged" else "pss"
+    start = scenario_start(plant, scn)  # the initial condition verify starts the scenario from
+    options.setdefault("x0", start.x0)
+    options.setdefault("duty0", start.duty0)
     t0 = time.perf_counter()
     res = cosimulate(plant, ctrl, t_end=scn.t_end_s, irradiance=prof["irradiance"], v_ref=prof["v_ref"],
-                     load=prof["load"], temperature_C=scn.temperature_C, x0=x0, **options)
+                     load=prof["load"], temperature_C=scn.temperature_C, **options)
     wall = time.perf_counter() - t0
     return Verification(scn, name, judge_segments(plant, scn, res), res, wall)

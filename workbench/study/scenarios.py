@@ -19,7 +19,8 @@ from ..core.paths import models_dir
 from ..core.validation import NAME_OR_PATH, check_args
 from ..model.files import find_model_file, read_toml
 
-__all__ = ["scenario_to_toml", "Segment", "Scenario", "load_scenario", "known_scenarios"]
+__all__ = ["scenario_to_toml", "Segment", "Scenario", "ScenarioStart", "scenario_start", "load_scenario",
+           "known_scenarios"]
 
 _SEG_KEYS = {"t_start_s", "v_ref_V", "irradiance_W_m2", "load_ohm", "ramp_s"}
 _SCN_KEYS = {"t_end_s", "start", "temperature_C"}
@@ -150,6 +151,64 @@ class Scenario:
         """(start, end) [s] of every segment, measured from the end of its ramp."""
         ends = [s.t_start_s for s in self.segments[1:]] + [self.t_end_s]
         return [(s.t_start_s + s.ramp_s, e) for s, e in zip(self.segments, ends)]
+
+
+@dataclass(frozen=True)
+class ScenarioStart:
+    """The initial condition of a scenario's closed-loop run: one meaning for every engine.
+
+    The switched simulation (:func:`workbench.study.verify.verify`, and with it an exported C
+    controller in the loop), the averaged loop (:func:`workbench.study.verify.averaged_scenario`)
+    and the co-simulation on ngspice (:func:`workbench.study.cosim.cosim_scenario`) all start a
+    scenario from :func:`scenario_start`, so one scenario file means one initial condition.
+
+    Attributes
+    ----------
+    start : str
+        The scenario's ``start``: ``"discharged"`` or ``"steady"``.
+    x0 : None or str
+        None: discharged (every capacitor voltage and inductor current 0); ``"pss"``: the engine's
+        steady state at ``duty0`` and the first segment's irradiance, load and the scenario's
+        temperature (the switched periodic steady state in the switched simulation and the
+        co-simulation, the averaged equilibrium in the averaged loop).
+    duty0 : float or None
+        Duty in force before the controller's first output takes effect, and the duty the
+        controller is reset with [-]; None: the controller's own ``initial_duty`` (a discharged
+        start).
+    """
+
+    start: str
+    x0: str | None
+    duty0: float | None
+
+
+def scenario_start(plant, scenario: Scenario) -> ScenarioStart:
+    """The initial condition of ``scenario`` on ``plant`` (see :class:`ScenarioStart`).
+
+    A ``start = "steady"`` scenario starts at the averaged steady state of its first segment
+    (irradiance, reference, load, the scenario's temperature:
+    :func:`~workbench.model.operating.operating_point`); for a reference the module cannot
+    supply, at the duty of the highest reachable output.  The duty is kept within the
+    converter's ``[d_min, d_max]``, and every controller's ``reset(measurement, duty0)`` starts
+    bumplessly there (see :class:`~workbench.controllers.pid.DiscretePID` and
+    :class:`~workbench.ann.controller.AnnController`).  A ``"discharged"`` scenario starts from
+    zero state with the controller's own initial duty.
+
+    Examples
+    --------
+    >>> from workbench.model.plant import load_plant
+    >>> scenario_start(load_plant(), load_scenario("paper-a"))
+    ScenarioStart(start='discharged', x0=None, duty0=None)
+    """
+    if scenario.start == "discharged":
+        return ScenarioStart("discharged", None, None)
+    from ..model.operating import operating_point
+
+    seg = scenario.segments[0]
+    R0 = plant.load.R_load if seg.load_ohm is None else seg.load_ohm
+    op = operating_point(plant, seg.irradiance_W_m2, seg.v_ref_V, temperature_C=scenario.temperature_C, R_load=R0)
+    c = plant.converter
+    return ScenarioStart("steady", "pss", float(min(max(op.duty, c.d_min), c.d_max)))
 
 
 def scenario_to_toml(scenario: Scenario) -> str:

@@ -23,13 +23,15 @@ from ..core.validation import CONTROLLER, MAPPING, NAME_OR_PATH, check_args
 from ..model.operating import operating_point
 from ..model.plant import Plant
 from ..model.pv import characteristic
+from ..model.topology import N_STATES
+from ..sim.averaged_loop import AveragedRun, simulate_averaged
 from ..sim.metrics import SegmentMetrics, segment_metrics, tail_window
 from ..sim.switched import SwitchedResult, simulate
 from .registry import make_controller
-from .scenarios import Scenario, load_scenario
+from .scenarios import Scenario, load_scenario, scenario_start
 
-__all__ = ["SegmentVerdict", "Verification", "verify", "steady_start", "WAVEFORM_COLUMNS", "PV_COLLAPSE_FRACTION",
-           "VERIFY_FILES"]
+__all__ = ["SegmentVerdict", "Verification", "verify", "averaged_scenario", "WAVEFORM_COLUMNS",
+           "PV_COLLAPSE_FRACTION", "VERIFY_FILES"]
 
 #: The files :meth:`Verification.write` writes (a folder output holds exactly these).
 VERIFY_FILES = ("waveform.csv", "metrics.json", "run.json")
@@ -141,32 +143,6 @@ def judge_segments(plant: Plant, scenario: Scenario, result: SwitchedResult) -> 
     return tuple(out)
 
 
-def steady_start(plant: Plant, scenario: Scenario) -> tuple[str, float]:
-    """Initial condition of a ``start = "steady"`` scenario: the periodic steady state at the first
-    segment's operating point.
-
-    The duty is that of the averaged steady state at the first segment's irradiance, reference,
-    load and the scenario's temperature (:func:`~workbench.model.operating.operating_point`); for a
-    power-limited reference it is the duty of the highest reachable output.  The switched
-    simulation starts from the periodic steady state of that duty (``x0 = "pss"``), and the
-    controller is reset with it (each controller's ``reset(measurement, duty0)`` starts
-    bumplessly there: see :class:`~workbench.controllers.pid.DiscretePID` and
-    :class:`~workbench.ann.controller.AnnController`).
-
-    Returns
-    -------
-    x0 : str
-        ``"pss"``.
-    duty0 : float
-        The steady duty [-].
-    """
-    seg = scenario.segments[0]
-    R0 = plant.load.R_load if seg.load_ohm is None else seg.load_ohm
-    op = operating_point(plant, seg.irradiance_W_m2, seg.v_ref_V, temperature_C=scenario.temperature_C, R_load=R0)
-    duty = min(max(op.duty, plant.converter.d_min), plant.converter.d_max)
-    return "pss", float(duty)
-
-
 def verify(plant: Plant, scenario, controller, *, controller_name: str | None = None,
            controller_options: dict | None = None, quantisation=None, **sim_options) -> Verification:
     """Run ``controller`` on ``scenario`` on the switched simulation and judge every segment.
@@ -206,12 +182,51 @@ def verify(plant: Plant, scenario, controller, *, controller_name: str | None = 
 
         ctrl = QuantisedController(ctrl, quantisation, plant.converter.f_sw)
     prof = scn.profiles(plant)
-    x0 = sim_options.pop("x0", None)
-    if scn.start == "steady" and x0 is None:
-        x0, duty0 = steady_start(plant, scn)
-        sim_options.setdefault("duty0", duty0)
+    start = scenario_start(plant, scn)
+    sim_options.setdefault("x0", start.x0)
+    sim_options.setdefault("duty0", start.duty0)
     t0 = time.perf_counter()
     res = simulate(plant, ctrl, t_end=scn.t_end_s, irradiance=prof["irradiance"], v_ref=prof["v_ref"],
-                   load=prof["load"], temperature_C=scn.temperature_C, x0=x0, record_raw=False, **sim_options)
+                   load=prof["load"], temperature_C=scn.temperature_C, record_raw=False, **sim_options)
     wall = time.perf_counter() - t0
     return Verification(scn, name, judge_segments(plant, scn, res), res, wall)
+
+
+def averaged_scenario(plant: Plant, scenario, controller, *, controller_options: dict | None = None,
+                      **options) -> AveragedRun:
+    """Run ``controller`` on ``scenario`` in the averaged closed loop (:func:`workbench.sim.averaged_loop.simulate_averaged`).
+
+    The quick large-signal counterpart of :func:`verify`: the same profiles and the same initial
+    condition (:func:`~workbench.study.scenarios.scenario_start`; a steady start is the averaged
+    equilibrium at the steady duty), without switching ripple or discontinuous conduction.
+
+    Parameters
+    ----------
+    plant : Plant
+    scenario : Scenario, str or path-like
+        A scenario or the name/path of a scenario file.
+    controller : str or Controller
+        A registered controller name or a controller object.
+    controller_options : dict, optional
+        Passed to the registry's factory with a controller name.
+    **options
+        Passed to :func:`~workbench.sim.averaged_loop.simulate_averaged` (``control_every``,
+        ``substeps``, ...; ``x0`` or ``duty0`` replace the scenario's start).
+
+    Returns
+    -------
+    AveragedRun
+        Per-period samples at the period starts.
+    """
+    check_args("averaged_scenario", plant=(plant, Plant), scenario=(scenario, (Scenario, NAME_OR_PATH)),
+               controller=(controller, (str, CONTROLLER)), controller_options=(controller_options, (MAPPING, None)))
+    scn = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    scn.check_plant(plant)
+    ctrl = (make_controller(controller, plant, **(controller_options or {})) if isinstance(controller, str)
+            else controller)
+    prof = scn.profiles(plant)
+    start = scenario_start(plant, scn)
+    options.setdefault("x0", np.zeros(N_STATES) if start.x0 is None else None)  # None: the equilibrium at duty0
+    options.setdefault("duty0", start.duty0)
+    return simulate_averaged(plant, ctrl, t_end=scn.t_end_s, irradiance=prof["irradiance"], v_ref=prof["v_ref"],
+                             load=prof["load"], temperature_C=scn.temperature_C, **options)
