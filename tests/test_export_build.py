@@ -165,9 +165,9 @@ def test_verify_cli_runs_c_dir_with_quantisation(tmp_path, exports):
 
 
 def test_measurement_fields_match_the_interface():
-    from workbench.export.emit import _MEASUREMENT
+    from workbench.export.emit import MEASUREMENT
 
-    assert set(_MEASUREMENT) <= set(Measurement.__dataclass_fields__)
+    assert set(MEASUREMENT) <= set(Measurement.__dataclass_fields__)
 
 
 def test_an_unknown_parameter_field_is_refused():

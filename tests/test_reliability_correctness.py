@@ -104,3 +104,119 @@ def test_a_discharged_scenario_starts_from_zero_in_every_engine(plant):
     assert np.all(sw.x_start[0] == 0.0) and np.all(av.x[0] == 0.0)
     assert sw.duty[0] == av.duty[0] == d0
     assert abs(sw.v_out[1] - av.v_out_V[1]) < 1.0  # both charging from 0 V, not one of them at a steady state
+
+
+# ---- items 3 and 11: an export edited after export-c is refused, one line naming the file ---------
+
+def _run(argv, capsys):
+    from workbench.cli.main import main
+
+    try:
+        code = main([str(a) for a in argv])
+    except SystemExit as exc:
+        code = exc.code
+    cap = capsys.readouterr()
+    return code, cap.err
+
+
+def _one_line(code, err, pattern):
+    import re
+
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and "Traceback" not in err, err
+    assert re.search(pattern, lines[0]), lines[0]
+    return lines[0]
+
+
+def _reseal(folder, files=True):
+    """Recompute the hashes an edit broke (a user who edits the manifest deliberately): the C
+    files' and the manifest's."""
+    import hashlib
+    import json
+
+    from workbench.export.emit import manifest_digest
+
+    man = json.loads((folder / "manifest.json").read_text())
+    if files:
+        man["file_sha256"] = {f: hashlib.sha256((folder / f).read_bytes()).hexdigest() for f in man.get("files", [])}
+    man["sha256"] = manifest_digest(man)
+    (folder / "manifest.json").write_text(json.dumps(man, indent=1))
+
+
+@pytest.fixture(scope="module")
+def float_export(plant, tmp_path_factory):
+    from workbench.export.emit import export_c
+
+    if shutil.which("gcc") is None:
+        pytest.skip("gcc is not installed")
+    return export_c("pid", plant, tmp_path_factory.mktemp("expf") / "pidf", precision="float")
+
+
+def _edited(src, tmp_path, edit, reseal):
+    import json
+
+    d = tmp_path / "edited"
+    shutil.copytree(src, d)
+    man = json.loads((d / "manifest.json").read_text())
+    edit(d, man)
+    (d / "manifest.json").write_text(json.dumps(man, indent=1))
+    if reseal:
+        _reseal(d)
+    return d
+
+
+def _kp100(d, man):
+    import re
+
+    text = (d / "pid.h").read_text()
+    kp = re.search(r"#define PID_KP (\S+)", text).group(1)
+    (d / "pid.h").write_text(text.replace(f"#define PID_KP {kp}", f"#define PID_KP {float(kp) * 100!r}"))
+
+
+EDITS = {  # name: (edit of the folder and its manifest, what the one line says)
+    "precision": (lambda d, m: m.update(precision="double"), r"precision = 'double', but .*pidf?\.h declares pid_real_t as float"),
+    "measurement order": (lambda d, m: m["api"].update(measurement=m["api"]["measurement"][::-1]),
+                          r"api\.measurement = .*in this order"),
+    "initial duty": (lambda d, m: m.update(initial_duty=0.3), r"initial_duty = 0\.3 .*defines PID_INITIAL_DUTY as"),
+    "prefix deleted": (lambda d, m: m.pop("prefix"), r"manifest\.json: missing key 'prefix'"),
+    "api deleted": (lambda d, m: m.pop("api"), r"manifest\.json: missing key 'api'"),
+}
+
+
+@needs_gcc
+@pytest.mark.parametrize("what", sorted(EDITS))
+def test_an_edited_manifest_is_refused_by_verify(what, float_export, steady_file, tmp_path, capsys):
+    edit, pattern = EDITS[what]
+    out = tmp_path / "out"
+    # as edited: the manifest's own SHA-256 no longer matches
+    d = _edited(float_export, tmp_path, edit, reseal=False)
+    code, err = _run(["verify", "--scenario", steady_file, "--controller", f"c:{d}", "--out", out], capsys)
+    _one_line(code, err, rf"{d}/manifest\.json fails its SHA-256 \(edited after the export\)")
+    # with the hashes recomputed: the manifest against the export's header
+    shutil.rmtree(d)
+    d = _edited(float_export, tmp_path, edit, reseal=True)
+    code, err = _run(["verify", "--scenario", steady_file, "--controller", f"c:{d}", "--out", out], capsys)
+    _one_line(code, err, pattern)
+    assert not out.exists()
+
+
+@needs_gcc
+def test_edited_c_is_refused_everywhere_it_is_loaded(plant, pid_export, steady_file, tmp_path, capsys):
+    """``KP`` x100 in the header: refused by verify, falsify and the SIL's CController, as a gains
+    file with kp x100 is (a sealed export runs)."""
+    from workbench.core.errors import DatasetMismatch
+    from workbench.export.sil import CController
+
+    d = _edited(pid_export, tmp_path, _kp100, reseal=False)
+    for argv in (["verify", "--scenario", steady_file, "--controller", f"c:{d}", "--out", tmp_path / "v"],
+                 ["falsify", "--controller", f"c:{d}", "--budget", "1", "--out", tmp_path / "f"]):
+        code, err = _run(argv, capsys)
+        _one_line(code, err, rf"{d}/pid\.h fails its SHA-256 recorded in {d}/manifest\.json")
+    assert not (tmp_path / "v").exists() and not (tmp_path / "f").exists()
+    with pytest.raises(DatasetMismatch, match=r"pid\.h fails its SHA-256"):
+        CController(d, plant)
+    _reseal(d, files=False)  # the manifest resealed, the C files' hashes left: still the C file named
+    with pytest.raises(DatasetMismatch, match=r"pid\.h fails its SHA-256"):
+        CController(d, plant)
+    c = CController(pid_export, plant)  # the export as written loads
+    assert c.manifest["sha256"] and c.precision == "double"

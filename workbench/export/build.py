@@ -15,13 +15,16 @@ that installs it.
 
 from __future__ import annotations
 
+import hashlib
 import json
+import re
 import shutil
 import subprocess
 from pathlib import Path
 
-from ..core.errors import ExternalToolMissing, ModelFileError, SolverFailed
-from .emit import CFLAGS
+from ..core.errors import DatasetMismatch, ExternalToolMissing, ModelFileError, SolverFailed
+from .ctext import PRECISIONS, literal
+from .emit import CFLAGS, CHECKSUM_KEY, MEASUREMENT, manifest_digest
 
 __all__ = ["INSTALL", "M4_FLAGS", "tool", "read_manifest", "build_shared", "build_driver", "compile_object",
            "cross_compile", "undefined_symbols", "DRIVER_C"]
@@ -49,17 +52,108 @@ def tool(name: str) -> str:
 
 
 def read_manifest(export_dir) -> dict:
-    """The ``manifest.json`` of an export folder."""
+    """The ``manifest.json`` of an export folder, verified against the folder's C.
+
+    Every command that loads an export (``verify --controller c:DIR``, ``falsify``, ``cosim``, the
+    SIL) reads it here, so an export edited after ``workbench export-c`` wrote it is never run as
+    the exported design: the manifest must carry its SHA-256 and match it, the C files theirs, and
+    what the manifest says about the C must be what the header declares (the precision of
+    ``<prefix>_real_t``, the fields of the measurement struct in their order, the initial duty,
+    the switching frequency, the API's names).
+
+    Raises
+    ------
+    ModelFileError
+        No manifest, not JSON, not an export's manifest, a key missing or of the wrong type, or a
+        manifest that disagrees with the header.
+    DatasetMismatch
+        The manifest or a C file fails its SHA-256 (edited after the export).
+    """
     d = Path(export_dir)
+    where = d / "manifest.json"
     try:
-        man = json.loads((d / "manifest.json").read_text())
+        man = json.loads(where.read_text())
     except FileNotFoundError as err:
         raise ModelFileError(f"{d}: no manifest.json (not a `workbench export-c` folder)") from err
-    except (OSError, json.JSONDecodeError) as err:
-        raise ModelFileError(f"{d}/manifest.json is not readable JSON: {err}") from err
-    if man.get("format") != "workbench-export-c":
-        raise ModelFileError(f"{d}/manifest.json is not a workbench-export-c manifest")
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ModelFileError(f"{where} is not readable JSON: {err}") from err
+    if not isinstance(man, dict) or man.get("format") != "workbench-export-c":
+        raise ModelFileError(f"{where} is not a workbench-export-c manifest")
+    again = "export the controller again with `workbench export-c`"
+    stored = man.get(CHECKSUM_KEY)
+    if not isinstance(stored, str):
+        raise DatasetMismatch(f"{where}: no sha256 (an export written before exports were hashed, or edited): {again}")
+    try:
+        digest = manifest_digest(man)
+    except ValueError as err:  # a NaN or infinity written into it
+        raise ModelFileError(f"{where}: {err}") from err
+    if stored != digest:
+        raise DatasetMismatch(f"{where} fails its SHA-256 (edited after the export): {again}")
+    _check_schema(where, man)
+    for name in man["files"]:
+        f = d / name
+        try:
+            have = hashlib.sha256(f.read_bytes()).hexdigest()
+        except OSError as err:
+            raise ModelFileError(f"{f}: not readable ({type(err).__name__}): {again}") from err
+        if have != man["file_sha256"].get(name):
+            raise DatasetMismatch(f"{f} fails its SHA-256 recorded in {where} (edited after the export): {again}")
+    _check_header(d, man)
     return man
+
+
+#: Keys of a manifest and the types they must have.
+_KEYS = {"controller": str, "prefix": str, "precision": str, "f_sw_hz": (int, float), "d_min": (int, float),
+         "d_max": (int, float), "initial_duty": (int, float), "files": list, "file_sha256": dict, "api": dict}
+_API = ("reset", "step", "fault", "state_size")
+
+
+def _check_schema(where: Path, man: dict) -> None:
+    for key, kind in _KEYS.items():
+        if key not in man:
+            raise ModelFileError(f"{where}: missing key '{key}' (not a complete `workbench export-c` manifest)")
+        v = man[key]
+        if isinstance(v, bool) or not isinstance(v, kind):
+            allowed = kind.__name__ if isinstance(kind, type) else "a number"
+            raise ModelFileError(f"{where}: {key} = {v!r} must be {allowed}")
+    p = man["prefix"]
+    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", p):
+        raise ModelFileError(f"{where}: prefix = {p!r} is not a C identifier")
+    if man["precision"] not in PRECISIONS:
+        raise ModelFileError(f"{where}: precision = {man['precision']!r}; allowed: {', '.join(PRECISIONS)}")
+    if man["files"] != [f"{p}.h", f"{p}.c"]:
+        raise ModelFileError(f"{where}: files = {man['files']!r}; an export of prefix {p!r} holds {[f'{p}.h', f'{p}.c']}")
+    api = man["api"]
+    for key in _API:
+        if api.get(key) != f"{p}_{key}":
+            raise ModelFileError(f"{where}: api.{key} = {api.get(key)!r}; the export of prefix {p!r} names it "
+                                 f"'{p}_{key}'")
+    if api.get("measurement") != list(MEASUREMENT):
+        raise ModelFileError(f"{where}: api.measurement = {api.get('measurement')!r}; the exported measurement "
+                             f"struct holds {list(MEASUREMENT)} in this order")
+
+
+def _check_header(d: Path, man: dict) -> None:
+    """What the manifest says about the C against what ``<prefix>.h`` declares."""
+    p, prec = man["prefix"], man["precision"]
+    head = d / f"{p}.h"
+    text = head.read_text(errors="replace")
+    where = d / "manifest.json"
+    m = re.search(rf"typedef\s+(\w+)\s+{p}_real_t\s*;", text)
+    if m is None or m.group(1) != prec:
+        raise ModelFileError(f"{where}: precision = {prec!r}, but {head} declares {p}_real_t as "
+                             f"{m.group(1) if m else 'nothing'}")
+    m = re.search(r"typedef\s+struct\s*\{([^}]*)\}\s*" + p + r"_measurement_t\s*;", text)
+    fields = re.findall(rf"{p}_real_t\s+(\w+)\s*;", m.group(1)) if m else []
+    if fields != man["api"]["measurement"]:
+        raise ModelFileError(f"{where}: api.measurement = {man['api']['measurement']!r}, but {head} declares "
+                             f"the measurement struct as {fields!r}")
+    for key, value in (("INITIAL_DUTY", man["initial_duty"]), ("F_SW_HZ", man["f_sw_hz"])):
+        m = re.search(rf"#define\s+{p.upper()}_{key}\s+(\S+)", text)
+        want = literal(value, prec)
+        if m is None or m.group(1) != want:
+            raise ModelFileError(f"{where}: {key.lower()} = {value!r} ({want} in C), but {head} defines "
+                                 f"{p.upper()}_{key} as {m.group(1) if m else 'nothing'}")
 
 
 def _run(cmd: list, what: str) -> str:

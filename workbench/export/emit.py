@@ -10,7 +10,11 @@ verify`` runs), its step is written in C by the mirror of its class (:mod:`workb
 * ``<prefix>.c``: C99, no dynamic memory, no stdio, the only external calls the math library's
   (``tanh``/``sqrt``/``pow``, or ``tanhf``/``sqrtf``/``powf`` in float);
 * ``manifest.json``: controller, precision, prefix, the design files' SHA-256 and the plant fingerprint
-  each records (``design_plants``), the plant's fingerprint, the sampling period, the compiler flags the SIL check uses.
+  each records (``design_plants``), the plant's fingerprint, the sampling period, the compiler flags the SIL check uses,
+  the SHA-256 of ``<prefix>.h`` and ``<prefix>.c`` (``file_sha256``) and its own (``sha256``, over the canonical JSON
+  of the rest, as the gains files carry theirs: :mod:`workbench.tuning.gains_file`).  An export whose C or manifest
+  was edited afterwards is refused by every command that loads it
+  (:func:`workbench.export.build.read_manifest`).
 
 Why a small emitter and not CasADi's code generator: the step is a state machine (interlock,
 charge mode, hand-over, caps, clamping) over scalar statements, which CasADi would have to see as
@@ -34,7 +38,7 @@ from ..core.paths import designs_dir
 from .ctext import PRECISIONS, literal
 
 __all__ = ["EXPORTABLE", "CFLAGS", "export_c", "export_controller", "build_exportable", "plant_fingerprint", "design_plant", "c_prefix",
-           "generate"]
+           "generate", "MEASUREMENT", "CHECKSUM_KEY", "manifest_digest"]
 
 #: name -> (factory "module:function", shipped design files)
 EXPORTABLE: dict[str, tuple[str, tuple[str, ...]]] = {
@@ -49,7 +53,26 @@ EXPORTABLE: dict[str, tuple[str, tuple[str, ...]]] = {
 #: the product), no value-changing optimisation (no -ffast-math).
 CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-ffp-contract=off", "-fno-fast-math")
 
-_MEASUREMENT = ("t_s", "v_ref_V", "v_out_V", "v_pv_V", "irradiance_W_m2", "temperature_C")
+#: The fields of the measurement struct, in the order of the C struct.
+MEASUREMENT = ("t_s", "v_ref_V", "v_out_V", "v_pv_V", "irradiance_W_m2", "temperature_C")
+
+#: The manifest's entry holding the SHA-256 of the rest of the manifest (which holds the C files').
+CHECKSUM_KEY = "sha256"
+
+
+def manifest_digest(manifest: dict) -> str:
+    """SHA-256 of the canonical JSON of ``manifest`` without its ``sha256`` entry (keys sorted, no
+    spaces, floats in their shortest round-trip form)."""
+    body = {k: v for k, v in manifest.items() if k != CHECKSUM_KEY}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()).hexdigest()
+
+
+def _write_manifest(folder: Path, manifest: dict) -> None:
+    """Record the SHA-256 of the C files and of the manifest itself, and write it."""
+    manifest["file_sha256"] = {f: hashlib.sha256((folder / f).read_bytes()).hexdigest() for f in manifest["files"]}
+    manifest.pop(CHECKSUM_KEY, None)
+    manifest[CHECKSUM_KEY] = manifest_digest(manifest)
+    (folder / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
 
 
 def c_prefix(name: str) -> str:
@@ -126,7 +149,7 @@ def _header(p: str, precision: str, name: str, limits: dict, state: list, f_sw_h
     real = "double" if precision == "double" else "float"
     time = "double" if precision == "double" else "uint32_t"
     lines = [f"#define {P}_{k} {literal(v, precision)} /* [{unit}] {what} */" for k, (v, unit, what) in limits.items()]
-    fields = "\n".join(f"    {p}_real_t {f};" for f in _MEASUREMENT)
+    fields = "\n".join(f"    {p}_real_t {f};" for f in MEASUREMENT)
     members = "\n".join("    " + s.replace("wb_real_t", f"{p}_real_t").replace("wb_time_t", f"{p}_time_t")
                         for s in state)
     return f"""/* {p}.h: the workbench's '{name}' controller, exported by `workbench export-c` ({precision}).
@@ -269,13 +292,13 @@ def export_controller(ctrl, name: str, plant, out_dir: str | os.PathLike, *, pre
                 "design_plants": {f.name: design_plant(f) for f in files},
                 "files": [f"{p}.h", f"{p}.c"], "cflags_check": list(CFLAGS),
                 "api": {"reset": f"{p}_reset", "step": f"{p}_step", "fault": f"{p}_fault",
-                        "state_size": f"{p}_state_size", "measurement": list(_MEASUREMENT)}}
+                        "state_size": f"{p}_state_size", "measurement": list(MEASUREMENT)}}
     out = Path(out_dir)
     with atomic_dir(out, (f"{p}.h", f"{p}.c", "manifest.json")) as tmp:
         (tmp / f"{p}.h").write_text(header)
         (tmp / f"{p}.c").write_text(source)
-        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
+        _write_manifest(tmp, manifest)
         if check is not None:
             manifest["checks"] = check(tmp)
-            (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
+            _write_manifest(tmp, manifest)
     return out
