@@ -220,3 +220,33 @@ def test_edited_c_is_refused_everywhere_it_is_loaded(plant, pid_export, steady_f
         CController(d, plant)
     c = CController(pid_export, plant)  # the export as written loads
     assert c.manifest["sha256"] and c.precision == "double"
+
+
+# ---- item 2: a search of c:DIR is tied to the export's content --------------------------------------
+
+@needs_gcc
+def test_a_search_of_a_c_export_is_not_resumed_after_a_re_export(plant, tmp_path, capsys):
+    """Search ``c:DIR`` holding a ``pid`` export, re-export ``baseline-pid`` into DIR, search again:
+    refused (another design), not "0 run now" on the old export's results."""
+    import json
+
+    from workbench.export.emit import export_c
+    from workbench.study.falsify import identity
+    from workbench.study.requirements import load_requirements
+
+    cx, out = tmp_path / "cx", tmp_path / "search"
+    export_c("pid", plant, cx)
+    req = load_requirements(None)
+    first = identity(plant, f"c:{cx}", None, req)
+    assert set(first["design_files"]) == {"manifest.json", "pid.h", "pid.c"}
+    code, err = _run(["falsify", "--controller", f"c:{cx}", "--budget", "1", "--out", out], capsys)
+    assert code == 0, err
+    assert json.loads((out / "identity.json").read_text())["design_files"] == first["design_files"]
+    export_c("pid", plant, cx, precision="float")  # the same folder and file names, another export
+    assert identity(plant, f"c:{cx}", None, req)["design_files"] != first["design_files"]
+    shutil.rmtree(cx)
+    export_c("baseline-pid", plant, cx)  # the same folder, another controller
+    assert identity(plant, f"c:{cx}", None, req)["design_files"] != first["design_files"]
+    code, err = _run(["falsify", "--controller", f"c:{cx}", "--budget", "2", "--out", out], capsys)
+    _one_line(code, err, r"holds a search of another plant, controller design or requirements")
+    assert len((out / "cases.jsonl").read_text().splitlines()) == 1  # the old results are left as they were

@@ -26,7 +26,7 @@ from ..core.errors import DatasetMismatch, ExternalToolMissing, ModelFileError, 
 from .ctext import PRECISIONS, literal
 from .emit import CFLAGS, CHECKSUM_KEY, MEASUREMENT, manifest_digest
 
-__all__ = ["INSTALL", "M4_FLAGS", "tool", "read_manifest", "build_shared", "build_driver", "compile_object",
+__all__ = ["INSTALL", "M4_FLAGS", "tool", "read_manifest", "export_fingerprint", "build_shared", "build_driver", "compile_object",
            "cross_compile", "undefined_symbols", "DRIVER_C"]
 
 #: How to install each tool on Debian.
@@ -100,6 +100,20 @@ def read_manifest(export_dir) -> dict:
             raise DatasetMismatch(f"{f} fails its SHA-256 recorded in {where} (edited after the export): {again}")
     _check_header(d, man)
     return man
+
+
+def export_fingerprint(export_dir) -> dict:
+    """SHA-256 of every file of an export folder (``manifest.json`` and the C files it lists),
+    by file name: what a result computed with the export depends on (a search's identity).
+
+    Raises
+    ------
+    ModelFileError, DatasetMismatch
+        As :func:`read_manifest`.
+    """
+    d = Path(export_dir)
+    man = read_manifest(d)
+    return {name: hashlib.sha256((d / name).read_bytes()).hexdigest() for name in ("manifest.json", *man["files"])}
 
 
 #: Keys of a manifest and the types they must have.

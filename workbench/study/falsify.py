@@ -264,13 +264,18 @@ class _BudgetSpent(Exception):
 
 def identity(plant: Plant, controller: str, options: dict | None, req: Requirements) -> dict:
     """What the stored case results of a search depend on: the workbench's code, the plant, the
-    controller and its design files (by SHA-256), its options and the requirements.  A folder
-    holding another identity is not resumed."""
+    controller and its design files (by SHA-256; for a C export ``c:DIR`` its manifest and C
+    files), its options and the requirements.  A folder holding another identity is not resumed."""
     import dataclasses
     import hashlib
 
-    files = {str(p.name): hashlib.sha256(p.read_bytes()).hexdigest() for p in design_files(controller, options)
-             if p.exists()}
+    if controller.startswith("c:"):  # a C export: its C and manifest (a re-export into the folder is another design)
+        from ..export.build import export_fingerprint
+
+        files = export_fingerprint(controller[2:])
+    else:
+        files = {str(p.name): hashlib.sha256(p.read_bytes()).hexdigest() for p in design_files(controller, options)
+                 if p.exists()}
     code = hashlib.sha256()
     package = Path(__file__).resolve().parent.parent
     for src in sorted(package.rglob("*.py")):
