@@ -250,3 +250,48 @@ def test_a_search_of_a_c_export_is_not_resumed_after_a_re_export(plant, tmp_path
     code, err = _run(["falsify", "--controller", f"c:{cx}", "--budget", "2", "--out", out], capsys)
     _one_line(code, err, r"holds a search of another plant, controller design or requirements")
     assert len((out / "cases.jsonl").read_text().splitlines()) == 1  # the old results are left as they were
+
+
+# ---- item 11: a malformed record of cases.jsonl is run again, as a damaged line is ------------------
+
+def test_a_search_resumes_over_malformed_records(tmp_path, capsys):
+    import json
+
+    out = tmp_path / "s"
+    code, err = _run(["falsify", "--controller", "pi", "--budget", "2", "--out", out], capsys)
+    assert code == 0, err
+    lines = (out / "cases.jsonl").read_text().splitlines()
+    assert len(lines) == 2
+    good = [json.loads(x) for x in lines]
+    bad = [dict(good[0], margins=[1, 2]), dict(good[1], worst="abc")]
+    (out / "cases.jsonl").write_text("".join(json.dumps(r) + "\n" for r in bad))
+    code, err = _run(["falsify", "--controller", "pi", "--budget", "2", "--out", out, "--quiet"], capsys)
+    assert code == 0 and "Traceback" not in err, err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["cases"] == 2 and summary["ran_in_this_call"] == 2  # both run again
+    again = [json.loads(x) for x in (out / "cases.jsonl").read_text().splitlines()[2:]]
+    assert {r["key"] for r in again} == {r["key"] for r in good}
+    assert [r["margins"] for r in sorted(again, key=lambda r: r["key"])] == \
+        [r["margins"] for r in sorted(good, key=lambda r: r["key"])]  # the same cases, the same margins
+
+
+@pytest.mark.parametrize("change", [
+    {"margins": [1, 2]}, {"worst": "abc"}, {"worst": float("nan")}, {"margins": {"settling": "x"}},
+    {"margins": {"no-such-requirement": 0.1}}, {"detail": []}, {"detail": {"settling": 3}}, {"segments": {}},
+    {"wall_s": None}, {"wall_s": True}, {"error": 3}, {"case": "abc"}, {"case": {"start": "steady"}},
+    {"key": 5}, {"key": "0123456789abcdef"},
+])
+def test_a_record_of_another_shape_is_not_taken(tmp_path, change):
+    import json
+
+    from workbench.study.cases import Case
+    from workbench.study.falsify import _load_store
+
+    case = Case(25.0, "steady", 800.0, 240.0, 1.0, ())
+    rec = {"key": case.key(), "case": case.to_dict(), "error": None, "margins": {"settling": 0.5, "overshoot": None},
+           "worst": 0.5, "detail": {"settling": {"segment": 1}}, "segments": [], "wall_s": 0.3}
+    p = tmp_path / "cases.jsonl"
+    p.write_text(json.dumps(rec) + "\n")
+    assert list(_load_store(p)) == [case.key()]  # the record as written is taken
+    p.write_text(json.dumps(dict(rec, **change)) + "\n")
+    assert _load_store(p) == {}

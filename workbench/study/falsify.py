@@ -187,9 +187,33 @@ def _load_store(path: Path) -> dict:
             r = json.loads(line)
         except json.JSONDecodeError:  # a damaged line: run that case again
             continue
-        if isinstance(r, dict) and "key" in r and "margins" in r:
+        if _well_formed(r):  # a record of another shape is damaged too: run that case again
             records[r["key"]] = r
     return records
+
+
+def _finite_or_none(v) -> bool:
+    return v is None or (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v))
+
+
+def _well_formed(r) -> bool:
+    """Whether ``r`` is a case record as :func:`run_case` writes it: the key of its case, a finite
+    margin or None per requirement and for the worst, the detail and the segments, a wall time and
+    an error text or None."""
+    if not isinstance(r, dict) or not isinstance(r.get("key"), str) or not isinstance(r.get("case"), dict):
+        return False
+    margins, wall = r.get("margins"), r.get("wall_s")
+    if not (isinstance(margins, dict) and set(margins) <= set(REQUIREMENT_NAMES)
+            and all(_finite_or_none(v) for v in margins.values()) and _finite_or_none(r.get("worst"))):
+        return False
+    if not (isinstance(r.get("detail"), dict) and all(isinstance(v, dict) for v in r["detail"].values())
+            and isinstance(r.get("segments"), list) and isinstance(r.get("error"), (str, type(None)))
+            and wall is not None and _finite_or_none(wall)):
+        return False
+    try:
+        return Case.from_dict(r["case"]).key() == r["key"]
+    except (KeyError, TypeError, ValueError, AttributeError):
+        return False
 
 
 class _Search:
