@@ -237,12 +237,15 @@ def test_process_executor_orders_results_raises_errors_and_recovers():
 
 
 def test_a_store_line_cut_short_is_dropped_and_appends_start_on_a_new_line(tmp_path):
+    from workbench.study.cases import Case
     from workbench.study.falsify import _load_store
 
-    good = json.dumps({"key": "a", "margins": {}})
+    case = Case(25.0, "discharged", 800.0, 240.0, 1.0, ())
+    good = json.dumps({"key": case.key(), "case": case.to_dict(), "error": None, "margins": {}, "worst": None,
+                       "detail": {}, "segments": [], "wall_s": 0.1})
     store = tmp_path / "cases.jsonl"
     store.write_text(good + "\n" + '{"key": "b", "marg')
-    assert list(_load_store(store)) == ["a"]
+    assert list(_load_store(store)) == [case.key()]
     assert store.read_text() == good + "\n"
 
 
