@@ -310,17 +310,31 @@ static void track_guard({p}_state_t *st, wb_real duty, wb_real v_pv)
 #endif
 }}
 
+/* AnnController.voltage_scale: the factor k of voltage_scaling; WB_SCALED(k, v) is k v (v without the scaling) */
+#if HAS_SCALING
+#define WB_SCALED(k, v) ((k) * (v))
+static wb_real voltage_scale(const {p}_measurement_t *m)
+{{
+    return wb_vmp(m->irradiance_W_m2, T_DESIGN) / wb_vmp(m->irradiance_W_m2, m->temperature_C);
+}}
+#else
+#define WB_SCALED(k, v) (v)
+static wb_real voltage_scale(const {p}_measurement_t *m)
+{{
+    (void)m;
+    return {lit(1.0)};
+}}
+#endif
+
+#if HAS_KI /* the steady start's network call in the reset */
 /* AnnController._network: the network at the measured voltages and the reference v_ref, scaled by voltage_scale */
 static int scaled_network(const {p}_measurement_t *m, wb_real v_ref, wb_real *out)
 {{
-#if HAS_SCALING
-    wb_real k;
-    k = wb_vmp(m->irradiance_W_m2, T_DESIGN) / wb_vmp(m->irradiance_W_m2, m->temperature_C);
-    return network(k * v_ref, k * m->v_out_V, k * m->v_pv_V, out);
-#else
-    return network(v_ref, m->v_out_V, m->v_pv_V, out);
-#endif
+    wb_real k = voltage_scale(m);
+    (void)k;
+    return network(WB_SCALED(k, v_ref), WB_SCALED(k, m->v_out_V), WB_SCALED(k, m->v_pv_V), out);
 }}
+#endif
 
 void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
 {{
@@ -373,7 +387,7 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
 {{
     uint32_t k;
     wb_time_t now;
-    wb_real v_ref, v_out, v_pv, u, dt, g_meas, t_meas, cap, floor, r;
+    wb_real v_ref, v_out, v_pv, u, dt, g_meas, t_meas, cap, floor, r, k_net;
     int held;
 #if HAS_INTERLOCK
     wb_real threshold;
@@ -405,7 +419,13 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
     v_ref = m->v_ref_V;
     v_out = m->v_out_V;
     v_pv = m->v_pv_V;
-    if (!scaled_network(m, v_ref, &u)) {{
+    /* The Python law evaluates the network here; its duty is used only after the interlock and the
+       charge mode, at the ramp's reference, so the C evaluates it once, there (a pure function:
+       the same duty), and here makes the network's own input check, so a fault stops the step at
+       the same point with the same state. */
+    k_net = voltage_scale(m);
+    (void)k_net;
+    if (!wb_finite(WB_SCALED(k_net, v_ref) + WB_SCALED(k_net, v_out) + WB_SCALED(k_net, v_pv))) {{
         st->fault = 1u;
         return st->u;
     }}
@@ -463,14 +483,13 @@ void {p}_reset({p}_state_t *st, const {p}_measurement_t *m, {p}_real_t duty0)
             st->ramped = 1;
         }} else {{
             r = st->r;
-            if (!scaled_network(m, r, &u)) {{
-                st->fault = 1u;
-                return st->u;
-            }}
         }}
     }}
 #endif
-    (void)r;
+    if (!network(WB_SCALED(k_net, r), WB_SCALED(k_net, v_out), WB_SCALED(k_net, v_pv), &u)) {{
+        st->fault = 1u;
+        return st->u;
+    }}
     cap = D_MAX;
     floor = D_MIN;
 #if HAS_OV /* the conversion-ratio governor */
