@@ -295,3 +295,60 @@ def test_a_record_of_another_shape_is_not_taken(tmp_path, change):
     assert list(_load_store(p)) == [case.key()]  # the record as written is taken
     p.write_text(json.dumps(dict(rec, **change)) + "\n")
     assert _load_store(p) == {}
+
+
+# ---- item 5: train-ann refuses dataset values the plant cannot produce -------------------------------
+
+def _edited_dataset(tmp_path, column, value):
+    """A copy of the shipped dataset with one value of ``column`` replaced, every hash recomputed
+    (the bytes' SHA-256 and the values' identity), so only the values can tell."""
+    import json
+
+    from workbench.core.paths import designs_dir
+    from workbench.dataset.generate import ARRAYS, _sha256, load_dataset
+    from workbench.dataset.identity import values_identity
+
+    src = load_dataset(designs_dir() / "dataset")
+    d = tmp_path / "D"
+    d.mkdir()
+    arrays = {k: np.array(v, copy=True) for k, v in src.arrays.items()}
+    arrays[column][len(arrays[column]) // 2] = value
+    with open(d / "dataset.npz", "wb") as fh:
+        np.savez(fh, **arrays)
+    man = json.loads((designs_dir() / "dataset" / "manifest.json").read_text())
+    man["sha256"] = _sha256(d / "dataset.npz")
+    man["identity"]["sha256"] = values_identity(arrays, ARRAYS)
+    (d / "manifest.json").write_text(json.dumps(man))
+    got = load_dataset(d).arrays[column][len(arrays[column]) // 2]  # it loads: its hashes agree
+    assert got == value or (np.isnan(got) and np.isnan(value))
+    return d
+
+
+@pytest.mark.parametrize("column, value, allowed", [
+    ("duty", 1e30, r"\[0, 0\.8\] \(the converter's duty limits"),
+    ("duty", -0.1, r"\[0, 0\.8\] \("),
+    ("duty_prev", 0.85, r"\[0, 0\.8\] \("),
+    ("v_out", 1e30, r"\[0, 400\.0004\] V"),
+    ("v_pv", 60.0, r"\[0, 47\.\d+\] V \(0 to the module's open-circuit voltage"),
+    ("irradiance", np.nan, r"\[0, 1500\] W/m2"),
+    ("R_load", 0.0, r"\(0, inf\] ohm"),
+])
+def test_train_ann_refuses_values_outside_the_plant(column, value, allowed, tmp_path, capsys):
+    d = _edited_dataset(tmp_path, column, value)
+    code, err = _run(["train-ann", "--dataset", d, "--out", tmp_path / "w.json", "--epochs", "1"], capsys)
+    _one_line(code, err, rf"D: column {column} spans \[.*\].*; allowed {allowed}")
+    assert not (tmp_path / "w.json").exists()
+
+
+def test_an_error_column_that_is_not_v_ref_minus_v_out_is_refused(tmp_path, capsys):
+    d = _edited_dataset(tmp_path, "e", 12.0)
+    code, err = _run(["train-ann", "--dataset", d, "--out", tmp_path / "w.json", "--epochs", "1"], capsys)
+    _one_line(code, err, r"column e differs from v_ref - v_out by up to \d")
+
+
+def test_the_shipped_dataset_is_within_the_plant(plant):
+    from workbench.ann.workflow import check_dataset_values
+    from workbench.core.paths import designs_dir
+    from workbench.dataset.generate import load_dataset
+
+    check_dataset_values(load_dataset(designs_dir() / "dataset"), plant)

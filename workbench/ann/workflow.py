@@ -10,7 +10,6 @@ from __future__ import annotations
 import logging
 import math
 import os
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +22,7 @@ from .train import TrainConfig
 
 log = logging.getLogger(__name__)
 
-__all__ = ["DEFAULT_CANDIDATES", "TRAINING_CONFIG", "parse_hidden", "display_path", "default_dataset_dir", "dataset_for_training", "finish_weights", "plot_training_curves",
+__all__ = ["DEFAULT_CANDIDATES", "TRAINING_CONFIG", "parse_hidden", "display_path", "default_dataset_dir", "dataset_for_training", "check_dataset_values", "finish_weights", "plot_training_curves",
            "plot_split_mse", "write_training_report"]
 
 #: Hidden shapes the paper's network is chosen from (by validation MSE).
@@ -95,7 +94,7 @@ def dataset_for_training(plant, path: str | os.PathLike | None = None, *, plan: 
     """
     from ..dataset import generate as ds
     from ..dataset.plan import load_plan
-    from .train import load_training_data
+    from .train import _from_dataset
 
     folder = Path(path) if path is not None else default_dataset_dir(plan)
     if path is not None and not folder.is_dir():
@@ -115,8 +114,67 @@ def dataset_for_training(plant, path: str | os.PathLike | None = None, *, plan: 
         log.info("ann: no dataset in %s; generating plan '%s' (workbench dataset)", folder, plan.name)
         ds.generate_dataset(plan, folder, workers=workers)
     _check_dataset_plant(folder, plant)
-    data = load_training_data(folder)
-    return replace(data, source=display_path(folder))
+    dataset = ds.load_dataset(folder)
+    check_dataset_values(dataset, plant)
+    return _from_dataset(dataset, display_path(folder))
+
+
+#: Relative slack on a voltage limit: the OCP's solver meets its bounds to about 1e-8.
+_SLACK = 1e-6
+
+
+def check_dataset_values(dataset, plant) -> None:
+    """Refuse a dataset whose training columns hold values ``plant`` cannot produce.
+
+    A dataset made for the plant by :mod:`workbench.dataset.generate` keeps within these by
+    construction (the optimal-control problem bounds the duty and the output, the profiles the
+    reference), so a value outside is a dataset edited or made for other limits, and a network
+    trained on it would learn duties the converter cannot apply.  The limits:
+
+    * ``duty``, ``duty_prev``: the converter's ``[d_min, d_max]`` (the generator clips the duty to them);
+    * ``v_ref``, ``v_out``: ``[0, v_out_max]`` of the converter; ``e``: ``[-v_out_max, v_out_max]``
+      and equal to ``v_ref - v_out``;
+    * ``v_pv``: from 0 to the module's open-circuit voltage at 1500 W/m2 and -40 degC (the
+      highest it presents at any irradiance and temperature the workbench accepts);
+    * ``irradiance``: [0, 1500] W/m2; ``temperature_C``: [-40, 100] degC; ``R_load``: above 0.
+
+    Voltage limits have a relative slack of 1e-6 (the solver's bound tolerance).
+
+    Raises
+    ------
+    DatasetMismatch
+        One line naming the column, its range and the allowed one (a NaN fails too).
+    """
+    from ..model.pv import characteristic
+
+    c = plant.converter
+    v_max = c.v_out_max * (1.0 + _SLACK)
+    v_oc = characteristic(plant.pv, 1500.0, -40.0).v_oc_V
+    where = display_path(dataset.path)
+    limits = (("duty", c.d_min, c.d_max, "", "the converter's duty limits [d_min, d_max]"),
+              ("duty_prev", c.d_min, c.d_max, "", "the converter's duty limits [d_min, d_max]"),
+              ("v_ref", 0.0, v_max, "V", "0 to the converter's v_out_max"),
+              ("v_out", 0.0, v_max, "V", "0 to the converter's v_out_max"),
+              ("e", -v_max, v_max, "V", "v_ref - v_out"),
+              ("v_pv", 0.0, v_oc * (1.0 + _SLACK), "V", "0 to the module's open-circuit voltage at 1500 W/m2, -40 degC"),
+              ("irradiance", 0.0, 1500.0, "W/m2", "the irradiance range"),
+              ("temperature_C", -40.0, 100.0, "degC", "the temperature range"),
+              ("R_load", 0.0, math.inf, "ohm", "a positive load"))
+    for name, lo, hi, unit, why in limits:
+        a = np.asarray(dataset.arrays[name], dtype=np.float64)
+        if a.size == 0:
+            continue
+        a_lo, a_hi = float(np.min(a)), float(np.max(a))
+        bad = not (lo <= a_lo and a_hi <= hi) or (name == "R_load" and a_lo <= 0.0)
+        if bad:  # NaN compares false: refused too
+            open_lo, u = "(" if name == "R_load" else "[", f" {unit}" if unit else ""
+            raise DatasetMismatch(f"{where}: column {name} spans [{a_lo:.9g}, {a_hi:.9g}]{u}; allowed "
+                                  f"{open_lo}{lo:.9g}, {hi:.9g}]{u} ({why}, plant {plant.name})")
+    a = dataset.arrays
+    gap = float(np.max(np.abs(a["e"] - (a["v_ref"] - a["v_out"])), initial=0.0))
+    if not gap <= _SLACK * c.v_out_max:
+        raise DatasetMismatch(f"{where}: column e differs from v_ref - v_out by up to {gap:.6g} V; allowed "
+                              f"{_SLACK * c.v_out_max:.6g} V (e is the error v_ref - v_out)")
 
 
 def _check_dataset_plant(folder: Path, plant) -> None:
