@@ -25,7 +25,11 @@ the same fingerprint everywhere, while any edit of a model value beyond the tent
 
 :func:`check_design_plant` compares the fingerprint a file records with the run's plant and
 raises :class:`~workbench.core.errors.DesignMismatch` with one line naming both (or warns on
-stderr when the user chose the design explicitly, ``--design DIR``).
+stderr when the user chose the design explicitly, ``--design DIR``).  A plant variant drawn from
+a tolerance set (:mod:`workbench.model.tolerances`) records the fingerprint of the nominal plant
+it varies and its own as drawn (:class:`~workbench.model.plant.VariantOf`): the designs of the
+nominal plant run on it without ``--design``, which is what variants are for, as long as its
+parameters are still the drawn ones.
 
 Examples
 --------
@@ -151,8 +155,8 @@ def _short(fp) -> str:
 
 
 def check_design_plant(source, recorded: dict, plant, *, explicit: bool = False, what: str = "design",
-                       remedy: str = "pass --design DIR to use it anyway") -> bool:
-    """Check that a design was made for ``plant``.
+                       remedy: str = "pass --design DIR to use it anyway", variants: bool | None = None) -> bool:
+    """Check that a design was made for ``plant`` (or for the nominal plant ``plant`` is a variant of).
 
     Parameters
     ----------
@@ -170,11 +174,17 @@ def check_design_plant(source, recorded: dict, plant, *, explicit: bool = False,
         ``"design"`` or ``"dataset"``: the word the message starts with.
     remedy : str
         The end of the message: what the user can do.
+    variants : bool, optional
+        Accept the file on a variant of the plant it records (:attr:`Plant.variant_of
+        <workbench.model.plant.Plant.variant_of>`, drawn by :mod:`workbench.model.tolerances`)
+        whose parameters are still the ones drawn.  Default: for designs (``what == "design"``);
+        a dataset or a plan holds its own plant's data, which a variant does not share.
 
     Returns
     -------
     bool
-        True if the fingerprints agree, False if they do not and ``explicit`` let it pass.
+        True if the fingerprints agree (or ``plant`` is a variant of the recorded plant), False if
+        they do not and ``explicit`` let it pass.
 
     Raises
     ------
@@ -185,7 +195,16 @@ def check_design_plant(source, recorded: dict, plant, *, explicit: bool = False,
     have = recorded.get(FINGERPRINT_KEY) if isinstance(recorded, dict) else None
     if have == fp:
         return True
-    here = f"this run's plant is {_short(fp)} ({plant_description(plant)})"
+    variant = getattr(plant, "variant_of", None)
+    edited = ""
+    if variant is not None and have == variant.nominal_fingerprint and (what == "design" if variants is None else variants):
+        if fp == variant.fingerprint:
+            log.debug("%s %s: made for plant %s, of which this run's plant %s is a variant", what, source,
+                      _short(have), plant_description(plant))
+            return True
+        edited = (f" (a variant of it whose parameters changed after it was drawn as "
+                  f"{_short(variant.fingerprint)}: another plant)")
+    here = f"this run's plant is {_short(fp)} ({plant_description(plant)}){edited}"
     if not isinstance(have, str):
         msg = (f"{what} {source} records no plant (written before designs knew their plant), {here}; "
                f"regenerate it for this plant or {remedy}")

@@ -14,7 +14,7 @@ from ..core.errors import ModelFileError, ParameterError
 from ..core.validation import NAME_OR_PATH, check_args, check_positive, check_range
 from .files import find_model_file, read_quantities, read_toml
 
-__all__ = ["ConverterParams", "LoadParams", "Plant", "load_converter", "load_load", "load_plant"]
+__all__ = ["ConverterParams", "LoadParams", "Plant", "VariantOf", "load_converter", "load_load", "load_plant"]
 
 
 @dataclass(frozen=True)
@@ -150,6 +150,58 @@ class LoadParams:
         check_range("temperature_max_C", self.temperature_max_C, self.temperature_min_C, 100.0, "degC")
 
 
+_HEX = frozenset("0123456789abcdef")
+
+
+def _is_fingerprint(value) -> bool:
+    return isinstance(value, str) and len(value) == 64 and set(value) <= _HEX
+
+
+@dataclass(frozen=True)
+class VariantOf:
+    """What a plant variant varies: its nominal plant and its own parameters when it was drawn.
+
+    A variant (:func:`workbench.model.tolerances.draw_variants`) runs the designs made for its
+    nominal plant (:func:`workbench.model.fingerprint.check_design_plant`) as long as its
+    parameters are the ones drawn: ``fingerprint`` is the variant's own plant fingerprint at
+    drawing, so a variant edited afterwards (another converter value, another load) is another
+    plant again.
+
+    Parameters
+    ----------
+    nominal_fingerprint : str
+        Plant fingerprint (64 hex digits) of the nominal plant.
+    fingerprint : str
+        Plant fingerprint of the variant as drawn.
+    nominal_description : str
+        The nominal plant's description (:func:`workbench.model.fingerprint.plant_description`).
+    index : int or None
+        Index of the variant in its draw.
+    tolerances : str
+        The tolerance set it was drawn from (its name and file).
+    deviations : tuple of (str, float)
+        Per tolerance entry (:attr:`workbench.model.tolerances.Tolerance.id`) the drawn deviation
+        (SI units; a fraction for a relative entry).
+    """
+
+    nominal_fingerprint: str
+    fingerprint: str
+    nominal_description: str = ""
+    index: int | None = None
+    tolerances: str = ""
+    deviations: tuple = ()
+
+    def __post_init__(self):
+        for key in ("nominal_fingerprint", "fingerprint"):
+            if not _is_fingerprint(getattr(self, key)):
+                raise ParameterError(f"{key} = {getattr(self, key)!r} is not a plant fingerprint "
+                                     "(64 lower-case hexadecimal digits)")
+        if self.index is not None and (isinstance(self.index, bool) or not isinstance(self.index, int)
+                                       or self.index < 0):
+            raise ParameterError(f"variant index = {self.index!r} must be an integer >= 0 or None")
+        object.__setattr__(self, "deviations", tuple((str(k), float(v)) for k, v in self.deviations))
+
+
 @dataclass(frozen=True)
 class Plant:
     """A PV module, a converter and a load: what every analysis takes.
@@ -169,6 +221,10 @@ class Plant:
         model the controllers are designed on.
     device_table : dict, optional
         The converter file's ``[devices]`` table (SI values), needed by the ``full`` level.
+    variant_of : VariantOf, optional
+        Set on a variant drawn from a tolerance set (:mod:`workbench.model.tolerances`): the
+        nominal plant it varies.  Not a parameter: it takes no part in comparisons, hashes or the
+        fingerprint.
     """
 
     pv: object
@@ -177,11 +233,14 @@ class Plant:
     name: str = "custom"
     devices: str = "ideal"
     device_table: dict | None = dataclasses.field(default=None, compare=False, hash=False, repr=False)
+    variant_of: VariantOf | None = dataclasses.field(default=None, compare=False, hash=False, repr=False)
 
     def __post_init__(self):
         from .devices import check_level
 
         check_level(self.devices)
+        if self.variant_of is not None and not isinstance(self.variant_of, VariantOf):
+            raise ParameterError(f"variant_of must be a VariantOf or None, got {type(self.variant_of).__name__}")
         if self.device_table is not None:  # frozen: a read-only copy that hashes like the file
             object.__setattr__(self, "device_table", _Frozen(self.device_table))
 
@@ -286,6 +345,16 @@ def load_plant(name: str = "default", *, pv_module: str | None = None,
         Plant file name (``default``) or path.
     pv_module, converter, load : str, optional
         Override the module, converter or load named in the plant file.
+
+    Notes
+    -----
+    The plant file's ``[plant]`` table names its module, converter and load files: bundled models
+    by name, files of one's own by path, a relative path from the plant file's folder (else from
+    the working folder).  A plant file written for a variant
+    (:func:`workbench.model.tolerances.write_plant`) records in ``[meta]`` its nominal plant
+    (``nominal_fingerprint``, ``nominal_description``), its own fingerprint as drawn
+    (``variant_fingerprint``), ``variant_index``, ``tolerances`` and the drawn ``deviations``; the
+    plant then carries them as :attr:`Plant.variant_of`.
     """
     check_args("load_plant", name=(name, NAME_OR_PATH), pv_module=(pv_module, (NAME_OR_PATH, None)),
                converter=(converter, (NAME_OR_PATH, None)), load=(load, (NAME_OR_PATH, None)))
@@ -307,12 +376,49 @@ def load_plant(name: str = "default", *, pv_module: str | None = None,
     level = table.get("devices", "ideal")
     if level not in DEVICE_LEVELS:
         raise ModelFileError(f"{path} [plant]: devices = {level!r} is unknown; allowed: {', '.join(DEVICE_LEVELS)}")
-    conv = load_converter(converter or table["converter"])
+    conv_name = converter or _beside(path, table["converter"])
+    conv = load_converter(conv_name)
     return Plant(
-        pv=load_pv_module(pv_module or table["pv_module"]),
+        pv=load_pv_module(pv_module or _beside(path, table["pv_module"])),
         converter=conv,
-        load=load_load(load or table["load"]),
+        load=load_load(load or _beside(path, table["load"])),
         name=path.stem,
         devices=level,
-        device_table=read_device_table(find_model_file("converters", converter or table["converter"])),
+        device_table=read_device_table(find_model_file("converters", conv_name)),
+        variant_of=_read_variant_of(path, data.get("meta")),
     )
+
+
+def _beside(plant_file: Path, name):
+    """A file the plant file names: a relative path is taken from the plant file's folder when the
+    file is there (a written variant names its own files so), else as given (from the working
+    folder); a bare name is a bundled model's."""
+    if isinstance(name, str) and (Path(name).suffix or Path(name).name != name) and not Path(name).is_absolute():
+        here = plant_file.parent / name
+        if here.is_file():
+            return str(here)
+    return name
+
+
+#: ``[meta]`` keys of a plant file that record a variant (:class:`VariantOf`).
+VARIANT_META = ("nominal_fingerprint", "variant_fingerprint", "nominal_description", "variant_index",
+                "tolerances", "deviations")
+
+
+def _read_variant_of(path: Path, meta) -> VariantOf | None:
+    """The :class:`VariantOf` a plant file's ``[meta]`` records (None when it records none)."""
+    if not isinstance(meta, dict) or not {"nominal_fingerprint", "variant_fingerprint"} & set(meta):
+        return None
+    missing = [k for k in ("nominal_fingerprint", "variant_fingerprint") if k not in meta]
+    if missing:
+        raise ModelFileError(f"{path} [meta]: a variant records nominal_fingerprint and variant_fingerprint; "
+                             f"{missing[0]} is missing")
+    dev = meta.get("deviations", {})
+    if not isinstance(dev, dict) or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in dev.values()):
+        raise ModelFileError(f"{path} [meta] deviations: must be a table of numbers (tolerance entry = SI deviation)")
+    try:
+        return VariantOf(meta["nominal_fingerprint"], meta["variant_fingerprint"],
+                         str(meta.get("nominal_description", "")), meta.get("variant_index"),
+                         str(meta.get("tolerances", "")), tuple(dev.items()))
+    except ParameterError as err:
+        raise ModelFileError(f"{path} [meta]: {err}") from err

@@ -8,7 +8,8 @@ lazily, so a controller's dependencies (torch for the ANN) load only when it is 
 
 A controller built from design files (gains, weights) is built only if each file passes its
 checksum and was made for the run's plant (its ``plant_fingerprint``,
-:mod:`workbench.model.fingerprint`); a design folder chosen explicitly (``design=DIR``, the CLI's
+:mod:`workbench.model.fingerprint`), or for the nominal plant of a variant drawn from a tolerance
+set (:mod:`workbench.model.tolerances`); a design folder chosen explicitly (``design=DIR``, the CLI's
 ``--design DIR``) turns a plant mismatch into a warning on stderr.
 """
 
@@ -194,7 +195,8 @@ def check_design_file(name: str, path, plant, *, explicit: bool = False) -> bool
     Returns
     -------
     bool
-        True if its plant fingerprint is ``plant``'s; False if not and ``explicit`` (warned on stderr).
+        True if its plant fingerprint is ``plant``'s, or ``plant`` is a variant of that plant as drawn
+        (:class:`~workbench.model.plant.VariantOf`); False if not and ``explicit`` (warned on stderr).
 
     Raises
     ------
