@@ -352,3 +352,101 @@ def test_the_shipped_dataset_is_within_the_plant(plant):
     from workbench.dataset.generate import load_dataset
 
     check_dataset_values(load_dataset(designs_dir() / "dataset"), plant)
+
+
+# ---- item 7: no lock left by an interrupted run; a dead run's lock blocks nothing --------------------
+
+_HOLD = ("import sys, time\nfrom workbench.core.lock import folder_lock\n"
+         "with folder_lock(sys.argv[1]):\n    print('held', flush=True)\n    time.sleep(600)\n")
+
+
+def _holder(folder):
+    """A process holding the lock of ``folder`` (it prints once it holds it)."""
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-c", _HOLD, str(folder)], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "held"
+    return proc
+
+
+def test_the_lock_file_goes_with_the_lock(tmp_path):
+    from workbench.core.lock import LOCK_FILE, folder_lock
+
+    with folder_lock(tmp_path) as path:
+        assert path == tmp_path / LOCK_FILE and path.read_text() == f"{__import__('os').getpid()}\n"
+    assert not (tmp_path / LOCK_FILE).exists()
+    with pytest.raises(KeyboardInterrupt), folder_lock(tmp_path):
+        raise KeyboardInterrupt
+    assert not (tmp_path / LOCK_FILE).exists()
+
+
+def test_a_killed_holder_blocks_nothing(tmp_path):
+    """SIGKILL leaves the lock file with the dead process's id: the lock is free, and
+    clear_stale_lock removes the file; a live holder's lock is neither taken nor removed."""
+    import os
+    import signal
+
+    from workbench.core.errors import OutputError
+    from workbench.core.lock import LOCK_FILE, clear_stale_lock, folder_lock
+
+    live = _holder(tmp_path)
+    try:
+        with pytest.raises(OutputError, match=rf"another run \(process {live.pid}\) is writing it"):
+            with folder_lock(tmp_path):
+                pass
+        assert not clear_stale_lock(tmp_path) and (tmp_path / LOCK_FILE).exists()
+    finally:
+        live.send_signal(signal.SIGKILL)
+        live.wait()
+    assert (tmp_path / LOCK_FILE).read_text() == f"{live.pid}\n"  # left by the killed run
+    with folder_lock(tmp_path):
+        assert (tmp_path / LOCK_FILE).read_text() == f"{os.getpid()}\n"
+    assert not (tmp_path / LOCK_FILE).exists()
+    dead = _holder(tmp_path)
+    dead.send_signal(signal.SIGKILL)
+    dead.wait()
+    assert clear_stale_lock(tmp_path) and not (tmp_path / LOCK_FILE).exists()
+    (tmp_path / LOCK_FILE).write_text("not a process id\n")  # not a lock file of ours: left alone
+    assert not clear_stale_lock(tmp_path) and (tmp_path / LOCK_FILE).exists()
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_an_interrupted_dataset_generation_leaves_no_lock(sig, tmp_path):
+    """``workbench dataset`` into an existing folder, interrupted while its workers solve: one line, no
+    lock (the folder is not one it created, so it stays)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "D"
+    out.mkdir()
+    proc = subprocess.Popen([sys.executable, "-m", "workbench", "dataset", "--plan", "smoke", "--out", str(out),
+                             "--workers", "2", "--no-cache"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not (out / ".lock").exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert proc.poll() is None and (out / ".lock").exists(), "the generation ended before it locked its folder"
+    time.sleep(0.3)
+    proc.send_signal(getattr(signal, sig))
+    _out, err = proc.communicate(timeout=30)
+    assert proc.returncode == (130 if sig == "SIGINT" else 143), err[-2000:]
+    assert err.strip().splitlines()[-1] in ("workbench: interrupted", "workbench: terminated"), err[-2000:]
+    assert not (out / ".lock").exists() and not (out / "dataset.npz").exists()
+
+
+def test_a_generation_after_a_killed_one_runs(tmp_path):
+    """A run killed outright (SIGKILL) leaves its lock file; the next generation runs and leaves none."""
+    import signal
+
+    from workbench.dataset.generate import generate_dataset
+
+    out = tmp_path / "D"
+    out.mkdir()
+    dead = _holder(out)
+    dead.send_signal(signal.SIGKILL)
+    dead.wait()
+    assert (out / ".lock").exists()
+    ds, _stats = generate_dataset("smoke", out, workers=1, progress=False, use_cache=False)
+    assert ds.n_samples > 0 and not (out / ".lock").exists()

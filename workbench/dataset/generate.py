@@ -78,7 +78,7 @@ import numpy as np
 
 from ..core.errors import DatasetMismatch, SolverFailed, WorkbenchError
 from ..core.io import atomic_path, atomic_write_json
-from ..core.lock import LOCK_FILE, folder_lock
+from ..core.lock import LOCK_FILE, clear_stale_lock, folder_lock
 from ..core.progress import progress_bar
 from ..model.averaged import averaged_model
 from ..model.fingerprint import (
@@ -515,13 +515,11 @@ def generate_dataset(plan: Plan | str, out_dir: str | os.PathLike, *, workers: i
             _write_npz(data_path, arrays)
             atomic_write_json(out / MANIFEST_FILE,
                               _manifest(plan, plant, scenarios, arrays, rejected, dt, data_path))
-    except BaseException:
+    except BaseException:  # the lock's file is gone already (folder_lock removes it however the block ends)
         if created:  # a run that failed before any result leaves no folder behind
-            (out / LOCK_FILE).unlink(missing_ok=True)
             with contextlib.suppress(OSError):
                 out.rmdir()
         raise
-    (out / LOCK_FILE).unlink(missing_ok=True)
     return load_dataset(out), stats
 
 
@@ -540,7 +538,10 @@ def check_dataset_dir(out_dir) -> Path:
     """
     from ..core.targets import check_output_dir
 
-    return check_output_dir(out_dir, DATASET_ENTRIES)
+    out = check_output_dir(out_dir, DATASET_ENTRIES)
+    if out.is_dir():
+        clear_stale_lock(out)  # the lock file of a run killed outright: nobody holds it
+    return out
 
 
 @dataclass(frozen=True, eq=False)
