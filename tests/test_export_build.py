@@ -20,7 +20,7 @@ from workbench.sim.interface import Measurement
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is not installed (apt-get install -y gcc; .ci/run installs it)")
 needs_arm = pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None,
                                reason="arm-none-eabi-gcc is not installed (apt-get install -y gcc-arm-none-eabi; .ci/run installs it)")
-MATH = {"double": {"tanh", "sqrt", "pow"}, "float": {"tanhf", "sqrtf", "powf"}}
+MATH = {"double": {"tanh", "sqrt", "pow"}, "float": {"fmaf", "sqrtf", "powf"}}  # the float ANN's tanh is its own
 
 
 @pytest.fixture(scope="module")
@@ -36,16 +36,16 @@ def exports(plant, tmp_path_factory):
 
 @needs_gcc
 def test_only_the_precisions_math_is_called(exports, tmp_path):
-    """nm: a float export calls only tanhf/sqrtf/powf, a double one only tanh/sqrt/pow; nothing else
-    (no malloc, no stdio)."""
+    """nm: a float export calls only fmaf/sqrtf/powf (its ANN's tanh is workbench.export.ann_c's
+    wb_tanh), a double one only tanh/sqrt/pow; nothing else (no malloc, no stdio)."""
     seen = set()
     for (name, prec), d in exports.items():
         und = undefined_symbols(compile_object(d, tmp_path / f"{name}-{prec}.o"))
         assert und <= MATH[prec], (name, prec, und)
         seen |= und
         if name.startswith("ann"):
-            assert ("tanhf" if prec == "float" else "tanh") in und
-    assert {"tanh", "tanhf", "pow"} <= seen
+            assert ("fmaf" if prec == "float" else "tanh") in und
+    assert {"tanh", "fmaf", "pow"} <= seen
 
 
 def _record(plant, name):

@@ -13,6 +13,18 @@ The network's arithmetic: :class:`FastAnn` evaluates the folded weights with the
 the bias last, the C library's ``tanh``), and the C does the same, so in double precision the C
 equals the Python controller bit for bit on every machine.  :class:`ScalarAnn` is that order in
 plain Python, an independent check of the compiled evaluator (the tests compare all three).
+
+The float build is written for the Cortex-M4F's budget (:mod:`workbench.export.m4count` counts it)
+and is not bit-equal to anything, only within the SIL bound of the Python duty: each neuron starts
+from its bias and adds its products with ``fmaf`` (one rounding; a ``vfma.f32`` on the M4F, the
+C library's exact ``fmaf`` on a host without FMA, so both builds give the same sums); the outputs of
+a layer are accumulated :data:`BLOCK` at a time, one input after the other, so the accumulators stay
+in the FPU's registers and each weight is one load and one multiply-add; the last hidden layer feeds
+the output neuron as each of its outputs is ready; and tanh is ``wb_tanh``, a table of cubics
+(:func:`tanh_table`) within :data:`TANH_ERROR_BOUND` of tanh, 20 instructions where newlib's
+``tanhf`` takes about 100.  The step evaluates the network once, where its duty is used: the Python
+law's first evaluation is discarded by the start-up interlock, the charge mode and the hand-over
+ramp (the ramp evaluates it again at its own reference), so the C makes only its input check there.
 """
 
 from __future__ import annotations
@@ -26,7 +38,8 @@ from ..ann.network import INPUT_SIGNALS
 from ..core.errors import ParameterError
 from .ctext import array, check_known, literal, mpp_table, prelude
 
-__all__ = ["ann_source", "ScalarAnn", "folded_layers"]
+__all__ = ["ann_source", "ScalarAnn", "folded_layers", "tanh_table", "TANH_ERROR_BOUND",
+           "TANH_XMAX", "TANH_PER_UNIT", "TANH_SEGMENTS", "BLOCK"]
 
 
 def folded_layers(net) -> tuple[list, np.ndarray, float, float]:
@@ -103,14 +116,134 @@ def _normalised_inputs_c(net, precision: str) -> tuple[str, np.ndarray, int]:
     return "\n".join(lines) + "\n", 0.5 * np.column_stack([W1, b1]), n
 
 
+#: The float build's tanh: a cubic in each of ``TANH_SEGMENTS`` segments of width ``1 / TANH_PER_UNIT``
+#: over ``[0, TANH_XMAX)``, odd, and +-1 beyond.  The width is a power of two, so the segment index
+#: and the local coordinate are exact in float; 1 - tanh(9) = 3.0e-8 is below half an ulp of 1.
+TANH_PER_UNIT = 16
+TANH_XMAX = 9.0
+TANH_SEGMENTS = int(TANH_XMAX * TANH_PER_UNIT)
+#: Bound on |wb_tanh(x) - tanh(x)| of the float build [-]: 6.6e-8 at most over every float in
+#: [0, 9.5] (scanned; the function is odd), as the C library's tanhf (one ulp, 6e-8).
+TANH_ERROR_BOUND = 7.0e-8
+#: Outputs of a layer accumulated at once in the float build (in the FPU's registers).
+BLOCK = 16
+
+
+def tanh_table() -> np.ndarray:
+    """Coefficients ``c0..c3`` of the float build's tanh in each segment, as float32 ``(TANH_SEGMENTS, 4)``.
+
+    Segment ``i`` covers ``x = (i + t) / TANH_PER_UNIT``, ``t`` in [0, 1): the least-squares cubic
+    in ``t`` at 64 Chebyshev points of the segment (within 2e-9 of tanh, below the float rounding),
+    rounded to float.  The first segment has ``c0 = 0``, so small arguments keep their relative
+    accuracy (the function is odd).
+    """
+    t = 0.5 + 0.5 * np.cos(np.pi * (np.arange(64) + 0.5) / 64)
+    rows = []
+    for i in range(TANH_SEGMENTS):
+        y = np.tanh((i + t) / TANH_PER_UNIT)
+        if i == 0:
+            c = np.concatenate([[0.0], np.linalg.lstsq(np.vander(t, 4, increasing=True)[:, 1:], y, rcond=None)[0]])
+        else:
+            c = np.linalg.lstsq(np.vander(t, 4, increasing=True), y, rcond=None)[0]
+        rows.append(c)
+    return np.array(rows, dtype=np.float32)
+
+
+def _tanh_c() -> str:
+    """The float build's ``wb_tanh`` (:func:`tanh_table`) as C."""
+    lit = lambda x: literal(x, "float")  # noqa: E731
+    return "#define WB_FMA fmaf /* C99: a * b + c rounded once (vfma.f32 on a Cortex-M4F) */\n" + array(
+        "WB_TANH_C", tanh_table(), "float", "wb_real") + f"""
+/* tanh in float: a cubic per 1/{TANH_PER_UNIT} segment of [0, {TANH_XMAX:g}) (workbench.export.ann_c.tanh_table),
+   odd, +-1 beyond; within {TANH_ERROR_BOUND:.0e} of tanh (the C library's tanhf: one ulp, 6e-8) in
+   about 20 instructions (newlib's tanhf: about 100) */
+static inline wb_real wb_tanh(wb_real x)
+{{
+    wb_real a = WB_FABS(x), s, t, y;
+    const wb_real *c;
+    int i;
+    if (!(a < {lit(TANH_XMAX)})) {{
+        return (a >= {lit(TANH_XMAX)}) ? ((x < {lit(0.0)}) ? {lit(-1.0)} : {lit(1.0)}) : x; /* NaN stays NaN */
+    }}
+    s = a * {lit(float(TANH_PER_UNIT))};
+    i = (int)s;
+    t = s - (wb_real)i;
+    c = &WB_TANH_C[4 * i];
+    y = WB_FMA(WB_FMA(WB_FMA(c[3], t, c[2]), t, c[1]), t, c[0]);
+    return (x < {lit(0.0)}) ? -y : y;
+}}
+"""
+
+
+def _block_c(k: int, b: int, n: int, n_in: int, n_out: int, src: str, dst: str | None) -> str:
+    """Outputs ``b .. b + n - 1`` of float layer ``k``: ``n`` accumulators from the biases, one input
+    at a time (its weights of the ``n`` outputs are consecutive in ``WT{k}``), then tanh into
+    ``dst`` or, for the last hidden layer (``dst`` None), into the output neuron's sum."""
+    acc = "".join(f"    a{q} = B{k}[{b + q}];\n" for q in range(n))
+    fma = "".join(f"            a{q} = WB_FMA(w[{q}], x, a{q});\n" for q in range(n))
+    keep = "".join(f"    a[{q}] = a{q};\n" for q in range(n))
+    if dst is None:
+        use = f"        y = WB_FMA(W_OUT[{b} + i], wb_tanh(a[i]), y);\n"
+    else:
+        use = f"        {dst}[{b} + i] = wb_tanh(a[i]);\n"
+    return f"""{acc}    {{
+        const wb_real *w = &WT{k}[{b}];
+        for (j = 0; j < {n_in}; j++, w += {n_out}) {{
+            const wb_real x = {src}[j];
+{fma}        }}
+    }}
+{keep}    for (i = 0; i < {n}; i++) {{
+{use}    }}
+"""
+
+
+def _network_float_c(net) -> str:
+    """The float build's network: every layer from its biases, fused multiply-adds (``fmaf``, one
+    rounding, the same on every machine), outputs in blocks of :data:`BLOCK` accumulated one input
+    at a time, the last hidden layer fused into the output neuron, :func:`_tanh_c`'s tanh."""
+    mats, w_out, lo, half = folded_layers(net)
+    lit = lambda x: literal(x, "float")  # noqa: E731
+    fill, mats[0], n_in0 = _normalised_inputs_c(net, "float")
+    out = [_tanh_c()]
+    for k, W in enumerate(mats):
+        out.append(array(f"WT{k}", np.ascontiguousarray(W[:, :-1].T), "float", "wb_real"))
+        out.append(array(f"B{k}", W[:, -1], "float", "wb_real"))
+    out.append(array("W_OUT", w_out, "float", "wb_real"))
+    widths = [n_in0] + [W.shape[0] for W in mats]
+    bufs = "".join(f"    wb_real x{k}[{widths[k] + 1}];\n" for k in range(len(mats)))
+    width = min(BLOCK, max(widths[1:]))
+    regs = ", ".join(f"a{q}" for q in range(width))
+    body = ""
+    for k, W in enumerate(mats):
+        n_out, n_in = W.shape[0], W.shape[1] - 1
+        last = k == len(mats) - 1
+        for b in range(0, n_out, BLOCK):
+            body += _block_c(k, b, min(BLOCK, n_out - b), n_in, n_out, f"x{k}", None if last else f"x{k + 1}")
+    out.append(f"""
+/* FastAnn.__call__ in float: the first layer on the normalised inputs (_normalised_inputs_c), each
+   neuron from its bias through fmaf over its inputs in order, wb_tanh; 0 on non-finite inputs */
+static int network(wb_real v_ref, wb_real v_out, wb_real v_pv, wb_real *duty)
+{{
+    int i, j;
+    wb_real y, {regs}, a[{width}];
+{bufs}    if (!wb_finite(v_ref + v_out + v_pv)) {{
+        return 0;
+    }}
+{fill}    y = W_OUT[{w_out.size - 1}];
+{body}    *duty = {lit(lo)} + {lit(half)} * ({lit(1.0)} + wb_tanh(y));
+    return 1;
+}}
+""")
+    return "".join(out)
+
+
 def _network_c(net, precision: str) -> str:
+    if precision == "float":
+        return _network_float_c(net)
     mats, w_out, lo, half = folded_layers(net)
     lit = lambda x: literal(x, precision)  # noqa: E731
-    if precision == "float":
-        fill, mats[0], n_in0 = _normalised_inputs_c(net, precision)
-    else:
-        n_in0 = len(net.signals)
-        fill = "".join(f"    x0[{k}] = {s};\n" for k, s in enumerate(net.signals)) + f"    x0[{n_in0}] = {lit(1.0)};\n"
+    n_in0 = len(net.signals)
+    fill = "".join(f"    x0[{k}] = {s};\n" for k, s in enumerate(net.signals)) + f"    x0[{n_in0}] = {lit(1.0)};\n"
     out = []
     for k, W in enumerate(mats):
         out.append(array(f"W{k}", W, precision, "wb_real"))
@@ -131,9 +264,8 @@ def _network_c(net, precision: str) -> str:
     x{k + 1}[{W.shape[0]}] = {lit(1.0)};
 """
     last = len(mats)
-    order = ("the first layer on the normalised inputs (_normalised_inputs_c), then " if precision == "float" else "")
     out.append(f"""
-/* FastAnn.__call__ in a fixed order ({order}see workbench.export.ann_c.ScalarAnn); 0 on non-finite inputs */
+/* FastAnn.__call__ in a fixed order (see workbench.export.ann_c.ScalarAnn); 0 on non-finite inputs */
 static int network(wb_real v_ref, wb_real v_out, wb_real v_pv, wb_real *duty)
 {{
     int i, j;
