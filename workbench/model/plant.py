@@ -351,7 +351,7 @@ def load_plant(name: str = "default", *, pv_module: str | None = None,
     The plant file's ``[plant]`` table names its module, converter and load files: bundled models
     by name, files of one's own by path, a relative path from the plant file's folder (else from
     the working folder).  A plant file written for a variant
-    (:func:`workbench.model.tolerances.write_plant`) records in ``[meta]`` its nominal plant
+    (:func:`workbench.model.writer.write_plant`) records in ``[meta]`` its nominal plant
     (``nominal_fingerprint``, ``nominal_description``), its own fingerprint as drawn
     (``variant_fingerprint``), ``variant_index``, ``tolerances`` and the drawn ``deviations``; the
     plant then carries them as :attr:`Plant.variant_of`.
@@ -398,11 +398,6 @@ def _beside(plant_file: Path, name):
         if here.is_file():
             return str(here)
     return name
-
-
-#: ``[meta]`` keys of a plant file that record a variant (:class:`VariantOf`).
-VARIANT_META = ("nominal_fingerprint", "variant_fingerprint", "nominal_description", "variant_index",
-                "tolerances", "deviations")
 
 
 def _read_variant_of(path: Path, meta) -> VariantOf | None:

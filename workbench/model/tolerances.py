@@ -1,4 +1,4 @@
-"""Tolerances and sensors as data: what a built board differs by, and plant variants drawn from it.
+"""Tolerances as data: what a built board's parts differ by, and plant variants drawn from them.
 
 A *tolerance file* (TOML; the shipped default is ``workbench/data/designs/tolerances.toml``) gives
 each uncertain parameter of the converter and the PV module one or more *contributions*, each a
@@ -42,44 +42,25 @@ Rules:
   member's own distribution; parts from one batch, two channels through one reference).  Members
   must share one unit: parameters of the same SI unit, all relative or all absolute.
 
-Bad input is refused with one line naming the file, table and entry: an unknown table, parameter,
-channel, key or distribution; a non-positive sigma; ``low >= high``; a relative deviation at or
-below -100 %; a correlated group mixing units; and, against a plant (:meth:`ToleranceSet.check`,
-run by :func:`draw_variants`), a tolerance that makes a component zero or negative or pushes it
-past a range the converter file's parameters are held to (:class:`~workbench.model.plant.ConverterParams`,
-for example ``f_sw`` within 1 kHz-1 MHz), or the module past its own.
+Bad input is refused with one line naming the file, table and entry: an unknown table,
+parameter, key or distribution; a non-positive sigma; ``low >= high``; a relative deviation at
+or below -100 %; a correlated group mixing units; and, against a plant
+(:meth:`ToleranceSet.check`, run by :func:`draw_variants`), a tolerance that makes a component
+zero or negative or pushes it past a range the converter file's parameters are held to
+(:class:`~workbench.model.plant.ConverterParams`, for example ``f_sw`` within 1 kHz-1 MHz), or
+the module past its own.
 
-A *sensor file* (``workbench/data/designs/sensors.toml``) describes the measurement chain of
-each channel a controller reads (:data:`CHANNELS`, the names of
-:data:`workbench.sim.quantise.SIGNALS`)::
-
-    [sensors.v_out]
-    gain_error = { distribution = "uniform", low = -0.5, high = 0.5, unit = "%", source = "..." }
-    offset = { distribution = "uniform", low = -0.3, high = 0.3, unit = "V", source = "..." }
-    noise_rms = { value = 0.5, unit = "V", source = "..." }
-    adc_bits = { value = 12, unit = "1", source = "..." }
-    full_scale = { value = 400, unit = "V", source = "..." }
-    low = { value = 0, unit = "V", source = "..." }
-    filter_tau = { value = 10, unit = "us", source = "..." }
-
-A built board has one gain error and one offset per channel, drawn like the parameter
-tolerances (the same entry grammar, absolute deviations from 0, contributions adding up); the
-noise is a fresh sample every reading.  The reading of a true value ``x`` is
-``Q(F[(1 + gain) x + offset] + noise)``: ``F`` the first-order anti-alias filter of time constant
-``filter_tau``, ``noise`` white with ``noise_rms`` as seen in the sampled codes (the figure a
-board's steady readings show), ``Q`` the ADC of ``adc_bits`` over ``[low, low + full_scale]``.
-Sensors are a file of their own, not a table of the tolerance file: they belong to the
-controller's board and its measurement chain, are chosen with the commands' ``--sensors`` apart
-from ``--tolerances`` (a sensor study on the nominal plant, or tolerances with ideal sensors),
-and one sensor file serves every converter variant.
+The sensors of the board (gain errors, offsets, noise, ADC, anti-alias filter) are a file of
+their own with the same entry grammar (:mod:`workbench.model.sensors`).
 
 Variants: :func:`draw_variants` draws ``n`` plants from a tolerance set by a scrambled Sobol
-sequence or a Latin hypercube (:mod:`scipy.stats.qmc`, seeded), one dimension per ungrouped entry
-and per group.  Each variant records the nominal plant it varies
+sequence or a Latin hypercube (:mod:`scipy.stats.qmc`, seeded), one dimension per ungrouped
+entry and per group.  Each variant records the nominal plant it varies
 (:class:`~workbench.model.plant.VariantOf`), so the nominal plant's designs run on it
-(:func:`workbench.model.fingerprint.check_design_plant`), and :func:`write_plant` writes it as
-ordinary model files (a plant file naming its converter, module and load files) that
-``workbench verify --plant FILE`` replays, the plant file's ``[meta]`` recording the nominal plant.
+(:func:`workbench.model.fingerprint.check_design_plant`), and
+:func:`workbench.model.writer.write_plant` writes it as ordinary model files (a plant file
+naming its converter, module and load files) that ``workbench verify --plant FILE`` replays,
+the plant file's ``[meta]`` recording the nominal plant.
 
 Examples
 --------
@@ -97,29 +78,26 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
-import json
 import logging
 import math
 import re
 import warnings
-from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..core.errors import ModelFileError, OutputError, ParameterError
+from ..core.errors import ModelFileError, ParameterError
 from ..core.paths import designs_dir
 from ..core.validation import INTEGER, PATH, check_args
-from .files import read_quantities, read_toml, to_si
+from .files import read_toml, to_si
 from .plant import ConverterParams, Plant, VariantOf
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Tolerance", "ToleranceSet", "SensorSpec", "SensorSet", "SensorErrors", "DISTRIBUTIONS", "METHODS",
-           "NORMAL_REACH", "CONVERTER_PARAMETERS", "MODULE_PARAMETERS", "CHANNELS", "default_tolerances_path",
-           "default_sensors_path", "load_tolerances", "load_sensors", "draw_deviations", "make_variant",
-           "draw_variants", "draw_sensor_errors", "write_plant"]
+__all__ = ["Tolerance", "ToleranceSet", "DISTRIBUTIONS", "METHODS", "NORMAL_REACH", "CONVERTER_PARAMETERS",
+           "MODULE_PARAMETERS", "default_tolerances_path", "load_tolerances", "draw_deviations", "make_variant",
+           "draw_variants"]
 
 #: The distributions a contribution may have.
 DISTRIBUTIONS = ("uniform", "normal", "truncnorm")
@@ -133,28 +111,14 @@ NORMAL_REACH = 6.0
 CONVERTER_PARAMETERS = {k: u for k, u in ConverterParams._UNITS.items() if k not in ("d_min", "d_max", "v_out_max")}
 #: Module parameters: name -> (SI unit of the factor, accepted units and their factor to a fraction).
 MODULE_PARAMETERS = {"power": {"%": 0.01, "1": 1.0}, "degradation": {"%/year": 0.01, "1/year": 1.0}}
-#: Measured channels: name -> (Measurement attribute, SI unit of the value, SI unit of a difference).
-#: The names are those of :data:`workbench.sim.quantise.SIGNALS` (a test keeps them equal).
-CHANNELS = {
-    "v_out": ("v_out_V", "V", "V"), "v_pv": ("v_pv_V", "V", "V"), "i_pv": ("i_pv_A", "A", "A"),
-    "i_L1": ("i_L1_A", "A", "A"), "i_L2": ("i_L2_A", "A", "A"), "i_L3": ("i_L3_A", "A", "A"),
-    "v_C1": ("v_C1_V", "V", "V"), "v_Cin": ("v_Cin_V", "V", "V"), "v_Co": ("v_Co_V", "V", "V"),
-    "irradiance": ("irradiance_W_m2", "W/m2", "W/m2"), "temperature": ("temperature_C", "degC", "K"),
-}
 _KINDS = ("relative", "absolute", "loss")
 _ENTRY_KEYS = ("cause", "distribution", "low", "high", "sigma", "mean", "unit", "group", "source", "years")
-_SENSOR_KEYS = ("gain_error", "offset", "noise_rms", "adc_bits", "full_scale", "low", "filter_tau")
 _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.+-]*$")
 
 
 def default_tolerances_path() -> Path:
     """The shipped tolerance file (beside the requirements)."""
     return designs_dir() / "tolerances.toml"
-
-
-def default_sensors_path() -> Path:
-    """The shipped sensor file."""
-    return designs_dir() / "sensors.toml"
 
 
 def _real_or_none(name: str, value) -> float | None:
@@ -306,10 +270,11 @@ class Tolerance:
 
 
 def _check_target(target: str) -> None:
+    # a sensor's channel is checked by its SensorSpec (workbench.model.sensors), which imports this module
     parts = target.split(".") if isinstance(target, str) else []
     ok = ((len(parts) == 2 and parts[0] == "converter" and parts[1] in CONVERTER_PARAMETERS)
           or (len(parts) == 2 and parts[0] == "module" and parts[1] in MODULE_PARAMETERS)
-          or (len(parts) == 3 and parts[0] == "sensors" and parts[1] in CHANNELS and parts[2] in ("gain_error", "offset")))
+          or (len(parts) == 3 and parts[0] == "sensors" and parts[1] and parts[2] in ("gain_error", "offset")))
     if not ok:
         raise ParameterError(f"tolerance target {target!r} is unknown; allowed: converter.<{', '.join(CONVERTER_PARAMETERS)}>, "
                              f"module.<{', '.join(MODULE_PARAMETERS)}>, sensors.<channel>.<gain_error, offset>")
@@ -409,11 +374,10 @@ class ToleranceSet:
                 try:
                     ConverterParams(**{**base, param: value})
                 except ParameterError as err:
-                    ids = ", ".join(e.id for e in entries)
                     side = "lower" if end == 0 else "upper"
                     raise ParameterError(
-                        f"{self._where()}converter.{param} ({ids}) reaches {value:g} {unit} at its {side} end from "
-                        f"{nominal:g} {unit} in converter '{conv.name}': {err}") from None
+                        f"{self._where()}{_named(f'converter.{param}', entries)} reaches {value:g} {unit} at its {side} "
+                        f"end from {nominal:g} {unit} in converter '{conv.name}': {err}") from None
         entries = [e for e in self.entries if e.target.startswith("module.")]
         if entries:
             for end in (0, 1):
@@ -421,9 +385,14 @@ class ToleranceSet:
                 try:
                     _scaled_module(plant.pv, k, plant.pv.name)
                 except ParameterError as err:
-                    ids = ", ".join(e.id for e in entries)
-                    raise ParameterError(f"{self._where()}module ({ids}) scales module '{plant.pv.name}' by {k:g}: "
-                                         f"{err}") from None
+                    raise ParameterError(f"{self._where()}{_named('module', entries)} scales module '{plant.pv.name}' "
+                                         f"by {k:g}: {err}") from None
+
+
+def _named(what: str, entries) -> str:
+    """``what`` and, when they are not simply ``what``, the ids of its entries."""
+    ids = [e.id for e in entries]
+    return what if ids == [what] else f"{what} ({', '.join(ids)})"
 
 
 def _combine(nominal: float, pairs) -> float:
@@ -609,185 +578,6 @@ def load_tolerances(path=None, plant: Plant | None = None) -> ToleranceSet:
     return tol
 
 
-@dataclass(frozen=True)
-class SensorSpec:
-    """The measurement chain of one channel (SI units; see the module docstring for the reading).
-
-    Parameters
-    ----------
-    channel : str
-        A name of :data:`CHANNELS`.
-    gain_error, offset : tuple of Tolerance
-        Contributions to the board's gain error [-] and offset [the channel's unit] (they add).
-    noise_rms : float
-        Rms of the white noise on each reading [the channel's unit], >= 0.
-    adc_bits : int or None
-        ADC resolution, 1-24 (None: not quantised).
-    full_scale : float or None
-        Width of the ADC's range [the channel's unit], > 0 with ``adc_bits``.
-    low : float
-        Lowest value of the ADC's range [the channel's unit].
-    filter_tau : float
-        Time constant of the first-order anti-alias filter [s], in [0, 1] (0: none).
-    sources : tuple of (str, str)
-        Per key the source the file gives.
-    """
-
-    channel: str
-    gain_error: tuple = ()
-    offset: tuple = ()
-    noise_rms: float = 0.0
-    adc_bits: int | None = None
-    full_scale: float | None = None
-    low: float = 0.0
-    filter_tau: float = 0.0
-    sources: tuple = ()
-
-    def __post_init__(self):
-        if self.channel not in CHANNELS:
-            raise ParameterError(f"channel '{self.channel}' is unknown; allowed: {', '.join(CHANNELS)}")
-        _, _, diff = CHANNELS[self.channel]
-        object.__setattr__(self, "gain_error", tuple(self.gain_error))
-        object.__setattr__(self, "offset", tuple(self.offset))
-        for key, unit in (("gain_error", "1"), ("offset", diff)):
-            for e in getattr(self, key):
-                if not isinstance(e, Tolerance) or e.target != f"sensors.{self.channel}.{key}" or e.param_unit != unit:
-                    raise ParameterError(f"{self.channel} {key}: entries must be Tolerance objects of target "
-                                         f"sensors.{self.channel}.{key} in {unit}")
-        noise = _real_or_none("noise_rms", self.noise_rms)
-        if noise < 0.0:
-            raise ParameterError(f"noise_rms = {noise:g} {diff} is out of range: it must be >= 0")
-        object.__setattr__(self, "noise_rms", noise)
-        if self.adc_bits is None:
-            if self.full_scale is not None:
-                raise ParameterError("full_scale is given without adc_bits")
-        else:
-            if isinstance(self.adc_bits, bool) or not float(self.adc_bits).is_integer() or not 1 <= self.adc_bits <= 24:
-                raise ParameterError(f"adc_bits = {self.adc_bits!r} is out of range: allowed integers [1, 24]")
-            object.__setattr__(self, "adc_bits", int(self.adc_bits))
-            fs = _real_or_none("full_scale", self.full_scale)
-            if fs is None or fs <= 0.0:
-                raise ParameterError(f"full_scale = {self.full_scale!r} must be > 0 ({diff}) with adc_bits")
-            object.__setattr__(self, "full_scale", fs)
-        object.__setattr__(self, "low", _real_or_none("low", self.low))
-        tau = _real_or_none("filter_tau", self.filter_tau)
-        if not 0.0 <= tau <= 1.0:
-            raise ParameterError(f"filter_tau = {tau:g} s is out of range: allowed [0, 1] s")
-        object.__setattr__(self, "filter_tau", tau)
-        object.__setattr__(self, "sources", tuple((str(k), str(v)) for k, v in self.sources))
-
-    @property
-    def attribute(self) -> str:
-        """The :class:`~workbench.sim.interface.Measurement` attribute the channel fills."""
-        return CHANNELS[self.channel][0]
-
-    @property
-    def unit(self) -> str:
-        """SI unit of the channel's value."""
-        return CHANNELS[self.channel][1]
-
-    @property
-    def lsb(self) -> float | None:
-        """One ADC code [the channel's unit] (None when not quantised)."""
-        return None if self.adc_bits is None else self.full_scale / (1 << self.adc_bits)
-
-
-@dataclass(frozen=True)
-class SensorSet:
-    """The sensors of a board: one :class:`SensorSpec` per measured channel.
-
-    Parameters
-    ----------
-    channels : tuple of SensorSpec
-        At most one per channel.
-    name : str
-    source : str
-        The file it was read from.
-    """
-
-    channels: tuple = ()
-    name: str = "custom"
-    source: str = ""
-
-    def __post_init__(self):
-        object.__setattr__(self, "channels", tuple(self.channels))
-        names = [s.channel for s in self.channels if isinstance(s, SensorSpec)]
-        if len(names) != len(self.channels):
-            raise ParameterError("sensor channels must be SensorSpec objects")
-        if len(set(names)) != len(names):
-            raise ParameterError(f"sensor channel {next(n for n in names if names.count(n) > 1)} is given twice")
-        _ = self.tolerances  # builds the set of the gain and offset entries: a group mixing units is refused
-
-    def channel(self, name: str) -> SensorSpec | None:
-        """The sensor of channel ``name`` (None when the set has none: a perfect reading)."""
-        return next((s for s in self.channels if s.channel == name), None)
-
-    @property
-    def tolerances(self) -> ToleranceSet:
-        """The gain and offset entries of every channel, as one set to draw boards from."""
-        return ToleranceSet(tuple(e for s in self.channels for e in (*s.gain_error, *s.offset)),
-                            name=self.name, source=self.source)
-
-
-def load_sensors(path=None) -> SensorSet:
-    """Read a sensor file (default: the shipped one).
-
-    Parameters
-    ----------
-    path : path-like, optional
-        A sensor TOML file: ``[sensors.<channel>]`` tables (format in the module docstring).
-
-    Returns
-    -------
-    SensorSet
-
-    Raises
-    ------
-    ModelFileError
-        A missing or malformed file, an unknown channel or key, a negative noise, a bad ADC or
-        filter figure: one line naming the file and the channel.
-    """
-    check_args("load_sensors", path=(path, (PATH, None)))
-    p, data = _read_file(path, default_sensors_path(), "sensor")
-    unknown = sorted(set(data) - {"meta", "sensors"})
-    if unknown:
-        raise ModelFileError(f"{p}: unknown table(s) {', '.join(unknown)}; allowed: meta, sensors")
-    body = data.get("sensors", {})
-    if not isinstance(body, dict):
-        raise ModelFileError(f"{p}: [sensors] must hold one table per channel")
-    specs = []
-    for ch, table in body.items():
-        where = f"{p} [sensors.{ch}]"
-        if ch not in CHANNELS:
-            raise ModelFileError(f"{where}: unknown channel; allowed: {', '.join(CHANNELS)}")
-        if not isinstance(table, dict):
-            raise ModelFileError(f"{where}: must be a table")
-        bad = sorted(set(table) - set(_SENSOR_KEYS))
-        if bad:
-            raise ModelFileError(f"{where}: unknown key(s) {', '.join(bad)}; allowed: {', '.join(_SENSOR_KEYS)}")
-        _, value_unit, diff = CHANNELS[ch]
-        errors = {key: (_parse_entries(table[key], f"{where} {key}", f"sensors.{ch}.{key}", unit, "error")
-                        if key in table else [])
-                  for key, unit in (("gain_error", "1"), ("offset", diff))}
-        schema = {"noise_rms": diff, "adc_bits": "1", "full_scale": diff, "low": value_unit, "filter_tau": "s"}
-        quantities = {k: v for k, v in table.items() if k in schema}
-        nan = float("nan")
-        q = read_quantities(quantities, schema, where,
-                            {"noise_rms": 0.0, "adc_bits": nan, "full_scale": nan, "low": 0.0, "filter_tau": 0.0})
-        vals = {k: (None if math.isnan(v.value) else v.value) for k, v in q.items()}
-        sources = tuple((k, q[k].source) for k in schema if k in quantities)
-        try:
-            specs.append(SensorSpec(ch, tuple(errors["gain_error"]), tuple(errors["offset"]), noise_rms=vals["noise_rms"],
-                                    adc_bits=vals["adc_bits"], full_scale=vals["full_scale"], low=vals["low"],
-                                    filter_tau=vals["filter_tau"], sources=sources))
-        except ParameterError as err:
-            raise ModelFileError(f"{where}: {err}") from err
-    try:
-        return SensorSet(tuple(specs), name=str(data.get("meta", {}).get("name", p.stem)), source=_display(p))
-    except ParameterError as err:
-        raise ModelFileError(f"{p}: {err}") from err
-
-
 # --- drawing --------------------------------------------------------------------------------------
 
 def _engine_seed(cls) -> str:
@@ -937,202 +727,3 @@ def draw_variants(plant: Plant, tolerances: ToleranceSet, n: int, seed: int, met
     tolerances.check(plant)
     devs = draw_deviations(tolerances, n, seed, method)
     return tuple(make_variant(plant, tolerances, devs[i], i) for i in range(int(n)))
-
-
-@dataclass(frozen=True)
-class SensorErrors:
-    """The gain error and offset of each channel of one drawn board.
-
-    Parameters
-    ----------
-    index : int
-        The board's number in its draw.
-    errors : tuple of (str, float, float)
-        ``(channel, gain_error [-], offset [the channel's unit])`` per channel of the set.
-    """
-
-    index: int
-    errors: tuple = ()
-
-    def of(self, channel: str) -> tuple[float, float]:
-        """``(gain_error, offset)`` of ``channel`` ((0, 0) when the set has no such sensor)."""
-        return next(((g, o) for c, g, o in self.errors if c == channel), (0.0, 0.0))
-
-
-def draw_sensor_errors(sensors: SensorSet, n: int, seed: int, method: str = "sobol") -> tuple[SensorErrors, ...]:
-    """The gain errors and offsets of ``n`` boards drawn from ``sensors`` (seeded, as :func:`draw_variants`)."""
-    check_args("draw_sensor_errors", sensors=(sensors, SensorSet))
-    _check_draw("draw_sensor_errors", n, seed, method)
-    tol = sensors.tolerances
-    devs = draw_deviations(tol, n, seed, method)
-    out = []
-    for i in range(int(n)):
-        errs = []
-        for s in sensors.channels:
-            gain = sum(devs[i, tol.ids.index(e.id)] for e in s.gain_error)
-            off = sum(devs[i, tol.ids.index(e.id)] for e in s.offset)
-            errs.append((s.channel, float(gain), float(off)))
-        out.append(SensorErrors(i, tuple(errs)))
-    return tuple(out)
-
-
-# --- writing model files --------------------------------------------------------------------------
-
-def _num(x) -> str:
-    if isinstance(x, (int, np.integer)) and not isinstance(x, bool):
-        return str(int(x))
-    x = float(x)
-    if not math.isfinite(x):
-        raise ParameterError(f"cannot write the non-finite value {x} to a model file")
-    return repr(x)  # the shortest text that reads back as the same double
-
-
-def _q(value, unit: str, source: str) -> str:
-    return f"{{ value = {_num(value)}, unit = {json.dumps(unit)}, source = {json.dumps(source, ensure_ascii=False)} }}"
-
-
-def _stem(name: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_.+-]", "_", str(name)).lstrip(".") or "unnamed"
-
-
-def _converter_text(plant: Plant) -> str:
-    from .devices import DEVICE_TABLE_UNITS
-
-    conv = plant.converter
-    v = plant.variant_of
-    dev = dict(v.deviations) if v is not None else {}
-
-    def src(key):
-        mine = [k for k in dev if k == f"converter.{key}" or k.startswith(f"converter.{key}.")]
-        if not mine:
-            return "as the nominal converter" if v is not None else "written by workbench.model.tolerances.write_plant"
-        return "drawn deviations (a fraction of the nominal value for a relative entry, SI otherwise): " + ", ".join(
-            f"{k} {dev[k]:+.6g}" for k in mine)
-
-    lines = [f"# Converter of plant '{plant.name}', written by workbench.model.tolerances.write_plant (SI units).", "",
-             "[meta]", f"name = {json.dumps(conv.name)}",
-             f"description = {json.dumps(_description(plant, 'converter'), ensure_ascii=False)}", ""]
-    for table, keys in (("components", ("L1", "L2", "L3", "Cin", "C1", "Co", "f_sw")),
-                        ("parasitics", ConverterParams._NONNEG), ("limits", ("d_min", "d_max", "v_out_max"))):
-        lines.append(f"[{table}]")
-        lines += [f"{k} = {_q(getattr(conv, k), ConverterParams._UNITS[k], src(k))}" for k in keys]
-        lines.append("")
-    if plant.device_table is not None:
-        lines.append("[devices]")
-        lines += [f"{k} = {_q(x, DEVICE_TABLE_UNITS[k], 'as the nominal converter file')}"
-                  for k, x in plant.device_table.items()]
-        lines.append("")
-    return "\n".join(lines)
-
-
-def _description(plant: Plant, what: str) -> str:
-    v = plant.variant_of
-    if v is None:
-        return f"{what} of plant {plant.name}"
-    return f"{what} of variant {v.index} of plant {v.nominal_fingerprint[:8]} ({v.nominal_description}), tolerances {v.tolerances}"
-
-
-def _module_text(plant: Plant) -> str:
-    pv = plant.pv
-    v = plant.variant_of
-    drawn = [k for k, _ in (v.deviations if v is not None else ()) if k.startswith("module.")]
-    how = ("the nominal module's current scaled by " + ", ".join(drawn)) if drawn else "the module's parameters"
-    rows = [("n_s", pv.n_s, "cells"), ("i_l_ref", pv.i_l_ref, "A"), ("i_o_ref", pv.i_o_ref, "A"), ("r_s", pv.r_s, "ohm"),
-            ("r_sh_ref", pv.r_sh_ref, "ohm"), ("a_ref", pv.a_ref, "V"), ("alpha_sc", pv.alpha_sc, "A/K"),
-            ("beta_oc", pv.beta_oc, "V/K"), ("gamma_pmp", pv.gamma_pmp, "1/K"), ("adjust", pv.adjust, "%"),
-            ("t_ref", pv.t_ref_C, "degC"), ("g_ref", pv.g_ref, "W/m2"), ("eg_ref", pv.eg_ref, "eV"),
-            ("deg_dt", pv.deg_dt, "1/K")]
-    rows += [(k, getattr(pv, k), "V" if k[0] == "v" else "A") for k in ("i_sc_ref", "v_oc_ref", "v_mp_ref", "i_mp_ref")
-             if getattr(pv, k) is not None]
-    lines = [f"# PV module of plant '{plant.name}', written by workbench.model.tolerances.write_plant: the five",
-             "# single-diode parameters at reference conditions as solved or drawn (SI units).", "",
-             "[meta]", f"name = {json.dumps(pv.name)}",
-             f"description = {json.dumps(_description(plant, 'module') + '; ' + how, ensure_ascii=False)}",
-             'kind = "single_diode"', "", "[parameters]"]
-    lines += [f"{k} = {_q(x, u, how)}" for k, x, u in rows]
-    return "\n".join(lines) + "\n"
-
-
-def _load_text(plant: Plant) -> str:
-    ld = plant.load
-    rows = [("irradiance_min", ld.irradiance_min, "W/m2"), ("irradiance_max", ld.irradiance_max, "W/m2"),
-            ("v_ref_min", ld.v_ref_min, "V"), ("v_ref_max", ld.v_ref_max, "V"),
-            ("load_factor_min", ld.load_factor_min, "1"), ("load_factor_max", ld.load_factor_max, "1"),
-            ("temperature", ld.temperature_C, "degC"), ("temperature_min", ld.temperature_min_C, "degC"),
-            ("temperature_max", ld.temperature_max_C, "degC")]
-    src = "as the nominal load file" if plant.variant_of is not None else "written by workbench.model.tolerances.write_plant"
-    lines = [f"# Load and envelope of plant '{plant.name}', written by workbench.model.tolerances.write_plant.", "",
-             "[meta]", f"name = {json.dumps(ld.name)}",
-             f"description = {json.dumps(_description(plant, 'load'), ensure_ascii=False)}", "",
-             "[load]", f"R_load = {_q(ld.R_load, 'ohm', src)}", "", "[envelope]"]
-    lines += [f"{k} = {_q(x, u, src)}" for k, x, u in rows]
-    return "\n".join(lines) + "\n"
-
-
-def _plant_text(plant: Plant, files: Mapping[str, str]) -> str:
-    from .fingerprint import plant_description
-
-    v = plant.variant_of
-    lines = [f"# Plant {plant_description(plant)}, written by workbench.model.tolerances.write_plant."]
-    if v is not None:
-        lines += [f"# Variant {v.index} of plant {v.nominal_fingerprint[:8]} ({v.nominal_description}), drawn from",
-                  f"# tolerances {v.tolerances}: the nominal plant's designs run on it as long as its",
-                  "# parameters are these (variant_fingerprint)."]
-    lines += ["", "[plant]"] + [f"{k} = {json.dumps(f)}" for k, f in files.items()]
-    lines += [f"devices = {json.dumps(plant.devices)}", "", "[meta]", f"name = {json.dumps(plant.name)}",
-              f"description = {json.dumps(_description(plant, 'plant'), ensure_ascii=False)}"]
-    if v is not None:
-        lines += [f"nominal_fingerprint = {json.dumps(v.nominal_fingerprint)}",
-                  f"variant_fingerprint = {json.dumps(v.fingerprint)}",
-                  f"nominal_description = {json.dumps(v.nominal_description, ensure_ascii=False)}"]
-        if v.index is not None:
-            lines.append(f"variant_index = {v.index}")
-        lines += [f"tolerances = {json.dumps(v.tolerances, ensure_ascii=False)}", "", "[meta.deviations]"]
-        lines += [f"{json.dumps(k)} = {_num(x)}" for k, x in v.deviations]
-    return "\n".join(lines) + "\n"
-
-
-def write_plant(plant: Plant, folder) -> Path:
-    """Write ``plant`` as model files that :func:`~workbench.model.plant.load_plant` reads back.
-
-    ``folder/<plant>.toml`` names ``converters/<converter>.toml``, ``pv_modules/<module>.toml``
-    (the single-diode parameters, kind ``single_diode``) and ``loads/<load>.toml`` beside it,
-    every value in SI units as the shortest decimal that reads back as the same double, so the
-    plant read back has the same fingerprint.  A variant's plant file records its nominal plant
-    in ``[meta]`` (:data:`workbench.model.plant.VARIANT_META`), so ``workbench verify --plant
-    FILE`` runs the nominal plant's designs on it.
-
-    Parameters
-    ----------
-    plant : Plant
-    folder : path-like
-        Created if missing.  A file already there with other content is not overwritten.
-
-    Returns
-    -------
-    Path
-        The plant file.
-
-    Raises
-    ------
-    OutputError
-        A file of the same name with other content is in the way, or a file cannot be written.
-    """
-    from ..core.io import atomic_write_text
-
-    check_args("write_plant", plant=(plant, Plant), folder=(folder, PATH))
-    folder = Path(folder)
-    files = {"pv_module": f"pv_modules/{_stem(plant.pv.name)}.toml",
-             "converter": f"converters/{_stem(plant.converter.name)}.toml",
-             "load": f"loads/{_stem(plant.load.name)}.toml"}
-    texts = {files["converter"]: _converter_text(plant), files["pv_module"]: _module_text(plant),
-             files["load"]: _load_text(plant)}
-    texts[f"{_stem(plant.name)}.toml"] = _plant_text(plant, files)
-    for rel, text in texts.items():
-        target = folder / rel
-        if target.exists() and (not target.is_file() or target.read_text(encoding="utf-8") != text):
-            raise OutputError(f"{target} exists with other content (another plant's file of the same name): "
-                              "write to another folder")
-    for rel, text in texts.items():
-        atomic_write_text(folder / rel, text)
-    return folder / f"{_stem(plant.name)}.toml"
