@@ -118,7 +118,7 @@ def _normalised_inputs_c(net, precision: str) -> tuple[str, np.ndarray, int]:
 
 #: The float build's tanh: a cubic in each of ``TANH_SEGMENTS`` segments of width ``1 / TANH_PER_UNIT``
 #: over ``[0, TANH_XMAX)``, odd, and +-1 beyond.  The width is a power of two, so the segment index
-#: and the local coordinate are exact in float; 1 - tanh(9) = 3.0e-8 is below half an ulp of 1.
+#: and the local coordinate are exact in float; 1 - tanh(9) = 3.0e-8, about half an ulp of 1.
 TANH_PER_UNIT = 16
 TANH_XMAX = 9.0
 TANH_SEGMENTS = int(TANH_XMAX * TANH_PER_UNIT)

@@ -34,6 +34,8 @@ INSTALL = {"gcc": "apt-get install -y gcc", "nm": "apt-get install -y binutils",
            "arm-none-eabi-gcc": "apt-get install -y gcc-arm-none-eabi",
            "arm-none-eabi-size": "apt-get install -y gcc-arm-none-eabi",
            "arm-none-eabi-nm": "apt-get install -y gcc-arm-none-eabi",
+           "arm-none-eabi-objdump": "apt-get install -y gcc-arm-none-eabi",
+           "qemu-system-arm": "apt-get install -y qemu-system-arm",
            "valgrind": "apt-get install -y valgrind"}
 
 #: Cortex-M4F: Thumb-2, the single-precision FPU, hard-float calling convention.
