@@ -104,8 +104,9 @@ def compare_scenario(name: str = "paper-b", controller: str = "pi", devices: str
     co = cosim_scenario(plant, scn, controller, devices=devices)
     a, b = sw.result.period, co.result.period
     diff = {}
-    for q in ("v_out", "v_pv", "duty", "i_pv"):
-        x, y = getattr(a, q), getattr(b, q)
+    # the keys of the reports/cosim/*.json format, which workbench.report.markdown reads
+    for q, field in (("v_out", "v_out_V"), ("v_pv", "v_pv_V"), ("duty", "duty"), ("i_pv", "i_pv_A")):
+        x, y = getattr(a, field), getattr(b, field)
         big = np.abs(x) > 0.1 * np.max(np.abs(x))  # relative errors where the quantity is not near 0
         diff[q] = {"max_abs": float(np.max(np.abs(y - x))),
                    "max_rel_where_above_10pct_of_max": float(np.max(np.abs(y - x)[big] / np.abs(x[big]))),

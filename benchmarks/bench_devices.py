@@ -39,7 +39,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     base = load_plant()
-    out = {"case": {"irradiance_W_m2": G, "duty": D, "R_load_ohm": R, "t_end_s": args.t_end}, "levels": {}}
+    out = {"case": {"irradiance_W_m2": G, "duty": D, "load_ohm": R, "t_end_s": args.t_end}, "levels": {}}
     for level in ("ideal", "capacitive", "full"):
         plant = base.with_devices(level)
         x0 = np.asarray(_start(plant, D, G, R), dtype=float)

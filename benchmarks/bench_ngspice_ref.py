@@ -101,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"ngspice open loop: t_end = {t_end:g} s, D = {duty:g}, G = {irradiance:g} W/m2, "
           f"c_oss = {C_OSS_REFERENCE:g} F")
     print(f"  wall time {wall:.2f} s ({wall / t_end:.1f} s per simulated second), "
-          f"{res.t.size} time points, raw file read in {res.parse_s:.2f} s")
+          f"{res.t_s.size} time points, raw file read in {res.parse_s:.2f} s")
     grid = res.resample(t_sw / 200)  # leaves out the ns spikes of diode turn-on
     print("  last 20 %:  mean          p-p (window)  p-p (per period, on a T_sw/200 grid)")
     for name in ("v_out", "v_pv", "i_L1", "i_L2", "v_C1", "v_Cin", "v_Co"):

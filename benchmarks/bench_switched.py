@@ -131,9 +131,9 @@ def main(argv=None) -> int:
         return simulate(plant, ConstantDuty(0.53), t_end=0.3, irradiance=1000.0, x0=x0)
 
     t_i, res_i = _timed(case_i, args.repeat)
-    n_i = res_i.t.size
+    n_i = res_i.t_s.size
     tail = res_i.period.t_s >= 0.24
-    out["open_loop_0p3s"] = dict(t_i, raw_points=int(n_i), v_out_mean_last20pct_V=float(res_i.period.v_out[tail].mean()),
+    out["open_loop_0p3s"] = dict(t_i, raw_points=int(n_i), v_out_mean_last20pct_V=float(res_i.period.v_out_V[tail].mean()),
                                  periods=int(res_i.period.t_s.size))
     print(f"(i)  open loop 0.3 s, D = 0.53, 1000 W/m2, {n_i} raw points: "
           f"wall {t_i['wall_min_s'] * 1e3:.0f} ms (median {t_i['wall_median_s'] * 1e3:.0f} ms), "
@@ -148,11 +148,11 @@ def main(argv=None) -> int:
     t_ii, res_ii = _timed(case_ii, max(1, min(args.repeat, 3)))
     p = res_ii.period
     k1, k2 = np.searchsorted(p.t_s, 0.74), p.t_s.size - 1
-    out["closed_loop_1p5s"] = dict(t_ii, raw_points=int(res_ii.t.size), v_out_at_0p74s_V=float(p.v_out[k1]),
-                                   v_out_end_V=float(p.v_out[k2]), periods=int(p.t_s.size))
+    out["closed_loop_1p5s"] = dict(t_ii, raw_points=int(res_ii.t_s.size), v_out_at_0p74s_V=float(p.v_out_V[k1]),
+                                   v_out_end_V=float(p.v_out_V[k2]), periods=int(p.t_s.size))
     print(f"(ii) closed loop 1.5 s, SimplePI every period, {p.t_s.size} controller calls: "
           f"wall {t_ii['wall_min_s']:.2f} s (median {t_ii['wall_median_s']:.2f} s), cpu {t_ii['cpu_min_s']:.2f} s; "
-          f"v_out {p.v_out[k1]:.2f} V at 0.74 s, {p.v_out[k2]:.2f} V at the end")
+          f"v_out {p.v_out_V[k1]:.2f} V at 0.74 s, {p.v_out_V[k2]:.2f} V at the end")
 
     out["compiled_loop"] = {}
     for name in ("pid", "ann-improved"):

@@ -72,8 +72,8 @@ def main(argv=None) -> int:
     bode_plot([lin.duty_to_vout], [f"duty -> v_out, {args.irradiance:g} W/m2, {args.v_ref:g} V"], png,
               omega=np.logspace(0, 5.5, 800), title="HGBC small-signal control path")
     summary = lin.to_dict()
-    summary.update({"resonance_Hz": f_res, "resonance_damping": zeta,
-                    "rhp_zero_Hz": rhp[0] / (2 * np.pi) if rhp else None})
+    summary.update({"resonance_hz": f_res, "resonance_damping": zeta,
+                    "rhp_zero_hz": rhp[0] / (2 * np.pi) if rhp else None})
     (args.out / "linearisation.json").write_text(json.dumps(summary, indent=2, default=float))
     print(f"wrote {png} and {args.out / 'linearisation.json'}")
     return 0

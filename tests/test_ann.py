@@ -318,7 +318,7 @@ def test_closed_loop_smoke(plant, weights):
     c = AnnController(weights, d_min=plant.converter.d_min, d_max=plant.converter.d_max)
     res = switched.simulate(plant, c, t_end=0.01, irradiance=1000.0, v_ref=250.0, record_raw=False)
     p = res.period
-    assert np.all(np.isfinite(p.v_out)) and p.t_s.size >= 299
+    assert np.all(np.isfinite(p.v_out_V)) and p.t_s.size >= 299
     assert np.all((p.duty >= plant.converter.d_min) & (p.duty <= plant.converter.d_max))
     assert np.ptp(p.duty[1:]) > 0  # the network reacts to the measurements
 

@@ -27,7 +27,7 @@ def test_operating_point_json(capsys):
     assert main(["operating-point", "--irradiance", "500", "--vref", "250", "--load", "445", "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
     for k in ("feasible", "duty", "v_out_V", "v_pv_V", "i_pv_A", "p_pv_W", "v_out_max_V",
-              "v_Cin", "i_L1", "v_C1", "i_L2", "i_L3", "v_Co"):
+              "v_Cin_V", "i_L1_A", "v_C1_V", "i_L2_A", "i_L3_A", "v_Co_V", "load_ohm"):
         assert k in d
     assert d["feasible"] is False and d["v_out_max_V"] < 250.0
 

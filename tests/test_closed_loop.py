@@ -42,11 +42,11 @@ def _both(plant, make, **kw):
 
 def _same(ra, rb, a, b):
     np.testing.assert_allclose(ra.period.duty, rb.period.duty, rtol=0, atol=1e-13)
-    np.testing.assert_allclose(ra.period.v_out, rb.period.v_out, rtol=1e-12, atol=1e-10)
+    np.testing.assert_allclose(ra.period.v_out_V, rb.period.v_out_V, rtol=1e-12, atol=1e-10)
     np.testing.assert_allclose(ra.period.x_start, rb.period.x_start, rtol=1e-12, atol=1e-10)
     np.testing.assert_allclose(ra.x_end, rb.x_end, rtol=1e-12, atol=1e-10)
     np.testing.assert_allclose(a._s, b._s, rtol=1e-12, atol=1e-12)
-    assert ra.v_out.shape == rb.v_out.shape
+    assert ra.v_out_V.shape == rb.v_out_V.shape
 
 
 @pytest.mark.parametrize("every, delay, sample", [(1, 1, "instant"), (3, 2, "average"), (2, 0, "instant"),
@@ -71,7 +71,7 @@ def test_compiled_pid_at_the_power_limit_and_on_a_varying_load(plant):
     make = lambda: designed_pid(plant)  # noqa: E731
     a, b, ra, rb = _both(plant, make, t_end=0.15, irradiance=300.0, v_ref=330.0, load=load, record_raw=False)
     _same(ra, rb, a, b)
-    assert a._guard_active and ra.period.v_out[-1] < 250.0  # held at the power limit by the guard
+    assert a._guard_active and ra.period.v_out_V[-1] < 250.0  # held at the power limit by the guard
 
 
 def test_steady_start_is_bumpless_in_both_loops(plant):
@@ -126,7 +126,7 @@ def test_compiled_ann_matches_the_python_loop(plant, name, options, every):
     a, b, ra, rb = _both(plant, make, t_end=scn.t_end_s, irradiance=prof["irradiance"], v_ref=prof["v_ref"],
                          load=prof["load"], temperature_C=45.0, control_every=every, record_raw=False)
     _same(ra, rb, a, b)
-    assert abs(ra.period.v_out[-1] - 170.0) < 10.0
+    assert abs(ra.period.v_out_V[-1] - 170.0) < 10.0
 
 
 def test_compiled_memory_network_matches_the_python_loop(plant):

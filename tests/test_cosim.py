@@ -102,8 +102,8 @@ def test_external_gate_reproduces_the_pulse_gate(plant10p):
     ref = run_transient(netlist(plant10p, duty=0.5, irradiance=1000.0, t_end=t_end, x0=x0),
                         vectors=("v_out", "v_pv", "i_L1"))
     res = cosimulate(plant10p, ConstantDuty(0.5), t_end=t_end, irradiance=1000.0, x0=x0, duty0=0.5)
-    assert res.n_points == pytest.approx(ref.t.size, rel=0.01)
-    for name, avg in (("v_out", res.period.v_out), ("v_pv", res.period.v_pv), ("i_L1", res.period.state("i_L1"))):
+    assert res.n_points == pytest.approx(ref.t_s.size, rel=0.01)
+    for name, avg in (("v_out", res.period.v_out_V), ("v_pv", res.period.v_pv_V), ("i_L1", res.period.state("i_L1"))):
         assert avg.mean() == pytest.approx(ref.mean(name, last=1.0), rel=1e-6), name
 
 
@@ -118,12 +118,12 @@ def test_the_duty_changes_between_periods(plant10p):
     assert res.period.duty == pytest.approx(expect)
     assert res.late_samples == 0
     w = res.waveforms
-    frac = _on_fraction(w.t, w["i_L1"], T, n)
+    frac = _on_fraction(w.t_s, w["i_L1"], T, n)
     assert frac[1:31] == pytest.approx(0.53, abs=0.01)
     assert frac[31:] == pytest.approx(0.45, abs=0.01)
     sw = simulate(plant10p, StepDuty(0.53, 0.45, 30 * T), t_end=n * T, irradiance=1000.0, x0="pss")
     assert res.period.state("i_L1") == pytest.approx(sw.period.state("i_L1"), rel=5e-3)
-    assert res.period.v_out == pytest.approx(sw.period.v_out, rel=1e-3)
+    assert res.period.v_out_V == pytest.approx(sw.period.v_out_V, rel=1e-3)
 
 
 @needs_lib
@@ -133,11 +133,11 @@ def test_irradiance_and_load_steps_follow_the_switched_simulation(plant10p):
               load=Profile.steps(445.0, [(150 * T, 300.0)]), x0="pss", duty0=0.5)
     res = cosimulate(plant10p, ConstantDuty(0.5), **kw)
     sw = simulate(plant10p, ConstantDuty(0.5), **kw)
-    assert res.period.irradiance[59:61] == pytest.approx([1000.0, 600.0])
+    assert res.period.irradiance_W_m2[59:61] == pytest.approx([1000.0, 600.0])
     assert res.period.load_ohm[149:151] == pytest.approx([445.0, 300.0])
-    for name in ("v_out", "v_pv", "i_pv"):
+    for name in ("v_out_V", "v_pv_V", "i_pv_A"):
         assert getattr(res.period, name) == pytest.approx(getattr(sw.period, name), rel=2e-3), name
-    assert res.period.v_pv[100] < res.period.v_pv[50] - 0.3  # the step did reach the module
+    assert res.period.v_pv_V[100] < res.period.v_pv_V[50] - 0.3  # the step did reach the module
 
 
 SCENARIO = """
@@ -177,13 +177,13 @@ def test_pi_closed_loop_agrees_with_the_switched_simulation(plant10p, tmp_path):
     a, b = sw.result.period, co.result.period
     assert b.t_s == pytest.approx(a.t_s)
     # measured: 3e-5 relative in v_out and v_pv, 1e-5 in the duty
-    assert b.v_out == pytest.approx(a.v_out, rel=1e-3)
-    assert b.v_pv == pytest.approx(a.v_pv, rel=1e-3)
+    assert b.v_out_V == pytest.approx(a.v_out_V, rel=1e-3)
+    assert b.v_pv_V == pytest.approx(a.v_pv_V, rel=1e-3)
     assert b.duty == pytest.approx(a.duty, abs=1e-4)
     assert b.state("i_L1") == pytest.approx(a.state("i_L1"), rel=5e-3)
-    assert b.irradiance == pytest.approx(a.irradiance)
+    assert b.irradiance_W_m2 == pytest.approx(a.irradiance_W_m2)
     # the loop did move: the reference and irradiance steps show in v_out and the duty
-    assert a.v_out[-1] == pytest.approx(240.0, abs=3.0) and abs(b.duty[-1] - b.duty[0]) > 0.005
+    assert a.v_out_V[-1] == pytest.approx(240.0, abs=3.0) and abs(b.duty[-1] - b.duty[0]) > 0.005
     for s1, s2 in zip(sw.segments, co.segments):
         assert s2.metrics.steady_state_error_V == pytest.approx(s1.metrics.steady_state_error_V, abs=0.05)
     wf, mj = co.write(tmp_path / "out")
@@ -201,7 +201,7 @@ def test_device_level_closes_the_loop(plant):
     sw = simulate(plant, SimplePI(1e-4, 0.05, d_min=c.d_min, d_max=c.d_max, duty0=d0), **kw)
     assert res.devices == "spice" and res.late_samples == 0
     # MUR840/VDMOS models against the workbench's element models: close, not equal
-    assert res.period.v_out[-20:].mean() == pytest.approx(sw.period.v_out[-20:].mean(), rel=0.03)
+    assert res.period.v_out_V[-20:].mean() == pytest.approx(sw.period.v_out_V[-20:].mean(), rel=0.03)
     assert np.all(np.isfinite(res.period.x))
 
 

@@ -27,7 +27,7 @@ def test_simulate_at_a_device_level(tmp_path, capsys):
                  "--out", str(out), "--devices", "capacitive", "--json"]) in (0, None)
     d = json.loads(capsys.readouterr().out)
     assert d["devices"] == "capacitive" and out.exists()
-    assert 240.0 < d["v_out_V_last20pct_mean"] < 260.0
+    assert 240.0 < d["v_out_mean_last20pct_V"] < 260.0
 
 
 def test_netlist_levels(tmp_path):

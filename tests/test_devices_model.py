@@ -130,9 +130,9 @@ def test_ideal_level_is_unchanged(plant, point):
     assert plant.devices == "ideal"
     x0 = steady_state_at_duty(plant, d, g, R_load=R)[0]
     r = simulate(plant, ConstantDuty(d), t_end=0.003, irradiance=g, load=R, x0=x0, duty0=d, samples_per_period=40)
-    got = list(r.x_end) + [r.period.v_out[-10:].mean(), r.period.state("i_L1")[-10:].mean(), r.v_pv[-1]]
+    got = list(r.x_end) + [r.period.v_out_V[-10:].mean(), r.period.state("i_L1")[-10:].mean(), r.v_pv_V[-1]]
     assert np.allclose(got, _PIN[point][:9], rtol=1e-12, atol=1e-12)
-    assert len(r.t) == _PIN[point][9]
+    assert len(r.t_s) == _PIN[point][9]
     assert r.devices == "ideal" and r.x_devices is None
     assert np.allclose(periodic_steady_state(plant, 0.53, 1000.0), _PIN_PSS, rtol=1e-11, atol=1e-12)
 
@@ -143,7 +143,7 @@ def test_small_capacitance_tends_to_the_ideal_model(plant):
     x0 = steady_state_at_duty(plant, 0.53, 1000.0)[0]
     runs = [simulate(p, ConstantDuty(0.53), t_end=0.003, irradiance=1000.0, x0=x0, duty0=0.53, record_raw=False)
             for p in (small, small.with_devices("capacitive"))]
-    for name in ("v_out", "v_pv"):
+    for name in ("v_out_V", "v_pv_V"):
         a, b = (getattr(r.period, name)[-20:].mean() for r in runs)
         assert b == pytest.approx(a, rel=5e-4)
     a, b = (r.period.state("i_L1")[-20:].mean() for r in runs)
@@ -165,9 +165,9 @@ def test_collapsed_run_stays_physical(plant):
     kw = dict(t_end=0.02, irradiance=200.0, load=30.0, x0=x0, duty0=0.8)
     ideal = simulate(plant, ConstantDuty(0.8), **kw)
     full = simulate(plant.with_devices("full"), ConstantDuty(0.8), **kw)
-    assert ideal.v_pv.min() < -10.0 and ideal.state("v_C1").min() < -10.0  # the failure being fixed
+    assert ideal.v_pv_V.min() < -10.0 and ideal.state("v_C1").min() < -10.0  # the failure being fixed
     dev = plant.with_devices("full").device_model()
-    assert full.v_pv.min() > -(dev.bypass_v_f + 0.5)
+    assert full.v_pv_V.min() > -(dev.bypass_v_f + 0.5)
     assert full.state("v_C1").min() > -3.0
     assert full.x_devices[:, 6:].min() > -(dev.body_v_f + 0.3)
     assert np.all(full.state("v_Co") > 0.0)

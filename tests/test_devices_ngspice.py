@@ -75,19 +75,19 @@ def test_power_budget_at_a_light_load_point(plant):
     pl = plant.with_devices("full")
     pss = ngspice_periodic_steady_state(pl, "full", irradiance=g, duty=d, R_load=R)
     own = power_budget(pl, irradiance=g, duty=d, R_load=R, x0=pss.x)
-    assert abs(own.residual) < 1e-3 * own.sources["pv"], own
-    assert abs(own.stored) < 5e-3 * own.sources["pv"], own
+    assert abs(own.residual_W) < 1e-3 * own.sources_W["pv"], own
+    assert abs(own.stored_W) < 5e-3 * own.sources_W["pv"], own
     for name in ("S1_drain", "S2_drain", "S3_drain", "D1", "Do", "R_gate1", "driver1"):
-        assert own.sinks.get(name, own.sources.get(name)) > 0.0, name
+        assert own.sinks_W.get(name, own.sources_W.get(name)) > 0.0, name
     model = model_power_budget(pl, irradiance=g, duty=d, R_load=R)
-    assert abs(model.residual) < 1e-3 * model.sources["pv"], model
-    ng_loss = own.sources["pv"] - own.sinks["load"]
-    assert abs(model.losses - ng_loss) < 0.1 * ng_loss, (model.losses, ng_loss)
+    assert abs(model.residual_W) < 1e-3 * model.sources_W["pv"], model
+    ng_loss = own.sources_W["pv"] - own.sinks_W["load"]
+    assert abs(model.losses_W - ng_loss) < 0.1 * ng_loss, (model.losses_W, ng_loss)
     assert abs(model.efficiency - own.efficiency) < 0.003
     # the turn-on dump of the switch-node capacitances is the largest item of both
-    assert model.sinks["S2S3_cap_dump"] == max(v for k, v in model.sinks.items() if k != "load")
+    assert model.sinks_W["S2S3_cap_dump"] == max(v for k, v in model.sinks_W.items() if k != "load")
     start = power_budget(pl, irradiance=g, duty=d, R_load=R, x0=model_start(pl, d, g, R), t_end=0.004)
-    assert abs(start.stored) > 10 * abs(own.stored)
+    assert abs(start.stored_W) > 10 * abs(own.stored_W)
     assert abs(start.efficiency - own.efficiency) > 0.01
 
 
@@ -125,7 +125,7 @@ def test_device_table_matches_the_netlist_models(plant):
     vf, rd = diode_line()
     assert (vf, rd) == pytest.approx(dev.diode(plant.converter), rel=0.01)
     assert diode_reverse_current(100.0) == pytest.approx(dev.rect_i_r, rel=0.01)
-    assert np.all(np.diff(mos.q) > 0)
+    assert np.all(np.diff(mos.q_C) > 0)
 
 
 def test_full_level_netlist_has_the_device_models(plant):

@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parent.parent
 DESIGN = ROOT / "docs" / "design.md"
 
 #: Headings other files refer to ("docs/design.md, section ...").
-DESIGN_HEADINGS = ("The converter", "The load", "Device data", "ngspice recipe", "Co-simulation")
+DESIGN_HEADINGS = ("The converter", "The load", "Device data", "ngspice recipe", "Co-simulation", "Names of quantities")
 
 #: What the repository must carry itself, checked in these places (``reports/`` is generated).
 SCANNED = ("workbench", "designs", "tests", "benchmarks", "docs", "README.md", "pyproject.toml")

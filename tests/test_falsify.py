@@ -89,8 +89,8 @@ def test_settling_bound_is_a_lower_bound_of_the_optimal_start_up(plant):
     cfg = OCPConfig(max_iter=1000)
     n = int(round(0.06 / cfg.interval_s(plant)))
     r = solve_ocp(plant, precharged_state(plant, G, R_load=R), v_ref, G, R, n_intervals=n, config=cfg)
-    outside = np.flatnonzero(np.abs(r.v_out - v_ref) > 0.02 * v_ref)
-    t_ocp = float(r.t[outside[-1] + 1])
+    outside = np.flatnonzero(np.abs(r.v_out_V - v_ref) > 0.02 * v_ref)
+    t_ocp = float(r.t_s[outside[-1] + 1])
     b = settling_bound(plant, 0.0, v_ref, G, 25.0, R)
     assert b <= t_ocp <= 1.3 * b, (b, t_ocp)
     assert settling_bound(plant, 250.0, 251.0, G, 25.0, R) == 0.0

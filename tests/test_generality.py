@@ -72,8 +72,8 @@ def test_mismatched_steady_state_matches_switched(plant, change):
     x, v_pv, v_out = steady_state_at_duty(p, d, G)
     xp = periodic_steady_state(p, d, G, x_guess=x)
     per = simulate(p, ConstantDuty(d), t_end=p.converter.t_sw, irradiance=G, x0=xp, samples_per_period=100).period
-    assert v_out == pytest.approx(per.v_out[0], rel=2e-4)  # the matched tests allow 2e-3
-    assert v_pv == pytest.approx(per.v_pv[0], rel=1e-4)
+    assert v_out == pytest.approx(per.v_out_V[0], rel=2e-4)  # the matched tests allow 2e-3
+    assert v_pv == pytest.approx(per.v_pv_V[0], rel=1e-4)
     np.testing.assert_allclose(x[[1, 3, 4]], per.x[0, [1, 3, 4]], atol=1e-3)
     np.testing.assert_allclose(x[[0, 2, 5]], per.x[0, [0, 2, 5]], rtol=5e-4)
     # the period-average split of L2 and L3 (the ON ramps differ; OFF carries one current)
@@ -116,8 +116,8 @@ def test_mismatched_switched_matches_ngspice(plant):
                   record_raw=False)
     n = len(sw.period.t_s)
     last = slice(n - n // 5, n)
-    assert sw.period.v_out[last].mean() == pytest.approx(ng.mean("v_out"), rel=5e-4)
-    assert sw.period.v_pv[last].mean() == pytest.approx(ng.mean("v_pv"), rel=5e-4)
+    assert sw.period.v_out_V[last].mean() == pytest.approx(ng.mean("v_out"), rel=5e-4)
+    assert sw.period.v_pv_V[last].mean() == pytest.approx(ng.mean("v_pv"), rel=5e-4)
     for name in ("i_L1", "i_L2", "i_L3"):
         assert sw.period.state(name)[last].mean() == pytest.approx(ng.mean(name), rel=1e-2), name
 
@@ -139,7 +139,7 @@ def test_mismatched_converter_file_end_to_end(tmp_path, capsys):
     assert main(["operating-point", *base, "--vref", "250"]) == 0
     op = json.loads(capsys.readouterr().out)
     assert op["feasible"] and op["duty"] == pytest.approx(0.532, abs=2e-3)
-    assert op["i_L3"] - op["i_L2"] == pytest.approx(0.040, abs=3e-3)  # the switched split: 0.0398 A
+    assert op["i_L3_A"] - op["i_L2_A"] == pytest.approx(0.040, abs=3e-3)  # the switched split: 0.0398 A
     assert main(["linearise", *base, "--vref", "250"]) == 0
     lin = json.loads(capsys.readouterr().out)
     assert len(lin["poles"]) == 6 and all(re < 0 for re, _im in lin["poles"])
@@ -171,7 +171,7 @@ def test_mismatched_operating_points_near_open_circuit(plant):
         for v_ref in (150.0, 225.0, 300.0):
             op = operating_point(p, G, v_ref, temperature_C=T, R_load=2.0 * p.load.R_load)
             xdot, v_out, v_pv = (np.asarray(a, dtype=float).ravel()
-                                 for a in am.f_conv(op.x, op.duty, op.i_pv_A, op.R_load))
+                                 for a in am.f_conv(op.x, op.duty, op.i_pv_A, op.load_ohm))
             assert np.max(np.abs(xdot)) < 1e-4 and v_pv[0] == pytest.approx(op.v_pv_V, abs=1e-6)
             assert p.converter.d_min <= op.duty <= p.converter.d_max
             if op.feasible:
@@ -195,7 +195,7 @@ def test_conduction_margins_mark_where_the_averaged_model_leaves_ccm(plant):
                        samples_per_period=100)
         dcm = bool(np.any(np.isin(res.mode, [3, 4])))  # Do blocked
         assert (margin > 0) == ccm and dcm == (not ccm), (R, margin)
-        v = res.period.v_out[0]
+        v = res.period.v_out_V[0]
         assert (abs(v / 250.0 - 1) < 2e-3) == ccm, v  # the averaged point holds in CCM only
 
 
@@ -283,7 +283,7 @@ def test_cec_module_end_to_end(name, tmp_path, capsys):
     assert o.duty == pytest.approx(op["duty"], rel=1e-12)
     xp = periodic_steady_state(p, o.duty, 1000.0, x_guess=o.x)
     per = simulate(p, ConstantDuty(o.duty), t_end=p.converter.t_sw, irradiance=1000.0, x0=xp).period
-    assert per.v_out[0] == pytest.approx(250.0, rel=2e-3)  # the averaged point, as for the paper's module
+    assert per.v_out_V[0] == pytest.approx(250.0, rel=2e-3)  # the averaged point, as for the paper's module
     res = solve_ocp(p, o.x, [230.0] * 20, [1000.0] * 20, d_prev=o.duty)
     assert res.status == "Solve_Succeeded" and res.residual_v_out_V < 1e-3
     assert float(averaged_model(p).pv_current(o.x, 1000.0, 25.0)) == pytest.approx(o.i_pv_A, rel=1e-9)

@@ -16,7 +16,7 @@ def nominal(plant):
 
 def _fd_jacobians(plant, op, h=1e-6):
     am = averaged_model(plant)
-    T, R = op.temperature_C, op.R_load
+    T, R = op.temperature_C, op.load_ohm
 
     def f(x, u):
         return np.array(am.f(x, u[0], u[1], T, R)).ravel()
@@ -71,9 +71,9 @@ def test_small_step_matches_nonlinear_simulation(plant, nominal):
     op = nominal.op
     dd = 2e-3
     t = np.linspace(0.0, 0.03, 601)
-    f = lambda _t, x: np.array(am.f(x, op.duty + dd, op.irradiance_W_m2, op.temperature_C, op.R_load)).ravel()  # noqa: E731
+    f = lambda _t, x: np.array(am.f(x, op.duty + dd, op.irradiance_W_m2, op.temperature_C, op.load_ohm)).ravel()  # noqa: E731
     sol = solve_ivp(f, (0.0, t[-1]), op.x, t_eval=t, method="LSODA", rtol=1e-10, atol=1e-10)
-    v_nl = np.array([float(am.h(x, op.duty + dd, op.irradiance_W_m2, op.temperature_C, op.R_load)[0])
+    v_nl = np.array([float(am.h(x, op.duty + dd, op.irradiance_W_m2, op.temperature_C, op.load_ohm)[0])
                      for x in sol.y.T]) - op.v_out_V
     resp = control.step_response(nominal.duty_to_vout, t)
     v_lin = dd * np.asarray(resp.outputs).ravel()

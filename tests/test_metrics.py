@@ -496,7 +496,7 @@ def test_tail_window_selects_the_samples_of_the_inline_formulas(case, include_en
     sl = tail_window(t, a, b, include_end=include_end)
     mask = inline_tail_mask(t, a, b, include_end)
     assert np.array_equal(np.arange(t.size)[sl], np.flatnonzero(mask))
-    # the averages the callers take (a column of a 2-D array, as PeriodAverages.v_out) are the same floats
+    # the averages the callers take (a column of a 2-D array, as PeriodAverages.v_out_V) are the same floats
     per = np.random.default_rng(t.size).normal(200.0, 5.0, (t.size, 3))
     if mask.any():
         assert np.mean(per[:, 1][sl]) == np.mean(per[:, 1][mask])

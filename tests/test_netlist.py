@@ -123,7 +123,7 @@ def test_result_averages_and_ripple_on_a_known_waveform():
     spiky = TransientResult(ts, {"y": ys}, {"y": "v(y)"}, wall_s=0.0)
     assert spiky.ripple("y", period=t_sw) > res.ripple("y", period=t_sw)
     grid = spiky.resample(t_sw / 200)
-    assert np.allclose(np.diff(grid.t), t_sw / 200) and grid.t[-1] == pytest.approx(0.01)
+    assert np.allclose(np.diff(grid.t_s), t_sw / 200) and grid.t_s[-1] == pytest.approx(0.01)
     clean = res.resample(t_sw / 200).ripple("y", period=t_sw)
     assert grid.ripple("y", period=t_sw) == pytest.approx(clean, abs=1e-9)
 
@@ -142,8 +142,8 @@ def nominal_run(plant):
 def test_nominal_point_matches_the_averaged_steady_state(plant, nominal_run):
     res, x0, v_pv, v_out = nominal_run
     assert set(STANDARD_VECTORS) <= set(res.names)
-    assert res.t[-1] == pytest.approx(0.025, rel=1e-9) and np.all(np.diff(res.t) > 0)
-    assert np.max(np.diff(res.t)) <= plant.converter.t_sw / 200 * (1 + 1e-6)
+    assert res.t_s[-1] == pytest.approx(0.025, rel=1e-9) and np.all(np.diff(res.t_s) > 0)
+    assert np.max(np.diff(res.t_s)) <= plant.converter.t_sw / 200 * (1 + 1e-6)
     assert res.states[0] == pytest.approx(x0, rel=1e-3, abs=1e-3)  # starts from x0
     assert res.mean("v_out") == pytest.approx(v_out, rel=0.015)
     assert res.mean("v_pv") == pytest.approx(v_pv, rel=0.015)
@@ -176,7 +176,7 @@ def test_ascii_and_binary_raw_files_agree(plant):
     text = netlist(plant, **NOMINAL, t_end=5e-4)
     a = run_transient(text, vectors=("v_out", "i(L1)"), raw_format="ascii")
     b = run_transient(text, vectors=("v_out", "i(L1)"), raw_format="binary")
-    np.testing.assert_allclose(a.t, b.t, rtol=1e-14)
+    np.testing.assert_allclose(a.t_s, b.t_s, rtol=1e-14)
     np.testing.assert_allclose(a["i(L1)"], b["i(L1)"], rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(a["v_out"], b["v_out"], rtol=1e-12, atol=1e-14)
     assert a.expressions["v_out"] == "v(o,r)"
@@ -211,7 +211,7 @@ def test_pv_dc_sweep_matches_the_workbench_current(plant, g, t_c):
 def test_spice_device_level_runs(plant):
     x0, _v_pv, v_out = steady_state_at_duty(plant, NOMINAL["duty"], NOMINAL["irradiance"])
     res = run_transient(netlist(plant, **NOMINAL, t_end=2e-3, x0=x0, devices="spice"))
-    assert res.t[-1] == pytest.approx(2e-3, rel=1e-9)
+    assert res.t_s[-1] == pytest.approx(2e-3, rel=1e-9)
     assert res.mean("v_out", last=0.5) == pytest.approx(v_out, rel=0.05)
     assert np.all(res["i_L1"] > 0.0)
 

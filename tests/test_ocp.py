@@ -21,9 +21,9 @@ def down_step(plant):
 def test_down_step_reaches_reference(down_step):
     _, res = down_step
     assert res.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-    k40 = int(round(0.040 / (res.t[1] - res.t[0])))
-    assert abs(res.v_out[k40] - 200.0) < 1.0
-    assert abs(res.v_out[-1] - 200.0) < 1.0
+    k40 = int(round(0.040 / (res.t_s[1] - res.t_s[0])))
+    assert abs(res.v_out_V[k40] - 200.0) < 1.0
+    assert abs(res.v_out_V[-1] - 200.0) < 1.0
 
 
 def test_down_step_limited_by_co_discharging_into_load(plant, down_step):
@@ -32,12 +32,12 @@ def test_down_step_limited_by_co_discharging_into_load(plant, down_step):
     c = plant.converter
     k_out = plant.load.R_load / (plant.load.R_load + c.esr_Co)
     tau = plant.load.R_load * c.Co / k_out
-    bound = res.x[0, V_CO] * np.exp(-res.t / tau)
+    bound = res.x[0, V_CO] * np.exp(-res.t_s / tau)
     assert np.all(res.x[:, V_CO] >= bound - 0.05)
-    t_reach = res.t[np.argmax(res.v_out <= 201.0)]
+    t_reach = res.t_s[np.argmax(res.v_out_V <= 201.0)]
     assert t_reach >= tau * np.log(250.0 / 201.0) - 1e-3  # about 25 ms, not 4 ms
     # the diode bounds are what holds it: both currents sit at zero during the discharge
-    during = (res.t > 0.005) & (res.t < 0.02)
+    during = (res.t_s > 0.005) & (res.t_s < 0.02)
     assert np.max(res.x[during, I_L1]) < 0.05 and np.max(res.x[during, I_L2]) < 0.2
 
 
@@ -49,7 +49,7 @@ def test_bounds_respected(plant, down_step):
     assert np.all(res.x[:, [I_L1, I_L2, I_L3]] >= -tol)
     assert np.all(res.x[:, I_L1] <= cfg.i_L1_max_A + tol)
     assert np.all(res.x[:, [I_L2, I_L3]] <= cfg.i_L23_max_A + tol)
-    assert np.all(res.v_pv >= cfg.v_pv_min_V - tol) and np.all(res.v_out <= c.v_out_max + tol)
+    assert np.all(res.v_pv_V >= cfg.v_pv_min_V - tol) and np.all(res.v_out_V <= c.v_out_max + tol)
 
 
 def test_dynamics_residual_against_the_check_integration(plant, down_step):
@@ -57,8 +57,8 @@ def test_dynamics_residual_against_the_check_integration(plant, down_step):
     assert res.residual_v_out_V < 0.01
     assert res.residual_state < 1e-3
     # and once more, by hand, with a looser integration
-    dt = res.t[1] - res.t[0]
-    x = integrate_duty(plant, res.x[0], res.duty, res.irradiance, res.R_load, res.temperature_C, dt,
+    dt = res.t_s[1] - res.t_s[0]
+    x = integrate_duty(plant, res.x[0], res.duty, res.irradiance_W_m2, res.load_ohm, res.temperature_C, dt,
                        rtol=1e-7, atol=1e-7)
     assert np.max(np.abs(x - res.x) / STATE_SCALE) < 1e-3
 
@@ -98,7 +98,7 @@ def test_startup_from_precharged_state_with_active_current_limit(plant):
     res = solve_ocp(plant, x0, 200.0, 1000.0, n_intervals=80, config=cfg)
     assert np.max(res.x[:, I_L2]) <= 3.0 + 1e-6
     assert np.max(res.x[:, I_L2]) > 2.95  # the limit is active during the charge
-    assert abs(res.v_out[60] - 200.0) < 2.0  # 30 ms
+    assert abs(res.v_out_V[60] - 200.0) < 2.0  # 30 ms
     assert res.residual_v_out_V < 0.05
 
 
@@ -109,8 +109,8 @@ def test_power_limited_target_gives_best_reachable_voltage(plant):
     assert op0.feasible and not target.feasible and target.reason == "power_limit"
     res = solve_ocp(plant, op0.x, 280.0, 1000.0, R, n_intervals=100, d_prev=op0.duty)
     k_keep = 70  # 35 ms; the last 15 ms are the horizon's tail
-    assert abs(res.v_out[k_keep] / target.v_out_max_V - 1.0) < 0.01
-    assert np.all(res.v_out[:k_keep] < target.v_out_max_V * 1.005)
+    assert abs(res.v_out_V[k_keep] / target.v_out_max_V - 1.0) < 0.01
+    assert np.all(res.v_out_V[:k_keep] < target.v_out_max_V * 1.005)
 
 
 def test_discharged_start_is_rejected_with_a_hint(plant):
@@ -155,9 +155,9 @@ def test_down_step_at_half_irradiance_discharges_monotonically(plant):
     first pumped the output up and short-circuited the module; holding the initial state does not."""
     op = operating_point(plant, 545.0, 187.3)
     res = solve_ocp(plant, op.x, 150.0, 545.0, n_intervals=105, d_prev=op.duty)
-    assert np.max(res.v_out) < 187.3 + 0.5
-    assert np.min(res.v_pv[:75]) > 30.0
-    assert abs(res.v_out[75] - 150.0) < 1.5  # 37.5 ms: the natural discharge takes about 26 ms
+    assert np.max(res.v_out_V) < 187.3 + 0.5
+    assert np.min(res.v_pv_V[:75]) > 30.0
+    assert abs(res.v_out_V[75] - 150.0) < 1.5  # 37.5 ms: the natural discharge takes about 26 ms
 
 
 def test_reference_model_is_the_exact_first_order_response():
@@ -178,13 +178,13 @@ def test_reference_model_tracking_follows_the_model(plant):
     cfg = OCPConfig(reference_tau_ms=8.0)
     r = solve_ocp(plant, op.x, 220.0, 1000.0, n_intervals=90, d_prev=op.duty, config=cfg)
     step = solve_ocp(plant, op.x, 220.0, 1000.0, n_intervals=90, d_prev=op.duty)
-    expect = reference_model(np.full(90, 220.0), float(r.v_out[0]), cfg.interval_s(plant), 8e-3)
-    np.testing.assert_allclose(r.v_track, expect, atol=0.01)  # v_out[0] is taken with d_0, the model starts with d_prev
-    np.testing.assert_array_equal(step.v_track, step.v_ref)
-    dev = np.max(np.abs(r.v_out[:90] - r.v_track))
+    expect = reference_model(np.full(90, 220.0), float(r.v_out_V[0]), cfg.interval_s(plant), 8e-3)
+    np.testing.assert_allclose(r.v_track_V, expect, atol=0.01)  # v_out[0] is taken with d_0, the model starts with d_prev
+    np.testing.assert_array_equal(step.v_track_V, step.v_ref_V)
+    dev = np.max(np.abs(r.v_out_V[:90] - r.v_track_V))
     assert dev < 2.0
-    assert dev < 0.5 * np.max(np.abs(step.v_out[:90] - r.v_track))
-    assert abs(r.v_out[-1] - 220.0) < 0.5 and r.residual_v_out_V < 0.01
+    assert dev < 0.5 * np.max(np.abs(step.v_out_V[:90] - r.v_track_V))
+    assert abs(r.v_out_V[-1] - 220.0) < 0.5 and r.residual_v_out_V < 0.01
 
 
 def test_compiled_blocks_give_the_same_solution(plant, tmp_path, monkeypatch):

@@ -343,19 +343,19 @@ def test_anti_windup_keeps_pv_voltage_when_power_limited(plant):
     assert not reach.feasible
     p = _switched(plant, designed_pid(plant), G, 250.0, 0.16)
     after = p.t_s > 0.01
-    assert np.min(p.v_pv[after]) > 0.8 * v_mp
+    assert np.min(p.v_pv_V[after]) > 0.8 * v_mp
     assert np.max(p.duty) < reach.duty + 0.05
     tail = p.t_s > 0.14
-    assert np.mean(p.v_out[tail]) == pytest.approx(reach.v_out_max_V, rel=0.02)
+    assert np.mean(p.v_out_V[tail]) == pytest.approx(reach.v_out_max_V, rel=0.02)
     q = _switched(plant, designed_pid(plant, guard=False), G, 250.0, 0.16)
-    assert np.mean(q.v_pv[q.t_s > 0.14]) < 0.5 * v_mp and np.max(q.duty) == plant.converter.d_max
+    assert np.mean(q.v_pv_V[q.t_s > 0.14]) < 0.5 * v_mp and np.max(q.duty) == plant.converter.d_max
 
 
 def test_reference_steps_on_switched_simulation_meet_targets(plant):
     """Scenario B's steps (250 -> 200 -> 220 V at 1000 W/m2), shortened: the issue's targets."""
     p = _switched(plant, designed_pid(plant), 1000.0, Profile.steps(250.0, [(0.01, 200.0), (0.09, 220.0)]), 0.17)
     for t0, t1, v in ((0.01, 0.09, 200.0), (0.09, 0.1699, 220.0)):
-        m = segment_metrics(p.t_s, p.v_out, t_start=t0, t_end=t1, v_ref=v, min_dwell_s=0.02)
+        m = segment_metrics(p.t_s, p.v_out_V, t_start=t0, t_end=t1, v_ref=v, min_dwell_s=0.02)
         assert m.settled and m.settling_time_s < 0.05
         assert m.overshoot_pct < 5.0 and m.steady_state_error_V < 0.5
 
@@ -443,7 +443,7 @@ def test_discharge_mode_settles_a_large_down_step_near_the_physical_bound(plant)
         ctrl = designed_pid(plant, discharge_V=dv, slew_up_V_per_s=4500.0)
         p = simulate(plant, ctrl, t_end=0.3, irradiance=1000.0, v_ref=Profile.steps(296.0, [(0.01, 152.0)]),
                      x0="pss", duty0=op.duty, record_raw=False).period
-        m = segment_metrics(p.t_s, p.v_out, t_start=0.01, t_end=0.2999, v_ref=152.0, min_dwell_s=0.02)
+        m = segment_metrics(p.t_s, p.v_out_V, t_start=0.01, t_end=0.2999, v_ref=152.0, min_dwell_s=0.02)
         assert m.settled and m.overshoot_V < 0.05 * 152.0
         ts[dv] = m.settling_time_s
     assert ts[10.0] < 1.5 * bound

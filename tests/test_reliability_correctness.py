@@ -77,8 +77,8 @@ def test_a_steady_scenario_starts_at_the_same_point_in_every_engine(plant, stead
     av = averaged_scenario(plant, str(steady_file), "pid")
     co = cosim_scenario(plant, str(steady_file), "pid", t_end=20 * plant.converter.t_sw).result.period
     sil = verify(plant, str(steady_file), f"c:{pid_export}").result.period
-    firsts = {"switched": (sw.v_out[0], sw.duty[0]), "averaged": (av.v_out_V[0], av.duty[0]),
-              "cosim": (co.v_out[0], co.duty[0]), "sil": (sil.v_out[0], sil.duty[0])}
+    firsts = {"switched": (sw.v_out_V[0], sw.duty[0]), "averaged": (av.v_out_V[0], av.duty[0]),
+              "cosim": (co.v_out_V[0], co.duty[0]), "sil": (sil.v_out_V[0], sil.duty[0])}
     for engine, (v0, d0) in firsts.items():
         assert d0 == pytest.approx(start.duty0, abs=1e-12), engine
         assert v0 == pytest.approx(250.0, abs=0.1), engine
@@ -103,7 +103,7 @@ def test_a_discharged_scenario_starts_from_zero_in_every_engine(plant):
     av = averaged_scenario(plant, scn, "pid")
     assert np.all(sw.x_start[0] == 0.0) and np.all(av.x[0] == 0.0)
     assert sw.duty[0] == av.duty[0] == d0
-    assert abs(sw.v_out[1] - av.v_out_V[1]) < 1.0  # both charging from 0 V, not one of them at a steady state
+    assert abs(sw.v_out_V[1] - av.v_out_V[1]) < 1.0  # both charging from 0 V, not one of them at a steady state
 
 
 # ---- items 3 and 11: an export edited after export-c is refused, one line naming the file ---------

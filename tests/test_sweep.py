@@ -83,7 +83,7 @@ def test_two_point_grid_with_the_pid_steps(tmp_path, capsys):
         assert _json(result.to_dict()) == text
         var = next(v for v in parsed.variants() if v.name == name)
         assert _json(sweep.SweepRow(result, parsed.swept_values(var)).to_dict()) == _json(r)
-        assert result.metrics.pid.worst_gain_margin_dB == r["pid"]["worst_gain_margin_db"]
+        assert result.metrics.pid.worst_gain_margin_db == r["pid"]["worst_gain_margin_db"]
         assert result.metrics.nominal.switched.efficiency == r["nominal"]["efficiency_switched"]
         assert r["values"]["Co"] == {"value": co * 1e6, "unit": "uF", "si": co}
         # the variant's converter file and study folder: the grid's value, the rest of the base converter
@@ -173,7 +173,7 @@ OK_RESULT = {
                       {"segment": 2, "v_ref_V": 250.0, "irradiance_W_m2": 1000.0, "feasible": True,
                        "settling_time_s": 0.0643, "settled": True, "overshoot_pct": 1.7, "steady_state_error_V": 0.07,
                        "margins": {"settling": -0.25, "overshoot": 0.66}}]}}},
-    "nominal": {"irradiance_W_m2": 1000.0, "v_ref_V": 250.0, "R_load_ohm": 445.0, "temperature_C": 25.0,
+    "nominal": {"irradiance_W_m2": 1000.0, "v_ref_V": 250.0, "load_ohm": 445.0, "temperature_C": 25.0,
                 "feasible": True, "reason": None, "duty_averaged": 0.5318, "efficiency_averaged": 0.96925,
                 "resonance_hz": 226.82, "resonance_damping": 0.0353, "rhp_zero_hz": 3352.4,
                 "efficiency_switched": 0.96918, "p_out_W": 140.37, "p_pv_W": 144.835, "v_out_mean_V": 249.93,
@@ -184,7 +184,7 @@ OK_RESULT = {
 FAILED_RESULT = {"variant": "Co-260uF", "steps": "full", "fast": True, "key": "cd" * 32,
                  "ran_on": {"host": "vm", "process": 4243}, "status": "failed",
                  "error": "report step 'pid' failed (test)", "elapsed_s": 0.5}
-INFEASIBLE_NOMINAL = {"irradiance_W_m2": 1000.0, "v_ref_V": 250.0, "R_load_ohm": 445.0, "temperature_C": 25.0,
+INFEASIBLE_NOMINAL = {"irradiance_W_m2": 1000.0, "v_ref_V": 250.0, "load_ohm": 445.0, "temperature_C": 25.0,
                       "feasible": False, "reason": "no operating point", "duty_averaged": None,
                       "efficiency_averaged": None, "resonance_hz": None, "resonance_damping": None, "rhp_zero_hz": None,
                       "efficiency_switched": None, "note": "the nominal point is not feasible (no operating point)"}
@@ -196,11 +196,11 @@ def test_results_read_back_to_the_json_they_were_read_from():
     ok, failed = sweep.VariantResult.from_dict(OK_RESULT), sweep.VariantResult.from_dict(FAILED_RESULT)
     assert _json(ok.to_dict()) == _json(OK_RESULT) and _json(failed.to_dict()) == _json(FAILED_RESULT)
     m = ok.metrics
-    assert (m.pid.worst_gain_margin_dB, m.pid.slowest_crossover_Hz, m.pid.gains.kp) == (18.36, 42.5, GAINS["kp"])
+    assert (m.pid.worst_gain_margin_db, m.pid.slowest_crossover_hz, m.pid.gains.kp) == (18.36, 42.5, GAINS["kp"])
     assert m.pid.spec.mt_max == 1.3 and m.scenarios.requirements.pv_collapse_fraction == 0.7000000000000001
     steady, judged = m.scenarios.runs["paper-b"].segments
     assert steady.margins is None and judged.margins == {"settling": -0.25, "overshoot": 0.66}
-    assert (m.nominal.resonance_Hz, m.nominal.efficiency_switched, m.nominal.v_out_ripple_pp_V) == (226.82, 0.96918,
+    assert (m.nominal.resonance_hz, m.nominal.efficiency_switched, m.nominal.v_out_ripple_pp_V) == (226.82, 0.96918,
                                                                                                     0.1498)
     assert ok.falsify["pid"].cases_with_violation == 3 and ok.study_error.startswith("report step 'ann-improved'")
     # a violated scenario requirement: the variant finished but does not hold its requirements

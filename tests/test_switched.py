@@ -247,19 +247,19 @@ def test_ideal_converter_matches_averaged_model(ideal_plant, v_pv, R):
     # the average) decays and the period averages settle on the averaged steady state
     res = simulate(ideal_plant, ConstantDuty(duty), t_end=0.3, irradiance=G, load=R, x0=x_avg,
                    record_raw=False)
-    assert np.max(np.abs(res.period.v_out[-1000:] / v_out_avg - 1.0)) < 2e-3
+    assert np.max(np.abs(res.period.v_out_V[-1000:] / v_out_avg - 1.0)) < 2e-3
     xp = periodic_steady_state(ideal_plant, duty, G, R_load=R, x_guess=x_avg)
     pss = simulate(ideal_plant, ConstantDuty(duty), t_end=T, irradiance=G, load=R, x0=xp,
                    samples_per_period=100)
     p = pss.period
-    assert abs(p.v_out[0] / v_out_avg - 1.0) < 5e-4  # measured 5e-5 (ripple effects)
-    assert abs(p.v_out[0] / (ideal_gain(duty) * p.v_pv[0]) - 1.0) < 2e-3
+    assert abs(p.v_out_V[0] / v_out_avg - 1.0) < 5e-4  # measured 5e-5 (ripple effects)
+    assert abs(p.v_out_V[0] / (ideal_gain(duty) * p.v_pv_V[0]) - 1.0) < 2e-3
     # lossless: PV power equals load power (trapezoid on 100 samples per period)
-    p_pv = np.trapezoid(pss.v_pv * pss.i_pv, pss.t) / T
-    p_out = np.trapezoid(pss.v_out ** 2, pss.t) / T / R
+    p_pv = np.trapezoid(pss.v_pv_V * pss.i_pv_A, pss.t_s) / T
+    p_out = np.trapezoid(pss.v_out_V ** 2, pss.t_s) / T / R
     assert abs(p_out / p_pv - 1.0) < 1e-4
     # exact period averages against the trapezoid on the raw samples
-    np.testing.assert_allclose(p.x[0], np.trapezoid(pss.x, pss.t, axis=0) / T, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(p.x[0], np.trapezoid(pss.x, pss.t_s, axis=0) / T, rtol=1e-5, atol=1e-6)
 
 
 def test_periodic_steady_state_is_periodic(plant):
@@ -274,11 +274,11 @@ def test_periodic_steady_state_is_periodic(plant):
     np.testing.assert_allclose(res.x_end, x, rtol=1e-9, atol=1e-9)
     # charge balance of Cin from the exact averages: mean(i_pv - i_L1) = Cin (v(T) - v(0)) / T ~ 0
     dq = plant.converter.Cin * (res.x_end[0] - x[0]) / T
-    assert abs(p.i_pv[0] - p.x[0, 1] - dq) < 1e-10 * p.x[0, 1]
-    assert abs(p.i_pv[0] / p.x[0, 1] - 1.0) < 1e-6
+    assert abs(p.i_pv_A[0] - p.x[0, 1] - dq) < 1e-10 * p.x[0, 1]
+    assert abs(p.i_pv_A[0] / p.x[0, 1] - 1.0) < 1e-6
     # the averaged model is close but not equal (ripple, ESR and diode drops make the difference)
     v_avg = steady_state_at_duty(plant, d, G)[2]
-    assert abs(p.v_out[0] / v_avg - 1.0) < 2e-3
+    assert abs(p.v_out_V[0] / v_avg - 1.0) < 2e-3
 
 
 # ---------------------------------------------------------------------------------------------
@@ -298,7 +298,7 @@ def test_dcm_zero_current_intervals_and_event_location(plant):
     # D1 turn-off events: a raw sample where the mode changes from D1-conducting to D1-blocked
     fs = mode_functions(conv)
     prm = plant.pv.at(G, 25.0)
-    ev = [k for k in range(1, res.t.size) if res.mode[k] in (D1B, BB) and res.mode[k - 1] in (OFF, DOB)]
+    ev = [k for k in range(1, res.t_s.size) if res.mode[k] in (D1B, BB) and res.mode[k - 1] in (OFF, DOB)]
     assert len(ev) >= 3
     for k in ev[:3]:
         assert i1[k] == 0.0 and i1[k - 1] > 0.0
@@ -315,10 +315,10 @@ def test_dcm_zero_current_intervals_and_event_location(plant):
         def g(t, x):
             return x[1]
         g.terminal, g.direction = True, -1
-        sol = solve_ivp(rhs, (res.t[k - 1], res.t[k - 1] + conv.t_sw), res.x[k - 1], method="DOP853",
+        sol = solve_ivp(rhs, (res.t_s[k - 1], res.t_s[k - 1] + conv.t_sw), res.x[k - 1], method="DOP853",
                         rtol=1e-12, atol=1e-14, events=g)
         assert sol.t_events[0].size == 1
-        assert abs(sol.t_events[0][0] - res.t[k]) < 1e-9
+        assert abs(sol.t_events[0][0] - res.t_s[k]) < 1e-9
 
 
 def test_startup_from_discharged_reaches_averaged_steady_state(plant):
@@ -328,14 +328,14 @@ def test_startup_from_discharged_reaches_averaged_steady_state(plant):
     assert set(np.unique(early.mode)) >= {ON, OFF, DOB}  # passes through DCM (Do blocked)
     assert np.all(early.state("i_L2") >= 0.0) and np.all(early.state("i_L1") >= 0.0)
     res = simulate(plant, ConstantDuty(d), t_end=0.3, irradiance=G, thin_raw_before=0.29)
-    np.testing.assert_allclose(res.period.v_out[:150], early.period.v_out, rtol=1e-13)
+    np.testing.assert_allclose(res.period.v_out_V[:150], early.period.v_out_V, rtol=1e-13)
     v_avg = steady_state_at_duty(plant, d, G)[2]
-    assert abs(res.period.v_out[-1] / v_avg - 1.0) < 2e-3
-    assert np.all(np.diff(res.t) >= 0.0)
+    assert abs(res.period.v_out_V[-1] / v_avg - 1.0) < 2e-3
+    assert np.all(np.diff(res.t_s) >= 0.0)
     # thinned: one raw sample per period before 0.29 s, all samples after it
     n_thin = int(np.ceil(0.29 / T - 1e-9))
-    assert np.sum(res.t < (n_thin - 0.5) * T) == n_thin
-    assert np.sum(res.t > (n_thin - 0.5) * T) >= 20 * (res.period.t_s.size - n_thin)
+    assert np.sum(res.t_s < (n_thin - 0.5) * T) == n_thin
+    assert np.sum(res.t_s > (n_thin - 0.5) * T) >= 20 * (res.period.t_s.size - n_thin)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -352,7 +352,7 @@ def test_load_and_irradiance_steps_equal_chained_runs(plant):
     b = simulate(plant, ConstantDuty(0.53), t_end=t2, t0=t1, x0=a.x_end, irradiance=600.0, load=300.0)
     np.testing.assert_allclose(full.x_end, b.x_end, rtol=1e-12, atol=1e-12)
     k = full.period.t_s.size - b.period.t_s.size
-    np.testing.assert_allclose(full.period.v_out[k:], b.period.v_out, rtol=1e-12)
+    np.testing.assert_allclose(full.period.v_out_V[k:], b.period.v_out_V, rtol=1e-12)
     assert full.period.load_ohm[k - 1] == 445.0 and full.period.load_ohm[k] == 300.0
 
 
@@ -418,7 +418,7 @@ def test_closed_loop_delay_and_saturation(plant, delay):
         assert m.t_s == pytest.approx(k * conv.t_sw, abs=1e-15)
         assert m.v_ref_V == 200.0 and m.irradiance_W_m2 == 800.0
         assert m.duty_applied == (0.1 if k == 0 else expect[k - 1])
-        assert m.v_out_V == res.period.v_out_start[k] and m.i_L1_A == res.period.x_start[k, 1]
+        assert m.v_out_V == res.period.v_out_start_V[k] and m.i_L1_A == res.period.x_start[k, 1]
 
 
 def test_closed_loop_every_n_and_average_sample(plant):
@@ -428,7 +428,7 @@ def test_closed_loop_every_n_and_average_sample(plant):
                    control_every=3, delay_periods=1, sample="average", x0="pss")
     np.testing.assert_allclose(res.period.duty, [0.0] * 1 + [0.2] * 3 + [0.4] * 3 + [0.6] * 3 + [0.7] * 2)
     assert [round(m.t_s / conv.t_sw) for m in c.seen] == [0, 3, 6, 9]
-    assert c.seen[1].v_out_V == res.period.v_out[2]  # average over the period before the sample
+    assert c.seen[1].v_out_V == res.period.v_out_V[2]  # average over the period before the sample
 
 
 def test_constant_duty_open_loop_equals_closed_loop_path(plant):
@@ -445,14 +445,14 @@ def test_constant_duty_open_loop_equals_closed_loop_path(plant):
     a = simulate(plant, ConstantDuty(0.53), t_end=40 * T, irradiance=1000.0)
     b = simulate(plant, Same(), t_end=40 * T, irradiance=1000.0, duty0=0.53)
     np.testing.assert_array_equal(a.x, b.x)
-    np.testing.assert_array_equal(a.period.v_out, b.period.v_out)
+    np.testing.assert_array_equal(a.period.v_out_V, b.period.v_out_V)
 
 
 def test_simple_pi_regulates(plant):
     conv = plant.converter
     pi = SimplePI(1e-4, 0.05, d_min=conv.d_min, d_max=conv.d_max, duty0=0.5)
     res = simulate(plant, pi, t_end=0.15, irradiance=1000.0, v_ref=250.0, x0="pss", record_raw=False)
-    assert abs(res.period.v_out[-1] - 250.0) < 2.0
+    assert abs(res.period.v_out_V[-1] - 250.0) < 2.0
 
 
 def test_controller_nan_stops_run(plant):
@@ -475,7 +475,7 @@ def test_to_csv_columns_and_values(plant, tmp_path):
     res = simulate(plant, ConstantDuty(0.5), t_end=3 * plant.converter.t_sw, irradiance=900.0, v_ref=240.0)
     head = ["t_s", "v_out_V", "v_pv_V", "i_L1_A", "i_L2_A", "i_L3_A", "v_C1_V", "duty", "v_Cin_V",
             "v_Co_V", "i_pv_A", "v_ref_V", "irradiance_W_m2"]
-    for kind, n in (("raw", res.t.size), ("period", 3)):
+    for kind, n in (("raw", res.t_s.size), ("period", 3)):
         path = res.to_csv(tmp_path / f"{kind}.csv", kind=kind)
         lines = path.read_text().splitlines()
         assert lines[0].split(",")[:13] == head
@@ -483,7 +483,7 @@ def test_to_csv_columns_and_values(plant, tmp_path):
         assert data.shape[0] == n
     raw = np.loadtxt(tmp_path / "raw.csv", delimiter=",", skiprows=1)
     np.testing.assert_allclose(raw[:, 3], res.state("i_L1"), rtol=1e-11, atol=1e-12)
-    assert res.t.size >= 3 * 20 + 1
+    assert res.t_s.size >= 3 * 20 + 1
     assert not list(tmp_path.glob(".*.tmp*"))
     with pytest.raises(ParameterError, match="kind"):
         res.to_csv(tmp_path / "x.csv", kind="bogus")

@@ -48,16 +48,16 @@ def test_switched_matches_ngspice(plant10p, g, duty, R, t_end, kind):
     n = len(sw.period.t_s)
     last = slice(n - n // 5, n)
     t0 = sw.period.t_s[last][0]
-    raw = sw.t >= t0
+    raw = sw.t_s >= t0
     ng_fine = ng.resample(T / 200)
     checks = {
-        "v_out": (sw.period.v_out[last].mean(), ng.mean("v_out"), 0.005),
-        "v_pv": (sw.period.v_pv[last].mean(), ng.mean("v_pv"), 0.005),
+        "v_out": (sw.period.v_out_V[last].mean(), ng.mean("v_out"), 0.005),
+        "v_pv": (sw.period.v_pv_V[last].mean(), ng.mean("v_pv"), 0.005),
         "i_L1": (sw.period.state("i_L1")[last].mean(), ng.mean("i_L1"), 0.01),
     }
     for name, (a, b, tol) in checks.items():
         assert a == pytest.approx(b, rel=tol), f"{name} average: switched {a:.5g}, ngspice {b:.5g}"
-    for name, a in (("v_out", np.ptp(sw.v_out[raw])), ("i_L1", np.ptp(sw.state("i_L1")[raw]))):
+    for name, a in (("v_out", np.ptp(sw.v_out_V[raw])), ("i_L1", np.ptp(sw.state("i_L1")[raw]))):
         b = ng_fine.ripple(name)
         assert a == pytest.approx(b, rel=0.10), f"{name} ripple: switched {a:.4g}, ngspice {b:.4g}"
     modes = set(np.asarray(sw.mode[raw]).tolist())

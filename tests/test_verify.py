@@ -111,9 +111,9 @@ def test_steady_start_begins_at_the_reference(tmp_path, plant, controller):
     assert start.x0 == "pss" and duty0 == pytest.approx(op.duty, abs=1e-12)
     v = verify(plant, scn, controller)
     p = v.result.period
-    assert p.v_out[0] == pytest.approx(250.0, rel=0.01)      # the first period is already at the reference
+    assert p.v_out_V[0] == pytest.approx(250.0, rel=0.01)      # the first period is already at the reference
     assert p.duty[0] == pytest.approx(duty0, abs=1e-12)        # the duty applied before the first output
-    assert np.max(np.abs(p.v_out - 250.0)) < 0.02 * 250.0     # it never leaves the 2 % band
+    assert np.max(np.abs(p.v_out_V - 250.0)) < 0.02 * 250.0     # it never leaves the 2 % band
     m = v.segments[0].metrics
     assert m.settled and m.steady_state_error_V < 0.5
 
@@ -123,4 +123,4 @@ def test_steady_start_at_a_power_limited_reference_starts_at_the_reachable_volta
     v = verify(plant, scn, "pid")
     seg = v.segments[0]
     assert not seg.metrics.feasible
-    assert v.result.period.v_out[0] == pytest.approx(seg.v_reachable_V, rel=0.01)
+    assert v.result.period.v_out_V[0] == pytest.approx(seg.v_reachable_V, rel=0.01)

@@ -57,7 +57,7 @@ class AnnEquilibrium:
 
     Attributes
     ----------
-    irradiance_W_m2, v_ref_V, R_load_ohm : float
+    irradiance_W_m2, v_ref_V, load_ohm : float
         The operating point requested [W/m2, V, ohm].
     exists : bool
         Whether a statically stable equilibrium exists on the stable branch.
@@ -77,7 +77,7 @@ class AnnEquilibrium:
 
     irradiance_W_m2: float
     v_ref_V: float
-    R_load_ohm: float
+    load_ohm: float
     exists: bool
     duty: float
     v_out_V: float
@@ -150,7 +150,7 @@ def ann_equilibrium(plant: Plant, controller, irradiance: float, v_ref: float, *
     net = FastAnn(weights)
     mx = _max_output(plant, float(irradiance), T, R)
     feasible_ref = mx.v_out_V >= v_ref
-    base = dict(irradiance_W_m2=float(irradiance), v_ref_V=float(v_ref), R_load_ohm=R,
+    base = dict(irradiance_W_m2=float(irradiance), v_ref_V=float(v_ref), load_ohm=R,
                 reference_feasible=bool(feasible_ref), v_out_max_V=float(mx.v_out_V))
     z = 0.0
     if isinstance(controller, AnnController) and controller.ki > 0:
@@ -351,11 +351,11 @@ def ann_margin_table(plant: Plant, controller: AnnController, equilibria) -> tup
             skipped.append(eq)
             continue
         try:
-            lin = linearise(plant, eq.irradiance_W_m2, eq.v_out_V, R_load=eq.R_load_ohm)
+            lin = linearise(plant, eq.irradiance_W_m2, eq.v_out_V, R_load=eq.load_ohm)
         except InfeasibleOperatingPoint:
             skipped.append(eq)
             continue
-        pt = EnvelopePoint(eq.irradiance_W_m2, eq.v_ref_V, eq.R_load_ohm / plant.load.R_load, eq.R_load_ohm, lin)
+        pt = EnvelopePoint(eq.irradiance_W_m2, eq.v_ref_V, eq.load_ohm / plant.load.R_load, eq.load_ohm, lin)
         points.append(pt)
         chans[id(pt)] = ann_loop_channels(jac, eq.v_ref_V, eq.v_out_V, eq.v_pv_V, dt, ki=controller.ki,
                                           signals=signals, duty=eq.duty,

@@ -138,7 +138,7 @@ def cmd_operating_point(args) -> None:
     d = op.to_dict()
     verdict = "feasible" if op.feasible else f"NOT feasible ({op.reason})"
     text = (f"operating point at {op.irradiance_W_m2:g} W/m2, {op.temperature_C:g} degC, "
-            f"R = {op.R_load:g} ohm, Vref = {op.v_ref_V:g} V: {verdict}\n"
+            f"R = {op.load_ohm:g} ohm, Vref = {op.v_ref_V:g} V: {verdict}\n"
             f"  duty = {op.duty:.5f}   v_out = {op.v_out_V:.3f} V   v_pv = {op.v_pv_V:.3f} V   "
             f"i_pv = {op.i_pv_A:.4f} A   p_pv = {op.p_pv_W:.2f} W   efficiency = {op.efficiency:.4f}\n"
             f"  highest reachable v_out = {op.v_out_max_V:.2f} V at duty {op.duty_at_v_out_max:.4f}\n"
@@ -158,7 +158,7 @@ def cmd_linearise(args) -> None:
     d = lin.to_dict()
     if args.plot:
         bode_plot([lin.duty_to_vout], ["duty -> v_out"], args.plot,
-                  title=f"{args.irradiance:g} W/m2, {args.vref:g} V, R = {lin.op.R_load:g} ohm")
+                  title=f"{args.irradiance:g} W/m2, {args.vref:g} V, R = {lin.op.load_ohm:g} ohm")
         d["plot"] = str(args.plot)
     fmt = lambda z: ", ".join(f"{v.real:.4g}{v.imag:+.4g}j" for v in z)  # noqa: E731
     note = "" if lin.op.feasible else f"  (NOT feasible: {lin.op.reason}; linearised at the best reachable point)\n"

@@ -48,13 +48,13 @@ def cmd_simulate(args) -> None:
     res.to_csv(args.out, kind="raw", fmt=args.format)
     p = res.period
     n = max(1, len(p.t_s) // 5)
-    data = {"out": str(args.out), "devices": plant.devices, "periods": len(p.t_s), "samples": len(res.t),
-            "v_out_V_last20pct_mean": float(p.v_out[-n:].mean()),
-            "v_pv_V_last20pct_mean": float(p.v_pv[-n:].mean()),
-            "i_L1_A_last20pct_mean": float(p.state("i_L1")[-n:].mean())}
-    text = (f"wrote {args.out}: {len(res.t)} samples, {len(p.t_s)} periods\n"
-            f"  last 20 %: v_out = {data['v_out_V_last20pct_mean']:.3f} V, v_pv = {data['v_pv_V_last20pct_mean']:.3f} V, "
-            f"i_L1 = {data['i_L1_A_last20pct_mean']:.4f} A")
+    data = {"out": str(args.out), "devices": plant.devices, "periods": len(p.t_s), "samples": len(res.t_s),
+            "v_out_mean_last20pct_V": float(p.v_out_V[-n:].mean()),
+            "v_pv_mean_last20pct_V": float(p.v_pv_V[-n:].mean()),
+            "i_L1_mean_last20pct_A": float(p.state("i_L1")[-n:].mean())}
+    text = (f"wrote {args.out}: {len(res.t_s)} samples, {len(p.t_s)} periods\n"
+            f"  last 20 %: v_out = {data['v_out_mean_last20pct_V']:.3f} V, v_pv = {data['v_pv_mean_last20pct_V']:.3f} V, "
+            f"i_L1 = {data['i_L1_mean_last20pct_A']:.4f} A")
     emit(args, data, text)
 
 

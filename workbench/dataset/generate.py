@@ -199,11 +199,11 @@ def solve_scenario(plant: Plant, cfg: OCPConfig, sc: PlanScenario) -> dict:
     """
     T, c = sc.temperature_C, plant.converter
     if sc.start == "precharged":
-        x0, d_prev = precharged_state(plant, sc.G0, T, sc.R0), None
+        x0, d_prev = precharged_state(plant, sc.irradiance0_W_m2, T, sc.load0_ohm), None
     else:
-        op = operating_point(plant, sc.G0, sc.v_ref0, T, sc.R0)
+        op = operating_point(plant, sc.irradiance0_W_m2, sc.v_ref0_V, T, sc.load0_ohm)
         x0, d_prev = op.x, op.duty
-    G, vr, R = (np.asarray(v, dtype=float) for v in (sc.irradiance, sc.v_ref, sc.R_load))
+    G, vr, R = (np.asarray(v, dtype=float) for v in (sc.irradiance_W_m2, sc.v_ref_V, sc.load_ohm))
     n = sc.n_intervals
     first = sc.chunks[0] if sc.chunks else n
     d_rest = c.d_min if d_prev is None else d_prev
@@ -393,10 +393,10 @@ def _assemble(plan: Plan, scenarios, results, dt: float):
             rejected.append({"scenario_id": sc.scenario_id, "group": sc.group, "reason": status})
             continue
         n = sc.n_intervals
-        per = {"v_ref": np.asarray(sc.v_ref), "v_out": rec["v_out"], "v_pv": rec["v_pv"],
-               "e": np.asarray(sc.v_ref) - rec["v_out"], "duty": rec["duty"], "duty_prev": rec["duty_prev"],
+        per = {"v_ref": np.asarray(sc.v_ref_V), "v_out": rec["v_out"], "v_pv": rec["v_pv"],
+               "e": np.asarray(sc.v_ref_V) - rec["v_out"], "duty": rec["duty"], "duty_prev": rec["duty_prev"],
                "i_pv": rec["i_pv"], "x": rec["x"], "t": np.arange(n) * dt, "step": np.arange(n),
-               "irradiance": np.asarray(sc.irradiance), "R_load": np.asarray(sc.R_load),
+               "irradiance": np.asarray(sc.irradiance_W_m2), "R_load": np.asarray(sc.load_ohm),
                "temperature_C": np.full(n, sc.temperature_C), "v_out_max": rec["v_out_max"],
                "power_limited": rec["power_limited"], "traj": np.full(n, sc.scenario_id),
                "kind": np.full(n, KINDS.index(sc.kind)), "split": np.full(n, SPLITS.index(sc.split))}

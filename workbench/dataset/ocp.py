@@ -64,7 +64,7 @@ discharges into the load and holds 200 V at the end:
 >>> plant = load_plant()
 >>> op = operating_point(plant, 1000.0, 250.0)
 >>> res = solve_ocp(plant, op.x, [200.0] * 80, [1000.0] * 80, d_prev=op.duty)
->>> res.status, round(float(res.t[-1]), 3), round(float(res.v_out[-1])), res.residual_v_out_V < 1e-3
+>>> res.status, round(float(res.t_s[-1]), 3), round(float(res.v_out_V[-1])), res.residual_v_out_V < 1e-3
 ('Solve_Succeeded', 0.04, 200, True)
 """
 
@@ -187,19 +187,19 @@ class OCPResult:
 
     Attributes
     ----------
-    t : ndarray (N+1,)
-        Node times [s] (interval ``k`` spans ``t[k] .. t[k+1]``).
+    t_s : ndarray (N+1,)
+        Node times [s] (interval ``k`` spans ``t_s[k] .. t_s[k+1]``).
     x : ndarray (N+1, 6)
         States at the nodes (:data:`~workbench.model.topology.STATE_NAMES`) [V, A, V, A, A, V].
     duty : ndarray (N,)
         Optimal duty per interval [-].
-    v_out, v_pv, i_pv : ndarray (N+1,)
+    v_out_V, v_pv_V, i_pv_A : ndarray (N+1,)
         Outputs at the nodes with the duty of the interval they start (the last with ``duty[-1]``)
         [V, V, A].
-    v_ref, irradiance, R_load : ndarray (N,)
+    v_ref_V, irradiance_W_m2, load_ohm : ndarray (N,)
         The profiles per interval [V, W/m2, ohm].
-    v_track : ndarray (N,)
-        The output voltage tracked at the nodes ``0 .. N-1`` (``v_ref``, or the reference model's
+    v_track_V : ndarray (N,)
+        The output voltage tracked at the nodes ``0 .. N-1`` (``v_ref_V``, or the reference model's
         output when ``reference_tau_ms > 0``) [V].
     temperature_C : float
         Cell temperature [degC].
@@ -219,16 +219,16 @@ class OCPResult:
         max over nodes and states of ``|x - x_check| / STATE_SCALE`` [-].
     """
 
-    t: np.ndarray = field(repr=False)
+    t_s: np.ndarray = field(repr=False)
     x: np.ndarray = field(repr=False)
     duty: np.ndarray = field(repr=False)
-    v_out: np.ndarray = field(repr=False)
-    v_pv: np.ndarray = field(repr=False)
-    i_pv: np.ndarray = field(repr=False)
-    v_ref: np.ndarray = field(repr=False)
-    irradiance: np.ndarray = field(repr=False)
-    R_load: np.ndarray = field(repr=False)
-    v_track: np.ndarray = field(repr=False)
+    v_out_V: np.ndarray = field(repr=False)
+    v_pv_V: np.ndarray = field(repr=False)
+    i_pv_A: np.ndarray = field(repr=False)
+    v_ref_V: np.ndarray = field(repr=False)
+    irradiance_W_m2: np.ndarray = field(repr=False)
+    load_ohm: np.ndarray = field(repr=False)
+    v_track_V: np.ndarray = field(repr=False)
     temperature_C: float
     status: str
     iterations: int
@@ -739,8 +739,8 @@ def solve_ocp(plant: Plant, x0, v_ref, irradiance, R_load=None, *, d_prev: float
                                f"{res_v:.3g} V (tolerance {cfg.residual_tol_V:g} V)")
     else:
         x_chk, res_v, res_x = np.full_like(X, np.nan), float("nan"), float("nan")
-    return OCPResult(t=np.arange(n + 1) * dt, x=X, duty=duty, v_out=Y[:, 0], v_pv=Y[:, 1], i_pv=Y[:, 2],
-                     v_ref=vr, irradiance=G, R_load=R, v_track=v_track, temperature_C=float(T), status=status,
-                     iterations=int(st.get("iter_count", -1)), solve_time_s=elapsed,
+    return OCPResult(t_s=np.arange(n + 1) * dt, x=X, duty=duty, v_out_V=Y[:, 0], v_pv_V=Y[:, 1], i_pv_A=Y[:, 2],
+                     v_ref_V=vr, irradiance_W_m2=G, load_ohm=R, v_track_V=v_track, temperature_C=float(T),
+                     status=status, iterations=int(st.get("iter_count", -1)), solve_time_s=elapsed,
                      objective=float(sol["f"]), x_check=x_chk, residual_v_out_V=res_v,
                      residual_state=res_x)

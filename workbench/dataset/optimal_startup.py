@@ -53,7 +53,7 @@ class OptimalStartup:
         Irradiance [W/m2].
     v_ref_V : float
         Reference [V].
-    R_load_ohm : float
+    load_ohm : float
         Load [ohm].
     settling_time_s : float or None
         Time the optimum enters the band for good, from the precharged state [s]; ``None`` when
@@ -66,7 +66,7 @@ class OptimalStartup:
 
     irradiance_W_m2: float
     v_ref_V: float
-    R_load_ohm: float
+    load_ohm: float
     settling_time_s: float | None
     horizon_s: float
     failures: tuple[str, ...] = ()
@@ -79,7 +79,7 @@ class OptimalStartup:
     def to_dict(self) -> dict:
         """JSON-ready dict; ``failures`` (a list) appears only when no horizon settled, where it
         explains the missing time."""
-        d = {"irradiance_W_m2": self.irradiance_W_m2, "v_ref_V": self.v_ref_V, "R_load_ohm": self.R_load_ohm,
+        d = {"irradiance_W_m2": self.irradiance_W_m2, "v_ref_V": self.v_ref_V, "load_ohm": self.load_ohm,
              "settling_time_s": self.settling_time_s, "horizon_s": self.horizon_s}
         if not self.settled:
             d["failures"] = list(self.failures)
@@ -138,7 +138,7 @@ def optimal_startup(plant: Plant, irradiance: float, v_ref: float, R_load: float
         except SolverFailed as err:
             failures.append(f"{h:g} s: {err}")
             continue
-        t = band_entry_time(r.t, r.v_out, v_ref, band)
-        if t is not None and t <= float(r.t[-1]) - margin_s:
-            return OptimalStartup(irradiance, v_ref, R_load, t, float(r.t[-1]), tuple(failures))
+        t = band_entry_time(r.t_s, r.v_out_V, v_ref, band)
+        if t is not None and t <= float(r.t_s[-1]) - margin_s:
+            return OptimalStartup(irradiance, v_ref, R_load, t, float(r.t_s[-1]), tuple(failures))
     return OptimalStartup(irradiance, v_ref, R_load, None, horizons[-1], tuple(failures))

@@ -182,10 +182,10 @@ class PlanScenario:
     split : str
         ``"train"``, ``"val"`` or ``"test"``.
     start : str
-        ``"steady"`` (steady state at ``G0, v_ref0, R0``) or ``"precharged"``.
-    G0, v_ref0, R0 : float
+        ``"steady"`` (steady state at ``irradiance0_W_m2, v_ref0_V, load0_ohm``) or ``"precharged"``.
+    irradiance0_W_m2, v_ref0_V, load0_ohm : float
         Initial conditions [W/m2, V, ohm].
-    v_ref, irradiance, R_load : tuple of float (N,)
+    v_ref_V, irradiance_W_m2, load_ohm : tuple of float (N,)
         Profiles per control interval [V, W/m2, ohm].
     chunks : tuple of int
         First interval of every OCP chunk (the intervals before the first are steady).
@@ -201,12 +201,12 @@ class PlanScenario:
     kind: str
     split: str
     start: str
-    G0: float
-    v_ref0: float
-    R0: float
-    v_ref: tuple
-    irradiance: tuple
-    R_load: tuple
+    irradiance0_W_m2: float
+    v_ref0_V: float
+    load0_ohm: float
+    v_ref_V: tuple
+    irradiance_W_m2: tuple
+    load_ohm: tuple
     chunks: tuple
     tail: int
     temperature_C: float
@@ -214,19 +214,23 @@ class PlanScenario:
 
     @property
     def n_intervals(self) -> int:
-        return len(self.v_ref)
+        return len(self.v_ref_V)
 
     def solve_inputs(self) -> dict:
-        """Everything the OCP's answer depends on (not the id, group or split)."""
-        return {"start": self.start, "G0": self.G0, "v_ref0": self.v_ref0, "R0": self.R0,
-                "v_ref": list(self.v_ref), "irradiance": list(self.irradiance),
-                "R_load": list(self.R_load), "chunks": list(self.chunks), "tail": self.tail,
+        """Everything the OCP's answer depends on (not the id, group or split).
+
+        The keys are those of the scenario cache's key (:func:`workbench.dataset.generate.scenario_key`),
+        a stored format: they keep the names the cache was written with.
+        """
+        return {"start": self.start, "G0": self.irradiance0_W_m2, "v_ref0": self.v_ref0_V, "R0": self.load0_ohm,
+                "v_ref": list(self.v_ref_V), "irradiance": list(self.irradiance_W_m2),
+                "R_load": list(self.load_ohm), "chunks": list(self.chunks), "tail": self.tail,
                 "temperature_C": self.temperature_C}
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        d.update({"v_ref": list(self.v_ref), "irradiance": list(self.irradiance),
-                  "R_load": list(self.R_load), "chunks": list(self.chunks), "sampled": dict(self.sampled)})
+        d.update({"v_ref_V": list(self.v_ref_V), "irradiance_W_m2": list(self.irradiance_W_m2),
+                  "load_ohm": list(self.load_ohm), "chunks": list(self.chunks), "sampled": dict(self.sampled)})
         return d
 
 
@@ -428,9 +432,9 @@ def _scenario(plan, plant, gi, group, j, sid, split, dt_ms) -> PlanScenario:
         if not chunks or k - chunks[-1] >= gap:
             chunks.append(int(k))
     return PlanScenario(scenario_id=sid, group=group.name, kind=kind, split=split, start=start,
-                    G0=float(G[0]), v_ref0=float(vr[0]), R0=float(R[0]),
-                    v_ref=tuple(float(v) for v in vr), irradiance=tuple(float(v) for v in G),
-                    R_load=tuple(float(v) for v in R), chunks=tuple(chunks),
+                    irradiance0_W_m2=float(G[0]), v_ref0_V=float(vr[0]), load0_ohm=float(R[0]),
+                    v_ref_V=tuple(float(v) for v in vr), irradiance_W_m2=tuple(float(v) for v in G),
+                    load_ohm=tuple(float(v) for v in R), chunks=tuple(chunks),
                     tail=max(2, int(round(plan.tail_ms / dt_ms))), temperature_C=float(env.temperature_C),
                     sampled=tuple(s.items()))
 

@@ -36,16 +36,16 @@ class FeasibilityPoint:
         Irradiance [W/m2].
     temperature_C : float
         Cell temperature [degC].
-    R_load : float
+    load_ohm : float
         Load resistance [ohm].
     """
 
     irradiance_W_m2: float
     temperature_C: float
-    R_load: float
+    load_ohm: float
 
     def describe(self) -> str:
-        return f"{self.irradiance_W_m2:g} W/m2, {self.temperature_C:g} degC, {self.R_load:g} ohm"
+        return f"{self.irradiance_W_m2:g} W/m2, {self.temperature_C:g} degC, {self.load_ohm:g} ohm"
 
 
 def _three(lo: float, hi: float) -> tuple:
@@ -92,10 +92,10 @@ def check_envelope(plant: Plant) -> None:
     any_feasible = False
     for p in grid:
         for v in _three(e.v_ref_min, e.v_ref_max):
-            op = operating_point(plant, p.irradiance_W_m2, v, p.temperature_C, p.R_load)
+            op = operating_point(plant, p.irradiance_W_m2, v, p.temperature_C, p.load_ohm)
             if op.reason == "duty_limit" and v == e.v_ref_max:
                 probe = dataclasses.replace(plant, converter=dataclasses.replace(conv, d_max=max(_D_PROBE, conv.d_max)))
-                need = operating_point(probe, p.irradiance_W_m2, v, p.temperature_C, p.R_load)
+                need = operating_point(probe, p.irradiance_W_m2, v, p.temperature_C, p.load_ohm)
                 if need.feasible:  # the module has the power there: only the duty limit is short
                     raise ParameterError(
                         f"d_max = {conv.d_max:g} of converter {conv.name} cannot reach v_ref_max = {e.v_ref_max:g} V "

@@ -122,7 +122,7 @@ class Linearisation:
 def linearise_at(plant: Plant, op: OperatingPoint) -> Linearisation:
     """Linearise the averaged plant at a given operating point."""
     jac = _jacobian_function(plant)
-    A, B, C, D = (np.array(m) for m in jac(op.x, [op.duty, op.irradiance_W_m2], op.temperature_C, op.R_load))
+    A, B, C, D = (np.array(m) for m in jac(op.x, [op.duty, op.irradiance_W_m2], op.temperature_C, op.load_ohm))
     return Linearisation(op, A, B, C, D)
 
 

@@ -28,7 +28,7 @@ from ..core.validation import REAL, check_args, check_duty, check_positive, chec
 from .averaged import averaged_model
 from .plant import Plant
 from .pv import characteristic, current
-from .topology import I_L1, I_L2, I_L3, N_STATES, ON, STATE_NAMES, mode_functions
+from .topology import I_L1, I_L2, I_L3, N_STATES, ON, STATE_COLUMNS, STATE_NAMES, mode_functions
 
 __all__ = ["OperatingPoint", "operating_point", "steady_state_at_pv_voltage", "steady_state_at_duty",
            "max_output", "MaxOutput", "ideal_gain", "ideal_duty", "conduction_margins"]
@@ -223,8 +223,8 @@ class OperatingPoint:
 
     Attributes
     ----------
-    irradiance_W_m2, temperature_C, R_load, v_ref_V : float
-        The request.
+    irradiance_W_m2, temperature_C, load_ohm, v_ref_V : float
+        The request [W/m2, degC, ohm, V].
     feasible : bool
         Whether ``v_ref`` is reachable in steady state on the stable branch within the duty limits.
     reason : str or None
@@ -244,7 +244,7 @@ class OperatingPoint:
 
     irradiance_W_m2: float
     temperature_C: float
-    R_load: float
+    load_ohm: float
     v_ref_V: float
     feasible: bool
     reason: str | None
@@ -270,13 +270,13 @@ class OperatingPoint:
         return self.p_out_W / self.p_pv_W if self.p_pv_W > 0 else float("nan")
 
     def to_dict(self) -> dict:
-        """JSON-ready dict (SI units in the key names)."""
+        """JSON-ready dict (SI units in the key names; the states as :data:`STATE_COLUMNS`)."""
         out = {
             "feasible": bool(self.feasible),
             "reason": self.reason,
             "irradiance_W_m2": self.irradiance_W_m2,
             "temperature_C": self.temperature_C,
-            "R_load_ohm": self.R_load,
+            "load_ohm": self.load_ohm,
             "v_ref_V": self.v_ref_V,
             "duty": self.duty,
             "v_out_V": self.v_out_V,
@@ -289,7 +289,7 @@ class OperatingPoint:
             "duty_at_v_out_max": self.duty_at_v_out_max,
             "v_pv_at_v_out_max_V": self.v_pv_at_v_out_max_V,
         }
-        out.update(self.states)
+        out.update({c: float(v) for c, v in zip(STATE_COLUMNS, self.x)})
         return out
 
 
@@ -373,7 +373,7 @@ def _operating_point(plant: Plant, G: float, v_ref: float, T: float, R: float) -
     x = np.array(x, dtype=float)
     x.setflags(write=False)  # shared by every caller of the cache
     return OperatingPoint(
-        irradiance_W_m2=G, temperature_C=T, R_load=R, v_ref_V=float(v_ref),
+        irradiance_W_m2=G, temperature_C=T, load_ohm=R, v_ref_V=float(v_ref),
         feasible=reason is None, reason=reason, duty=float(d), x=x,
         v_out_V=float(v_out), v_pv_V=float(v_pv), i_pv_A=float(i_pv), p_pv_W=float(v_pv * i_pv),
         p_out_W=float(v_out ** 2 / R), v_out_max_V=float(v_best), duty_at_v_out_max=float(d_best),
@@ -436,7 +436,7 @@ def conduction_margins(plant: Plant, op: OperatingPoint) -> dict[str, float]:
     i_loop = (c.L2 * x[I_L2] + c.L3 * x[I_L3]) / (c.L2 + c.L3)
     xe = x.copy()
     xe[I_L2] = xe[I_L3] = i_loop
-    xdot = np.array(mode_functions(c)[ON.name](xe, op.i_pv_A, op.R_load)[0], dtype=float).ravel()
+    xdot = np.array(mode_functions(c)[ON.name](xe, op.i_pv_A, op.load_ohm)[0], dtype=float).ravel()
     slope_loop = (c.L2 * xdot[I_L2] + c.L3 * xdot[I_L3]) / (c.L2 + c.L3)
     out = {}
     for key, avg, slope in (("d1", x[I_L1], xdot[I_L1]), ("do", i_loop, slope_loop)):

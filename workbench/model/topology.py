@@ -39,6 +39,7 @@ from .plant import ConverterParams
 
 __all__ = [
     "STATE_NAMES",
+    "STATE_COLUMNS",
     "N_STATES",
     "Mode",
     "ON",
@@ -54,6 +55,8 @@ __all__ = [
 ]
 
 STATE_NAMES = ("v_Cin", "i_L1", "v_C1", "i_L2", "i_L3", "v_Co")
+#: The states as columns and JSON keys: each name with its SI unit (``docs/design.md``, "Names of quantities").
+STATE_COLUMNS = ("v_Cin_V", "i_L1_A", "v_C1_V", "i_L2_A", "i_L3_A", "v_Co_V")
 N_STATES = len(STATE_NAMES)
 I_L1, I_L2, I_L3 = 1, 3, 4
 

@@ -132,9 +132,9 @@ def simulate_averaged(plant: Plant, controller, *, t_end: float, irradiance, v_r
         raise ParameterError(f"t_end = {t_end:g} s is out of range: at most {MAX_PERIODS * T_sw:g} s "
                              f"({MAX_PERIODS:g} switching periods of {T_sw:g} s) in one run")
     t = np.arange(n) * T_sw
-    G = np.asarray(run_in.irradiance.at(t), float).reshape(-1)
-    VR = np.asarray(run_in.v_ref.at(t), float).reshape(-1)
-    R = np.asarray(run_in.load.at(t), float).reshape(-1)
+    G = np.asarray(run_in.irradiance_W_m2.at(t), float).reshape(-1)
+    VR = np.asarray(run_in.v_ref_V.at(t), float).reshape(-1)
+    R = np.asarray(run_in.load_ohm.at(t), float).reshape(-1)
     if x0 is None:
         x = np.asarray(steady_state_at_duty(plant, d0, float(G[0]), T_C, float(R[0]))[0], float)
     else:

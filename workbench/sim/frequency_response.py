@@ -75,7 +75,11 @@ class FrequencySweep:
     averaged_zoh : ndarray (complex)
         ``H_avg(j omega) ZOH(j omega)``: the prediction for a held duty.
     irradiance_W_m2, v_ref_V, duty, amplitude : float
-        The operating point and the perturbation amplitude [-].
+        The operating point [W/m2, V, -] and the perturbation amplitude [-].
+    f_sw_hz : float
+        Switching frequency [Hz].
+    plant_tf : control.StateSpace
+        The averaged model's duty -> v_out channel (for :meth:`plot`).
     """
 
     f_hz: np.ndarray
@@ -86,7 +90,7 @@ class FrequencySweep:
     v_ref_V: float = 0.0
     duty: float = 0.0
     amplitude: float = 0.0
-    f_sw: float = 0.0
+    f_sw_hz: float = 0.0
     plant_tf: object = field(default=None, repr=False)
 
     @property
@@ -122,7 +126,7 @@ class FrequencySweep:
         fig, (am, ap) = plt.subplots(2, 1, sharex=True, figsize=(7.5, 6))
         f_dense = np.geomspace(self.f_hz[0], self.f_hz[-1], 400)
         h = np.asarray(control.frequency_response(self.plant_tf, 2 * np.pi * f_dense).complex).ravel()
-        hz = h * zoh_response(2 * np.pi * f_dense, 1.0 / self.f_sw)
+        hz = h * zoh_response(2 * np.pi * f_dense, 1.0 / self.f_sw_hz)
         for y, lab, sty in ((h, "averaged model", "--"), (hz, "averaged model x ZOH", "-")):
             am.semilogx(f_dense, 20 * np.log10(np.abs(y)), sty, label=lab)
             ap.semilogx(f_dense, np.degrees(np.unwrap(np.angle(y))), sty, label=lab)
@@ -179,7 +183,7 @@ def switched_frequency_response(plant: Plant, irradiance: float, v_ref: float, f
         f_hz = sweep_frequencies(f_sw)
     else:
         f_hz = f_sw / np.round(f_sw / np.asarray(f_hz, dtype=float))
-    x0 = periodic_steady_state(plant, op.duty, irradiance, op.temperature_C, op.R_load)
+    x0 = periodic_steady_state(plant, op.duty, irradiance, op.temperature_C, op.load_ohm)
     meas = []
     for f in f_hz:
         n_cycle = int(round(f_sw / f))
@@ -187,9 +191,9 @@ def switched_frequency_response(plant: Plant, irradiance: float, v_ref: float, f
         n_settle = int(math.ceil(settle_s / (n_cycle * T))) * n_cycle
         n_win = max(1, int(math.ceil(min_window_s / (n_cycle * T)))) * n_cycle
         res = simulate(plant, _SineDuty(op.duty, amplitude, w), t_end=(n_settle + n_win) * T,
-                       irradiance=irradiance, load=op.R_load, temperature_C=op.temperature_C, x0=x0,
+                       irradiance=irradiance, load=op.load_ohm, temperature_C=op.temperature_C, x0=x0,
                        duty0=op.duty, delay_periods=0, record_raw=False)
-        v = res.period.v_out[n_settle:n_settle + n_win]
+        v = res.period.v_out_V[n_settle:n_settle + n_win]
         t_mid = (np.arange(n_settle, n_settle + n_win) + 0.5) * T
         y = 2.0 / n_win * np.sum((v - v.mean()) * np.exp(-1j * w * t_mid))
         sinc = math.sin(w * T / 2) / (w * T / 2)

@@ -27,18 +27,18 @@ class RunInputs:
     ----------
     temperature_C : float
         Cell temperature [degC].
-    irradiance, load : Profile
-        Irradiance [W/m2] and load [ohm] over time.
-    v_ref : Profile or None
+    irradiance_W_m2, load_ohm : Profile
+        Irradiance [W/m2] and load resistance [ohm] over time.
+    v_ref_V : Profile or None
         Output reference [V] over time (None: not given).
     duty0 : float
         Initial duty [-], within the converter's limits.
     """
 
     temperature_C: float
-    irradiance: Profile
-    load: Profile
-    v_ref: Profile | None
+    irradiance_W_m2: Profile
+    load_ohm: Profile
+    v_ref_V: Profile | None
     duty0: float
 
 

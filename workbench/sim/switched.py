@@ -38,7 +38,7 @@ has settled at the averaged steady state of d = 0.53 (248.0 V from 36.9 V; the i
 >>> from workbench.model.plant import load_plant
 >>> from workbench.sim.switched import ConstantDuty, simulate
 >>> res = simulate(load_plant(), ConstantDuty(0.53), t_end=0.3, irradiance=1000.0)
->>> len(res.period.v_out), round(float(res.period.v_out[-1]), 1), round(float(res.period.v_pv[-1]), 1)
+>>> len(res.period.v_out_V), round(float(res.period.v_out_V[-1]), 1), round(float(res.period.v_pv_V[-1]), 1)
 (9000, 248.0, 36.9)
 """
 
@@ -204,24 +204,24 @@ class PeriodAverages:
     ----------
     t_s : (n,) period start times [s]
     x : (n, 6) state averages [V, A]
-    v_out, v_pv, i_pv : (n,) output averages [V, V, A]
-    duty, v_ref, irradiance, load_ohm : (n,) what was applied in the period [-, V, W/m2, ohm]
-    x_start : (n, 6); v_out_start, v_pv_start, i_pv_start : (n,)
+    v_out_V, v_pv_V, i_pv_A : (n,) output averages [V, V, A]
+    duty, v_ref_V, irradiance_W_m2, load_ohm : (n,) what was applied in the period [-, V, W/m2, ohm]
+    x_start : (n, 6); v_out_start_V, v_pv_start_V, i_pv_start_A : (n,) [V, V, A]
     """
 
     t_s: np.ndarray
     x: np.ndarray
-    v_out: np.ndarray
-    v_pv: np.ndarray
-    i_pv: np.ndarray
+    v_out_V: np.ndarray
+    v_pv_V: np.ndarray
+    i_pv_A: np.ndarray
     duty: np.ndarray
-    v_ref: np.ndarray
-    irradiance: np.ndarray
+    v_ref_V: np.ndarray
+    irradiance_W_m2: np.ndarray
     load_ohm: np.ndarray
     x_start: np.ndarray
-    v_out_start: np.ndarray
-    v_pv_start: np.ndarray
-    i_pv_start: np.ndarray
+    v_out_start_V: np.ndarray
+    v_pv_start_V: np.ndarray
+    i_pv_start_A: np.ndarray
 
     def state(self, name: str) -> np.ndarray:
         """Average of the state ``name`` (one of ``STATE_NAMES``)."""
@@ -245,12 +245,12 @@ class SwitchedResult:
 
     Attributes
     ----------
-    t : (m,) times [s];  x : (m, 6) states;  v_out, v_pv, i_pv : (m,) outputs [V, V, A]
-    duty, v_ref, irradiance : (m,) values of the period the sample belongs to
+    t_s : (m,) times [s];  x : (m, 6) states;  v_out_V, v_pv_V, i_pv_A : (m,) outputs [V, V, A]
+    duty, v_ref_V, irradiance_W_m2 : (m,) values of the period the sample belongs to [-, V, W/m2]
     mode : (m,) int8 mode index into :data:`MODE_NAMES` (the mode after the sample instant)
     period : PeriodAverages
     x_end : (6,) state at ``t_end_s``;  t_end_s : float, end of the last whole period [s]
-    samples_per_period : int;  t_sw : float [s];  averaging : str (``'exact'``)
+    samples_per_period : int;  t_sw_s : float, the switching period [s];  averaging : str (``'exact'``)
     devices : str
         Device level of the run (``plant.devices``).  For ``capacitive`` and ``full`` also:
         ``x_devices`` (m, 9) raw states with the switch-node voltages, ``x_devices_end`` (9,),
@@ -259,20 +259,20 @@ class SwitchedResult:
         device modes named in ``mode_names``.
     """
 
-    t: np.ndarray
+    t_s: np.ndarray
     x: np.ndarray
-    v_out: np.ndarray
-    v_pv: np.ndarray
-    i_pv: np.ndarray
+    v_out_V: np.ndarray
+    v_pv_V: np.ndarray
+    i_pv_A: np.ndarray
     duty: np.ndarray
-    v_ref: np.ndarray
-    irradiance: np.ndarray
+    v_ref_V: np.ndarray
+    irradiance_W_m2: np.ndarray
     mode: np.ndarray
     period: PeriodAverages
     x_end: np.ndarray
     t_end_s: float
     samples_per_period: int
-    t_sw: float
+    t_sw_s: float
     averaging: str = "exact"
     mode_names: tuple = field(default=MODE_NAMES)
     state_names: tuple = field(default=STATE_NAMES)
@@ -294,15 +294,15 @@ class SwitchedResult:
         ``kind='period'`` the time is the period start and the values are period averages.
         """
         if kind == "raw":
-            x, t = self.x, self.t
-            cols = [t, self.v_out, self.v_pv, x[:, 1], x[:, 3], x[:, 4], x[:, 2], self.duty,
-                    x[:, 0], x[:, 5], self.i_pv, self.v_ref, self.irradiance, self.mode]
+            x = self.x
+            cols = [self.t_s, self.v_out_V, self.v_pv_V, x[:, 1], x[:, 3], x[:, 4], x[:, 2], self.duty,
+                    x[:, 0], x[:, 5], self.i_pv_A, self.v_ref_V, self.irradiance_W_m2, self.mode]
             names = _RAW_COLUMNS + ("mode",)
         elif kind == "period":
             p = self.period
             x = p.x
-            cols = [p.t_s, p.v_out, p.v_pv, x[:, 1], x[:, 3], x[:, 4], x[:, 2], p.duty,
-                    x[:, 0], x[:, 5], p.i_pv, p.v_ref, p.irradiance, p.load_ohm]
+            cols = [p.t_s, p.v_out_V, p.v_pv_V, x[:, 1], x[:, 3], x[:, 4], x[:, 2], p.duty,
+                    x[:, 0], x[:, 5], p.i_pv_A, p.v_ref_V, p.irradiance_W_m2, p.load_ohm]
             names = _RAW_COLUMNS + ("load_ohm",)
         else:
             raise ParameterError(f"kind = {kind!r} is unknown; allowed: 'raw', 'period'")
@@ -523,7 +523,7 @@ def simulate(plant: Plant, controller: Controller, *, t_end: float, irradiance, 
         raise ParameterError(f"sample = {sample!r} is unknown; allowed: 'instant', 'average'")
     run_in = check_run_inputs(plant, controller, irradiance=irradiance, load=load, v_ref=v_ref,
                               temperature_C=temperature_C, duty0=duty0)
-    T_C, g_prof, r_prof, vr_prof, duty0 = (run_in.temperature_C, run_in.irradiance, run_in.load, run_in.v_ref,
+    T_C, g_prof, r_prof, vr_prof, duty0 = (run_in.temperature_C, run_in.irradiance_W_m2, run_in.load_ohm, run_in.v_ref_V,
                                            run_in.duty0)
 
     n_periods = max(1, int(math.ceil((t_end - t0) / T - 1e-9)))
@@ -648,14 +648,14 @@ def _result(run: _Run, G, VR, R, n_grid) -> SwitchedResult:
     pk = ri[:, 1]
     per = run.per
     period = PeriodAverages(
-        t_s=run.t0 + np.arange(n) * run.T, x=per[:, :6], v_out=per[:, 6], v_pv=per[:, 7],
-        i_pv=per[:, 8], duty=run.duty, v_ref=VR, irradiance=G, load_ohm=R, x_start=per[:, 9:15],
-        v_out_start=per[:, 15], v_pv_start=per[:, 16], i_pv_start=per[:, 17])
+        t_s=run.t0 + np.arange(n) * run.T, x=per[:, :6], v_out_V=per[:, 6], v_pv_V=per[:, 7],
+        i_pv_A=per[:, 8], duty=run.duty, v_ref_V=VR, irradiance_W_m2=G, load_ohm=R, x_start=per[:, 9:15],
+        v_out_start_V=per[:, 15], v_pv_start_V=per[:, 16], i_pv_start_A=per[:, 17])
     return SwitchedResult(
-        t=rf[:, K.R_T], x=rf[:, K.R_X:K.R_X + 6], v_out=rf[:, K.R_VOUT], v_pv=rf[:, K.R_VPV],
-        i_pv=rf[:, K.R_IPV], duty=run.duty[pk], v_ref=VR[pk], irradiance=G[pk],
+        t_s=rf[:, K.R_T], x=rf[:, K.R_X:K.R_X + 6], v_out_V=rf[:, K.R_VOUT], v_pv_V=rf[:, K.R_VPV],
+        i_pv_A=rf[:, K.R_IPV], duty=run.duty[pk], v_ref_V=VR[pk], irradiance_W_m2=G[pk],
         mode=ri[:, 0].astype(np.int8), period=period, x_end=c[:6].copy(), t_end_s=t_end,
-        samples_per_period=n_grid, t_sw=run.T)
+        samples_per_period=n_grid, t_sw_s=run.T)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -54,14 +54,15 @@ _WINDOW = 0.6e-6  # integration window after each gate edge [s]
 
 @dataclass(frozen=True)
 class DoublePulse:
-    """Measured switching energies at ``v`` [V] and ``i`` [A]: ``e_on``, ``e_off`` [J], ``q_rr`` [C]."""
+    """Measured switching energies at ``v_V`` [V] and ``i_A`` [A]: ``e_on_J``, ``e_off_J`` [J], the diode's
+    recovery charge ``q_rr_C`` [C] and energy ``e_rec_J`` [J]."""
 
-    v: float
-    i: float
-    e_on: float
-    e_off: float
-    q_rr: float
-    e_rec: float
+    v_V: float
+    i_A: float
+    e_on_J: float
+    e_off_J: float
+    q_rr_C: float
+    e_rec_J: float
 
 
 def double_pulse_netlist(v: float, i: float) -> str:
@@ -97,7 +98,7 @@ def double_pulse(v: float = 100.0, i: float = 4.0) -> DoublePulse:
     """Run the double-pulse test at ``v`` [V] and ``i`` [A] in ngspice (about a second)."""
     res = run_transient(double_pulse_netlist(v, i), vectors={"v_ds": "v(dm)", "i_d": "i(VSW)",
                                                              "v_d": "v(d)", "i_f": "i(VSD)"})
-    t, v_ds, i_d = res.t, res["v_ds"], res["i_d"]
+    t, v_ds, i_d = res.t_s, res["v_ds"], res["i_d"]
     p = v_ds * i_d
     t_off = _T_ON1
     t_on = _T_ON1 + _T_OFF
@@ -119,21 +120,21 @@ class ChargeCurve:
     ----------
     part : str
         ``"IRFP264"`` (output capacitance, gate at the source) or ``"MUR840"`` (reverse junction).
-    v, q : ndarray
+    v_V, q_C : ndarray
         Voltage [V] (increasing, from 0) and charge [C] taken from 0 V.
     """
 
     part: str
-    v: np.ndarray
-    q: np.ndarray
+    v_V: np.ndarray
+    q_C: np.ndarray
 
     def charge(self, V: float) -> float:
         """``Q(V)`` [C]."""
-        return float(np.interp(V, self.v, self.q))
+        return float(np.interp(V, self.v_V, self.q_C))
 
     def energy(self, V: float) -> float:
         """Stored energy ``E(V) = integral_0^V v dq`` [J]."""
-        v, q = self.v, self.q
+        v, q = self.v_V, self.q_C
         sel = v <= V
         vv = np.append(v[sel], V)
         qq = np.append(q[sel], self.charge(V))
@@ -141,7 +142,8 @@ class ChargeCurve:
 
     def capacitance(self, V: float) -> float:
         """Small-signal capacitance ``dQ/dV`` at ``V`` [F]."""
-        return float(np.interp(V, 0.5 * (self.v[1:] + self.v[:-1]), np.diff(self.q) / np.diff(self.v)))
+        v, q = self.v_V, self.q_C
+        return float(np.interp(V, 0.5 * (v[1:] + v[:-1]), np.diff(q) / np.diff(v)))
 
     def charge_equivalent(self, V: float) -> float:
         """``Q(V)/V`` [F]: the linear capacitance that takes the same charge (and time) to reach ``V``."""
@@ -153,7 +155,7 @@ class ChargeCurve:
 
     def energy_power_law(self, v_ref: float, v_lo: float = 20.0, v_hi: float = 200.0) -> tuple[float, float]:
         """``(E(v_ref), k)`` of the power law ``E(V) = E(v_ref) (V / v_ref)^k`` fitted over ``v_lo..v_hi``."""
-        vv = np.geomspace(v_lo, min(v_hi, float(self.v[-1])), 40)
+        vv = np.geomspace(v_lo, min(v_hi, float(self.v_V[-1])), 40)
         ee = np.array([self.energy(x) for x in vv])
         k, _ = np.polyfit(np.log(vv / v_ref), np.log(ee), 1)
         return self.energy(v_ref), float(k)
@@ -190,7 +192,7 @@ def output_charge(part: str = "IRFP264", v_max: float | None = None) -> ChargeCu
     if v_max is None:
         v_max = 240.0 if part == "IRFP264" else 380.0
     res = run_transient(output_charge_netlist(part, v_max), vectors={"v": "v(d)"})
-    t, v = res.t, res["v"]
+    t, v = res.t_s, res["v"]
     k = int(np.argmax(v >= v_max)) if np.any(v >= v_max) else len(v) - 1
     v, q = v[: k + 1], _CHARGE_I * t[: k + 1]
     keep = np.concatenate([[True], np.diff(v) > 0])  # strictly increasing for interpolation
@@ -218,8 +220,8 @@ def diode_reverse_current(v: float = 100.0) -> float:
 
 if __name__ == "__main__":  # pragma: no cover - the figures of the converter file
     r = double_pulse()
-    print(f"double pulse at {r.v:g} V, {r.i:g} A: e_on = {r.e_on * 1e6:.3f} uJ, e_off = {r.e_off * 1e6:.3f} uJ, "
-          f"diode recovery {r.e_rec * 1e6:.3f} uJ -> q_rr = {r.q_rr * 1e9:.2f} nC")
+    print(f"double pulse at {r.v_V:g} V, {r.i_A:g} A: e_on = {r.e_on_J * 1e6:.3f} uJ, e_off = {r.e_off_J * 1e6:.3f} uJ, "
+          f"diode recovery {r.e_rec_J * 1e6:.3f} uJ -> q_rr = {r.q_rr_C * 1e9:.2f} nC")
     m, d = output_charge("IRFP264"), output_charge("MUR840")
     for name, curve in (("S1", m), ("S2", m), ("S3", m), ("D1", d), ("Do", d)):
         V = BLOCKING_V[name]

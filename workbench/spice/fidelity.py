@@ -64,40 +64,49 @@ FIDELITY_POINTS = ((1000.0, 0.53, 445.0, "nominal, CCM"), (200.0, 0.30, 2000.0, 
                    (1000.0, 0.30, 4450.0, "light-load DCM (test point)"), (600.0, 0.25, 3000.0, "light-load DCM (new)"))
 
 
+#: The quantities :class:`Agreement` compares, with the unit suffix of their fields.
+_COMPARED = {"v_out": "V", "v_pv": "V", "i_L1": "A", "v_C1": "V"}
+
+
 @dataclass(frozen=True)
 class Agreement:
     """One open-loop point on both simulators (averages over the last 20 % of the window).
 
-    Attributes are SI values: ``*_model`` from the switched simulation, ``*_ngspice`` from ngspice;
+    The point: ``irradiance_W_m2``, ``duty``, ``load_ohm`` and the window ``t_end_s``.  The
+    averages ``v_out_*_V``, ``v_pv_*_V``, ``i_L1_*_A``, ``v_C1_*_V`` and the efficiencies ``eff_*``
+    [-]: ``*_model_*`` from the switched simulation, ``*_ngspice_*`` from ngspice;
     ``wall_model_s`` and ``wall_ngspice_s`` their wall times [s] (ngspice's: the compared run only,
     ``wall_pss_s`` its steady-state search); ``start`` which states they started from
     (:data:`STARTS`), ``pss_iterations`` ngspice runs of that search (0 for ``start="model"``).
     """
 
     level: str
-    irradiance: float
+    irradiance_W_m2: float
     duty: float
-    R_load: float
-    t_end: float
-    v_out_model: float
-    v_out_ngspice: float
-    v_pv_model: float
-    v_pv_ngspice: float
-    i_L1_model: float
-    i_L1_ngspice: float
+    load_ohm: float
+    t_end_s: float
+    v_out_model_V: float
+    v_out_ngspice_V: float
+    v_pv_model_V: float
+    v_pv_ngspice_V: float
+    i_L1_model_A: float
+    i_L1_ngspice_A: float
     eff_model: float
     eff_ngspice: float
     wall_model_s: float
     wall_ngspice_s: float
     start: str = "model"
-    v_C1_model: float = float("nan")
-    v_C1_ngspice: float = float("nan")
+    v_C1_model_V: float = float("nan")
+    v_C1_ngspice_V: float = float("nan")
     pss_iterations: int = 0
     wall_pss_s: float = 0.0
 
     def rel(self, name: str) -> float:
         """Relative difference model/ngspice - 1 of ``v_out``, ``v_pv``, ``i_L1`` or ``v_C1``."""
-        return getattr(self, f"{name}_model") / getattr(self, f"{name}_ngspice") - 1.0
+        if name not in _COMPARED:
+            raise ParameterError(f"name = {name!r} is not compared; allowed: {', '.join(_COMPARED)}")
+        unit = _COMPARED[name]
+        return getattr(self, f"{name}_model_{unit}") / getattr(self, f"{name}_ngspice_{unit}") - 1.0
 
     @property
     def eff_points(self) -> float:
@@ -162,7 +171,7 @@ def _ngspice_states(plant, level, duty, g, R, x6, n, t_step_max, transform=None)
     text = netlist(plant, duty=duty, irradiance=g, R_load=R, t_end=n * T, x0=x6, devices=NETLIST_OF_LEVEL[level],
                    t_step_max=t_step_max)
     ng = run_transient(text if transform is None else transform(text))
-    return np.array([np.interp(n * T, ng.t, ng[s]) for s in STATE_NAMES]), ng.wall_s
+    return np.array([np.interp(n * T, ng.t_s, ng[s]) for s in STATE_NAMES]), ng.wall_s
 
 
 def ngspice_periodic_steady_state(plant: Plant, level: str, *, irradiance: float, duty: float, R_load: float,
@@ -250,14 +259,14 @@ def compare(plant: Plant, level: str, *, irradiance: float, duty: float, R_load:
     n = len(sw.period.t_s)
     last = slice(n - n // 5, n)
     p = sw.period
-    eff_sw = (p.v_out[last].mean() ** 2 / R_load) / np.mean(p.v_pv[last] * p.i_pv[last])
+    eff_sw = (p.v_out_V[last].mean() ** 2 / R_load) / np.mean(p.v_pv_V[last] * p.i_pv_A[last])
     fine = ng.resample(pl.converter.t_sw / 400)
     w = fine.window(0.2)
     v_out, v_pv = fine["v_out"][w], fine["v_pv"][w]
     i_pv = fine["i_L1"][w] + (v_pv - fine["v_Cin"][w]) / max(pl.converter.esr_Cin, 1e-6)
     eff_ng = (np.mean(v_out ** 2) / R_load) / np.mean(v_pv * i_pv)
     return Agreement(level, float(irradiance), float(duty), float(R_load), float(t_end),
-                     float(p.v_out[last].mean()), ng.mean("v_out"), float(p.v_pv[last].mean()), ng.mean("v_pv"),
+                     float(p.v_out_V[last].mean()), ng.mean("v_out"), float(p.v_pv_V[last].mean()), ng.mean("v_pv"),
                      float(p.state("i_L1")[last].mean()), ng.mean("i_L1"), float(eff_sw), float(eff_ng),
                      wall_sw, float(ng.wall_s), start, float(p.state("v_C1")[last].mean()), ng.mean("v_C1"),
                      int(iters), float(wall_pss))
@@ -271,36 +280,36 @@ def compare(plant: Plant, level: str, *, irradiance: float, duty: float, R_load:
 class PowerBudget:
     """Period-averaged powers of one run [W] (over whole periods of its last 20 %).
 
-    ``sources``: power put into the circuit (``pv``: the module's output; ngspice: ``driver1-3``,
-    the gate drivers).  ``sinks``: where it goes (``load``, device losses, ``stored_*``: the rate of
-    change of a capacitor's or inductor's energy over the window, zero in a periodic steady state).
-    ``residual`` = sum of sources - sum of sinks (numerical, and what a budget leaves out).
-    ``means``: averages of v_out, v_pv, i_L1, v_C1 [V, A].
+    ``sources_W``: power put into the circuit (``pv``: the module's output; ngspice: ``driver1-3``,
+    the gate drivers).  ``sinks_W``: where it goes (``load``, device losses, ``stored_*``: the rate
+    of change of a capacitor's or inductor's energy over the window, zero in a periodic steady
+    state).  ``residual_W`` = sum of sources - sum of sinks (numerical, and what a budget leaves
+    out).  ``means``: averages ``v_out_V``, ``v_pv_V``, ``i_L1_A``, ``v_C1_V`` [V, A].
     """
 
     simulator: str
-    sources: dict
-    sinks: dict
-    residual: float
+    sources_W: dict
+    sinks_W: dict
+    residual_W: float
     means: dict = field(default_factory=dict)
 
     @property
-    def losses(self) -> float:
+    def losses_W(self) -> float:
         """Sum of the sinks other than the load and the stored-energy terms [W]."""
-        return sum(v for k, v in self.sinks.items() if k != "load" and not k.startswith("stored_"))
+        return sum(v for k, v in self.sinks_W.items() if k != "load" and not k.startswith("stored_"))
 
     @property
-    def stored(self) -> float:
+    def stored_W(self) -> float:
         """Sum of the stored-energy terms [W]."""
-        return sum(v for k, v in self.sinks.items() if k.startswith("stored_"))
+        return sum(v for k, v in self.sinks_W.items() if k.startswith("stored_"))
 
     @property
     def efficiency(self) -> float:
         """``load / pv``, what :func:`compare` reports as the efficiency."""
-        return self.sinks["load"] / self.sources["pv"]
+        return self.sinks_W["load"] / self.sources_W["pv"]
 
     def to_dict(self) -> dict:
-        return dict(asdict(self), losses=self.losses, stored=self.stored, efficiency=self.efficiency)
+        return dict(asdict(self), losses_W=self.losses_W, stored_W=self.stored_W, efficiency=self.efficiency)
 
 
 _BUDGET_SAVE = ("v(p)", "v(s)", "v(c)", "v(a)", "v(r)", "v(o)", "v(xcin)", "v(xc1)", "v(xco)", "v(xl1)", "v(xl2)",
@@ -327,7 +336,7 @@ def power_budget(plant: Plant, *, irradiance: float, duty: float, R_load: float,
                    devices="full", t_step_max=T / 1000.0 if t_step_max is None else t_step_max, save=_BUDGET_SAVE,
                    sense=True)
     ng = run_transient(text, vectors={s.replace("(", "_").replace(")", ""): s for s in _BUDGET_SAVE})
-    t = ng.t
+    t = ng.t_s
     n_per = int(round(t_end / T))
     k0 = n_per - max(1, int(round(0.2 * n_per)))
     ta, tb = k0 * T, n_per * T
@@ -368,7 +377,7 @@ def power_budget(plant: Plant, *, irradiance: float, duty: float, R_load: float,
     for name, C, y in (("Cin", c.Cin, V("xcin")), ("C1", c.C1, V("xc1")), ("Co", c.Co, V("xco") - vr),
                        ("L1", c.L1, i1), ("L2", c.L2, i2), ("L3", c.L3, i3)):
         sinks[f"stored_{name}"] = 0.5 * C * (at(y, tb) ** 2 - at(y, ta) ** 2) / dt
-    means = {"v_out": avg(vo - vr), "v_pv": avg(vp), "i_L1": avg(i1), "v_C1": avg(V("xc1"))}
+    means = {"v_out_V": avg(vo - vr), "v_pv_V": avg(vp), "i_L1_A": avg(i1), "v_C1_V": avg(V("xc1"))}
     return PowerBudget("ngspice", sources, sinks, sum(sources.values()) - sum(sinks.values()), means)
 
 
@@ -410,7 +419,7 @@ def model_power_budget(plant: Plant, *, irradiance: float, duty: float, R_load: 
     x0 = device_periodic_steady_state(plant, duty, irradiance, R_load=R_load)
     sw = simulate(plant, ConstantDuty(duty), t_end=n_periods * T, irradiance=irradiance, load=R_load, x0=x0,
                   duty0=duty, samples_per_period=samples_per_period)
-    t, X, u, mode = sw.t, sw.x_devices, sw.i_pv, sw.mode.astype(np.int64) & 0xFF
+    t, X, u, mode = sw.t_s, sw.x_devices, sw.i_pv_A, sw.mode.astype(np.int64) & 0xFF
     funs = _branch_function(c, dev, float(R_load))
     nb = len(BRANCH_NAMES)
     ends = [np.empty((len(t) - 1, nb + 4)) for _ in range(2)]
@@ -461,8 +470,8 @@ def model_power_budget(plant: Plant, *, irradiance: float, duty: float, R_load: 
                        ("L3", c.L3, 4)):
         sinks[f"stored_{name}"] = 0.5 * C * (X[-1, s] ** 2 - X[0, s] ** 2) / span
     p = sw.period
-    means = {"v_out": float(p.v_out.mean()), "v_pv": float(p.v_pv.mean()), "i_L1": float(p.state("i_L1").mean()),
-             "v_C1": float(p.state("v_C1").mean())}
+    means = {"v_out_V": float(p.v_out_V.mean()), "v_pv_V": float(p.v_pv_V.mean()),
+             "i_L1_A": float(p.state("i_L1").mean()), "v_C1_V": float(p.state("v_C1").mean())}
     return PowerBudget(f"model ({plant.devices})", sources, sinks, sum(sources.values()) - sum(sinks.values()), means)
 
 

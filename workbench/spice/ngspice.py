@@ -160,7 +160,7 @@ class TransientResult:
 
     Attributes
     ----------
-    t : ndarray (n,)
+    t_s : ndarray (n,)
         Time points [s] (ngspice's own, non-uniform: averages must be time-weighted).
     signals : dict of str -> ndarray (n,)
         Named waveforms [V or A], one per requested vector.
@@ -174,7 +174,7 @@ class TransientResult:
         ngspice's standard output and error.
     """
 
-    t: np.ndarray = field(repr=False)
+    t_s: np.ndarray = field(repr=False)
     signals: dict = field(repr=False)
     expressions: dict
     wall_s: float
@@ -212,24 +212,24 @@ class TransientResult:
         nominal point: 15-30 % of the 0.12 V ripple the circuit has without them.
         """
         dt = check_positive("dt", dt, "s")
-        k0, k1 = math.ceil(self.t[0] / dt - 1e-9), math.floor(self.t[-1] / dt + 1e-9)
+        k0, k1 = math.ceil(self.t_s[0] / dt - 1e-9), math.floor(self.t_s[-1] / dt + 1e-9)
         if k1 - k0 < 1:
             raise ParameterError(f"dt = {dt:g} s leaves fewer than two points in the run")
         t = np.arange(k0, k1 + 1) * dt
-        t = np.clip(t, self.t[0], self.t[-1])
-        signals = {n: np.interp(t, self.t, y) for n, y in self.signals.items()}
+        t = np.clip(t, self.t_s[0], self.t_s[-1])
+        signals = {n: np.interp(t, self.t_s, y) for n, y in self.signals.items()}
         return TransientResult(t, signals, dict(self.expressions), self.wall_s, self.parse_s, self.log)
 
     def window(self, last: float = 0.2) -> np.ndarray:
         """Boolean mask of the points in the last fraction ``last`` of the run."""
         check_range("last", last, 0.0, 1.0, low_inclusive=False)
-        t0 = self.t[-1] - last * (self.t[-1] - self.t[0])
-        return self.t >= t0
+        t0 = self.t_s[-1] - last * (self.t_s[-1] - self.t_s[0])
+        return self.t_s >= t0
 
     def mean(self, name: str, last: float = 0.2) -> float:
         """Time-weighted (trapezoidal) average of ``name`` over the last fraction ``last`` of the run."""
         m = self.window(last)
-        t, y = self.t[m], self[name][m]
+        t, y = self.t_s[m], self[name][m]
         if t.size < 2:
             return float(y[-1])
         return float(np.trapezoid(y, t) / (t[-1] - t[0]))
@@ -243,7 +243,7 @@ class TransientResult:
         :meth:`resample` ``(T_sw / 200)`` to leave out the nanosecond spikes of diode turn-on.
         """
         m = self.window(last)
-        t, y = self.t[m], self[name][m]
+        t, y = self.t_s[m], self[name][m]
         if period is None:
             return float(np.ptp(y))
         period = check_positive("period", period, "s")

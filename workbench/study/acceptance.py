@@ -51,6 +51,6 @@ def closed_loop(plant, name: str, scenarios=PAPER_SCENARIOS, **options) -> tuple
             segs.append(d)
         out[scn] = {"wall_s": v.wall_s, "segments": segs}
         p = v.result.period
-        waves[scn] = (p.t_s.copy(), p.v_out.copy(), p.v_ref.copy(), p.duty.copy(), p.v_pv.copy())
+        waves[scn] = (p.t_s.copy(), p.v_out_V.copy(), p.v_ref_V.copy(), p.duty.copy(), p.v_pv_V.copy())
         log.info("%s %s: %.1f s", name, scn, v.wall_s)
     return out, waves

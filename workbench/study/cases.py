@@ -259,7 +259,7 @@ def case_margins(plant: Plant, case: Case, verification, req: Requirements) -> d
     segment}, "worst": min margin, "segments": [...]}``.
     """
     p = verification.result.period
-    t = p.t_s + 0.5 * verification.result.t_sw
+    t = p.t_s + 0.5 * verification.result.t_sw_s
     margins = {k: None for k in REQUIREMENT_NAMES}
     detail = {}
     segs = []
@@ -267,7 +267,7 @@ def case_margins(plant: Plant, case: Case, verification, req: Requirements) -> d
         if case.start == "steady" and k == 0:
             continue
         m = verdict.metrics
-        v_tail = float(np.mean(p.v_out[tail_window(t, m.t_start_s, m.t_end_s)]))
+        v_tail = float(np.mean(p.v_out_V[tail_window(t, m.t_start_s, m.t_end_s)]))
         R = verification.scenario.segments[k].load_ohm or plant.load.R_load
         sm = segment_margins(plant, verdict, v_tail, req, case.temperature_C, R)
         segs.append({"segment": k, **{name: val[0] for name, val in sm.items()}})

@@ -39,8 +39,8 @@ Examples
 --------
 The first 50 ms of a start-up under the harness PI.  It needs ``libngspice`` and takes several
 seconds, so it is not run as a doctest; on a 2-core machine it takes about 6.5 s for 1500
-periods and ends with ``res.period.v_out[-1]`` at 144.0 V (:func:`workbench.sim.switched.simulate` gives the same to
-1e-4 V) and ``res.speed`` at 0.009 simulated seconds per second:
+periods and ends with ``res.period.v_out_V[-1]`` at 144.0 V (:func:`workbench.sim.switched.simulate` gives the
+same to 1e-4 V) and ``res.speed`` at 0.009 simulated seconds per second:
 
 .. code-block:: python
 
@@ -50,7 +50,7 @@ periods and ends with ``res.period.v_out[-1]`` at 144.0 V (:func:`workbench.sim.
 
     plant = load_plant().with_converter(c_oss=10e-12)
     res = cosimulate(plant, simple_pi(plant), t_end=0.05, irradiance=1000.0, v_ref=250.0)
-    res.period.v_out[-1], res.speed
+    res.period.v_out_V[-1], res.speed
 """
 
 from __future__ import annotations
@@ -90,8 +90,8 @@ class CosimResult:
     ----------
     period : PeriodAverages
         Averages over each period (integrals of ngspice's waveforms) and the sampled values at
-        each period start (``x_start``, ``v_out_start``, ...: what the controller saw).
-    t_sw : float
+        each period start (``x_start``, ``v_out_start_V``, ...: what the controller saw).
+    t_sw_s : float
         Switching period [s].
     t_end_s : float
         End of the last period [s].
@@ -116,7 +116,7 @@ class CosimResult:
     """
 
     period: PeriodAverages
-    t_sw: float
+    t_sw_s: float
     t_end_s: float
     devices: str
     wall_s: float
@@ -367,7 +367,7 @@ def cosimulate(plant: Plant, controller: Controller, *, t_end: float, irradiance
     t_end = check_positive("t_end", t_end, "s")
     run_in = check_run_inputs(plant, controller, irradiance=irradiance, load=load, v_ref=v_ref,
                               temperature_C=temperature_C, duty0=duty0)
-    T_C, g_prof, r_prof, vr_prof, duty0 = (run_in.temperature_C, run_in.irradiance, run_in.load, run_in.v_ref,
+    T_C, g_prof, r_prof, vr_prof, duty0 = (run_in.temperature_C, run_in.irradiance_W_m2, run_in.load_ohm, run_in.v_ref_V,
                                            run_in.duty0)
 
     n = max(1, int(math.ceil(t_end / T - 1e-9)))
@@ -402,10 +402,10 @@ def cosimulate(plant: Plant, controller: Controller, *, t_end: float, irradiance
         ng.clear()
     s = drv.samples
     period = PeriodAverages(
-        t_s=t_k, x=avg[:, :6], v_out=avg[:, 6], v_pv=avg[:, 7], i_pv=avg[:, 8],
-        duty=np.asarray(drv.duty, dtype=float), v_ref=VR, irradiance=G, load_ohm=R,
-        x_start=s[:, :6], v_out_start=s[:, 6], v_pv_start=s[:, 7], i_pv_start=s[:, 8])
-    return CosimResult(period=period, t_sw=T, t_end_s=n * T, devices=devices, wall_s=wall, cpu_s=cpu,
+        t_s=t_k, x=avg[:, :6], v_out_V=avg[:, 6], v_pv_V=avg[:, 7], i_pv_A=avg[:, 8],
+        duty=np.asarray(drv.duty, dtype=float), v_ref_V=VR, irradiance_W_m2=G, load_ohm=R,
+        x_start=s[:, :6], v_out_start_V=s[:, 6], v_pv_start_V=s[:, 7], i_pv_start_A=s[:, 8])
+    return CosimResult(period=period, t_sw_s=T, t_end_s=n * T, devices=devices, wall_s=wall, cpu_s=cpu,
                        n_points=int(t.size), late_samples=drv.late, netlist=text, x_end=ends[:6],
                        waveforms=waves)
 

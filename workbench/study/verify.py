@@ -110,8 +110,8 @@ class Verification:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         p = self.result.period
-        cols = [p.t_s, p.v_ref, p.v_out, p.v_pv, p.irradiance, p.duty, p.load_ohm,
-                p.state("i_L1"), p.state("i_L2"), p.state("i_L3"), p.state("v_C1"), p.i_pv]
+        cols = [p.t_s, p.v_ref_V, p.v_out_V, p.v_pv_V, p.irradiance_W_m2, p.duty, p.load_ohm,
+                p.state("i_L1"), p.state("i_L2"), p.state("i_L3"), p.state("v_C1"), p.i_pv_A]
         wf = out / "waveform.csv"
         with atomic_path(wf) as tmp, open(tmp, "w", newline="") as fh:
             w = csv.writer(fh)
@@ -126,7 +126,7 @@ class Verification:
 def judge_segments(plant: Plant, scenario: Scenario, result: SwitchedResult) -> tuple:
     """Cut a run into the scenario's segments, check each with the operating-point solver, measure."""
     p = result.period
-    t, v, v_pv = p.t_s + 0.5 * result.t_sw, p.v_out, p.v_pv  # averages belong to mid-period
+    t, v, v_pv = p.t_s + 0.5 * result.t_sw_s, p.v_out_V, p.v_pv_V  # averages belong to mid-period
     out = []
     for seg, (t0, t1) in zip(scenario.segments, scenario.segment_bounds()):
         R = plant.load.R_load if seg.load_ohm is None else seg.load_ohm

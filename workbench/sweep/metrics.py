@@ -74,9 +74,9 @@ def pid_metrics(margins_file: Path) -> PidMetrics:
                and (spec.get("mt_max") is None or (mt is not None and mt <= spec["mt_max"] * tol)))
     return PidMetrics(
         gains=PIDGains(**m["pid"]["gains"]), spec=MarginSpec(**spec), n_points=sum(int(w["n_points"]) for w in grids),
-        all_stable=all_stable, slowest_crossover_Hz=min(cross) / (2 * math.pi) if cross else None,
-        worst_phase_margin_deg=pm, worst_phase_margin_at=worst["worst_phase_margin_deg"][1],
-        worst_gain_margin_dB=gm, worst_gain_margin_at=worst["worst_gain_margin_db"][1],
+        all_stable=all_stable, slowest_crossover_hz=min(cross) / (2 * math.pi) if cross else None,
+        worst_phase_margin_deg=pm, worst_phase_margin_deg_at=worst["worst_phase_margin_deg"][1],
+        worst_gain_margin_db=gm, worst_gain_margin_db_at=worst["worst_gain_margin_db"][1],
         worst_ms=ms, worst_ms_at=worst["worst_ms"][1], worst_mt=mt, worst_mt_at=worst["worst_mt"][1], spec_met=met)
 
 
@@ -111,7 +111,7 @@ def scenario_metrics(plant, gains: Path, req) -> ScenarioMetrics:
     for scn in PAPER_SCENARIOS:
         v = verify(plant, scn, "pid", controller_options={"path": gains})
         p = v.result.period
-        t = p.t_s + 0.5 * v.result.t_sw
+        t = p.t_s + 0.5 * v.result.t_sw_s
         segs = []
         for k, verdict in enumerate(v.segments):
             m = verdict.metrics
@@ -123,7 +123,7 @@ def scenario_metrics(plant, gains: Path, req) -> ScenarioMetrics:
             if not (v.scenario.start == "steady" and k == 0):  # a steady lead-in is the initial condition
                 tail = (t >= m.t_end_s - 0.1 * (m.t_end_s - m.t_start_s)) & (t <= m.t_end_s)
                 R = v.scenario.segments[k].load_ohm or plant.load.R_load
-                sm = segment_margins(plant, verdict, float(np.mean(p.v_out[tail])), req, v.scenario.temperature_C, R)
+                sm = segment_margins(plant, verdict, float(np.mean(p.v_out_V[tail])), req, v.scenario.temperature_C, R)
                 margins = {name: float(val) for name, (val, _info) in sm.items()}
                 for name, (val, _info) in sm.items():
                     val = float(val) if math.isfinite(val) else -1e3
@@ -176,12 +176,12 @@ def nominal_metrics(plant, gains: Path) -> NominalMetrics:
     res_pole = min(cplx, key=lambda z: -z.real / abs(z)) if cplx else None
     rhp = [complex(z) for z in lin.zeros() if z.real > 0]
     averaged = dict(
-        irradiance_W_m2=G, v_ref_V=V, R_load_ohm=plant.load.R_load, temperature_C=plant.load.temperature_C,
+        irradiance_W_m2=G, v_ref_V=V, load_ohm=plant.load.R_load, temperature_C=plant.load.temperature_C,
         feasible=op.feasible, reason=op.reason, duty_averaged=op.duty,
         efficiency_averaged=op.efficiency if op.feasible else None,
-        resonance_Hz=abs(res_pole) / (2 * math.pi) if res_pole else None,
+        resonance_hz=abs(res_pole) / (2 * math.pi) if res_pole else None,
         resonance_damping=-res_pole.real / abs(res_pole) if res_pole else None,
-        rhp_zero_Hz=min(abs(z) for z in rhp) / (2 * math.pi) if rhp else None)
+        rhp_zero_hz=min(abs(z) for z in rhp) / (2 * math.pi) if rhp else None)
     if not op.feasible:
         return NominalMetrics(**averaged, note=f"the nominal point is not feasible ({op.reason})")
     c = plant.converter
@@ -191,15 +191,15 @@ def nominal_metrics(plant, gains: Path) -> NominalMetrics:
                    thin_raw_before=NOMINAL_RUN_S - NOMINAL_WINDOW_S)
     per = res.period
     k = per.t_s >= res.t_end_s - NOMINAL_WINDOW_S - 1e-12
-    p_out = float(np.mean(per.v_out[k] ** 2 / per.load_ohm[k]))
-    p_pv = float(np.mean(per.v_pv[k] * per.i_pv[k]))
-    raw = res.t >= per.t_s[k][0]
+    p_out = float(np.mean(per.v_out_V[k] ** 2 / per.load_ohm[k]))
+    p_pv = float(np.mean(per.v_pv_V[k] * per.i_pv_A[k]))
+    raw = res.t_s >= per.t_s[k][0]
     starts = per.t_s[k]
-    cut = np.searchsorted(res.t[raw], starts[1:])
-    v_pp = [float(np.ptp(s)) for s in np.split(res.v_out[raw], cut) if s.size > 1]
+    cut = np.searchsorted(res.t_s[raw], starts[1:])
+    v_pp = [float(np.ptp(s)) for s in np.split(res.v_out_V[raw], cut) if s.size > 1]
     i_pp = [float(np.ptp(s)) for s in np.split(res.state("i_L1")[raw], cut) if s.size > 1]
     switched = SwitchedNominal(
-        efficiency=p_out / p_pv, p_out_W=p_out, p_pv_W=p_pv, v_out_mean_V=float(np.mean(per.v_out[k])),
+        efficiency=p_out / p_pv, p_out_W=p_out, p_pv_W=p_pv, v_out_mean_V=float(np.mean(per.v_out_V[k])),
         duty_mean=float(np.mean(per.duty[k])), v_out_ripple_pp_V=max(v_pp), i_L1_ripple_pp_A=max(i_pp),
         window_s=NOMINAL_WINDOW_S, run_s=NOMINAL_RUN_S, devices=plant.devices)
     return NominalMetrics(**averaged, switched=switched)

@@ -111,7 +111,7 @@ def one_line(result: VariantResult) -> str:
         return f"failed: {result.error}"
     m = result.metrics
     ts = m.scenarios.worst_settling_s
-    return (f"PM {_fmt(m.pid.worst_phase_margin_deg)} deg, GM {_fmt(m.pid.worst_gain_margin_dB)} dB, "
+    return (f"PM {_fmt(m.pid.worst_phase_margin_deg)} deg, GM {_fmt(m.pid.worst_gain_margin_db)} dB, "
             f"Ms {_fmt(m.pid.worst_ms, 1.0, '{:.2f}')}, settling "
             + ("not settled" if ts is None else f"{ts * 1e3:.1f} ms")
             + f", efficiency {_fmt(m.nominal.efficiency_switched, 100.0, '{:.2f}')} %"
@@ -171,7 +171,7 @@ def _markdown(record: SweepRecord, chk: CheckedSweep, rows: dict[str, VariantRes
                                                    + f" (worst {scn.worst_margin_at})")
         lines.append("| " + " | ".join([name] + vals + [
             f"{pid.gains.kp:.4g} / {pid.gains.ki:.4g}", _fmt(pid.worst_phase_margin_deg),
-            _fmt(pid.worst_gain_margin_dB), _fmt(pid.worst_ms, 1.0, "{:.3f}"), "met" if pid.spec_met else "NOT met",
+            _fmt(pid.worst_gain_margin_db), _fmt(pid.worst_ms, 1.0, "{:.3f}"), "met" if pid.spec_met else "NOT met",
             sett, _fmt(scn.worst_overshoot_pct, 1.0, "{:.2f}"), req,
             _fmt(nom.efficiency_switched, 100.0, "{:.2f}"), _fmt(nom.v_out_ripple_pp_V, 1.0, "{:.3f}"),
             "yes" if r.requirements_held else "no"]) + " |")
@@ -188,10 +188,10 @@ def _markdown(record: SweepRecord, chk: CheckedSweep, rows: dict[str, VariantRes
             if not r or not r.ok:
                 continue
             n = r.metrics.nominal
-            res = "–" if n.resonance_Hz is None else f"{n.resonance_Hz:.1f} ({n.resonance_damping:.3f})"
+            res = "–" if n.resonance_hz is None else f"{n.resonance_hz:.1f} ({n.resonance_damping:.3f})"
             lines.append(f"| `{var.name}` | {_fmt(n.efficiency_averaged, 100.0, '{:.2f}')} | "
                          f"{_fmt(n.efficiency_switched, 100.0, '{:.2f}')} | {_fmt(n.i_L1_ripple_pp_A, 1.0, '{:.3f}')} | "
-                         f"{res} | {_fmt(n.rhp_zero_Hz, 1.0, '{:.0f}')} | {_fmt(r.metrics.pid.slowest_crossover_Hz)} | "
+                         f"{res} | {_fmt(n.rhp_zero_hz, 1.0, '{:.0f}')} | {_fmt(r.metrics.pid.slowest_crossover_hz)} | "
                          f"{r.elapsed_s:.0f} |")
         lines += [""]
         fals = [(var.name, rows[var.name].falsify) for var in chk.variants
@@ -238,7 +238,7 @@ def _explanations(record: SweepRecord, r0: VariantResult) -> list[str]:
             f"steady-state error < {req.steady_state_error_max * 100:g} %, no PV collapse, the power-limit hold), "
             "as `workbench falsify` judges its cases; the count of violating segments per requirement.",
             f"* **efficiency, switched**: P_out / P_pv at {nom.irradiance_W_m2:g} W/m2, {nom.v_ref_V:g} V, "
-            f"{nom.R_load_ohm:g} ohm, {nom.temperature_C:g} degC with the PID in the loop on the switched "
+            f"{nom.load_ohm:g} ohm, {nom.temperature_C:g} degC with the PID in the loop on the switched "
             f"simulation (device level `{nom.switched.devices if nom.switched else '?'}`), from the periodic steady "
             f"state, over the last {NOMINAL_WINDOW_S * 1e3:g} ms of {NOMINAL_RUN_S * 1e3:g} ms (products of period "
             "averages); **v_out ripple**: the largest peak-to-peak output voltage within one switching period there.",
@@ -263,7 +263,7 @@ def _plot(path: Path, chk: CheckedSweep, rows: dict[str, VariantResult]) -> Path
                ("worst overshoot [%]", lambda m: m.scenarios.worst_overshoot_pct, 1.0,
                 100.0 * req.overshoot_max if req and req.overshoot_max else None),
                ("worst phase margin [deg]", lambda m: m.pid.worst_phase_margin_deg, 1.0, spec and spec.pm_min_deg),
-               ("worst gain margin [dB]", lambda m: m.pid.worst_gain_margin_dB, 1.0, spec and spec.gm_min_db),
+               ("worst gain margin [dB]", lambda m: m.pid.worst_gain_margin_db, 1.0, spec and spec.gm_min_db),
                ("worst Ms", lambda m: m.pid.worst_ms, 1.0, spec and spec.ms_max),
                ("efficiency at the nominal point, switched [%]", lambda m: m.nominal.efficiency_switched, 100.0, None))
     fig, axs = plt.subplots(2, 3, figsize=(14, 7.5))

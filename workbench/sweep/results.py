@@ -4,9 +4,9 @@
 (:class:`PidMetrics`), the paper's scenarios (:class:`ScenarioMetrics` of :class:`ScenarioRun` of
 :class:`SegmentResult`) and the nominal point (:class:`NominalMetrics`, with
 :class:`SwitchedNominal`); :class:`FalsifySummary` is one envelope search of a ``full`` study.
-Each ``to_dict`` gives the JSON the sweep writes (its keys are those of the files, e.g.
-``worst_gain_margin_db`` for the field ``worst_gain_margin_dB``), and ``from_dict`` reads it back
-(a finished variant's ``result.json`` when a rerun reuses it): ``from_dict(d).to_dict() == d``.
+Each ``to_dict`` gives the JSON the sweep writes, whose keys are the fields' names (the names of
+quantities of ``docs/design.md``), and ``from_dict`` reads it back (a finished variant's
+``result.json`` when a rerun reuses it): ``from_dict(d).to_dict() == d``.
 Values pass unchanged in both directions; a number the computation made infinite is written as
 null, as every JSON file of the workbench writes one (:func:`workbench.core.io.to_jsonable`).
 """
@@ -25,11 +25,6 @@ __all__ = ["PidMetrics", "SegmentResult", "ScenarioRun", "ScenarioMetrics", "Swi
            "VariantMetrics", "FalsifySummary"]
 
 
-#: PidMetrics field -> its JSON key, where they differ (the files' keys predate the unit suffixes)
-_PID_KEYS = {"slowest_crossover_Hz": "slowest_crossover_hz", "worst_phase_margin_at": "worst_phase_margin_deg_at",
-             "worst_gain_margin_dB": "worst_gain_margin_db", "worst_gain_margin_at": "worst_gain_margin_db_at"}
-
-
 @dataclass(frozen=True)
 class PidMetrics:
     """The variant's PID over its design and validation grids (from the independent margins file).
@@ -44,14 +39,14 @@ class PidMetrics:
         Grid points over both grids.
     all_stable : bool
         Every loop stable.
-    slowest_crossover_Hz : float or None
+    slowest_crossover_hz : float or None
         The slowest gain crossover [Hz] (None: no grid gave one).
-    worst_phase_margin_deg, worst_gain_margin_dB : float or None
+    worst_phase_margin_deg, worst_gain_margin_db : float or None
         The smallest phase margin [deg] and gain margin (both directions) [dB]; None: infinite.
     worst_ms, worst_mt : float or None
         The largest peak sensitivity and complementary sensitivity [-].
-    worst_phase_margin_at, worst_gain_margin_at, worst_ms_at, worst_mt_at : str or None
-        The grid point of each (its label, as the margins file gives it).
+    worst_phase_margin_deg_at, worst_gain_margin_db_at, worst_ms_at, worst_mt_at : str or None
+        The grid point of each (its label, as the margins file gives it under the same key).
     spec_met : bool
         The margins within ``spec`` (to a relative :data:`workbench.sweep.metrics.SPEC_TOLERANCE`)
         and every loop stable.
@@ -61,11 +56,11 @@ class PidMetrics:
     spec: MarginSpec
     n_points: int
     all_stable: bool
-    slowest_crossover_Hz: float | None
+    slowest_crossover_hz: float | None
     worst_phase_margin_deg: float | None
-    worst_phase_margin_at: str | None
-    worst_gain_margin_dB: float | None
-    worst_gain_margin_at: str | None
+    worst_phase_margin_deg_at: str | None
+    worst_gain_margin_db: float | None
+    worst_gain_margin_db_at: str | None
     worst_ms: float | None
     worst_ms_at: str | None
     worst_mt: float | None
@@ -76,7 +71,7 @@ class PidMetrics:
         """The row's ``pid`` entry."""
         d = {"gains": self.gains.to_dict(), "spec": self.spec.to_dict()}
         for name in list(self.__dataclass_fields__)[2:]:
-            d[_PID_KEYS.get(name, name)] = getattr(self, name)
+            d[name] = getattr(self, name)
         return d
 
     @classmethod
@@ -85,7 +80,7 @@ class PidMetrics:
         from ..controllers.pid import PIDGains
         from ..tuning.margins import MarginSpec
 
-        rest = {name: d[_PID_KEYS.get(name, name)] for name in list(cls.__dataclass_fields__)[2:]}
+        rest = {name: d[name] for name in list(cls.__dataclass_fields__)[2:]}
         return cls(PIDGains(**d["gains"]), MarginSpec(**d["spec"]), **rest)
 
 
@@ -260,10 +255,6 @@ class SwitchedNominal:
         return cls(d["efficiency_switched"], **{name: d[name] for name in list(cls.__dataclass_fields__)[1:]})
 
 
-#: NominalMetrics field -> its JSON key, where they differ
-_NOMINAL_KEYS = {"resonance_Hz": "resonance_hz", "rhp_zero_Hz": "rhp_zero_hz"}
-
-
 @dataclass(frozen=True)
 class NominalMetrics:
     """The variant at the nominal point (:func:`workbench.sweep.metrics.nominal_point`).
@@ -272,7 +263,7 @@ class NominalMetrics:
     ----------
     irradiance_W_m2, v_ref_V : float
         The point: irradiance [W/m2] and reference [V].
-    R_load_ohm : float
+    load_ohm : float
         The plant's load [ohm].
     temperature_C : float
         The plant's cell temperature [degC].
@@ -283,9 +274,9 @@ class NominalMetrics:
         The averaged model's duty there [-].
     efficiency_averaged : float or None
         The averaged model's efficiency there [-] (None where infeasible).
-    resonance_Hz, resonance_damping : float or None
+    resonance_hz, resonance_damping : float or None
         The least-damped complex pole pair of the averaged plant's linearisation [Hz] and its damping [-].
-    rhp_zero_Hz : float or None
+    rhp_zero_hz : float or None
         Its lowest right-half-plane zero of duty to output voltage [Hz].
     switched : SwitchedNominal or None
         The closed loop on the switched simulation (None where the point is infeasible).
@@ -295,15 +286,15 @@ class NominalMetrics:
 
     irradiance_W_m2: float
     v_ref_V: float
-    R_load_ohm: float
+    load_ohm: float
     temperature_C: float
     feasible: bool
     reason: str | None
     duty_averaged: float | None
     efficiency_averaged: float | None
-    resonance_Hz: float | None
+    resonance_hz: float | None
     resonance_damping: float | None
-    rhp_zero_Hz: float | None
+    rhp_zero_hz: float | None
     switched: SwitchedNominal | None = None
     note: str | None = None
 
@@ -324,7 +315,7 @@ class NominalMetrics:
 
     def to_dict(self) -> dict:
         """The row's ``nominal`` entry."""
-        d = {_NOMINAL_KEYS.get(name, name): getattr(self, name) for name in list(self.__dataclass_fields__)[:-2]}
+        d = {name: getattr(self, name) for name in list(self.__dataclass_fields__)[:-2]}
         if self.switched is not None:
             return {**d, **self.switched.to_dict()}
         return {**d, "efficiency_switched": None, "note": self.note}
@@ -332,7 +323,7 @@ class NominalMetrics:
     @classmethod
     def from_dict(cls, d: dict) -> NominalMetrics:
         """The inverse of :meth:`to_dict`."""
-        rest = {name: d[_NOMINAL_KEYS.get(name, name)] for name in list(cls.__dataclass_fields__)[:-2]}
+        rest = {name: d[name] for name in list(cls.__dataclass_fields__)[:-2]}
         if d.get("efficiency_switched") is None:
             return cls(**rest, note=d.get("note"))
         return cls(**rest, switched=SwitchedNominal.from_dict(d))

@@ -32,7 +32,7 @@ class EnvelopePoint:
         [W/m2], [V].
     load_factor : float
         Load resistance over the plant's nominal load [-].
-    R_load_ohm : float
+    load_ohm : float
         Load resistance [ohm].
     lin : Linearisation
         The averaged linearisation there.
@@ -41,7 +41,7 @@ class EnvelopePoint:
     irradiance_W_m2: float
     v_ref_V: float
     load_factor: float
-    R_load_ohm: float
+    load_ohm: float
     lin: Linearisation = field(repr=False)
 
     @property
@@ -57,7 +57,7 @@ class EnvelopePoint:
     def to_dict(self) -> dict:
         """JSON-ready dict."""
         return {"irradiance_W_m2": self.irradiance_W_m2, "v_ref_V": self.v_ref_V,
-                "load_factor": self.load_factor, "R_load_ohm": self.R_load_ohm,
+                "load_factor": self.load_factor, "load_ohm": self.load_ohm,
                 "feasible": self.feasible, "reason": self.lin.op.reason, "duty": self.lin.op.duty,
                 "v_pv_V": self.lin.op.v_pv_V, "dc_gain_V_per_duty": self.lin.dc_gain()}
 

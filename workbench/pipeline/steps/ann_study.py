@@ -95,7 +95,7 @@ def envelope_and_margins(plant, name: str, design=None) -> tuple[dict, str]:
     worst = table.worst()
     feas = [e for e in eqs if e.exists and e.reference_feasible]
     d = {"equilibria": [e.to_dict() for e in eqs],
-         "no_equilibrium": [f"{e.irradiance_W_m2:g} W/m2, {e.v_ref_V:g} V, {e.R_load_ohm:g} ohm"
+         "no_equilibrium": [f"{e.irradiance_W_m2:g} W/m2, {e.v_ref_V:g} V, {e.load_ohm:g} ohm"
                            + (" (held)" if e.exists else "") for e in skipped],
          "max_abs_error_feasible_V": max((abs(e.error_V) for e in feas), default=math.nan),
          "mean_abs_error_feasible_V": float(np.mean([abs(e.error_V) for e in feas])) if feas else math.nan,
@@ -125,12 +125,12 @@ def optimal_startup(plant, G: float, v_ref: float, R: float, band: float = 0.02,
         except SolverFailed as err:
             failures.append(f"{h:g} s: {err}")
             continue
-        outside = np.flatnonzero(np.abs(r.v_out - v_ref) > band * v_ref)
-        t = float(r.t[outside[-1] + 1]) if outside.size and outside[-1] + 1 < r.t.size else math.nan
-        if math.isfinite(t) and t <= float(r.t[-1]) - 0.01:
-            return {"irradiance_W_m2": float(G), "v_ref_V": float(v_ref), "R_load_ohm": float(R),
-                    "settling_time_s": t, "horizon_s": float(r.t[-1])}
-    return {"irradiance_W_m2": float(G), "v_ref_V": float(v_ref), "R_load_ohm": float(R), "settling_time_s": None,
+        outside = np.flatnonzero(np.abs(r.v_out_V - v_ref) > band * v_ref)
+        t = float(r.t_s[outside[-1] + 1]) if outside.size and outside[-1] + 1 < r.t_s.size else math.nan
+        if math.isfinite(t) and t <= float(r.t_s[-1]) - 0.01:
+            return {"irradiance_W_m2": float(G), "v_ref_V": float(v_ref), "load_ohm": float(R),
+                    "settling_time_s": t, "horizon_s": float(r.t_s[-1])}
+    return {"irradiance_W_m2": float(G), "v_ref_V": float(v_ref), "load_ohm": float(R), "settling_time_s": None,
             "horizon_s": float(horizons_s[-1]), "failures": failures}
 
 
@@ -176,7 +176,7 @@ def startup_sweep(plant, names=STARTUP_CONTROLLERS, design=None, irradiances=STA
                 row["controllers"][name] = {
                     "settling_time_s": m.settling_time_s, "overshoot_pct": float(m.overshoot_pct),
                     "settled": bool(m.settled), "pv_collapsed": bool(sv.pv_collapsed),
-                    "v_final_V": float(np.mean(p.v_out[p.t_s >= t_end_s - 0.02])),
+                    "v_final_V": float(np.mean(p.v_out_V[p.t_s >= t_end_s - 0.02])),
                     "meets_targets": meets_targets(m)}
             row["optimal"] = optimal_startup(plant, float(G), float(v), plant.load.R_load) if row["feasible"] else None
             rows.append(row)

@@ -27,12 +27,12 @@ OUT = reports_dir() / "cosim" / "efficiency.json"
 
 
 def measure(plant, op, devices: str, t_end: float = 0.06, last_s: float = 0.02) -> dict:
-    res = run_transient(netlist(plant, duty=op.duty, irradiance=op.irradiance_W_m2, R_load=op.R_load,
+    res = run_transient(netlist(plant, duty=op.duty, irradiance=op.irradiance_W_m2, R_load=op.load_ohm,
                                 t_end=t_end, x0=op.x, devices=devices))
     fine = res.resample(plant.converter.t_sw / 200)
-    m = fine.t >= t_end - last_s
+    m = fine.t_s >= t_end - last_s
     v_out, v_pv = fine["v_out"][m], fine["v_pv"][m]
-    p_out = float(np.mean(v_out ** 2) / op.R_load)
+    p_out = float(np.mean(v_out ** 2) / op.load_ohm)
     p_pv = float(np.mean(v_pv * current(v_pv, plant.pv.at(op.irradiance_W_m2, op.temperature_C))))
     return {"devices": devices, "c_oss_F": plant.converter.c_oss, "v_out_V": float(v_out.mean()),
             "v_pv_V": float(v_pv.mean()), "p_out_W": p_out, "p_pv_W": p_pv, "efficiency": p_out / p_pv,

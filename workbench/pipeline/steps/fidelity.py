@@ -132,10 +132,10 @@ def linear_capacitances(plant, pss_of):
                                             transform=lambda t: linear_capacitance_netlist(t, pl))
         ng = pss_of[("full", g, d, R)]
         xm, xp = model_start(pl, d, g, R), model_start(plain, d, g, R)
-        out.append({"label": label, "irradiance": g, "duty": d, "R_load": R,
-                    "v_C1": {"ngspice": ng.x[2], "ngspice_linear": lin.x[2], "full": xm[2], "full_no_e_oss": xp[2]},
-                    "v_Co": {"ngspice": ng.x[5], "ngspice_linear": lin.x[5], "full": xm[5], "full_no_e_oss": xp[5]}})
-        print("linear capacitances", label, {k: round(v, 3) for k, v in out[-1]["v_Co"].items()}, flush=True)
+        out.append({"label": label, "irradiance_W_m2": g, "duty": d, "load_ohm": R,
+                    "v_C1_V": {"ngspice": ng.x[2], "ngspice_linear": lin.x[2], "full": xm[2], "full_no_e_oss": xp[2]},
+                    "v_Co_V": {"ngspice": ng.x[5], "ngspice_linear": lin.x[5], "full": xm[5], "full_no_e_oss": xp[5]}})
+        print("linear capacitances", label, {k: round(v, 3) for k, v in out[-1]["v_Co_V"].items()}, flush=True)
     return out
 
 
@@ -148,12 +148,12 @@ def ring_figure(plant):
     ng = run_transient(netlist(pl, duty=d, irradiance=g, R_load=R, t_end=3 * T, x0=x0[:6], devices="capacitive",
                                t_step_max=T / 1000), vectors={"i_L1": "i(L1)", "v_s": "v(s)"})
     fig, ax = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
-    ax[0].plot(sw.t * 1e6, sw.state("i_L1"), label="switched model, capacitive")
-    ax[0].plot(ng.t * 1e6, ng["i_L1"], "--", label="ngspice (T_sw/1000)")
+    ax[0].plot(sw.t_s * 1e6, sw.state("i_L1"), label="switched model, capacitive")
+    ax[0].plot(ng.t_s * 1e6, ng["i_L1"], "--", label="ngspice (T_sw/1000)")
     ax[0].set_ylabel("i_L1 [A]")
     ax[0].legend()
-    ax[1].plot(sw.t * 1e6, sw.x_devices[:, 6], label="v_S1 model")
-    ax[1].plot(ng.t * 1e6, ng["v_s"], "--", label="v(s) ngspice")
+    ax[1].plot(sw.t_s * 1e6, sw.x_devices[:, 6], label="v_S1 model")
+    ax[1].plot(ng.t_s * 1e6, ng["v_s"], "--", label="v(s) ngspice")
     ax[1].set_ylabel("switch node s [V]")
     ax[1].set_xlabel("t [us]")
     fig.suptitle("Light load (1000 W/m2, D = 0.30, 4450 ohm; Do in DCM): model and ngspice, c_oss = 1 nF")
@@ -179,15 +179,15 @@ def full_dcm_figure(plant, pss_of):
         runs[name] = simulate(p, ConstantDuty(d), t_end=T, irradiance=g, load=R, x0=x0, duty0=d,
                               samples_per_period=1000)
     fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
-    m = ng.t >= 2 * T
-    tn = (ng.t[m] - 2 * T) * 1e6
+    m = ng.t_s >= 2 * T
+    tn = (ng.t_s[m] - 2 * T) * 1e6
     ax[0].plot(tn, ng["v_s"][m], "k--", label="ngspice, device models")
     ax[1].plot(tn, ng["v_a"][m], "k--")
     ax[2].plot(tn, ng["i_L2"][m], "k--")
     for name, r in runs.items():
-        ax[0].plot(r.t * 1e6, r.x_devices[:, 6], label=name)
-        ax[1].plot(r.t * 1e6, r.x_devices[:, 7])
-        ax[2].plot(r.t * 1e6, r.state("i_L2"))
+        ax[0].plot(r.t_s * 1e6, r.x_devices[:, 6], label=name)
+        ax[1].plot(r.t_s * 1e6, r.x_devices[:, 7])
+        ax[2].plot(r.t_s * 1e6, r.state("i_L2"))
     ax[0].set_ylabel("v_S1 [V]")
     ax[1].set_ylabel("v_S2 [V]")
     ax[2].set_ylabel("i_L2 [A]")
@@ -207,8 +207,8 @@ def collapse_figure(plant):
     runs = {lev: simulate(plant.with_devices(lev), ConstantDuty(0.8), **kw) for lev in ("ideal", "full")}
     fig, ax = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
     for lev, r in runs.items():
-        ax[0].plot(r.t * 1e3, r.v_pv, label=lev)
-        ax[1].plot(r.t * 1e3, r.state("v_C1"), label=lev)
+        ax[0].plot(r.t_s * 1e3, r.v_pv_V, label=lev)
+        ax[1].plot(r.t_s * 1e3, r.state("v_C1"), label=lev)
     ax[0].set_ylabel("v_pv [V]")
     ax[1].set_ylabel("v_C1 [V]")
     ax[1].set_xlabel("t [ms]")
@@ -217,7 +217,7 @@ def collapse_figure(plant):
     fig.tight_layout()
     fig.savefig(FIG / "fidelity_collapse.png", dpi=110)
     plt.close(fig)
-    return {lev: {"v_pv_min_V": float(r.v_pv.min()), "v_C1_min_V": float(r.state("v_C1").min())}
+    return {lev: {"v_pv_min_V": float(r.v_pv_V.min()), "v_C1_min_V": float(r.state("v_C1").min())}
             for lev, r in runs.items()}
 
 
@@ -229,8 +229,7 @@ def controllers(plant):
         t = time.perf_counter()
         v = verify(plant.with_devices(level), "paper-b", "pid")
         out[level] = {"wall_s": time.perf_counter() - t,
-                      "segments": [{"settling_ms": None if s.metrics.settling_time_s is None
-                                    else 1e3 * s.metrics.settling_time_s,
+                      "segments": [{"settling_time_s": s.metrics.settling_time_s,
                                     "overshoot_pct": s.metrics.overshoot_pct}
                                    for s in v.segments]}
         print("verify", level, out[level]["segments"], flush=True)
@@ -254,7 +253,7 @@ def device_curves(plant):
     v01 = float(diode_iv_sweep(plant, np.array([0.1]), devices="full")[0])
     return {"c_oss_0v5_F": mos.capacitance(0.5), "c_oss_95_F": mos.capacitance(95.0),
             "converter_line_error_0A1_V": c.diode_v_f + 0.1 * c.diode_r_d - v01, "mur840_line": diode_line(),
-            "f_L1C1_Hz": 1.0 / (2 * np.pi * np.sqrt(c.L1 * c.C1)),
+            "f_L1C1_hz": 1.0 / (2 * np.pi * np.sqrt(c.L1 * c.C1)),
             "RCo_s": [p[2] * c.Co for p in POINTS[1:]]}
 
 
@@ -306,7 +305,7 @@ def _budget_table(b):
             (b["ngspice_own_pss"], "ng"), (b["model"], "m")]
 
     def tot(d, keys):
-        return sum(d["sinks"].get(k, 0.0) for k in keys)
+        return sum(d["sinks_W"].get(k, 0.0) for k in keys)
 
     def mw(x):
         return f"{1e3 * x:.1f}"
@@ -317,14 +316,14 @@ def _budget_table(b):
     lines = ["| mW | ngspice from the previous full level's steady state | previous full level | ngspice from the "
              "full level's steady state | ngspice, its own steady state | full level |",
              "|---|---|---|---|---|---|",
-             row("module output (source)", [mw(d["sources"]["pv"]) for d, _ in cols]),
-             row("gate drivers (source)", [mw(sum(d["sources"][k] for k in keys_src[1:])) if w == "ng" else "-"
+             row("module output (source)", [mw(d["sources_W"]["pv"]) for d, _ in cols]),
+             row("gate drivers (source)", [mw(sum(d["sources_W"][k] for k in keys_src[1:])) if w == "ng" else "-"
                                            for d, w in cols]),
-             row("load", [mw(d["sinks"]["load"]) for d, _ in cols])]
+             row("load", [mw(d["sinks_W"]["load"]) for d, _ in cols])]
     for name, ng_keys, m_keys in groups:
         lines.append(row(name, [(mw(tot(d, ng_keys)) if ng_keys else "-") if w == "ng" else
                                 (mw(tot(d, m_keys)) if m_keys else "-") for d, w in cols]))
-    lines.append(row("residual (sources - sinks)", [mw(d["residual"]) for d, _ in cols]))
+    lines.append(row("residual (sources - sinks)", [mw(d["residual_W"]) for d, _ in cols]))
     lines.append(row("efficiency load / module", [f"{100 * d['efficiency']:.2f} %" for d, _ in cols]))
     return lines
 
@@ -353,7 +352,7 @@ def write(rows, bud, lin, collapse, ctrl, p_edge, bench, wall_s, curves):
     for r in sorted(rows, key=lambda r: order[r["level"]]):
         if r["start"] != "pss" or r["ngspice_step"] != "T/1000":
             continue
-        lines.append(f"| {r['level']} | {r['irradiance']:g} W/m2, D {r['duty']:g}, {r['R_load']:g} ohm ({r['label']}) "
+        lines.append(f"| {r['level']} | {r['irradiance_W_m2']:g} W/m2, D {r['duty']:g}, {r['load_ohm']:g} ohm ({r['label']}) "
                      f"| {_pct(r['rel_v_out'])} | {_pct(r['rel_v_pv'])} | {_pct(r['rel_v_C1'])} | {_pct(r['rel_i_L1'])} "
                      f"| {100 * r['eff_model']:.2f} / {100 * r['eff_ngspice']:.2f} % ({r['eff_points']:+.2f} pt) "
                      f"| {r['pss_iterations']} |")
@@ -375,13 +374,13 @@ def write(rows, bud, lin, collapse, ctrl, p_edge, bench, wall_s, curves):
               "ngspice's steady state and window at three steps:", "",
               "| ngspice step | v_out ngspice | i_L1 ngspice | v_out | i_L1 | efficiency model / ngspice |", "|---|---|---|---|---|---|"]
     for s, r in steps.items():
-        lines.append(f"| {s} | {r['v_out_ngspice']:.3f} V | {1e3 * r['i_L1_ngspice']:.2f} mA | {_pct(r['rel_v_out'])} | "
+        lines.append(f"| {s} | {r['v_out_ngspice_V']:.3f} V | {1e3 * r['i_L1_ngspice_A']:.2f} mA | {_pct(r['rel_v_out'])} | "
                      f"{_pct(r['rel_i_L1'])} | {100 * r['eff_model']:.2f} / {100 * r['eff_ngspice']:.2f} % |")
     lines += ["", "## From the model's steady state (the comparison of earlier versions)", "",
               "Both simulators from the full level's periodic steady state (ngspice's switch nodes at 0 V), the",
               "same window: where the two steady states differ, ngspice spends the window in a transient (at",
               f"light load R_load Co = {min(curves['RCo_s']):.2f}-{max(curves['RCo_s']):.2f} s and L1-C1 rings at "
-              f"{curves['f_L1C1_Hz']:.0f} Hz), and the window's i_L1 and efficiency",
+              f"{curves['f_L1C1_hz']:.0f} Hz), and the window's i_L1 and efficiency",
               "measure that transient.", "",
               "| level | point | v_out | i_L1 | efficiency model / ngspice |", "|---|---|---|---|---|"]
     for lev in (PREVIOUS, "full"):
@@ -399,19 +398,19 @@ def write(rows, bud, lin, collapse, ctrl, p_edge, bench, wall_s, curves):
               "(`model_power_budget`; the turn-on dump of the switch-node capacitances and the edge energies",
               "taken at the edges).  The netlist's module has no bypass diodes.", ""]
     lines += _budget_table(bud)
-    ng_loss = o["sources"]["pv"] - o["sinks"]["load"]
-    sp_stored = {k: sp["sinks"][f"stored_{k}"] for k in ("C1", "Co")}
-    lines += ["", f"From the previous full level's steady state ngspice took {1e3 * sp['sources']['pv']:.0f} mW from the "
-              f"module, {1e3 * (sp['sources']['pv'] - o['sources']['pv']):+.0f} mW more than in its own",
-              f"steady state, and of the difference to the model's {1e3 * mp['sources']['pv']:.0f} mW it stored "
+    ng_loss = o["sources_W"]["pv"] - o["sinks_W"]["load"]
+    sp_stored = {k: sp["sinks_W"][f"stored_{k}"] for k in ("C1", "Co")}
+    lines += ["", f"From the previous full level's steady state ngspice took {1e3 * sp['sources_W']['pv']:.0f} mW from the "
+              f"module, {1e3 * (sp['sources_W']['pv'] - o['sources_W']['pv']):+.0f} mW more than in its own",
+              f"steady state, and of the difference to the model's {1e3 * mp['sources_W']['pv']:.0f} mW it stored "
               f"{1e3 * sp_stored['C1']:.0f} mW in C1 and {1e3 * sp_stored['Co']:.0f} mW in Co "
-              f"({1e3 * sp['stored']:.0f} mW in all capacitors and inductors):",
+              f"({1e3 * sp['stored_W']:.0f} mW in all capacitors and inductors):",
               f"the window's efficiency {100 * sp['efficiency']:.2f} % measured ngspice's transient.  In its own steady "
-              f"state it stores {1e3 * o['stored']:+.1f} mW and loses {1e3 * ng_loss:.0f} mW of the",
-              f"module's power (gate drivers {1e3 * sum(o['sources'][k] for k in ('driver1', 'driver2', 'driver3')):.0f} mW "
-              f"besides); the full level {1e3 * m['losses']:.0f} mW, the previous full level {1e3 * mp['losses']:.0f} mW "
+              f"state it stores {1e3 * o['stored_W']:+.1f} mW and loses {1e3 * ng_loss:.0f} mW of the",
+              f"module's power (gate drivers {1e3 * sum(o['sources_W'][k] for k in ('driver1', 'driver2', 'driver3')):.0f} mW "
+              f"besides); the full level {1e3 * m['losses_W']:.0f} mW, the previous full level {1e3 * mp['losses_W']:.0f} mW "
               f"(at its own, lower v_out).  From the",
-              f"full level's steady state, now close to ngspice's, ngspice stores {1e3 * s['stored']:+.0f} mW.", ""]
+              f"full level's steady state, now close to ngspice's, ngspice stores {1e3 * s['stored_W']:+.0f} mW.", ""]
     lines += ["## The voltage dependence of the device capacitances", "",
               "Steady states of ngspice on the full netlist, of ngspice with the device capacitances made the full",
               "level's constants (`linear_capacitance_netlist`: each MOSFET a constant junction of c_oss_S* with a",
@@ -421,12 +420,12 @@ def write(rows, bud, lin, collapse, ctrl, p_edge, bench, wall_s, curves):
               "| point | v_Co ngspice | ngspice, linear capacitances | full level | full, linear capacitances only | "
               "v_C1 ngspice | linear | full | full, linear only |", "|---|---|---|---|---|---|---|---|---|"]
     for x in lin:
-        a, b_ = x["v_Co"], x["v_C1"]
-        lines.append(f"| {x['irradiance']:g} W/m2, D {x['duty']:g}, {x['R_load']:g} ohm | {a['ngspice']:.2f} V | "
+        a, b_ = x["v_Co_V"], x["v_C1_V"]
+        lines.append(f"| {x['irradiance_W_m2']:g} W/m2, D {x['duty']:g}, {x['load_ohm']:g} ohm | {a['ngspice']:.2f} V | "
                      f"{a['ngspice_linear']:.2f} V | {a['full']:.2f} V | {a['full_no_e_oss']:.2f} V | "
                      f"{b_['ngspice']:.3f} V | {b_['ngspice_linear']:.3f} V | {b_['full']:.3f} V | {b_['full_no_e_oss']:.3f} V |")
-    lin_dev = max(abs(x["v_Co"]["full_no_e_oss"] / x["v_Co"]["ngspice_linear"] - 1) for x in lin)
-    nl_dev = max(abs(x["v_Co"]["ngspice"] / x["v_Co"]["ngspice_linear"] - 1) for x in lin)
+    lin_dev = max(abs(x["v_Co_V"]["full_no_e_oss"] / x["v_Co_V"]["ngspice_linear"] - 1) for x in lin)
+    nl_dev = max(abs(x["v_Co_V"]["ngspice"] / x["v_Co_V"]["ngspice_linear"] - 1) for x in lin)
     lines += ["", f"With linear capacitances on both sides the model is within {100 * lin_dev:.2f} % of ngspice on v_Co; "
               f"the netlist's own nonlinear capacitances move its v_Co by up to {100 * nl_dev:.2f} %.", "",
               "![full level at light load](figures/fidelity_dcm_full.png)", ""]
@@ -468,18 +467,18 @@ def write(rows, bud, lin, collapse, ctrl, p_edge, bench, wall_s, curves):
               f"* **What is left**: in DCM v_out at most {_pct(worst['v_out']['rel_v_out'])} ({worst['v_out']['label']}), "
               f"i_L1 at most {_pct(worst['i_L1']['rel_i_L1'])} ({worst['i_L1']['label']});",
               "  per device at the budget's point the full level is " + ", ".join(
-                  f"{name} {1e3 * (sum(m['sinks'].get(k, 0.0) for k in mk) - sum(o['sinks'].get(k, 0.0) for k in nk)):+.1f} mW"
+                  f"{name} {1e3 * (sum(m['sinks_W'].get(k, 0.0) for k in mk) - sum(o['sinks_W'].get(k, 0.0) for k in nk)):+.1f} mW"
                   for name, nk, mk in (("S1", ("S1_drain", "S1_gate"), ("S1_channel", "S1_body", "S1_cap_dump")),
                                        ("S2 + S3", ("S2_drain", "S2_gate", "S3_drain", "S3_gate"),
                                         ("S2_channel", "S2_body", "S3_channel", "S3_body", "S2S3_cap_dump")),
                                        ("D1", ("D1",), ("D1",)), ("Do", ("Do",), ("Do",))))
               + " from ngspice (edges "
-              f"{1e3 * m['sinks']['edges']:.1f} mW besides).  Not modelled: the",
+              f"{1e3 * m['sinks_W']['edges']:.1f} mW besides).  Not modelled: the",
               "  ring's own anharmonicity after Do turns off (the ring runs on the constant capacitances; the",
               "  corrections act at the edges), the diodes' reverse current in the off interval (a constant current",
               "  at a node that has just stopped conducting would hold it at the threshold), the Miller coupling of",
               "  the ringing drains into the gates (ngspice's gate ports and gate resistors, from the drivers), and",
-              f"  the netlist's DC-path resistors ({1e3 * o['sinks']['R_float']:.1f} mW here).  At the nominal point the full",
+              f"  the netlist's DC-path resistors ({1e3 * o['sinks_W']['R_float']:.1f} mW here).  At the nominal point the full",
               f"  level's efficiency is {nom['full']['eff_points']:+.2f} points from ngspice's.",
               "* **The averaged model** (workbench/model/averaged.py) has no device losses: it is the design model of",
               "  the PID, the OCP dataset and the margins, and its equations are the ideal ones of topology.py.  The",
@@ -509,7 +508,7 @@ def write(rows, bud, lin, collapse, ctrl, p_edge, bench, wall_s, curves):
               "| level | segment | settling | overshoot | wall |", "|---|---|---|---|---|"]
     for lev, v in ctrl.items():
         for k, s_ in enumerate(v["segments"]):
-            st = "not settled" if s_["settling_ms"] is None else f"{s_['settling_ms']:.1f} ms"
+            st = "not settled" if s_["settling_time_s"] is None else f"{1e3 * s_['settling_time_s']:.1f} ms"
             lines.append(f"| {lev} | #{k + 1} | {st} | {s_['overshoot_pct']:.2f} % | {v['wall_s']:.1f} s |")
     if bench:
         lines += ["", "## Speed", "", f"benchmarks/bench_devices.py (open loop, nominal point, {bench['case']['t_end_s'] * 1e3:g} ms,",

@@ -115,7 +115,7 @@ def step_study(plant, rows, gains: PIDGains, baseline: PIDGains, path_png: Path)
             t, y, _u = linear_step_response(lin, g, c.f_sw, step_V=STEP_V, t_end=t_end)
             pid = DiscretePID(g, f_sw_hz=c.f_sw, d_min=c.d_min, d_max=c.d_max)
             t0 = 0.002
-            run = simulate_averaged(plant.with_load(r.point.R_load_ohm), pid, t_end=t0 + t_end + 3 * c.t_sw,
+            run = simulate_averaged(plant.with_load(r.point.load_ohm), pid, t_end=t0 + t_end + 3 * c.t_sw,
                                     irradiance=r.point.irradiance_W_m2,
                                     v_ref=Profile.steps(r.point.v_ref_V, [(t0, r.point.v_ref_V + STEP_V)]),
                                     x0=lin.op.x, duty0=lin.op.duty)
@@ -209,11 +209,11 @@ def switched_study(plant, gains_path: Path, out: Path, scenarios) -> list[dict]:
                 d = s.to_dict()
                 d.update({"scenario": scn, "controller": name})
                 rows.append(d)
-            axs[0].plot(p.t_s, p.v_out, lw=1, label=name)
+            axs[0].plot(p.t_s, p.v_out_V, lw=1, label=name)
             axs[1].plot(p.t_s, p.duty, lw=0.8)
-            axs[2].plot(p.t_s, p.v_pv, lw=0.8)
+            axs[2].plot(p.t_s, p.v_pv_V, lw=0.8)
             _info(f"switched {scn} {name}: {v.wall_s:.1f} s")
-        axs[0].plot(p.t_s, p.v_ref, "k:", lw=0.8, label="v_ref")
+        axs[0].plot(p.t_s, p.v_ref_V, "k:", lw=0.8, label="v_ref")
         for a, lab in zip(axs, ("v_out [V]", "duty [-]", "v_pv [V]")):
             a.set_ylabel(lab)
             a.grid(True, alpha=0.3)

@@ -59,7 +59,7 @@ def _tail_cycles(v, counts: int) -> list[dict]:
     for s in v.segments:
         m = s.metrics
         sel = (p.t_s >= m.t_end_s - 0.1 * (m.t_end_s - m.t_start_s)) & (p.t_s < m.t_end_s)
-        out.append({"v_out_pp_V": float(np.ptp(p.v_out[sel])),
+        out.append({"v_out_pp_V": float(np.ptp(p.v_out_V[sel])),
                     "duty_pp_counts": float(np.ptp(p.duty[sel]) * counts)})
     return out
 
