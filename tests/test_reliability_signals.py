@@ -172,21 +172,109 @@ def test_ctrl_c_stops_a_long_open_loop_simulation(tmp_path):
     assert os.listdir(tmp_path) == []
 
 
-def test_open_loop_chunks_are_bit_identical(plant, monkeypatch):
-    """The open-loop run goes back to Python every OPEN_LOOP_CHUNK periods; the state carries over exactly."""
+def _columns_equal(a, b) -> bool:
     import numpy as np
 
+    return (all(np.array_equal(col, b.columns()[name], equal_nan=True) for name, col in a.columns().items())
+            and np.array_equal(a.x_end, b.x_end) and np.array_equal(a.period.duty, b.period.duty))
+
+
+@pytest.mark.parametrize("controller", ["open loop", "pid", "ann-improved"])
+def test_compiled_slices_are_bit_identical(plant, monkeypatch, controller):
+    """A compiled run (open loop, or a closed loop with a compiled law) goes back to Python every
+    slice of about SLICE_S; the state carries over exactly: one call for the whole run, the default
+    slices and slices of one period give the same bits."""
+    import workbench.sim.closed_loop as cl
     import workbench.sim.switched as sw
     from workbench.sim.interface import ConstantDuty
+    from workbench.study.registry import make_controller
 
-    assert sw.OPEN_LOOP_CHUNK < 6000  # 0.2 s are 6000 periods: several compiled calls against one
-    a = sw.simulate(plant, ConstantDuty(0.5), t_end=0.2, irradiance=1000.0, duty0=0.5)
-    monkeypatch.setattr(sw, "OPEN_LOOP_CHUNK", 10**9)
-    b = sw.simulate(plant, ConstantDuty(0.5), t_end=0.2, irradiance=1000.0, duty0=0.5)
-    assert a.period.t_s.size == 6000
-    for name, col in a.columns().items():
-        assert np.array_equal(col, b.columns()[name], equal_nan=True), name
-    assert np.array_equal(a.x_end, b.x_end)
+    def run():
+        ctrl = ConstantDuty(0.5) if controller == "open loop" else make_controller(controller, plant)
+        return sw.simulate(plant, ctrl, t_end=0.1, irradiance=1000.0, v_ref=250.0, thin_raw_before=0.09)
+
+    calls = []
+    real = cl.Slices
+
+    def sliced(first, most):
+        class Counted(real):
+            def stop(self, k, hi):
+                calls.append(k)
+                return super().stop(k, hi)
+
+        monkeypatch.setattr(cl, "Slices", lambda: Counted(first, most))
+        calls.clear()
+        return run()
+
+    a = sliced(16, 1 << 20)  # the default sizes
+    assert len(calls) > 1  # several compiled calls
+    monkeypatch.setattr(cl, "SLICE_S", 1e9)
+    b = sliced(1 << 30, 1 << 30)
+    assert len(calls) == 1  # one call for the whole run
+    c = sliced(1, 1)
+    assert len(calls) == a.period.t_s.size == 3000  # one period per call
+    assert _columns_equal(a, b) and _columns_equal(a, c)
+
+
+def test_slices_take_about_slice_s_whatever_a_period_costs(monkeypatch):
+    """The next slice is sized from the last one's time per period: a converter whose periods cost
+    5 ms (1 nH: many events per period) returns to Python as often as one at 2 us, and a period
+    dearer than SLICE_S is a slice of its own."""
+    import workbench.sim.closed_loop as cl
+
+    clock = [0.0]
+    monkeypatch.setattr(cl.time, "perf_counter", lambda: clock[0])
+    for per_period in (2e-6, 5e-3, 1.0):
+        s = cl.Slices(first=16, most=1 << 20)
+        k, took = 0, []
+        for _ in range(4):
+            end = s.stop(k, 10**9)
+            clock[0] += (end - k) * per_period
+            took.append((end - k) * per_period)
+            s.ran(end - k)
+            k = end
+        assert took[0] == pytest.approx(16 * per_period)
+        want = max(per_period, cl.SLICE_S)
+        assert took[1:] == pytest.approx([want] * 3, rel=1e-6), (per_period, took)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_stops_a_long_compiled_closed_loop(sig, tmp_path):
+    """``verify`` of a 100 s start-up under the PID (its compiled loop): stopped within a second
+    with one line (it ran on for 17 s, to the end of its block of mode records)."""
+    (tmp_path / "long100.toml").write_text('[scenario]\nt_end_s = 100.0\nstart = "discharged"\n\n[[segments]]\n'
+                                           't_start_s = 0.0\nv_ref_V = 250.0\nirradiance_W_m2 = 1000.0\n')
+    p = _start(["verify", "--scenario", "long100.toml", "--controller", "pid", "--out", "v"], tmp_path)
+    _wait_for(lambda: "numba" in _maps(p.pid) or "llvmlite" in _maps(p.pid), 120, p)
+    time.sleep(4.0)  # the compiled loop runs (the whole run takes minutes)
+    code, err, took = _stop(p, sig)
+    assert code == (130 if sig == signal.SIGINT else 143), err
+    assert err == ("workbench: interrupted\n" if sig == signal.SIGINT else "workbench: terminated\n"), err
+    assert took < 1.0, took
+    assert not (tmp_path / "v").exists()
+
+
+@pytest.mark.parametrize("sig,group", [(signal.SIGTERM, False), (signal.SIGINT, True), (signal.SIGINT, False)],
+                         ids=["sigterm", "ctrl-c to the group", "sigint"])
+def test_interrupt_stops_a_sweep_and_its_workers(sig, group, tmp_path):
+    """``sweep --fast --workers 2`` while its variants run: stopped within a second, one line
+    (once, also for a Ctrl-C that reaches every process of the group), no worker left."""
+    import psutil
+
+    (tmp_path / "grid.toml").write_text('[grid]\nCo = { values = [130.0, 260.0], unit = "uF" }\n')
+    p = _start(["sweep", "--converter-grid", "grid.toml", "--fast", "--workers", "2", "--out", "S"], tmp_path)
+    me = psutil.Process(p.pid)
+    _wait_for(lambda: len(me.children(recursive=True)) >= 2 and (tmp_path / "S" / "variants").is_dir(), 120, p)
+    time.sleep(2.0)  # the variants design their PIDs
+    kids = me.children(recursive=True)
+    code, err, took = _stop(p, sig, group=group)
+    assert code == (130 if sig == signal.SIGINT else 143), err
+    lines = err.strip().splitlines()
+    assert lines[-1] == ("workbench: interrupted" if sig == signal.SIGINT else "workbench: terminated"), err
+    assert sum(ln in ("workbench: interrupted", "workbench: terminated") for ln in lines) == 1, err
+    assert took < 1.0, took
+    _gone, alive = psutil.wait_procs(kids, timeout=3)
+    assert not alive
 
 
 @pytest.mark.parametrize("terminated", [False, True])

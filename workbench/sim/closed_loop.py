@@ -27,17 +27,23 @@ whole run.  It returns to Python when a kernel call
 stops (the raw buffer is full, or an error), when the law returns a non-finite duty
 (``ST_CONTROLLER``) and at ``k_stop`` (the end of the current block of mode-record sets); its
 position (period, duty in force, pending duties) is kept in the arrays of :class:`LoopState`, so
-the caller handles the stop and calls it again where it left off.
+the caller handles the stop and calls it again where it left off.  The caller also ends each call
+after a slice of periods (:class:`Slices`, about :data:`SLICE_S` of wall time): a signal is handled
+only when the interpreter runs, so an interrupt (Ctrl-C, SIGTERM) is seen within a slice instead
+of after the whole run; the state carries over exactly, so the slices change no result.
 """
 
 from __future__ import annotations
+
+import time
 
 import numba as nb
 import numpy as np
 
 from . import kernel as K
 
-__all__ = ["LoopState", "sample_inputs", "schedule", "advance_span", "controller_failed", "ST_CONTROLLER"]
+__all__ = ["LoopState", "Slices", "SLICE_S", "sample_inputs", "schedule", "advance_span", "controller_failed",
+           "ST_CONTROLLER"]
 
 # position vector: next period, duty in force, phase (0: sample period k next, 1: its span is set),
 # end of the span, pending queue head and count
@@ -71,6 +77,42 @@ class LoopState:
     def k(self) -> int:
         """Next period to simulate."""
         return int(self.pos[L_K])
+
+
+#: Wall time a compiled call runs before it returns to Python [s]: an interrupt waits at most this long.
+SLICE_S = 0.05
+
+
+class Slices:
+    """How many periods the next compiled call may run, so that each call takes about :data:`SLICE_S`.
+
+    The first call runs ``first`` periods; each later one is sized from the measured time per
+    period of the one before (within [1, ``most``]), so a converter whose periods cost a thousand
+    times more (a nanohenry inductor's many events) still returns to Python as often.
+
+    Parameters
+    ----------
+    first : int
+        Periods of the first call.
+    most : int
+        Largest slice [periods].
+    """
+
+    def __init__(self, first: int = 16, most: int = 1 << 20):
+        self.n, self.most = int(first), int(most)
+        self._t = 0.0
+
+    def stop(self, k: int, hi: int) -> int:
+        """End of the next call from period ``k``: at most ``hi``, about :data:`SLICE_S` of work."""
+        self._t = time.perf_counter()
+        return min(int(hi), int(k) + self.n)
+
+    def ran(self, periods: int) -> None:
+        """Record that the call started by :meth:`stop` simulated ``periods`` periods."""
+        dt = time.perf_counter() - self._t
+        if periods > 0:
+            per = dt / periods
+            self.n = int(min(self.most, max(1, SLICE_S / per if per > 0 else self.most)))
 
 
 @nb.njit(**_JIT_BORROW)

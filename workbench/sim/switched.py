@@ -320,9 +320,9 @@ class SwitchedResult:
 # the driver
 # ---------------------------------------------------------------------------------------------
 
-#: Periods per compiled call of an open-loop run (a few ms): the state carries over exactly, and an
-#: interrupt is handled between calls instead of after the whole run.
-OPEN_LOOP_CHUNK = 2000
+#: Periods per compiled call of a device-level open-loop run (a few ms each), so an interrupt is
+#: handled between calls; the ideal level's calls are sized by time (:class:`closed_loop.Slices`).
+DEVICE_OPEN_LOOP_CHUNK = 2000
 
 
 class _Run:
@@ -555,8 +555,15 @@ def simulate(plant: Plant, controller: Controller, *, t_end: float, irradiance, 
     run.T_C = float(T_C)
     if type(controller) is ConstantDuty:  # open loop: entirely in compiled code
         duty[:] = min(max(controller.duty, conv.d_min), conv.d_max)
-        for k in range(0, n_periods, OPEN_LOOP_CHUNK):  # back in Python between chunks: Ctrl-C is seen at once
-            run.advance(min(OPEN_LOOP_CHUNK, n_periods - k))
+        if type(run) is _Run:
+            slices = closed_loop.Slices()  # back in Python between slices: Ctrl-C is seen within SLICE_S
+            while run.k < n_periods:
+                k = run.k
+                run.advance(slices.stop(k, n_periods) - k)
+                slices.ran(run.k - k)
+        else:  # the device kernel's last digits (1e-9 V) depend on where its calls end: fixed chunks
+            for k in range(0, n_periods, DEVICE_OPEN_LOOP_CHUNK):
+                run.advance(min(DEVICE_OPEN_LOOP_CHUNK, n_periods - k))
     else:
         _closed_loop(run, controller, conv, duty0, duty, G, VR, sample, control_every, delay_periods)
     if getattr(plant, "devices", "ideal") == "ideal":
@@ -619,12 +626,15 @@ def _closed_loop_compiled(run, controller, law, conv, duty0, duty, G, VR, sample
     controller.reset(_measurement(run, 0, G, VR, sample, duty0), duty0)
     pos = closed_loop.LoopState(duty0, every, delay)
     avg = sample == "average"
+    slices = closed_loop.Slices()  # back in Python between slices: Ctrl-C is seen within SLICE_S
     while pos.k < run.n:
         _sets, _idx, hi = run._sets_at(pos.k)
-        law.driver(hi, run.n, pos.pos, pos.pend_k, pos.pend_d, law.params, law.state, VR, law.aux, avg,
-                   every, delay, conv.d_min, conv.d_max, run.t0, run.T, run.n_grid, duty, run._idx, run._lo,
+        k = pos.k
+        law.driver(slices.stop(k, hi), run.n, pos.pos, pos.pend_k, pos.pend_d, law.params, law.state, VR, law.aux,
+                   avg, every, delay, conv.d_min, conv.d_max, run.t0, run.T, run.n_grid, duty, run._idx, run._lo,
                    run._sets, run.proj, run.pvp, run.carry, run.full_from, run.rec, run.raw_f, run.raw_i,
                    run.cnt, run.per, run.status)
+        slices.ran(pos.k - k)
         run.k = pos.k
         run._handle_status()
 
