@@ -24,14 +24,17 @@ __all__ = ["FORMATS", "unit_of", "write_table", "read_table", "format_for"]
 
 #: Table formats and their file suffixes.
 FORMATS = {"csv": ".csv", "parquet": ".parquet", "npz": ".npz"}
-_UNIT_SUFFIXES = ("_W_m2", "_ohm", "_s", "_V", "_A", "_W", "_F", "_H", "_Hz")
+#: Name suffix -> unit, the names of quantities of ``docs/design.md`` (longer suffixes first).
+_UNIT_SUFFIXES = {"_W_m2": "W/m2", "_rad_s": "rad/s", "temperature_C": "degC", "_ohm": "ohm", "_hz": "Hz",
+                  "_deg": "deg", "_db": "dB", "_s": "s", "_V": "V", "_A": "A", "_W": "W", "_J": "J", "_F": "F",
+                  "_H": "H"}
 
 
 def unit_of(name: str) -> str:
     """The SI unit a column name carries (``"v_out_V"`` -> ``"V"``, ``"duty"`` -> ``"1"``)."""
-    for suf in _UNIT_SUFFIXES:
+    for suf, unit in _UNIT_SUFFIXES.items():
         if name.endswith(suf):
-            return suf[1:].replace("_", "/")
+            return unit
     return "1"
 
 
