@@ -118,7 +118,7 @@ CASES = [
     (["dataset", "--plan", "nope", "--out", "@out/d"], r"unknown dataset plan 'nope'; known: default, smoke"),
     (["dataset", "--plan", "@malformed", "--out", "@out/d"], r"malformed TOML in .*malformed\.toml"),
     (["dataset", "--plan", "@missing", "--out", "@out/d"], r"plan file not found: .*missing\.toml"),
-    (["dataset", "--plan", "smoke", "--workers", "0", "--out", "@out/d"], r"--workers = 0"),
+    (["dataset", "--plan", "smoke", "--workers", "0", "--out", "@out/d"], r"--workers 0 is out of range: allowed \[1, 64\]"),
     # cosim (all rejected before ngspice starts)
     (["cosim", "--scenario", "nope", "--controller", "pid", "--out", "@out/c"], r"unknown scenario 'nope'"),
     (["cosim", "--scenario", "paper-a", "--controller", "nope", "--out", "@out/c"], r"unknown controller 'nope'"),

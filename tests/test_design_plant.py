@@ -231,7 +231,7 @@ def test_export_records_and_checks_the_designs_plant(tmp_path, caplog, default_f
     man = json.loads((out / "manifest.json").read_text())
     assert man["design_plants"]["pid_gains.json"][FINGERPRINT_KEY] == default_fp == man["plant_sha256"]
     other = plant.with_converter(Co=300e-6)
-    with pytest.raises(DesignMismatch, match=r"pass --design FILE"):
+    with pytest.raises(DesignMismatch, match=r"pass --design DIR"):
         export_c("pid", other, tmp_path / "c2")
     assert not (tmp_path / "c2").exists()
     caplog.clear()

@@ -128,16 +128,17 @@ def test_cli_export_and_bad_input(tmp_path):
 
     from workbench.core.paths import designs_dir
 
-    bad = tmp_path / "bad.json"
+    bad = tmp_path / "bad"  # --design DIR: the folder holding the edited design file
+    bad.mkdir()
     doc = json.loads((designs_dir() / "ann_improved.json").read_text())
     doc["payload"]["layers"][0]["b"][0] += 1e-3
-    bad.write_text(json.dumps(doc))
+    (bad / "ann_improved.json").write_text(json.dumps(doc))
     r = _cli("export-c", "--controller", "ann-improved", "--design", str(bad), "--out", str(tmp_path / "y"))
     assert r.returncode == 2 and "SHA-256" in r.stderr and not (tmp_path / "y").exists()
 
     gains = json.loads((designs_dir() / "pid_gains.json").read_text())
     gains["pid"]["gains"]["kp"] *= 1.01
-    bad.write_text(json.dumps(gains))
+    (bad / "pid_gains.json").write_text(json.dumps(gains))
     r = _cli("export-c", "--controller", "pid", "--design", str(bad), "--out", str(tmp_path / "y"))
     assert r.returncode == 2 and "SHA-256" in r.stderr and not (tmp_path / "y").exists()
 

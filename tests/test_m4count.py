@@ -160,7 +160,7 @@ def test_the_m4_build_returns_the_host_builds_duties(plant, ann_improved_m4):
 
 @needs_m4
 def test_ann_improved_fits_half_the_switching_period(ann_improved_m4):
-    """Issue 33: the exported float ann-improved within 2,800 instructions in every step counted on
+    """The budget: the exported float ann-improved within 2,800 instructions in every step counted on
     the M4 build (half the 33.3 us period at 168 MHz).  Fails with the present figure until it does."""
     _d, _rows, c = ann_improved_m4
     assert c.max <= BUDGET, (f"float ann-improved on the Cortex-M4 build: worst step {c.max} instructions, "

@@ -184,7 +184,7 @@ def test_empty_out_is_named(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     for argv in ([*SIM, "--out", ""], ["verify", "--scenario", "paper-a", "--controller", "pi", "--out", ""]):
         code, out, err = _run(argv, capsys)
-        _one_line_error(code, err, r"output path '.*' names no file or folder of its own")
+        _one_line_error(code, err, r"--out '' is empty: give a (file|folder)")
     assert os.listdir(tmp_path) == []
 
 

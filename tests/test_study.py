@@ -84,7 +84,7 @@ def test_envelope_without_a_feasible_point_is_refused(tmp_path, capsys):
         text = _edit(text, k, v)
     (tmp_path / "dim.toml").write_text(text)
     out = tmp_path / "study"
-    _refused(["--load", str(tmp_path / "dim.toml"), "--out", str(out), "--fast"], capsys, out,
+    _refused(["--load-file", str(tmp_path / "dim.toml"), "--out", str(out), "--fast"], capsys, out,
              r"envelope of load dim .* has no feasible operating point")
     assert not out.exists()
 
@@ -117,7 +117,8 @@ def test_output_that_is_not_a_study_of_this_plant_is_refused(tmp_path, capsys):
 
 def test_empty_plant_part_names_are_refused(tmp_path, capsys):
     out = tmp_path / "study"
-    _refused(["--load", "", "--out", str(out), "--fast"], capsys, out, r"--load '' is empty")
+    _refused(["--load-file", "", "--out", str(out), "--fast"], capsys, out, r"--load-file '' is empty")
+    _refused(["--load", "445", "--out", str(out), "--fast"], capsys, out, r"--load is a load resistance .*--load-file")
     _refused(["--workers", "0", "--out", str(out), "--fast"], capsys, out, r"--workers 0 is out of range")
     _refused(["--scheduler", "tcp://127.0.0.1:9", "--out", str(out), "--fast"], capsys, out,
              r"scheduler tcp://127.0.0.1:9 is unreachable")

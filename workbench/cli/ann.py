@@ -8,6 +8,7 @@ writes the weights file and prints the train / validation / test MSE.
 
 from __future__ import annotations
 
+from . import options
 from .main import emit, plant_from_args
 
 __all__ = ["register"]
@@ -20,12 +21,14 @@ def cmd_train_ann(args) -> None:
     from ..ann.network import save_weights
     from ..ann.train import TrainConfig, select_architecture
     from ..ann.workflow import dataset_for_training, finish_weights, parse_hidden
-    from ..core.targets import check_output_file, note_input
+    from ..core.targets import check_output_dir, check_output_file, note_input
 
     plant = plant_from_args(args)
     if args.dataset and (Path(args.dataset) / "manifest.json").exists():  # a dataset, not a folder to generate into
         note_input(args.dataset, folder=True)
     check_output_file(args.out)
+    if args.checkpoints is not None:  # resumed: it may hold the checkpoints of earlier runs, nothing else
+        check_output_dir(args.checkpoints, CHECKPOINT_ENTRIES, command="train-ann")
     shapes = [parse_hidden(h) for h in args.hidden]
     cfg = replace(TrainConfig(batch_size=128, lr=1e-2, lr_decay=0.99, patience=40), epochs=args.epochs, seed=args.seed, d_min=plant.converter.d_min,
                   d_max=plant.converter.d_max)
@@ -47,14 +50,21 @@ def register(subparsers, common) -> None:
     """Add ``train-ann`` to the ``workbench`` parser."""
     sp = subparsers.add_parser("train-ann", aliases=["train"], help="train the ANN duty controller on a dataset")
     common(sp)
-    sp.add_argument("--dataset", default=None, help="dataset folder (default: the default plan's, regenerated if missing)")
-    sp.add_argument("--plan", default="default", help="plan used when the dataset must be generated")
-    sp.add_argument("--out", required=True, help="weights file to write (JSON)")
+    options.add_input(sp, "--dataset", "folder", "dataset folder (default: the default plan's, regenerated if missing; "
+                                               "an empty or new folder is generated into)", default=None)
+    options.add_input(sp, "--plan", "model", "plan used when the dataset must be generated (default, smoke or a file)",
+                      models="plans", default="default", metavar=None)
+    options.add_out(sp, "file", "weights file to write (JSON)")
     sp.add_argument("--hidden", nargs="+", default=["16x16"], help="hidden shapes to choose from, e.g. 8x8 16x16")
     sp.add_argument("--epochs", type=int, default=TrainDefaults.epochs, help="largest number of epochs")
-    sp.add_argument("--seed", type=int, default=0, help="seed of the initial weights and minibatch order")
-    sp.add_argument("--checkpoints", default=None, help="folder of per-epoch checkpoints (resume)")
+    options.add_seed(sp, "the initial weights and the minibatch order")
+    sp.add_argument("--checkpoints", type=options.output_path("--checkpoints", "folder"), default=None, metavar="DIR",
+                    help="folder of per-epoch checkpoints (resumed; it may hold checkpoints only)")
     sp.set_defaults(func=cmd_train_ann)
+
+
+#: What a ``--checkpoints`` folder may hold: one checkpoint per hidden shape (:func:`workbench.ann.train.select_architecture`).
+CHECKPOINT_ENTRIES = {"ann_*.ckpt.npz": "file"}
 
 
 class TrainDefaults:

@@ -1,10 +1,16 @@
-"""CLI sub-command ``cosim``: a closed-loop scenario co-simulated on ngspice, with metrics."""
+"""CLI sub-command ``cosim``: a closed-loop scenario co-simulated on ngspice, with metrics.
+
+The netlist is the one ``workbench netlist`` writes at the same device level (``--devices``,
+default the plant file's): ``ideal`` the workbench's element models, ``capacitive`` with the level's
+capacitances, ``full`` the MUR840 / IRFP264 device models.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from .main import add_design_option, design_from_args, emit, plant_from_args
+from . import options
+from .main import design_from_args, emit, plant_from_args
 
 __all__ = ["register", "COSIM_FILES"]
 
@@ -21,13 +27,15 @@ def cmd_cosim(args) -> None:
     from .signals import hard_exit
 
     plant = plant_from_args(args)
+    if args.devices is not None:
+        plant = plant.with_devices(args.devices)
     if args.c_oss is not None:
         plant = plant.with_converter(c_oss=check_positive("c_oss", args.c_oss, "F"))
     names = VERIFY_FILES + COSIM_FILES
     design = design_from_args(args)
-    scn = verify_inputs(args, plant, names)
+    scn = verify_inputs(args, plant, names, "cosim")
     with hard_exit():  # ngspice calls back into Python: an interrupt there would only be printed
-        v = cosim_scenario(plant, scn, args.controller, t_end=args.t_end, devices=args.devices,
+        v = cosim_scenario(plant, scn, args.controller, t_end=args.t_end, devices=plant.devices,
                            controller_options=design)
     res = v.result
     out = Path(args.out)
@@ -55,14 +63,15 @@ def register(sub, common) -> None:
     """Add ``cosim`` to the ``workbench`` parser."""
     sp = sub.add_parser("cosim", help="closed-loop scenario co-simulated on ngspice (libngspice), with metrics")
     common(sp)
-    sp.add_argument("--scenario", required=True, help="scenario name (models/scenarios) or file")
+    options.add_input(sp, "--scenario", "model", "scenario name (models/scenarios) or file", models="scenarios",
+                      required=True, metavar=None)
     sp.add_argument("--controller", required=True, help="controller name (see the registry), or c:DIR (an export-c folder)")
-    sp.add_argument("--out", type=Path, required=True, help="output folder")
-    sp.add_argument("--devices", choices=("ideal", "spice"), default="ideal",
-                    help="netlist device level: the workbench's element models or MUR840/IRFP264 models")
+    options.add_out(sp, "folder", "output folder (new, empty, or an earlier cosim output, which is replaced)")
+    options.add_devices(sp, "device level of the netlist (ideal: the workbench's element models, capacitive: with "
+                            "the level's capacitances, full: the MUR840/IRFP264 models)")
     sp.add_argument("--t-end", type=float, default=None, help="stop early [s] (the scenario is cut there)")
     sp.add_argument("--c-oss", type=float, default=None,
                     help="switch output capacitance [F] (default the plant's; 1e-11 for comparisons with the "
                          "switched simulation at the ideal level)")
-    add_design_option(sp)
+    options.add_design(sp)
     sp.set_defaults(func=cmd_cosim)

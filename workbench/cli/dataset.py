@@ -8,27 +8,26 @@ Solved trajectories are cached in ``DIR/.cache/ocp``: an interrupted run resumes
 
 from __future__ import annotations
 
+from . import options
 from .main import emit
 
 __all__ = ["register", "cmd_dataset"]
 
 
 def cmd_dataset(args) -> None:
-    from ..core.errors import ParameterError
-    from ..dataset.generate import check_dataset_dir, generate_dataset
+    from ..dataset.generate import DATASET_ENTRIES, generate_dataset
     from ..dataset.identity import TOLERANCE
     from ..dataset.plan import load_plan
+    from .outputs import check_out_folder
 
-    if args.workers is not None and not 1 <= args.workers <= 256:
-        raise ParameterError(f"--workers = {args.workers} is out of range: allowed [1, 256]")
-    check_dataset_dir(args.out)
+    check_out_folder(args.out, "dataset", DATASET_ENTRIES)
     plan = load_plan(args.plan)
-    if args.scheduler:
+    if args.scheduler is not None:
         from ..core.executor import check_scheduler
 
         check_scheduler(args.scheduler)  # an unreachable cluster stops here, before any output
     ds, stats = generate_dataset(plan, args.out, workers=args.workers,
-                                 use_cache=not args.no_cache, scheduler=args.scheduler or None)
+                                 use_cache=not args.no_cache, scheduler=args.scheduler)
     sizes = ds.manifest["sizes"]
     d = {"out": str(args.out), "plan": plan.name, "seed": plan.seed, "sha256": ds.sha256, "identity": ds.identity, "sizes": sizes,
          "run": stats.to_dict()}
@@ -44,11 +43,12 @@ def cmd_dataset(args) -> None:
 def register(subparsers, common) -> None:
     """Add ``dataset`` to the ``workbench`` parser (the plan names the plant)."""
     sp = subparsers.add_parser("dataset", help="regenerate the optimal-trajectory dataset from a plan")
-    sp.add_argument("--plan", required=True, help="plan name (default, smoke) or path to a plan TOML file")
-    sp.add_argument("--out", required=True, help="output folder (dataset.npz, manifest.json, .cache/)")
-    sp.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
-    sp.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                    help="Dask scheduler tcp://host:port: the OCPs are solved on that cluster (instead of workers)")
+    options.add_input(sp, "--plan", "model", "plan name (default, smoke) or path to a plan TOML file", models="plans",
+                      required=True, metavar=None)
+    options.add_out(sp, "folder", "output folder (dataset.npz, manifest.json, .cache/): new, empty, or an earlier "
+                                  "dataset's, which is resumed")
+    options.add_workers(sp, "worker processes", "all cores")
+    options.add_scheduler(sp, "the OCPs are solved on that cluster")
     sp.add_argument("--no-cache", action="store_true", help="neither read nor write the trajectory cache")
     sp.add_argument("--json", action="store_true", help="print one JSON object")
     sp.set_defaults(func=cmd_dataset)

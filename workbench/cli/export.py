@@ -1,10 +1,16 @@
-"""CLI sub-command ``export-c``: a designed controller as C99 for a microcontroller."""
+"""CLI sub-command ``export-c``: a designed controller as C99 for a microcontroller.
+
+``--design DIR`` is the folder holding the controller's design file, as on ``verify``, ``cosim``
+and ``falsify`` (``DIR/pid_gains.json`` for ``pid`` and ``baseline-pid``, ``DIR/ann_weights.json``
+for ``ann``, ``DIR/ann_improved.json`` for ``ann-improved``).
+"""
 
 from __future__ import annotations
 
 import tempfile
 from pathlib import Path
 
+from . import options
 from .main import emit, plant_from_args
 
 __all__ = ["register", "cmd_export_c"]
@@ -36,13 +42,21 @@ def _checks(host: bool, m4: bool):
 
 def cmd_export_c(args) -> None:
     from ..core.errors import ParameterError
-    from ..export.emit import EXPORTABLE, export_c
+    from ..export.emit import EXPORTABLE, c_prefix, export_c
+    from .outputs import check_out_folder
 
     if args.controller not in EXPORTABLE:
         raise ParameterError(f"controller '{args.controller}' cannot be exported; exportable: {', '.join(EXPORTABLE)}")
     check = _checks(not args.no_check, args.m4)
     plant = plant_from_args(args)
-    out = export_c(args.controller, plant, args.out, precision=args.precision, design=args.design, check=check)
+    p = c_prefix(args.controller)
+    check_out_folder(args.out, "export-c", (f"{p}.h", f"{p}.c", "manifest.json"))
+    design_file = None
+    if args.design is not None:  # DIR/<the controller's design file>, checked as verify checks it
+        from ..study.registry import design_options
+
+        design_file = next(iter(design_options(args.controller, args.design).values()))
+    out = export_c(args.controller, plant, args.out, precision=args.precision, design=design_file, check=check)
     data = {"out": str(out), "controller": args.controller, "precision": args.precision}
     lines = [f"wrote {args.controller} ({args.precision}) as C to {out}"]
     if not args.no_check:
@@ -63,8 +77,9 @@ def register(sub, common) -> None:
     common(sp)
     sp.add_argument("--controller", required=True, help="pid, baseline-pid, ann or ann-improved")
     sp.add_argument("--precision", choices=("double", "float"), default="double", help="arithmetic of the C")
-    sp.add_argument("--out", type=Path, required=True, help="output folder (written whole or not at all)")
-    sp.add_argument("--design", type=Path, default=None, help="design file (gains or weights); default the shipped one")
+    options.add_out(sp, "folder", "output folder (new, empty, or an earlier export of the same controller; written "
+                                  "whole or not at all)")
+    options.add_design(sp)
     sp.add_argument("--no-check", action="store_true", help="do not compile the export with the host gcc")
     sp.add_argument("--m4", action="store_true",
                     help="also cross-compile for a Cortex-M4F (arm-none-eabi-gcc) and record the sizes in the manifest")

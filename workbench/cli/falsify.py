@@ -1,38 +1,44 @@
-"""CLI sub-command ``falsify``: search the envelope for the cases where a controller misses its requirements."""
+"""CLI sub-command ``falsify``: search the envelope for the cases where a controller misses its requirements.
+
+``--out DIR`` is new, empty, or an earlier search (recognised by its ``identity.json``), which is
+resumed; a folder holding anything else (a user's notes, a figure of theirs in ``figures/``) is
+refused before anything is written (:func:`workbench.cli.outputs.check_out_folder`).
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from ..core.errors import ParameterError
-from .main import add_design_option, design_from_args, emit, plant_from_args
+from . import options
+from .main import design_from_args, emit, plant_from_args
 
-__all__ = ["register"]
+__all__ = ["register", "falsify_entries"]
 
 
-def _whole(name: str, low: int, high: int | None = None):
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise ParameterError(f"--{name} {text!r} must be a whole number") from None
-        if value < low or (high is not None and value > high):
-            rng = f"[{low}, {high}]" if high is not None else f">= {low}"
-            raise ParameterError(f"--{name} {value} is out of range: allowed {rng}")
-        return value
-    return parse
+def falsify_entries() -> dict:
+    """What a search folder holds (:mod:`workbench.study.falsify`): ``{name: "file" or the files of a sub-folder}``."""
+    from ..study.requirements import REQUIREMENT_NAMES
+
+    return {"identity.json": "file", "cases.jsonl": "file", "summary.json": "file", "worst.md": "file",
+            "counterexamples": tuple(f"{n}.toml" for n in REQUIREMENT_NAMES),
+            "figures": tuple(f"{n}.png" for n in REQUIREMENT_NAMES)}
+
+
+def _budget(text: str) -> int:
+    from ..study.falsify import MAX_BUDGET  # imported only when falsify runs (the parser stays light)
+
+    return options.whole_number("--budget", 1, MAX_BUDGET)(text)
 
 
 def cmd_falsify(args) -> None:
-    from ..study.falsify import MAX_BUDGET, falsify
+    from ..study.falsify import falsify
+    from .outputs import check_out_folder
 
-    budget = _whole("budget", 1, MAX_BUDGET)(args.budget)
-    workers = _whole("workers", 1, 64)(args.workers)
-    seed = _whole("seed", 0)(args.seed)
     plant = plant_from_args(args)
     design = design_from_args(args)
-    res = falsify(plant, args.controller, out=args.out, requirements=args.requirements, budget=budget,
-                  workers=workers, seed=seed, scheduler=args.scheduler, progress=not args.json,
+    check_out_folder(args.out, "falsify", falsify_entries())
+    res = falsify(plant, args.controller, out=args.out, requirements=args.requirements, budget=args.budget,
+                  workers=args.workers or 1, seed=args.seed, scheduler=args.scheduler, progress=not args.json,
                   controller_options=design)
     s = res.summary()
     lines = [f"falsify {args.controller}: {s['cases']} cases ({res.ran} run now, {res.elapsed_s:.0f} s), "
@@ -48,11 +54,13 @@ def register(sub, common) -> None:
     sp = sub.add_parser("falsify", help="search the envelope for the worst closed-loop cases of a controller")
     common(sp)
     sp.add_argument("--controller", required=True, help="controller name (see the registry)")
-    sp.add_argument("--requirements", default=None, help="requirements TOML (default: the shipped one)")
-    sp.add_argument("--budget", default="2000", help="number of cases to run (default 2000)")
-    sp.add_argument("--workers", default="1", help="local worker processes (default 1)")
-    sp.add_argument("--seed", default="0", help="seed of the search (default 0)")
-    sp.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://host:port (instead of workers)")
-    sp.add_argument("--out", type=Path, required=True, help="output folder (resumed when it holds cases.jsonl)")
-    add_design_option(sp)
+    options.add_input(sp, "--requirements", "file", "requirements TOML (default: the shipped one)", default=None)
+    sp.add_argument("--budget", type=_budget, default=2000, metavar="N",
+                    help="number of cases to run, a whole number from 1 to workbench.study.falsify.MAX_BUDGET "
+                         "(default 2000)")
+    options.add_workers(sp, "local worker processes", "1")
+    options.add_seed(sp, "the search")
+    options.add_scheduler(sp, "the cases run on that cluster")
+    options.add_out(sp, "folder", "output folder (new, empty, or an earlier search, which is resumed)")
+    options.add_design(sp)
     sp.set_defaults(func=cmd_falsify)

@@ -7,7 +7,9 @@ library's log records (progress, warnings) go to stderr in the format of
 user can fix (``WorkbenchError``, a closed output pipe) print one line and exit with status 2;
 Ctrl-C prints one line and exits with 130, SIGTERM with 143 (:mod:`workbench.cli.signals`); bugs keep
 their traceback.  Every input a command reads is recorded and no output may replace it, nor
-anything in the shipped package data (:mod:`workbench.core.targets`).
+anything in the shipped package data (:mod:`workbench.core.targets`).  An option has one type,
+range and meaning on every command (:mod:`workbench.cli.options`), checked while parsing.
+
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import sys
 
 from ..core.errors import ParameterError, WorkbenchError
 from ..core.io import to_jsonable
-from . import signals
+from . import options, signals
 
 # named, not __name__: ``python -m workbench.cli.main`` runs this file as ``__main__``
 log = logging.getLogger("workbench.cli")
@@ -50,18 +52,17 @@ def plant_from_args(args):
         value = getattr(args, opt, None)
         if value is not None and not str(value).strip():
             raise ParameterError(f"--{opt} {value!r} is empty: give a name (see models/) or a path to a TOML file")
-    load_file = getattr(args, "load_file", None)  # ``--load FILE`` of ``study`` (elsewhere --load is a resistance)
+    load_file = getattr(args, "load_file", None)  # ``study --load-file`` (--load is a resistance [ohm])
     if load_file is not None and not str(load_file).strip():
-        raise ParameterError(f"--load {load_file!r} is empty: give a name (see models/loads) or a path to a TOML file")
-    plant = load_plant(args.plant, pv_module=args.module, converter=args.converter, load=load_file)
+        raise ParameterError(f"--load-file {load_file!r} is empty: give a name (see models/loads) or a path to a TOML file")
+    plant = load_plant(args.plant, pv_module=getattr(args, "module", None), converter=getattr(args, "converter", None),
+                       load=load_file)
     return plant
 
 
 def add_design_option(sp) -> None:
-    """Add ``--design DIR`` to a closed-loop command (``verify``, ``cosim``, ``falsify``)."""
-    sp.add_argument("--design", default=None, metavar="DIR",
-                    help="folder holding the controller's design file (pid_gains.json, ann_weights.json, ...) "
-                         "to use instead of the shipped one; a design made for another plant then only warns")
+    """Add ``--design DIR`` (:func:`workbench.cli.options.add_design`)."""
+    options.add_design(sp)
 
 
 def design_from_args(args) -> dict | None:
@@ -85,7 +86,8 @@ def design_from_args(args) -> dict | None:
 
 # Options that name an input file or folder: recorded before the work, so no output replaces them.
 # (``train-ann --dataset`` may name an empty folder to generate into: cli/ann.py records it itself.)
-_INPUT_OPTIONS = ("plant", "module", "converter", "load_file", "scenario", "plan", "spec", "requirements", "design")
+_INPUT_OPTIONS = ("plant", "module", "converter", "load_file", "scenario", "plan", "spec", "requirements", "design",
+                  "converter_grid")
 # Commands whose outputs may go into the shipped package data (they regenerate it on purpose).
 _WRITES_PACKAGE_DATA = {"report"}
 
@@ -115,10 +117,10 @@ def _temperature(args, plant):
 
 def cmd_pv(args) -> None:
     from ..core.validation import check_range
-    from ..model.pv import characteristic
+    from ..model.pv import G_MAX, characteristic
 
     plant = plant_from_args(args)
-    check_range("irradiance", args.irradiance, 0.0, 1500.0, "W/m2")
+    check_range("irradiance", args.irradiance, 0.0, G_MAX, "W/m2")
     ch = characteristic(plant.pv, args.irradiance, _temperature(args, plant))
     data = {"module": plant.pv.name, "irradiance_W_m2": args.irradiance,
             "temperature_C": _temperature(args, plant), "i_sc_A": ch.i_sc_A, "v_oc_V": ch.v_oc_V,
@@ -210,10 +212,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_log_options(p, False)
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    def common(sp, *, op=False):
-        sp.add_argument("--plant", default="default", help="plant file in models/plants or a path")
-        sp.add_argument("--module", default=None, help="PV module (models/pv_modules), overrides the plant's")
-        sp.add_argument("--converter", default=None, help="converter (models/converters), overrides the plant's")
+    def common(sp, *, op=False, parts=True):
+        options.add_input(sp, "--plant", "model", "plant file in models/plants or a path", models="plants",
+                          default="default", metavar=None)
+        if parts:
+            options.add_input(sp, "--module", "model", "PV module (models/pv_modules), overrides the plant's",
+                              models="pv_modules", default=None, metavar=None)
+            options.add_input(sp, "--converter", "model", "converter (models/converters), overrides the plant's",
+                              models="converters", default=None, metavar=None)
         sp.add_argument("--json", action="store_true", help="print one JSON object")
         if op:
             sp.add_argument("--irradiance", type=float, required=True, help="irradiance [W/m2]")
@@ -248,8 +254,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # Feature modules that add sub-commands: each has ``register(subparsers, common)`` where
-# ``common(sp, op=False)`` adds the shared --plant/--module/--converter/--json (and, with
-# ``op=True``, --irradiance/--temperature) options; handlers are ``set_defaults(func=...)``
+# ``common(sp, op=False, parts=True)`` adds the shared --plant/--module/--converter/--json (without
+# --module/--converter for ``parts=False``; with ``op=True`` also --irradiance/--temperature) options; handlers are ``set_defaults(func=...)``
 # taking the parsed args and raising WorkbenchError for user errors.  --quiet / --verbose are
 # added to every sub-command by build_parser (a sub-command must not define them).
 _EXTENSIONS: list[str] = ["workbench.cli.sim", "workbench.cli.falsify", "workbench.cli.ann", "workbench.cli.report", "workbench.cli.dataset", "workbench.cli.cosim", "workbench.cli.pid", "workbench.cli.export", "workbench.cli.study", "workbench.cli.sweep"]

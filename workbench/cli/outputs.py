@@ -1,9 +1,12 @@
 """Checks and writers the CLI's output-writing sub-commands share (folder outputs as a set, run inputs).
 
-A folder output is checked before the work (:func:`workbench.core.targets.check_output_dir`) and
-written by :func:`write_folder` into a temporary folder that replaces the target when complete,
-so a failed or interrupted run leaves the earlier folder as it was and never a mix of old and new
-files.
+Every folder output is checked before the work by the one folder rule,
+:func:`workbench.core.targets.check_output_dir` (new, empty, or an earlier output of the same
+command recognised by its marker file, :data:`FOLDER_MARKERS`).  ``verify``, ``cosim`` and
+``export-c`` write it by :func:`write_folder` (or :func:`workbench.core.io.atomic_dir`) into a
+temporary folder that replaces the target when complete, so a failed or interrupted run leaves the
+earlier folder as it was and never a mix of old and new files; ``falsify``, ``dataset``, ``study``
+and ``sweep`` add to an earlier output of theirs (they resume).
 """
 
 from __future__ import annotations
@@ -13,7 +16,20 @@ from pathlib import Path
 
 from ..core.errors import ParameterError
 
-__all__ = ["check_control_every", "verify_inputs", "write_folder"]
+__all__ = ["FOLDER_MARKERS", "check_control_every", "check_out_folder", "verify_inputs", "write_folder"]
+
+#: The file by which an earlier output folder of each command is recognised (``study`` and ``sweep``
+#: check theirs, ``study.json`` and ``sweep.json``, in :mod:`workbench.pipeline.study` and
+#: :mod:`workbench.sweep.spec`).
+FOLDER_MARKERS = {"verify": "run.json", "cosim": "cosim.json", "falsify": "identity.json",
+                  "export-c": "manifest.json", "dataset": ("manifest.json", ".cache", ".lock")}
+
+
+def check_out_folder(out, command: str, names) -> Path:
+    """``out`` checked as a folder output of ``command`` that writes ``names`` (see the module docstring)."""
+    from ..core.targets import check_output_dir
+
+    return check_output_dir(out, names, marker=FOLDER_MARKERS[command], command=command)
 
 
 def check_control_every(value: int, scenario, plant) -> int:
@@ -25,7 +41,7 @@ def check_control_every(value: int, scenario, plant) -> int:
     return value
 
 
-def verify_inputs(args, plant, names: Iterable[str]):
+def verify_inputs(args, plant, names: Iterable[str], command: str = "verify"):
     """Check a closed-loop command's ``--out`` folder, scenario and ``--control-every`` before the run.
 
     Returns
@@ -33,10 +49,9 @@ def verify_inputs(args, plant, names: Iterable[str]):
     workbench.study.scenarios.Scenario
         The scenario, checked against the plant's physical limits.
     """
-    from ..core.targets import check_output_dir
     from ..study.scenarios import load_scenario
 
-    check_output_dir(args.out, names)
+    check_out_folder(args.out, command, names)
     scn = load_scenario(args.scenario)
     scn.check_plant(plant)
     if getattr(args, "control_every", None) is not None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from . import options
 from .main import emit, plant_from_args
 
 __all__ = ["register"]
@@ -11,10 +12,12 @@ def cmd_tune_pid(args) -> None:
     import logging
     from dataclasses import replace
 
-    from ..tuning.pid_design import PIDSpec, design_pid, load_spec
+    from ..core.paths import designs_dir
+    from ..tuning.pid_design import design_pid, load_spec
 
     plant = plant_from_args(args)
-    spec = PIDSpec() if args.spec is None else load_spec(args.spec)
+    # the shipped spec, the one the shipped gains were designed with (workbench/pipeline/steps/pid.py)
+    spec = load_spec(designs_dir() / "pid_spec.toml" if args.spec is None else args.spec)
     if args.no_validation:
         spec = replace(spec, validation_irradiances=(), validation_v_refs=(), validation_load_factors=())
     progress = None if args.json else logging.getLogger(__name__).info
@@ -36,7 +39,9 @@ def register(sub, common) -> None:
     """Add ``tune-pid`` to the ``workbench`` parser."""
     sp = sub.add_parser("tune-pid", help="tune the PID over the envelope (convex-concave) and print its margins")
     common(sp)
-    sp.add_argument("--spec", default=None, help="PID spec file (TOML), default: the built-in spec "
-                    "(PM >= 45 deg, GM >= 6 dB, Ms <= 1.7; see workbench/data/designs/pid_spec.toml)")
-    sp.add_argument("--no-validation", action="store_true", help="skip the denser validation grid")
+    options.add_input(sp, "--spec", "file", "PID spec file (TOML); default the shipped "
+                      "workbench/data/designs/pid_spec.toml (PM >= 45 deg, GM >= 6 dB, Ms <= 1.7, Mt <= 1.3), "
+                      "the spec of the shipped gains", default=None)
+    sp.add_argument("--no-validation", action="store_true",
+                    help="skip the spec's denser validation grid (the design grid and the rest of the spec stay)")
     sp.set_defaults(func=cmd_tune_pid)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from . import options
 from .main import emit
 
 __all__ = ["register"]
@@ -16,9 +17,6 @@ def cmd_report(args) -> None:
     from ..study.registry import known_controllers
     from ..study.scenarios import load_scenario
 
-    if args.module or args.converter:
-        raise ParameterError("report runs the design scripts on a plant file: name it with --plant "
-                             "(--module/--converter are not passed to them)")
     load_plant(args.plant)
 
     controllers = tuple(args.controllers.split(",")) if args.controllers else REPORT_CONTROLLERS
@@ -39,10 +37,11 @@ def cmd_report(args) -> None:
 def register(sub, common) -> None:
     """Add ``report`` to the ``workbench`` parser."""
     sp = sub.add_parser("report", help="run the whole study (cached) and write reports/report.md")
-    common(sp)
+    common(sp, parts=False)  # a plant of other parts is a plant file (--plant) or workbench study
     sp.add_argument("--controllers", default=None, help="comma-separated registry names (default: all four)")
     sp.add_argument("--scenarios", default=None, help="comma-separated scenario names (default: paper-a..d)")
-    sp.add_argument("--out", default=None, help="report folder (default: the checkout's reports/, with the shipped "
-                                                "designs; any other folder gets its own designs in OUT/designs)")
+    sp.add_argument("--out", type=options.output_path("--out", "folder"), default=None, metavar="DIR",
+                    help="report folder (default: the checkout's reports/, with the shipped designs, for the default "
+                         "plant only; any other folder gets its own designs in OUT/designs)")
     sp.add_argument("--force", action="store_true", help="ignore cached steps")
     sp.set_defaults(func=cmd_report)

@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
-from .main import add_design_option, check_run_args, design_from_args, emit, plant_from_args
+from . import options
+from .main import check_run_args, design_from_args, emit, plant_from_args
 
 __all__ = ["register", "NETLIST_MAX_PERIODS"]
 
@@ -65,17 +64,15 @@ def cmd_netlist(args) -> None:
     from ..spice.netlist import netlist
 
     plant = plant_from_args(args)
+    if args.devices is not None:  # the netlist checks its level itself (``full`` needs no [devices] table)
+        plant = plant.with_devices(args.devices)
     check_run_args(args, plant)
     check_range("t_end", args.t_end, 0.0, NETLIST_MAX_PERIODS * plant.converter.t_sw, "s", low_inclusive=False)
     if args.out:
         check_output_file(args.out)
     duty = check_duty("duty", args.duty)
-    devices = plant.devices if args.devices is None else args.devices
-    x0 = _start_state(args, plant, duty)
-    if isinstance(x0, str):
-        from ..sim.switched import periodic_steady_state
-
-        x0 = periodic_steady_state(plant, duty, args.irradiance, args.temperature, args.load)
+    devices = plant.devices
+    x0 = _start_state(args, plant, duty)  # "pss": the periodic steady state of this level (spice.netlist)
     text = netlist(plant, duty=duty, irradiance=args.irradiance, temperature_C=args.temperature,
                    R_load=args.load, t_end=args.t_end, x0=x0, devices=devices)
     if args.out:
@@ -100,7 +97,8 @@ def cmd_verify(args) -> None:
     v = verify(plant, scn, args.controller, control_every=args.control_every, quantisation=quant,
                controller_options=design, samples_per_period=args.samples_per_period)
     wf, mj = write_folder(args.out, VERIFY_FILES, v.write)[:2]
-    lines = [f"{v.scenario.name} with {v.controller}: {len(v.segments)} segments, simulated in {v.wall_s:.2f} s",
+    lines = [f"{v.scenario.name} with {v.controller} ({plant.devices} devices): {len(v.segments)} segments, "
+             f"simulated in {v.wall_s:.2f} s",
              f"  wrote {wf} and {mj}"]
     lines += [s.summary_line(2) for s in v.segments]
     emit(args, v.to_dict(), "\n".join(lines))
@@ -112,39 +110,38 @@ def register(sub, common) -> None:
                             ("netlist", cmd_netlist, "the circuit as a SPICE netlist (open loop)")):
         sp = sub.add_parser(name, help=hlp)
         common(sp, op=True)
-        sp.add_argument("--duty", type=float, required=True, help="duty ratio in [0, 1)")
+        sp.add_argument("--duty", type=float, required=True, help="duty ratio in the converter's [d_min, d_max]")
         sp.add_argument("--load", type=float, default=None, help="load resistance [ohm]")
         sp.add_argument("--t-end", type=float, required=True, help="simulated time [s]")
         sp.add_argument("--start", choices=("discharged", "steady", "pss"), default="discharged",
-                        help="initial state: discharged capacitors, the averaged steady state, or the periodic steady state")
+                        help="initial state: discharged capacitors, the averaged steady state, or the periodic "
+                             "steady state (of the --devices level)")
         if func is cmd_simulate:
-            sp.add_argument("--out", type=Path, required=True, help="waveform file to write")
+            options.add_out(sp, "file", "waveform file to write")
             sp.add_argument("--format", choices=("csv", "parquet", "npz"), default=None,
                             help="waveform format (default: from the --out suffix, else csv); same columns in each")
             sp.add_argument("--samples-per-period", type=int, default=20)
             sp.add_argument("--thin-before", type=float, default=None,
                             help="before this time [s] keep one sample per period")
-            sp.add_argument("--devices", choices=("ideal", "capacitive", "full"), default=None,
-                            help="device level of the switched model (default: the plant file's, else ideal)")
+            options.add_devices(sp)
         else:
-            sp.add_argument("--out", type=Path, default=None, help="file to write (default: stdout)")
-            sp.add_argument("--devices", choices=("ideal", "capacitive", "full", "spice"), default=None,
-                            help="netlist device level (default: the plant file's; 'spice' = 'full')")
+            options.add_out(sp, "file", "file to write (default: stdout)", required=False)
+            options.add_devices(sp, "device level of the netlist (the circuit cosim runs at that level)")
         sp.set_defaults(func=func)
 
     sp = sub.add_parser("verify", help="closed-loop scenario on the switched simulation, with metrics")
     common(sp)
-    sp.add_argument("--scenario", required=True, help="scenario name (models/scenarios) or file")
+    options.add_input(sp, "--scenario", "model", "scenario name (models/scenarios) or file", models="scenarios",
+                      required=True, metavar=None)
     sp.add_argument("--controller", required=True, help="controller name (see the registry), or c:DIR (an export-c folder)")
-    sp.add_argument("--out", type=Path, required=True, help="output folder")
+    options.add_out(sp, "folder", "output folder (new, empty, or an earlier verify output, which is replaced)")
     sp.add_argument("--control-every", type=int, default=1, help="controller sampled every N periods")
     sp.add_argument("--samples-per-period", type=int, default=20,
                     help="integrator sub-steps per switching period, 1-1000 (the envelope search runs at 10)")
-    sp.add_argument("--devices", choices=("ideal", "capacitive", "full"), default=None,
-                    help="device level of the switched model (default: the plant file's, else ideal)")
+    options.add_devices(sp)
     sp.add_argument("--adc", action="append", default=[], metavar="SIGNAL=BITS:FULL_SCALE[:LOW]",
                     help="quantise a measured signal (v_out, v_pv, irradiance, ...), e.g. v_out=12:400; repeatable")
     sp.add_argument("--pwm-timer-hz", type=float, default=None,
                     help="PWM timer clock [Hz]: the duty is rounded to round(clock / f_sw) counts per period")
-    add_design_option(sp)
+    options.add_design(sp)
     sp.set_defaults(func=cmd_verify)

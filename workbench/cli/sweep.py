@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..core.errors import ParameterError
+from . import options
 from .main import emit
 
 __all__ = ["register"]
@@ -12,18 +13,11 @@ __all__ = ["register"]
 
 def cmd_sweep(args) -> None:
     from ..sweep import STEPS, SweepSpec, run_sweep
-    from .study import _workers
 
-    workers = _workers(args.workers)
-    for opt, value in (("--converter-grid", args.converter_grid), ("--out", args.out)):
-        if not str(value).strip():
-            raise ParameterError(f"{opt} '' is empty: give a {'grid file' if opt == '--converter-grid' else 'folder'}")
     if args.steps not in STEPS:
         raise ParameterError(f"--steps {args.steps!r} is unknown; allowed: {', '.join(STEPS)}")
-    if args.requirements is not None and not str(args.requirements).strip():
-        raise ParameterError("--requirements '' is empty: give a requirements file")
     spec = SweepSpec(grid=Path(args.converter_grid), out=Path(args.out), steps=args.steps, fast=args.fast,
-                     workers=workers, scheduler=args.scheduler or None, requirements=args.requirements,
+                     workers=args.workers, scheduler=args.scheduler, requirements=args.requirements,
                      force=args.force)
     path = run_sweep(spec)
     import json
@@ -43,20 +37,18 @@ def register(sub, common) -> None:
     """Add ``sweep`` to the ``workbench`` parser."""
     sp = sub.add_parser("sweep", help="a small grid of converter values (e.g. L1 and Co at three values), each "
                                       "variant with its own PID design, compared in a table and a plot")
-    sp.add_argument("--converter-grid", required=True, metavar="FILE",
-                    help="grid file (TOML): [sweep] plant/converter, [grid] NAME = { values = [...], unit = \"...\" }; "
-                         "see docs/sweep.md")
-    sp.add_argument("--out", required=True, metavar="DIR",
-                    help="the sweep's folder (new, empty, or an earlier sweep, which is resumed)")
+    options.add_input(sp, "--converter-grid", "file",
+                      "grid file (TOML): [sweep] plant/converter, [grid] NAME = { values = [...], unit = \"...\" }; "
+                      "see docs/sweep.md", required=True)
+    options.add_out(sp, "folder", "the sweep's folder (new, empty, or an earlier sweep, which is resumed)")
     sp.add_argument("--steps", default="pid", metavar="STEPS",
                     help="what each variant runs: pid (PID design over the envelope, the paper's scenarios, "
                          "efficiency at the nominal point; default) or full (the whole study, about an hour each)")
     sp.add_argument("--fast", action="store_true", help="toy sizes: the 2 x 2 PID grid (pid), the study's --fast (full)")
-    sp.add_argument("--workers", default=None, help="variants run at once in local worker processes (default 1)")
-    sp.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                    help="Dask scheduler tcp://host:port: the variants run on that cluster (its workers must see --out)")
-    sp.add_argument("--requirements", default=None, metavar="FILE",
-                    help="requirements file the scenarios are judged on (default the shipped one)")
+    options.add_workers(sp, "variants run at once in local worker processes", "1")
+    options.add_scheduler(sp, "the variants run on that cluster (its workers must see --out)")
+    options.add_input(sp, "--requirements", "file", "requirements file the scenarios are judged on (default the "
+                                                     "shipped one)", default=None)
     sp.add_argument("--force", action="store_true", help="rerun the finished variants and cached steps")
     sp.add_argument("--json", action="store_true", help="print one JSON object")
     sp.set_defaults(func=cmd_sweep)

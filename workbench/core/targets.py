@@ -7,20 +7,31 @@ While :func:`guard_inputs` is active (the CLI turns it on for every command), ev
 command reads (model, scenario, plan and specification files, datasets, weights and gains files,
 and the shipped package data) is recorded, and an output that would replace one of them, or
 write inside an input folder, is refused.
+
+A folder output (:func:`check_output_dir`, the one check of every command that writes a folder)
+is new, empty, or an earlier output of the same command, recognised by its marker file and holding
+nothing but what that command writes: a user's files are never replaced or deleted, the working
+folder is never written when it holds anything, and a refused folder is left as it was (the
+check runs before anything is created).
+
+An input (:func:`check_input_file`, :func:`check_input_folder`) that exists must be of the kind
+the command reads: a named pipe, a device, a socket or a folder where a file is expected would
+block the read or fail deep inside it, so it is refused at once.
 """
 
 from __future__ import annotations
 
 import contextlib
+import fnmatch
 import os
 import stat
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 
-from .errors import OutputError
+from .errors import OutputError, ParameterError
 
 __all__ = ["guard_inputs", "note_input", "inputs", "follow_symlinks", "following_symlinks", "check_output_file",
-           "check_output_dir", "describe_kind", "resolve_output"]
+           "check_output_dir", "check_input_file", "check_input_folder", "describe_kind", "resolve_output"]
 
 _STATE = {"active": False, "follow": False}
 _INPUTS: dict[str, bool] = {}  # real path -> is a folder (outputs inside it are refused)
@@ -170,18 +181,85 @@ def check_output_file(path: str | os.PathLike) -> Path:
     return p
 
 
-def check_output_dir(path: str | os.PathLike, names: Iterable[str] | dict = ()) -> Path:
+def _entry_kinds(names) -> dict:
+    """``names`` as ``{name: "file" | "folder" | tuple of child patterns}`` (a tuple: a folder holding only those)."""
+    if isinstance(names, Mapping):
+        return {k: (tuple(v) if not isinstance(v, str) else v) for k, v in names.items()}
+    return dict.fromkeys(names, "file")
+
+
+def _own_temporary(name: str, kinds: dict) -> bool:
+    """Whether ``name`` is a temporary of :mod:`workbench.core.io` for one of ``kinds`` (left by a killed run)."""
+    for own in kinds:
+        stem, suffix = os.path.splitext(own)
+        if fnmatch.fnmatchcase(name, f".{stem[:32]}.????????.tmp{suffix if len(suffix) <= 16 else ''}"):
+            return True
+    return False
+
+
+def _check_entries(p: Path, kinds: dict, *, top: bool = True) -> None:
+    with os.scandir(p) as it:
+        entries = sorted(it, key=lambda e: e.name)
+    folders = []
+    for entry in entries:
+        want = kinds.get(entry.name)
+        if want is None:  # a name may be an fnmatch pattern (ann_*.ckpt.npz)
+            want = next((w for pat, w in kinds.items() if fnmatch.fnmatchcase(entry.name, pat)), None)
+        if want is None:
+            if _own_temporary(entry.name, kinds) and entry.is_file(follow_symlinks=False):
+                continue
+            where = p if top else p.parent
+            raise OutputError(f"cannot write the folder {where}: {'it holds' if top else p.name + '/ holds'} "
+                              f"{entry.name}, which this command does not write (name an empty or new folder)")
+        want_dir = want != "file"
+        if entry.is_symlink() or not (entry.is_dir() if want_dir else entry.is_file()):
+            raise OutputError(f"cannot write the folder {p if top else p.parent}: {p / entry.name} is not a regular "
+                              f"{'folder' if want_dir else 'file'}")
+        if isinstance(want, tuple):
+            folders.append((entry.name, want))
+    for name, want in folders:  # a foreign file at the top is named first
+        _check_entries(p / name, dict.fromkeys(want, "file"), top=False)
+
+
+def _holds_working_folder(p: Path) -> bool:
+    try:
+        cwd = os.path.realpath(os.getcwd())
+    except OSError:  # the working folder was removed
+        return False
+    real = os.path.realpath(p)
+    return cwd == real or cwd.startswith(real.rstrip(os.sep) + os.sep)
+
+
+def check_output_dir(path: str | os.PathLike, names: Iterable[str] | Mapping = (), *,
+                     marker: str | Iterable[str] | None = None, command: str | None = None) -> Path:
     """Check that a folder output may be written at ``path`` (before the work); return the path to write.
 
-    An existing folder is replaced as a whole (or, for a resumable output, added to), so it must
-    be empty or hold only the entries the output writes (``names``: an earlier run of the same
-    command).  ``names`` is an iterable of file names, or a mapping ``{name: "file" or "folder"}``.
+    The one check of every folder output.  An existing folder is replaced as a whole (or, for a
+    resumable output, added to), so it must be empty or an earlier output of the same command:
+    it holds ``marker`` (when given) and nothing but the entries the output writes (``names``).
+    Temporaries the atomic writers of :mod:`workbench.core.io` leave after a killed run are
+    allowed beside them.  The working folder (or one holding it) is refused unless it is empty.
+
+    Parameters
+    ----------
+    path : path-like
+        The folder.
+    names : iterable of str, or mapping
+        The entries the output writes: file names, or ``{name: "file" | "folder" | patterns}``
+        where ``patterns`` (a tuple of :mod:`fnmatch` patterns) names the only files that
+        sub-folder may hold; a name may be an :mod:`fnmatch` pattern itself.
+    marker : str or iterable of str, optional
+        The entry (any one of several) an earlier output of the command always holds; a folder
+        that holds anything but not it is not the command's.
+    command : str, optional
+        The command's name, for the message.
 
     Raises
     ------
     OutputError
         The path is empty, a file or another non-folder, a symbolic link (unless following links),
-        an input or holds one, or a folder with other contents.
+        an input or holds one, below a file, the working folder with contents, or a folder with
+        other contents.
     """
     p = resolve_output(path)
     if len(p.name.encode()) > 200:
@@ -194,16 +272,76 @@ def check_output_dir(path: str | os.PathLike, names: Iterable[str] | dict = ()) 
         raise OutputError(f"cannot write {p}: {err.strerror or err}") from err
     if st is not None:
         if not stat.S_ISDIR(st.st_mode):
-            raise OutputError(f"cannot write the folder {p}: it is {describe_kind(st.st_mode)}")
-        kinds = dict(names) if isinstance(names, dict) else dict.fromkeys(names, "file")
-        for entry in os.scandir(p):
-            if entry.name not in kinds:
-                raise OutputError(f"cannot write the folder {p}: it holds {entry.name}, which this command does "
-                                  "not write (name an empty or new folder)")
-            want_dir = kinds[entry.name] == "folder"
-            if entry.is_symlink() or not (entry.is_dir() if want_dir else entry.is_file()):
-                raise OutputError(f"cannot write the folder {p}: {p / entry.name} is not a regular "
-                                  f"{'folder' if want_dir else 'file'}")
+            raise OutputError(f"cannot write the folder {p}: it is {describe_kind(st.st_mode)}, not a folder")
+        with os.scandir(p) as it:
+            contents = sorted(e.name for e in it)
+        if contents and _holds_working_folder(p):
+            raise OutputError(f"cannot write the folder {p}: it is (or holds) the working folder and holds "
+                              f"{contents[0]} (name a new folder)")
+        _check_entries(p, _entry_kinds(names))
+        markers = (marker,) if isinstance(marker, str) else tuple(marker or ())
+        if contents and markers and not any(m in contents for m in markers):
+            whose = f"`workbench {command}`" if command else "this command"
+            raise OutputError(f"cannot write the folder {p}: it holds {contents[0]} but no {' or '.join(markers)}, so "
+                              f"it is not an earlier output of {whose} (name an empty or new folder)")
     _check_parent(p)
     _check_not_input(p)
     return p
+
+
+def check_input_file(path: str | os.PathLike, what: str) -> Path:
+    """``path`` as a file a command may read: if it exists, it must be a regular file.
+
+    A missing file is left to the reader (which names what it expected); a named pipe, a device,
+    a socket or a folder is refused before anything opens it (a pipe would block the read).
+
+    Parameters
+    ----------
+    path : path-like
+        The file.
+    what : str
+        What names it in the message (an option, ``"--spec"``, or words, ``"scenario file"``).
+
+    Raises
+    ------
+    ParameterError
+        ``path`` is empty, or exists and is not a regular file.
+    """
+    text = os.fspath(path)
+    if not text.strip():
+        raise ParameterError(f"{what} {text!r} is empty: give the path of a file")
+    try:
+        st = os.stat(text)
+    except OSError:
+        return Path(text)
+    if not stat.S_ISREG(st.st_mode):
+        raise ParameterError(f"{what} {text} is {describe_kind(st.st_mode)}, not a regular file: give the path of a file")
+    return Path(text)
+
+
+def check_input_folder(path: str | os.PathLike, what: str) -> Path:
+    """``path`` as a folder a command may read: if it exists, it must be a folder.
+
+    Parameters
+    ----------
+    path : path-like
+        The folder.
+    what : str
+        What names it in the message.
+
+    Raises
+    ------
+    ParameterError
+        ``path`` is empty, or exists and is not a folder (a file inside a folder names that folder).
+    """
+    text = os.fspath(path)
+    if not text.strip():
+        raise ParameterError(f"{what} {text!r} is empty: give a folder")
+    try:
+        st = os.stat(text)
+    except OSError:
+        return Path(text)
+    if not stat.S_ISDIR(st.st_mode):
+        hint = f" ({Path(text).parent})" if stat.S_ISREG(st.st_mode) else ""
+        raise ParameterError(f"{what} {text} is {describe_kind(st.st_mode)}, not a folder: give the folder{hint}")
+    return Path(text)

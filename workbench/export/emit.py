@@ -135,7 +135,7 @@ def build_exportable(name: str, plant, design: str | os.PathLike | None = None):
 
         load_weights(path)  # its checksum first: the fingerprint below is read from a verified file
     check_design_plant(path, design_plant(path), plant, explicit=design is not None,
-                       remedy="pass --design FILE to export it anyway")
+                       remedy="pass --design DIR (the folder holding it) to export it anyway")
     mod, _, func = target.partition(":")
     factory = getattr(importlib.import_module(mod), func)
     if design is None:

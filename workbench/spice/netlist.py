@@ -30,6 +30,10 @@ Two device levels:
   MOSFET driven through a gate resistor by an isolated driver referenced to its source (S3 is a
   high-side switch); the switched model's ``full`` level takes its numbers from these models.
 
+A netlist started at ``x0="pss"`` starts from the periodic steady state of the switched model at
+the netlist's own device level (:func:`level_periodic_state`: the ``full`` netlist from the ``full``
+level's, as ``workbench simulate --start pss --devices full`` starts).
+
 The PV module is its single-diode model at the requested condition (:meth:`PVModule.at`): a
 photocurrent source in parallel with a diode (``IS = i_o``, ``N = n_ns_vth / V_t(T)`` for the
 whole string) and ``r_sh``, then ``r_s`` to the terminal; ``.options TNOM = TEMP =`` the cell
@@ -50,6 +54,7 @@ from ..model.topology import N_STATES, STATE_NAMES
 
 __all__ = [
     "netlist",
+    "level_periodic_state",
     "pv_subcircuit",
     "pwl_diode_subcircuit",
     "pwl_diode_offset",
@@ -245,6 +250,49 @@ def _gate_source(name: str, plus: str, minus: str, duty: float, t_sw: float) -> 
             f"{_g(pw)} {_g(t_sw)})")
 
 
+def level_periodic_state(plant: Plant, devices: str, duty: float, irradiance: float,
+                         temperature_C: float | None = None, R_load: float | None = None) -> np.ndarray:
+    """The switched model's periodic steady state at device level ``devices``: the netlist's six states.
+
+    Parameters
+    ----------
+    plant : Plant
+    devices : {"ideal", "capacitive", "full", "spice"}
+        The netlist's level (``spice`` is ``full``).
+    duty : float
+        Duty ratio [-].
+    irradiance : float
+        [W/m2].
+    temperature_C, R_load : float, optional
+        Cell temperature [degC] and load [ohm]; default the plant's.
+
+    Returns
+    -------
+    ndarray (6,)
+        ``(v_Cin, i_L1, v_C1, i_L2, i_L3, v_Co)`` at the period start [V, A]; the device levels'
+        switch-node voltages are left out (the netlist's switch capacitances start uncharged).
+
+    Raises
+    ------
+    ParameterError
+        Unknown level, or one the converter file cannot express.
+    SolverFailed
+        No periodic steady state found.
+    """
+    if devices not in DEVICE_LEVELS:
+        raise ParameterError(f"devices = {devices!r} is unknown; allowed: {', '.join(DEVICE_LEVELS)}")
+    level = "full" if devices == "spice" else devices
+    if level == "ideal":
+        from ..sim.switched import periodic_steady_state
+
+        return np.asarray(periodic_steady_state(plant.with_devices("ideal"), duty, irradiance, temperature_C, R_load),
+                          dtype=float)
+    from ..sim.device_switched import device_periodic_steady_state
+
+    x = device_periodic_steady_state(plant.with_devices(level), duty, irradiance, temperature_C, R_load)
+    return np.asarray(x[:N_STATES], dtype=float)
+
+
 def netlist(plant: Plant, *, duty: float, irradiance: float, temperature_C: float | None = None,
             R_load: float | None = None, t_end: float, x0=None, t_step_max: float | None = None,
             devices: str = "ideal", save=SAVE_DEFAULT, gate: str = "pulse", irradiance_pwl=None,
@@ -266,9 +314,10 @@ def netlist(plant: Plant, *, duty: float, irradiance: float, temperature_C: floa
         Load resistance [ohm]; default the plant's.
     t_end : float
         Simulated time [s].
-    x0 : array_like (6,), optional
+    x0 : array_like (6,) or "pss", optional
         Initial states ``(v_Cin, i_L1, v_C1, i_L2, i_L3, v_Co)`` [V, A, V, A, A, V] (capacitor
-        voltages behind their ESR, inductor currents); default all zero.
+        voltages behind their ESR, inductor currents); default all zero; ``"pss"``: the periodic
+        steady state of ``duty`` at this netlist's device level (:func:`level_periodic_state`).
     t_step_max : float, optional
         Largest time step [s]; default ``T_sw / 200``.
     devices : {"ideal", "capacitive", "full", "spice"}
@@ -343,6 +392,10 @@ def netlist(plant: Plant, *, duty: float, irradiance: float, temperature_C: floa
     t_max = t_sw / 200.0 if t_step_max is None else check_positive("t_step_max", t_step_max, "s")
     if x0 is None:
         x0 = np.zeros(N_STATES)
+    elif isinstance(x0, str):
+        if x0 != "pss":
+            raise ParameterError(f"x0 = {x0!r} is unknown: give a state vector ({N_STATES},), None or 'pss'")
+        x0 = level_periodic_state(plant, devices, duty, cond.irradiance, cond.temperature_C, cond.R_load)
     x0 = check_array_finite("x0", x0).ravel()
     if x0.size != N_STATES:
         raise ParameterError(f"x0 must have {N_STATES} entries {STATE_NAMES}, got {x0.size}")

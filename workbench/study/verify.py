@@ -99,7 +99,9 @@ class Verification:
     wall_s: float = 0.0
 
     def to_dict(self) -> dict:
+        # the device level the run simulated (the switched model's, or the co-simulated netlist's)
         return {"scenario": self.scenario.name, "controller": self.controller,
+                "devices": getattr(self.result, "devices", None),
                 "wall_s": self.wall_s, "segments": [s.to_dict() for s in self.segments]}
 
     def write(self, out_dir, every: int = 1) -> tuple[Path, Path]:
