@@ -122,7 +122,7 @@ def _normalised_inputs_c(net, precision: str) -> tuple[str, np.ndarray, int]:
 TANH_PER_UNIT = 16
 TANH_XMAX = 9.0
 TANH_SEGMENTS = int(TANH_XMAX * TANH_PER_UNIT)
-#: Bound on |wb_tanh(x) - tanh(x)| of the float build [-]: 6.6e-8 at most over every float in
+#: Bound on the float build's absolute error of tanh [-]: 6.6e-8 at most over every float in
 #: [0, 9.5] (scanned; the function is odd), as the C library's tanhf (one ulp, 6e-8).
 TANH_ERROR_BOUND = 7.0e-8
 #: Outputs of a layer accumulated at once in the float build (in the FPU's registers).
