@@ -441,3 +441,48 @@ def test_netlist_pss_is_the_levels_own(tmp_path, capsys):
         assert code == 0, err
         assert f"Device level '{level}'" in out
         assert abs(_initial_v_co(out) - v_ref) < 1e-3 * v_ref, (level, _initial_v_co(out), v_ref)
+
+
+# ------------------------------------------------------------------ 15. open-loop runs take any physical load
+def test_open_loop_runs_take_a_load_outside_the_envelope(tmp_path, capsys):
+    from workbench.sim.switched import periodic_steady_state
+
+    plant = load_plant()
+    assert periodic_steady_state(plant, 0.42, 300.0, None, 3000.0)[5] < plant.converter.v_out_max  # physical
+    out = tmp_path / "dcm.csv"
+    for argv in (["simulate", "--duty", "0.42", "--irradiance", "300", "--load", "3000", "--t-end", "0.002",
+                  "--out", out],
+                 ["netlist", "--duty", "0.42", "--irradiance", "300", "--load", "3000", "--t-end", "0.001",
+                  "--out", tmp_path / "dcm.cir"],
+                 ["operating-point", "--irradiance", "300", "--vref", "250", "--load", "3000", "--json"]):
+        code, stdout, err = _run(argv, capsys)
+        assert code == 0, err
+        warn = err.strip().splitlines()
+        assert len(warn) == 1 and warn[0].startswith("workbench: warning: load = 3000 ohm is outside the load "
+                                                     "envelope of paper_default ([222.5, 890] ohm"), err
+    assert out.read_text().startswith("t_s,")
+    code, stdout, err = _run(["operating-point", "--irradiance", "300", "--vref", "250", "--load", "445"], capsys)
+    assert code == 0 and err == ""  # inside the envelope: no warning
+
+
+@pytest.mark.parametrize("argv,match", [
+    (["simulate", "--duty", "0.5", "--start", "pss", "--load", "1e12", "--out", "@s.csv"],
+     r"load = 1e\+12 ohm at 1000 W/m2: no operating point within the duty range \[0, 0\.8\]"),
+    (["simulate", "--duty", "0.5", "--load", "1e5", "--out", "@s.csv"],
+     r"load = 100000 ohm at 1000 W/m2, duty 0\.5: the steady output would be 13\d\d V .*above v_out_max = 400 V"),
+    (["netlist", "--duty", "0.5", "--load", "1e5"], r"the steady output would be 13\d\d V"),
+    (["operating-point", "--vref", "250", "--load", "1e-6"],
+     r"load = 1e-06 ohm at 1000 W/m2: no operating point .*past its maximum power point at every duty"),
+    (["simulate", "--duty", "0.5", "--load", "0", "--out", "@s.csv"], r"load = 0 ohm is out of range: it must be > 0"),
+])
+def test_open_loop_runs_refuse_only_the_meaningless(argv, match, tmp_path, capsys):
+    argv = [str(tmp_path / a[1:]) if a.startswith("@") else a for a in argv]
+    argv = argv[:1] + ["--irradiance", "1000", *(["--t-end", "0.001"] if argv[0] != "operating-point" else [])] + argv[1:]
+    _refused(argv, capsys, match, tmp_path)
+
+
+def test_the_refused_output_is_the_switched_models(plant):
+    from workbench.sim.switched import periodic_steady_state
+
+    # the reference of the "above v_out_max" refusal, computed here from the simulator itself
+    assert periodic_steady_state(plant, 0.5, 1000.0, None, 1e5)[5] > plant.converter.v_out_max

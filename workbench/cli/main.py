@@ -10,6 +10,13 @@ their traceback.  Every input a command reads is recorded and no output may repl
 anything in the shipped package data (:mod:`workbench.core.targets`).  An option has one type,
 range and meaning on every command (:mod:`workbench.cli.options`), checked while parsing.
 
+The open-loop commands (``operating-point``, ``linearise``, ``simulate``, ``netlist``) take any
+positive ``--load``: the load envelope of the plant file bounds what designs are made and verified
+for, so a load outside it is a warning.  What has no physical meaning is refused before the run:
+a load at which the converter has no operating point within its duty range (the module is pulled
+past its maximum power point at every duty, as a 1e-6 ohm short does), and, for a given duty, a
+periodic steady state whose output exceeds the converter's ``v_out_max`` (1e12 ohm at duty 0.5
+would charge the output to hundreds of kV).
 """
 
 from __future__ import annotations
@@ -20,14 +27,15 @@ import logging
 import os
 import sys
 
-from ..core.errors import ParameterError, WorkbenchError
+from ..core.errors import InfeasibleOperatingPoint, ParameterError, SolverFailed, WorkbenchError
 from ..core.io import to_jsonable
 from . import options, signals
 
 # named, not __name__: ``python -m workbench.cli.main`` runs this file as ``__main__``
 log = logging.getLogger("workbench.cli")
 
-__all__ = ["main", "build_parser", "plant_from_args", "emit", "add_design_option", "design_from_args"]
+__all__ = ["main", "build_parser", "plant_from_args", "emit", "add_design_option", "design_from_args",
+           "check_run_args"]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -93,13 +101,14 @@ _WRITES_PACKAGE_DATA = {"report"}
 
 
 def check_run_args(args, plant) -> None:
-    """The plant's physical limits on the common run options, before any work.
+    """The plant's physical limits on the options of an open-loop command, before any work.
 
     Checks ``--irradiance`` (a run needs [1, 1500] W/m2), ``--vref`` (at most the converter's
-    ``v_out_max``), ``--duty`` (the converter's ``[d_min, d_max]``) and ``--load`` (the load
-    envelope), whichever the command has.
+    ``v_out_max``), ``--duty`` (the converter's ``[d_min, d_max]``) and ``--load`` (any positive
+    resistance; outside the load envelope a warning, and there the physical checks of
+    :func:`check_open_loop_load`), whichever the command has.
     """
-    from ..model.limits import check_plant_duty, check_plant_load, check_plant_v_ref, check_run_irradiance
+    from ..model.limits import check_plant_duty, check_plant_v_ref, check_run_irradiance
 
     if getattr(args, "irradiance", None) is not None:
         check_run_irradiance(args.irradiance)
@@ -108,7 +117,68 @@ def check_run_args(args, plant) -> None:
     if getattr(args, "duty", None) is not None:
         check_plant_duty(plant, args.duty)
     if getattr(args, "load", None) is not None:
-        check_plant_load(plant, args.load)
+        check_open_loop_load(plant, args.load, args.irradiance, getattr(args, "temperature", None),
+                             getattr(args, "duty", None))
+
+
+def check_open_loop_load(plant, R, irradiance: float, temperature_C: float | None = None,
+                         duty: float | None = None) -> float:
+    """A load resistance [ohm] an open-loop run can have (see the module docstring).
+
+    Inside the plant's load envelope any positive value; outside it a warning (logger
+    ``workbench.cli``), and the load is refused when the averaged model has no steady state at
+    ``d_min`` on the branch where the output rises with the duty (no operating point within the
+    duty range), or, with ``duty``, when the switched model's periodic steady state at the ideal
+    level holds the output above ``v_out_max`` or does not exist.
+
+    Raises
+    ------
+    ParameterError
+        One line naming the load, the condition and why.
+    """
+    from ..core.validation import check_positive
+    from ..model.limits import load_range
+
+    R = check_positive("load", R, "ohm")
+    lo, hi = load_range(plant)
+    if lo * (1 - 1e-9) <= R <= hi * (1 + 1e-9):
+        return R
+    from ..model.operating import steady_state_at_duty
+
+    ld, c = plant.load, plant.converter
+    where = f"load = {R:g} ohm at {irradiance:g} W/m2"
+    allowed = f"allowed a load with one, e.g. within the load envelope [{lo:g}, {hi:g}] ohm"
+    try:
+        steady_state_at_duty(plant, c.d_min, irradiance, temperature_C, R)
+    except (InfeasibleOperatingPoint, SolverFailed) as err:
+        why = ("the module is pulled past its maximum power point at every duty" if isinstance(err, InfeasibleOperatingPoint)
+               else "the averaged steady state does not exist")
+        raise ParameterError(f"{where}: no operating point within the duty range [{c.d_min:g}, {c.d_max:g}] of "
+                             f"converter {c.name} ({why}); {allowed}") from None
+    if duty is not None:
+        _check_steady_output(plant, R, irradiance, temperature_C, duty, f"{where}, duty {duty:g}", allowed)
+    log.warning("load = %g ohm is outside the load envelope of %s ([%g, %g] ohm: %g-%g x %g ohm), which the designs "
+                "are made and verified for", R, ld.name, lo, hi, ld.load_factor_min, ld.load_factor_max, ld.R_load)
+    return R
+
+
+def _check_steady_output(plant, R: float, irradiance: float, temperature_C, duty: float, where: str,
+                         allowed: str) -> None:
+    """The ideal level's periodic steady state at ``duty``: it exists and holds the output within ``v_out_max``
+    (at light load the converter runs discontinuously and the output rises far above the averaged model's)."""
+    from ..sim.switched import periodic_steady_state
+
+    c = plant.converter
+    try:
+        x = periodic_steady_state(plant.with_devices("ideal"), duty, irradiance, temperature_C, R)
+    except SolverFailed:
+        raise ParameterError(f"{where}: the switched model has no periodic steady state (shooting does not "
+                             f"converge); {allowed}") from None
+    v_out = float(x[5])  # v_Co at the period start
+    if v_out > c.v_out_max:
+        raise ParameterError(f"{where}: the steady output would be {v_out:.4g} V (the periodic steady state), above "
+                             f"v_out_max = {c.v_out_max:g} V of converter {c.name}; allowed a load whose steady "
+                             "output stays within it")
 
 
 def _temperature(args, plant):
@@ -233,7 +303,8 @@ def build_parser() -> argparse.ArgumentParser:
         sp = sub.add_parser(name, help="steady operating point" if func is cmd_operating_point else "linearised plant")
         common(sp, op=True)
         sp.add_argument("--vref", type=float, required=True, help="output reference [V]")
-        sp.add_argument("--load", type=float, default=None, help="load resistance [ohm]")
+        sp.add_argument("--load", type=float, default=None,
+                        help="load resistance [ohm], any positive value (outside the plant's load envelope a warning)")
         if func is cmd_linearise:
             sp.add_argument("--plot", default=None, help="write a Bode plot of duty -> v_out to this PNG")
         sp.set_defaults(func=func)

@@ -111,7 +111,9 @@ def register(sub, common) -> None:
         sp = sub.add_parser(name, help=hlp)
         common(sp, op=True)
         sp.add_argument("--duty", type=float, required=True, help="duty ratio in the converter's [d_min, d_max]")
-        sp.add_argument("--load", type=float, default=None, help="load resistance [ohm]")
+        sp.add_argument("--load", type=float, default=None,
+                        help="load resistance [ohm], any positive value whose steady output stays within v_out_max "
+                             "(outside the plant's load envelope a warning)")
         sp.add_argument("--t-end", type=float, required=True, help="simulated time [s]")
         sp.add_argument("--start", choices=("discharged", "steady", "pss"), default="discharged",
                         help="initial state: discharged capacitors, the averaged steady state, or the periodic "
