@@ -21,7 +21,7 @@ import pytest
 
 from workbench.cli.main import build_parser, main
 from workbench.cli.options import DEVICE_LEVELS, MAX_WORKERS, SEED_MAX
-from workbench.core.paths import DATA_DIR, designs_dir
+from workbench.core.paths import DATA_DIR, data_path, designs_dir
 from workbench.model.plant import load_plant
 
 SHORT = ('[scenario]\nt_end_s = 0.004\n\n[[segments]]\nt_start_s = 0.0\nv_ref_V = 250.0\n'
@@ -486,3 +486,29 @@ def test_the_refused_output_is_the_switched_models(plant):
 
     # the reference of the "above v_out_max" refusal, computed here from the simulator itself
     assert periodic_steady_state(plant, 0.5, 1000.0, None, 1e5)[5] > plant.converter.v_out_max
+
+
+# ------------------------------------------------------------------ 16. messages
+def test_messages(tmp_path, capsys):
+    line = _refused(["pv", "--irradiance", "1500.0000001"], capsys, r"irradiance = 1500\.0000001 W/m2 is out of range: "
+                                                                     r"allowed \[0, 1500\]", tmp_path)
+    assert "1500 W/m2 is" not in line
+    # a weights file where the gains file goes
+    d = tmp_path / "d"
+    d.mkdir()
+    shutil.copy(designs_dir() / "ann_weights.json", d / "pid_gains.json")
+    _refused(["export-c", "--controller", "pid", "--no-check", "--design", d, "--out", tmp_path / "c"], capsys,
+             r"is an ANN weights file \(format workbench-ann\), not a PID gains file", tmp_path)
+    # a dataset's manifest where the dataset's folder goes
+    ds = tmp_path / "D"
+    ds.mkdir()
+    shutil.copy(data_path("designs", "dataset", "manifest.json"), ds / "manifest.json")
+    line = _refused(["train-ann", "--dataset", ds / "manifest.json", "--out", tmp_path / "w.json"], capsys,
+                    r"--dataset .*manifest\.json is a file, not a folder: give the folder \(.*D\)", tmp_path)
+    assert "workbench dataset --out" not in line
+    # a grid file without [grid]: no stray braces
+    grid = tmp_path / "g.toml"
+    grid.write_text('[sweep]\nplant = "default"\n')
+    line = _refused(["sweep", "--converter-grid", grid, "--out", tmp_path / "s"], capsys, r"missing table \[grid\]",
+                    tmp_path)
+    assert "}}" not in line and line.count("{") == line.count("}")

@@ -152,6 +152,15 @@ def _fmt(value: float, unit: str) -> str:
     return f"{value:g} {unit}".strip()
 
 
+def _digits(value: float, bounds) -> int:
+    """Significant digits that show ``value`` apart from each bound it differs from (6 when ``:g`` does)."""
+    for n in range(6, 18):
+        text = f"{value:.{n}g}"
+        if all(b is None or b == value or f"{b:.{n}g}" != text for b in bounds):
+            return n
+    return 17
+
+
 def check_real(name: str, value, unit: str = "") -> float:
     """Return ``value`` as a finite float or raise :class:`ParameterError`."""
     return _as_float(name, value, unit)
@@ -198,8 +207,10 @@ def check_range(
         hi = "inf" if high is None else f"{high:g}"
         lb = "[" if (low is not None and low_inclusive) else "("
         hb = "]" if (high is not None and high_inclusive) else ")"
+        # enough digits to show why: 1500.0000001 is not "1500"
+        shown = f"{v:.{_digits(v, (low, high))}g} {unit}".strip()
         raise ParameterError(
-            f"{name} = {_fmt(v, unit)} is out of range: allowed {lb}{lo}, {hi}{hb}{_u(unit)}"
+            f"{name} = {shown} is out of range: allowed {lb}{lo}, {hi}{hb}{_u(unit)}"
         )
     return v
 

@@ -262,7 +262,7 @@ def load_grid(path) -> SweepGrid:
     grid = data.get("grid")
     if not isinstance(grid, dict) or not grid:
         raise ModelFileError(f"{where}: missing table [grid] (the swept parameters, e.g. L1 = {{ values = [1.5, 3.0], "
-                             "unit = \"mH\" }})")
+                             "unit = \"mH\" })")
     params = [_parameter(k, v, where) for k, v in grid.items()]
     names = [q.name for q in params]
     twice = sorted({n for n in names if names.count(n) > 1})

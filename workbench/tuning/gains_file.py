@@ -86,6 +86,9 @@ def verify_gains_file(path: str | os.PathLike) -> dict:
         raise ModelFileError(f"{path}: not a readable JSON gains file ({type(err).__name__}: {err})") from err
     if not isinstance(doc, dict):
         raise ModelFileError(f"{path}: a gains file holds a JSON object, got {type(doc).__name__}")
+    if doc.get("format") == "workbench-ann":  # its checksum is over its payload: not a gains file that was edited
+        raise ModelFileError(f"{path} is an ANN weights file (format workbench-ann), not a PID gains file: give the "
+                             "gains file (pid_gains.json)")
     stored = doc.get(CHECKSUM_KEY)
     if not isinstance(stored, str):
         raise DatasetMismatch(f"{path}: gains file has no sha256; write it with "
