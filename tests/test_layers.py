@@ -180,3 +180,10 @@ def test_public_api_resolves():
     for name in workbench.__all__:
         assert getattr(workbench, name) is not None, name
     assert len(workbench.__all__) >= 15
+
+
+def test_no_module_is_over_800_lines():
+    """docs/design.md: one concept per module, modules under about 800 lines."""
+    long = {str(p.relative_to(PACKAGE.parent)): n for p in PACKAGE.rglob("*.py")
+            if (n := len(p.read_text(encoding="utf-8").splitlines())) > 800}
+    assert not long, long
