@@ -1,11 +1,12 @@
-"""Issue 36, the command line: one folder rule, one input rule, one meaning per option, one-line errors.
+"""The command line, third reliability round: one folder rule, one input rule, one meaning per
+option, one-line errors.
 
-Numbered as the issue: 6 (folder outputs never delete or overwrite a user's files), 10 (a named
-pipe, a device or a folder where a file is read is refused at once), 11 (seeds and ``FILE/sub``),
-12-14 (one set of device levels, recorded in every output; ``netlist --start pss`` at its own
-level; one parser helper per option kind), 15 (open-loop runs take any physical load), 16 (four
-messages).  In-process through :func:`workbench.cli.main.main`; every file is in ``tmp_path`` (a
-FIFO by ``os.mkfifo``, a device by ``os.mknod`` as root only), never a system path.
+Numbered by the round's findings: 6 (folder outputs never delete or overwrite a user's files), 10
+(a named pipe, a device or a folder where a file is read is refused at once), 11 (seeds and
+``FILE/sub``), 12-14 (one set of device levels, recorded in every output; ``netlist --start pss`` at
+its own level; one parser helper per option kind), 15 (open-loop runs take any physical load), 16
+(four messages).  In-process through :func:`workbench.cli.main.main`; every file is in ``tmp_path``
+(a FIFO by ``os.mkfifo``, a device by ``os.mknod`` as root only), never a system path.
 """
 
 import argparse
