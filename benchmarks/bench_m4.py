@@ -2,7 +2,7 @@
 
 For each exportable controller and precision, the export replays the ``reset``/``step`` calls of a
 closed-loop run of the paper's scenario A by the Python controller (18000 periods: start-up
-interlock, charge mode, hand-over, the voltage loop; :func:`workbench.export.m4count.recorded_rows`):
+interlock, charge mode, hand-over, the voltage loop; :func:`workbench.study.recorded.recorded_rows`):
 
 * host: the export linked with the test driver of :mod:`workbench.export.build` (``-O2``) under
   ``valgrind --tool=callgrind --toggle-collect=<prefix>_step`` (as ``benchmarks/bench_export.py``):
@@ -37,8 +37,9 @@ from bench_export import count as callgrind_count  # noqa: E402
 
 from workbench.export.build import M4_FLAGS, build_driver, tool  # noqa: E402
 from workbench.export.emit import EXPORTABLE, export_c  # noqa: E402
-from workbench.export.m4count import BOARD, ICOUNT_SHIFT, count_export, qemu_version, recorded_rows  # noqa: E402
+from workbench.export.m4count import BOARD, ICOUNT_SHIFT, count_export, qemu_version  # noqa: E402
 from workbench.model.plant import load_plant  # noqa: E402
+from workbench.study.recorded import recorded_rows  # noqa: E402
 
 CLOCK_HZ = 168e6
 

@@ -13,10 +13,11 @@ from workbench.core.errors import ExternalToolMissing, ParameterError
 from workbench.export.ann_c import TANH_ERROR_BOUND, TANH_XMAX
 from workbench.export.build import tool
 from workbench.export.emit import export_c
-from workbench.export.m4count import count_export, count_sources, recorded_rows
+from workbench.export.m4count import count_export, count_sources
 from workbench.export.sil import CController
 from workbench.model.plant import load_plant
 from workbench.sim.interface import Measurement
+from workbench.study.recorded import recorded_rows
 
 needs_m4 = pytest.mark.skipif(
     shutil.which("qemu-system-arm") is None or shutil.which("arm-none-eabi-gcc") is None,
@@ -172,7 +173,7 @@ def test_ann_improved_stays_within_its_present_count(ann_improved_m4):
 
 
 @needs_m4
-@pytest.mark.xfail(strict=True, reason="issue 33: the float ann-improved takes about 5,200 instructions a step on "
+@pytest.mark.xfail(strict=True, reason="the float ann-improved takes about 5,200 instructions a step on "
                                        "the M4 build against the 2,800 of half a period at 168 MHz; not met yet")
 def test_ann_improved_fits_half_the_switching_period(ann_improved_m4):
     """The budget: the exported float ann-improved within 2,800 instructions in every step counted on

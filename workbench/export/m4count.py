@@ -4,7 +4,7 @@
 :data:`~workbench.export.build.M4_FLAGS`, newlib's ``libm``) with a bare-metal harness (vector table,
 reset handler that enables the FPU, semihosting for the results and the exit), runs it on QEMU's
 Cortex-M4 board ``mps2-an386`` and returns the instructions each call of ``<prefix>_step`` executed,
-for every step of a recorded sequence of measurements (:func:`recorded_rows`: the ``reset``/``step``
+for every step of a recorded sequence of measurements (:func:`workbench.study.recorded.recorded_rows`: the ``reset``/``step``
 calls of a closed-loop run, as the C's SIL tests replay them).
 
 How it counts.  QEMU's ``-icount shift=S`` advances the guest's virtual clock by exactly ``2**S`` ns
@@ -42,7 +42,7 @@ import numpy as np
 from ..core.errors import ParameterError, SolverFailed
 from .build import M4_FLAGS, read_manifest, tool
 
-__all__ = ["BOARD", "ICOUNT_SHIFT", "SYSTICK_HZ", "TICKS_PER_INSTRUCTION", "MAX_ROWS", "M4Count", "recorded_rows",
+__all__ = ["BOARD", "ICOUNT_SHIFT", "SYSTICK_HZ", "TICKS_PER_INSTRUCTION", "MAX_ROWS", "M4Count",
            "harness_sources", "build_harness", "run_harness", "count_sources", "count_export", "qemu_version"]
 
 #: QEMU's Cortex-M4 board (ARM's MPS2 FPGA image AN386: a Cortex-M4 with its FPU).
@@ -298,51 +298,6 @@ class M4Count:
                 "harness_instructions": self.harness_instructions, "fault": self.fault}
 
 
-def recorded_rows(plant, name: str, scenario: str = "paper-a", controller=None) -> np.ndarray:
-    """The ``reset`` and ``step`` calls of a closed-loop run of the Python controller, as rows.
-
-    The Python controller ``name`` (or ``controller``) runs ``scenario`` in the switched simulation
-    (:func:`workbench.study.verify.verify`); each call it receives is one row ``(kind, t_s, v_ref_V,
-    v_out_V, v_pv_V, irradiance_W_m2, temperature_C, duty0)`` with kind 0 for ``reset`` (``duty0``
-    its duty) and 1 for ``step`` (``duty0`` 0).
-
-    Parameters
-    ----------
-    plant : Plant
-    name : str
-        An exportable controller (:data:`workbench.export.emit.EXPORTABLE`).
-    scenario : str
-        A bundled scenario or a scenario file.
-    controller : object, optional
-        The Python controller to run instead of the shipped design of ``name``.
-
-    Returns
-    -------
-    numpy.ndarray
-        ``(calls, 8)`` float64; t_s [s], voltages [V], irradiance [W/m2], temperature [degC], duty [-].
-    """
-    from ..study.verify import verify
-    from .emit import build_exportable
-
-    ctrl = build_exportable(name, plant) if controller is None else controller
-    rows: list = []
-
-    class _Recorder:
-        initial_duty = ctrl.initial_duty
-
-        def reset(self, m, duty0):
-            rows.append((0.0, m, float(duty0)))
-            ctrl.reset(m, duty0)
-
-        def step(self, m):
-            rows.append((1.0, m, 0.0))
-            return ctrl.step(m)
-
-    verify(plant, scenario, _Recorder())
-    return np.array([(k, m.t_s, m.v_ref_V, m.v_out_V, m.v_pv_V, m.irradiance_W_m2, m.temperature_C, d0)
-                     for k, m, d0 in rows], dtype=np.float64)
-
-
 def harness_sources(prefix: str) -> dict[str, str]:
     """The harness files for an export with C prefix ``prefix``: ``startup.c``, ``harness.c``, ``link.ld``."""
     if not prefix.isidentifier():
@@ -420,7 +375,7 @@ def run_harness(elf, rows, work, *, timeout_s: float = 600.0) -> tuple[np.ndarra
     elf : path-like
         From :func:`build_harness`.
     rows : array_like
-        ``(calls, 8)`` rows as :func:`recorded_rows` gives them.
+        ``(calls, 8)`` rows as :func:`workbench.study.recorded.recorded_rows` gives them.
     work : path-like
         Folder for the input image and QEMU's output file.
     timeout_s : float
@@ -481,7 +436,7 @@ def count_sources(prefix: str, sources, include_dir, rows, *, work=None, control
     prefix, sources, include_dir
         As :func:`build_harness`.
     rows : array_like
-        ``(calls, 8)`` reset and step calls (:func:`recorded_rows`), replayed open loop.
+        ``(calls, 8)`` reset and step calls (:func:`workbench.study.recorded.recorded_rows`), replayed open loop.
     work : path-like, optional
         Folder for the harness build and run (default a temporary one, removed).
     controller, precision : str
@@ -517,7 +472,7 @@ def count_export(export_dir, rows, *, work=None, timeout_s: float = 600.0) -> M4
         A ``workbench export-c`` folder (double or float), verified by
         :func:`~workbench.export.build.read_manifest`.
     rows : array_like
-        ``(calls, 8)`` reset and step calls (:func:`recorded_rows`), replayed open loop: the
+        ``(calls, 8)`` reset and step calls (:func:`workbench.study.recorded.recorded_rows`), replayed open loop: the
         measurements are the recorded ones, whatever duty the M4 build returns.
     work : path-like, optional
         Folder for the harness build and run (default a temporary one, removed).
