@@ -22,9 +22,10 @@ from workbench.model.operating import ideal_gain, steady_state_at_duty, steady_s
 from workbench.model.pv import single_diode_residual
 from workbench.model.topology import mode_functions, off_entry_projection
 from workbench.sim import kernel as K
+from workbench.sim.affine import affine_modes
 from workbench.sim.interface import ConstantDuty, Measurement
 from workbench.sim.profiles import Profile
-from workbench.sim.switched import MODE_NAMES, affine_modes, period_map, periodic_steady_state, simulate
+from workbench.sim.switched import MODE_NAMES, period_map, periodic_steady_state, simulate
 
 ON, OFF, D1B, DOB, BB = range(5)
 

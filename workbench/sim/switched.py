@@ -3,8 +3,8 @@
 The circuit is not written here.  For the present load resistance every mode of
 :mod:`workbench.model.topology` is an affine system ``x' = A x + b i_pv + c`` with affine outputs
 ``y = C x + D i_pv + E`` (``y = v_pv, v_out, i_d1, i_do, drive_d1, drive_do``); the matrices are the
-Jacobians of the CasADi mode functions, evaluated numerically (:func:`affine_modes`, cached per
-load resistance).  The compiled kernel (:mod:`workbench.sim.kernel`) then integrates:
+Jacobians of the CasADi mode functions, evaluated numerically (:func:`workbench.sim.affine.affine_modes`,
+cached per load resistance).  The compiled kernel (:mod:`workbench.sim.kernel`) then integrates:
 
 * **exactly between events.**  The gate is on for ``d T`` and off for the rest of each period; the
   switching instant is exact.  Each period is cut into ``samples_per_period`` equal sub-steps (and at
@@ -51,26 +51,22 @@ from collections import deque
 from dataclasses import dataclass, field
 from numbers import Integral
 
-import casadi as ca
 import numpy as np
 
 from ..core.errors import InfeasibleOperatingPoint, ParameterError, SimulationDiverged, SolverFailed
 from ..core.validation import ARRAY, BOOL, CONTROLLER, INTEGER, REAL, check_args, check_duty, check_range
 from ..model.plant import ConverterParams, Plant
-from ..model.topology import I_L1, I_L2, I_L3, MODES, N_STATES, STATE_NAMES, mode_functions, off_entry_projection
+from ..model.topology import I_L1, I_L2, I_L3, N_STATES, STATE_NAMES, off_entry_projection
 from . import closed_loop
 from . import kernel as K
+from .affine import MODE_NAMES, _affine_array
 from .device_switched import DeviceRun, device_initial_state
 from .device_switched import pv_rows as _pv_rows
 from .interface import ConstantDuty, Controller, Measurement
 from .profiles import Profile
 from .run_inputs import check_controller, check_run_inputs
 
-__all__ = ["AffineMode", "affine_modes", "PeriodAverages", "SwitchedResult", "simulate",
-           "periodic_steady_state", "period_map", "MODE_NAMES", "OUTPUT_ROWS"]
-
-MODE_NAMES = tuple(m.name for m in MODES)
-OUTPUT_ROWS = ("v_pv", "v_out", "i_d1", "i_do", "drive_d1", "drive_do")
+__all__ = ["PeriodAverages", "SwitchedResult", "simulate", "periodic_steady_state", "period_map", "MODE_NAMES"]
 
 if (MODE_NAMES != ("on", "off", "off_d1_blocked", "off_do_blocked", "off_both_blocked")
         or (I_L1, I_L2, I_L3) != (K.X_IL1, K.X_IL2, K.X_IL3) or N_STATES != K.N_X):
@@ -82,75 +78,6 @@ MAX_RAW_SAMPLES = 10_000_000
 
 _RAW_COLUMNS = ("t_s", "v_out_V", "v_pv_V", "i_L1_A", "i_L2_A", "i_L3_A", "v_C1_V", "duty",
                 "v_Cin_V", "v_Co_V", "i_pv_A", "v_ref_V", "irradiance_W_m2")
-
-
-# ---------------------------------------------------------------------------------------------
-# affine mode matrices from the CasADi mode functions
-# ---------------------------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class AffineMode:
-    """One mode as numbers: ``x' = A x + b i_pv + c``, ``y = C x + D i_pv + E``.
-
-    ``y`` stacks :data:`OUTPUT_ROWS` = ``(v_pv, v_out, i_d1, i_do, drive_d1, drive_do)``.
-    """
-
-    A: np.ndarray
-    b: np.ndarray
-    c: np.ndarray
-    C: np.ndarray
-    D: np.ndarray
-    E: np.ndarray
-
-
-@functools.lru_cache(maxsize=16)
-def _affine_function(conv: ConverterParams) -> ca.Function:
-    fs = mode_functions(conv)
-    x = ca.SX.sym("x", N_STATES)
-    u = ca.SX.sym("i_pv")
-    R = ca.SX.sym("R")
-    z = ca.vertcat(x, u)
-    z0 = ca.DM.zeros(N_STATES + 1)
-    parts = []
-    for m in MODES:
-        out = fs[m.name](x, u, R)
-        xdot, y = out[0], ca.vertcat(*out[1:])
-        A, b = ca.jacobian(xdot, x), ca.jacobian(xdot, u)
-        Cy, Dy = ca.jacobian(y, x), ca.jacobian(y, u)
-        for name, e in (("A", A), ("b", b), ("C", Cy), ("D", Dy)):
-            if ca.depends_on(e, z):
-                raise SolverFailed(f"mode {m.name}: {name} depends on the state or the PV current; "
-                                   "the switched simulator needs affine mode equations")
-        parts += [ca.reshape(A.T, -1, 1), b, ca.substitute(xdot, z, z0),
-                  ca.reshape(Cy.T, -1, 1), Dy, ca.substitute(y, z, z0)]
-    return ca.Function("hgbc_affine_modes", [R], [ca.vertcat(*parts)], ["R"], ["affine"])
-
-
-def _affine_array(conv: ConverterParams, R_values) -> np.ndarray:
-    """Affine data (n, 5, N_AFFINE) for load resistances ``R_values`` [ohm]."""
-    r = np.atleast_1d(np.asarray(R_values, dtype=float))
-    f = _affine_function(conv)
-    flat = np.array(f.map(r.size)(r.reshape(1, -1)), dtype=float)  # (5*96, n)
-    return np.ascontiguousarray(flat.T.reshape(r.size, len(MODES), K.N_AFFINE))
-
-
-def affine_modes(converter: ConverterParams, R: float) -> dict[str, AffineMode]:
-    """Numeric affine matrices of every mode at load ``R`` [ohm] (Jacobians of the mode functions).
-
-    Returns
-    -------
-    dict
-        Mode name (:data:`MODE_NAMES`) -> :class:`AffineMode`.
-    """
-    R = check_range("load", R, 0.0, None, "ohm", low_inclusive=False)
-    a = _affine_array(converter, [R])[0]
-    out = {}
-    for k, name in enumerate(MODE_NAMES):
-        v = a[k]
-        out[name] = AffineMode(v[K.O_A:K.O_A + 36].reshape(6, 6).copy(), v[K.O_B:K.O_B + 6].copy(),
-                               v[K.O_C:K.O_C + 6].copy(), v[K.O_CY:K.O_CY + 36].reshape(6, 6).copy(),
-                               v[K.O_DY:K.O_DY + 6].copy(), v[K.O_EY:K.O_EY + 6].copy())
-    return out
 
 
 @functools.lru_cache(maxsize=16)
@@ -320,8 +247,9 @@ class SwitchedResult:
 # the driver
 # ---------------------------------------------------------------------------------------------
 
-#: Periods per compiled call of a device-level open-loop run (a few ms each), so an interrupt is
-#: handled between calls; the ideal level's calls are sized by time (:class:`closed_loop.Slices`).
+#: Periods per compiled call of a device-level open-loop run (a few ms each); the ideal level's
+#: calls are sized by time (:class:`closed_loop.Slices`).  Each runs with the main thread free to
+#: take a signal (:func:`closed_loop.call_released`).
 DEVICE_OPEN_LOOP_CHUNK = 2000
 
 
@@ -556,14 +484,14 @@ def simulate(plant: Plant, controller: Controller, *, t_end: float, irradiance, 
     if type(controller) is ConstantDuty:  # open loop: entirely in compiled code
         duty[:] = min(max(controller.duty, conv.d_min), conv.d_max)
         if type(run) is _Run:
-            slices = closed_loop.Slices()  # back in Python between slices: Ctrl-C is seen within SLICE_S
+            slices = closed_loop.Slices()  # slices of about SLICE_S, the main thread free for a signal
             while run.k < n_periods:
                 k = run.k
-                run.advance(slices.stop(k, n_periods) - k)
+                closed_loop.call_released(run.advance, slices.stop(k, n_periods) - k)
                 slices.ran(run.k - k)
         else:  # the device kernel's last digits (1e-9 V) depend on where its calls end: fixed chunks
             for k in range(0, n_periods, DEVICE_OPEN_LOOP_CHUNK):
-                run.advance(min(DEVICE_OPEN_LOOP_CHUNK, n_periods - k))
+                closed_loop.call_released(run.advance, min(DEVICE_OPEN_LOOP_CHUNK, n_periods - k))
     else:
         _closed_loop(run, controller, conv, duty0, duty, G, VR, sample, control_every, delay_periods)
     if getattr(plant, "devices", "ideal") == "ideal":
@@ -626,14 +554,15 @@ def _closed_loop_compiled(run, controller, law, conv, duty0, duty, G, VR, sample
     controller.reset(_measurement(run, 0, G, VR, sample, duty0), duty0)
     pos = closed_loop.LoopState(duty0, every, delay)
     avg = sample == "average"
-    slices = closed_loop.Slices()  # back in Python between slices: Ctrl-C is seen within SLICE_S
+    slices = closed_loop.Slices()  # slices of about SLICE_S, the main thread free for a signal
     while pos.k < run.n:
         _sets, _idx, hi = run._sets_at(pos.k)
         k = pos.k
-        law.driver(slices.stop(k, hi), run.n, pos.pos, pos.pend_k, pos.pend_d, law.params, law.state, VR, law.aux,
-                   avg, every, delay, conv.d_min, conv.d_max, run.t0, run.T, run.n_grid, duty, run._idx, run._lo,
-                   run._sets, run.proj, run.pvp, run.carry, run.full_from, run.rec, run.raw_f, run.raw_i,
-                   run.cnt, run.per, run.status)
+        closed_loop.call_released(
+            law.driver, slices.stop(k, hi), run.n, pos.pos, pos.pend_k, pos.pend_d, law.params, law.state, VR,
+            law.aux, avg, every, delay, conv.d_min, conv.d_max, run.t0, run.T, run.n_grid, duty, run._idx, run._lo,
+            run._sets, run.proj, run.pvp, run.carry, run.full_from, run.rec, run.raw_f, run.raw_i, run.cnt,
+            run.per, run.status)
         slices.ran(pos.k - k)
         run.k = pos.k
         run._handle_status()
