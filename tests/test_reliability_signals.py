@@ -217,39 +217,91 @@ def test_compiled_slices_are_bit_identical(plant, monkeypatch, controller):
 
 
 def test_slices_take_about_slice_s_whatever_a_period_costs(monkeypatch):
-    """The next slice is sized from the last one's time per period: a converter whose periods cost
-    5 ms (1 nH: many events per period) returns to Python as often as one at 2 us, and a period
-    dearer than SLICE_S is a slice of its own."""
+    """The next slice is sized from the last one's time per period and at most doubles it: a
+    converter whose periods cost 5 ms (1 nH: many events per period) returns to Python as often
+    as one at 2 us, a period dearer than SLICE_S is a slice of its own, and after periods turn a
+    thousand times dearer the slices shrink back to SLICE_S within two slices (the interrupt does
+    not wait for a long slice: :func:`call_released`)."""
     import workbench.sim.closed_loop as cl
 
     clock = [0.0]
     monkeypatch.setattr(cl.time, "perf_counter", lambda: clock[0])
-    for per_period in (2e-6, 5e-3, 1.0):
+
+    def run(cost, n_slices):
         s = cl.Slices(first=16, most=1 << 20)
-        k, took = 0, []
-        for _ in range(4):
+        k, took, sizes = 0, [], []
+        for _ in range(n_slices):
             end = s.stop(k, 10**9)
-            clock[0] += (end - k) * per_period
-            took.append((end - k) * per_period)
+            dt = sum(cost(j) for j in range(k, end)) if end - k < 10**5 else (end - k) * cost(k)
+            clock[0] += dt
+            took.append(dt)
+            sizes.append(end - k)
             s.ran(end - k)
             k = end
+        assert all(b <= 2 * a for a, b in zip(sizes, sizes[1:])), sizes
+        return took
+
+    for per_period in (2e-6, 5e-3, 1.0):
+        took = run(lambda j, c=per_period: c, 16)
         assert took[0] == pytest.approx(16 * per_period)
-        want = max(per_period, cl.SLICE_S)
-        assert took[1:] == pytest.approx([want] * 3, rel=1e-6), (per_period, took)
+        want = max(per_period, cl.SLICE_S)  # within one period (a slice is whole periods)
+        assert all(want - per_period - 1e-12 <= t <= want + 1e-12 for t in took[-3:]), (per_period, took)
+    took = run(lambda j: 2e-6 if j < 5000 else 5e-3, 30)  # a thousand times dearer from period 5000 on
+    dear = next(i for i, t in enumerate(took) if t > 2 * cl.SLICE_S)  # the slice across the change
+    assert took[dear + 1] <= 2 * cl.SLICE_S  # sized on the mixed slice's mean cost
+    assert all(cl.SLICE_S - 5e-3 - 1e-12 <= t <= cl.SLICE_S + 1e-12 for t in took[dear + 2:]), took
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_ctrl_c_stops_a_long_compiled_closed_loop(sig, tmp_path):
+def test_a_released_call_leaves_the_main_thread_to_its_signals():
+    """call_released: the wait for a call that releases the GIL is interrupted by a signal at once
+    (its handler's exception raised in the main thread), a result or an error is handed back."""
+    import threading
+
+    import workbench.sim.closed_loop as cl
+
+    class Stop(Exception):
+        pass
+
+    def handler(signum, frame):
+        raise Stop
+
+    assert cl.call_released(divmod, 7, 2) == (3, 1)
+    with pytest.raises(ZeroDivisionError):
+        cl.call_released(divmod, 1, 0)
+    prev = signal.signal(signal.SIGUSR1, handler)
+    try:
+        threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGUSR1)).start()
+        t0 = time.monotonic()
+        with pytest.raises(Stop):
+            cl.call_released(time.sleep, 5.0)  # sleeps with the GIL released, as the compiled kernel runs
+        assert time.monotonic() - t0 < 1.0
+    finally:
+        signal.signal(signal.SIGUSR1, prev)
+
+
+@pytest.mark.parametrize("sig, converter", [(signal.SIGINT, None), (signal.SIGTERM, None), (signal.SIGINT, "1 nH")])
+def test_ctrl_c_stops_a_long_compiled_closed_loop(sig, converter, tmp_path):
     """``verify`` of a 100 s start-up under the PID (its compiled loop): stopped within a second
-    with one line (it ran on for 17 s, to the end of its block of mode records)."""
+    with one line (it ran on for 17 s to the end of its block of mode records; on a converter
+    with L1 = 1 nH, whose periods cost milliseconds from the start-up's second millisecond on,
+    for 55 s)."""
+    from workbench.core.paths import designs_dir, models_dir
+
     (tmp_path / "long100.toml").write_text('[scenario]\nt_end_s = 100.0\nstart = "discharged"\n\n[[segments]]\n'
                                            't_start_s = 0.0\nv_ref_V = 250.0\nirradiance_W_m2 = 1000.0\n')
-    p = _start(["verify", "--scenario", "long100.toml", "--controller", "pid", "--out", "v"], tmp_path)
+    args = ["verify", "--scenario", "long100.toml", "--controller", "pid", "--out", "v", "--quiet"]
+    if converter:
+        text = (models_dir() / "converters" / "hgbc_paper.toml").read_text()
+        (tmp_path / "L1_1nH.toml").write_text(text.replace('L1  = { value = 3.0, unit = "mH"',
+                                                           'L1  = { value = 1.0, unit = "nH"'))
+        args += ["--converter", "L1_1nH.toml", "--design", str(designs_dir())]  # the shipped gains, with a warning
+    p = _start(args, tmp_path)
     _wait_for(lambda: "numba" in _maps(p.pid) or "llvmlite" in _maps(p.pid), 120, p)
-    time.sleep(4.0)  # the compiled loop runs (the whole run takes minutes)
+    time.sleep(6.0)  # the compiled loop runs (the whole run takes minutes)
     code, err, took = _stop(p, sig)
     assert code == (130 if sig == signal.SIGINT else 143), err
-    assert err == ("workbench: interrupted\n" if sig == signal.SIGINT else "workbench: terminated\n"), err
+    assert err.splitlines()[-1] == ("workbench: interrupted" if sig == signal.SIGINT else "workbench: terminated"), err
+    assert len(err.splitlines()) == (2 if converter else 1), err  # (the warning: gains of another plant)
     assert took < 1.0, took
     assert not (tmp_path / "v").exists()
 

@@ -27,14 +27,20 @@ whole run.  It returns to Python when a kernel call
 stops (the raw buffer is full, or an error), when the law returns a non-finite duty
 (``ST_CONTROLLER``) and at ``k_stop`` (the end of the current block of mode-record sets); its
 position (period, duty in force, pending duties) is kept in the arrays of :class:`LoopState`, so
-the caller handles the stop and calls it again where it left off.  The caller also ends each call
-after a slice of periods (:class:`Slices`, about :data:`SLICE_S` of wall time): a signal is handled
-only when the interpreter runs, so an interrupt (Ctrl-C, SIGTERM) is seen within a slice instead
-of after the whole run; the state carries over exactly, so the slices change no result.
+the caller handles the stop and calls it again where it left off.
+
+Interrupts: Python runs a signal's handler only in the main thread and only between bytecodes,
+so a compiled call would delay Ctrl-C or SIGTERM until it returns.  The caller therefore ends each
+call after a slice of periods (:class:`Slices`, about :data:`SLICE_S` of wall time), and runs each
+slice in a helper thread while the main thread waits (:func:`call_released`: the compiled code
+releases the GIL), so the handler runs at once and the interrupt unwinds the main thread; the
+abandoned slice ends in the background.  The state carries over exactly between slices, so they
+change no result.
 """
 
 from __future__ import annotations
 
+import threading
 import time
 
 import numba as nb
@@ -42,7 +48,7 @@ import numpy as np
 
 from . import kernel as K
 
-__all__ = ["LoopState", "Slices", "SLICE_S", "sample_inputs", "schedule", "advance_span", "controller_failed",
+__all__ = ["LoopState", "Slices", "SLICE_S", "call_released", "sample_inputs", "schedule", "advance_span", "controller_failed",
            "ST_CONTROLLER"]
 
 # position vector: next period, duty in force, phase (0: sample period k next, 1: its span is set),
@@ -88,7 +94,10 @@ class Slices:
 
     The first call runs ``first`` periods; each later one is sized from the measured time per
     period of the one before (within [1, ``most``]), so a converter whose periods cost a thousand
-    times more (a nanohenry inductor's many events) still returns to Python as often.
+    times more (a nanohenry inductor's many events) still returns to Python as often.  A slice at
+    most doubles the one before: the cost of a period can rise by orders of magnitude within a
+    run (a start-up entering discontinuous conduction), and a slice sized on the cheap periods
+    before would then run for a minute.
 
     Parameters
     ----------
@@ -112,7 +121,41 @@ class Slices:
         dt = time.perf_counter() - self._t
         if periods > 0:
             per = dt / periods
-            self.n = int(min(self.most, max(1, SLICE_S / per if per > 0 else self.most)))
+            fit = SLICE_S / per if per > 0 else self.most
+            self.n = int(min(self.most, 2 * periods, max(1, fit)))
+
+
+def call_released(fn, *args):
+    """``fn(*args)`` with the main thread free to take a signal: in a helper thread the main thread
+    waits for.
+
+    For a call into compiled code that releases the GIL (the kernel and the drivers are compiled
+    with ``nogil``).  An interrupt (the handler's exception, :class:`KeyboardInterrupt`) is raised
+    in the main thread at once; the helper finishes its call in the background, on arrays the
+    unwound run no longer reads (a daemon thread: the process does not wait for it).  Outside the
+    main thread (no signal is delivered there) ``fn`` runs directly.
+
+    Returns
+    -------
+    What ``fn`` returns; what it raises is raised here.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return fn(*args)
+    box: list = []
+
+    def target():
+        try:
+            box.append((True, fn(*args)))
+        except BaseException as err:  # noqa: BLE001 - handed to the waiting thread, which raises it
+            box.append((False, err))
+
+    helper = threading.Thread(target=target, name="workbench-compiled", daemon=True)
+    helper.start()
+    helper.join()  # a signal interrupts the wait: its handler's exception propagates from here
+    ok, value = box[0]
+    if not ok:
+        raise value
+    return value
 
 
 @nb.njit(**_JIT_BORROW)
