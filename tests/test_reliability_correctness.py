@@ -450,3 +450,60 @@ def test_a_generation_after_a_killed_one_runs(tmp_path):
     assert (out / ".lock").exists()
     ds, _stats = generate_dataset("smoke", out, workers=1, progress=False, use_cache=False)
     assert ds.n_samples > 0 and not (out / ".lock").exists()
+
+
+# ---- item 4: operating points within the duty range --------------------------------------------------
+
+@pytest.mark.parametrize("irradiance", [1.0, 2.0, 5.0])
+def test_operating_points_at_very_little_light_keep_to_the_duty_range(plant, irradiance):
+    """At 1-5 W/m2 the family's maximum needs a negative duty (-0.29 at 1 W/m2): the operating point
+    reports d_min, and the highest reachable output is the highest over [d_min, d_max], checked
+    against the steady states at a scan of allowed duties and against the switched circuit's
+    periodic steady state at d_min, found from 0 V."""
+    from workbench.model.operating import _peak_output, max_output, operating_point, steady_state_at_duty
+    from workbench.sim.switched import periodic_steady_state
+
+    c = plant.converter
+    T, R = plant.load.temperature_C, plant.load.R_load
+    assert _peak_output(plant, irradiance, T, R).duty < c.d_min  # the case of the issue
+    op = operating_point(plant, irradiance, 250.0)
+    assert not op.feasible and op.reason == "duty_limit"
+    assert c.d_min <= op.duty <= c.d_max and c.d_min <= op.duty_at_v_out_max <= c.d_max
+    assert op.duty == pytest.approx(c.d_min, abs=1e-12)
+    scan = [steady_state_at_duty(plant, d, irradiance)[2] for d in np.linspace(c.d_min, c.d_max, 17)]
+    assert op.v_out_max_V == pytest.approx(max(scan), rel=1e-9) == pytest.approx(scan[0], rel=1e-9)
+    assert np.all(np.diff(scan) < 0)  # every allowed duty left of the maximum: the output falls with it
+    mx = max_output(plant, irradiance, T, R)
+    assert (mx.v_out_V, mx.duty) == (op.v_out_max_V, op.duty_at_v_out_max)
+    x = periodic_steady_state(plant, c.d_min, irradiance, x_guess=np.zeros(6))  # the switched circuit's, from 0 V
+    assert x[5] == pytest.approx(op.v_out_max_V, rel=1e-5)  # (within 2e-6: shooting's tolerance, the ESR)
+    low = operating_point(plant, irradiance, 0.5 * op.v_out_max_V)  # below it: needs a duty below d_min
+    assert low.reason == "duty_limit" and low.duty == pytest.approx(c.d_min, abs=1e-12)
+
+
+@pytest.mark.parametrize("irradiance", ["1", "2", "5"])
+def test_the_operating_point_command_reports_no_duty_below_d_min(plant, irradiance, capsys):
+    import json
+
+    from workbench.cli.main import main
+
+    assert main(["operating-point", "--irradiance", irradiance, "--vref", "250", "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["duty"] >= plant.converter.d_min and d["duty_at_v_out_max"] >= plant.converter.d_min
+    assert d["reason"] == "duty_limit" and d["v_out_max_V"] == d["v_out_V"]
+    assert main(["operating-point", "--irradiance", irradiance, "--vref", "250"]) == 0
+    assert "duty -" not in capsys.readouterr().out
+
+
+def test_a_segment_at_2_w_m2_is_judged_on_what_the_allowed_duties_reach(plant, tmp_path):
+    """verify at 2 W/m2: the reachable voltage is the output at d_min (8.3 V), not the 13.06 V of a
+    duty of -0.18."""
+    from workbench.model.operating import max_output
+
+    scn = tmp_path / "dim.toml"
+    scn.write_text('[scenario]\nt_end_s = 0.02\n\n[[segments]]\nt_start_s = 0.0\nv_ref_V = 250.0\n'
+                   'irradiance_W_m2 = 2.0\n')
+    seg = verify(plant, str(scn), "pi").segments[0]
+    want = max_output(plant, 2.0, plant.load.temperature_C, plant.load.R_load).v_out_V
+    assert seg.v_reachable_V == want and 7.0 < want < 10.0
+    assert not seg.metrics.feasible

@@ -10,6 +10,12 @@ draws more current and the module voltage sags gracefully.
 A reference above the maximum is *power-limited*: the module cannot feed ``v_ref**2 / R`` plus the
 losses.  :func:`operating_point` then reports ``feasible = False`` with the highest reachable
 output voltage and the duty that reaches it, instead of a silent wrong answer.
+
+Along the family the duty rises as the PV voltage falls.  Every search keeps to the converter's
+duty range ``[d_min, d_max]``: the highest reachable output (:func:`max_output`) is the highest
+within it, so at very little light, where the family's maximum needs a duty below ``d_min`` (about
+-0.29 at 1 W/m2 on the paper's converter), it is the steady state at ``d_min``, left of the
+maximum, and no duty below ``d_min`` is ever reported.
 """
 
 from __future__ import annotations
@@ -178,7 +184,29 @@ class MaxOutput:
 
 @functools.lru_cache(maxsize=4096)
 def max_output(plant: Plant, irradiance: float, temperature_C: float, R_load: float) -> MaxOutput:
-    """Highest steady output voltage for an irradiance, temperature and load."""
+    """Highest steady output voltage for an irradiance, temperature and load, within the
+    converter's duty range ``[d_min, d_max]``.
+
+    The family's maximum (near the maximum power point) when its duty lies in the range; the
+    steady state at ``d_max`` on the stable branch when the maximum needs more; the steady state at
+    ``d_min`` left of the maximum when it needs less (very little light), where every allowed duty
+    lies left of it and the output falls as the duty rises.
+    """
+    peak = _peak_output(plant, irradiance, temperature_C, R_load)
+    c = plant.converter
+    if peak.v_out_V <= 0.0 or c.d_min <= peak.duty <= c.d_max:
+        return peak
+    if peak.duty > c.d_max:
+        v_pv = _v_pv_at_duty(plant, c.d_max, irradiance, temperature_C, R_load, peak)
+    else:
+        v_pv = _v_pv_left_at_duty(plant, c.d_min, irradiance, temperature_C, R_load, peak)
+    _x, d, v_out, _ = steady_state_at_pv_voltage(plant, v_pv, irradiance, temperature_C, R_load)
+    return MaxOutput(v_out, min(max(d, c.d_min), c.d_max), float(v_pv))  # the limit, not its root's last ulps
+
+
+@functools.lru_cache(maxsize=4096)
+def _peak_output(plant: Plant, irradiance: float, temperature_C: float, R_load: float) -> MaxOutput:
+    """The family's highest steady output voltage, whatever its duty: the top of the stable branch."""
     ch = characteristic(plant.pv, irradiance, temperature_C)
     if ch.p_mp_W <= 1e-6:
         return MaxOutput(0.0, 0.0, ch.v_oc_V)
@@ -215,6 +243,23 @@ def _v_pv_at_duty(plant, duty, G, T, R, mx) -> float:
     else:
         raise SolverFailed(f"no stable-branch steady state with duty {duty:g} at G = {G:g} W/m2")
     return optimize.brentq(lambda v: ss(v) - duty, mx.v_pv_V, hi, xtol=1e-10)
+
+
+@functools.lru_cache(maxsize=4096)
+def _v_pv_left_at_duty(plant, duty, G, T, R, peak) -> float:
+    """PV voltage left of the family's maximum where the steady duty equals ``duty`` (above the
+    maximum's duty; the duty rises towards 1 as the PV voltage falls to 0)."""
+    ss = lambda v: steady_state_at_pv_voltage(plant, v, G, T, R)[1]  # noqa: E731
+    for k in range(1, 40):  # halve the PV voltage until the duty there exceeds `duty`
+        lo = peak.v_pv_V * 0.5 ** k
+        try:
+            if ss(lo) > duty:
+                break
+        except SolverFailed:
+            continue
+    else:
+        raise SolverFailed(f"no steady state with duty {duty:g} left of the maximum output at G = {G:g} W/m2")
+    return optimize.brentq(lambda v: ss(v) - duty, lo, peak.v_pv_V, xtol=1e-10)
 
 
 @dataclass(frozen=True)
@@ -341,7 +386,8 @@ def operating_point(plant: Plant, irradiance: float, v_ref: float,
 def _operating_point(plant: Plant, G: float, v_ref: float, T: float, R: float) -> OperatingPoint:
     # a pure function of its (hashable) inputs, cached: a closed-loop case judges each segment at
     # its operating point, and a steady start and the settling bound ask for the same ones
-    mx = max_output(plant, G, T, R)
+    mx = _peak_output(plant, G, T, R)  # the top of the stable branch
+    top = max_output(plant, G, T, R)  # the highest output within [d_min, d_max]
     d_min, d_max = plant.converter.d_min, plant.converter.d_max
     ss = lambda v: steady_state_at_pv_voltage(plant, v, G, T, R)  # noqa: E731
     reason = None
@@ -350,7 +396,13 @@ def _operating_point(plant: Plant, G: float, v_ref: float, T: float, R: float) -
         zero.setflags(write=False)
         return OperatingPoint(G, T, R, float(v_ref), False, "power_limit", 0.0, zero, 0.0, 0.0, 0.0,
                               0.0, 0.0, 0.0, 0.0, 0.0)
-    if mx.v_out_V < v_ref:
+    if mx.duty < d_min:
+        # so little light that the stable branch needs duties below d_min: every allowed duty lies
+        # left of the maximum, where the output falls as the duty rises, so no reference is held
+        # there and the best is the highest output within the range, at d_min
+        reason = "duty_limit"
+        v_pv = top.v_pv_V
+    elif mx.v_out_V < v_ref:
         reason = "power_limit"
         v_pv = mx.v_pv_V
     else:
@@ -360,14 +412,16 @@ def _operating_point(plant: Plant, G: float, v_ref: float, T: float, R: float) -
             v_pv = v_hi
         else:
             v_pv = optimize.brentq(lambda v: ss(v)[2] - v_ref, mx.v_pv_V, v_hi, xtol=1e-10, rtol=1e-12)
-    if ss(v_pv)[1] > d_max or (reason == "power_limit" and mx.duty > d_max):
+    if mx.duty >= d_min and (ss(v_pv)[1] > d_max or (reason == "power_limit" and mx.duty > d_max)):
         reason = "duty_limit"
         v_pv = _v_pv_at_duty(plant, d_max, G, T, R, mx)
     x, d, v_out, i_pv = ss(v_pv)
+    if reason == "duty_limit":  # at a limit: the limit, not the last ulps of the root that found it
+        d = min(max(d, d_min), d_max)
     if reason is None and v_ref > plant.converter.v_out_max:
         reason = "voltage_limit"  # reachable, but beyond the rating of the output stage
     if reason in (None, "voltage_limit"):
-        v_best, d_best, vpv_best = mx.v_out_V, mx.duty, mx.v_pv_V
+        v_best, d_best, vpv_best = top.v_out_V, top.duty, top.v_pv_V
     else:
         v_best, d_best, vpv_best = v_out, d, v_pv
     x = np.array(x, dtype=float)
@@ -383,7 +437,9 @@ def _operating_point(plant: Plant, G: float, v_ref: float, T: float, R: float) -
 
 def steady_state_at_duty(plant: Plant, duty: float, irradiance: float,
                          temperature_C: float | None = None, R_load: float | None = None):
-    """Averaged steady state for a fixed duty, on the stable branch (PV right of the maximum).
+    """Averaged steady state for a fixed duty, on the stable branch (PV right of the maximum); at so
+    little light that the stable branch needs duties below ``d_min``, the steady state left of the
+    maximum (the only one at an allowed duty).
 
     Returns
     -------
@@ -404,12 +460,15 @@ def steady_state_at_duty(plant: Plant, duty: float, irradiance: float,
     check_range("irradiance", irradiance, 0.0, 1500.0, "W/m2")
     T, R = _defaults(plant, temperature_C, R_load)
     G = float(irradiance)
-    mx = max_output(plant, G, T, R)
-    if duty > mx.duty:
+    mx = _peak_output(plant, G, T, R)
+    if duty > mx.duty and mx.duty >= plant.converter.d_min:
         raise InfeasibleOperatingPoint(
             f"duty = {duty:g} is beyond the stable branch at G = {G:g} W/m2, R = {R:g} ohm: "
             f"allowed [0, {mx.duty:.4f}] (maximum output {mx.v_out_V:.1f} V)")
-    v_pv = _v_pv_at_duty(plant, duty, G, T, R, mx)
+    if duty > mx.duty:  # every allowed duty lies left of the maximum (little light): the state there
+        v_pv = _v_pv_left_at_duty(plant, float(duty), G, T, R, mx)
+    else:
+        v_pv = _v_pv_at_duty(plant, duty, G, T, R, mx)
     x, _d, v_out, _ = steady_state_at_pv_voltage(plant, v_pv, G, T, R)
     return x, v_pv, v_out
 
