@@ -1,4 +1,4 @@
-"""Issue 36, wrong results with exit 0: one meaning per scenario file for every closed-loop engine,
+"""Wrong results with exit 0, made right: one meaning per scenario file for every closed-loop engine,
 search results tied to the controller they were made with, exports that cannot be edited
 silently, operating points within the duty range, dataset values within the plant's limits;
 interrupted runs leave no lock, compiled loops see Ctrl-C; malformed inputs are one line."""
@@ -465,7 +465,7 @@ def test_operating_points_at_very_little_light_keep_to_the_duty_range(plant, irr
 
     c = plant.converter
     T, R = plant.load.temperature_C, plant.load.R_load
-    assert _peak_output(plant, irradiance, T, R).duty < c.d_min  # the case of the issue
+    assert _peak_output(plant, irradiance, T, R).duty < c.d_min  # the family's maximum needs a negative duty
     op = operating_point(plant, irradiance, 250.0)
     assert not op.feasible and op.reason == "duty_limit"
     assert c.d_min <= op.duty <= c.d_max and c.d_min <= op.duty_at_v_out_max <= c.d_max
