@@ -416,7 +416,7 @@ def test_cli_train_ann_parser():
     args = build_parser().parse_args(["train-ann", "--out", "w.json", "--hidden", "8x8", "16x16"])
     assert args.hidden == ["8x8", "16x16"] and args.epochs == 300
     alias = build_parser().parse_args(["train", "--dataset", "d", "--out", "w.json"])  # the spelling
-    assert alias.func is args.func and alias.dataset == "d" and alias.out == "w.json"
+    assert alias.func is args.func and alias.dataset == "d" and str(alias.out) == "w.json"
 
 
 def test_factories_bad_files(plant, tmp_path, weights):

@@ -173,6 +173,9 @@ def _fake_steps(monkeypatch, fail=()):
         return {"elapsed_s": 0.0}
 
     class Launcher:
+        def stop_all(self):
+            return 0
+
         def run_function(self, fn, args):
             name = f"{fn.__name__}:{args[0][1]}"
             with lock:

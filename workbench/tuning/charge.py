@@ -32,7 +32,7 @@ def charge_equilibrium(plant: Plant, spec: StartupCharge, irradiance: float, R_l
         return None
     mx = max_output(plant, irradiance, T, R_load)
     return OperatingPoint(
-        irradiance_W_m2=float(irradiance), temperature_C=T, R_load=float(R_load), v_ref_V=float(v_out),
+        irradiance_W_m2=float(irradiance), temperature_C=T, load_ohm=float(R_load), v_ref_V=float(v_out),
         feasible=False, reason="power_limit", duty=float(d), x=np.asarray(x), v_out_V=float(v_out),
         v_pv_V=float(v), i_pv_A=float(i_pv), p_pv_W=float(v * i_pv), p_out_W=float(v_out ** 2 / R_load),
         v_out_max_V=float(mx.v_out_V), duty_at_v_out_max=float(mx.duty), v_pv_at_v_out_max_V=float(mx.v_pv_V))
