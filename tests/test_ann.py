@@ -237,6 +237,20 @@ def test_selection_reports_test_once():
     assert sel.test_mse > 0 and sel.val_mse == pytest.approx(sel.result.best_val_mse, rel=1e-6)
 
 
+def test_a_finished_selection_reports_the_training_it_took(tmp_path):
+    """Run again over its finished checkpoints, a selection reports the candidates' training time as
+    it was (the report's "training ... s"), not the moment the resumption took."""
+    from workbench.ann.train import TrainConfig, select_architecture
+
+    data = _tiny_data(2)
+    cfg = TrainConfig(epochs=40, batch_size=64)
+    first = select_architecture(data, [(3, 3), (6, 6)], cfg, checkpoint_dir=tmp_path, progress=False)
+    again = select_architecture(data, [(3, 3), (6, 6)], cfg, checkpoint_dir=tmp_path, progress=False)
+    assert first.training_s == pytest.approx(sum(r.elapsed_s for r in first.runs.values()))
+    assert first.training_s > 0
+    assert again.training_s == pytest.approx(first.training_s, rel=0.05)
+
+
 def test_selection_on_worker_processes_equals_serial(tmp_path, caplog):
     """The candidates' runs through the executor (two local worker processes): the same weights,
     histories and choice as one after the other here; a bad worker count is refused before any work."""

@@ -23,7 +23,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -73,13 +72,12 @@ def memory_study(plant, config, candidates, closed_loop, dataset=None, out=None,
     reports = Path(reports) if reports else require_checkout("the memory-network study") / "reports" / "ann" / "memory"
     checkpoints = Path(checkpoints) if checkpoints else cache_dir() / "ann_memory"
     spec = spec or MarginSpec()
-    t0 = time.perf_counter()
     data = dataset_for_training(plant, dataset)
     cfg = replace(config, d_min=plant.converter.d_min, d_max=plant.converter.d_max, inputs=MEMORY_INPUTS)
     sel = select_architecture(data, [parse_hidden(c) for c in candidates], cfg, checkpoint_dir=checkpoints,
                               workers=workers, scheduler=scheduler)
     w = finish_weights(sel, data, plant)
-    train_s = time.perf_counter() - t0
+    train_s = sel.training_s
     interval = float(json.loads((Path(data.source) / "manifest.json").read_text())["control_interval_s"])
     every = max(1, int(round(interval * plant.converter.f_sw)))
     ctrl = AnnController(w, d_min=plant.converter.d_min, d_max=plant.converter.d_max, guard=guard,

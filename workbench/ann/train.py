@@ -657,6 +657,12 @@ class Selection:
     def weights(self) -> AnnWeights:
         return self.result.weights
 
+    @property
+    def training_s(self) -> float:
+        """Training time of every candidate [s], the epochs a checkpoint held included (a resumed or
+        finished run reports the training it took, not the seconds its resumption took)."""
+        return float(sum(r.elapsed_s for r in self.runs.values()))
+
     def to_dict(self) -> dict:
         return {"chosen": self.chosen, "rule": self.rule, "train_mse": self.train_mse, "val_mse": self.val_mse,
                 "test_mse": self.test_mse, "test_rms": math.sqrt(self.test_mse) if self.test_mse >= 0 else None,

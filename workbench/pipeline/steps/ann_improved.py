@@ -121,7 +121,7 @@ def run(out=None, reports=None, plant_name: str = "default", dataset=None, candi
     sel = select_architecture(data, [parse_hidden(c) for c in candidates], cfg, checkpoint_dir=checkpoints,
                               anchors=anchors, workers=workers, scheduler=scheduler)
     w = finish_weights(sel, data, plant)
-    train_s = time.perf_counter() - t0
+    train_s = sel.training_s
     mpp = mpp_map(plant.pv, plant.load.temperature_C)
     charge, charge_scan, ctable = choose_charge(plant, spec)
 

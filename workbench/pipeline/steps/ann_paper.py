@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -52,7 +51,6 @@ def run(dataset=None, plan: str = "default", candidates=CANDIDATES, weights_out=
     reports = Path(reports) if reports else reports_dir() / "ann"
     checkpoints = Path(checkpoints) if checkpoints else cache_dir() / "ann"
     plant = load_plant(plant_name)
-    t0 = time.perf_counter()
     data = dataset_for_training(plant, dataset, plan=plan)
     cfg = replace(config, d_min=plant.converter.d_min, d_max=plant.converter.d_max)
     sel = select_architecture(data, [parse_hidden(c) for c in candidates], cfg, checkpoint_dir=checkpoints,
@@ -60,7 +58,7 @@ def run(dataset=None, plan: str = "default", candidates=CANDIDATES, weights_out=
     weights = finish_weights(sel, data, plant)
     save_weights(weights, weights_out)
     shown = display_path(weights_out)
-    rep = write_training_report(sel, data, reports, weights_path=shown, elapsed_s=time.perf_counter() - t0)
+    rep = write_training_report(sel, data, reports, weights_path=shown, elapsed_s=sel.training_s)
     log.info(f"ann: chose {rep['architecture']}; MSE train {rep['train_mse']:.3e}, validation "
                      f"{rep['val_mse']:.3e}, test {rep['test_mse']:.3e}; wrote {shown} and {reports}\n")
     return rep
