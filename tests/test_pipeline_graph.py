@@ -258,10 +258,12 @@ def test_a_failed_design_step_leaves_no_design(tmp_path, monkeypatch):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
-def test_a_signalled_study_stops_within_seconds_with_its_steps(sig, tmp_path):
-    """SIGTERM or SIGINT to ``workbench study`` (its own PID) while its steps run: it ends within a few
-    seconds with one line, and every step process it started has ended with it."""
+@pytest.mark.parametrize(("sig", "group"), [("SIGTERM", False), ("SIGINT", False), ("SIGINT", True)])
+def test_a_signalled_study_stops_within_seconds_with_its_steps(sig, group, tmp_path):
+    """SIGTERM or SIGINT to ``workbench study`` (its own PID, or Ctrl-C: SIGINT to its process group)
+    while its steps run: it ends within a few seconds with one line and no traceback, and every step
+    process it started has ended with it."""
+    import os
     import signal
     import subprocess
     import sys
@@ -269,7 +271,7 @@ def test_a_signalled_study_stops_within_seconds_with_its_steps(sig, tmp_path):
     import psutil
 
     proc = subprocess.Popen([sys.executable, "-m", "workbench", "study", "--out", str(tmp_path / "s"), "--fast"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=group)
     me = psutil.Process(proc.pid)
     deadline = time.monotonic() + 120
     steps = []
@@ -282,8 +284,12 @@ def test_a_signalled_study_stops_within_seconds_with_its_steps(sig, tmp_path):
     time.sleep(1.0)
     steps = me.children(recursive=True)
     t0 = time.monotonic()
-    proc.send_signal(getattr(signal, sig))
+    if group:
+        os.killpg(proc.pid, getattr(signal, sig))
+    else:
+        proc.send_signal(getattr(signal, sig))
     _out, err = proc.communicate(timeout=60)
+    assert "Traceback" not in err, err[-3000:]
     assert time.monotonic() - t0 < 10
     assert proc.returncode == (143 if sig == "SIGTERM" else 130), err[-2000:]
     lines = [ln for ln in err.splitlines() if ln.startswith("workbench: ")]
@@ -291,3 +297,20 @@ def test_a_signalled_study_stops_within_seconds_with_its_steps(sig, tmp_path):
     assert sum(ln in ("workbench: terminated", "workbench: interrupted") for ln in err.splitlines()) == 1, err[-2000:]
     _gone, alive = psutil.wait_procs(steps, timeout=5)
     assert not alive, [p.cmdline() for p in alive]
+
+
+def test_report_of_another_plant_points_to_study(tmp_path, capsys):
+    """The checkout's reports/ hold the default plant's study: another plant is refused at once with
+    one line that names ``workbench study``, and nothing is written."""
+    from workbench.cli.main import main
+    from workbench.core.paths import checkout_root, models_dir
+
+    if checkout_root() is None:
+        pytest.skip("an installed package: its report writes under --out only")
+    other = tmp_path / "other.toml"
+    other.write_text((models_dir() / "plants" / "default.toml").read_text())
+    before = sorted(p.stat().st_mtime_ns for p in (checkout_root() / "reports").rglob("*.json"))
+    rc = main(["report", "--plant", str(other)])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "workbench study" in err, err
+    assert sorted(p.stat().st_mtime_ns for p in (checkout_root() / "reports").rglob("*.json")) == before

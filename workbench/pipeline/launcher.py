@@ -18,6 +18,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import runpy
+import signal
 import sys
 import threading
 import time
@@ -65,8 +66,15 @@ def _attach_streams(out, err) -> bool:
     return True
 
 
+def _leave_interrupts_to_the_run() -> None:
+    """A step's process ignores SIGINT: Ctrl-C reaches the whole process group, and the run that
+    started the step ends it (:meth:`Launcher.stop_all`) and prints the one line."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _run_path(path: str, args: list, cwd: str, env: dict, _streams=None) -> None:
     """A script as ``python path args`` would run it, in a process forked from the server."""
+    _leave_interrupts_to_the_run()
     os.chdir(cwd)
     os.environ.clear()
     os.environ.update(env)
@@ -76,6 +84,7 @@ def _run_path(path: str, args: list, cwd: str, env: dict, _streams=None) -> None
 
 
 def _call(fn, args: tuple, env: dict, _streams=None) -> None:
+    _leave_interrupts_to_the_run()
     os.environ.clear()
     os.environ.update(env)
     code = fn(*args)
