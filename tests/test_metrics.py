@@ -17,11 +17,10 @@ from workbench.sim.metrics import (
     SegmentMetrics,
     band_entry_time,
     default_min_dwell,
-    find_segments,
-    scenario_metrics,
     segment_metrics,
     tail_window,
 )
+from workbench.sim.segments import find_segments, scenario_metrics
 
 LN9 = math.log(9.0)
 
