@@ -507,3 +507,44 @@ def test_a_segment_at_2_w_m2_is_judged_on_what_the_allowed_duties_reach(plant, t
     want = max_output(plant, 2.0, plant.load.temperature_C, plant.load.R_load).v_out_V
     assert seg.v_reachable_V == want and 7.0 < want < 10.0
     assert not seg.metrics.feasible
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_an_interrupt_inside_an_ipopt_solve_stops_the_generation(sig, tmp_path):
+    """With one worker the OCPs are solved in the command's own process, where IPOPT (through CasADi)
+    catches the interrupt and returns a failed solve: the generation stops all the same, at once,
+    with one line and the signal's exit status, instead of counting the scenario rejected and going on."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import threading
+
+    out = tmp_path / "D"
+    proc = subprocess.Popen([sys.executable, "-m", "workbench", "dataset", "--plan", "default", "--out", str(out),
+                             "--workers", "1", "--no-cache"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines, solving = [], threading.Event()
+
+    def read():
+        for line in proc.stderr:
+            lines.append(line)
+            if "/196" in line:  # a progress line: the solves have begun
+                solving.set()
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    assert solving.wait(180), "".join(lines)[-2000:]
+    time.sleep(1.0)  # most of a solve's time is inside IPOPT
+    assert proc.poll() is None, "the generation ended before the signal"
+    t0 = time.monotonic()
+    proc.send_signal(getattr(signal, sig))
+    proc.wait(timeout=60)
+    reader.join(10)
+    err = "".join(lines)
+    assert time.monotonic() - t0 < 5, err[-2000:]
+    assert proc.returncode == (130 if sig == "SIGINT" else 143), err[-2000:]
+    assert err.strip().splitlines()[-1] in ("workbench: interrupted", "workbench: terminated"), err[-2000:]
+    assert "KeyboardInterruptException" not in err or "rejected 1" not in err, err[-2000:]
+    assert not (out / "dataset.npz").exists()

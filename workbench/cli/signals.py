@@ -18,12 +18,10 @@ import signal
 import sys
 from collections.abc import Iterator
 
+from ..core.interrupts import Terminated, clear, note
+
 __all__ = ["Terminated", "install", "restore", "hard_exit", "early_handler", "exit_status", "message", "is_command",
            "leave", "interrupt_cause"]
-
-
-class Terminated(KeyboardInterrupt):
-    """The process received SIGTERM."""
 
 
 def interrupt_cause(err: BaseException) -> KeyboardInterrupt | None:
@@ -69,6 +67,7 @@ def early_handler(signum, frame) -> None:  # noqa: ARG001 - signal handler signa
 
 
 def _raise(signum, frame) -> None:  # noqa: ARG001
+    note(signum)  # for code under a library that swallows the exception raised here
     if signum == signal.SIGTERM:
         raise Terminated()
     raise KeyboardInterrupt()
@@ -80,6 +79,7 @@ def _hard(signum, frame) -> None:  # noqa: ARG001
 
 def install() -> dict:
     """Install the unwinding handlers of SIGINT and SIGTERM; return the previous ones (for :func:`restore`)."""
+    clear()
     prev = {}
     for sig in (signal.SIGINT, signal.SIGTERM):
         prev[sig] = signal.getsignal(sig)
@@ -91,6 +91,7 @@ def restore(prev: dict) -> None:
     """Put back the handlers :func:`install` replaced."""
     for sig, handler in prev.items():
         signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+    clear()
 
 
 @contextlib.contextmanager

@@ -81,6 +81,7 @@ import numpy as np
 import scipy.sparse as sps
 
 from ..core.errors import ParameterError, SolverFailed, WorkbenchError
+from ..core.interrupts import raise_pending
 from ..core.validation import ARRAY, BOOL, INTEGER, NUMBERS, REAL, check_args, check_array_finite, check_range
 from ..model.averaged import averaged_model, matched_inductors
 from ..model.operating import operating_point
@@ -717,6 +718,8 @@ def solve_ocp(plant: Plant, x0, v_ref, irradiance, R_load=None, *, d_prev: float
     elapsed = time.perf_counter() - t0
     st = tr.solver.stats()
     status = str(st.get("return_status", "unknown"))
+    # an interrupt inside IPOPT's callbacks comes back as a failed solve: raise it here
+    raise_pending(default=status == "User_Requested_Stop")
     if status not in _OK_STATUS:
         raise SolverFailed(f"OCP solve failed: IPOPT status {status} after {st.get('iter_count')} iterations "
                            f"(N = {n}, v_ref {vr[0]:g}..{vr[-1]:g} V, G {G[0]:g}..{G[-1]:g} W/m2)")
