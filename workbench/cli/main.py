@@ -148,13 +148,20 @@ def check_open_loop_load(plant, R, irradiance: float, temperature_C: float | Non
     ld, c = plant.load, plant.converter
     where = f"load = {R:g} ohm at {irradiance:g} W/m2"
     allowed = f"allowed a load with one, e.g. within the load envelope [{lo:g}, {hi:g}] ohm"
+    past_mpp = "the module is pulled past its maximum power point at every duty"
     try:
-        steady_state_at_duty(plant, c.d_min, irradiance, temperature_C, R)
+        _x, v_pv, _v_out = steady_state_at_duty(plant, c.d_min, irradiance, temperature_C, R)
     except (InfeasibleOperatingPoint, SolverFailed) as err:
-        why = ("the module is pulled past its maximum power point at every duty" if isinstance(err, InfeasibleOperatingPoint)
-               else "the averaged steady state does not exist")
+        why = past_mpp if isinstance(err, InfeasibleOperatingPoint) else "the averaged steady state does not exist"
         raise ParameterError(f"{where}: no operating point within the duty range [{c.d_min:g}, {c.d_max:g}] of "
                              f"converter {c.name} ({why}); {allowed}") from None
+    if irradiance > 0:
+        from ..model.pv import characteristic
+
+        T = ld.temperature_C if temperature_C is None else temperature_C
+        if v_pv < characteristic(plant.pv, irradiance, T).v_mp_V:  # left of the maximum already at d_min
+            raise ParameterError(f"{where}: no operating point within the duty range [{c.d_min:g}, {c.d_max:g}] "
+                                 f"of converter {c.name} ({past_mpp}: {v_pv:.3g} V at duty {c.d_min:g}); {allowed}")
     if duty is not None:
         _check_steady_output(plant, R, irradiance, temperature_C, duty, f"{where}, duty {duty:g}", allowed)
     log.warning("load = %g ohm is outside the load envelope of %s ([%g, %g] ohm: %g-%g x %g ohm), which the designs "
