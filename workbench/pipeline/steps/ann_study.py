@@ -106,36 +106,10 @@ def envelope_and_margins(plant, name: str, design=None) -> tuple[dict, str]:
     return d, table.to_markdown(spec)
 
 
-def optimal_startup(plant, G: float, v_ref: float, R: float, band: float = 0.02,
-                    horizons_s=(0.06, 0.1, 0.15)) -> dict:
-    """Fastest start-up to ``v_ref`` at ``G``: the optimal-control problem from the precharged state
-    (the module connected, the converter idle; the switched runs start earlier, from discharged
-    capacitors, and take a few milliseconds more to get there), timed to the last exit from the
-    ``band``.  The shortest horizon of ``horizons_s`` whose optimum settles 10 ms before its end is
-    used (IPOPT fails on long horizons at some points); ``settling_time_s`` is None if none does."""
-    from workbench.core.errors import SolverFailed
-    from workbench.dataset.ocp import OCPConfig, precharged_state, solve_ocp
-
-    cfg = OCPConfig(max_iter=1000)
-    failures = []
-    for h in horizons_s:
-        n = int(round(h / cfg.interval_s(plant)))
-        try:
-            r = solve_ocp(plant, precharged_state(plant, G, R_load=R), v_ref, G, R, n_intervals=n, config=cfg)
-        except SolverFailed as err:
-            failures.append(f"{h:g} s: {err}")
-            continue
-        outside = np.flatnonzero(np.abs(r.v_out_V - v_ref) > band * v_ref)
-        t = float(r.t_s[outside[-1] + 1]) if outside.size and outside[-1] + 1 < r.t_s.size else math.nan
-        if math.isfinite(t) and t <= float(r.t_s[-1]) - 0.01:
-            return {"irradiance_W_m2": float(G), "v_ref_V": float(v_ref), "load_ohm": float(R),
-                    "settling_time_s": t, "horizon_s": float(r.t_s[-1])}
-    return {"irradiance_W_m2": float(G), "v_ref_V": float(v_ref), "load_ohm": float(R), "settling_time_s": None,
-            "horizon_s": float(horizons_s[-1]), "failures": failures}
-
-
 def startup_bounds(plant, scenarios=SCENARIOS, band: float = 0.02) -> list[dict]:
-    """:func:`optimal_startup` for each scenario's first segment."""
+    """The fastest start-up (:func:`workbench.dataset.optimal_startup.optimal_startup`) to each
+    scenario's first segment."""
+    from workbench.dataset.optimal_startup import optimal_startup
     from workbench.study.scenarios import load_scenario
 
     out, seen = [], {}
@@ -144,7 +118,7 @@ def startup_bounds(plant, scenarios=SCENARIOS, band: float = 0.02) -> list[dict]
         R = plant.load.R_load if seg.load_ohm is None else float(seg.load_ohm)
         key = (float(seg.irradiance_W_m2), float(seg.v_ref_V), R)
         if key not in seen:
-            seen[key] = optimal_startup(plant, *key, band=band)
+            seen[key] = optimal_startup(plant, *key, band=band).to_dict()
         out.append(dict(seen[key], scenario=name))
     return out
 
@@ -158,7 +132,8 @@ def startup_sweep(plant, names=STARTUP_CONTROLLERS, design=None, irradiances=STA
                   t_end_s: float = 0.3) -> list[dict]:
     """Start-ups from discharged capacitors over an irradiance x reference grid (nominal load) on
     the switched simulation, for each controller, beside the optimal start-up of the reachable
-    points (:func:`optimal_startup`)."""
+    points (:func:`workbench.dataset.optimal_startup.optimal_startup`)."""
+    from workbench.dataset.optimal_startup import optimal_startup
     from workbench.study.scenarios import Scenario, Segment
 
     rows = []
@@ -178,7 +153,8 @@ def startup_sweep(plant, names=STARTUP_CONTROLLERS, design=None, irradiances=STA
                     "settled": bool(m.settled), "pv_collapsed": bool(sv.pv_collapsed),
                     "v_final_V": float(np.mean(p.v_out_V[p.t_s >= t_end_s - 0.02])),
                     "meets_targets": meets_targets(m)}
-            row["optimal"] = optimal_startup(plant, float(G), float(v), plant.load.R_load) if row["feasible"] else None
+            row["optimal"] = (optimal_startup(plant, float(G), float(v), plant.load.R_load).to_dict()
+                              if row["feasible"] else None)
             rows.append(row)
             sys.stderr.write(f"\rstart-up sweep {len(rows)}/{len(irradiances) * len(v_refs)}")
     sys.stderr.write("\n")

@@ -31,6 +31,7 @@ import numpy as np  # noqa: E402
 from workbench.core.io import atomic_write_json, atomic_write_text  # noqa: E402
 from workbench.core.paths import reports_dir
 from workbench.model.plant import load_plant  # noqa: E402
+from workbench.report.tables import markdown_table  # noqa: E402
 from workbench.sim.interface import ConstantDuty  # noqa: E402
 from workbench.sim.switched import periodic_steady_state, simulate  # noqa: E402
 from workbench.spice.fidelity import (  # noqa: E402
@@ -280,243 +281,317 @@ def _misses(rows):
     return out
 
 
-def _budget_table(b):
-    keys_src = ["pv", "driver1", "driver2", "driver3"]
-    groups = [
-        ("S1: drain + gate port (ngspice) / channel + turn-on dump (model)",
-         ["S1_drain", "S1_gate"], ["S1_channel", "S1_body", "S1_cap_dump"]),
-        ("S2 + S3: drain + gate ports / channels + turn-on dump",
-         ["S2_drain", "S2_gate", "S3_drain", "S3_gate"], ["S2_channel", "S2_body", "S3_channel", "S3_body",
-                                                           "S2S3_cap_dump"]),
-        ("switching energies of the edges (model: e_on, e_off, q_rr, E_oss correction)", [], ["edges"]),
-        ("gate resistors (4.7 ohm, from the drivers)", ["R_gate1", "R_gate2", "R_gate3"], []),
-        ("D1", ["D1"], ["D1"]),
-        ("Do", ["Do"], ["Do"]),
-        ("ESR of Cin, C1, Co", ["esr_Cin", "esr_C1", "esr_Co"], ["esr_Cin", "esr_C1", "esr_Co"]),
-        ("winding resistances r_L1..3", ["r_L1", "r_L2", "r_L3"], ["r_L1", "r_L2", "r_L3"]),
-        ("module bypass diodes (not in the netlist)", [], ["bypass"]),
-        ("netlist DC paths R_float (10 Mohm x 5, not in the model)", ["R_float"], []),
-        ("stored in C1", ["stored_C1"], ["stored_C1"]),
-        ("stored in Co", ["stored_Co"], ["stored_Co"]),
-        ("stored in Cin, L1, L2, L3", ["stored_Cin", "stored_L1", "stored_L2", "stored_L3"],
-         ["stored_Cin", "stored_L1", "stored_L2", "stored_L3"]),
-    ]
+#: ngspice's and the full level's sinks of each semiconductor (keys of the power budgets' ``sinks``).
+DEVICE_SINKS = {"S1": (("S1_drain", "S1_gate"), ("S1_channel", "S1_body", "S1_cap_dump")),
+                "S2 + S3": (("S2_drain", "S2_gate", "S3_drain", "S3_gate"),
+                            ("S2_channel", "S2_body", "S3_channel", "S3_body", "S2S3_cap_dump")),
+                "D1": (("D1",), ("D1",)), "Do": (("Do",), ("Do",))}
+#: The sink rows of the power budget's table: label, ngspice's sinks, the model's sinks (none: "-").
+BUDGET_ROWS = (
+    ("S1: drain + gate port (ngspice) / channel + turn-on dump (model)", *DEVICE_SINKS["S1"]),
+    ("S2 + S3: drain + gate ports / channels + turn-on dump", *DEVICE_SINKS["S2 + S3"]),
+    ("switching energies of the edges (model: e_on, e_off, q_rr, E_oss correction)", (), ("edges",)),
+    ("gate resistors (4.7 ohm, from the drivers)", ("R_gate1", "R_gate2", "R_gate3"), ()),
+    ("D1", *DEVICE_SINKS["D1"]),
+    ("Do", *DEVICE_SINKS["Do"]),
+    ("ESR of Cin, C1, Co", ("esr_Cin", "esr_C1", "esr_Co"), ("esr_Cin", "esr_C1", "esr_Co")),
+    ("winding resistances r_L1..3", ("r_L1", "r_L2", "r_L3"), ("r_L1", "r_L2", "r_L3")),
+    ("module bypass diodes (not in the netlist)", (), ("bypass",)),
+    ("netlist DC paths R_float (10 Mohm x 5, not in the model)", ("R_float",), ()),
+    ("stored in C1", ("stored_C1",), ("stored_C1",)),
+    ("stored in Co", ("stored_Co",), ("stored_Co",)),
+    ("stored in Cin, L1, L2, L3", ("stored_Cin", "stored_L1", "stored_L2", "stored_L3"),
+     ("stored_Cin", "stored_L1", "stored_L2", "stored_L3")),
+)
+DRIVERS = ("driver1", "driver2", "driver3")
+
+
+def _sinks(budget: dict, keys) -> float:
+    return sum(budget["sinks_W"].get(k, 0.0) for k in keys)
+
+
+def _budget_table(b) -> list[str]:
+    # each column: a budget and whether ngspice ("ng") or the model ("m") made it (their sinks differ)
     cols = [(b["ngspice_from_previous_pss"], "ng"), (b["previous_model"], "m"), (b["ngspice_from_model_pss"], "ng"),
             (b["ngspice_own_pss"], "ng"), (b["model"], "m")]
-
-    def tot(d, keys):
-        return sum(d["sinks_W"].get(k, 0.0) for k in keys)
 
     def mw(x):
         return f"{1e3 * x:.1f}"
 
-    def row(name, cells):
-        return f"| {name} | " + " | ".join(cells) + " |"
+    def group(d, who, ng_keys, m_keys):
+        keys = ng_keys if who == "ng" else m_keys
+        return mw(_sinks(d, keys)) if keys else "-"
 
-    lines = ["| mW | ngspice from the previous full level's steady state | previous full level | ngspice from the "
-             "full level's steady state | ngspice, its own steady state | full level |",
-             "|---|---|---|---|---|---|",
-             row("module output (source)", [mw(d["sources_W"]["pv"]) for d, _ in cols]),
-             row("gate drivers (source)", [mw(sum(d["sources_W"][k] for k in keys_src[1:])) if w == "ng" else "-"
-                                           for d, w in cols]),
-             row("load", [mw(d["sinks_W"]["load"]) for d, _ in cols])]
-    for name, ng_keys, m_keys in groups:
-        lines.append(row(name, [(mw(tot(d, ng_keys)) if ng_keys else "-") if w == "ng" else
-                                (mw(tot(d, m_keys)) if m_keys else "-") for d, w in cols]))
-    lines.append(row("residual (sources - sinks)", [mw(d["residual_W"]) for d, _ in cols]))
-    lines.append(row("efficiency load / module", [f"{100 * d['efficiency']:.2f} %" for d, _ in cols]))
-    return lines
+    rows = [["module output (source)"] + [mw(d["sources_W"]["pv"]) for d, _ in cols],
+            ["gate drivers (source)"] + [mw(sum(d["sources_W"][k] for k in DRIVERS)) if w == "ng" else "-"
+                                         for d, w in cols],
+            ["load"] + [mw(d["sinks_W"]["load"]) for d, _ in cols]]
+    rows += [[name] + [group(d, w, ng_keys, m_keys) for d, w in cols] for name, ng_keys, m_keys in BUDGET_ROWS]
+    rows += [["residual (sources - sinks)"] + [mw(d["residual_W"]) for d, _ in cols],
+             ["efficiency load / module"] + [f"{100 * d['efficiency']:.2f} %" for d, _ in cols]]
+    return markdown_table(["mW", "ngspice from the previous full level's steady state", "previous full level",
+                           "ngspice from the full level's steady state", "ngspice, its own steady state", "full level"],
+                          rows)
 
 
-def write(rows, bud, lin, collapse, ctrl, p_edge, bench, wall_s, curves):
-    eff = json.loads((REPORTS / "cosim" / "efficiency.json").read_text())
-    plant = load_plant()
-    dev = plant.with_devices("full").device_model()
-    lines = ["# Model fidelity per device level", "",
-             "Generated by `python -m workbench.pipeline.steps.fidelity` "
-             f"({wall_s / 60:.1f} min here).  The switched model at each device level",
-             "(`ideal`: the model the controllers are designed on; `capacitive`: the plant's own 1 nF across each",
-             "switch as states; `full`: charge-equivalent capacitances of the IRFP264/MUR840 models with the",
-             "energy law of the IRFP264's nonlinear output capacitance, body diodes, the module's bypass diodes,",
-             "switching energies and gate-drive delays from a double-pulse test, a MUR840 line for light load and",
-             "its reverse current) against ngspice on the netlist of the same level (`ideal` and `capacitive`:",
-             "the workbench's element models with 1 nF; `full`: MUR840/IRFP264 device models).", "",
-             "Each simulator runs from its own periodic steady state (ngspice's found by quasi-Newton shooting on",
-             "30-period ngspice runs, `workbench.spice.fidelity.ngspice_periodic_steady_state`), "
-             f"{T_END * 1e3:g} ms at T_sw/1000,",
-             "averages over the last 20 %; difference = model / ngspice - 1.", "",
-             "## Agreement", "",
-             "| level | point | v_out | v_pv | v_C1 | i_L1 | efficiency model / ngspice | ngspice runs to its steady state |",
-             "|---|---|---|---|---|---|---|---|"]
+def _point(r) -> str:
+    return f"{r['irradiance_W_m2']:g} W/m2, D {r['duty']:g}, {r['load_ohm']:g} ohm"
+
+
+def _eff(r, points: bool = True) -> str:
+    text = f"{100 * r['eff_model']:.2f} / {100 * r['eff_ngspice']:.2f} %"
+    return text + (f" ({r['eff_points']:+.2f} pt)" if points else "")
+
+
+def _intro(wall_s: float) -> list[str]:
+    return ["# Model fidelity per device level", "",
+            "Generated by `python -m workbench.pipeline.steps.fidelity` "
+            f"({wall_s / 60:.1f} min here).  The switched model at each device level",
+            "(`ideal`: the model the controllers are designed on; `capacitive`: the plant's own 1 nF across each",
+            "switch as states; `full`: charge-equivalent capacitances of the IRFP264/MUR840 models with the",
+            "energy law of the IRFP264's nonlinear output capacitance, body diodes, the module's bypass diodes,",
+            "switching energies and gate-drive delays from a double-pulse test, a MUR840 line for light load and",
+            "its reverse current) against ngspice on the netlist of the same level (`ideal` and `capacitive`:",
+            "the workbench's element models with 1 nF; `full`: MUR840/IRFP264 device models).", "",
+            "Each simulator runs from its own periodic steady state (ngspice's found by quasi-Newton shooting on",
+            "30-period ngspice runs, `workbench.spice.fidelity.ngspice_periodic_steady_state`), "
+            f"{T_END * 1e3:g} ms at T_sw/1000,",
+            "averages over the last 20 %; difference = model / ngspice - 1.", ""]
+
+
+def _agreement(rows) -> list[str]:
     order = {lev: k for k, lev in enumerate(LEVELS + (PREVIOUS,))}
-    for r in sorted(rows, key=lambda r: order[r["level"]]):
-        if r["start"] != "pss" or r["ngspice_step"] != "T/1000":
-            continue
-        lines.append(f"| {r['level']} | {r['irradiance_W_m2']:g} W/m2, D {r['duty']:g}, {r['load_ohm']:g} ohm ({r['label']}) "
-                     f"| {_pct(r['rel_v_out'])} | {_pct(r['rel_v_pv'])} | {_pct(r['rel_v_C1'])} | {_pct(r['rel_i_L1'])} "
-                     f"| {100 * r['eff_model']:.2f} / {100 * r['eff_ngspice']:.2f} % ({r['eff_points']:+.2f} pt) "
-                     f"| {r['pss_iterations']} |")
+    table = [[r["level"], f"{_point(r)} ({r['label']})", _pct(r["rel_v_out"]), _pct(r["rel_v_pv"]),
+              _pct(r["rel_v_C1"]), _pct(r["rel_i_L1"]), _eff(r), r["pss_iterations"]]
+             for r in sorted(rows, key=lambda r: order[r["level"]])
+             if r["start"] == "pss" and r["ngspice_step"] == "T/1000"]
     misses = _misses(rows)
-    lines += ["", f"`{PREVIOUS}`: the full level with the `[devices]` values of the previous version of this report",
-              "(charge equivalents without the IRFP264's gate-drain charge below its knee, no output-capacitance",
-              "energy law, the converter's 1-8 A diode line, no diode reverse current), against the same ngspice",
-              "steady states.", "",
-              "Targets: `capacitive` v_out and v_pv within 0.5 %, i_L1 within 2 %; `full` averages within",
-              "1 %, i_L1 within 3 %, efficiency within 0.3 points at the nominal point.  "
-              + " ".join(f"`{lev}`: " + ("all met." if not b else "missed: " + "; ".join(b) + ".")
-                         for lev, b in misses.items()),
-              "`ideal` is shown for scale: its netlist carries the 1 nF the model lacks, which is the error the",
-              "device levels remove.", ""]
+    verdicts = " ".join(f"`{lev}`: " + ("all met." if not b else "missed: " + "; ".join(b) + ".")
+                        for lev, b in misses.items())
+    return (["## Agreement", ""]
+            + markdown_table(["level", "point", "v_out", "v_pv", "v_C1", "i_L1", "efficiency model / ngspice",
+                              "ngspice runs to its steady state"], table)
+            + ["", f"`{PREVIOUS}`: the full level with the `[devices]` values of the previous version of this report",
+               "(charge equivalents without the IRFP264's gate-drain charge below its knee, no output-capacitance",
+               "energy law, the converter's 1-8 A diode line, no diode reverse current), against the same ngspice",
+               "steady states.", "",
+               "Targets: `capacitive` v_out and v_pv within 0.5 %, i_L1 within 2 %; `full` averages within",
+               "1 %, i_L1 within 3 %, efficiency within 0.3 points at the nominal point.  " + verdicts,
+               "`ideal` is shown for scale: its netlist carries the 1 nF the model lacks, which is the error the",
+               "device levels remove.", ""])
+
+
+def _ngspice_step(rows) -> list[str]:
     lab = [p[3] for p in POINTS if p[:3] == BUDGET_POINT][0]
     steps = {s: _find(rows, "full", lab, step=s) for s in ("T/200", "T/1000", "T/3000")}
-    lines += ["### ngspice's step", "",
-              f"The full level's lightest point ({BUDGET_POINT[0]:g} W/m2, D {BUDGET_POINT[1]:g}, {BUDGET_POINT[2]:g} ohm), "
-              "ngspice's steady state and window at three steps:", "",
-              "| ngspice step | v_out ngspice | i_L1 ngspice | v_out | i_L1 | efficiency model / ngspice |", "|---|---|---|---|---|---|"]
-    for s, r in steps.items():
-        lines.append(f"| {s} | {r['v_out_ngspice_V']:.3f} V | {1e3 * r['i_L1_ngspice_A']:.2f} mA | {_pct(r['rel_v_out'])} | "
-                     f"{_pct(r['rel_i_L1'])} | {100 * r['eff_model']:.2f} / {100 * r['eff_ngspice']:.2f} % |")
-    lines += ["", "## From the model's steady state (the comparison of earlier versions)", "",
-              "Both simulators from the full level's periodic steady state (ngspice's switch nodes at 0 V), the",
-              "same window: where the two steady states differ, ngspice spends the window in a transient (at",
-              f"light load R_load Co = {min(curves['RCo_s']):.2f}-{max(curves['RCo_s']):.2f} s and L1-C1 rings at "
-              f"{curves['f_L1C1_hz']:.0f} Hz), and the window's i_L1 and efficiency",
-              "measure that transient.", "",
-              "| level | point | v_out | i_L1 | efficiency model / ngspice |", "|---|---|---|---|---|"]
-    for lev in (PREVIOUS, "full"):
-        for g, d, R, label in POINTS:
-            r = _find(rows, lev, label, start="model")
-            lines.append(f"| {lev} | {g:g} W/m2, D {d:g}, {R:g} ohm | {_pct(r['rel_v_out'])} | {_pct(r['rel_i_L1'])} | "
-                         f"{100 * r['eff_model']:.2f} / {100 * r['eff_ngspice']:.2f} % ({r['eff_points']:+.2f} pt) |")
+    table = [[s, f"{r['v_out_ngspice_V']:.3f} V", f"{1e3 * r['i_L1_ngspice_A']:.2f} mA", _pct(r["rel_v_out"]),
+              _pct(r["rel_i_L1"]), _eff(r, points=False)] for s, r in steps.items()]
+    return (["### ngspice's step", "",
+             f"The full level's lightest point ({BUDGET_POINT[0]:g} W/m2, D {BUDGET_POINT[1]:g}, {BUDGET_POINT[2]:g} ohm), "
+             "ngspice's steady state and window at three steps:", ""]
+            + markdown_table(["ngspice step", "v_out ngspice", "i_L1 ngspice", "v_out", "i_L1",
+                              "efficiency model / ngspice"], table))
+
+
+def _from_model_start(rows, curves) -> list[str]:
+    table = [[lev, f"{g:g} W/m2, D {d:g}, {R:g} ohm", _pct(r["rel_v_out"]), _pct(r["rel_i_L1"]), _eff(r)]
+             for lev in (PREVIOUS, "full") for g, d, R, label in POINTS
+             for r in (_find(rows, lev, label, start="model"),)]
+    return (["", "## From the model's steady state (the comparison of earlier versions)", "",
+             "Both simulators from the full level's periodic steady state (ngspice's switch nodes at 0 V), the",
+             "same window: where the two steady states differ, ngspice spends the window in a transient (at",
+             f"light load R_load Co = {min(curves['RCo_s']):.2f}-{max(curves['RCo_s']):.2f} s and L1-C1 rings at "
+             f"{curves['f_L1C1_hz']:.0f} Hz), and the window's i_L1 and efficiency",
+             "measure that transient.", ""]
+            + markdown_table(["level", "point", "v_out", "i_L1", "efficiency model / ngspice"], table))
+
+
+def _budget(bud) -> list[str]:
     s, o, m = bud["ngspice_from_model_pss"], bud["ngspice_own_pss"], bud["model"]
     sp, mp = bud["ngspice_from_previous_pss"], bud["previous_model"]
-    lines += ["", f"## Power budget at {BUDGET_POINT[0]:g} W/m2, D {BUDGET_POINT[1]:g}, {BUDGET_POINT[2]:g} ohm", "",
-              "Period-averaged instantaneous powers over whole periods of the last 20 % of the window: ngspice on the",
-              "full netlist with 0 V sources in series with each MOSFET drain and diode anode (`power_budget`:",
-              "drain port v_DS i_D plus gate port v_GS i_G per MOSFET, each resistor, each diode v_AK i_A, the change",
-              "of each capacitor's and inductor's energy), the full level from its branch currents",
-              "(`model_power_budget`; the turn-on dump of the switch-node capacitances and the edge energies",
-              "taken at the edges).  The netlist's module has no bypass diodes.", ""]
-    lines += _budget_table(bud)
     ng_loss = o["sources_W"]["pv"] - o["sinks_W"]["load"]
     sp_stored = {k: sp["sinks_W"][f"stored_{k}"] for k in ("C1", "Co")}
-    lines += ["", f"From the previous full level's steady state ngspice took {1e3 * sp['sources_W']['pv']:.0f} mW from the "
-              f"module, {1e3 * (sp['sources_W']['pv'] - o['sources_W']['pv']):+.0f} mW more than in its own",
-              f"steady state, and of the difference to the model's {1e3 * mp['sources_W']['pv']:.0f} mW it stored "
-              f"{1e3 * sp_stored['C1']:.0f} mW in C1 and {1e3 * sp_stored['Co']:.0f} mW in Co "
-              f"({1e3 * sp['stored_W']:.0f} mW in all capacitors and inductors):",
-              f"the window's efficiency {100 * sp['efficiency']:.2f} % measured ngspice's transient.  In its own steady "
-              f"state it stores {1e3 * o['stored_W']:+.1f} mW and loses {1e3 * ng_loss:.0f} mW of the",
-              f"module's power (gate drivers {1e3 * sum(o['sources_W'][k] for k in ('driver1', 'driver2', 'driver3')):.0f} mW "
-              f"besides); the full level {1e3 * m['losses_W']:.0f} mW, the previous full level {1e3 * mp['losses_W']:.0f} mW "
-              f"(at its own, lower v_out).  From the",
-              f"full level's steady state, now close to ngspice's, ngspice stores {1e3 * s['stored_W']:+.0f} mW.", ""]
-    lines += ["## The voltage dependence of the device capacitances", "",
-              "Steady states of ngspice on the full netlist, of ngspice with the device capacitances made the full",
-              "level's constants (`linear_capacitance_netlist`: each MOSFET a constant junction of c_oss_S* with a",
-              "constant 60 pF gate-drain, each diode's junction its c_j; the device I-V curves, gate drive and",
-              "recovery stay), of the full level, and of the full level without its output-capacitance energy law",
-              "(e_oss = 0: linear capacitances only).", "",
-              "| point | v_Co ngspice | ngspice, linear capacitances | full level | full, linear capacitances only | "
-              "v_C1 ngspice | linear | full | full, linear only |", "|---|---|---|---|---|---|---|---|---|"]
-    for x in lin:
-        a, b_ = x["v_Co_V"], x["v_C1_V"]
-        lines.append(f"| {x['irradiance_W_m2']:g} W/m2, D {x['duty']:g}, {x['load_ohm']:g} ohm | {a['ngspice']:.2f} V | "
-                     f"{a['ngspice_linear']:.2f} V | {a['full']:.2f} V | {a['full_no_e_oss']:.2f} V | "
-                     f"{b_['ngspice']:.3f} V | {b_['ngspice_linear']:.3f} V | {b_['full']:.3f} V | {b_['full_no_e_oss']:.3f} V |")
+    drivers = sum(o["sources_W"][k] for k in DRIVERS)
+    return (["", f"## Power budget at {BUDGET_POINT[0]:g} W/m2, D {BUDGET_POINT[1]:g}, {BUDGET_POINT[2]:g} ohm", "",
+             "Period-averaged instantaneous powers over whole periods of the last 20 % of the window: ngspice on the",
+             "full netlist with 0 V sources in series with each MOSFET drain and diode anode (`power_budget`:",
+             "drain port v_DS i_D plus gate port v_GS i_G per MOSFET, each resistor, each diode v_AK i_A, the change",
+             "of each capacitor's and inductor's energy), the full level from its branch currents",
+             "(`model_power_budget`; the turn-on dump of the switch-node capacitances and the edge energies",
+             "taken at the edges).  The netlist's module has no bypass diodes.", ""]
+            + _budget_table(bud)
+            + ["", f"From the previous full level's steady state ngspice took {1e3 * sp['sources_W']['pv']:.0f} mW from the "
+               f"module, {1e3 * (sp['sources_W']['pv'] - o['sources_W']['pv']):+.0f} mW more than in its own",
+               f"steady state, and of the difference to the model's {1e3 * mp['sources_W']['pv']:.0f} mW it stored "
+               f"{1e3 * sp_stored['C1']:.0f} mW in C1 and {1e3 * sp_stored['Co']:.0f} mW in Co "
+               f"({1e3 * sp['stored_W']:.0f} mW in all capacitors and inductors):",
+               f"the window's efficiency {100 * sp['efficiency']:.2f} % measured ngspice's transient.  In its own steady "
+               f"state it stores {1e3 * o['stored_W']:+.1f} mW and loses {1e3 * ng_loss:.0f} mW of the",
+               f"module's power (gate drivers {1e3 * drivers:.0f} mW "
+               f"besides); the full level {1e3 * m['losses_W']:.0f} mW, the previous full level {1e3 * mp['losses_W']:.0f} mW "
+               f"(at its own, lower v_out).  From the",
+               f"full level's steady state, now close to ngspice's, ngspice stores {1e3 * s['stored_W']:+.0f} mW.", ""])
+
+
+def _capacitances(lin) -> list[str]:
+    table = [[_point(x), f"{x['v_Co_V']['ngspice']:.2f} V", f"{x['v_Co_V']['ngspice_linear']:.2f} V",
+              f"{x['v_Co_V']['full']:.2f} V", f"{x['v_Co_V']['full_no_e_oss']:.2f} V",
+              f"{x['v_C1_V']['ngspice']:.3f} V", f"{x['v_C1_V']['ngspice_linear']:.3f} V",
+              f"{x['v_C1_V']['full']:.3f} V", f"{x['v_C1_V']['full_no_e_oss']:.3f} V"] for x in lin]
     lin_dev = max(abs(x["v_Co_V"]["full_no_e_oss"] / x["v_Co_V"]["ngspice_linear"] - 1) for x in lin)
     nl_dev = max(abs(x["v_Co_V"]["ngspice"] / x["v_Co_V"]["ngspice_linear"] - 1) for x in lin)
-    lines += ["", f"With linear capacitances on both sides the model is within {100 * lin_dev:.2f} % of ngspice on v_Co; "
-              f"the netlist's own nonlinear capacitances move its v_Co by up to {100 * nl_dev:.2f} %.", "",
-              "![full level at light load](figures/fidelity_dcm_full.png)", ""]
+    return (["## The voltage dependence of the device capacitances", "",
+             "Steady states of ngspice on the full netlist, of ngspice with the device capacitances made the full",
+             "level's constants (`linear_capacitance_netlist`: each MOSFET a constant junction of c_oss_S* with a",
+             "constant 60 pF gate-drain, each diode's junction its c_j; the device I-V curves, gate drive and",
+             "recovery stay), of the full level, and of the full level without its output-capacitance energy law",
+             "(e_oss = 0: linear capacitances only).", ""]
+            + markdown_table(["point", "v_Co ngspice", "ngspice, linear capacitances", "full level",
+                              "full, linear capacitances only", "v_C1 ngspice", "linear", "full", "full, linear only"],
+                             table)
+            + ["", f"With linear capacitances on both sides the model is within {100 * lin_dev:.2f} % of ngspice on v_Co; "
+               f"the netlist's own nonlinear capacitances move its v_Co by up to {100 * nl_dev:.2f} %.", "",
+               "![full level at light load](figures/fidelity_dcm_full.png)", ""])
+
+
+def _nominal(rows) -> dict:
+    """The pss rows at T/1000 of the nominal point, by level."""
+    return {r["level"]: r for r in rows if r["label"].startswith("nominal") and r["start"] == "pss"
+            and r["ngspice_step"] == "T/1000"}
+
+
+def _device_differences(bud) -> str:
+    """Per semiconductor at the budget's point: the full level's dissipation minus ngspice's [mW]."""
+    o, m = bud["ngspice_own_pss"], bud["model"]
+    return ", ".join(f"{name} {1e3 * (_sinks(m, mk) - _sinks(o, nk)):+.1f} mW"
+                     for name, (nk, mk) in DEVICE_SINKS.items())
+
+
+def _where_it_misses(rows, bud, curves, dev, p_edge) -> list[str]:
+    o, m, mp = bud["ngspice_own_pss"], bud["model"], bud["previous_model"]
     worst = {q: max((_find(rows, "full", lb) for *_, lb in POINTS[1:]), key=lambda r: abs(r[f"rel_{q}"]))
              for q in ("v_out", "i_L1")}
     prev_v = [_find(rows, PREVIOUS, lb)["rel_v_out"] for *_, lb in POINTS[1:]]
     pe = [100 * _find(rows, PREVIOUS, lb, start="model")["eff_ngspice"] for *_, lb in POINTS[1:]]
     prev_eff = (min(pe), max(pe))
-    nom = {r["level"]: r for r in rows if r["label"].startswith("nominal") and r["start"] == "pss"
-           and r["ngspice_step"] == "T/1000"}
-    lines += ["## Where it misses, and why", "",
-              "* **The watts ngspice lost at light load were not losses.**  Earlier versions of this report ran both",
-              "  simulators from the model's steady state and found the device-level netlist's efficiency at",
-              f"  {prev_eff[0]:.0f}-{prev_eff[1]:.0f} % in light-load DCM (the table above, `{PREVIOUS}`).  The budget: "
-              "from that start ngspice stores the difference in C1",
-              "  and Co while it moves towards its own steady state; in its own steady state its efficiency is",
-              f"  {100 * o['efficiency']:.2f} % against the full level's {100 * m['efficiency']:.2f} % "
-              f"(the previous full level's {100 * mp['efficiency']:.2f} %).  ngspice's step does "
-              "not matter (the table above).",
-              "* **What differed was the conversion ratio in DCM** (the previous full level's v_out "
-              + "/".join(_pct(v) for v in prev_v) + " at the three DCM points), through the voltage dependence of the",
-              "  capacitances (the table above): the IRFP264 model's output capacitance is "
-              f"{curves['c_oss_0v5_F'] * 1e9:.1f} nF at 0.5 V and {curves['c_oss_95_F'] * 1e9:.2f} nF at",
-              "  95 V (Cgd 2.4 nF below its knee, the body junction ~V^-1/2), so at light load the switch nodes rise",
-              "  slower at low voltage than any constant capacitance that takes the same charge, and the",
-              "  inductors see the difference as volt-seconds: the boost stage's v_C1 and, through the peak current",
-              "  of L2/L3 in DCM, v_out.  The full level now takes that co-energy at each turn-off from the power law",
-              f"  E_oss(V) = {dev.e_oss * 1e6:.2f} uJ (V / {dev.v_sw_ref:g} V)^{dev.e_oss_exp:g} of the IRFP264 model "
-              "(`workbench.sim.device_kernel.edge_flux`) and corrects",
-              "  each turn-on dump from c V^2/2 to E_oss(V) at the voltage the switch turns on from (in DCM wherever",
-              "  the ring left it); its constants are the measured charge equivalents at the nominal blocking voltages",
-              "  (the earlier ones left out Cgd's charge below the knee: 0.76 and 0.55 nF instead of "
-              f"{dev.c_oss_S1 * 1e9:.3f} and",
-              f"  {dev.c_oss_S2 * 1e9:.3f} nF).  The MUR840 line of the full level goes through 0.1 A and 4 A "
-              f"({dev.rect_v_f:.3f} V + {dev.rect_r_d * 1e3:.1f} mohm; the converter's 1-8 A fit",
-              f"  is {curves['converter_line_error_0A1_V']:.2f} V high at 0.1 A), and the MUR840 model's "
-              f"{dev.rect_i_r * 1e6:.0f} uA reverse current is",
-              "  drawn while the switches conduct (the public model's IS; the part's datasheet gives 10 uA).",
-              f"* **What is left**: in DCM v_out at most {_pct(worst['v_out']['rel_v_out'])} ({worst['v_out']['label']}), "
-              f"i_L1 at most {_pct(worst['i_L1']['rel_i_L1'])} ({worst['i_L1']['label']});",
-              "  per device at the budget's point the full level is " + ", ".join(
-                  f"{name} {1e3 * (sum(m['sinks_W'].get(k, 0.0) for k in mk) - sum(o['sinks_W'].get(k, 0.0) for k in nk)):+.1f} mW"
-                  for name, nk, mk in (("S1", ("S1_drain", "S1_gate"), ("S1_channel", "S1_body", "S1_cap_dump")),
-                                       ("S2 + S3", ("S2_drain", "S2_gate", "S3_drain", "S3_gate"),
-                                        ("S2_channel", "S2_body", "S3_channel", "S3_body", "S2S3_cap_dump")),
-                                       ("D1", ("D1",), ("D1",)), ("Do", ("Do",), ("Do",))))
-              + " from ngspice (edges "
-              f"{1e3 * m['sinks_W']['edges']:.1f} mW besides).  Not modelled: the",
-              "  ring's own anharmonicity after Do turns off (the ring runs on the constant capacitances; the",
-              "  corrections act at the edges), the diodes' reverse current in the off interval (a constant current",
-              "  at a node that has just stopped conducting would hold it at the threshold), the Miller coupling of",
-              "  the ringing drains into the gates (ngspice's gate ports and gate resistors, from the drivers), and",
-              f"  the netlist's DC-path resistors ({1e3 * o['sinks_W']['R_float']:.1f} mW here).  At the nominal point the full",
-              f"  level's efficiency is {nom['full']['eff_points']:+.2f} points from ngspice's.",
-              "* **The averaged model** (workbench/model/averaged.py) has no device losses: it is the design model of",
-              "  the PID, the OCP dataset and the margins, and its equations are the ideal ones of topology.py.  The",
-              f"  equivalent loss of the full level's edges at the nominal point is {p_edge:.2f} W (f_sw times the",
-              "  energy per period); adding it there would move every committed design and is left to a separate",
-              "  change.", ""]
+    nom = _nominal(rows)
+    return ["## Where it misses, and why", "",
+            "* **The watts ngspice lost at light load were not losses.**  Earlier versions of this report ran both",
+            "  simulators from the model's steady state and found the device-level netlist's efficiency at",
+            f"  {prev_eff[0]:.0f}-{prev_eff[1]:.0f} % in light-load DCM (the table above, `{PREVIOUS}`).  The budget: "
+            "from that start ngspice stores the difference in C1",
+            "  and Co while it moves towards its own steady state; in its own steady state its efficiency is",
+            f"  {100 * o['efficiency']:.2f} % against the full level's {100 * m['efficiency']:.2f} % "
+            f"(the previous full level's {100 * mp['efficiency']:.2f} %).  ngspice's step does "
+            "not matter (the table above).",
+            "* **What differed was the conversion ratio in DCM** (the previous full level's v_out "
+            + "/".join(_pct(v) for v in prev_v) + " at the three DCM points), through the voltage dependence of the",
+            "  capacitances (the table above): the IRFP264 model's output capacitance is "
+            f"{curves['c_oss_0v5_F'] * 1e9:.1f} nF at 0.5 V and {curves['c_oss_95_F'] * 1e9:.2f} nF at",
+            "  95 V (Cgd 2.4 nF below its knee, the body junction ~V^-1/2), so at light load the switch nodes rise",
+            "  slower at low voltage than any constant capacitance that takes the same charge, and the",
+            "  inductors see the difference as volt-seconds: the boost stage's v_C1 and, through the peak current",
+            "  of L2/L3 in DCM, v_out.  The full level now takes that co-energy at each turn-off from the power law",
+            f"  E_oss(V) = {dev.e_oss * 1e6:.2f} uJ (V / {dev.v_sw_ref:g} V)^{dev.e_oss_exp:g} of the IRFP264 model "
+            "(`workbench.sim.device_kernel.edge_flux`) and corrects",
+            "  each turn-on dump from c V^2/2 to E_oss(V) at the voltage the switch turns on from (in DCM wherever",
+            "  the ring left it); its constants are the measured charge equivalents at the nominal blocking voltages",
+            "  (the earlier ones left out Cgd's charge below the knee: 0.76 and 0.55 nF instead of "
+            f"{dev.c_oss_S1 * 1e9:.3f} and",
+            f"  {dev.c_oss_S2 * 1e9:.3f} nF).  The MUR840 line of the full level goes through 0.1 A and 4 A "
+            f"({dev.rect_v_f:.3f} V + {dev.rect_r_d * 1e3:.1f} mohm; the converter's 1-8 A fit",
+            f"  is {curves['converter_line_error_0A1_V']:.2f} V high at 0.1 A), and the MUR840 model's "
+            f"{dev.rect_i_r * 1e6:.0f} uA reverse current is",
+            "  drawn while the switches conduct (the public model's IS; the part's datasheet gives 10 uA).",
+            f"* **What is left**: in DCM v_out at most {_pct(worst['v_out']['rel_v_out'])} ({worst['v_out']['label']}), "
+            f"i_L1 at most {_pct(worst['i_L1']['rel_i_L1'])} ({worst['i_L1']['label']});",
+            "  per device at the budget's point the full level is " + _device_differences(bud)
+            + " from ngspice (edges "
+            f"{1e3 * m['sinks_W']['edges']:.1f} mW besides).  Not modelled: the",
+            "  ring's own anharmonicity after Do turns off (the ring runs on the constant capacitances; the",
+            "  corrections act at the edges), the diodes' reverse current in the off interval (a constant current",
+            "  at a node that has just stopped conducting would hold it at the threshold), the Miller coupling of",
+            "  the ringing drains into the gates (ngspice's gate ports and gate resistors, from the drivers), and",
+            f"  the netlist's DC-path resistors ({1e3 * o['sinks_W']['R_float']:.1f} mW here).  At the nominal point the full",
+            f"  level's efficiency is {nom['full']['eff_points']:+.2f} points from ngspice's.",
+            "* **The averaged model** (workbench/model/averaged.py) has no device losses: it is the design model of",
+            "  the PID, the OCP dataset and the margins, and its equations are the ideal ones of topology.py.  The",
+            f"  equivalent loss of the full level's edges at the nominal point is {p_edge:.2f} W (f_sw times the",
+            "  energy per period); adding it there would move every committed design and is left to a separate",
+            "  change.", ""]
+
+
+def _efficiency(eff, rows) -> list[str]:
     c = [x for x in eff["circuit"] if x["devices"] == "spice"][0]
-    lines += ["## Efficiency at the nominal point", "",
-              f"Committed co-simulation figures (reports/cosim/efficiency.json, D = {eff['duty']:.4f}): averaged model",
-              f"{100 * eff['averaged']['efficiency']:.2f} %, ngspice with device models {100 * c['efficiency']:.2f} %.",
-              f"Here (D = 0.53, each in its own steady state): ideal {100 * nom['ideal']['eff_model']:.2f} %, "
-              f"capacitive {100 * nom['capacitive']['eff_model']:.2f} %,",
-              f"full {100 * nom['full']['eff_model']:.2f} % against ngspice's device-level {100 * nom['full']['eff_ngspice']:.2f} %.",
-              ""]
-    lines += ["## A collapsed run", "",
-              "200 W/m2, 30 ohm, D = 0.8 from the nominal steady state (the module pulled far past its short-circuit",
-              "current).  The ideal model has no body diodes and forces D1 off while the gate is on, so v_pv and v_C1",
-              "go tens of volts negative; the full level's body diodes (S1-S3), D1 in every mode and the module's",
-              "bypass diodes clamp them as the real circuit does.", "",
-              "| level | min v_pv | min v_C1 |", "|---|---|---|"]
-    lines += [f"| {k} | {v['v_pv_min_V']:.2f} V | {v['v_C1_min_V']:.2f} V |" for k, v in collapse.items()]
-    lines += ["", "![collapse](figures/fidelity_collapse.png)", "", "## Waveforms at a light-load point", "",
-              "The capacitive level and its netlist from the same state:", "",
-              "![DCM ring](figures/fidelity_dcm_ring.png)", ""]
-    lines += ["## Controllers designed on `ideal`, verified on the other levels", "",
-              "The PID (committed design) on the paper's scenario B, switched simulation at each level:", "",
-              "| level | segment | settling | overshoot | wall |", "|---|---|---|---|---|"]
-    for lev, v in ctrl.items():
-        for k, s_ in enumerate(v["segments"]):
-            st = "not settled" if s_["settling_time_s"] is None else f"{1e3 * s_['settling_time_s']:.1f} ms"
-            lines.append(f"| {lev} | #{k + 1} | {st} | {s_['overshoot_pct']:.2f} % | {v['wall_s']:.1f} s |")
-    if bench:
-        lines += ["", "## Speed", "", f"benchmarks/bench_devices.py (open loop, nominal point, {bench['case']['t_end_s'] * 1e3:g} ms,",
-                  "20 samples per period, same case on ngspice; CPU times, the machine was shared):", "",
-                  "| level | ours | ngspice | ratio |", "|---|---|---|---|"]
-        for lev, b in bench["levels"].items():
-            lines.append(f"| {lev} | {b['best_cpu_s'] * 1e3:.1f} ms | {b['ngspice_cpu_s']:.2f} s | {b['ratio_cpu']:.0f}x |")
-    atomic_write_text(REPORTS / "fidelity.md", "\n".join(lines) + "\n")
+    nom = _nominal(rows)
+    return ["## Efficiency at the nominal point", "",
+            f"Committed co-simulation figures (reports/cosim/efficiency.json, D = {eff['duty']:.4f}): averaged model",
+            f"{100 * eff['averaged']['efficiency']:.2f} %, ngspice with device models {100 * c['efficiency']:.2f} %.",
+            f"Here (D = 0.53, each in its own steady state): ideal {100 * nom['ideal']['eff_model']:.2f} %, "
+            f"capacitive {100 * nom['capacitive']['eff_model']:.2f} %,",
+            f"full {100 * nom['full']['eff_model']:.2f} % against ngspice's device-level {100 * nom['full']['eff_ngspice']:.2f} %.",
+            ""]
+
+
+def _collapse(collapse) -> list[str]:
+    return (["## A collapsed run", "",
+             "200 W/m2, 30 ohm, D = 0.8 from the nominal steady state (the module pulled far past its short-circuit",
+             "current).  The ideal model has no body diodes and forces D1 off while the gate is on, so v_pv and v_C1",
+             "go tens of volts negative; the full level's body diodes (S1-S3), D1 in every mode and the module's",
+             "bypass diodes clamp them as the real circuit does.", ""]
+            + markdown_table(["level", "min v_pv", "min v_C1"],
+                             [[k, f"{v['v_pv_min_V']:.2f} V", f"{v['v_C1_min_V']:.2f} V"] for k, v in collapse.items()])
+            + ["", "![collapse](figures/fidelity_collapse.png)", "", "## Waveforms at a light-load point", "",
+               "The capacitive level and its netlist from the same state:", "",
+               "![DCM ring](figures/fidelity_dcm_ring.png)", ""])
+
+
+def _controllers(ctrl) -> list[str]:
+    table = [[lev, f"#{k + 1}", "not settled" if s["settling_time_s"] is None else f"{1e3 * s['settling_time_s']:.1f} ms",
+              f"{s['overshoot_pct']:.2f} %", f"{v['wall_s']:.1f} s"]
+             for lev, v in ctrl.items() for k, s in enumerate(v["segments"])]
+    return (["## Controllers designed on `ideal`, verified on the other levels", "",
+             "The PID (committed design) on the paper's scenario B, switched simulation at each level:", ""]
+            + markdown_table(["level", "segment", "settling", "overshoot", "wall"], table))
+
+
+def _speed(bench) -> list[str]:
+    if not bench:
+        return []
+    table = [[lev, f"{b['best_cpu_s'] * 1e3:.1f} ms", f"{b['ngspice_cpu_s']:.2f} s", f"{b['ratio_cpu']:.0f}x"]
+             for lev, b in bench["levels"].items()]
+    return (["", "## Speed", "", f"benchmarks/bench_devices.py (open loop, nominal point, {bench['case']['t_end_s'] * 1e3:g} ms,",
+             "20 samples per period, same case on ngspice; CPU times, the machine was shared):", ""]
+            + markdown_table(["level", "ours", "ngspice", "ratio"], table))
+
+
+def markdown(data: dict, efficiency: dict, plant) -> str:
+    """The text of ``reports/fidelity.md``.
+
+    Parameters
+    ----------
+    data : dict
+        The results, as in ``reports/fidelity.json``: ``agreement``, ``budget``,
+        ``linear_capacitances``, ``collapse``, ``controllers``, ``edge_power_full_W``, ``bench``
+        (or None), ``wall_s``, ``device_curves``.
+    efficiency : dict
+        The committed co-simulation figures, ``reports/cosim/efficiency.json``.
+    plant : Plant
+        The plant whose full level's device constants the text quotes.
+    """
+    rows, bud, curves = data["agreement"], data["budget"], data["device_curves"]
+    dev = plant.with_devices("full").device_model()
+    lines = (_intro(data["wall_s"]) + _agreement(rows) + _ngspice_step(rows) + _from_model_start(rows, curves)
+             + _budget(bud) + _capacitances(data["linear_capacitances"])
+             + _where_it_misses(rows, bud, curves, dev, data["edge_power_full_W"]) + _efficiency(efficiency, rows)
+             + _collapse(data["collapse"]) + _controllers(data["controllers"]) + _speed(data["bench"]))
+    return "\n".join(lines) + "\n"
+
+
+def write(data: dict) -> None:
+    """Write ``reports/fidelity.md`` from the results (see :func:`markdown`)."""
+    eff = json.loads((REPORTS / "cosim" / "efficiency.json").read_text())
+    atomic_write_text(REPORTS / "fidelity.md", markdown(data, eff, load_plant()))
 
 
 def main(argv=None):
@@ -527,9 +602,7 @@ def main(argv=None):
                     help="rewrite reports/fidelity.md from reports/fidelity.json without running anything")
     args = ap.parse_args(argv)
     if args.from_json:
-        d = json.loads((REPORTS / "fidelity.json").read_text())
-        write(d["agreement"], d["budget"], d["linear_capacitances"], d["collapse"], d["controllers"],
-              d["edge_power_full_W"], d["bench"], d["wall_s"], d["device_curves"])
+        write(json.loads((REPORTS / "fidelity.json").read_text()))
         return
     t0 = time.perf_counter()
     FIG.mkdir(parents=True, exist_ok=True)
@@ -546,11 +619,10 @@ def main(argv=None):
     bpath = REPORTS / "fidelity_bench.json"
     bench = json.loads(bpath.read_text()) if bpath.exists() else None
     wall = time.perf_counter() - t0
-    atomic_write_json(REPORTS / "fidelity.json", {"agreement": rows, "budget": bud, "linear_capacitances": lin,
-                                                  "collapse": collapse, "controllers": ctrl,
-                                                  "edge_power_full_W": p_edge, "bench": bench, "wall_s": wall,
-                                                  "device_curves": curves})
-    write(rows, bud, lin, collapse, ctrl, p_edge, bench, wall, curves)
+    data = {"agreement": rows, "budget": bud, "linear_capacitances": lin, "collapse": collapse, "controllers": ctrl,
+            "edge_power_full_W": p_edge, "bench": bench, "wall_s": wall, "device_curves": curves}
+    atomic_write_json(REPORTS / "fidelity.json", data)
+    write(data)
 
 
 if __name__ == "__main__":

@@ -52,6 +52,7 @@ from workbench.core.paths import cache_dir, reports_dir
 from workbench.dataset.generate import generate_dataset
 from workbench.dataset.plan import load_plan
 from workbench.model.plant import load_plant
+from workbench.sim.metrics import band_entry_time
 from workbench.study.acceptance import closed_loop
 
 # (label, w_duty_rate, v_pv_min_V): the first is the criterion of the first dataset.
@@ -74,19 +75,20 @@ def _group_rms(ds, pred) -> dict:
 
 
 def _startup_band_time(ds, band: float = 0.02) -> float:
-    """Mean time the start-up trajectories of the dataset take to enter the band for good [s]."""
+    """Mean time the start-up trajectories of the dataset take to enter the band for good [s]
+    (:func:`workbench.sim.metrics.band_entry_time`, on the OCP's nodes); power-limited ones and
+    those without an entry (ending outside the band, or never leaving it) are left out."""
     a = ds.arrays
     kinds = ds.manifest["kinds"]
     k = kinds.index("startup")
     times = []
     for i in np.flatnonzero(a["traj_kind"] == k):
         o, n = int(a["traj_offset"][i]), int(a["traj_length"][i])
-        v, r, t = a["v_out"][o:o + n], a["v_ref"][o:o + n], a["t"][o:o + n]
         if a["power_limited"][o:o + n].any():
             continue
-        out = np.flatnonzero(np.abs(v - r) > band * r)
-        if out.size and out[-1] + 1 < n:
-            times.append(float(t[out[-1] + 1]))
+        t = band_entry_time(a["t"][o:o + n], a["v_out"][o:o + n], a["v_ref"][o:o + n], band)
+        if t is not None:
+            times.append(t)
     return float(np.mean(times)) if times else math.nan
 
 

@@ -34,6 +34,7 @@ from workbench.export.build import cross_compile
 from workbench.export.emit import EXPORTABLE, build_exportable, export_c
 from workbench.export.sil import CController, Float32Measurements, Lockstep
 from workbench.model.plant import load_plant
+from workbench.sim.metrics import tail_window
 from workbench.sim.quantise import Adc, Quantisation
 from workbench.study.verify import verify
 
@@ -58,7 +59,8 @@ def _tail_cycles(v, counts: int) -> list[dict]:
     out = []
     for s in v.segments:
         m = s.metrics
-        sel = (p.t_s >= m.t_end_s - 0.1 * (m.t_end_s - m.t_start_s)) & (p.t_s < m.t_end_s)
+        # per-period averages stamped at the period's start: the one on t_end is the next segment's
+        sel = tail_window(p.t_s, m.t_start_s, m.t_end_s, include_end=False)
         out.append({"v_out_pp_V": float(np.ptp(p.v_out_V[sel])),
                     "duty_pp_counts": float(np.ptp(p.duty[sel]) * counts)})
     return out
