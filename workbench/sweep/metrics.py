@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..sim.metrics import tail_window
 from .results import (
     FalsifySummary,
     NominalMetrics,
@@ -121,9 +122,9 @@ def scenario_metrics(plant, gains: Path, req) -> ScenarioMetrics:
                 settling.append((m.settling_time_s if m.settled else None, where))
                 overshoot.append((m.overshoot_pct, where))
             if not (v.scenario.start == "steady" and k == 0):  # a steady lead-in is the initial condition
-                tail = (t >= m.t_end_s - 0.1 * (m.t_end_s - m.t_start_s)) & (t <= m.t_end_s)
                 R = v.scenario.segments[k].load_ohm or plant.load.R_load
-                sm = segment_margins(plant, verdict, float(np.mean(p.v_out_V[tail])), req, v.scenario.temperature_C, R)
+                tail = float(np.mean(p.v_out_V[tail_window(t, m.t_start_s, m.t_end_s)]))
+                sm = segment_margins(plant, verdict, tail, req, v.scenario.temperature_C, R)
                 margins = {name: float(val) for name, (val, _info) in sm.items()}
                 for name, (val, _info) in sm.items():
                     val = float(val) if math.isfinite(val) else -1e3
