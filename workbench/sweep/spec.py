@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import os
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,8 +39,8 @@ SWEEP_ENTRIES = {SWEEP_FILE: "file", "sweep.md": "file", "sweep.png": "file", "v
 
 
 def log(msg: str) -> None:
-    """One progress line of the sweep on stderr (``[sweep HH:MM:SS] msg``)."""
-    print(f"[sweep {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+    """One progress line of the sweep (an info record of ``workbench.sweep``, ``[sweep HH:MM:SS] msg``)."""
+    logging.getLogger("workbench.sweep").info("[sweep %s] %s", time.strftime("%H:%M:%S"), msg)
 
 
 @dataclass(frozen=True)

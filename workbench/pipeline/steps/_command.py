@@ -8,7 +8,7 @@ import logging
 from collections.abc import Callable
 
 from ...core.errors import WorkbenchError
-from ...core.progress import configure_logging
+from ...core.progress import logging_configured
 
 __all__ = ["run_command"]
 
@@ -30,10 +30,10 @@ def run_command(name: str, work: Callable[[], object], logger: logging.Logger) -
     int
         0, or 2 when ``work`` raised a :class:`~workbench.core.errors.WorkbenchError`.
     """
-    configure_logging()
-    try:
-        work()
-    except WorkbenchError as err:
-        logger.error("%s: %s", name, err)
-        return 2
+    with logging_configured():  # the caller's logging set-up comes back afterwards
+        try:
+            work()
+        except WorkbenchError as err:
+            logger.error("%s: %s", name, err)
+            return 2
     return 0

@@ -22,33 +22,40 @@ Run: ``python -m workbench.pipeline.steps.ann_study [--variants ann ann-improved
 from __future__ import annotations
 
 import argparse
+import logging
 import math
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 from workbench.ann.analysis import ann_envelope, ann_margin_table
-from workbench.core.errors import WorkbenchError
 from workbench.core.io import atomic_savefig, atomic_write_json, atomic_write_text
 from workbench.core.paths import reports_dir
+from workbench.core.progress import progress_bar
 from workbench.model.plant import load_plant
+from workbench.pipeline.steps._command import run_command
 from workbench.study.acceptance import OVERSHOOT_TARGET_PCT, SETTLE_TARGET_S, closed_loop, meets_targets
 from workbench.study.registry import design_options, make_controller
 from workbench.study.verify import verify
 from workbench.tuning.margins import MarginSpec
+
+log = logging.getLogger(__name__)
 
 SCENARIOS = ("paper-a", "paper-b", "paper-c", "paper-d")
 VARIANTS = ("ann", "ann-improved")
 
 
 def _progress(label):
+    """A ``progress(k, n)`` callback drawing the one progress bar (opened at the first call)."""
+    bar = []
+
     def f(k, n):
-        sys.stderr.write(f"\r{label} {k}/{n}")
+        if not bar:
+            bar.append(progress_bar(n, label, logger=log))
+        bar[0].update(k - bar[0].n)
         if k == n:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
+            bar[0].close()
     return f
 
 
@@ -137,6 +144,7 @@ def startup_sweep(plant, names=STARTUP_CONTROLLERS, design=None, irradiances=STA
     from workbench.study.scenarios import Scenario, Segment
 
     rows = []
+    step = _progress("start-up sweep")
     for G in irradiances:
         for v in v_refs:
             scn = Scenario(f"startup-{G:g}-{v:g}", f"start-up to {v:g} V at {G:g} W/m2", t_end_s,
@@ -156,8 +164,7 @@ def startup_sweep(plant, names=STARTUP_CONTROLLERS, design=None, irradiances=STA
             row["optimal"] = (optimal_startup(plant, float(G), float(v), plant.load.R_load).to_dict()
                               if row["feasible"] else None)
             rows.append(row)
-            sys.stderr.write(f"\rstart-up sweep {len(rows)}/{len(irradiances) * len(v_refs)}")
-    sys.stderr.write("\n")
+            step(len(rows), len(irradiances) * len(v_refs))
     return rows
 
 
@@ -299,12 +306,7 @@ def main(argv=None) -> int:
     ap.add_argument("--plant", default="default")
     ap.add_argument("--design", default=None, help="folder of the designs to study (default: the shipped ones)")
     args = ap.parse_args(argv)
-    try:
-        run(args.variants, args.out, args.plant, args.design)
-    except WorkbenchError as err:
-        sys.stderr.write(f"ann_study: error: {err}\n")
-        return 2
-    return 0
+    return run_command("ann-study", lambda: run(args.variants, args.out, args.plant, args.design), log)
 
 
 if __name__ == "__main__":

@@ -10,18 +10,20 @@ Writes ``reports/cosim/efficiency.json``.
 
 from __future__ import annotations
 
-import sys
+import logging
 
 import numpy as np
 
-from workbench.core.errors import WorkbenchError
 from workbench.core.io import atomic_write_json
 from workbench.core.paths import reports_dir
 from workbench.model.operating import operating_point
 from workbench.model.plant import load_plant
 from workbench.model.pv import current
+from workbench.pipeline.steps._command import run_command
 from workbench.spice.netlist import netlist
 from workbench.spice.ngspice import run_transient
+
+log = logging.getLogger(__name__)
 
 OUT = reports_dir() / "cosim" / "efficiency.json"
 
@@ -39,23 +41,27 @@ def measure(plant, op, devices: str, t_end: float = 0.06, last_s: float = 0.02) 
             "ngspice_wall_s": res.wall_s}
 
 
-def main() -> int:
-    try:
-        plant = load_plant()
-        op = operating_point(plant, 1000.0, 250.0)
-        rows = [measure(plant.with_converter(c_oss=10e-12), op, "ideal"), measure(plant, op, "spice")]
-    except WorkbenchError as err:
-        print(f"device_efficiency: error: {err}", file=sys.stderr)
-        return 2
+def run() -> dict:
+    """Measure the efficiency at the nominal point and write :data:`OUT`; returns what it wrote."""
+    plant = load_plant()
+    op = operating_point(plant, 1000.0, 250.0)
+    rows = [measure(plant.with_converter(c_oss=10e-12), op, "ideal"), measure(plant, op, "spice")]
     data = {"irradiance_W_m2": op.irradiance_W_m2, "v_ref_V": op.v_ref_V, "duty": op.duty,
             "averaged": {"v_out_V": op.v_out_V, "v_pv_V": op.v_pv_V, "p_out_W": op.p_out_W,
                          "p_pv_W": op.p_pv_W, "efficiency": op.efficiency},
             "circuit": rows}
     atomic_write_json(OUT, data)
     for r in rows:
-        print(f"{r['devices']:>5}: v_out {r['v_out_V']:.2f} V, efficiency {r['efficiency']:.4f} "
-              f"(averaged model {op.efficiency:.4f})")
-    return 0
+        log.info(f"{r['devices']:>5}: v_out {r['v_out_V']:.2f} V, efficiency {r['efficiency']:.4f} "
+                 f"(averaged model {op.efficiency:.4f})")
+    return data
+
+
+def main(argv=None) -> int:
+    import argparse
+
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args(argv)
+    return run_command("device-efficiency", run, log)
 
 
 if __name__ == "__main__":

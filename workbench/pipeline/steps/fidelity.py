@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import time
 
 import matplotlib
@@ -30,6 +31,7 @@ import numpy as np  # noqa: E402
 
 from workbench.core.io import atomic_write_json, atomic_write_text  # noqa: E402
 from workbench.core.paths import reports_dir
+from workbench.core.progress import configure_logging  # noqa: E402
 from workbench.model.plant import load_plant  # noqa: E402
 from workbench.report.tables import markdown_table  # noqa: E402
 from workbench.sim.interface import ConstantDuty  # noqa: E402
@@ -45,6 +47,8 @@ from workbench.spice.fidelity import (  # noqa: E402
 )
 from workbench.spice.netlist import netlist  # noqa: E402
 from workbench.spice.ngspice import run_transient  # noqa: E402
+
+log = logging.getLogger(__name__)
 
 REPORTS = reports_dir()
 FIG = REPORTS / "figures"
@@ -86,8 +90,8 @@ def agreement(plant):
             pss_of[(level, g, d, R)] = pss
             a = compare(plant, level, irradiance=g, duty=d, R_load=R, t_end=T_END, t_step_max=T / 1000, pss=pss)
             rows.append(_row(a, label, "T/1000", pss))
-            print(level, label, f"v_out {_pct(a.rel('v_out'))} i_L1 {_pct(a.rel('i_L1'))} eff {a.eff_points:+.2f} pt "
-                  f"({pss.iterations} ngspice runs)", flush=True)
+            log.info(f"{level} {label} v_out {_pct(a.rel('v_out'))} i_L1 {_pct(a.rel('i_L1'))} eff {a.eff_points:+.2f} pt "
+                     f"({pss.iterations} ngspice runs)")
             if level == "full":
                 b = compare(plant, level, irradiance=g, duty=d, R_load=R, t_end=T_END, t_step_max=T / 1000,
                             start="model")
@@ -97,15 +101,14 @@ def agreement(plant):
                     c = compare(prev, level, irradiance=g, duty=d, R_load=R, t_end=T_END, t_step_max=T / 1000,
                                 start=start, pss=pss)
                     rows.append(dict(_row(c, label, "T/1000"), level=PREVIOUS))
-                print(PREVIOUS, label, f"v_out {_pct(rows[-2]['rel_v_out'])} i_L1 {_pct(rows[-2]['rel_i_L1'])}",
-                      flush=True)
+                log.info(f"{PREVIOUS} {label} v_out {_pct(rows[-2]['rel_v_out'])} i_L1 {_pct(rows[-2]['rel_i_L1'])}")
     g, d, R = BUDGET_POINT
     label = [p[3] for p in POINTS if p[:3] == BUDGET_POINT][0]
     for step, div in (("T/200", 200), ("T/3000", 3000)):
         pss = ngspice_periodic_steady_state(plant, "full", irradiance=g, duty=d, R_load=R, t_step_max=T / div)
         a = compare(plant, "full", irradiance=g, duty=d, R_load=R, t_end=T_END, t_step_max=T / div, pss=pss)
         rows.append(_row(a, label, step, pss))
-        print("full", label, step, f"v_out {_pct(a.rel('v_out'))} i_L1 {_pct(a.rel('i_L1'))}", flush=True)
+        log.info(f"full {label} {step} v_out {_pct(a.rel('v_out'))} i_L1 {_pct(a.rel('i_L1'))}")
     return rows, pss_of
 
 
@@ -136,7 +139,7 @@ def linear_capacitances(plant, pss_of):
         out.append({"label": label, "irradiance_W_m2": g, "duty": d, "load_ohm": R,
                     "v_C1_V": {"ngspice": ng.x[2], "ngspice_linear": lin.x[2], "full": xm[2], "full_no_e_oss": xp[2]},
                     "v_Co_V": {"ngspice": ng.x[5], "ngspice_linear": lin.x[5], "full": xm[5], "full_no_e_oss": xp[5]}})
-        print("linear capacitances", label, {k: round(v, 3) for k, v in out[-1]["v_Co_V"].items()}, flush=True)
+        log.info(f"linear capacitances {label} {({k: round(v, 3) for k, v in out[-1]['v_Co_V'].items()})}")
     return out
 
 
@@ -233,7 +236,7 @@ def controllers(plant):
                       "segments": [{"settling_time_s": s.metrics.settling_time_s,
                                     "overshoot_pct": s.metrics.overshoot_pct}
                                    for s in v.segments]}
-        print("verify", level, out[level]["segments"], flush=True)
+        log.info(f"verify {level} {out[level]['segments']}")
     return out
 
 
@@ -601,6 +604,7 @@ def main(argv=None):
     ap.add_argument("--from-json", action="store_true",
                     help="rewrite reports/fidelity.md from reports/fidelity.json without running anything")
     args = ap.parse_args(argv)
+    configure_logging()
     if args.from_json:
         write(json.loads((REPORTS / "fidelity.json").read_text()))
         return

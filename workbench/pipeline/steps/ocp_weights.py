@@ -28,8 +28,8 @@ the OCP or of the plan: ``python -m workbench.pipeline.steps.ocp_weights [--vari
 from __future__ import annotations
 
 import argparse
+import logging
 import math
-import sys
 import tempfile
 import time
 from dataclasses import replace
@@ -52,8 +52,11 @@ from workbench.core.paths import cache_dir, reports_dir
 from workbench.dataset.generate import generate_dataset
 from workbench.dataset.plan import load_plan
 from workbench.model.plant import load_plant
+from workbench.pipeline.steps._command import run_command
 from workbench.sim.metrics import band_entry_time
 from workbench.study.acceptance import closed_loop
+
+log = logging.getLogger(__name__)
 
 # (label, w_duty_rate, v_pv_min_V): the first is the criterion of the first dataset.
 VARIANTS = (("rate0.01", 0.01, 0.0), ("rate0.01-pv", 0.01, 29.55), ("rate0.1-pv", 0.1, 29.55),
@@ -131,10 +134,10 @@ def run(labels=None, out=None, workers: int | None = None) -> dict:
     default = load_plan("default").ocp
     rows = []
     for label, w, v in chosen:
-        sys.stderr.write(f"variant {label}: w_duty_rate {w:g}, v_pv_min {v:g} V\n")
+        log.info(f"variant {label}: w_duty_rate {w:g}, v_pv_min {v:g} V")
         rows.append(run_variant(label, w, v, plant, workers))
         r = rows[-1]
-        sys.stderr.write(f"  test RMS {r['test_rms']:.4f}; closed loop {r['n_meet']}/{r['n_feasible']} segments\n")
+        log.info(f"  test RMS {r['test_rms']:.4f}; closed loop {r['n_meet']}/{r['n_feasible']} segments")
     result = {"variants": rows, "rms_target": RMS_TARGET,
               "default_plan": {"w_duty_rate": default.w_duty_rate, "v_pv_min_V": default.v_pv_min_V}}
     out.mkdir(parents=True, exist_ok=True)
@@ -183,12 +186,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help="report folder (default reports/dataset)")
     ap.add_argument("--workers", type=int, default=None)
     args = ap.parse_args(argv)
-    try:
-        run(args.variants, args.out, args.workers)
-    except WorkbenchError as err:
-        sys.stderr.write(f"ocp_weight_study: error: {err}\n")
-        return 2
-    return 0
+    return run_command("ocp-weights", lambda: run(args.variants, args.out, args.workers), log)
 
 
 if __name__ == "__main__":

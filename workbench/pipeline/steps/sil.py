@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 import tempfile
 import time
@@ -30,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from workbench.core.io import atomic_write_text
+from workbench.core.progress import configure_logging  # noqa: E402
 from workbench.export.build import cross_compile
 from workbench.export.emit import EXPORTABLE, build_exportable, export_c
 from workbench.export.sil import CController, Float32Measurements, Lockstep
@@ -37,6 +39,8 @@ from workbench.model.plant import load_plant
 from workbench.sim.metrics import tail_window
 from workbench.sim.quantise import Adc, Quantisation
 from workbench.study.verify import verify
+
+log = logging.getLogger(__name__)
 
 SCENARIOS = ("paper-a", "paper-b", "paper-c", "paper-d")
 QUANT = Quantisation(adc={"v_out": Adc(12, 400.0), "v_pv": Adc(12, 50.0), "irradiance": Adc(12, 1500.0),
@@ -89,8 +93,8 @@ def sil(plant, name: str, scenarios, work: Path) -> dict:
         row["settling_float_s"] = _settling(vf)
         row["float_settling_abs_diff_s"] = _dsettle(_settling(ref), _settling(vf))
         rows.append(row)
-        print(f"  {name} {scn}: double identical {row['double_identical']}, float max |dd| "
-              f"{row['float_max_abs_duty_diff']:.2e}", flush=True)
+        log.info(f"  {name} {scn}: double identical {row['double_identical']}, float max |dd| "
+              f"{row['float_max_abs_duty_diff']:.2e}")
     return {"controller": name, "runs": rows}
 
 
@@ -111,7 +115,7 @@ def quantisation(plant, name: str, scenarios) -> dict:
                          "tail_duty_pp_counts": [c0["duty_pp_counts"], c1["duty_pp_counts"]],
                          "settled": [m0.settled, m1.settled]})
         rows.append({"scenario": scn, "segments": segs})
-        print(f"  quantised {name} {scn}: done", flush=True)
+        log.info(f"  quantised {name} {scn}: done")
     return {"controller": name, "runs": rows}
 
 
@@ -257,6 +261,7 @@ def main(argv=None) -> int:
     ap.add_argument("--controllers", default=",".join(EXPORTABLE))
     ap.add_argument("--render", action="store_true", help="only rewrite README.md from the JSON files in --out")
     args = ap.parse_args(argv)
+    configure_logging()
     plant = load_plant()
     if args.render:
         sj = json.loads((args.out / "sil.json").read_text())
@@ -284,7 +289,7 @@ def main(argv=None) -> int:
     atomic_write_text(out / "quantisation.json", json.dumps({**meta, "quantisation": QUANT.to_dict(),
                                                               "controllers": quant_rows}, indent=1) + "\n")
     atomic_write_text(out / "README.md", markdown(sil_rows, quant_rows, sizes, plant))
-    print(f"wrote {out} in {meta['wall_s']} s")
+    log.info(f"wrote {out} in {meta['wall_s']} s")
     return 0
 
 

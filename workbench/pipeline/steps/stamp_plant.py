@@ -23,17 +23,20 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
+import logging
 from pathlib import Path
 
 from workbench.ann.network import AnnWeights, load_weights, save_weights
-from workbench.core.errors import DesignMismatch, WorkbenchError
+from workbench.core.errors import DesignMismatch
 from workbench.core.io import atomic_write_json
 from workbench.core.paths import designs_dir
 from workbench.dataset.generate import MANIFEST_FILE, load_dataset
 from workbench.model.fingerprint import FINGERPRINT_KEY, plant_fingerprint, record_fingerprint, stamped
 from workbench.model.plant import load_plant
+from workbench.pipeline.steps._command import run_command
 from workbench.tuning.gains_file import verify_gains_file, write_gains_file
+
+log = logging.getLogger(__name__)
 
 GAINS = "pid_gains.json"
 WEIGHTS = ("ann_weights.json", "ann_improved.json", "ann_memory.json")
@@ -82,18 +85,16 @@ def main(argv=None) -> int:
     ap.add_argument("--plant", default="default")
     ap.add_argument("--designs", type=Path, default=designs_dir(), help="folder of the design files")
     args = ap.parse_args(argv)
-    try:
+    def work():
         plant = load_plant(args.plant)
         d = args.designs
         done = [stamp_gains(d / GAINS, plant)]
         done += [stamp_weights(d / f, plant) for f in WEIGHTS]
         done.append(stamp_manifest(d / DATASET, plant))
-    except WorkbenchError as err:
-        print(f"stamp_plant: error: {err}", file=sys.stderr)
-        return 2
-    for p in done:
-        print(f"stamped {p} with plant {plant_fingerprint(plant)[:8]} ({plant.name})")
-    return 0
+        for p in done:
+            log.info(f"stamped {p} with plant {plant_fingerprint(plant)[:8]} ({plant.name})")
+
+    return run_command("stamp-plant", work, log)
 
 
 if __name__ == "__main__":
