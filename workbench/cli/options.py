@@ -66,16 +66,21 @@ def whole_number(option: str, low: int, high: int | None = None) -> Callable[[st
     return parse
 
 
+def _checked(check, text: str, option: str) -> str:
+    """``text`` once ``check(text, option)`` passes; its one-line refusal as the parser's."""
+    try:
+        check(text, option)
+    except WorkbenchError as err:
+        raise _refuse(err) from None
+    return text
+
+
 def input_file(option: str) -> Callable[[str], str]:
     """A parser of a file input: an existing path must be a regular file (a pipe would block the read)."""
     from ..core.targets import check_input_file
 
     def parse(text: str) -> str:
-        try:
-            check_input_file(text, option)
-        except WorkbenchError as err:
-            raise _refuse(err) from None
-        return text
+        return _checked(check_input_file, text, option)
 
     return parse
 
@@ -90,10 +95,7 @@ def model_file(option: str, kind: str) -> Callable[[str], str]:
         if not str(text).strip():
             raise OptionError(f"{option} {text!r} is empty: give a name (see models/{kind}) or a path to a TOML file")
         if Path(text).suffix or os.sep in text or (os.altsep and os.altsep in text):
-            try:
-                check_input_file(text, option)
-            except WorkbenchError as err:
-                raise _refuse(err) from None
+            return _checked(check_input_file, text, option)
         return text
 
     return parse
@@ -104,11 +106,7 @@ def input_folder(option: str) -> Callable[[str], str]:
     from ..core.targets import check_input_folder
 
     def parse(text: str) -> str:
-        try:
-            check_input_folder(text, option)
-        except WorkbenchError as err:
-            raise _refuse(err) from None
-        return text
+        return _checked(check_input_folder, text, option)
 
     return parse
 
