@@ -370,6 +370,19 @@ def _run(args) -> None:
         follow_symlinks(False)
 
 
+def _swallowed_interrupt() -> KeyboardInterrupt | None:
+    """The interrupt noted while a library turned it into another error (CasADi's callbacks raise
+    ``RuntimeError: KeyboardInterrupt``, IPOPT reports a failed solve), or None."""
+    from ..core.interrupts import Terminated, pending
+
+    signum = pending()
+    if signum is None:
+        return None
+    import signal
+
+    return Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
+
+
 def _interrupted(err: KeyboardInterrupt) -> int:
     import signal
 
@@ -401,6 +414,9 @@ def _main(argv) -> int:
             with logging_configured(log_level(args)):
                 _run(args)
         except WorkbenchError as err:
+            stop = _swallowed_interrupt()
+            if stop is not None:
+                return _interrupted(stop)
             return _error(str(err).splitlines()[0] if str(err) else type(err).__name__)
         except BrokenPipeError:
             try:  # no second error when the interpreter flushes stdout at exit
@@ -411,7 +427,12 @@ def _main(argv) -> int:
         except KeyboardInterrupt as err:  # outputs are atomic: nothing half-written is left behind
             return _interrupted(err)
         except ImportError as err:  # an interrupt inside a compiled module's initialisation (scipy's
-            stop = signals.interrupt_cause(err)  # pybind11 modules) surfaces as an ImportError caused by it
+            stop = signals.interrupt_cause(err) or _swallowed_interrupt()  # pybind11 modules) surfaces as an
+            if stop is None:  # ImportError caused by it
+                raise
+            return _interrupted(stop)
+        except Exception:
+            stop = _swallowed_interrupt()
             if stop is None:
                 raise
             return _interrupted(stop)
